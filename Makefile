@@ -1,0 +1,34 @@
+# Two commands do all their own set-up on a fresh machine:
+#   make demo   sim recordings -> ingest -> dataset summary -> Rerun file -> short training
+#   make test   the default test suite (slow tests excluded; `make test-slow` runs them)
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# A bare `torch` requirement can pull a multi-GB CUDA build; pin the CPU wheel for set-up.
+TORCH_SPEC ?= torch==2.13.0
+export MUJOCO_GL ?= egl
+
+.PHONY: setup demo test test-slow bench clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH_SPEC)"
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+demo: setup
+	$(PY) -m pipelines.demo --out demo_out
+
+test: setup
+	$(PY) -m pytest -q
+
+test-slow: setup
+	$(PY) -m pytest -q -m slow
+
+bench: setup
+	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf demo_out .pytest_cache

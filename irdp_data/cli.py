@@ -1,0 +1,58 @@
+"""`irdp-data`: inspect, ingest, info, viz.
+
+Each subcommand lives in its own module exposing HELP, add_arguments(parser) and run(args) -> int.
+Errors a user can hit (IrdpError) print as one line without a traceback and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from irdp_data.errors import IrdpError
+
+__all__ = ["main", "run_cli"]
+
+SUBCOMMANDS = {
+    "inspect": "irdp_data.inspect",
+    "ingest": "irdp_data.ingest",
+    "info": "irdp_data.info",
+    "viz": "viewer.cli",
+}
+
+
+def run_cli(prog: str, description: str, subcommands: dict[str, str], argv: list[str] | None) -> int:
+    """Shared entry point of the toolkit's multi-command CLIs (irdp-data, irdp-sim)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    modules = {}
+    for name, module_name in subcommands.items():
+        module = importlib.import_module(module_name)
+        modules[name] = module
+        p = sub.add_parser(
+            name, help=module.HELP, description=module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
+        module.add_arguments(p)
+    args = parser.parse_args(argv)
+    try:
+        return int(modules[args.command].run(args) or 0)
+    except IrdpError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_cli(
+        "irdp-data",
+        "Kinesthetic-teaching recordings (MCAP, ROS 2 bags, ROS 1 bags) to synchronized Zarr datasets.",
+        SUBCOMMANDS,
+        argv,
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,343 @@
+"""The Zarr v3 episode store (DESIGN.md, "The dataset contract").
+
+Layout follows diffusion_policy's ReplayBuffer: time-major arrays in `data/`, episodes
+concatenated, `meta/episode_ends` cumulative and exclusive.
+
+Atomicity. Every chunk and metadata write of zarr's LocalStore is a write-to-temp + rename, so a
+single write never tears. An episode append touches many files, so it runs under a journal:
+  1. take the dataset's exclusive lock (a `fcntl` lock on `.<name>.lock` beside the dataset);
+  2. write `.irdp_journal.json` (atomic) with every array's shape and the root attributes;
+  3. grow the arrays and write the new rows (old rows keep their values: the edge chunk is
+     rewritten whole with the old values in it);
+  4. append to `meta/episode_ends`, then replace the root attributes (which hold `n_episodes`);
+  5. delete the journal: this is the commit.
+A writer that finds a journal (a crash between 2 and 5) shrinks every array back to the recorded
+shape and restores the attributes, which leaves the dataset exactly as before that episode.
+Readers take no lock: they trust `attrs["n_episodes"]` (written last) and read only the rows of
+the first `n_episodes` episodes, so they never see a half-written one.
+
+A dataset that does not exist yet is built in a temporary folder beside the target and renamed
+into place at its first commit, so a crash during the first episode leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from zarr.codecs import BloscCodec
+
+from irdp_data.errors import DatasetError
+
+__all__ = [
+    "FORMAT_VERSION",
+    "CONTRACT",
+    "Dataset",
+    "DatasetWriter",
+    "EpisodeWriter",
+    "open_dataset",
+]
+
+FORMAT_VERSION = 1
+_JOURNAL = ".irdp_journal.json"
+
+# key -> (trailing shape, dtype); None in the trailing shape means "fixed by the first episode".
+CONTRACT: dict[str, tuple[tuple[int | None, ...], str]] = {
+    "timestamp": ((), "float64"),
+    "camera0_rgb": ((None, None, 3), "uint8"),
+    "tcp_pos": ((3,), "float32"),
+    "tcp_quat": ((4,), "float32"),
+    "wrench_tcp": ((6,), "float32"),
+    "wrench_world": ((6,), "float32"),
+    "stiffness": ((), "float32"),
+    "virtual_target": ((3,), "float32"),
+}
+_LOWDIM_CHUNK_ROWS = 4096
+# Images: one frame per chunk so a training window reads exactly its frames and an append never
+# rewrites an old frame; lz4 because decoding speed matters more than size for training reads.
+_IMAGE_CODEC = BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle")
+_LOWDIM_CODEC = BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")
+
+
+def _lock_path(path: Path) -> Path:
+    return path.parent / f".{path.name}.lock"
+
+
+def _atomic_write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+
+
+@dataclass
+class Dataset:
+    """Read side: committed episodes only. `arrays` maps key -> zarr array (unsliced)."""
+
+    path: Path
+    group: Any
+    arrays: dict[str, Any]
+    episode_ends: np.ndarray
+    attrs: dict[str, Any]
+
+    @property
+    def n_episodes(self) -> int:
+        return int(len(self.episode_ends))
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.episode_ends[-1]) if len(self.episode_ends) else 0
+
+    @property
+    def keys(self) -> list[str]:
+        return sorted(self.arrays)
+
+    @property
+    def episode_lengths(self) -> np.ndarray:
+        return np.diff(np.concatenate([[0], self.episode_ends]))
+
+    def episode_slice(self, index: int) -> slice:
+        if not -self.n_episodes <= index < self.n_episodes:
+            raise DatasetError(f"{self.path}: episode {index} out of range, dataset has {self.n_episodes}")
+        index %= self.n_episodes
+        start = 0 if index == 0 else int(self.episode_ends[index - 1])
+        return slice(start, int(self.episode_ends[index]))
+
+    def episode(self, index: int, keys: list[str] | None = None) -> dict[str, np.ndarray]:
+        """All rows of one episode as numpy arrays (images included unless `keys` says otherwise)."""
+        sl = self.episode_slice(index)
+        return {k: np.asarray(self.arrays[k][sl]) for k in (keys or self.keys)}
+
+    def episode_info(self, index: int) -> dict[str, Any]:
+        """Provenance of one episode: source, sha256, topics, rates, sync report."""
+        return self.attrs["episodes"][index]
+
+
+def open_dataset(path: str | Path) -> Dataset:
+    path = Path(path)
+    if not (path / "zarr.json").is_file():
+        raise DatasetError(f"{path}: not an irdp dataset (no zarr.json)")
+    group = zarr.open_group(store=str(path), mode="r")
+    attrs = dict(group.attrs)
+    if attrs.get("irdp_format_version") is None:
+        raise DatasetError(f"{path}: not an irdp dataset (no irdp_format_version attribute)")
+    n_episodes = int(attrs.get("n_episodes", 0))
+    arrays = {name: arr for name, arr in group["data"].arrays()} if "data" in group else {}
+    ends = np.asarray(group["meta/episode_ends"][:n_episodes], dtype=np.int64) if n_episodes else np.zeros(0, np.int64)
+    return Dataset(path=path, group=group, arrays=arrays, episode_ends=ends, attrs=attrs)
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+
+
+@dataclass
+class EpisodeWriter:
+    """Buffers rows and flushes them in slabs past the committed end. Created by DatasetWriter."""
+
+    writer: "DatasetWriter"
+    start_row: int
+    flush_rows: int = 64
+    n_rows: int = 0
+    _buffer: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    _buffered: int = 0
+
+    def append(self, rows: Mapping[str, np.ndarray]) -> None:
+        """Append rows (each value (n, ...) with the same n) for the contract's keys."""
+        lengths = {k: len(v) for k, v in rows.items()}
+        if len(set(lengths.values())) != 1:
+            raise DatasetError(f"{self.writer.path}: rows of unequal length {lengths}")
+        for key, value in rows.items():
+            self._buffer.setdefault(key, []).append(np.asarray(value))
+        self._buffered += next(iter(lengths.values()))
+        if self._buffered >= self.flush_rows:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._buffered:
+            return
+        slab = {k: np.concatenate(v) for k, v in self._buffer.items()}
+        self.writer._write_rows(self.start_row + self.n_rows, slab)
+        self.n_rows += self._buffered
+        self._buffer, self._buffered = {}, 0
+
+
+class DatasetWriter:
+    """Exclusive, journaled writer. Use as a context manager:
+
+    with DatasetWriter(path) as ds:
+        if not ds.has_source(sha):
+            with ds.episode({"source": ..., "sha256": sha, ...}) as ep:
+                ep.append({...})
+    """
+
+    def __init__(self, path: str | Path, root_attrs: Mapping[str, Any] | None = None) -> None:
+        self.target = Path(path)
+        self._root_attrs_init = dict(root_attrs or {})
+        self._lock_file = None
+        self.path = self.target  # where writes go; a temp folder until the first commit
+        self.group: Any = None
+
+    # -- lock and recovery ---------------------------------------------------------------
+    def __enter__(self) -> "DatasetWriter":
+        self.target.parent.mkdir(parents=True, exist_ok=True)
+        self._lock_file = open(_lock_path(self.target), "a+")
+        try:
+            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"waiting for another writer of {self.target} ...", flush=True)
+            fcntl.flock(self._lock_file, fcntl.LOCK_EX)
+        self._clean_stale_temp_dirs()
+        if (self.target / "zarr.json").is_file():
+            self.path = self.target
+            self.group = zarr.open_group(store=str(self.path), mode="a")
+            if self.group.attrs.get("irdp_format_version") is None:
+                raise DatasetError(f"{self.target}: exists but is not an irdp dataset")
+            self._recover()
+        elif self.target.exists() and any(self.target.iterdir()):
+            raise DatasetError(f"{self.target}: exists, is not empty and is not a Zarr dataset")
+        else:
+            self.path = self.target.parent / f".{self.target.name}.tmp-{uuid.uuid4().hex[:8]}"
+            self.group = zarr.open_group(store=str(self.path), mode="w")
+            self.group.attrs.put(
+                {"irdp_format_version": FORMAT_VERSION, "n_episodes": 0, "episodes": [], **self._root_attrs_init}
+            )
+            self.group.require_group("data")
+            self.group.require_group("meta")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.path != self.target and self.path.exists():
+            shutil.rmtree(self.path, ignore_errors=True)  # nothing was committed
+        if self._lock_file is not None:
+            fcntl.flock(self._lock_file, fcntl.LOCK_UN)
+            self._lock_file.close()
+            self._lock_file = None
+
+    def _clean_stale_temp_dirs(self) -> None:
+        for stale in self.target.parent.glob(f".{self.target.name}.tmp-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+
+    def _recover(self) -> None:
+        journal_path = self.path / _JOURNAL
+        if not journal_path.exists():
+            return
+        journal = json.loads(journal_path.read_text())
+        print(f"warning: {self.path}: rolling back an episode left half-written by a crashed ingest", flush=True)
+        self._rollback(journal)
+
+    def _rollback(self, journal: dict[str, Any]) -> None:
+        for name, arr in list(self.group["data"].arrays()):
+            if name in journal["shapes"]:
+                arr.resize(tuple(journal["shapes"][name]))
+            else:
+                del self.group[f"data/{name}"]
+        if "episode_ends" in self.group["meta"]:
+            self.group["meta/episode_ends"].resize((journal["n_episodes"],))
+        self.group.attrs.put(journal["attrs"])
+        for partial in self.path.rglob("*.partial"):
+            partial.unlink(missing_ok=True)
+        (self.path / _JOURNAL).unlink(missing_ok=True)
+
+    # -- queries -------------------------------------------------------------------------
+    @property
+    def attrs(self) -> dict[str, Any]:
+        return dict(self.group.attrs)
+
+    def has_source(self, sha256: str) -> bool:
+        return any(ep.get("sha256") == sha256 for ep in self.attrs["episodes"])
+
+    def _n_rows(self) -> int:
+        n_episodes = int(self.group.attrs["n_episodes"])
+        return int(self.group["meta/episode_ends"][n_episodes - 1]) if n_episodes else 0
+
+    # -- the episode transaction ---------------------------------------------------------
+    @contextlib.contextmanager
+    def episode(self, provenance: Mapping[str, Any], flush_rows: int = 64) -> Iterator[EpisodeWriter]:
+        """Open one episode; it is committed when the block exits normally, rolled back otherwise."""
+        attrs = self.attrs
+        journal = {
+            "n_episodes": int(attrs["n_episodes"]),
+            "shapes": {name: list(arr.shape) for name, arr in self.group["data"].arrays()},
+            "attrs": attrs,
+        }
+        _atomic_write_json(self.path / _JOURNAL, journal)
+        ep = EpisodeWriter(writer=self, start_row=self._n_rows(), flush_rows=flush_rows)
+        try:
+            yield ep
+            ep.flush()
+            if ep.n_rows == 0:
+                raise DatasetError(f"{provenance.get('source', self.target)}: episode has no rows")
+            self._commit(ep, dict(provenance), journal)
+        except BaseException:
+            self._rollback(journal)
+            raise
+
+    def _write_rows(self, row0: int, slab: Mapping[str, np.ndarray]) -> None:
+        data = self.group["data"]
+        existing = dict(data.arrays())
+        if existing and set(slab) != set(existing):
+            raise DatasetError(
+                f"{self.target}: episode has arrays {sorted(slab)}, dataset has {sorted(existing)}"
+                " (e.g. a --no-camera episode into a dataset with images)"
+            )
+        n = next(iter(slab.values())).shape[0]
+        for key, value in slab.items():
+            arr = existing.get(key)
+            if arr is None:
+                arr = self._create_array(key, value)
+            if arr.shape[1:] != value.shape[1:]:
+                raise DatasetError(f"{self.target}: {key} rows have shape {value.shape[1:]}, dataset has {arr.shape[1:]}")
+            arr.resize((row0 + n,) + arr.shape[1:])
+            arr[row0 : row0 + n] = value.astype(arr.dtype, copy=False)
+
+    def _create_array(self, key: str, value: np.ndarray) -> Any:
+        trailing, dtype = CONTRACT.get(key, (value.shape[1:], str(value.dtype)))
+        if len(trailing) != value.ndim - 1 or any(t is not None and t != s for t, s in zip(trailing, value.shape[1:])):
+            raise DatasetError(f"{self.target}: {key} expects rows of shape {trailing}, got {value.shape[1:]}")
+        is_image = value.ndim == 4
+        chunks = (1,) + value.shape[1:] if is_image else (_LOWDIM_CHUNK_ROWS,) + value.shape[1:]
+        return self.group.create_array(
+            f"data/{key}",
+            shape=(0,) + value.shape[1:],
+            dtype=dtype,
+            chunks=chunks,
+            compressors=_IMAGE_CODEC if is_image else _LOWDIM_CODEC,
+        )
+
+    def _commit(self, ep: EpisodeWriter, provenance: dict[str, Any], journal: dict[str, Any]) -> None:
+        meta = self.group["meta"]
+        n_episodes = journal["n_episodes"]
+        if "episode_ends" not in meta:
+            self.group.create_array("meta/episode_ends", shape=(0,), dtype="int64", chunks=(65536,))
+        ends = self.group["meta/episode_ends"]
+        ends.resize((n_episodes + 1,))
+        ends[n_episodes] = ep.start_row + ep.n_rows
+        attrs = journal["attrs"]
+        provenance["n_steps"] = ep.n_rows
+        attrs = {**attrs, "n_episodes": n_episodes + 1, "episodes": [*attrs["episodes"], provenance]}
+        self.group.attrs.put(attrs)
+        (self.path / _JOURNAL).unlink()
+        if self.path != self.target:  # first commit of a new dataset: move it into place
+            if self.target.exists():
+                self.target.rmdir()  # an empty folder the user made
+            os.replace(self.path, self.target)
+            self.path = self.target
+            self.group = zarr.open_group(store=str(self.path), mode="a")
+
+    def set_root_attrs(self, **values: Any) -> None:
+        """Dataset-wide attributes (e.g. the stiffness parameters); only outside an episode."""
+        self.group.attrs.put({**self.attrs, **values})

@@ -1,0 +1,1 @@
+"""End-to-end jobs: MuJoCo tasks (sim), closed-loop evaluation, reproduction of the paper's tables."""
