@@ -1,1 +1,68 @@
+"""Open any supported recording: `open_recording(path) -> Recording`.
 
+- a bare `.mcap` (ROS 2 CDR): rosbags when the file is intact (fastest), else the `mcap`
+  library (non-ROS encodings are listed but refused; a truncated file is salvaged with a warning);
+- a ROS 2 bag directory (sqlite3 or mcap storage) or a lone `.db3`: rosbags (a directory whose
+  single .mcap file is truncated is salvaged like a bare one);
+- a ROS 1 `.bag`: rosbags.
+
+The format is told by content (magic bytes), not by name. No ROS install is needed: message
+definitions come from the recording itself.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from irdp_data.errors import InputError, UnsupportedFormatError
+from irdp_data.readers.base import RawMessage, Recording, RecordingWarning, TopicInfo
+from irdp_data.readers.mcap_reader import MCAP_MAGIC, McapRecording, mcap_metadata
+from irdp_data.readers.rosbags_reader import RosbagsRecording
+
+__all__ = ["open_recording", "Recording", "RawMessage", "TopicInfo", "RecordingWarning"]
+
+_ROS1_MAGIC = b"#ROSBAG V2.0\n"
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def open_recording(path: str | Path) -> Recording:
+    """Open a recording for reading; raises UnsupportedFormatError / InputError with a one-line reason."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError("no such file or directory", file=path)
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            try:
+                return RosbagsRecording(path, "ros2")
+            except UnsupportedFormatError:
+                inner = sorted(path.glob("*.mcap"))
+                if len(inner) != 1:
+                    raise
+                rec = McapRecording(inner[0])  # a recorder killed mid-file: salvage it like a bare MCAP
+                rec.format = "ros2-mcap"
+                return rec
+        raise UnsupportedFormatError("a directory without metadata.yaml is not a ROS 2 bag", file=path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except OSError as err:
+        raise InputError(f"cannot read: {err.strerror}", file=path) from None
+    if not head:
+        raise UnsupportedFormatError("empty file", file=path)
+    if head.startswith(MCAP_MAGIC):
+        if path.suffix == ".mcap":
+            try:
+                rec = RosbagsRecording(path, "ros2")
+            except UnsupportedFormatError:
+                pass  # truncated, non-ROS profile or encoding: the mcap library copes
+            else:
+                rec.metadata = mcap_metadata(path)
+                return rec
+        return McapRecording(path)
+    if head.startswith(_ROS1_MAGIC):
+        return RosbagsRecording(path, "ros1")
+    if head.startswith(b"#ROSBAG V"):
+        raise UnsupportedFormatError(f"unsupported ROS bag version {head[9:12].decode(errors='replace')} (expected 2.0)", file=path)
+    if head.startswith(_SQLITE_MAGIC) and path.suffix == ".db3":
+        return RosbagsRecording(path, "ros2")
+    raise UnsupportedFormatError(f"not an MCAP file, ROS 2 bag or ROS 1 bag (starts with {head[:8]!r})", file=path)

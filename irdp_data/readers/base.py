@@ -10,9 +10,13 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
-__all__ = ["TopicInfo", "RawMessage", "Recording"]
+__all__ = ["TopicInfo", "RawMessage", "RawRecord", "Recording", "RecordingWarning"]
+
+
+class RecordingWarning(UserWarning):
+    """A readable recording with a problem worth announcing (e.g. a truncated MCAP salvaged)."""
 
 
 @dataclass(frozen=True)
@@ -22,19 +26,33 @@ class TopicInfo:
     count: int
     connections: int  # several connections (publishers / definitions) on one topic happen
     encoding: str  # "cdr", "ros1", or what the file says ("json", ...) for topics we cannot decode
+    msgtypes: tuple[str, ...] = ()  # every type seen on the topic (several only in odd files); msgtype is the commonest
+
+    @property
+    def decodable(self) -> bool:
+        return self.encoding in ("cdr", "ros1")
 
 
-@dataclass(frozen=True)
-class RawMessage:
+class RawMessage(NamedTuple):  # a NamedTuple: built once per message, so cheap to make
     topic: str
     msgtype: str
     log_t_ns: int  # when the recorder logged it; sync never uses this, only header stamps
     msg: Any  # decoded message object
 
 
+class RawRecord(NamedTuple):
+    topic: str
+    msgtype: str
+    log_t_ns: int
+    data: Any  # serialized bytes (memoryview / bytes), any encoding
+    conn: Any  # the reader's connection key, for Recording.decode
+
+
 class Recording(Protocol):
     path: Path
     format: str  # "mcap", "ros2-sqlite3", "ros2-mcap", "ros1"
+    warnings: list[str]  # one-line announcements (also issued as RecordingWarning)
+    metadata: dict[str, dict[str, str]]  # MCAP metadata records, or a bag's JSON sidecars
 
     @property
     def topics(self) -> list[TopicInfo]: ...
@@ -46,7 +64,19 @@ class Recording(Protocol):
     def end_ns(self) -> int: ...  # last log time
 
     def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
-        """Decoded messages of the given topics in log-time order; raises DecodeError on a bad one."""
+        """Decoded messages of the given topics in log-time order, streamed.
+
+        Raises DecodeError on a message that does not decode, UnsupportedFormatError for a topic
+        whose encoding is not ROS (e.g. JSON), MissingStreamError for a topic not in the file.
+        """
+        ...
+
+    def raw_messages(self, topics: Iterable[str]) -> Iterator[RawRecord]:
+        """Undecoded messages of the given topics (any encoding, e.g. JSON), in log-time order."""
+        ...
+
+    def decode(self, record: RawRecord) -> RawMessage:
+        """Decode one raw record (DecodeError / UnsupportedFormatError when it cannot be)."""
         ...
 
     def close(self) -> None: ...

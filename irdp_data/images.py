@@ -1,0 +1,106 @@
+"""Camera messages to RGB pixels, and the one resize the project uses.
+
+The ingest and the closed-loop evaluation both go through `decode_image` / `resize_rgb`, so the
+policy sees the same pixels in training and in simulation. Pure apart from OpenCV.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from irdp_data.errors import DecodeError
+
+__all__ = ["decode_image", "decode_jpeg_or_png", "encode_image", "resize_rgb", "RAW_ENCODINGS"]
+
+# Raw sensor_msgs/Image encodings we read: channels and the channel order relative to RGB.
+RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
+    "rgb8": (3, None),
+    "bgr8": (3, cv2.COLOR_BGR2RGB),
+    "rgba8": (4, cv2.COLOR_RGBA2RGB),
+    "bgra8": (4, cv2.COLOR_BGRA2RGB),
+    "mono8": (1, cv2.COLOR_GRAY2RGB),
+    "8uc1": (1, cv2.COLOR_GRAY2RGB),
+    "8uc3": (3, cv2.COLOR_BGR2RGB),  # OpenCV's default order
+}
+
+
+def _stamp_ns(msg: Any) -> int | None:
+    try:
+        return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    except AttributeError:
+        return None
+
+
+def _as_u8(data: Any) -> np.ndarray:
+    if isinstance(data, np.ndarray):
+        return data.view(np.uint8).reshape(-1)
+    return np.frombuffer(data, dtype=np.uint8)
+
+
+def decode_jpeg_or_png(data: bytes | np.ndarray) -> np.ndarray | None:
+    """(H,W,3) uint8 RGB from JPEG/PNG bytes, or None when OpenCV cannot decode them."""
+    buf = _as_u8(data)
+    if buf.size == 0:
+        return None
+    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    if bgr is None:
+        return None
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def decode_image(msg: Any, *, file: str | Path | None = None, topic: str | None = None) -> np.ndarray:
+    """(H,W,3) uint8 RGB from a sensor_msgs/CompressedImage (JPEG/PNG) or sensor_msgs/Image.
+
+    Raises DecodeError (naming file, topic and header stamp when given) for bytes that do not
+    decode, unsupported encodings and size mismatches.
+    """
+    where = {"file": file, "topic": topic, "t_ns": _stamp_ns(msg)}
+    if hasattr(msg, "format"):  # CompressedImage
+        fmt = str(msg.format).lower()
+        if "compresseddepth" in fmt:
+            raise DecodeError(f"unsupported CompressedImage format {msg.format!r} (depth)", **where)
+        rgb = decode_jpeg_or_png(msg.data)
+        if rgb is None:
+            raise DecodeError(f"undecodable {msg.format or 'compressed'} image ({len(msg.data)} bytes)", **where)
+        return rgb
+    encoding = str(msg.encoding).lower()
+    if encoding not in RAW_ENCODINGS:
+        raise DecodeError(f"unsupported Image encoding {msg.encoding!r} (expected one of rgb8, bgr8, mono8)", **where)
+    channels, conversion = RAW_ENCODINGS[encoding]
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    buf = _as_u8(msg.data)
+    if h <= 0 or w <= 0 or step < w * channels or buf.size < step * h:
+        raise DecodeError(f"{encoding} image {w}x{h} step {step} does not fit its {buf.size} data bytes", **where)
+    rows = buf[: step * h].reshape(h, step)[:, : w * channels]
+    img = rows.reshape(h, w, channels) if channels > 1 else rows
+    if conversion is None:
+        return np.ascontiguousarray(img)
+    return cv2.cvtColor(np.ascontiguousarray(img), conversion)
+
+
+def resize_rgb(rgb: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
+    """Resize an RGB image to (width, height) with area averaging; a no-op at the same size."""
+    width, height = int(size_wh[0]), int(size_wh[1])
+    if width <= 0 or height <= 0:
+        raise ValueError(f"size_wh: expected positive (width, height), got {size_wh!r}")
+    if rgb.shape[1] == width and rgb.shape[0] == height:
+        return rgb
+    return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def encode_image(rgb: np.ndarray, fmt: str = "jpeg", quality: int = 90) -> bytes:
+    """JPEG or PNG bytes of an (H,W,3) RGB or (H,W) mono uint8 image (for CompressedImage)."""
+    img = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    if fmt == "jpeg":
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    elif fmt == "png":
+        ok, buf = cv2.imencode(".png", img)
+    else:
+        raise ValueError(f"fmt: expected 'jpeg' or 'png', got {fmt!r}")
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {img.shape} image as {fmt}")
+    return buf.tobytes()

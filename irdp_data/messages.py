@@ -1,0 +1,118 @@
+"""Decoded ROS messages to numbers; which message types feed which stream.
+
+Pure: works on any decoded object with attribute access (rosbags or mcap_ros2 objects, ROS 1
+or ROS 2), never reads files. Units SI, time int64 ns, quaternions x,y,z,w.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "StreamKind",
+    "CAMERA_TYPES",
+    "WRENCH_TYPES",
+    "POSE_TYPES",
+    "stream_kinds",
+    "wrench_frame_is_base",
+    "has_header",
+    "stamp_ns",
+    "frame_id",
+    "wrench6",
+    "pose7",
+    "tf_transforms",
+    "tf_lookup",
+]
+
+StreamKind = Literal["camera", "wrench", "pose"]
+
+CAMERA_TYPES = frozenset({"sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image"})
+FRANKA_STATE = "franka_msgs/msg/FrankaState"
+WRENCH_TYPES = frozenset({"geometry_msgs/msg/WrenchStamped", FRANKA_STATE})
+POSE_TYPES = frozenset(
+    {"geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage", FRANKA_STATE}
+)
+
+
+def stream_kinds(msgtype: str) -> tuple[StreamKind, ...]:
+    """The streams a message type can feed, e.g. ("wrench", "pose") for a FrankaState."""
+    kinds: list[StreamKind] = []
+    if msgtype in CAMERA_TYPES:
+        kinds.append("camera")
+    if msgtype in WRENCH_TYPES:
+        kinds.append("wrench")
+    if msgtype in POSE_TYPES:
+        kinds.append("pose")
+    return tuple(kinds)
+
+
+def wrench_frame_is_base(msgtype: str) -> bool:
+    """True where the wrench is expressed in the robot base frame rather than the sensor/TCP frame.
+
+    FrankaState's O_F_ext_hat_K is the estimated external wrench in the base frame ("O").
+    """
+    return msgtype == FRANKA_STATE
+
+
+def has_header(msg: Any) -> bool:
+    return hasattr(msg, "header") and hasattr(msg.header, "stamp")
+
+
+def stamp_ns(msg: Any) -> int:
+    """Header stamp in int64 ns."""
+    stamp = msg.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def frame_id(msg: Any) -> str:
+    return str(msg.header.frame_id)
+
+
+def wrench6(msg: Any) -> np.ndarray:
+    """(6,) float64 Fx,Fy,Fz [N], Tx,Ty,Tz [N m] from a WrenchStamped (or a FrankaState's O_F_ext_hat_K)."""
+    w = getattr(msg, "wrench", None)
+    if w is None:
+        return np.asarray(msg.O_F_ext_hat_K, dtype=np.float64).reshape(6)
+    f, t = w.force, w.torque
+    return np.array((f.x, f.y, f.z, t.x, t.y, t.z), dtype=np.float64)
+
+
+def _franka_pose(msg: Any) -> tuple[np.ndarray, np.ndarray]:
+    # O_T_EE is a column-major 4x4 homogeneous transform (base from end effector).
+    m = np.asarray(msg.O_T_EE, dtype=np.float64).reshape(4, 4).T
+    return m[:3, 3].copy(), Rotation.from_matrix(m[:3, :3]).as_quat()
+
+
+def pose7(msg: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(pos3 [m], quat_xyzw) from a PoseStamped, TransformStamped or FrankaState."""
+    pose = getattr(msg, "pose", None)
+    if pose is not None:
+        p, q = pose.position, pose.orientation
+    elif hasattr(msg, "transform"):
+        p, q = msg.transform.translation, msg.transform.rotation
+    else:
+        return _franka_pose(msg)
+    return np.array((p.x, p.y, p.z), dtype=np.float64), np.array((q.x, q.y, q.z, q.w), dtype=np.float64)
+
+
+def tf_transforms(msg: Any) -> list[tuple[str, str, int]]:
+    """(frame_id, child_frame_id, stamp_ns) of every transform in a TFMessage."""
+    return [(str(t.header.frame_id), str(t.child_frame_id), stamp_ns(t)) for t in msg.transforms]
+
+
+def tf_lookup(msg: Any, child_frame_id: str, frame_id: str | None = None) -> Any | None:
+    """The TransformStamped of `child_frame_id` (and parent `frame_id` if given) in a TFMessage, else None.
+
+    Frame names are compared without a leading "/" (ROS 1 habit). Feed the result to `pose7`
+    and `stamp_ns`.
+    """
+    child = child_frame_id.lstrip("/")
+    parent = None if frame_id is None else frame_id.lstrip("/")
+    for t in msg.transforms:
+        if str(t.child_frame_id).lstrip("/") == child and (parent is None or str(t.header.frame_id).lstrip("/") == parent):
+            return t
+    return None
+

@@ -1,0 +1,160 @@
+"""What the two reader back ends share: topic bookkeeping, topic checks, warnings, context manager."""
+
+from __future__ import annotations
+
+import warnings
+from collections import Counter
+from collections.abc import Collection, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from irdp_data.errors import DecodeError, MissingStreamError, UnsupportedFormatError
+from irdp_data.readers._types import TypeRegistry
+from irdp_data.readers.base import RawMessage, RawRecord, RecordingWarning, TopicInfo
+
+__all__ = ["Conn", "RecordingBase", "topic_infos"]
+
+
+@dataclass(frozen=True)
+class Conn:
+    """One connection (publisher / channel) as both back ends see it."""
+
+    key: Any  # back end's id for it
+    topic: str
+    msgtype: str
+    count: int
+    encoding: str
+
+
+def topic_infos(conns: Iterable[Conn]) -> list[TopicInfo]:
+    by_topic: dict[str, list[Conn]] = {}
+    for c in conns:
+        by_topic.setdefault(c.topic, []).append(c)
+    infos = []
+    for name in sorted(by_topic):
+        group = by_topic[name]
+        types: Counter[str] = Counter()
+        for c in group:
+            types[c.msgtype] += c.count
+        encodings = sorted({c.encoding for c in group})
+        infos.append(
+            TopicInfo(
+                name=name,
+                msgtype=types.most_common(1)[0][0],
+                count=sum(c.count for c in group),
+                connections=len(group),
+                encoding=encodings[0] if len(encodings) == 1 else "+".join(encodings),
+                msgtypes=tuple(sorted(types)),
+            )
+        )
+    return infos
+
+
+class RecordingBase:
+    """Shared state, checks and decoding; subclasses fill `_conns`, call `_bind_decoders`, and
+    implement `_raw(conns)` (yielding (conn key, log_t_ns, bytes) in log-time order) and `close`."""
+
+    path: Path
+    format: str
+
+    def __init__(self, path: Path, fmt: str) -> None:
+        self.path = path
+        self.format = fmt
+        self.warnings: list[str] = []
+        self.metadata: dict[str, dict[str, str]] = {}
+        self._conns: list[Conn] = []
+        self._topics: list[TopicInfo] | None = None
+        self._decoders: dict[Any, Any] = {}  # conn key -> deserializer
+        self._why_not: dict[Any, str] = {}  # conn key -> why it cannot be decoded
+
+    def _bind_decoders(self, registries: Collection[TypeRegistry]) -> None:
+        for reg in registries:
+            reg.build()
+        for c in self._conns:
+            for reg in registries:
+                if (des := reg.deserializer(c.key)) is not None:
+                    self._decoders[c.key] = des
+                    break
+                if (why := reg.error(c.key)) is not None:
+                    self._why_not[c.key] = why
+
+    @property
+    def topics(self) -> list[TopicInfo]:
+        if self._topics is None:
+            self._topics = topic_infos(self._conns)
+        return self._topics
+
+    def _warn(self, message: str) -> None:
+        line = " ".join(f"{self.path}: {message}".split())
+        self.warnings.append(line)
+        warnings.warn(line, RecordingWarning, stacklevel=3)
+
+    def _select(self, topics: Iterable[str], ros_only: bool = True) -> list[Conn]:
+        """Connections of `topics`; refuses unknown topics and (with ros_only) non-ROS encodings."""
+        wanted = list(dict.fromkeys(topics))
+        have = {t.name for t in self.topics}
+        for topic in wanted:
+            if topic not in have:
+                known = ", ".join(sorted(have)) or "none"
+                raise MissingStreamError(f"no such topic in the recording (topics: {known})", file=self.path, topic=topic)
+        chosen = [c for c in self._conns if c.topic in set(wanted)]
+        for c in chosen:
+            if ros_only and c.encoding not in ("cdr", "ros1"):
+                self._refuse(c)
+        return chosen
+
+    def _raw(self, conns: list[Conn]) -> Iterator[tuple[Any, int, Any]]:
+        raise NotImplementedError
+
+    def raw_messages(self, topics: Iterable[str]) -> Iterator[RawRecord]:
+        """Undecoded messages of any encoding, in log-time order (for counting and stamps)."""
+        conns = self._select(topics, ros_only=False)
+        by_key = {c.key: c for c in conns}
+        for key, log_t_ns, data in self._raw(conns):
+            c = by_key[key]
+            yield RawRecord(c.topic, c.msgtype, log_t_ns, data, key)
+
+    def decode(self, record: RawRecord) -> RawMessage:
+        """Decode one raw record; DecodeError / UnsupportedFormatError say why it cannot be."""
+        des = self._decoders.get(record.conn)
+        if des is None:
+            self._refuse(next(c for c in self._conns if c.key == record.conn))
+        try:
+            msg = des(record.data)
+        except Exception as err:  # noqa: BLE001  (deserializers raise several kinds on bad bytes)
+            raise self._decode_error(record.topic, record.msgtype, record.log_t_ns, err) from None
+        return RawMessage(record.topic, record.msgtype, record.log_t_ns, msg)
+
+    def _decode_error(self, topic: str, msgtype: str, log_t_ns: int, err: BaseException) -> DecodeError:
+        reason = str(err) or type(err).__name__
+        return DecodeError(f"cannot decode {msgtype} (t is the log time): {reason}", file=self.path, topic=topic, t_ns=log_t_ns)
+
+    def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
+        conns = self._select(topics)
+        for c in conns:
+            if c.key not in self._decoders:
+                self._refuse(c)
+        table = {c.key: (self._decoders[c.key], c.topic, c.msgtype) for c in conns}
+        for key, log_t_ns, data in self._raw(conns):
+            des, topic, msgtype = table[key]
+            try:
+                msg = des(data)
+            except Exception as err:  # noqa: BLE001
+                raise self._decode_error(topic, msgtype, log_t_ns, err) from None
+            yield RawMessage(topic, msgtype, log_t_ns, msg)
+
+    def _refuse(self, c: Conn) -> None:
+        if c.encoding not in ("cdr", "ros1"):
+            raise UnsupportedFormatError(f"unsupported message encoding {c.encoding} on topic {c.topic}", file=self.path, topic=c.topic)
+        why = self._why_not.get(c.key, "no decoder")
+        raise DecodeError(f"cannot decode {c.msgtype}: {why}", file=self.path, topic=c.topic)
+
+    def __enter__(self) -> RecordingBase:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()  # type: ignore[attr-defined]
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.format} {self.path}>"

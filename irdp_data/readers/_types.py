@@ -1,0 +1,116 @@
+"""Message types from the definitions embedded in a recording, registered with rosbags' typesys.
+
+All connections share one typestore; a connection whose definition of a type conflicts with an
+earlier one (two versions of a custom message in one bag) gets a typestore of its own. A
+connection without an embedded definition falls back to the standard types of its ROS version.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from rosbags.interfaces import MessageDefinitionFormat
+from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+__all__ = ["Deserializer", "TypeRegistry"]
+
+Deserializer = Callable[[Any], Any]  # raw bytes -> message object
+_IDL_SEP = "=" * 80 + "\n"
+
+
+def _parse(fmt: MessageDefinitionFormat, text: str, msgtype: str) -> dict[str, Any]:
+    if fmt == MessageDefinitionFormat.MSG:
+        return dict(get_types_from_msg(text, msgtype))
+    typs: dict[str, Any] = {}
+    if text.startswith(f"{_IDL_SEP}IDL: "):
+        for part in text.split(_IDL_SEP)[1:]:
+            _, idl = part.split("\n", 1)
+            typs.update(get_types_from_idl(idl))
+    else:
+        typs.update(get_types_from_idl(text))
+    return typs
+
+
+@dataclass
+class _Pending:
+    key: Any
+    msgtype: str
+    typs: dict[str, Any] | None  # None: use the standard store
+    error: str | None = None
+
+
+class TypeRegistry:
+    """Collects connection definitions, then hands out one deserializer per connection."""
+
+    def __init__(self, ros1: bool) -> None:
+        self._ros1 = ros1
+        self._pending: list[_Pending] = []
+        self._deser: dict[Any, Deserializer] = {}
+        self._errors: dict[Any, str] = {}
+
+    def add(self, key: Any, msgtype: str, fmt: MessageDefinitionFormat, text: str) -> None:
+        """Register a connection's definition (parsed now, compiled in `build`)."""
+        if fmt == MessageDefinitionFormat.NONE or not text.strip():
+            self._pending.append(_Pending(key, msgtype, None))
+            return
+        try:
+            self._pending.append(_Pending(key, msgtype, _parse(fmt, text, msgtype)))
+        except (TypesysError, ValueError, IndexError) as err:
+            self._pending.append(_Pending(key, msgtype, None, f"cannot parse its embedded definition ({err})"))
+
+    def build(self) -> None:
+        shared: dict[str, Any] = {}
+        own: list[_Pending] = []
+        standard: list[_Pending] = []
+        for p in self._pending:
+            if p.error is not None:
+                self._errors[p.key] = p.error
+            elif p.typs is None:
+                standard.append(p)
+            elif any(name in shared and shared[name] != fields for name, fields in p.typs.items()):
+                own.append(p)
+            else:
+                shared.update(p.typs)
+        store = self._store(shared)
+        own_ids = {id(p) for p in own}
+        for p in self._pending:
+            if p.error is None and p.typs is not None and id(p) not in own_ids:
+                self._bind(p, store)
+        for p in own:
+            self._bind(p, self._store(p.typs or {}))
+        if standard:
+            base = get_typestore(Stores.ROS1_NOETIC if self._ros1 else Stores.ROS2_HUMBLE)
+            for p in standard:
+                if p.msgtype in base.fielddefs:
+                    self._bind(p, base)
+                else:
+                    self._errors[p.key] = "the recording embeds no definition of this type"
+        self._pending.clear()
+
+    @staticmethod
+    def _store(typs: dict[str, Any]) -> Typestore:
+        store = get_typestore(Stores.EMPTY)
+        if typs:
+            store.register(typs)
+        return store
+
+    def _bind(self, p: _Pending, store: Typestore) -> None:
+        if p.msgtype not in store.fielddefs:
+            self._errors[p.key] = "its embedded definition does not define this type"
+            return
+        msgtype = p.msgtype
+        if self._ros1:
+            des = store.deserialize_ros1
+        else:
+            des = store.deserialize_cdr
+        self._deser[p.key] = lambda raw, _d=des, _t=msgtype: _d(raw, _t)
+
+    def deserializer(self, key: Any) -> Deserializer | None:
+        return self._deser.get(key)
+
+    def error(self, key: Any) -> str | None:
+        """Why a connection cannot be decoded, or None."""
+        return self._errors.get(key)
