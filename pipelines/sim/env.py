@@ -1,0 +1,269 @@
+"""The closed-loop environment that scripted teachers and trained policies both drive.
+
+    env = make_env("box_flip", seed=0, image_size=(128, 128))
+    obs = env.reset(seed)                       # -> Observation
+    res = env.step(target_tcp_pos_m, target_tcp_quat_xyzw)   # -> StepResult, one 0.1 s period
+
+`step` moves the TCP (a mocap body: a stiff position controller) from the previous target to
+the new one, linear in position and slerp in orientation, over the 50 physics steps (500 Hz) of
+one control period. A target further than `MAX_SPEED_M_S` / `MAX_ANG_SPEED_RAD_S` allows in one
+period is shortened along the same direction, and positions are clipped to the task workspace.
+
+Types (all numpy, float64 unless said):
+- `Observation.t_ns: int` sim time of the observation (ns since reset; the recorder adds an epoch)
+- `Observation.rgb: (H, W, 3) uint8` wrist camera, rendered at `t_ns`
+- `Observation.tcp_pos_m: (3,)`, `Observation.tcp_quat_xyzw: (4,)` TCP pose, world = base frame
+- `Observation.wrench_t_ns: (n,) int64`, `Observation.wrench_tcp: (n, 6)` F/T samples of the
+  period just ended (n = 50 at 500 Hz; n = 1 after reset): Fx, Fy, Fz [N], Tx, Ty, Tz [N m] in
+  the TCP frame, torque about the TCP point, the wrench the environment applies to the
+  fingertip (a table under a tool pushing down gives +z in the world), plus sensor noise and a
+  per-episode bias.
+- `StepResult.success / failure / done: bool`, `StepResult.reason: str` (why it ended, or "")
+- `StepResult.pose_t_ns (n,) int64, pose_pos_m (n, 3), pose_quat_xyzw (n, 4)`: the TCP pose at
+  every physics step of the period; `frames: list[(t_ns, rgb)]` camera frames rendered at
+  `camera_rate_hz` during the period (the last one is `obs.rgb`); `cmd_pos_m`, `cmd_quat_xyzw`:
+  the target actually used; `max_force_n`: the largest noise-free contact force of the period.
+
+Camera frames are rendered on the grid `t_ns * rate // 1e9` changes, so the 10 Hz policy
+observations are exactly the 30 Hz recording frames at the control instants.
+
+`done` is success, failure (force limit at any physics step, a task rule, or the task's
+`max_duration_s`); `step` after that raises RuntimeError, a NaN/inf target or a zero quaternion
+raises ValueError. `env.params` holds the episode's randomized parameters, `env.task` the rules
+(`success_rule`, `failure_rule`, `force_limit_n`, `max_duration_s`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pipelines.sim.scene import PHYSICS_DT_S
+from pipelines.sim.tasks import Task, get_task
+
+__all__ = [
+    "CONTROL_PERIOD_S",
+    "MAX_SPEED_M_S",
+    "MAX_ANG_SPEED_RAD_S",
+    "Observation",
+    "StepResult",
+    "SimEnv",
+    "make_env",
+    "contact_wrench_world",
+]
+
+CONTROL_PERIOD_S = 0.1
+MAX_SPEED_M_S = 0.25  # faster targets are shortened: what a cautious robot controller does
+MAX_ANG_SPEED_RAD_S = 1.5
+FORCE_NOISE_STD_N = 0.04  # white noise of a good 6-axis F/T sensor
+TORQUE_NOISE_STD_NM = 0.002
+FORCE_BIAS_MAX_N = 0.15  # per-episode offset left after a real sensor's tare
+TORQUE_BIAS_MAX_NM = 0.004
+
+_NS = 1_000_000_000
+_DT_NS = int(round(PHYSICS_DT_S * _NS))
+_STEPS_PER_PERIOD = int(round(CONTROL_PERIOD_S / PHYSICS_DT_S))
+
+
+@dataclass
+class Observation:
+    t_ns: int
+    rgb: np.ndarray
+    tcp_pos_m: np.ndarray
+    tcp_quat_xyzw: np.ndarray
+    wrench_t_ns: np.ndarray
+    wrench_tcp: np.ndarray
+
+
+@dataclass
+class StepResult:
+    obs: Observation
+    success: bool
+    failure: bool
+    done: bool
+    reason: str
+    pose_t_ns: np.ndarray
+    pose_pos_m: np.ndarray
+    pose_quat_xyzw: np.ndarray
+    frames: list[tuple[int, np.ndarray]]
+    cmd_pos_m: np.ndarray
+    cmd_quat_xyzw: np.ndarray
+    max_force_n: float
+
+
+def contact_wrench_world(model: mujoco.MjModel, data: mujoco.MjData, geom_id: int, point: np.ndarray) -> np.ndarray:
+    """(6,) sum of contact forces on `geom_id` (world axes) and their torque about `point`."""
+    out = np.zeros(6)
+    if data.ncon == 0:
+        return out
+    geoms = data.contact.geom
+    idx = np.flatnonzero((geoms[:, 0] == geom_id) | (geoms[:, 1] == geom_id))
+    f6 = np.zeros(6)
+    for i in idx:
+        mujoco.mj_contactForce(model, data, int(i), f6)
+        frame = data.contact.frame[i].reshape(3, 3)
+        # mj_contactForce is the force geom1 exerts on geom2, in the contact frame.
+        f_world = frame.T @ f6[:3]
+        if geoms[i, 0] == geom_id:
+            f_world = -f_world
+        out[:3] += f_world
+        r = data.contact.pos[i] - point
+        out[3] += r[1] * f_world[2] - r[2] * f_world[1]  # r x f, written out: np.cross is slow on (3,)
+        out[4] += r[2] * f_world[0] - r[0] * f_world[2]
+        out[5] += r[0] * f_world[1] - r[1] * f_world[0]
+    return out
+
+
+def _render_due(t_prev_ns: int, t_ns: int, rate_hz: float) -> bool:
+    return int(t_ns * rate_hz) // _NS > int(t_prev_ns * rate_hz) // _NS
+
+
+class SimEnv:
+    """One task, one MuJoCo model and one Renderer, reused over episodes (`reset` re-randomizes)."""
+
+    def __init__(
+        self,
+        task: Task,
+        seed: int = 0,
+        image_size: tuple[int, int] = (128, 128),
+        camera_rate_hz: float = 10.0,
+    ) -> None:
+        if camera_rate_hz <= 0 or (camera_rate_hz * CONTROL_PERIOD_S) % 1 > 1e-9:
+            raise ValueError(f"camera_rate_hz: expected a positive multiple of 10, got {camera_rate_hz}")
+        self.task = task
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.camera_rate_hz = float(camera_rate_hz)
+        self.model = mujoco.MjModel.from_xml_string(task.build_xml(self.image_size))
+        self.data = mujoco.MjData(self.model)
+        self.renderer = mujoco.Renderer(self.model, height=self.image_size[1], width=self.image_size[0])
+        self.tip_geom = self.model.geom("tip").id
+        self.tcp_body = self.model.body("tcp").id
+        self.tcp_mocap = self.model.body("tcp").mocapid[0]
+        self.seed = seed
+        self.params: dict[str, float] = {}
+        self.t_ns = 0
+        self.done = True
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ sensing
+    def true_wrench_world(self) -> np.ndarray:
+        """Noise-free (6,) contact wrench on the fingertip, world axes, torque about the TCP point."""
+        return contact_wrench_world(self.model, self.data, self.tip_geom, self.data.mocap_pos[self.tcp_mocap])
+
+    def _sensor_tcp(self, wrench_world: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        rot_wt = self.data.xmat[self.tcp_body].reshape(3, 3)  # world from TCP
+        w = np.concatenate([rot_wt.T @ wrench_world[:3], rot_wt.T @ wrench_world[3:]])
+        return w + self._bias + noise
+
+    def _render(self) -> np.ndarray:
+        self.renderer.update_scene(self.data, camera="wrist")
+        return self.renderer.render().copy()
+
+    def _noise(self, n: int) -> np.ndarray:
+        std = np.array([FORCE_NOISE_STD_N] * 3 + [TORQUE_NOISE_STD_NM] * 3)
+        return self._sensor_rng.normal(size=(n, 6)) * std
+
+    # ------------------------------------------------------------------ API
+    def reset(self, seed: int | None = None) -> Observation:
+        """Start a new episode; `seed` fixes the randomized parameters, the sensor noise and the teacher."""
+        if seed is not None:
+            self.seed = int(seed)
+        ss = np.random.SeedSequence([self.seed, 7919])
+        param_rng, sensor_rng, self.teacher_rng = (np.random.default_rng(s) for s in ss.spawn(3))
+        self._sensor_rng = sensor_rng
+        mujoco.mj_resetData(self.model, self.data)
+        self.params = {k: float(v) for k, v in self.task.randomize(self.model, self.data, param_rng).items()}
+        pos, quat = self.task.initial_tcp(self.params)
+        self.data.mocap_pos[self.tcp_mocap] = pos
+        self.data.mocap_quat[self.tcp_mocap] = np.roll(quat, 1)
+        mujoco.mj_forward(self.model, self.data)
+        self._bias = np.concatenate([
+            sensor_rng.uniform(-FORCE_BIAS_MAX_N, FORCE_BIAS_MAX_N, 3),
+            sensor_rng.uniform(-TORQUE_BIAS_MAX_NM, TORQUE_BIAS_MAX_NM, 3),
+        ])  # fmt: skip
+        self.task.on_reset(self)
+        self.t_ns = 0
+        self.done = False
+        self.cmd_pos, self.cmd_quat = pos.copy(), np.asarray(quat, float).copy()
+        wrench = self._sensor_tcp(self.true_wrench_world(), self._noise(1)[0])
+        self.last_obs = Observation(0, self._render(), pos.copy(), np.asarray(quat, float).copy(),
+                                    np.zeros(1, np.int64), wrench[None, :])  # fmt: skip
+        return self.last_obs
+
+    def _limit_target(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, Rotation]:
+        pos, q = np.asarray(pos, float).reshape(3), np.asarray(quat, float).reshape(4)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-6):
+            raise ValueError(f"target: expected a finite position and a non-zero quaternion, got {pos}, {q}")
+        lo, hi = self.task.workspace_m
+        pos = np.clip(pos, lo, hi)
+        delta = pos - self.cmd_pos
+        max_step = MAX_SPEED_M_S * CONTROL_PERIOD_S
+        dist = float(np.linalg.norm(delta))
+        if dist > max_step:
+            pos = self.cmd_pos + delta * (max_step / dist)
+        r_prev = Rotation.from_quat(self.cmd_quat)
+        rel = (r_prev.inv() * Rotation.from_quat(q / np.linalg.norm(q))).as_rotvec()
+        ang = float(np.linalg.norm(rel))
+        max_ang = MAX_ANG_SPEED_RAD_S * CONTROL_PERIOD_S
+        if ang > max_ang:
+            rel *= max_ang / ang
+        return pos, Rotation.from_rotvec(rel)
+
+    def step(self, target_tcp_pos_m: np.ndarray, target_tcp_quat_xyzw: np.ndarray) -> StepResult:
+        """Advance one control period (0.1 s) tracking the target; see the module docstring."""
+        if self.done:
+            raise RuntimeError("step() after the episode ended: call reset()")
+        m, d, n = self.model, self.data, _STEPS_PER_PERIOD
+        target_pos, rel = self._limit_target(target_tcp_pos_m, target_tcp_quat_xyzw)
+        alphas = np.arange(1, n + 1) / n
+        pos_path = self.cmd_pos + alphas[:, None] * (target_pos - self.cmd_pos)
+        rot_path = Rotation.from_quat(self.cmd_quat) * Rotation.from_rotvec(alphas[:, None] * rel.as_rotvec())
+        quat_path = rot_path.as_quat()  # x, y, z, w
+        quat_path_wxyz = np.roll(quat_path, 1, axis=1)
+        noise = self._noise(n)
+        t_wrench = np.zeros(n, np.int64)
+        wrench = np.zeros((n, 6))
+        frames: list[tuple[int, np.ndarray]] = []
+        max_force = 0.0
+        failure_reason = ""
+        for k in range(n):
+            d.mocap_pos[self.tcp_mocap] = pos_path[k]
+            d.mocap_quat[self.tcp_mocap] = quat_path_wxyz[k]
+            self.task.before_physics(self)
+            mujoco.mj_step(m, d)
+            t_prev, self.t_ns = self.t_ns, self.t_ns + _DT_NS
+            w_world = self.true_wrench_world()
+            force = float(np.linalg.norm(w_world[:3]))
+            max_force = max(max_force, force)
+            if not failure_reason:
+                failure_reason = self.task.physics_failure(self, force)
+            t_wrench[k] = self.t_ns
+            wrench[k] = self._sensor_tcp(w_world, noise[k])
+            if _render_due(t_prev, self.t_ns, self.camera_rate_hz):
+                frames.append((self.t_ns, self._render()))
+        self.cmd_pos, self.cmd_quat = target_pos, quat_path[-1].copy()
+        success, reason = (False, failure_reason) if failure_reason else self.task.evaluate(self)
+        failure = bool(failure_reason)
+        if not success and not failure and self.t_ns >= int(self.task.max_duration_s * _NS):
+            failure, reason = True, f"time limit {self.task.max_duration_s:g} s reached"
+        self.done = success or failure
+        obs = Observation(self.t_ns, frames[-1][1], pos_path[-1].copy(), quat_path[-1].copy(), t_wrench, wrench)
+        self.last_obs = obs
+        return StepResult(obs, success, failure, self.done, reason, t_wrench.copy(), pos_path, quat_path,
+                          frames, target_pos.copy(), quat_path[-1].copy(), max_force)  # fmt: skip
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def make_env(
+    task: str,
+    seed: int = 0,
+    image_size: tuple[int, int] = (128, 128),
+    camera_rate_hz: float = 10.0,
+) -> SimEnv:
+    """A ready environment (already reset with `seed`). `camera_rate_hz=30` renders the recording frames."""
+    return SimEnv(get_task(task), seed=seed, image_size=image_size, camera_rate_hz=camera_rate_hz)

@@ -1,0 +1,109 @@
+"""Record scripted-teacher demonstrations, one file per episode.
+
+    irdp-sim record --task box_flip --episodes 40 --out demos/box_flip/
+    irdp-sim record --task switch_toggle --episodes 40 --format ros2 --out demos/switch/ --jobs 2
+
+Episode i uses seed S+i (randomized scene, sensor noise, teacher variation all follow from it),
+so re-running with the same --seed gives the same recordings. Each file holds a wrist camera
+(JPEG, 30 Hz), the F/T wrench in the TCP frame (500 Hz), the TCP pose (500 Hz), the commanded
+pose (10 Hz) and an "irdp_sim" metadata record with the task, seed, parameters and whether the
+demonstration succeeded (failed ones are kept and marked). `irdp-data ingest OUT/*.mcap` reads
+them with no topic flags. A summary.json beside the files lists every episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from irdp_data.errors import ConfigError
+
+__all__ = ["HELP", "add_arguments", "run", "parse_image_size"]
+
+HELP = "record scripted demonstrations (MCAP, ROS 2 bag, ROS 1 bag)"
+
+_WORKER_ENV = None
+
+
+def parse_image_size(text: str) -> tuple[int, int]:
+    """'128x96' -> (128, 96) as (width, height)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--image-size: expected WIDTHxHEIGHT such as 128x128, got {text!r}") from None
+    if not (16 <= w <= 1024 and 16 <= h <= 1024):
+        raise ConfigError(f"--image-size: expected 16..1024 per side, got {text!r}")
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, help="box_flip, switch_toggle or hole_insert (see `irdp-sim tasks`)")
+    parser.add_argument("--episodes", type=int, default=40, help="number of episodes (default 40)")
+    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    parser.add_argument("--format", choices=("mcap", "ros2", "ros1"), default="mcap",
+                        help="mcap: one .mcap per episode (default); ros2: a bag directory; ros1: a .bag")  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
+    parser.add_argument("--image-size", default="128x128", help="camera WIDTHxHEIGHT (default 128x128)")
+    parser.add_argument("--jobs", type=int, default=1, help="episodes recorded in parallel processes (default 1)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+
+
+def _record_one(task: str, seed: int, out: str, fmt: str, image_size: tuple[int, int], overwrite: bool) -> dict:
+    from dataclasses import asdict
+
+    from pipelines.sim.env import make_env
+    from pipelines.sim.record import CAMERA_RATE_HZ, episode_path, record_episode
+
+    global _WORKER_ENV
+    if _WORKER_ENV is None or _WORKER_ENV.task.name != task or _WORKER_ENV.image_size != image_size:
+        _WORKER_ENV = make_env(task, seed=seed, image_size=image_size, camera_rate_hz=CAMERA_RATE_HZ)
+    summary = record_episode(_WORKER_ENV, seed, episode_path(out, task, seed, fmt), fmt, overwrite)  # type: ignore[arg-type]
+    return asdict(summary)
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from tqdm import tqdm
+
+    from pipelines.sim.record import episode_path
+    from pipelines.sim.tasks import get_task
+
+    get_task(args.task)  # an unknown name fails here, before anything is written
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes: expected >= 1, got {args.episodes}")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs: expected >= 1, got {args.jobs}")
+    size = parse_image_size(args.image_size)
+    seeds = [args.seed + i for i in range(args.episodes)]
+    existing = [p for s in seeds if (p := episode_path(args.out, args.task, s, args.format)).exists()]
+    if existing and not args.overwrite:
+        raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
+    args.out.mkdir(parents=True, exist_ok=True)
+    job = (args.task, str(args.out), args.format, size, args.overwrite)
+    results: list[dict] = []
+    bar = tqdm(total=len(seeds), unit="episode", desc=f"record {args.task}")
+    if args.jobs == 1:
+        for s in seeds:
+            results.append(_record_one(args.task, s, *job[1:]))
+            bar.update(1)
+            bar.set_postfix(success=f"{sum(r['success'] for r in results)}/{len(results)}")
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = multiprocessing.get_context("spawn")  # a fresh GL context per worker
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as pool:
+            futures = [pool.submit(_record_one, args.task, s, *job[1:]) for s in seeds]
+            for fut in as_completed(futures):
+                results.append(fut.result())
+                bar.update(1)
+                bar.set_postfix(success=f"{sum(r['success'] for r in results)}/{len(results)}")
+    bar.close()
+    results.sort(key=lambda r: r["seed"])
+    (args.out / "summary.json").write_text(json.dumps(results, indent=1))
+    n_ok = sum(r["success"] for r in results)
+    print(f"{len(results)} episodes of {args.task} in {args.out}: {n_ok} succeeded "
+          f"({sum(r['duration_s'] for r in results):.0f} s of demonstrations)")  # fmt: skip
+    return 0

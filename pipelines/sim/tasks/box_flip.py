@@ -1,0 +1,173 @@
+"""box_flip: push a thin box against a fixture until it pivots from flat to upright.
+
+The box's front bottom edge sits in the fixture's slot (a hinge about that edge, with a
+randomized friction torque). Pushed horizontally at its back face, it pivots once the push
+torque beats its weight and the slot friction (m g L/2 + tau_f), both randomized and invisible,
+so how hard to push must be felt (the teacher's peak force is 6.8-8.2 N). Past ~75 deg gravity
+stands it up against the fixture's stop at 95 deg.
+
+Physics note: a free box pivoting on a low stop bar crept through soft contacts and stuck on
+friction in MuJoCo; the slot hinge gives the same task (same forces, same motion) reliably.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pipelines.sim.scene import TIP_RADIUS_M
+from pipelines.sim.tasks.base import Task, force_along, min_jerk, scale_body_mass, tool_quat
+
+if TYPE_CHECKING:
+    from pipelines.sim.env import Observation, SimEnv
+
+__all__ = ["BoxFlip", "BoxFlipTeacher", "FORCE_LIMIT_N"]
+
+FORCE_LIMIT_N = 14.0
+BOX_HALF_M = (0.05, 0.035, 0.015)  # a phone box: 10 x 7 x 3 cm
+NOMINAL_MASS_KG = 0.15
+FIXTURE_X_M = 0.06  # the slot: where the front bottom edge (the hinge axis) sits
+FIXTURE_HEIGHT_M = 0.006
+TIP_FRICTION = 0.15
+MAX_PUSH_N = 11.0  # the teacher's ceiling when a box does not give
+PITCH_RAD = -np.deg2rad(55.0)  # the tool points +x, 35 deg below horizontal
+
+
+class BoxFlip(Task):
+    name = "box_flip"
+    summary = "push a thin box against a fixture until it pivots upright, gently (~8 N)"
+    success_rule = "box tilted 80-100 deg (standing on its end), nearly still (< 0.3 rad/s), fingertip not touching"
+    failure_rule = f"contact force > {FORCE_LIMIT_N:g} N at any physics step, or 15 s without success"
+    force_limit_n = FORCE_LIMIT_N
+    max_duration_s = 15.0
+
+    def bodies_xml(self) -> str:
+        hx, hy, hz = BOX_HALF_M
+        fh = FIXTURE_HEIGHT_M
+        return f"""
+    <body name="fixture" pos="{FIXTURE_X_M + 2 * hz + 0.01} 0 {fh / 2}">
+      <geom name="fixture" type="box" size="0.008 0.08 {fh / 2}" rgba="0.55 0.1 0.1 1" contype="0" conaffinity="0"/>
+      <geom name="fixture_stop" type="box" pos="0.004 0 {fh / 2 + 0.03}" size="0.004 0.08 0.03"
+            rgba="0.55 0.1 0.1 1" contype="0" conaffinity="0"/>
+    </body>
+    <body name="box" pos="{FIXTURE_X_M} 0 0">
+      <joint name="box" type="hinge" axis="0 1 0" range="0 {np.deg2rad(95.0):.4f}" damping="0.002"/>
+      <geom name="box" type="box" pos="{-hx} 0 {hz}" size="{hx} {hy} {hz}" mass="{NOMINAL_MASS_KG}"
+            rgba="0.15 0.45 0.85 1" contype="0"/>
+      <geom name="box_label" type="box" pos="{-hx} 0 {2 * hz}" size="{hx * 0.6} {hy * 0.6} 0.0005"
+            rgba="0.95 0.95 0.95 1" contype="0" conaffinity="0" mass="0"/>
+    </body>"""
+
+    def nominal_tcp(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-0.1, 0.0, 0.07]), tool_quat(PITCH_RAD)
+
+    def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> dict[str, float]:
+        box = model.body("box").id
+        if not hasattr(self, "_inertia0"):
+            self._inertia0 = model.body_inertia[box].copy()
+        p = {
+            "box_mass_kg": rng.uniform(0.08, 0.15),
+            "slot_friction_nm": rng.uniform(0.01, 0.035),
+            "box_y_m": rng.uniform(-0.012, 0.012),
+            "box_yaw_rad": rng.uniform(-0.06, 0.06),
+            "tcp_dx_m": rng.uniform(-0.015, 0.015),
+            "tcp_dy_m": rng.uniform(-0.015, 0.015),
+            "tcp_dz_m": rng.uniform(-0.01, 0.015),
+        }
+        scale_body_mass(model, box, p["box_mass_kg"], NOMINAL_MASS_KG, self._inertia0)
+        model.dof_frictionloss[model.jnt_dofadr[model.joint("box").id]] = p["slot_friction_nm"]
+        model.geom_friction[model.geom("tip").id, 0] = TIP_FRICTION  # cardboard is slippery
+        model.body_pos[box] = [FIXTURE_X_M, p["box_y_m"], 0.0]
+        model.body_quat[box] = np.roll(Rotation.from_euler("z", p["box_yaw_rad"]).as_quat(), 1)
+        return p
+
+    # -- state
+    def box_pose(self, env: SimEnv) -> tuple[np.ndarray, np.ndarray]:
+        b = env.model.body("box").id
+        return env.data.xpos[b].copy(), env.data.xmat[b].reshape(3, 3).copy()
+
+    def tilt_rad(self, env: SimEnv) -> float:
+        """Rotation of the box about its front edge: 0 flat, pi/2 standing on its front end."""
+        return float(env.data.qpos[env.model.jnt_qposadr[env.model.joint("box").id]])
+
+    def evaluate(self, env: SimEnv) -> tuple[bool, str]:
+        tilt = self.tilt_rad(env)
+        ang_vel = abs(float(env.data.qvel[env.model.jnt_dofadr[env.model.joint("box").id]]))
+        touching = np.linalg.norm(env.true_wrench_world()[:3]) > 0.2
+        if np.deg2rad(80.0) <= tilt <= np.deg2rad(100.0) and ang_vel < 0.3 and not touching:
+            return True, f"box upright ({np.rad2deg(tilt):.0f} deg)"
+        return False, ""
+
+    def make_teacher(self, env: SimEnv) -> "BoxFlipTeacher":
+        return BoxFlipTeacher(self, env)
+
+
+class BoxFlipTeacher:
+    """Approach the back face, push until the target force, follow the face as the box pivots, let go.
+
+    The push point is the back face of the box (privileged pose), offset along its inward normal
+    by a depth `d` that a force loop integrates: d grows at the approach speed in free space and
+    settles where the fingertip spring gives the target force.
+    """
+
+    def __init__(self, task: BoxFlip, env: SimEnv) -> None:
+        rng = env.teacher_rng
+        self.task, self.env = task, env
+        self.force_n = rng.uniform(7.2, 8.6)  # human-like: a gentle push, not the same every time
+        self.approach_s = rng.uniform(1.8, 2.6)
+        self.push_height_m = rng.uniform(0.009, 0.012)  # below the top edge of the back face
+        self.lateral_m = rng.uniform(-0.006, 0.006)
+        self.release_tilt = np.deg2rad(rng.uniform(68.0, 74.0))
+        self.speed_m_s = rng.uniform(0.02, 0.03)
+        self.lead_m = rng.uniform(0.003, 0.005)
+        self.gain_m_s_per_n = 0.006
+        self.quat = tool_quat(PITCH_RAD)
+        self.phase = "approach"
+        self.t_phase = 0.0
+        self.depth_m = -0.015
+        self.stuck_s = 0.0
+        self.start = env.last_obs.tcp_pos_m.copy()
+
+    def _push_point(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pos, rot = self.task.box_pose(self.env)
+        local = np.array([-2 * BOX_HALF_M[0], self.lateral_m, 2 * BOX_HALF_M[2] - self.push_height_m])
+        # Push horizontally (towards the fixture) whatever the tilt: pushing along the tilted box
+        # would press it down and fight the pivot.
+        push = np.array([1.0, 0.0, 0.0])
+        return pos + rot @ local - rot[:, 0] * TIP_RADIUS_M, push, rot[:, 2]
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        dt = 0.1
+        self.t_phase += dt
+        point, n_in, up = self._push_point()
+        tilt = self.task.tilt_rad(self.env)
+        if self.phase == "approach":
+            goal = point + n_in * self.depth_m
+            cmd = self.start + min_jerk(self.t_phase / self.approach_s) * (goal - self.start)
+            if self.t_phase >= self.approach_s:
+                self.phase, self.t_phase = "push", 0.0
+            return cmd, self.quat
+        if self.phase == "push":
+            f = -force_along(obs, n_in)  # the box pushes back against the inward normal
+            if f > 0.8 * self.force_n and tilt < np.deg2rad(3.0):
+                self.stuck_s += dt
+                if self.stuck_s > 1.0:  # it does not give: push a little harder, as a person would
+                    self.force_n = min(self.force_n + 0.05, MAX_PUSH_N)
+            target = 0.0 if tilt > self.release_tilt else self.force_n
+            rate = np.clip(self.gain_m_s_per_n * (target - f), -self.speed_m_s, self.speed_m_s)
+            self.depth_m = float(np.clip(self.depth_m + rate * dt, -0.02, 0.03))
+            if tilt > self.release_tilt and (f < 0.3 or self.depth_m <= -0.005):
+                self.phase, self.t_phase = "retreat", 0.0
+                self.start = obs.tcp_pos_m.copy()
+            # Lead the pivoting face a little: the fingertip's friction then lifts instead of holding back.
+            lead = self.lead_m if tilt > np.deg2rad(2.0) and target > 0 else 0.0
+            return point + n_in * self.depth_m + up * lead, self.quat
+        # retreat: back off and up, wait for the box to settle; try again if it fell back flat
+        if tilt < np.deg2rad(20.0) and self.t_phase > 1.0:
+            self.phase, self.t_phase, self.depth_m = "approach", 0.0, -0.015
+            self.start = obs.tcp_pos_m.copy()
+        goal = self.start + np.array([-0.04, 0.0, 0.03])
+        return self.start + min_jerk(self.t_phase / 1.0) * (goal - self.start), self.quat

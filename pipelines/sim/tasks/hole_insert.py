@@ -1,0 +1,164 @@
+"""hole_insert: put the fingertip into a square hole with 1 mm clearance.
+
+The hole (11 mm square for the 10 mm fingertip, 20 mm deep) is the gap between four boxes of a
+base plate (meshes would collide as convex hulls). The teacher is given the hole position as a
+camera would estimate it: 4-6.5 mm off in a random direction, far more than the 0.5 mm per side
+clearance: the fingertip lands on the rim or on the plate beside the hole, and contact must
+guide the final correction. A straight descent at the estimate can still force the compliant
+tip in, but only by pressing 5-14 N into the rim: above 8 N counts as jamming, a failure (the
+teacher stays under 4 N).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from pipelines.sim.scene import TIP_RADIUS_M
+from pipelines.sim.tasks.base import Task, force_along, min_jerk, tool_quat
+
+if TYPE_CHECKING:
+    from pipelines.sim.env import Observation, SimEnv
+
+__all__ = ["HoleInsert", "HoleTeacher", "FORCE_LIMIT_N", "HOLE_WIDTH_M"]
+
+FORCE_LIMIT_N = 8.0  # jamming the fingertip into the rim harder than this counts as a failure
+HOLE_WIDTH_M = 2 * TIP_RADIUS_M + 0.001
+PLATE_TOP_M = 0.02
+PLATE_HALF_M = 0.04
+SUCCESS_DEPTH_M = 0.010  # tip sphere centre this far below the plate top
+
+
+class HoleInsert(Task):
+    name = "hole_insert"
+    summary = "insert the fingertip into an 11 mm square hole (1 mm clearance) whose estimated position is off"
+    success_rule = f"fingertip centre {SUCCESS_DEPTH_M * 1000:.0f} mm below the plate top, inside the hole"
+    failure_rule = f"contact force > {FORCE_LIMIT_N:g} N at any physics step, or 12 s without success"
+    force_limit_n = FORCE_LIMIT_N
+    max_duration_s = 12.0
+
+    def bodies_xml(self) -> str:
+        a, g, t = PLATE_HALF_M, HOLE_WIDTH_M / 2, PLATE_TOP_M / 2
+        # Four boxes around the hole: two long ones (x sides) and two short ones (y sides).
+        side = (a - g) / 2
+        parts = [
+            (g + side, 0.0, side, a),
+            (-(g + side), 0.0, side, a),
+            (0.0, g + side, g, side),
+            (0.0, -(g + side), g, side),
+        ]
+        geoms = "\n".join(
+            f'      <geom name="plate{i}" type="box" pos="{x:.6f} {y:.6f} {t}" size="{sx:.6f} {sy:.6f} {t}"'
+            f' rgba="0.35 0.55 0.35 1"/>'
+            for i, (x, y, sx, sy) in enumerate(parts)
+        )
+        return f"""
+    <body name="plate" pos="0 0 0">
+{geoms}
+      <geom name="hole_floor" type="box" pos="0 0 0.0005" size="{g} {g} 0.0005" rgba="0.05 0.05 0.05 1"
+            contype="0" conaffinity="0"/>
+    </body>"""
+
+    def nominal_tcp(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([0.0, 0.0, 0.09]), tool_quat()
+
+    def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> dict[str, float]:
+        err_dir = rng.uniform(0, 2 * np.pi)
+        err = rng.uniform(0.004, 0.0065)
+        p = {
+            "hole_x_m": rng.uniform(-0.02, 0.02),
+            "hole_y_m": rng.uniform(-0.02, 0.02),
+            "estimate_error_x_m": err * np.cos(err_dir),
+            "estimate_error_y_m": err * np.sin(err_dir),
+            "friction": rng.uniform(0.3, 0.7),
+            "tcp_dx_m": rng.uniform(-0.03, 0.03),
+            "tcp_dy_m": rng.uniform(-0.03, 0.03),
+            "tcp_dz_m": rng.uniform(-0.01, 0.02),
+        }
+        model.body_pos[model.body("plate").id] = [p["hole_x_m"], p["hole_y_m"], 0.0]
+        model.geom_friction[model.geom("tip").id, 0] = p["friction"]
+        return p
+
+    def tip_pos(self, env: SimEnv) -> np.ndarray:
+        return env.data.xpos[env.model.body("finger").id].copy()
+
+    def evaluate(self, env: SimEnv) -> tuple[bool, str]:
+        tip = self.tip_pos(env)
+        hole = np.array([env.params["hole_x_m"], env.params["hole_y_m"]])
+        inside = bool(np.all(np.abs(tip[:2] - hole) < HOLE_WIDTH_M / 2))
+        if inside and tip[2] < PLATE_TOP_M - SUCCESS_DEPTH_M:
+            return True, f"inserted {1000 * (PLATE_TOP_M - tip[2]):.0f} mm"
+        return False, ""
+
+    def make_teacher(self, env: SimEnv) -> "HoleTeacher":
+        return HoleTeacher(self, env)
+
+
+class HoleTeacher:
+    """Go over the estimated hole, come down until touching, then tap around until the tip drops in.
+
+    At each touch the teacher reads the sideways force: on the rim it tilts towards the hole, so
+    the next touch moves that way; on the flat plate there is none, so the next touch follows a
+    growing spiral around the estimate. Between touches it lifts 3 mm (no sliding friction to
+    mislead it). Once the tip has dropped below the rim it pushes down.
+    """
+
+    def __init__(self, task: HoleInsert, env) -> None:
+        rng = env.teacher_rng
+        self.task, self.env = task, env
+        p = env.params
+        self.estimate = np.array([p["hole_x_m"] + p["estimate_error_x_m"], p["hole_y_m"] + p["estimate_error_y_m"]])
+        self.approach_s = rng.uniform(1.8, 2.6)
+        self.hover_m = rng.uniform(0.012, 0.02)
+        self.descend_m_s = rng.uniform(0.012, 0.018)
+        self.gain_m_per_n = rng.uniform(0.0015, 0.0025)  # sideways step per newton of rim force
+        self.spiral_pitch_m = rng.uniform(0.0012, 0.0018)  # radius growth per turn
+        self.theta = rng.uniform(0, 2 * np.pi)
+        self.quat = tool_quat()
+        self.start = env.last_obs.tcp_pos_m.copy()
+        self.phase, self.t_phase = "approach", 0.0
+        self.xy = self.estimate.copy()
+        self.center = self.estimate.copy()
+        self.turns = 0.0
+        self.z_cmd = 0.0
+        self.z_touch = 0.0
+
+    def _next_touch(self, f_xy: np.ndarray) -> np.ndarray:
+        if np.linalg.norm(f_xy) > 0.3:  # on the rim: step towards the hole
+            self.center = self.xy + np.clip(self.gain_m_per_n * f_xy, -0.0025, 0.0025)
+            self.turns = 0.0
+            return self.center.copy()
+        self.turns += 1.0 / 6.0  # flat plate: next point of a spiral around where it last felt the rim
+        self.theta += np.pi / 3.0
+        r = self.spiral_pitch_m * (1.0 + 6.0 * self.turns) / 2.0
+        return self.center + r * np.array([np.cos(self.theta), np.sin(self.theta)])
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        dt = 0.1
+        self.t_phase += dt
+        if self.phase == "approach":
+            goal = np.array([*self.estimate, PLATE_TOP_M + TIP_RADIUS_M + self.hover_m])
+            cmd = self.start + min_jerk(self.t_phase / self.approach_s) * (goal - self.start)
+            if self.t_phase >= self.approach_s:
+                self.phase, self.t_phase, self.z_cmd = "descend", 0.0, goal[2]
+            return cmd, self.quat
+        f_up = force_along(obs, np.array([0.0, 0.0, 1.0]))
+        inside = self.task.tip_pos(self.env)[2] < PLATE_TOP_M - 0.001  # felt the tip drop in
+        if inside or self.phase == "insert":
+            self.phase = "insert"
+            self.z_cmd = max(self.z_cmd - self.descend_m_s * dt, PLATE_TOP_M - 0.016)
+        elif self.phase == "descend":
+            self.z_cmd -= self.descend_m_s * dt
+            if f_up > 1.0:
+                f_xy = np.array([force_along(obs, np.array([1.0, 0.0, 0.0])), force_along(obs, np.array([0.0, 1.0, 0.0]))])
+                self.z_touch, self.next_xy = self.z_cmd, self._next_touch(f_xy)
+                self.phase, self.t_phase = "lift", 0.0
+        elif self.phase == "lift":
+            self.z_cmd = self.z_touch + 0.003
+            self.phase = "shift"
+        else:  # shift over to the next touch point, then come down again
+            self.xy = self.next_xy
+            self.phase = "descend"
+        return np.array([self.xy[0], self.xy[1], self.z_cmd]), self.quat

@@ -1,0 +1,159 @@
+"""switch_toggle: press a rocker switch that snaps over only once a force threshold is passed.
+
+The rocker sits on a housing; its -x end is raised (OFF). A detent holds it with a stiff spring
+until the press torque passes a per-episode threshold (4.5-9 N at the press point); then it
+releases and snaps to ON (+x end raised, the red marker end goes down). Before the snap the
+rocker moves by ~1 deg: triggered and untriggered switches look almost the same.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from pipelines.sim.tasks.base import Task, force_along, min_jerk, tool_quat
+
+if TYPE_CHECKING:
+    from pipelines.sim.env import Observation, SimEnv
+
+__all__ = ["SwitchToggle", "SwitchTeacher", "FORCE_LIMIT_N"]
+
+FORCE_LIMIT_N = 20.0
+ROCKER_ANGLE_RAD = 0.2  # OFF at +0.2, ON at -0.2
+PRESS_ARM_M = 0.016  # press point from the hinge along the rocker
+DETENT_STIFFNESS_NM_PER_RAD = 5.0
+SNAP_TORQUE_NM = 0.04
+HOUSING_TOP_M = 0.03
+HINGE_Z_M = HOUSING_TOP_M + 0.002
+
+
+class SwitchToggle(Task):
+    name = "switch_toggle"
+    summary = "press a rocker switch until its detent gives (4.5-9 N, varies per episode), then lift off"
+    success_rule = "switch ON (rocker past -0.15 rad) and the fingertip lifted off (no contact, 1 cm above the rocker)"
+    failure_rule = f"contact force > {FORCE_LIMIT_N:g} N at any physics step, or 10 s without success"
+    force_limit_n = FORCE_LIMIT_N
+    max_duration_s = 10.0
+
+    def bodies_xml(self) -> str:
+        return f"""
+    <body name="housing" pos="0 0 {HOUSING_TOP_M / 2}">
+      <geom name="housing" type="box" size="0.03 0.022 {HOUSING_TOP_M / 2}" rgba="0.2 0.2 0.22 1"/>
+      <body name="rocker" pos="0 0 {HINGE_Z_M - HOUSING_TOP_M / 2}">
+        <joint name="rocker" type="hinge" axis="0 1 0" range="{-ROCKER_ANGLE_RAD} {ROCKER_ANGLE_RAD}"
+               damping="0.05" armature="0.001"/>
+        <geom name="rocker" type="box" pos="0 0 0.004" size="0.024 0.015 0.004" mass="0.01" rgba="0.9 0.9 0.88 1"/>
+        <geom name="rocker_mark" type="box" pos="0.016 0 0.0085" size="0.007 0.012 0.0006" rgba="0.85 0.1 0.1 1"
+              contype="0" conaffinity="0" mass="0"/>
+      </body>
+    </body>"""
+
+    def extra_xml(self) -> str:
+        return '<contact><exclude body1="housing" body2="rocker"/></contact>'
+
+    def nominal_tcp(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-0.03, 0.0, 0.09]), tool_quat()
+
+    def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> dict[str, float]:
+        p = {
+            "threshold_n": rng.uniform(4.5, 9.0),
+            "switch_x_m": rng.uniform(-0.015, 0.025),
+            "switch_y_m": rng.uniform(-0.02, 0.02),
+            "tcp_dx_m": rng.uniform(-0.02, 0.02),
+            "tcp_dy_m": rng.uniform(-0.02, 0.02),
+            "tcp_dz_m": rng.uniform(-0.01, 0.02),
+        }
+        model.body_pos[model.body("housing").id] = [p["switch_x_m"], p["switch_y_m"], HOUSING_TOP_M / 2]
+        data.qpos[model.jnt_qposadr[model.joint("rocker").id]] = ROCKER_ANGLE_RAD
+        return p
+
+    def on_reset(self, env: SimEnv) -> None:
+        self.triggered = False
+        self._qadr = env.model.jnt_qposadr[env.model.joint("rocker").id]
+        self._dof = env.model.jnt_dofadr[env.model.joint("rocker").id]
+        self._hold_nm = env.params["threshold_n"] * PRESS_ARM_M
+
+    def angle_rad(self, env: SimEnv) -> float:
+        return float(env.data.qpos[self._qadr])
+
+    def before_physics(self, env: SimEnv) -> None:
+        q = self.angle_rad(env)
+        if not self.triggered:
+            torque = -DETENT_STIFFNESS_NM_PER_RAD * (q - ROCKER_ANGLE_RAD)
+            if abs(torque) > self._hold_nm:
+                self.triggered = True  # the detent gives: from now on it snaps to ON and stays there
+        if self.triggered:
+            torque = -SNAP_TORQUE_NM
+        env.data.qfrc_applied[self._dof] = torque
+
+    def press_point(self, env: SimEnv) -> np.ndarray:
+        """World position on the rocker's raised (OFF) end where a finger presses."""
+        b = env.model.body("rocker").id
+        return env.data.xpos[b] + env.data.xmat[b].reshape(3, 3) @ np.array([-PRESS_ARM_M, 0.0, 0.008])
+
+    def evaluate(self, env: SimEnv) -> tuple[bool, str]:
+        if self.angle_rad(env) > -0.15:
+            return False, ""
+        tip_z = env.data.xpos[env.model.body("finger").id][2]
+        lifted = np.linalg.norm(env.true_wrench_world()[:3]) < 0.2 and tip_z > HINGE_Z_M + 0.02
+        return (True, "switch on, finger lifted") if lifted else (False, "")
+
+    def make_teacher(self, env: SimEnv) -> "SwitchTeacher":
+        return SwitchTeacher(self, env)
+
+
+class SwitchTeacher:
+    """Hover over the raised end, come down, press harder and harder until the switch gives, lift off.
+
+    The press is a ramp of the commanded depth (the fingertip spring turns it into a force ramp);
+    the teacher feels the snap (the force drops) or hears the click (privileged angle), and waits
+    a moment before lifting.
+    """
+
+    def __init__(self, task: SwitchToggle, env: SimEnv) -> None:
+        rng = env.teacher_rng
+        self.task, self.env = task, env
+        self.hover_m = rng.uniform(0.015, 0.025)
+        self.approach_s = rng.uniform(1.6, 2.4)
+        self.descend_m_s = rng.uniform(0.012, 0.02)
+        self.press_rate_m_s = rng.uniform(0.008, 0.014)  # ~5-8 N/s through the fingertip spring
+        self.offset = rng.uniform(-0.002, 0.002, 2)
+        self.hold_s = rng.uniform(0.3, 0.6)
+        self.quat = tool_quat()
+        self.start = env.last_obs.tcp_pos_m.copy()
+        self.phase, self.t_phase = "approach", 0.0
+        self.z_cmd = 0.0
+        self.peak_n = 0.0
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        dt = 0.1
+        self.t_phase += dt
+        if self.phase == "approach":
+            press = self.task.press_point(self.env)
+            goal = press + np.array([self.offset[0], self.offset[1], 0.005 + self.hover_m])
+            cmd = self.start + min_jerk(self.t_phase / self.approach_s) * (goal - self.start)
+            if self.t_phase >= self.approach_s:
+                self.phase, self.t_phase = "descend", 0.0
+                self.press_xy, self.z_cmd = press.copy(), goal[2]
+            return cmd, self.quat
+        f_up = force_along(obs, np.array([0.0, 0.0, 1.0]))
+        xy = np.array([self.press_xy[0] + self.offset[0], self.press_xy[1] + self.offset[1]])
+        if self.phase == "descend":
+            self.z_cmd -= self.descend_m_s * dt
+            if f_up > 0.8:
+                self.phase, self.t_phase = "press", 0.0
+        elif self.phase == "press":
+            self.z_cmd -= self.press_rate_m_s * dt
+            self.peak_n = max(self.peak_n, f_up)
+            # The snap: the force gives way under the finger and the switch clicks (privileged angle).
+            if (self.peak_n > 2.0 and f_up < self.peak_n - 1.5) or self.task.angle_rad(self.env) < -0.1:
+                self.phase, self.t_phase = "hold", 0.0
+        elif self.phase == "hold":
+            if self.t_phase >= self.hold_s:
+                self.phase, self.t_phase = "lift", 0.0
+                self.lift_from = self.z_cmd
+        else:
+            self.z_cmd = self.lift_from + min_jerk(self.t_phase / 0.8) * 0.05
+        return np.array([xy[0], xy[1], self.z_cmd]), self.quat

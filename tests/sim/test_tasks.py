@@ -1,0 +1,93 @@
+"""Success rules fire on scripted successes and not on scripted failures; the teacher respects box_flip's limit."""
+
+import numpy as np
+import pytest
+
+from pipelines.sim.env import make_env
+from pipelines.sim.tasks import TASK_NAMES, get_task
+from pipelines.sim.tasks.box_flip import FORCE_LIMIT_N
+
+
+def _run_teacher(env, seed):
+    obs = env.reset(seed)
+    teacher = env.task.make_teacher(env)
+    max_force = 0.0
+    while True:
+        res = env.step(*teacher.act(obs))
+        obs, max_force = res.obs, max(max_force, res.max_force_n)
+        if res.done:
+            return res, max_force
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_teacher_succeeds(task):
+    env = make_env(task, seed=0, image_size=(32, 32))
+    res, _ = _run_teacher(env, 11)
+    assert res.success and not res.failure, res.reason
+    assert 1.0 < env.t_ns / 1e9 < env.task.max_duration_s
+
+
+def test_box_flip_teacher_stays_under_the_force_limit():
+    env = make_env("box_flip", seed=0, image_size=(32, 32))
+    for seed in (21, 22, 23):
+        res, max_force = _run_teacher(env, seed)
+        assert res.success, res.reason
+        assert 3.0 < max_force < FORCE_LIMIT_N  # a real push, below the limit
+
+
+def test_box_flip_crushing_the_box_fails_at_the_limit():
+    """Pressing down hard on the flat box (what a force-blind policy does) ends the episode as a failure."""
+    env = make_env("box_flip", seed=0, image_size=(32, 32))
+    obs = env.reset(5)
+    box = env.model.body("box").id
+    top = env.data.xpos[box] + env.data.xmat[box].reshape(3, 3) @ np.array([-0.05, 0.0, 0.03])
+    quat = obs.tcp_quat_xyzw
+    for z in np.linspace(top[2] + 0.03, top[2] - 0.04, 30):
+        res = env.step(np.array([top[0], top[1], z]), quat)
+        if res.done:
+            break
+    assert res.failure and not res.success
+    assert "contact force" in res.reason and res.max_force_n > FORCE_LIMIT_N
+
+
+def test_switch_pressed_below_threshold_stays_off():
+    env = make_env("switch_toggle", seed=0, image_size=(32, 32))
+    obs = env.reset(7)
+    threshold = env.params["threshold_n"]
+    press = env.task.press_point(env)
+    quat = obs.tcp_quat_xyzw
+    # Press with about half the threshold: the detent must hold, the rule must not fire.
+    from pipelines.sim.scene import FINGER_STIFFNESS_N_PER_M, TIP_RADIUS_M
+
+    depth = 0.5 * threshold / FINGER_STIFFNESS_N_PER_M
+    for z in np.linspace(press[2] + 0.03, press[2] + TIP_RADIUS_M - depth, 15):
+        res = env.step(np.array([press[0], press[1], z]), quat)
+    for _ in range(10):
+        res = env.step(res.cmd_pos_m, quat)
+    assert 0.3 * threshold < res.max_force_n < threshold
+    assert not env.task.triggered and not res.success
+    while not res.done:
+        res = env.step(res.cmd_pos_m + np.array([0, 0, 0.01]), quat)  # lift off, switch still OFF
+    assert res.failure and "time limit" in res.reason
+
+
+def test_hole_insert_without_correction_does_not_succeed():
+    """Pressing straight down at the (wrong) estimate with a stiff-enough push never counts as inserted."""
+    env = make_env("hole_insert", seed=0, image_size=(32, 32))
+    obs = env.reset(3)
+    p = env.params
+    # Land squarely on the rim: 6 mm off (more than the 5.5 mm half width) towards +x.
+    target = np.array([p["hole_x_m"] + 0.0075, p["hole_y_m"], 0.05])
+    for _ in range(5):
+        res = env.step(target, obs.tcp_quat_xyzw)
+    for z in np.linspace(0.05, 0.02, 10):
+        res = env.step(np.array([target[0], target[1], z]), obs.tcp_quat_xyzw)
+    assert res.max_force_n > 1.0 and not res.success and not res.done
+    assert env.task.tip_pos(env)[2] > 0.02  # resting on the plate
+
+
+def test_unknown_task_is_a_config_error():
+    from irdp_data.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown task 'nope'"):
+        get_task("nope")
