@@ -5,6 +5,13 @@ Messages are built and serialized with rosbags' typestores (ROS 2 Humble / ROS 1
 definitions, so the embedded schemas are complete); bytes go to `mcap`'s writer for a bare
 `.mcap` and to rosbags' writers for bags.
 
+Hot path (the simulator logs wrench and pose at 500 Hz-1 kHz): WrenchStamped, PoseStamped,
+TransformStamped and CompressedImage have a fixed layout, so `write_wrench` / `write_pose` /
+`write_transform` / `write_compressed_image` pack them with one precompiled `struct` per
+(type, frame ids) instead of building rosbags message objects; the bytes are exactly what
+rosbags would serialize (tests/data/test_writers_fastpath.py), and any input the packer does
+not take (odd types or lengths, out-of-range stamps) goes the rosbags way, errors included.
+
 A recording is written under a hidden temporary folder beside the target and moved into place
 on a clean close, so nobody ever reads a half-written file; on an exception the partial output
 is removed.
@@ -15,7 +22,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import struct
 from collections.abc import Sequence
+from functools import lru_cache
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
@@ -50,6 +59,52 @@ def _qos(depth: int) -> Qos:
         QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, QosDurability.VOLATILE,
         zero, zero, QosLiveliness.AUTOMATIC, zero, False,
     )  # fmt: skip
+
+
+_CDR_LE_HEADER = b"\x00\x01\x00\x00"  # CDR encapsulation: plain CDR, little-endian
+
+
+@lru_cache(maxsize=1024)
+def _fixed_layout(
+    ros1: bool, strings: tuple[str, ...], tail: Literal["d", "bytes"], n: int = 0
+) -> tuple[struct.Struct, bytes]:
+    """A Struct for `Header` + `strings` (frame_id first) + `n` float64 or a uint8[] length.
+
+    The Struct takes (encapsulation header | ROS 1 seq, sec, nanosec, the constant middle bytes
+    it returns, then the n floats or the byte count). The middle bytes are the strings with their
+    length prefixes, and for CDR their NUL terminators and the zero padding that aligns each
+    field to its size, counted from just after the 4-byte encapsulation header.
+    """
+    middle = bytearray()
+    offset = 8  # after the stamp (int32 sec, uint32 nanosec; ROS 1 counts no alignment)
+    for text in strings:
+        raw = text.encode()
+        if ros1:
+            middle += struct.pack("<I", len(raw)) + raw
+        else:
+            middle += bytes(-offset % 4) + struct.pack("<I", len(raw) + 1) + raw + b"\0"
+            offset = 8 + len(middle)
+    if not ros1:
+        middle += bytes(-offset % (8 if tail == "d" else 4))
+    head = "<IiI" if ros1 else "<4siI"
+    body = f"{n}d" if tail == "d" else "I"
+    return struct.Struct(f"{head}{len(middle)}s{body}"), bytes(middle)
+
+
+def _floats(values: Any, n: int) -> list[float] | tuple[float, ...] | None:
+    """`values` as a plain list/tuple of exactly n entries, or None (the rosbags path decides then)."""
+    kind = type(values)
+    if kind is np.ndarray:
+        return values.tolist() if values.shape == (n,) else None
+    if (kind is list or kind is tuple) and len(values) == n:
+        return values
+    return None
+
+
+def _pose7(pos3: Any, quat_xyzw: Any) -> tuple[float, ...] | None:
+    """Position then quaternion as 7 plain values, or None (see `_floats`)."""
+    p, q = _floats(pos3, 3), _floats(quat_xyzw, 4)
+    return None if p is None or q is None else (*p, *q)
 
 
 class RecordingWriter:
@@ -182,12 +237,47 @@ class RecordingWriter:
     def _hdr(self, topic: str, msgtype: str, stamp_ns: int, frame_id: str) -> Any:
         return self.header(stamp_ns, frame_id, self._seq.get((topic, msgtype, ""), 0))
 
+    def _pack_fixed(
+        self,
+        topic: str,
+        msgtype: str,
+        stamp_ns: int,
+        strings: tuple[str, ...],
+        floats: Sequence[float] | None = None,
+        blob: bytes | None = None,
+    ) -> bytes | None:
+        """A fixed-layout message packed directly: Header + `strings`, then `floats` or the `blob` bytes.
+
+        None when it cannot be packed (non-str ids, no plain floats or bytes, stamps outside int32
+        seconds, values struct rejects); the caller then goes the rosbags way, which takes or
+        rejects the input exactly as before.
+        """
+        for text in strings:
+            if type(text) is not str:
+                return None
+        try:
+            sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+            head = self._seq.get((topic, msgtype, ""), 0) if self._is_ros1 else _CDR_LE_HEADER
+            if blob is not None:
+                layout, middle = _fixed_layout(self._is_ros1, strings, "bytes")
+                return layout.pack(head, sec, nsec, middle, len(blob)) + blob
+            if floats is None:
+                return None
+            layout, middle = _fixed_layout(self._is_ros1, strings, "d", len(floats))
+            return layout.pack(head, sec, nsec, middle, *floats)
+        except (struct.error, OverflowError, TypeError, ValueError):  # incl. UnicodeEncodeError
+            return None
+
     # ----------------------------------------------------------------- the stream kinds
     def write_compressed_image(
         self, topic: str, stamp_ns: int, log_t_ns: int, data: bytes, fmt: str = "jpeg", frame_id: str = "camera"
     ) -> None:
         """sensor_msgs/CompressedImage with already encoded bytes (see `images.encode_image`)."""
         mt = "sensor_msgs/msg/CompressedImage"
+        payload = self._pack_fixed(topic, mt, stamp_ns, (frame_id, fmt), blob=data if type(data) is bytes else None)
+        if payload is not None:
+            self.write_serialized(topic, mt, log_t_ns, payload)
+            return
         msg = self._t[mt](self._hdr(topic, mt, stamp_ns, frame_id), fmt, np.frombuffer(data, dtype=np.uint8))
         self.write_raw(topic, mt, log_t_ns, msg)
 
@@ -222,10 +312,14 @@ class RecordingWriter:
 
     def write_wrench(self, topic: str, stamp_ns: int, log_t_ns: int, wrench6: Sequence[float], frame_id: str = "tcp") -> None:
         """geometry_msgs/WrenchStamped: Fx,Fy,Fz [N], Tx,Ty,Tz [N m]."""
+        mt = "geometry_msgs/msg/WrenchStamped"
+        payload = self._pack_fixed(topic, mt, stamp_ns, (frame_id,), _floats(wrench6, 6))
+        if payload is not None:
+            self.write_serialized(topic, mt, log_t_ns, payload)
+            return
         t = self._t
         f = [float(v) for v in wrench6]
         v3 = t["geometry_msgs/msg/Vector3"]
-        mt = "geometry_msgs/msg/WrenchStamped"
         msg = t[mt](self._hdr(topic, mt, stamp_ns, frame_id), t["geometry_msgs/msg/Wrench"](v3(*f[:3]), v3(*f[3:6])))
         self.write_raw(topic, mt, log_t_ns, msg)
 
@@ -239,11 +333,15 @@ class RecordingWriter:
         frame_id: str = "base",
     ) -> None:
         """geometry_msgs/PoseStamped; position [m], orientation x,y,z,w."""
+        mt = "geometry_msgs/msg/PoseStamped"
+        payload = self._pack_fixed(topic, mt, stamp_ns, (frame_id,), _pose7(pos3, quat_xyzw))
+        if payload is not None:
+            self.write_serialized(topic, mt, log_t_ns, payload)
+            return
         t = self._t
         p = [float(v) for v in pos3]
         q = [float(v) for v in quat_xyzw]
         pose = t["geometry_msgs/msg/Pose"](t["geometry_msgs/msg/Point"](*p), t["geometry_msgs/msg/Quaternion"](*q))
-        mt = "geometry_msgs/msg/PoseStamped"
         self.write_raw(topic, mt, log_t_ns, t[mt](self._hdr(topic, mt, stamp_ns, frame_id), pose))
 
     def _transform_stamped(self, stamp_ns: int, pos3: Sequence[float], quat_xyzw: Sequence[float],
@@ -267,6 +365,10 @@ class RecordingWriter:
     ) -> None:
         """geometry_msgs/TransformStamped: pose of `child_frame_id` in `frame_id`."""
         mt = "geometry_msgs/msg/TransformStamped"
+        payload = self._pack_fixed(topic, mt, stamp_ns, (frame_id, child_frame_id), _pose7(pos3, quat_xyzw))
+        if payload is not None:
+            self.write_serialized(topic, mt, log_t_ns, payload)
+            return
         seq = self._seq.get((topic, mt, ""), 0)
         self.write_raw(topic, mt, log_t_ns, self._transform_stamped(stamp_ns, pos3, quat_xyzw, frame_id, child_frame_id, seq))
 
