@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["wrench_tcp_to_world", "wrench_world_to_tcp"]
+__all__ = ["wrench_tcp_to_world", "wrench_world_to_tcp", "compose_poses"]
 
 
 def wrench_tcp_to_world(wrench_tcp: np.ndarray, quat_world_tcp_xyzw: np.ndarray) -> np.ndarray:
@@ -27,3 +27,13 @@ def wrench_world_to_tcp(wrench_world: np.ndarray, quat_world_tcp_xyzw: np.ndarra
     w = np.asarray(wrench_world, dtype=np.float64)
     rot = Rotation.from_quat(np.asarray(quat_world_tcp_xyzw, dtype=np.float64)).inv()
     return np.concatenate([rot.apply(w[:, :3]), rot.apply(w[:, 3:])], axis=1)
+
+
+def compose_poses(
+    pos_ab_m: np.ndarray, quat_ab_xyzw: np.ndarray, pos_bc_m: np.ndarray, quat_bc_xyzw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """T_ac = T_ab * T_bc for one pose each (frame c in a, from c in b and b in a)."""
+    rot_ab = Rotation.from_quat(np.asarray(quat_ab_xyzw, dtype=np.float64))
+    pos = np.asarray(pos_ab_m, dtype=np.float64) + rot_ab.apply(np.asarray(pos_bc_m, dtype=np.float64))
+    quat = (rot_ab * Rotation.from_quat(np.asarray(quat_bc_xyzw, dtype=np.float64))).as_quat()
+    return pos, quat

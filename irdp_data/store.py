@@ -46,6 +46,7 @@ __all__ = [
     "DatasetWriter",
     "EpisodeWriter",
     "open_dataset",
+    "copy_episode",
 ]
 
 FORMAT_VERSION = 1
@@ -151,6 +152,7 @@ class EpisodeWriter:
     writer: "DatasetWriter"
     start_row: int
     flush_rows: int = 64
+    provenance: dict[str, Any] = field(default_factory=dict)  # may be completed until the commit
     n_rows: int = 0
     _buffer: dict[str, list[np.ndarray]] = field(default_factory=dict)
     _buffered: int = 0
@@ -267,7 +269,11 @@ class DatasetWriter:
     # -- the episode transaction ---------------------------------------------------------
     @contextlib.contextmanager
     def episode(self, provenance: Mapping[str, Any], flush_rows: int = 64) -> Iterator[EpisodeWriter]:
-        """Open one episode; it is committed when the block exits normally, rolled back otherwise."""
+        """Open one episode; it is committed when the block exits normally, rolled back otherwise.
+
+        `ep.provenance` starts as a copy of `provenance`; what the block adds to it (e.g. a sync
+        report known only at the end) is stored with the episode.
+        """
         attrs = self.attrs
         journal = {
             "n_episodes": int(attrs["n_episodes"]),
@@ -275,13 +281,13 @@ class DatasetWriter:
             "attrs": attrs,
         }
         _atomic_write_json(self.path / _JOURNAL, journal)
-        ep = EpisodeWriter(writer=self, start_row=self._n_rows(), flush_rows=flush_rows)
+        ep = EpisodeWriter(writer=self, start_row=self._n_rows(), flush_rows=flush_rows, provenance=dict(provenance))
         try:
             yield ep
             ep.flush()
             if ep.n_rows == 0:
                 raise DatasetError(f"{provenance.get('source', self.target)}: episode has no rows")
-            self._commit(ep, dict(provenance), journal)
+            self._commit(ep, ep.provenance, journal)
         except BaseException:
             self._rollback(journal)
             raise
@@ -341,3 +347,17 @@ class DatasetWriter:
     def set_root_attrs(self, **values: Any) -> None:
         """Dataset-wide attributes (e.g. the stiffness parameters); only outside an episode."""
         self.group.attrs.put({**self.attrs, **values})
+
+
+def copy_episode(src: Dataset, index: int, writer: DatasetWriter, slab_rows: int = 256) -> None:
+    """Append episode `index` of `src` to `writer` as one new episode, in slabs (memory stays flat).
+
+    Used by parallel ingests: each worker builds its episode in a private dataset, and the copy
+    into the shared one is the only part that holds the lock.
+    """
+    sl = src.episode_slice(index)
+    with writer.episode(src.episode_info(index), flush_rows=slab_rows) as ep:
+        for row in range(sl.start, sl.stop, slab_rows):
+            stop = min(row + slab_rows, sl.stop)
+            ep.append({k: np.asarray(arr[row:stop]) for k, arr in src.arrays.items()})
+        ep.provenance.pop("n_steps", None)  # recounted at the commit

@@ -1,0 +1,116 @@
+"""Summary of a dataset: episodes, lengths, rates, value ranges per key, provenance.
+
+  irdp-data info flip.zarr
+  irdp-data info flip.zarr --json > flip.json
+
+Only committed episodes are described (a write in progress is invisible). Value ranges are the
+per-column minimum and maximum over all committed rows; images are described by shape only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["HELP", "add_arguments", "run", "describe_dataset", "format_summary"]
+
+HELP = "summary of a dataset: episodes, lengths, rates, value ranges, provenance"
+
+
+def describe_dataset(path: str | Path) -> dict[str, Any]:
+    """A JSON-safe description of the dataset at `path` (what `info --json` prints)."""
+    from irdp_data.store import open_dataset
+
+    ds = open_dataset(path)
+    n = ds.n_steps
+    cfg = ds.attrs.get("ingest_config", {})
+    keys: dict[str, Any] = {}
+    for key in ds.keys:
+        arr = ds.arrays[key]
+        entry: dict[str, Any] = {"shape": [n, *arr.shape[1:]], "dtype": str(arr.dtype), "chunks": list(arr.chunks)}
+        if arr.ndim <= 2 and n:
+            values = np.asarray(arr[:n], dtype=np.float64).reshape(n, -1)
+            entry["min"] = values.min(axis=0).tolist()
+            entry["max"] = values.max(axis=0).tolist()
+        keys[key] = entry
+    episodes = []
+    starts = np.concatenate([[0], ds.episode_ends[:-1]]).astype(int)
+    timestamps = np.asarray(ds.arrays["timestamp"][:n]) if "timestamp" in ds.arrays and n else np.zeros(0)
+    for i, (start, length) in enumerate(zip(starts, ds.episode_lengths)):
+        prov = ds.episode_info(i)
+        t = timestamps[start : start + length]
+        episodes.append(
+            {
+                "index": i,
+                "steps": int(length),
+                "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+                "start_time_s": float(t[0]) if len(t) else None,
+                "source": prov.get("source"),
+                "sha256": prov.get("sha256"),
+                "format": prov.get("format"),
+                "topics": prov.get("topics", {}),
+                "rates_hz": prov.get("rates_hz", {}),
+                "warnings": prov.get("warnings", []),
+                "sync_report": prov.get("sync_report", {}),
+            }
+        )
+    return {
+        "path": str(ds.path),
+        "format_version": ds.attrs.get("irdp_format_version"),
+        "n_episodes": ds.n_episodes,
+        "n_steps": n,
+        "rate_hz": cfg.get("rate_hz"),
+        "ingest_config": cfg,
+        "stiffness_params": ds.attrs.get("stiffness_params"),
+        "keys": keys,
+        "episodes": episodes,
+    }
+
+
+def _fmt_range(key: str, entry: dict[str, Any]) -> str:
+    if "min" not in entry:
+        return ""
+    spec = ".3f" if key == "timestamp" else ".4g"  # epoch seconds need their decimals
+    pairs = [f"[{lo:{spec}}, {hi:{spec}}]" for lo, hi in zip(entry["min"], entry["max"])]
+    return " ".join(pairs)
+
+
+def format_summary(d: dict[str, Any]) -> str:
+    """The human-readable text of `describe_dataset`'s result."""
+    rate = d["rate_hz"]
+    secs = f" ({d['n_steps'] / rate:.1f} s at {rate:g} Hz)" if rate else ""
+    lines = [f"{d['path']}: {d['n_episodes']} episodes, {d['n_steps']} steps{secs}, format {d['format_version']}"]
+    if d["stiffness_params"]:
+        lines.append("stiffness: " + ", ".join(f"{k}={v:g}" for k, v in d["stiffness_params"].items()))
+    lines.append("keys:")
+    width = max((len(k) for k in d["keys"]), default=0)
+    for key, e in d["keys"].items():
+        shape = "x".join(str(s) for s in e["shape"])
+        lines.append(f"  {key:<{width}}  {shape:<16} {e['dtype']:<8} {_fmt_range(key, e)}")
+    lines.append("episodes:")
+    for ep in d["episodes"]:
+        rates = ", ".join(f"{k} {v:g} Hz" for k, v in ep["rates_hz"].items())
+        warn = f", {len(ep['warnings'])} warning(s)" if ep["warnings"] else ""
+        sha = (ep["sha256"] or "")[:12]
+        lines.append(
+            f"  {ep['index']:>3}  {ep['steps']:>6} steps  {ep['duration_s']:8.1f} s  {ep['format'] or '?':<12} "
+            f"{ep['source']}  sha256 {sha}  [{rates}]{warn}"
+        )
+        for kind, topic in ep["topics"].items():
+            lines.append(f"         {kind}: {topic}")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", metavar="DATASET", help="a Zarr dataset written by `irdp-data ingest`")
+    p.add_argument("--json", action="store_true", help="print the full description (incl. sync reports) as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    d = describe_dataset(args.dataset)
+    print(json.dumps(d, indent=1) if args.json else format_summary(d))
+    return 0

@@ -1,0 +1,73 @@
+"""The ingest configuration: one dataclass, loadable from YAML/TOML, overridable by flags.
+
+`irdp-data ingest --config FILE` reads it with `irdp_data.config.load_config`; the flags a user
+gives override single keys (stiffness keys merge into the file's `stiffness` table). The
+resolved configuration is stored in the dataset's attributes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from irdp_data.compliance import StiffnessParams
+from irdp_data.errors import ConfigError
+
+__all__ = ["IngestConfig", "DATA_FIELDS", "parse_image_size"]
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Everything `irdp-data ingest` can be told; defaults suit the simulator's recordings."""
+
+    rate_hz: float = 10.0  # grid rate of the stored dataset
+    camera_topic: str | None = None  # None: the only image topic of the recording
+    wrench_topic: str | None = None  # None: the only WrenchStamped topic
+    pose_topic: str | None = None  # None: the only measured PoseStamped / TransformStamped (or /tf with pose_child_frame)
+    pose_child_frame: str | None = None  # with a tf2_msgs/TFMessage pose topic: the TCP's child_frame_id
+    pose_parent_frame: str | None = None  # with /tf: the world/base frame; None: the root of the TF tree
+    no_camera: bool = False  # force-only recordings: no camera0_rgb array
+    camera_offset_s: float = 0.0  # added to camera header stamps (e.g. -0.03 for frames stamped 30 ms late)
+    wrench_offset_s: float = 0.0  # added to wrench header stamps
+    pose_offset_s: float = 0.0  # added to pose header stamps
+    image_size: tuple[int, int] | None = None  # stored (width, height); None keeps the camera's size
+    wrench_sign: Literal[1, -1] = 1  # -1 for sensors reporting the force the robot applies (DESIGN.md sign)
+    wrench_frame: Literal["tcp", "world"] | None = None  # frame the sensor reports in; None: tcp (world for FrankaState)
+    wrench_mean_s: float = 0.0  # causal mean window over the wrench before sampling; 0: plain interpolation
+    stiffness: StiffnessParams = field(default_factory=StiffnessParams)  # adaptive stiffness (paper defaults)
+    max_gap_s: float = 0.5  # a step between consecutive stamps longer than this is refused
+    reorder_window_s: float = 0.1  # stamps arriving up to this late (in stamp time) are put back in order
+    decode_threads: int = 2  # image decoding threads (OpenCV releases the GIL)
+    jobs: int = 1  # files ingested in parallel processes
+    skip_bad: bool = False  # carry on past a bad file and report it at the end
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.rate_hz <= 1000.0:
+            raise ConfigError(f"rate_hz: expected 0 < rate <= 1000, got {self.rate_hz}")
+        if self.image_size is not None and (len(self.image_size) != 2 or min(self.image_size) <= 0):
+            raise ConfigError(f"image_size: expected (width, height) > 0, got {self.image_size}")
+        if self.wrench_sign not in (1, -1):
+            raise ConfigError(f"wrench_sign: expected 1 or -1, got {self.wrench_sign}")
+        if self.wrench_mean_s < 0 or self.wrench_mean_s >= 1.0 / self.rate_hz:
+            raise ConfigError(f"wrench_mean_s: expected 0 <= window < one grid period, got {self.wrench_mean_s}")
+        if self.max_gap_s <= 0:
+            raise ConfigError(f"max_gap_s: expected > 0, got {self.max_gap_s}")
+        if not 0 <= self.reorder_window_s < self.max_gap_s:
+            raise ConfigError(f"reorder_window_s: expected 0 <= window < max_gap_s, got {self.reorder_window_s}")
+        if self.decode_threads < 1 or self.jobs < 1:
+            raise ConfigError(f"decode_threads, jobs: expected >= 1, got {self.decode_threads}, {self.jobs}")
+        if self.no_camera and self.camera_topic:
+            raise ConfigError(f"no_camera: expected no camera_topic with no_camera, got {self.camera_topic!r}")
+
+
+# Keys that change what is stored: every episode of a dataset must agree on them.
+DATA_FIELDS = ("rate_hz", "no_camera", "image_size", "stiffness")
+
+
+def parse_image_size(text: str) -> tuple[int, int]:
+    """'320x240' -> (320, 240)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--image-size: expected WIDTHxHEIGHT such as 320x240, got {text!r}") from None
+    return w, h

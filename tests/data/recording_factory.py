@@ -1,0 +1,195 @@
+"""Synthetic recordings with analytic ground truth, written with `irdp_data.writers.RecordingWriter`.
+
+The TCP follows a known smooth trajectory; a known world wrench acts on it and the wrist sensor
+reports it rotated into the TCP frame (`frames.wrench_world_to_tcp`). Camera frame k is a flat
+colour that encodes k, so a test can tell which frame the ingest picked. Faults (NaN wrench,
+stamps that repeat / arrive out of order / go back / jump, an undecodable frame, a missing
+stream, extra topics) are switched on by arguments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from irdp_data.frames import wrench_world_to_tcp
+from irdp_data.images import encode_image
+from irdp_data.writers import RecordingWriter
+
+__all__ = ["Truth", "write_recording", "frame_index", "T0_NS"]
+
+T0_NS = 1_700_000_000_000_000_000  # epoch ns of the recording's first header stamp
+SEC = 1_000_000_000
+
+
+@dataclass
+class Truth:
+    """The analytic signals behind a recording (time in seconds since T0_NS)."""
+
+    camera_stamps_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    @staticmethod
+    def pos(t_s: np.ndarray) -> np.ndarray:
+        t = np.asarray(t_s, dtype=np.float64)
+        return np.stack([0.4 + 0.05 * np.sin(2 * np.pi * 0.3 * t), 0.1 * t, 0.2 - 0.02 * t], axis=-1)
+
+    @staticmethod
+    def rot(t_s: np.ndarray) -> Rotation:
+        t = np.asarray(t_s, dtype=np.float64)
+        # Tool pointing down (180 deg about x), then a slow turn about the world z axis.
+        return Rotation.from_rotvec(np.stack([0 * t, 0 * t, 0.4 * t], axis=-1)) * Rotation.from_euler("x", np.pi)
+
+    @classmethod
+    def quat(cls, t_s: np.ndarray) -> np.ndarray:
+        return cls.rot(t_s).as_quat()
+
+    @staticmethod
+    def wrench_world(t_s: np.ndarray) -> np.ndarray:
+        """Force on the TCP in the world frame: a table pushing up with 1..5 N, a sideways drag."""
+        t = np.asarray(t_s, dtype=np.float64)
+        return np.stack(
+            [0.8 * np.sin(t), -0.5 + 0 * t, 3.0 + 2.0 * np.sin(2.0 * t), 0.1 + 0 * t, 0.2 * np.cos(t), -0.05 + 0 * t],
+            axis=-1,
+        )
+
+    @classmethod
+    def wrench_tcp(cls, t_s: np.ndarray) -> np.ndarray:
+        return wrench_world_to_tcp(cls.wrench_world(t_s), cls.quat(t_s))
+
+
+def frame_colour(k: int) -> tuple[int, int, int]:
+    return (16 + (k % 28) * 8, 16 + (k // 28 % 28) * 8, 128)
+
+
+def frame_index(rgb: np.ndarray) -> int:
+    """The k a flat frame of `frame_colour(k)` encodes (robust to JPEG and resizing)."""
+    r, g = (float(np.mean(rgb[..., c])) for c in (0, 1))
+    return int(round((r - 16) / 8)) + 28 * int(round((g - 16) / 8))
+
+
+StampFault = Literal["repeat", "shuffle", "backwards", "jump"]
+CameraKind = Literal["jpeg", "png", "rgb8", "bgr8", "mono8"]
+
+
+def write_recording(
+    path: str | Path,
+    fmt: Literal["mcap", "ros2", "ros1"] = "mcap",
+    ros2_storage: Literal["mcap", "sqlite3"] = "mcap",
+    *,
+    duration_s: float = 3.0,
+    camera_hz: float = 30.0,
+    wrench_hz: float = 500.0,
+    pose_hz: float = 100.0,
+    image_wh: tuple[int, int] = (32, 24),
+    camera: CameraKind | None = "jpeg",
+    camera_start_s: float = 0.0,
+    pose_start_s: float = 0.05,
+    pose_as: Literal["pose", "transform", "tf"] = "pose",
+    cmd_pose_topic: bool = False,
+    extra_wrench_topic: bool = False,
+    wrench_fault: StampFault | None = None,
+    nan_wrench_at_s: float | None = None,
+    bad_image_at_s: float | None = None,
+    latency_s: dict[str, float] | None = None,
+    wrench_in_world: bool = False,
+) -> Truth:
+    """Write a recording; returns the ground truth (camera stamps included).
+
+    Header stamps are the true sample instants; log times are later by a per-stream latency,
+    so log order and stamp order differ across streams as in real recorders.
+    """
+    truth = Truth()
+    lat = {"camera": 0.015, "wrench": 0.001, "pose": 0.002, **(latency_s or {})}
+    events: list[tuple[int, int, str, object]] = []  # (log_t_ns, order, kind, payload)
+
+    def add(kind: str, stamp_ns: int, payload: object = None) -> None:
+        events.append((stamp_ns + round(lat[kind.split(":")[0]] * SEC), len(events), kind, (stamp_ns, payload)))
+
+    def stamps(rate_hz: float, start_s: float = 0.0) -> np.ndarray:
+        n = int(np.floor((duration_s - start_s) * rate_hz + 1e-9)) + 1
+        return T0_NS + np.round((start_s + np.arange(n) / rate_hz) * SEC).astype(np.int64)
+
+    if camera is not None:
+        truth.camera_stamps_ns = stamps(camera_hz, camera_start_s)
+        for k, t in enumerate(truth.camera_stamps_ns):
+            add("camera", int(t), k)
+    w_stamps = stamps(wrench_hz)
+    for t in w_stamps:
+        add("wrench", int(t))
+        if extra_wrench_topic:
+            add("wrench:extra", int(t))
+    for t in stamps(pose_hz, pose_start_s):
+        add("pose", int(t))
+        if cmd_pose_topic:
+            add("pose:cmd", int(t))
+    events.sort()
+    events = _apply_wrench_fault(events, wrench_fault)
+
+    with RecordingWriter(path, fmt, ros2_storage) as w:
+        for log_t, _, kind, (stamp, payload) in events:
+            t_s = np.array([(stamp - T0_NS) / SEC])
+            if kind == "camera":
+                _write_frame(w, camera, int(payload), stamp, log_t, image_wh, bad_image_at_s)  # type: ignore[arg-type]
+            elif kind.startswith("wrench"):
+                wr = (Truth.wrench_world if wrench_in_world else Truth.wrench_tcp)(t_s)[0]
+                if nan_wrench_at_s is not None and abs(t_s[0] - nan_wrench_at_s) < 0.5 / wrench_hz:
+                    wr[2] = np.nan
+                topic = "/ft_sensor/wrench" if kind == "wrench" else "/ft_sensor/raw"
+                w.write_wrench(topic, stamp, log_t, wr, frame_id="tcp")
+            else:
+                pos, quat = Truth.pos(t_s)[0], Truth.quat(t_s)[0]
+                if kind == "pose:cmd":  # a commanded pose that leads the measured one: must not be chosen
+                    w.write_pose("/tcp_pose_cmd", stamp, log_t, pos + 0.01, quat)
+                elif pose_as == "pose":
+                    w.write_pose("/tcp_pose", stamp, log_t, pos, quat)
+                elif pose_as == "transform":
+                    w.write_transform("/tcp_transform", stamp, log_t, pos, quat, "base", "tool0")
+                else:  # base -> flange (the pose 5 cm above the TCP) -> tool0 (5 cm along flange z), plus a camera
+                    flange = pos - Truth.rot(t_s).apply([0.0, 0.0, 0.05])[0]
+                    w.write_tf(stamp, log_t, [(flange, quat, "base", "flange"), ((1.0, 2.0, 3.0), (0, 0, 0, 1), "base", "camera")])
+                    w.write_tf(stamp, log_t, [((0.0, 0.0, 0.05), (0, 0, 0, 1), "flange", "tool0")], topic="/tf_static")
+    return truth
+
+
+def _write_frame(w: RecordingWriter, camera: CameraKind, k: int, stamp: int, log_t: int,
+                 image_wh: tuple[int, int], bad_image_at_s: float | None) -> None:  # fmt: skip
+    width, height = image_wh
+    rgb = np.empty((height, width, 3), np.uint8)
+    rgb[...] = frame_colour(k)
+    if bad_image_at_s is not None and abs((stamp - T0_NS) / SEC - bad_image_at_s) < 1e-3 + 0.5 / 30:
+        w.write_compressed_image("/camera/image/compressed", stamp, log_t, b"\xff\xd8 not really a jpeg", "jpeg")
+    elif camera in ("jpeg", "png"):
+        w.write_compressed_image("/camera/image/compressed", stamp, log_t, encode_image(rgb, camera, 95), camera)
+    elif camera == "mono8":
+        grey = np.full((height, width), frame_colour(k)[0], np.uint8)
+        w.write_image("/camera/image/compressed", stamp, log_t, grey, "mono8")
+    else:
+        w.write_image("/camera/image/compressed", stamp, log_t, rgb, camera)
+
+
+def _apply_wrench_fault(events: list, fault: StampFault | None) -> list:
+    if fault is None:
+        return events
+    wrench = [i for i, e in enumerate(events) if e[2] == "wrench"]
+    mid = wrench[len(wrench) // 2]
+    out = list(events)
+    if fault == "repeat":  # every 10th wrench message is sent twice
+        for i in reversed(wrench[::10]):
+            out.insert(i + 1, out[i])
+    elif fault == "shuffle":  # stamps of pairs swapped (log times kept): one arrives a sample late
+        for a, b in zip(wrench[1::20], wrench[2::20]):
+            (la, oa, ka, pa), (lb, ob, kb, pb) = out[a], out[b]
+            out[a], out[b] = (la, oa, ka, pb), (lb, ob, kb, pa)
+    elif fault == "backwards":  # one stamp 1 s in the past
+        log_t, order, kind, (stamp, payload) = out[mid]
+        out[mid] = (log_t, order, kind, (stamp - SEC, payload))
+    elif fault == "jump":  # the wrench clock jumps 2 s ahead half-way
+        out = [
+            (lt, o, k, (s + 2 * SEC, p)) if k == "wrench" and i >= mid else (lt, o, k, (s, p))
+            for i, (lt, o, k, (s, p)) in enumerate(out)
+        ]
+    return out
