@@ -1,0 +1,55 @@
+# irdp-train preset 'default' written out whole: irdp-train --config configs/default.yaml ... gives the same
+# run as --preset default. Fields are documented in docs/training.md and in their dataclasses.
+window:
+  horizon: 16
+  n_obs_steps: 2
+  rotation: euler
+  relative_actions: true
+  aux_target: virtual_target
+  wrench_key: wrench_tcp
+  image_key: camera0_rgb
+  image_hw:
+  - 72
+  - 72
+  crop_hw:
+  - 64
+  - 64
+  color_jitter: 0.2
+  val_fraction: 0.1
+model:
+  denoiser: transformer
+  force_input: fast
+  d_model: 192
+  n_layers: 4
+  n_heads: 4
+  mlp_ratio: 4
+  dropout: 0.1
+  vision_width: 32
+  unet_dims:
+  - 128
+  - 256
+  unet_kernel: 5
+  time_dim: 128
+diffusion:
+  prediction: v
+  train_steps: 100
+  inference_steps: 8
+  clip_sample: true
+train:
+  batch_size: 32
+  lr: 0.0003
+  vision_lr_scale: 0.1
+  weight_decay: 0.001
+  warmup_steps: 200
+  max_steps: 3000
+  ema_decay: 0.999
+  grad_clip: 1.0
+  val_every: 500
+  val_batches: 4
+  ckpt_every: 1000
+  log_every: 10
+  workers: 2
+  seed: 0
+  device: auto
+  threads: 0
+variant: implicitrdp

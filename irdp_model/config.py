@@ -1,0 +1,127 @@
+"""The one configuration of a training run (window, model, diffusion, optimisation) and its presets.
+
+Resolution order: preset -> config file (YAML/TOML) -> `--set section.key=value` flags -> the
+dedicated flags (`--max-steps`, `--seed`, ...). Validated by `irdp_data.config.load_config`, and
+saved resolved beside every checkpoint (`config.json`) and in the run folder (`config.yaml`).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from irdp_data.config import load_config, read_config_file
+from irdp_data.errors import ConfigError
+from irdp_data.torch_dataset import WindowConfig
+from irdp_model.diffusion import DiffusionConfig
+from irdp_model.model import ModelConfig
+
+__all__ = ["TrainConfig", "RunConfig", "PRESETS", "VARIANTS", "resolve_config", "deep_merge"]
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation and bookkeeping."""
+
+    batch_size: int = 32  # global batch (split evenly across DDP ranks)
+    lr: float = 3e-4  # AdamW learning rate of everything but the vision encoder
+    vision_lr_scale: float = 0.1  # the vision encoder trains at lr * this (diffusion_policy's practice)
+    weight_decay: float = 1e-3  # AdamW weight decay
+    warmup_steps: int = 200  # linear warm-up, then cosine decay to 0 at max_steps
+    max_steps: int = 3000  # optimiser steps in the whole run
+    ema_decay: float = 0.999  # EMA of the weights used for validation and inference
+    grad_clip: float = 1.0  # max global gradient norm; 0 disables
+    val_every: int = 500  # steps between validations (and periodic checkpoints); 0 disables
+    val_batches: int = 4  # validation batches per validation
+    ckpt_every: int = 1000  # steps between kept periodic checkpoints `step_XXXXXXX/` ("last/" is updated at each validation)
+    log_every: int = 10  # steps between JSONL metric rows
+    workers: int = 2  # data-loader worker processes (0: load in the main process)
+    seed: int = 0  # seeds the split, data order, augmentation, noise and init
+    device: str = "auto"  # "auto" (cuda if available), "cpu", "cuda", "cuda:1", ...
+    threads: int = 0  # torch intra-op threads on CPU; 0 leaves torch's default
+
+    def __post_init__(self) -> None:
+        for name in ("batch_size", "max_steps", "log_every", "val_batches"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train.{name}: expected >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ConfigError(f"train.ema_decay: expected 0 <= x < 1, got {self.ema_decay}")
+
+
+@dataclass
+class RunConfig:
+    """Everything a run needs; `policy.config` is this object."""
+
+    window: WindowConfig = field(default_factory=WindowConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    variant: str = "implicitrdp"  # free-form label used in logs and result tables
+
+
+# Presets. `default` is sized for this 2-core CPU (docs/training.md, benchmark table): the
+# sim's 96x96 frames resized to 72x72 and cropped to 64x64, a half-width ResNet-18 and a 4-layer
+# 192-wide transformer (a cached closed-loop step, GRU + 8 DDIM denoiser calls, costs ~24 ms of
+# one core; 256 wide costs ~40 ms). `paper` is the paper's model size (7 layers, 4 heads, 768 wide, full-width
+# ResNet-18) on the same image size; set window.image_hw / crop_hw for real camera data.
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": {
+        "window": {"horizon": 16, "n_obs_steps": 2, "image_hw": [72, 72], "crop_hw": [64, 64]},
+        "model": {"d_model": 192, "n_layers": 4, "n_heads": 4, "vision_width": 32},
+        "diffusion": {"prediction": "v", "train_steps": 100, "inference_steps": 8},
+        "train": {"batch_size": 32, "max_steps": 3000, "lr": 3e-4},
+    },
+    "paper": {
+        "window": {"horizon": 16, "n_obs_steps": 2, "image_hw": [96, 96], "crop_hw": [84, 84]},
+        "model": {"d_model": 768, "n_layers": 7, "n_heads": 4, "vision_width": 64, "dropout": 0.1},
+        "diffusion": {"prediction": "v", "train_steps": 100, "inference_steps": 8},
+        "train": {"batch_size": 64, "max_steps": 60000, "lr": 1e-4, "warmup_steps": 1000},
+    },
+}
+
+# Variants of the paper's tables, as overrides on top of a preset (`--variant NAME`).
+VARIANTS: dict[str, dict[str, Any]] = {
+    "implicitrdp": {},
+    "no_ssl": {"model": {"force_input": "slow"}},
+    "no_ssl_no_vrr": {"model": {"force_input": "slow"}, "window": {"aux_target": "none"}},
+    "aux_none": {"window": {"aux_target": "none"}},
+    "aux_force": {"window": {"aux_target": "force"}},
+    "eps": {"diffusion": {"prediction": "eps"}},
+    "sample": {"diffusion": {"prediction": "sample"}},
+    "rot6d": {"window": {"rotation": "6d"}},
+    "absolute": {"window": {"relative_actions": False}},
+    "dp": {"model": {"denoiser": "unet", "force_input": "none"}, "window": {"aux_target": "none"},
+           "diffusion": {"prediction": "eps"}},
+}
+
+
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def resolve_config(
+    preset: Literal["default", "paper"] | str = "default",
+    path: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    variant: str | None = None,
+) -> RunConfig:
+    """Preset, then the variant's overrides, then the file, then `overrides` (nested dicts)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"--preset: expected one of {sorted(PRESETS)}, got {preset!r}")
+    data = copy.deepcopy(PRESETS[preset])
+    if variant is not None:
+        if variant not in VARIANTS:
+            raise ConfigError(f"--variant: expected one of {sorted(VARIANTS)}, got {variant!r}")
+        data = deep_merge(data, {**VARIANTS[variant], "variant": variant})
+    if path is not None:
+        data = deep_merge(data, read_config_file(path))
+    data = deep_merge(data, overrides or {})
+    return load_config(RunConfig, None, data)

@@ -1,0 +1,360 @@
+"""Closed-loop execution of a policy at 10 Hz: consistent inference (paper Alg. 1) and receding horizon.
+
+    runner = make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
+    runner.reset()
+    for each control step:
+        target = runner.act(ObsRow(image, tcp_pos_m, tcp_quat_xyzw, wrench))   # -> Target
+        send target.pos_m, target.quat_xyzw to the robot (reached by the next step)
+
+`ObsRow` is one 10 Hz row in the dataset's conventions (the image as stored by the ingest, the
+wrench of `window.wrench_key`); the runner keeps the history itself.
+
+Chunk indexing (irdp_model.policy): row j of a chunk started at step t is the target for step
+t - h_o + 1 + j, so at fast step i (step t + i) the runner executes row h_o - 1 + i + l, i.e. the
+last row of a prefix of length h_o + i + l, exactly as Alg. 1. Latency l >= 1 points at the next
+control instant (l = 0 re-commands the current pose at each chunk start).
+
+ConsistentRunner (SSL models), per chunk: encode the slow observation once (`encode_slow` also
+computes the slow tokens' cross-attention keys/values, cached in `SlowContext`), draw A^K from
+the runner's seeded generator, cache both. Per step: encode the wrench rows of the chunk so far
+(rows not observed yet, the last l, hold the newest sample: a causal GRU lets only those tokens
+see the fill), denoise the prefix of A^K of length h_o + i + l with DDIM eta = 0, execute its
+last row. Because DDIM eta = 0 is deterministic and the denoiser is causal, step i's prefix
+equals the first rows of a one-shot denoise of the full chunk with the same wrench (tested).
+The slow loop refreshes every h_e steps (paper: 0.6 s = 6 steps).
+
+What a fast step costs (`InferenceConfig.incremental`, on by default for the transformer): the
+denoiser is causal, so at every DDIM step the rows of the prefix whose inputs did not change since
+the previous fast step (same noise, same fast tokens) have the same activations in every layer.
+`_PrefixCache` keeps, per DDIM step and layer, their self-attention and fast-token keys/values
+and the finished rows, and runs the layers only on the new rows (l + 1 rows per step instead of
+the padded horizon). The result equals the full-prefix `model.denoise` to float rounding (the
+matmul shapes differ, so not bit for bit; tested to 1e-5).
+
+RecedingHorizonRunner (DP baseline, variants without SSL; any model with mode="receding"):
+one chunk per refresh from the same slow observation schedule, then rows h_o - 1 + l .. of it
+executed open loop for h_e steps.
+
+`record_attention=True` keeps, for every fast step, the first layer's cross-attention summed
+over the visual and over the force tokens (averaged over heads, queries of the prefix and DDIM
+steps): the paper's attention figure (`Runner.attention`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+
+from irdp_data.errors import ConfigError
+from irdp_model.diffusion import ddim_sample
+from irdp_model.model import CausalTransformerDenoiser, SlowContext, sinusoidal_embedding
+from irdp_model.policy import ActionChunk, Policy
+
+__all__ = [
+    "InferenceConfig",
+    "ObsRow",
+    "Target",
+    "AttentionShare",
+    "Runner",
+    "ConsistentRunner",
+    "RecedingHorizonRunner",
+    "make_runner",
+    "chunk_wrench_rows",
+]
+
+
+@dataclass
+class InferenceConfig:
+    """How a policy is executed in closed loop."""
+
+    mode: Literal["auto", "closed_loop", "receding"] = "auto"  # auto: Alg. 1 for SSL models, receding horizon otherwise
+    exec_horizon: int = 6  # h_e: control steps per chunk before the slow loop refreshes (paper: 0.6 s at 10 Hz)
+    latency_steps: int = 1  # l: executed row = h_o - 1 + i + l (1: the target for the next control instant)
+    seed: int = 0  # seeds the initial-noise generator at every reset (same seed, same rollout)
+    record_attention: bool = False  # keep first-layer attention to visual vs force tokens per step
+    incremental: bool = True  # run the denoiser only on prefix rows whose inputs changed (transformer; see above)
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("auto", "closed_loop", "receding"):
+            raise ConfigError(f"inference.mode: expected auto, closed_loop or receding, got {self.mode!r}")
+        if self.exec_horizon < 1:
+            raise ConfigError(f"inference.exec_horizon: expected >= 1, got {self.exec_horizon}")
+        if self.latency_steps < 0:
+            raise ConfigError(f"inference.latency_steps: expected >= 0, got {self.latency_steps}")
+
+    def check(self, horizon: int, n_obs_steps: int) -> None:
+        """The last row used, h_o - 1 + (h_e - 1) + l, must lie inside the chunk."""
+        last = n_obs_steps + self.exec_horizon - 2 + self.latency_steps
+        if last >= horizon:
+            raise ConfigError(
+                f"inference: expected h_o + h_e + l - 1 <= horizon {horizon}, got h_o={n_obs_steps}, "
+                f"h_e={self.exec_horizon}, l={self.latency_steps}"
+            )
+
+
+@dataclass
+class ObsRow:
+    """One 10 Hz observation in the dataset's conventions."""
+
+    image: np.ndarray | None  # (H, W, 3) uint8 RGB as the dataset stores it (None for a model without images)
+    tcp_pos_m: np.ndarray  # (3,) world TCP position
+    tcp_quat_xyzw: np.ndarray  # (4,) world from TCP
+    wrench: np.ndarray  # (6,) the policy's wrench (window.wrench_key), N and N m
+
+
+@dataclass
+class Target:
+    """What to command now, and where it came from."""
+
+    pos_m: np.ndarray  # (3,) world TCP target
+    quat_xyzw: np.ndarray  # (4,)
+    chunk_row: int  # row of the chunk that was executed
+    fast_step: int  # i: control steps since the chunk started
+    refreshed: bool  # True when this step started a new chunk (slow loop ran)
+    chunk: ActionChunk  # the decoded prefix (closed loop) or the whole chunk (receding)
+
+
+@dataclass
+class AttentionShare:
+    """First-layer cross-attention of one control step (averaged over heads, queries, DDIM steps)."""
+
+    visual: float  # summed weight on the image tokens
+    force: float  # summed weight on force tokens (fast tokens, or slow force tokens without SSL)
+    other: float  # time and proprioception tokens
+
+
+def chunk_wrench_rows(history: list[np.ndarray], t_index: int, n_obs_steps: int, length: int) -> np.ndarray:
+    """Wrench rows of a chunk whose newest slow observation is step `t_index`: steps
+    t - h_o + 1 .. t - h_o + length, steps before the episode repeating its first row (the
+    dataset's edge padding) and steps not observed yet holding the newest observed row."""
+    first = t_index - n_obs_steps + 1
+    idx = np.clip(np.arange(first, first + length), 0, len(history) - 1)
+    return np.stack([history[j] for j in idx])
+
+
+class _PrefixCache:
+    """Incremental DDIM over a growing prefix of one chunk (see the module docstring).
+
+    Mirrors `CausalTransformerDenoiser.forward` row-wise with the model's own modules: every
+    layer but attention is per row, and a row attends only to itself and earlier rows, so rows
+    [s0, L) can be computed from the cached keys/values of rows [0, s0). Keys/values live in
+    preallocated per-(DDIM step, layer) buffers: a step writes its new rows in place (no concat)."""
+
+    def __init__(self, policy: Policy, slow: SlowContext) -> None:
+        den = policy.model.denoiser
+        assert isinstance(den, CausalTransformerDenoiser) and not den.training
+        self.den, self.schedule = den, policy.schedule
+        self.steps = self.schedule.timesteps()
+        self.ratio = self.schedule.cfg.train_steps // self.schedule.cfg.inference_steps
+        self.n_mem = 1 + slow.tokens.shape[1]  # memory = [time, slow..., fast...]
+        self.fast: torch.Tensor | None = None  # (1, n, D) fast tokens of the rows done so far
+        self.done: torch.Tensor | None = None  # (1, horizon, A) denoised rows (the first n valid)
+        # per DDIM step, per layer: self-attention K, V (1, heads, horizon, dk) and memory K, V
+        # (1, heads, 1 + S + horizon, dk) whose time and slow part is filled once here
+        self.self_kv: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
+        self.mem_kv: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
+        h = den.horizon
+        for k in self.steps:
+            t = den.mem_norm(den.time_mlp(sinusoidal_embedding(torch.tensor([k]), den.time_dim))[:, None])
+            selfs, mems = [], []
+            for blk, (k_slow, v_slow) in zip(den.blocks, slow.kv):
+                t_k, t_v = blk.cross_attn.keys_values(t)
+                b, heads, _, dk = t_k.shape
+                mem = [torch.empty(b, heads, self.n_mem + h, dk) for _ in range(2)]
+                for buf, tt, ss in zip(mem, (t_k, t_v), (k_slow, v_slow)):
+                    buf[:, :, :1], buf[:, :, 1 : self.n_mem] = tt, ss
+                mems.append((mem[0], mem[1]))
+                selfs.append((torch.empty(b, heads, h, dk), torch.empty(b, heads, h, dk)))
+            self.self_kv.append(selfs)
+            self.mem_kv.append(mems)
+
+    def _settled(self, fast: torch.Tensor) -> int:
+        """How many leading rows have the same fast tokens as before (their activations are reused)."""
+        if self.fast is None:
+            return 0
+        n = min(self.fast.shape[1], fast.shape[1])
+        same = (self.fast[0, :n] == fast[0, :n]).all(dim=-1)
+        return int(n if bool(same.all()) else int(torch.nonzero(~same)[0, 0]))
+
+    @torch.no_grad()
+    def sample(self, fast: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Normalised prefix (1, L, A) for fast tokens (1, L, D) and the chunk's noise prefix (1, L, A)."""
+        den, n = self.den, noise.shape[1]
+        s0 = self._settled(fast)
+        if n <= s0:
+            return self.done[:, :n]
+        rows = slice(s0, n)
+        causal = torch.ones(n - s0, n, dtype=torch.bool).tril(diagonal=s0)  # new row r sees rows <= s0 + r
+        cross_mask = torch.cat([torch.ones(n - s0, self.n_mem, dtype=torch.bool), causal], dim=1)
+        fast_new = den.mem_norm(fast[:, rows] + den.fast_pos[:, rows])
+        m_rows = slice(self.n_mem + s0, self.n_mem + n)
+        x = noise[:, rows]
+        for s, k in enumerate(self.steps):
+            h_x = den.action_in(x) + den.action_pos[:, rows]
+            for blk, (sk, sv), (mk, mv) in zip(den.blocks, self.self_kv[s], self.mem_kv[s]):
+                h = blk.norm1(h_x)
+                sk[:, :, rows], sv[:, :, rows] = blk.self_attn.keys_values(h)
+                mk[:, :, m_rows], mv[:, :, m_rows] = blk.cross_attn.keys_values(fast_new)
+                h_x = h_x + blk.self_attn(h, sk[:, :, :n], sv[:, :, :n], causal)
+                h_x = h_x + blk.cross_attn(blk.norm2(h_x), mk[:, :, : self.n_mem + n], mv[:, :, : self.n_mem + n], cross_mask)
+                h_x = h_x + blk.mlp(blk.norm3(h_x))
+            x = self.schedule.ddim_step(den.head(den.norm_out(h_x)), k, k - self.ratio, x)
+        if self.done is None:
+            self.done = torch.empty(1, den.horizon, x.shape[-1])
+        self.done[:, rows] = x
+        self.fast = fast
+        return self.done[:, :n].clone()
+
+
+class Runner:
+    """Shared bookkeeping: the observation history, the chunk schedule, the seeded noise."""
+
+    def __init__(self, policy: Policy, cfg: InferenceConfig) -> None:
+        w = policy.config.window
+        cfg.check(w.horizon, w.n_obs_steps)
+        self.policy, self.cfg = policy, cfg
+        self.h_o, self.horizon = w.n_obs_steps, w.horizon
+        self.model = policy.model
+        self._attn = self.model.attention_modules()[:1] if cfg.record_attention else []
+        if cfg.record_attention and not self._attn:
+            raise ConfigError("inference.record_attention: this model has no attention layers (the U-Net baseline)")
+        # attention figures need the weights of the full call, so recording turns the incremental path off
+        self._incremental = cfg.incremental and not cfg.record_attention and isinstance(self.model.denoiser, CausalTransformerDenoiser)
+        self._cache: _PrefixCache | None = None
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode (clears the history; reseeds the noise with `seed` or the config's)."""
+        self.generator = torch.Generator().manual_seed(self.cfg.seed if seed is None else int(seed))
+        self.images: list[np.ndarray | None] = []
+        self.pos: list[np.ndarray] = []
+        self.quat: list[np.ndarray] = []
+        self.wrench: list[np.ndarray] = []
+        self.step_index = -1
+        self.chunk_start = -1
+        self.slow: SlowContext | None = None
+        self.noise: torch.Tensor | None = None
+        self._cache = None
+        self.attention: list[AttentionShare] = []
+
+    # -- history ---------------------------------------------------------------------------
+    def _push(self, obs: ObsRow) -> None:
+        self.images.append(None if obs.image is None else np.asarray(obs.image))
+        self.pos.append(np.asarray(obs.tcp_pos_m, np.float64).reshape(3))
+        self.quat.append(np.asarray(obs.tcp_quat_xyzw, np.float64).reshape(4))
+        self.wrench.append(np.asarray(obs.wrench, np.float64).reshape(6))
+        self.step_index += 1
+
+    def _obs_window(self, t: int) -> np.ndarray:
+        """History indices of the h_o slow observations ending at step t (edge-padded at the start)."""
+        return np.clip(np.arange(t - self.h_o + 1, t + 1), 0, None)
+
+    def _encode_slow(self, t: int) -> SlowContext:
+        idx = self._obs_window(t)
+        images = np.stack([self.images[j] for j in idx]) if self.policy.config.window.use_images else None
+        wrench = np.stack([self.wrench[j] for j in idx]) if self.model.slow_force_proj is not None else None
+        return self.policy.encode_slow(images, np.stack([self.pos[j] for j in idx]), np.stack([self.quat[j] for j in idx]), wrench)
+
+    def _refresh(self) -> None:
+        """The slow loop: encode the newest slow observation, draw A^K, cache both."""
+        self.chunk_start = self.step_index
+        self.slow = self._encode_slow(self.chunk_start)
+        self.noise = self.policy.initial_noise(self.generator)
+        self._cache = _PrefixCache(self.policy, self.slow) if self._incremental else None
+
+    def _sample(self, fast: torch.Tensor | None, noise: torch.Tensor) -> torch.Tensor:
+        if self._cache is not None and fast is not None:
+            return self._cache.sample(fast, noise)
+        if not self._attn:
+            return self.policy.sample(self.slow, fast, noise)
+        shares: list[np.ndarray] = []
+        n_q = noise.shape[1]
+
+        def denoise(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+            out = self.model.denoise(x, k, self.slow, fast)
+            shares.append(self._attention_split(self._attn[0].weights, n_q, fast is not None))
+            return out
+
+        for a in self._attn:
+            a.record = True
+        try:
+            with torch.no_grad():
+                x = ddim_sample(denoise, noise, self.policy.schedule)
+        finally:
+            for a in self._attn:
+                a.record = False
+        visual, force, other = np.mean(shares, axis=0)
+        self.attention.append(AttentionShare(float(visual), float(force), float(other)))
+        return x
+
+    def _attention_split(self, weights: torch.Tensor | None, n_q: int, has_fast: bool) -> np.ndarray:
+        """(B, heads, Lq, Lk) weights -> [visual, force, other] sums over keys, mean over heads and prefix queries."""
+        assert weights is not None
+        w = weights[0, :, :n_q].mean(dim=(0, 1)).double().cpu().numpy()  # (Lk,): memory = [time, slow..., fast...]
+        h_o = self.h_o
+        use_images = self.policy.config.window.use_images
+        n_slow = self.slow.tokens.shape[1]
+        slow = w[1 : 1 + n_slow]
+        visual = slow[:h_o].sum() if use_images else 0.0
+        force = w[1 + n_slow :].sum() if has_fast else 0.0
+        if self.model.slow_force_proj is not None:
+            force += slow[-h_o:].sum()  # slow token order: [images, proprio, force]
+        return np.array([visual, force, w.sum() - visual - force])
+
+    def _target(self, chunk: ActionChunk, row: int, i: int) -> Target:
+        return Target(chunk.pos_m[row].copy(), chunk.quat_xyzw[row].copy(), row, i, i == 0, chunk)
+
+    def act(self, obs: ObsRow) -> Target:
+        raise NotImplementedError
+
+
+class ConsistentRunner(Runner):
+    """Paper Alg. 1 (see the module docstring); needs a model with a fast (SSL) force encoder."""
+
+    def __init__(self, policy: Policy, cfg: InferenceConfig) -> None:
+        if not policy.model.uses_fast:
+            raise ConfigError(f"inference.mode: closed_loop needs a model with SSL (force_input 'fast'), got {policy.config.model.force_input!r}")
+        super().__init__(policy, cfg)
+
+    def fast_step(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The cached-slow part of step i: (fast tokens, normalised prefix chunk) of length h_o + i + l."""
+        length = self.h_o + i + self.cfg.latency_steps
+        rows = chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, length)
+        fast = self.policy.encode_fast(rows)
+        return fast, self._sample(fast, self.noise[:, :length])
+
+    def act(self, obs: ObsRow) -> Target:
+        self._push(obs)
+        if self.slow is None or self.step_index - self.chunk_start >= self.cfg.exec_horizon:
+            self._refresh()
+        i = self.step_index - self.chunk_start
+        _, chunk_n = self.fast_step(i)
+        t = self.chunk_start
+        chunk = self.policy.decode(chunk_n, self.pos[t], self.quat[t])
+        return self._target(chunk, chunk_n.shape[1] - 1, i)
+
+
+class RecedingHorizonRunner(Runner):
+    """Open loop inside a chunk: one denoise per refresh, rows h_o - 1 + l + i executed for i < h_e."""
+
+    def act(self, obs: ObsRow) -> Target:
+        self._push(obs)
+        if self.slow is None or self.step_index - self.chunk_start >= self.cfg.exec_horizon:
+            self._refresh()
+            fast = None
+            if self.model.uses_fast:  # an SSL model run open loop: the newest wrench held over the chunk
+                fast = self.policy.encode_fast(chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, self.horizon))
+            t = self.chunk_start
+            self._chunk = self.policy.decode(self._sample(fast, self.noise), self.pos[t], self.quat[t])
+        i = self.step_index - self.chunk_start
+        return self._target(self._chunk, self.h_o - 1 + i + self.cfg.latency_steps, i)
+
+
+def make_runner(policy: Policy, cfg: InferenceConfig | None = None) -> Runner:
+    """ConsistentRunner for SSL models (mode auto / closed_loop), RecedingHorizonRunner otherwise."""
+    cfg = cfg or InferenceConfig()
+    closed = cfg.mode == "closed_loop" or (cfg.mode == "auto" and policy.model.uses_fast)
+    return ConsistentRunner(policy, cfg) if closed else RecedingHorizonRunner(policy, cfg)

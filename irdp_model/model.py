@@ -1,0 +1,419 @@
+"""The ImplicitRDP network (paper Sec. III-B, Fig. architecture) and the DP baseline's U-Net.
+
+Reads top to bottom: configuration, vision encoder (ResNet-18 with GroupNorm), force encoder
+(causal GRU), attention, the causal transformer denoiser, the 1D conv U-Net of the Diffusion
+Policy baseline, and `ImplicitRDP`, which ties them together behind the three calls the
+consistent-inference runner (Alg. 1) makes:
+
+    slow = model.encode_slow(images, proprio)   # once per chunk -> SlowContext (tokens + per-layer K/V)
+    fast = model.encode_fast(wrench)            # (B, L, D), each token sees only wrench[:, :s+1]
+    out  = model.denoise(noisy, k, slow, fast)  # (B, L, A) v / eps / x0 per DiffusionConfig
+
+Inputs are normalised (see `Policy`): images float in [0, 1] (B, h_o, 3, H, W), proprioception
+(B, h_o, P), wrench (B, L, 6), noisy chunk (B, L, A), k (B,) long.
+
+Causality (what makes closed-loop streaming possible): action token s attends to the time token
+and all slow tokens, to fast (force) tokens j <= s, and to action tokens j <= s. Every other
+layer is per-position, so for any L <= horizon `denoise` on the first L positions returns the
+first L rows of the full-length call. Slow tokens never change inside a chunk, so their
+cross-attention keys/values are computed once in `encode_slow` and reused by every `denoise`.
+
+Choices: pooled ResNet features (one token per frame) rather than spatial tokens: the slow
+encoder dominates CPU cost and pooled tokens keep cross-attention tiny, as in diffusion_policy
+and RDP. Memory = [time, slow, fast] in one softmax, so attention to vision vs force is
+comparable (the paper's attention figure). Pre-LN blocks for stable training.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from irdp_data.errors import ConfigError
+
+__all__ = ["ModelConfig", "SlowContext", "ResNet18GN", "ForceGRU", "ImplicitRDP"]
+
+
+@dataclass
+class ModelConfig:
+    """Network shape and variant switches (one code path for every variant)."""
+
+    denoiser: Literal["transformer", "unet"] = "transformer"  # unet: the CNN Diffusion Policy baseline
+    force_input: Literal["fast", "slow", "none"] = "fast"  # fast: SSL; slow: force as slow obs (w/o SSL); none: vision only
+    d_model: int = 192  # token width of the transformer (paper preset: 768)
+    n_layers: int = 4  # decoder blocks (paper preset: 7)
+    n_heads: int = 4  # attention heads (paper preset: 4)
+    mlp_ratio: int = 4  # MLP hidden width = mlp_ratio * d_model
+    dropout: float = 0.1  # attention / MLP dropout
+    vision_width: int = 32  # ResNet-18 base width (64 is the standard network, paper preset; 32 is ~4x cheaper)
+    unet_dims: tuple[int, ...] = (128, 256)  # U-Net channel widths per level (DP baseline)
+    unet_kernel: int = 5  # U-Net temporal kernel size
+    time_dim: int = 128  # sinusoidal diffusion-step embedding width
+
+    def __post_init__(self) -> None:
+        if self.d_model % self.n_heads:
+            raise ConfigError(f"model.d_model: expected a multiple of n_heads={self.n_heads}, got {self.d_model}")
+        if self.vision_width < 16 or self.vision_width % 16:
+            raise ConfigError(f"model.vision_width: expected a multiple of 16, got {self.vision_width}")
+        if self.denoiser == "unet" and self.force_input == "fast":
+            raise ConfigError("model.force_input: expected 'slow' or 'none' with the unet denoiser (it is not causal), got 'fast'")
+
+
+# --------------------------------------------------------------------------------------------
+# Vision: ResNet-18 with GroupNorm (BatchNorm statistics break with small, correlated batches
+# and with EMA weights; diffusion_policy makes the same swap).
+
+
+def _gn(channels: int) -> nn.GroupNorm:
+    return nn.GroupNorm(max(1, channels // 16), channels)
+
+
+class _BasicBlock(nn.Module):
+    def __init__(self, c_in: int, c_out: int, stride: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False)
+        self.norm1 = _gn(c_out)
+        self.conv2 = nn.Conv2d(c_out, c_out, 3, 1, 1, bias=False)
+        self.norm2 = _gn(c_out)
+        self.skip = (
+            nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False), _gn(c_out))
+            if stride != 1 or c_in != c_out
+            else nn.Identity()
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.norm1(self.conv1(x)))
+        return F.relu(self.norm2(self.conv2(y)) + self.skip(x))
+
+
+class ResNet18GN(nn.Module):
+    """ResNet-18 topology (2-2-2-2 basic blocks), GroupNorm, global average pool; random init."""
+
+    def __init__(self, width: int = 64) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(nn.Conv2d(3, width, 7, 2, 3, bias=False), _gn(width), nn.ReLU(), nn.MaxPool2d(3, 2, 1))
+        layers, c = [], width
+        for i, c_out in enumerate((width, 2 * width, 4 * width, 8 * width)):
+            layers += [_BasicBlock(c, c_out, 1 if i == 0 else 2), _BasicBlock(c_out, c_out, 1)]
+            c = c_out
+        self.layers = nn.Sequential(*layers)
+        self.out_dim = c
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) in [0, 1] -> (N, 8 * width)."""
+        return self.layers(self.stem(images * 2.0 - 1.0)).mean(dim=(2, 3))
+
+
+# --------------------------------------------------------------------------------------------
+# Force: a GRU, so fast token s is a function of wrench[:s+1] only.
+
+
+class ForceGRU(nn.Module):
+    def __init__(self, d_model: int, horizon: int) -> None:
+        super().__init__()
+        self.horizon = horizon
+        self.inp = nn.Linear(6, d_model)
+        self.gru = nn.GRU(d_model, d_model, batch_first=True)
+
+    def forward(self, wrench: torch.Tensor) -> torch.Tensor:
+        """(B, L, 6) normalised wrench, L <= horizon -> (B, L, D).
+
+        Padded to the horizon and cut back, for the reason given in CausalTransformerDenoiser:
+        the GRU is causal, and equal shapes make the first L outputs bit-identical."""
+        n = wrench.shape[1]
+        if n > self.horizon:
+            raise ValueError(f"encode_fast: expected at most {self.horizon} wrench rows, got {n}")
+        out, _ = self.gru(F.gelu(self.inp(F.pad(wrench, (0, 0, 0, self.horizon - n)))))
+        return out[:, :n]
+
+
+def sinusoidal_embedding(k: torch.Tensor, dim: int) -> torch.Tensor:
+    half = dim // 2
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=k.device, dtype=torch.float32) / half)
+    angles = k.float()[:, None] * freqs[None]
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# Attention with masks and cacheable keys/values.
+
+
+class Attention(nn.Module):
+    """Multi-head attention; `record` keeps the last softmax weights (B, heads, Lq, Lk) for figures."""
+
+    def __init__(self, d_model: int, n_heads: int, dropout: float) -> None:
+        super().__init__()
+        self.h, self.dk = n_heads, d_model // n_heads
+        self.q = nn.Linear(d_model, d_model)
+        self.kv = nn.Linear(d_model, 2 * d_model)
+        self.out = nn.Linear(d_model, d_model)
+        self.dropout = dropout
+        self.record = False
+        self.weights: torch.Tensor | None = None
+
+    def keys_values(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, L, D) -> keys, values (B, heads, L, dk)."""
+        b, n, _ = x.shape
+        k, v = self.kv(x).view(b, n, 2, self.h, self.dk).permute(2, 0, 3, 1, 4)
+        return k, v
+
+    def forward(self, x: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """x (B, Lq, D) attends to k, v (B, heads, Lk, dk) where mask (Lq, Lk) is True."""
+        b, n, d = x.shape
+        q = self.q(x).view(b, n, self.h, self.dk).transpose(1, 2)
+        if self.record:
+            logits = (q @ k.transpose(-1, -2)) / math.sqrt(self.dk)
+            w = logits.masked_fill(~mask, float("-inf")).softmax(-1)
+            self.weights = w.detach()
+            y = w @ v
+        else:
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
+        return self.out(y.transpose(1, 2).reshape(b, n, d))
+
+
+class DecoderBlock(nn.Module):
+    """Pre-LN: causal self-attention among actions, masked cross-attention to memory, MLP."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.self_attn = Attention(d, cfg.n_heads, cfg.dropout)
+        self.cross_attn = Attention(d, cfg.n_heads, cfg.dropout)
+        self.mlp = nn.Sequential(nn.Linear(d, cfg.mlp_ratio * d), nn.GELU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.mlp_ratio * d, d))
+        self.drop = nn.Dropout(cfg.dropout)
+
+    def forward(self, x: torch.Tensor, mem_k: torch.Tensor, mem_v: torch.Tensor, self_mask: torch.Tensor, cross_mask: torch.Tensor) -> torch.Tensor:
+        h = self.norm1(x)
+        k, v = self.self_attn.keys_values(h)
+        x = x + self.drop(self.self_attn(h, k, v, self_mask))
+        x = x + self.drop(self.cross_attn(self.norm2(x), mem_k, mem_v, cross_mask))
+        return x + self.drop(self.mlp(self.norm3(x)))
+
+
+@dataclass
+class SlowContext:
+    """What `encode_slow` returns: slow tokens (B, S, D) and, for the transformer, each layer's
+    cross-attention keys/values of those tokens (computed once, reused for every denoise call)."""
+
+    tokens: torch.Tensor
+    kv: list[tuple[torch.Tensor, torch.Tensor]] = field(default_factory=list)
+
+
+class CausalTransformerDenoiser(nn.Module):
+    """A prefix (L < horizon) is zero-padded to the full horizon and the output cut back to L.
+    The masks hide the padding from earlier positions (exp(-inf) = 0 whatever the padded
+    values), and equal shapes make every floating-point reduction identical, so the first L rows
+    equal the full-length call bit for bit. Padding only the keys is not enough: CPU kernels for
+    matmul and attention change their accumulation order with the number of rows (measured:
+    nn.Linear(256, 1024) on 1..10 rows of one sample differs from the same rows inside 16)."""
+
+    def __init__(self, cfg: ModelConfig, action_dim: int, horizon: int) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.action_in = nn.Linear(action_dim, d)
+        self.action_pos = nn.Parameter(torch.zeros(1, horizon, d))
+        # only SSL models have fast tokens (an unused parameter would stall DDP's gradient reduction)
+        self.fast_pos = nn.Parameter(torch.zeros(1, horizon, d)) if cfg.force_input == "fast" else None
+        self.time_mlp = nn.Sequential(nn.Linear(cfg.time_dim, d), nn.GELU(), nn.Linear(d, d))
+        self.mem_norm = nn.LayerNorm(d)
+        self.blocks = nn.ModuleList(DecoderBlock(cfg) for _ in range(cfg.n_layers))
+        self.norm_out = nn.LayerNorm(d)
+        self.head = nn.Linear(d, action_dim)
+        self.time_dim, self.horizon = cfg.time_dim, horizon
+        nn.init.normal_(self.action_pos, std=0.02)
+        if self.fast_pos is not None:
+            nn.init.normal_(self.fast_pos, std=0.02)
+
+    def slow_kv(self, slow_tokens: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        mem = self.mem_norm(slow_tokens)
+        return [blk.cross_attn.keys_values(mem) for blk in self.blocks]
+
+    def forward(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None) -> torch.Tensor:
+        n = noisy.shape[1]
+        if fast is not None and fast.shape[1] != n:
+            raise ValueError(f"denoise: expected {n} fast tokens for {n} action tokens, got {fast.shape[1]}")
+        if n > self.horizon:
+            raise ValueError(f"denoise: expected at most {self.horizon} action tokens, got {n}")
+        dev, h = noisy.device, self.horizon
+        if n < h:
+            noisy = F.pad(noisy, (0, 0, 0, h - n))
+            fast = F.pad(fast, (0, 0, 0, h - n)) if fast is not None else None
+        x = self.action_in(noisy) + self.action_pos
+        extra = self.time_mlp(sinusoidal_embedding(k, self.time_dim))[:, None]  # (B, 1, D), always visible
+        if (fast is not None) != (self.fast_pos is not None):
+            raise ValueError(f"denoise: fast tokens {'given to a model without SSL' if fast is not None else 'missing for an SSL model'}")
+        if fast is not None:
+            extra = torch.cat([extra, fast + self.fast_pos], dim=1)
+        extra = self.mem_norm(extra)
+        s = slow.tokens.shape[1]
+        causal = torch.ones(h, h, dtype=torch.bool, device=dev).tril()
+        cross_mask = torch.cat([torch.ones(h, 1 + s, dtype=torch.bool, device=dev), causal[:, : h if fast is not None else 0]], dim=1)
+        kv = slow.kv or self.slow_kv(slow.tokens)
+        for blk, (k_slow, v_slow) in zip(self.blocks, kv):
+            k_ex, v_ex = blk.cross_attn.keys_values(extra)
+            # memory order: [time, slow..., fast...]
+            mem_k = torch.cat([k_ex[:, :, :1], k_slow, k_ex[:, :, 1:]], dim=2)
+            mem_v = torch.cat([v_ex[:, :, :1], v_slow, v_ex[:, :, 1:]], dim=2)
+            x = blk(x, mem_k, mem_v, causal, cross_mask)
+        return self.head(self.norm_out(x))[:, :n]  # cut after the head: a 1-row matmul rounds differently
+
+
+# --------------------------------------------------------------------------------------------
+# The DP baseline's denoiser: 1D temporal conv U-Net with FiLM conditioning (Chi et al. 2023).
+
+
+class _ConvBlock(nn.Sequential):
+    def __init__(self, c_in: int, c_out: int, kernel: int) -> None:
+        super().__init__(nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2), nn.GroupNorm(8, c_out), nn.Mish())
+
+
+class _FiLMResBlock(nn.Module):
+    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel: int) -> None:
+        super().__init__()
+        self.block1, self.block2 = _ConvBlock(c_in, c_out, kernel), _ConvBlock(c_out, c_out, kernel)
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
+        self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        scale, bias = self.film(cond)[:, :, None].chunk(2, dim=1)
+        return self.block2(self.block1(x) * scale + bias) + self.skip(x)
+
+
+class ConvUnetDenoiser(nn.Module):
+    def __init__(self, cfg: ModelConfig, action_dim: int, horizon: int, n_slow_tokens: int) -> None:
+        super().__init__()
+        dims = (action_dim, *cfg.unet_dims)
+        if horizon % (2 ** (len(cfg.unet_dims) - 1)):
+            raise ConfigError(f"window.horizon: expected a multiple of {2 ** (len(cfg.unet_dims) - 1)} for the U-Net, got {horizon}")
+        self.time_dim = cfg.time_dim
+        self.time_mlp = nn.Sequential(nn.Linear(cfg.time_dim, 4 * cfg.time_dim), nn.Mish(), nn.Linear(4 * cfg.time_dim, cfg.time_dim))
+        cond = cfg.time_dim + n_slow_tokens * cfg.d_model
+        kk = cfg.unet_kernel
+        self.down = nn.ModuleList()
+        for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+            last = i == len(dims) - 2
+            self.down.append(nn.ModuleList([
+                _FiLMResBlock(a, b, cond, kk), _FiLMResBlock(b, b, cond, kk),
+                nn.Conv1d(b, b, 3, 2, 1) if not last else nn.Identity(),
+            ]))
+        mid = dims[-1]
+        self.mid = nn.ModuleList([_FiLMResBlock(mid, mid, cond, kk), _FiLMResBlock(mid, mid, cond, kk)])
+        self.up = nn.ModuleList()
+        rev = list(reversed(dims[1:]))
+        for a, b in zip(rev[:-1], rev[1:]):
+            self.up.append(nn.ModuleList([
+                _FiLMResBlock(2 * a, b, cond, kk), _FiLMResBlock(b, b, cond, kk), nn.ConvTranspose1d(b, b, 4, 2, 1),
+            ]))
+        self.final = nn.Sequential(_ConvBlock(dims[1], dims[1], kk), nn.Conv1d(dims[1], action_dim, 1))
+
+    def forward(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None) -> torch.Tensor:
+        cond = torch.cat([self.time_mlp(sinusoidal_embedding(k, self.time_dim)), slow.tokens.flatten(1)], dim=-1)
+        x = noisy.transpose(1, 2)
+        skips = []
+        for res1, res2, down in self.down:
+            x = res2(res1(x, cond), cond)
+            skips.append(x)
+            x = down(x)
+        for res in self.mid:
+            x = res(x, cond)
+        for res1, res2, up in self.up:
+            x = up(res2(res1(torch.cat([x, skips.pop()], dim=1), cond), cond))
+        return self.final(x).transpose(1, 2)
+
+
+# --------------------------------------------------------------------------------------------
+# The whole network.
+
+
+class ImplicitRDP(nn.Module):
+    """Slow encoder (vision + proprioception [+ force when force_input == 'slow']), fast encoder
+    (GRU, SSL only) and a denoiser. See the module docstring for the call sequence."""
+
+    def __init__(self, cfg: ModelConfig, *, action_dim: int, proprio_dim: int, horizon: int, n_obs_steps: int, use_images: bool = True) -> None:
+        super().__init__()
+        self.cfg, self.horizon, self.n_obs_steps = cfg, horizon, n_obs_steps
+        d = cfg.d_model
+        self.vision = ResNet18GN(cfg.vision_width) if use_images else None
+        self.vision_proj = nn.Linear(self.vision.out_dim, d) if self.vision is not None else None
+        self.proprio_proj = nn.Linear(proprio_dim, d)
+        self.slow_force_proj = nn.Linear(6, d) if cfg.force_input == "slow" else None
+        n_slow = n_obs_steps * (1 + int(use_images) + int(cfg.force_input == "slow"))
+        self.slow_pos = nn.Parameter(torch.randn(1, n_slow, d) * 0.02)
+        self.force_encoder = ForceGRU(d, horizon) if cfg.force_input == "fast" else None
+        if cfg.denoiser == "transformer":
+            self.denoiser: nn.Module = CausalTransformerDenoiser(cfg, action_dim, horizon)
+        else:
+            self.denoiser = ConvUnetDenoiser(cfg, action_dim, horizon, n_slow)
+
+    @property
+    def uses_fast(self) -> bool:
+        """True for SSL models: the force enters as a fast sequence aligned with the chunk."""
+        return self.force_encoder is not None
+
+    def encode_slow(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor | None = None) -> SlowContext:
+        """images (B, h_o, 3, H, W) in [0, 1] or None, proprio (B, h_o, P), wrench (B, h_o, 6) only for
+        force_input == 'slow'. Token order: [image_1..h_o, proprio_1..h_o, force_1..h_o]."""
+        tokens = []
+        if self.vision is not None:
+            if images is None:
+                raise ValueError("encode_slow: this model was trained with images")
+            b, t = images.shape[:2]
+            feats = self.vision(images.flatten(0, 1)).view(b, t, -1)
+            tokens.append(self.vision_proj(feats))
+        tokens.append(self.proprio_proj(proprio))
+        if self.slow_force_proj is not None:
+            if wrench is None:
+                raise ValueError("encode_slow: force_input == 'slow' needs the observed wrench (B, h_o, 6)")
+            tokens.append(self.slow_force_proj(wrench))
+        slow = torch.cat(tokens, dim=1) + self.slow_pos
+        kv = self.denoiser.slow_kv(slow) if isinstance(self.denoiser, CausalTransformerDenoiser) else []
+        return SlowContext(tokens=slow, kv=kv)
+
+    def encode_fast(self, wrench: torch.Tensor) -> torch.Tensor | None:
+        """(B, L, 6) normalised wrench -> (B, L, D) causal fast tokens; None for models without SSL."""
+        return self.force_encoder(wrench) if self.force_encoder is not None else None
+
+    def denoise(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None) -> torch.Tensor:
+        """(B, L, A) noisy chunk prefix (L <= horizon), k (B,) diffusion steps -> (B, L, A) model output."""
+        return self.denoiser(noisy, k, slow, fast)
+
+    def encode_window(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor) -> tuple[SlowContext, torch.Tensor | None]:
+        """Both encoders on a dataset window: wrench (B, horizon, 6) aligned with the chunk; its
+        first h_o rows are the observed ones that a model without SSL takes as slow input."""
+        slow = self.encode_slow(images, proprio, wrench[:, : self.n_obs_steps] if self.slow_force_proj is not None else None)
+        return slow, self.encode_fast(wrench)
+
+    def forward(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor, noisy: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """Training call on whole chunks (what DDP wraps)."""
+        return self.denoise(noisy, k, *self.encode_window(images, proprio, wrench))
+
+    def param_groups(self) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
+        """(vision encoder parameters, everything else): the vision encoder trains with a lower LR."""
+        vision = list(self.vision.parameters()) if self.vision is not None else []
+        ids = {id(p) for p in vision}
+        return vision, [p for p in self.parameters() if id(p) not in ids]
+
+    def memory_layout(self) -> dict[str, slice]:
+        """Where each kind of token sits along the last axis of recorded cross-attention weights
+        (B, heads, horizon, 1 + S + [horizon]): time, image, proprio, force (slow or fast)."""
+        h_o, at = self.n_obs_steps, 1
+        layout = {"time": slice(0, 1)}
+        for name, present in (("image", self.vision is not None), ("proprio", True), ("force", self.slow_force_proj is not None)):
+            if present:
+                layout[name] = slice(at, at + h_o)
+                at += h_o
+        if self.uses_fast:
+            layout["force"] = slice(at, at + self.horizon)
+        return layout
+
+    def attention_modules(self) -> list[Attention]:
+        """Cross-attention modules, first layer first (set `.record = True` to keep weights)."""
+        if isinstance(self.denoiser, CausalTransformerDenoiser):
+            return [blk.cross_attn for blk in self.denoiser.blocks]
+        return []

@@ -1,0 +1,384 @@
+"""irdp-train: train ImplicitRDP (or a variant / the DP baseline) on an irdp Zarr dataset.
+
+  irdp-train --data flip.zarr --out runs/flip                    # CPU-sized default preset
+  irdp-train --preset paper --data flip.zarr --out runs/paper    # the paper's model size
+  irdp-train --config configs/paper.yaml --data flip.zarr --out runs/paper
+  irdp-train --data flip.zarr --out runs/flip --resume           # continues exactly where it stopped
+  irdp-train --data flip.zarr --out /tmp/smoke --max-steps 20    # a quick smoke run
+  irdp-train --variant dp --data flip.zarr --out runs/flip_dp    # the vision-only DP baseline
+  torchrun --nproc-per-node 4 -m irdp_model.train --data ...     # DDP (gloo on CPU, NCCL on GPU)
+
+The run folder gets config.yaml (resolved), metrics.jsonl (one JSON row per log step and per
+validation; TensorBoard is not a dependency), last/ (updated at every validation and at the
+end) and step_XXXXXXX/ every train.ckpt_every steps. Checkpoints load with `Policy.load(folder)`.
+Configuration: preset -> --variant -> --config FILE -> --set -> the flags below.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from irdp_data.errors import ConfigError, IrdpError
+
+__all__ = ["main", "train", "validate", "build_parser", "config_from_args", "model_inputs", "diffusion_loss", "lr_factor", "ema_update", "setup_distributed"]
+
+HELP = "train ImplicitRDP / variants / the DP baseline on an irdp dataset"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="irdp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="irdp Zarr dataset (made by irdp-data ingest)")
+    p.add_argument("--out", required=True, help="run folder (config, metrics, checkpoints)")
+    p.add_argument("--preset", default="default", choices=["default", "paper"], help="base configuration (default: CPU-sized)")
+    p.add_argument("--variant", default=None, help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp")
+    p.add_argument("--config", default=None, help="YAML/TOML file with sections window/model/diffusion/train over the preset")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one value (YAML syntax), repeatable: --set model.d_model=128")
+    p.add_argument("--max-steps", type=int, default=None, help="optimiser steps in the whole run")
+    p.add_argument("--batch-size", type=int, default=None, help="global batch size")
+    p.add_argument("--seed", type=int, default=None, help="seed of split, data order, augmentation, noise and init")
+    p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
+    p.add_argument("--device", default=None, help="auto, cpu, cuda, cuda:N")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last (bit for bit on CPU)")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs still go to metrics.jsonl)")
+    return p
+
+
+def _set_overrides(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or "." not in key:
+            raise ConfigError(f"--set: expected SECTION.KEY=VALUE, got {item!r}")
+        node = out
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = yaml.safe_load(value)
+    return out
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    from irdp_model.config import deep_merge, resolve_config
+
+    flags = {"max_steps": args.max_steps, "batch_size": args.batch_size, "seed": args.seed, "workers": args.workers, "device": args.device}
+    overrides = deep_merge(_set_overrides(args.set), {"train": {k: v for k, v in flags.items() if v is not None}})
+    return resolve_config(args.preset, args.config, overrides, args.variant)
+
+
+# --------------------------------------------------------------------------------------------
+# Pieces of a training step (small and testable)
+
+
+def lr_factor(step: int, warmup_steps: int, max_steps: int) -> float:
+    """Linear warm-up to 1, then cosine decay to 0 at max_steps."""
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    progress = (step - warmup_steps) / max(1, max_steps - warmup_steps)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def ema_update(ema_model: Any, model: Any, step: int, max_decay: float) -> None:
+    """EMA with a warm-up of the decay (the first steps track the weights closely)."""
+    import torch
+
+    decay = min(max_decay, (1.0 + step) / (10.0 + step))
+    with torch.no_grad():
+        for e, p in zip(ema_model.parameters(), model.parameters()):
+            e.mul_(decay).add_(p.detach(), alpha=1.0 - decay)
+        for e, b in zip(ema_model.buffers(), model.buffers()):
+            e.copy_(b)
+
+
+def model_inputs(batch: dict[str, Any], normalizer: Any) -> tuple[Any, Any, Any, Any]:
+    """A collated batch -> (images, normalised proprio, wrench, action)."""
+    return (
+        batch.get("images"),
+        normalizer.normalize("proprio", batch["proprio"]),
+        normalizer.normalize("wrench", batch["wrench"]),
+        normalizer.normalize("action", batch["action"]),
+    )
+
+
+def diffusion_loss(net: Any, normalizer: Any, schedule: Any, batch: dict[str, Any], eps: Any, k: Any) -> Any:
+    """MSE between the network output and the target of its parameterisation, all a_aug dims."""
+    images, proprio, wrench, action = model_inputs(batch, normalizer)
+    noisy = schedule.add_noise(action, eps, k)
+    out = net(images, proprio, wrench, noisy, k)
+    return ((out - schedule.target(action, eps, k)) ** 2).mean()
+
+
+def setup_distributed(device_name: str) -> tuple[int, int, Any]:
+    """(rank, world size, device); initialises torch.distributed when started by torchrun."""
+    import torch
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if device_name == "auto":
+        device_name = "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        device = torch.device(device_name)
+    except RuntimeError:
+        raise ConfigError(f"train.device: expected auto, cpu, cuda or cuda:N, got {device_name!r}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"train.device: {device_name!r} asked for, but torch sees no CUDA device")
+    if world > 1:
+        import torch.distributed as dist
+
+        if device.type == "cuda":
+            local = int(os.environ.get("LOCAL_RANK", "0"))
+            device = torch.device("cuda", local)
+            torch.cuda.set_device(device)
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return rank, world, device
+
+
+def _to(batch: dict[str, Any], device: Any) -> dict[str, Any]:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+# --------------------------------------------------------------------------------------------
+# The run
+
+
+@dataclass
+class _Run:
+    cfg: Any
+    out: Path
+    rank: int
+    world: int
+    device: Any
+    model: Any
+    net: Any  # the model, or its DDP wrapper
+    ema: Any
+    optimizer: Any
+    normalizer: Any
+    schedule: Any
+    noise_gen: Any
+    train_set: Any
+    val_set: Any
+    step: int = 0
+
+
+def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
+    """Dataset split, normaliser, model, EMA copy, AdamW (two LR groups), DDP wrapper."""
+    import torch
+
+    from irdp_data.torch_dataset import WindowDataset, split_episodes
+    from irdp_data.store import open_dataset
+    from irdp_model.diffusion import NoiseSchedule
+    from irdp_model.normalizer import Normalizer
+    from irdp_model.policy import build_model
+
+    tc = cfg.train
+    rank, world, device = setup_distributed(tc.device)
+    if tc.threads > 0:
+        torch.set_num_threads(tc.threads)
+    ds = open_dataset(data)
+    train_eps, val_eps = split_episodes(ds.n_episodes, cfg.window.val_fraction, tc.seed)
+    train_set = WindowDataset(data, cfg.window, train_eps, augment=True)
+    val_set = WindowDataset(data, cfg.window, val_eps, augment=False) if val_eps else None
+    normalizer = Normalizer(train_set.lowdim_stats())
+    torch.manual_seed(tc.seed)
+    model = build_model(cfg).to(device)
+    ema = copy.deepcopy(model).eval().requires_grad_(False)
+    vision, rest = model.param_groups()
+    groups = [{"params": rest, "lr": tc.lr, "base_lr": tc.lr}]
+    if vision:
+        groups.append({"params": vision, "lr": tc.lr * tc.vision_lr_scale, "base_lr": tc.lr * tc.vision_lr_scale})
+    optimizer = torch.optim.AdamW(groups, lr=tc.lr, weight_decay=tc.weight_decay, betas=(0.95, 0.999))
+    net = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    noise_gen = torch.Generator(device="cpu").manual_seed(tc.seed * 7919 + rank)
+    return _Run(cfg, Path(out), rank, world, device, model, net, ema, optimizer, normalizer,
+                NoiseSchedule(cfg.diffusion), noise_gen, train_set, val_set)
+
+
+def _rng_state(run: _Run) -> dict[str, Any]:
+    import torch
+
+    return {"torch": torch.get_rng_state(), "noise": run.noise_gen.get_state()}
+
+
+def _save(run: _Run, name: str) -> None:
+    from irdp_model.checkpoint import write_checkpoint
+    from irdp_model.policy import Policy
+
+    if run.rank != 0:
+        return
+    policy = Policy(run.cfg, run.ema, run.normalizer, run.device, step=run.step)
+    meta = {"step": run.step, "world_size": run.world, "normalizer": run.normalizer.to_json()}
+    write_checkpoint(run.out / name, policy.save, run.model, run.ema, run.optimizer, _rng_state(run), meta)
+
+
+def _resume(run: _Run) -> None:
+    import torch
+
+    from irdp_model.checkpoint import load_train_state
+    from irdp_model.normalizer import Normalizer
+
+    meta, rng = load_train_state(run.out / "last", run.model, run.ema, run.optimizer)
+    if meta.get("world_size", 1) != run.world:
+        raise ConfigError(f"--resume: checkpoint was written with world size {meta.get('world_size')}, now {run.world}")
+    run.step = int(meta["step"])
+    run.normalizer = Normalizer.from_json(meta["normalizer"])
+    torch.set_rng_state(rng["torch"])
+    run.noise_gen.set_state(rng["noise"])
+
+
+def _train_loader(run: _Run) -> Any:
+    import torch
+
+    from irdp_data.torch_dataset import WindowBatchSampler, collate
+
+    tc = run.cfg.train
+    sampler = WindowBatchSampler(len(run.train_set), tc.batch_size, tc.seed, run.step, run.rank, run.world)
+    return torch.utils.data.DataLoader(
+        run.train_set, batch_sampler=sampler, num_workers=tc.workers, collate_fn=collate,
+        persistent_workers=tc.workers > 0, prefetch_factor=4 if tc.workers > 0 else None,
+        generator=torch.Generator(),  # keeps the loader from drawing on the global RNG (bit-exact resume)
+    )
+
+
+def _train_step(run: _Run, batch: dict[str, Any]) -> tuple[float, float]:
+    import torch
+
+    tc = run.cfg.train
+    factor = lr_factor(run.step, tc.warmup_steps, tc.max_steps)
+    for group in run.optimizer.param_groups:
+        group["lr"] = group["base_lr"] * factor
+    batch = _to(batch, run.device)
+    b = batch["action"].shape[0]
+    eps = torch.randn(batch["action"].shape, generator=run.noise_gen).to(run.device)
+    k = torch.randint(0, run.cfg.diffusion.train_steps, (b,), generator=run.noise_gen).to(run.device)
+    loss = diffusion_loss(run.net, run.normalizer, run.schedule, batch, eps, k)
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf"))
+    run.optimizer.step()
+    ema_update(run.ema, run.model, run.step, tc.ema_decay)
+    run.step += 1
+    return float(loss.detach()), float(grad_norm)
+
+
+def validate(run: _Run) -> dict[str, float]:
+    """EMA model on held-out episodes: diffusion loss (fixed noise) and DDIM action error."""
+    import torch
+
+    from irdp_data.torch_dataset import action_layout, collate
+    from irdp_model.diffusion import ddim_sample
+
+    if run.val_set is None:
+        return {}
+    gen = torch.Generator().manual_seed(12345)
+    tc, lay = run.cfg.train, action_layout(run.cfg.window)
+    n = min(len(run.val_set), tc.val_batches * tc.batch_size)
+    idx = torch.randperm(len(run.val_set), generator=gen)[:n].tolist()
+    losses, pos_err, rot_err = [], [], []
+    with torch.no_grad():
+        for i in range(0, n, tc.batch_size):
+            batch = _to(collate([run.val_set[j] for j in idx[i : i + tc.batch_size]]), run.device)
+            eps = torch.randn(batch["action"].shape, generator=gen).to(run.device)
+            k = torch.randint(0, run.cfg.diffusion.train_steps, (eps.shape[0],), generator=gen).to(run.device)
+            losses.append(float(diffusion_loss(run.ema, run.normalizer, run.schedule, batch, eps, k)))
+            images, proprio, wrench, _ = model_inputs(batch, run.normalizer)
+            slow, fast = run.ema.encode_window(images, proprio, wrench)
+            noise = torch.randn(batch["action"].shape, generator=gen).to(run.device)
+            pred = run.normalizer.unnormalize("action", ddim_sample(lambda x, kk: run.ema.denoise(x, kk, slow, fast), noise, run.schedule))
+            err = (pred - batch["action"])[..., lay["pose"]]
+            pos_err.append(float(err[..., :3].norm(dim=-1).mean()))
+            rot_err.append(float(err[..., 3:].abs().mean()))
+    return {"val_loss": sum(losses) / len(losses), "val_pos_err_mm": 1000 * sum(pos_err) / len(pos_err), "val_rot_err": sum(rot_err) / len(rot_err)}
+
+
+def _log(run: _Run, row: dict[str, Any]) -> None:
+    if run.rank == 0:
+        with open(run.out / "metrics.jsonl", "a") as f:
+            f.write(json.dumps({"step": run.step, **row}) + "\n")
+
+
+def train(args: argparse.Namespace, cfg: Any) -> Path:
+    """The loop: build, optionally resume, step with periodic logs / validation / checkpoints."""
+    from tqdm import tqdm
+
+    from irdp_data.config import save_config
+
+    run = _build(args.data, args.out, cfg)
+    tc = cfg.train
+    if args.resume:
+        _resume(run)
+    elif (run.out / "last").exists():
+        raise ConfigError(f"{run.out}: already holds a run; pass --resume to continue it or choose another --out")
+    if run.rank == 0:
+        run.out.mkdir(parents=True, exist_ok=True)
+        save_config(cfg, run.out / "config.yaml")
+    loader = iter(_train_loader(run))
+    bar = tqdm(total=tc.max_steps, initial=run.step, disable=args.no_progress or run.rank != 0, dynamic_ncols=True)
+    t0, steps0 = time.perf_counter(), run.step
+    while run.step < tc.max_steps:
+        loss, grad_norm = _train_step(run, next(loader))
+        rate = (run.step - steps0) / max(1e-9, time.perf_counter() - t0)
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss:.4f}", steps_s=f"{rate:.2f}")
+        if run.step % tc.log_every == 0:
+            _log(run, {"loss": loss, "grad_norm": grad_norm, "lr": run.optimizer.param_groups[0]["lr"], "steps_per_s": rate,
+                       "samples_per_s": rate * tc.batch_size})
+        if tc.val_every and run.step % tc.val_every == 0 and run.step < tc.max_steps:
+            if run.rank == 0:
+                _log(run, validate(run))
+            _save(run, "last")
+        if tc.ckpt_every and run.step % tc.ckpt_every == 0:
+            _save(run, f"step_{run.step:07d}")
+    bar.close()
+    if run.rank == 0:
+        _log(run, validate(run))
+    _save(run, "last")
+    return run.out / "last"
+
+
+def main(argv: list[str] | None = None) -> int:
+    # OpenMP threads that spin while waiting collapse throughput when the cores are shared (data
+    # workers, other jobs): measured 10x slower steps on a loaded 2-core machine. Only effective
+    # when torch is not imported yet (the console script, torchrun -m).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+        out = train(args, cfg)
+        if int(os.environ.get("RANK", "0")) == 0:
+            print(f"checkpoint: {out}")
+        return 0
+    except IrdpError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    finally:
+        _shutdown_distributed()
+
+
+def _shutdown_distributed() -> None:
+    if "torch.distributed" in sys.modules:
+        import torch.distributed as dist
+
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

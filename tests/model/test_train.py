@@ -1,0 +1,104 @@
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from irdp_data.config import read_config_file
+from irdp_model.config import PRESETS, VARIANTS, RunConfig, resolve_config
+from irdp_model.policy import Policy, build_model
+from irdp_model.train import lr_factor, main
+
+
+def _args(data: Path, out: Path, tiny: dict, *extra: str) -> list[str]:
+    args = ["--data", str(data), "--out", str(out), "--no-progress"]
+    for section, values in tiny.items():
+        for key, value in values.items():
+            args += ["--set", f"{section}.{key}={json.dumps(value)}"]
+    return args + list(extra)
+
+
+def _losses(run: Path) -> list[float]:
+    return [r["loss"] for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if "loss" in r]
+
+
+def test_loss_falls_on_a_tiny_dataset(tiny_dataset, tiny_overrides, tmp_path) -> None:
+    tiny_overrides["train"].update({"batch_size": 16, "lr": 2e-3, "warmup_steps": 5})
+    assert main(_args(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "60")) == 0
+    losses = _losses(tmp_path / "run")
+    assert len(losses) == 60
+    assert np.mean(losses[-15:]) < 0.6 * np.mean(losses[:5])
+
+
+def test_resume_continues_bit_for_bit(tiny_dataset, tiny_overrides, tmp_path) -> None:
+    tiny_overrides["train"]["ckpt_every"] = 3
+    tiny_overrides["model"]["dropout"] = 0.1  # dropout draws from the global RNG: resume must restore it
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(_args(tiny_dataset, a, tiny_overrides, "--max-steps", "6")) == 0
+    b.mkdir()
+    shutil.copytree(a / "step_0000003", b / "last")  # as if the run had stopped after step 3
+    assert main(_args(tiny_dataset, b, tiny_overrides, "--max-steps", "6", "--resume")) == 0
+    sa, sb = load_file(str(a / "last" / "train_state.safetensors")), load_file(str(b / "last" / "train_state.safetensors"))
+    assert sa.keys() == sb.keys()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert _losses(a)[3:] == _losses(b)
+    ckpt3 = load_file(str(a / "step_0000003" / "train_state.safetensors"))
+    assert not torch.equal(ckpt3["model/proprio_proj.weight"], sa["model/proprio_proj.weight"])  # it did train on
+
+
+def test_smoke_train_load_predict(tiny_dataset, tiny_overrides, tmp_path) -> None:
+    tiny_overrides["train"]["val_every"] = 2
+    assert main(_args(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "3")) == 0
+    rows = [json.loads(r) for r in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert any("val_pos_err_mm" in r for r in rows)
+    assert read_config_file(tmp_path / "run" / "config.yaml")["train"]["max_steps"] == 3
+    policy = Policy.load(tmp_path / "run" / "last")
+    assert policy.step == 3 and policy.config.model.d_model == 32
+    ep = __import__("irdp_data.store", fromlist=["open_dataset"]).open_dataset(tiny_dataset).episode(0)
+    obs = {"images": ep["camera0_rgb"][8:10], "tcp_pos": ep["tcp_pos"][8:10], "tcp_quat": ep["tcp_quat"][8:10], "wrench": ep["wrench_tcp"][8:10]}
+    chunk = policy.predict_chunk(obs, torch.Generator().manual_seed(0))
+    assert chunk.pos_m.shape == (16, 3) and chunk.quat_xyzw.shape == (16, 4) and chunk.virtual_target_m.shape == (16, 3)
+    np.testing.assert_allclose(np.linalg.norm(chunk.quat_xyzw, axis=1), 1.0, atol=1e-9)
+    # normalised outputs are clipped to [-1, 1]: positions stay within the training range around the TCP
+    assert np.abs(chunk.pos_m - ep["tcp_pos"][9]).max() < 0.2
+    again = policy.predict_chunk(obs, torch.Generator().manual_seed(0))
+    assert np.array_equal(chunk.pos_m, again.pos_m)
+
+
+def test_cli_errors_are_one_line(tiny_dataset, tiny_overrides, tmp_path, capsys) -> None:
+    assert main(_args(tiny_dataset, tmp_path / "r", tiny_overrides, "--set", "model.depth=3")) == 2
+    err = capsys.readouterr().err
+    assert "unknown keys ['depth']" in err and len(err.strip().splitlines()) == 1
+    assert main(_args(tiny_dataset, tmp_path / "r", tiny_overrides, "--resume")) == 2
+    assert "no checkpoint to resume from" in capsys.readouterr().err
+    assert main(_args(tmp_path / "missing.zarr", tmp_path / "r", tiny_overrides)) == 2
+    assert "not an irdp dataset" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "--resume" in capsys.readouterr().out
+
+
+def test_presets_variants_and_paper_yaml() -> None:
+    paper = resolve_config("paper")
+    assert (paper.model.n_layers, paper.model.n_heads, paper.model.d_model) == (7, 4, 768)
+    assert (paper.window.horizon, paper.window.n_obs_steps, paper.diffusion.train_steps) == (16, 2, 100)
+    yaml_path = Path(__file__).parents[2] / "configs" / "paper.yaml"
+    assert resolve_config("default", yaml_path) == paper
+    assert resolve_config("default", Path(__file__).parents[2] / "configs" / "default.yaml") == resolve_config("default")
+    tiny = {"model": {"d_model": 32, "n_layers": 1, "vision_width": 16, "unet_dims": [32, 64]}}
+    for name in VARIANTS:
+        cfg = resolve_config("default", None, tiny, variant=name)
+        assert cfg.variant == name
+        build_model(cfg)
+    assert set(PRESETS) == {"default", "paper"}
+    assert resolve_config("default") == RunConfig()  # the dataclass defaults are the default preset
+
+
+def test_lr_schedule() -> None:
+    assert lr_factor(0, 10, 100) == pytest.approx(0.1)
+    assert lr_factor(9, 10, 100) == pytest.approx(1.0)
+    assert lr_factor(55, 10, 100) == pytest.approx(0.5)
+    assert lr_factor(100, 10, 100) == pytest.approx(0.0)
