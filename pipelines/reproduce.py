@@ -1,0 +1,414 @@
+"""Reproduce the paper's Tables I-IV in simulation: record, ingest, train every method, evaluate.
+
+    python -m pipelines.reproduce --tasks box_flip --out results/                       # reduced (2-core CPU)
+    python -m pipelines.reproduce --schedule full --tasks box_flip,switch_toggle,hole_insert --out results/
+
+Stages, each skipped when its output is already complete (so an interrupted run continues where
+it stopped; training resumes from its last checkpoint):
+  record   `irdp-sim record` demonstrations, seeds 0..E-1         WORK/demos/<task>/
+  ingest   `irdp-data ingest` into one Zarr dataset per task       WORK/data/<task>.zarr
+  train    `irdp-train --variant <method>` per task and method     WORK/runs/<task>/<method>/
+  eval     `irdp-eval` on held-out seeds (1000000 + i)             WORK/eval/<task>/<method>/
+  tables   Tables I-IV in the paper's layout                        OUT/tables.md, OUT/results.json
+
+Methods are the training variants of `irdp_model.config.VARIANTS` that the tables use (DP is the
+CNN U-Net baseline; RDP is not part of this toolkit and stays "not yet run"). Schedules:
+  reduced  40 demos, a small network (2 layers x 128 wide, quarter-width ResNet-18 on 40x40
+           crops), 800 training steps, 10 trials per method; sized for the shared 2-core machine
+  full     40 demos, the `default` preset at its 3000 steps (use `--preset paper` for the
+           paper's network), 20 trials per method, as the paper; for a GPU
+Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
+only the tables, the per-method results and the exact command with the git revision.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["TABLES", "SCHEDULES", "Schedule", "Table", "methods_for", "render_tables", "main"]
+
+NOT_YET_RUN = "not yet run"
+EVAL_SEED_BASE = 1_000_000  # evaluation seeds; recordings use 0 .. episodes-1
+
+
+@dataclass(frozen=True)
+class Table:
+    """One of the paper's tables: rows (label, method or None for a row this toolkit lacks) x tasks."""
+
+    key: str
+    caption: str
+    tasks: tuple[str, ...]
+    rows: tuple[tuple[str, str | None], ...]
+    paper: dict[str, tuple[str, ...]]  # the paper's real-robot numbers, row label -> cells (for reference)
+
+
+TABLES: tuple[Table, ...] = (
+    Table("I", "Success Rate Compared with Baseline Methods", ("box_flip", "switch_toggle", "hole_insert"),
+          (("DP", "dp"), ("RDP", None), ("ImplicitRDP (Ours)", "implicitrdp")),
+          {"DP": ("0/20", "8/20", "0/20"), "RDP": ("16/20", "10/20", "5/20"), "ImplicitRDP (Ours)": ("18/20", "18/20", "8/20")}),
+    Table("II", "Comparison between Open-loop and Closed-loop Control", ("box_flip", "switch_toggle"),
+          (("ImplicitRDP w.o. SSL and VRR", "no_ssl_no_vrr"), ("ImplicitRDP w.o. SSL", "no_ssl"), ("ImplicitRDP (Ours)", "implicitrdp")),
+          {"ImplicitRDP w.o. SSL and VRR": ("6/20", "5/20"), "ImplicitRDP w.o. SSL": ("4/20", "15/20"), "ImplicitRDP (Ours)": ("18/20", "18/20")}),
+    Table("III", "Comparison of Different Auxiliary Tasks", ("box_flip", "switch_toggle"),
+          (("None", "aux_none"), ("Force Prediction", "aux_force"), ("Virtual Target Prediction (Ours)", "implicitrdp")),
+          {"None": ("6/20", "6/20"), "Force Prediction": ("8/20", "10/20"), "Virtual Target Prediction (Ours)": ("18/20", "18/20")}),
+    Table("IV", "Ablation Study on Learning Stability", ("box_flip", "switch_toggle"),
+          (("ImplicitRDP (ε-prediction)", "eps"), ("ImplicitRDP (sample-prediction)", "sample"),
+           ("ImplicitRDP (6D Rotation)", "rot6d"), ("ImplicitRDP (Ours)", "implicitrdp")),
+          {"ImplicitRDP (ε-prediction)": ("9/20", "18/20"), "ImplicitRDP (sample-prediction)": ("7/20", "14/20"),
+           "ImplicitRDP (6D Rotation)": ("16/20", "12/20"), "ImplicitRDP (Ours)": ("18/20", "18/20")}),
+)  # fmt: skip
+
+TASK_TITLES = {"box_flip": "Box Flipping", "switch_toggle": "Switch Toggling", "hole_insert": "Hole Inserting"}
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """How much work each stage does."""
+
+    episodes: int  # demonstrations recorded per task
+    image_size: str  # camera WIDTHxHEIGHT of the recordings (and of the evaluation renders)
+    preset: str  # irdp-train preset
+    max_steps: int | None  # training steps per method (None: the preset's)
+    batch_size: int | None  # None: the preset's
+    trials: int  # evaluation trials per method and task
+    overrides: tuple[str, ...] = field(default_factory=tuple)  # irdp-train --set items
+
+
+SCHEDULES: dict[str, Schedule] = {
+    "reduced": Schedule(
+        episodes=40, image_size="96x96", preset="default", max_steps=800, batch_size=16, trials=10,
+        overrides=("window.image_hw=[48,48]", "window.crop_hw=[40,40]", "model.d_model=128", "model.n_layers=2",
+                   "model.vision_width=16", "train.warmup_steps=50", "train.val_every=400", "train.ckpt_every=0",
+                   "train.workers=0", "train.threads=1"),
+    ),
+    "full": Schedule(episodes=40, image_size="128x128", preset="default", max_steps=None, batch_size=None, trials=20),
+}  # fmt: skip
+
+
+def methods_for(task: str, only: list[str] | None = None) -> list[str]:
+    """The methods the tables need for `task`, in table order (optionally restricted to `only`)."""
+    out: list[str] = []
+    for table in TABLES:
+        if task in table.tasks:
+            out += [m for _, m in table.rows if m is not None and m not in out]
+    return [m for m in out if only is None or m in only]
+
+
+# --------------------------------------------------------------------------------------------
+# Stages
+
+
+def _add_time(work: Path, key: str, seconds: float) -> None:
+    """Accumulate the wall time of a stage in WORK/timings.json (across resumed invocations)."""
+    path = work / "timings.json"
+    times = json.loads(path.read_text()) if path.is_file() else {}
+    times[key] = round(times.get(key, 0.0) + seconds, 1)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(times, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def _run(cmd: list[str], log: Path, work: Path, key: str) -> None:
+    """Run one toolkit command, its output appended to `log`; a failure stops the pipeline."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(log, "a") as f:
+        f.write(f"$ {' '.join(cmd)}\n")
+        f.flush()
+        rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT)
+    _add_time(work, key, time.perf_counter() - t0)
+    if rc != 0:
+        raise SystemExit(f"error: command failed with exit {rc} (log: {log}): {' '.join(cmd)}")
+
+
+def _record(task: str, sched: Schedule, work: Path, jobs: int) -> Path:
+    demos = work / "demos" / task
+    summary = demos / "summary.json"
+    if summary.is_file() and len(json.loads(summary.read_text())) >= sched.episodes:
+        return demos
+    _run([sys.executable, "-m", "pipelines.sim.cli", "record", "--task", task, "--episodes", str(sched.episodes),
+          "--out", str(demos), "--image-size", sched.image_size, "--jobs", str(jobs), "--overwrite"],
+         work / "logs" / f"record_{task}.log", work, f"record/{task}")  # fmt: skip
+    return demos
+
+
+def _ingest(task: str, sched: Schedule, work: Path, demos: Path) -> Path:
+    from irdp_data.errors import IrdpError
+    from irdp_data.store import open_dataset
+
+    data = work / "data" / f"{task}.zarr"
+    if data.exists():
+        try:
+            if open_dataset(data).n_episodes >= sched.episodes:
+                return data
+        except IrdpError:  # not readable as a dataset yet: ingest reports what is wrong with it
+            pass
+    # ingest skips sources already stored (same sha256), so a partial dataset is completed
+    files = sorted(str(p) for p in demos.glob(f"{task}_*.mcap"))[: sched.episodes]
+    _run([sys.executable, "-m", "irdp_data.cli", "ingest", *files, "--out", str(data), "--no-progress"],
+         work / "logs" / f"ingest_{task}.log", work, f"ingest/{task}")
+    return data
+
+
+def _train_done(run: Path, max_steps: int | None) -> bool:
+    meta = run / "last" / "config.json"
+    if not meta.is_file():
+        return False
+    info = json.loads(meta.read_text())
+    target = max_steps if max_steps is not None else info["config"]["train"]["max_steps"]
+    return int(info.get("step", 0)) >= int(target)
+
+
+def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, preset: str) -> Path:
+    run = work / "runs" / task / method
+    if _train_done(run, sched.max_steps):
+        return run / "last"
+    cmd = [sys.executable, "-m", "irdp_model.train", "--data", str(data), "--out", str(run), "--preset", preset,
+           "--variant", method, "--no-progress"]
+    if sched.max_steps is not None:
+        cmd += ["--max-steps", str(sched.max_steps)]
+    if sched.batch_size is not None:
+        cmd += ["--batch-size", str(sched.batch_size)]
+    for item in sched.overrides:
+        cmd += ["--set", item]
+    if (run / "last").exists():
+        cmd.append("--resume")
+    _run(cmd, work / "logs" / f"train_{task}_{method}.log", work, f"train/{task}/{method}")
+    return run / "last"
+
+
+def _evaluate(task: str, method: str, sched: Schedule, work: Path, ckpt: Path, data: Path, trials: int) -> dict[str, Any]:
+    from pipelines.evaluate import EvalConfig, evaluate
+
+    out = work / "eval" / task / method
+    res_file = out / "results.json"
+    if res_file.is_file():
+        res = json.loads(res_file.read_text())
+        if res.get("n_trials") == trials and res.get("checkpoint_step") == _step(ckpt):
+            return res
+    import torch
+
+    torch.set_num_threads(1)  # the evaluation shares the CPU with training: one thread, no oversubscription
+    cfg = EvalConfig(task=task, trials=trials, seed_base=EVAL_SEED_BASE, method=method)
+    t0 = time.perf_counter()
+    res = evaluate(ckpt, cfg, out, data=data, progress=True)
+    _add_time(work, f"eval/{task}/{method}", time.perf_counter() - t0)
+    return res
+
+
+def _step(ckpt: Path) -> int:
+    return int(json.loads((ckpt / "config.json").read_text()).get("step", 0))
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+
+
+def _cell(results: dict[str, dict[str, Any]], task: str, method: str | None) -> str:
+    if method is None:
+        return NOT_YET_RUN
+    res = results.get(task, {}).get(method)
+    if res is None:
+        return "—"
+    return f"{res['n_success']}/{res['n_trials']}"
+
+
+def render_tables(results: dict[str, dict[str, Any]]) -> str:
+    """Markdown of Tables I-IV; `results[task][method]` holds evaluation summaries (n_success, n_trials)."""
+    lines: list[str] = []
+    for t in TABLES:
+        lines += [f"### Table {t.key}: {t.caption}", ""]
+        lines.append("| Method | " + " | ".join(TASK_TITLES[x] for x in t.tasks) + " |")
+        lines.append("| --- |" + " --- |" * len(t.tasks))
+        for label, method in t.rows:
+            lines.append(f"| {label} | " + " | ".join(_cell(results, task, method) for task in t.tasks) + " |")
+        lines += ["", "Paper (real robot, 20 trials): " + "; ".join(f"{k} " + " / ".join(v) for k, v in t.paper.items()), ""]
+    return "\n".join(lines)
+
+
+def _git_revision() -> str:
+    try:
+        rev = subprocess.check_output(["git", "rev-parse", "HEAD"], text=True, stderr=subprocess.DEVNULL).strip()
+        dirty = subprocess.call(["git", "diff", "--quiet", "HEAD"], stderr=subprocess.DEVNULL) != 0
+        untracked = bool(subprocess.check_output(["git", "status", "--porcelain"], text=True).strip())
+        return rev + (" (with uncommitted changes)" if dirty or untracked else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+ATTENTION_METHODS = (("implicitrdp", "virtual target (ours)", "tab:green"), ("aux_force", "force prediction", "tab:purple"),
+                     ("aux_none", "no auxiliary task", "tab:gray"))  # fmt: skip
+
+
+def plot_attention_comparison(task: str, results: dict[str, dict[str, Any]], path: Path) -> Path | None:
+    """The paper's attention figure for Table III's methods: first-layer attention to visual (solid)
+    and force (dashed) tokens over each method's first evaluation rollout, window 10."""
+    from pipelines.evaluate import _figure, smooth
+
+    series = [(results[m]["attention_first_trial"], label, color) for m, label, color in ATTENTION_METHODS
+              if results.get(m, {}).get("attention_first_trial", {}).get("t_s")]  # fmt: skip
+    if not series:
+        return None
+    fig = _figure(7.0, 3.2)
+    ax = fig.subplots()
+    for att, label, color in series:
+        ax.plot(att["t_s"], smooth(att["visual"]), color=color, lw=1.5, label=f"{label}: visual")
+        ax.plot(att["t_s"], smooth(att["force"]), color=color, lw=1.5, ls="--", label=f"{label}: force")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("summed attention weight")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title(f"{TASK_TITLES[task]}: first-layer attention, mean over heads, queries, DDIM steps (window 10)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def _copy_figures(work: Path, out: Path, results: dict[str, dict[str, Any]]) -> list[str]:
+    """Small, commit-ready figures in OUT/figures: attention comparison, strips and wrench curves."""
+    import shutil
+
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for task, by_method in results.items():
+        att = plot_attention_comparison(task, by_method, fig_dir / f"{task}_attention.png")
+        if att is not None:
+            written.append(att.name)
+        for method in by_method:
+            src = work / "eval" / task / method
+            for name, dst in (("strip.png", f"{task}_{method}_strip.png"), ("wrench/trial_000.png", f"{task}_{method}_wrench_trial0.png")):
+                if (src / name).is_file():
+                    shutil.copyfile(src / name, fig_dir / dst)
+                    written.append(dst)
+    return written
+
+
+def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str, Any], work: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    figures = _copy_figures(work, out, results)
+    summary = {task: {m: {k: r[k] for k in ("n_success", "n_trials", "n_failure_force", "n_timeout", "checkpoint_step",
+                                              "mean_latency_ms", "p99_latency_ms", "mode") if k in r}
+                      for m, r in by.items()} for task, by in results.items()}  # fmt: skip
+    (out / "results.json").write_text(json.dumps({**meta, "results": summary}, indent=1))
+    head = [
+        "# Reproduction of the paper's Tables I-IV in the MuJoCo tasks",
+        "",
+        f"- command: `{meta['command']}`",
+        f"- git revision: {meta['git_revision']}",
+        f"- schedule: **{meta['schedule']}** ({meta['schedule_detail']})",
+        f"- finished: {meta['finished_utc']}; wall time summed over all (resumed) invocations: "
+        f"{meta['stage_wall_s'] / 60:.1f} min (per stage in results.json, `stage_wall_s_by_key`)",
+        "- cells: successes / trials on held-out seeds; '—' = not run in this schedule; RDP is not part of this toolkit.",
+        "",
+    ]
+    if meta["schedule"] != "full":
+        head += ["**This is a reduced schedule** (small network, short training, few trials) so that it fits the shared",
+                 "2-core CPU; its numbers are not comparable to the paper's 20-trial real-robot results.", ""]  # fmt: skip
+    tail = ["### Figures", "", *[f"- `figures/{name}`" for name in figures], ""] if figures else []
+    (out / "tables.md").write_text("\n".join(head) + render_tables(results) + "\n" + "\n".join(tail))
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m pipelines.reproduce", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--tasks", default="box_flip", help="comma-separated tasks (box_flip,switch_toggle,hole_insert)")
+    p.add_argument("--out", type=Path, default=Path("results"), help="where tables.md and results.json go")
+    p.add_argument("--work", type=Path, default=Path("runs/reproduce"), help="demos, datasets, checkpoints, evaluations")
+    p.add_argument("--schedule", choices=sorted(SCHEDULES), default="reduced", help="reduced (CPU, default) or full (GPU)")
+    p.add_argument("--preset", default=None, help="irdp-train preset (default: the schedule's; 'paper' for the paper's network)")
+    p.add_argument("--methods", default=None, help="comma-separated subset of the tables' methods (default: all)")
+    p.add_argument("--episodes", type=int, default=None, help="demonstrations per task (default: the schedule's)")
+    p.add_argument("--max-steps", type=int, default=None, help="training steps per method (default: the schedule's)")
+    p.add_argument("--trials", type=int, default=None, help="evaluation trials per method (default: the schedule's)")
+    p.add_argument("--stages", default="record,ingest,train,eval,tables", help="comma-separated stages to run")
+    p.add_argument("--jobs", type=int, default=1, help="parallel recording processes")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: no spinning threads on a shared CPU
+    from dataclasses import replace
+    from datetime import datetime, timezone
+
+    from irdp_data.errors import ConfigError, IrdpError
+    from pipelines.sim.tasks import TASK_NAMES
+
+    args = build_parser().parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        tasks = [t for t in args.tasks.split(",") if t]
+        bad = [t for t in tasks if t not in TASK_NAMES]
+        if bad or not tasks:
+            raise ConfigError(f"--tasks: expected names from {', '.join(TASK_NAMES)}, got {args.tasks!r}")
+        stages = set(args.stages.split(","))
+        known = {"record", "ingest", "train", "eval", "tables"}
+        if not stages <= known:
+            raise ConfigError(f"--stages: expected a subset of {sorted(known)}, got {sorted(stages - known)}")
+        only = args.methods.split(",") if args.methods else None
+        all_methods = {m for t in TABLES for _, m in t.rows if m}
+        if only and not set(only) <= all_methods:
+            raise ConfigError(f"--methods: expected names from {sorted(all_methods)}, got {sorted(set(only) - all_methods)}")
+        sched = SCHEDULES[args.schedule]
+        sched = replace(sched, **{k: v for k, v in (("episodes", args.episodes), ("max_steps", args.max_steps),
+                                                    ("trials", args.trials)) if v is not None})  # fmt: skip
+        preset = args.preset or sched.preset
+        work: Path = args.work
+        results: dict[str, dict[str, Any]] = {}
+        for task in tasks:
+            demos = _record(task, sched, work, args.jobs) if "record" in stages else work / "demos" / task
+            data = _ingest(task, sched, work, demos) if "ingest" in stages else work / "data" / f"{task}.zarr"
+            for method in methods_for(task, only):
+                print(f"[{time.perf_counter() - t0:7.0f} s] {task} / {method}", flush=True)
+                run = work / "runs" / task / method
+                ckpt = _train(task, method, sched, work, data, preset) if "train" in stages else run / "last"
+                res_file = work / "eval" / task / method / "results.json"
+                if "eval" in stages and _train_done(run, sched.max_steps):  # never a checkpoint still training
+                    results.setdefault(task, {})[method] = _evaluate(task, method, sched, work, ckpt, data, sched.trials)
+                elif res_file.is_file():
+                    results.setdefault(task, {})[method] = json.loads(res_file.read_text())
+        if "tables" in stages:
+            detail = (f"{sched.episodes} demos/task, preset {preset}, {sched.max_steps or 'preset'} training steps, "
+                      f"batch {sched.batch_size or 'preset'}, {sched.trials} trials/method"
+                      + (f", overrides {' '.join(sched.overrides)}" if sched.overrides else ""))  # fmt: skip
+            t_file = work / "timings.json"
+            timings = json.loads(t_file.read_text()) if t_file.is_file() else {}
+            meta = {
+                "command": "python -m pipelines.reproduce " + " ".join(argv if argv is not None else sys.argv[1:]),
+                "git_revision": _git_revision(),
+                "schedule": args.schedule,
+                "schedule_detail": detail,
+                "finished_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                "wall_s": time.perf_counter() - t0,
+                "stage_wall_s": sum(timings.values()),
+                "stage_wall_s_by_key": timings,
+                "load_average_at_end": os.getloadavg()[0],
+                "eval_seed_base": EVAL_SEED_BASE,
+            }
+            _write_outputs(args.out, results, meta, work)
+            print(f"tables: {args.out / 'tables.md'}")
+        return 0
+    except IrdpError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

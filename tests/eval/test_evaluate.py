@@ -1,0 +1,79 @@
+"""irdp-eval in the real MuJoCo tasks: the observation pipeline matches the ingest, and the loop writes its files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from irdp_data.ingest import ingest_files
+from irdp_data.ingest_config import IngestConfig
+from irdp_data.store import open_dataset
+from pipelines.evaluate import EvalConfig, ObservationAdapter, evaluate, main
+from pipelines.sim.env import make_env
+from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
+from viewer.rrd import read_rrd
+
+
+@pytest.mark.parametrize(("wrench_key", "wrench_mean_s"), [("wrench_tcp", 0.0), ("wrench_world", 0.02)])
+def test_policy_inputs_equal_what_the_ingest_stored(tmp_path: Path, wrench_key: str, wrench_mean_s: float) -> None:
+    """Replay the scripted teacher of a recorded seed: the adapter's rows equal the dataset's rows."""
+    env = make_env("switch_toggle", seed=4, image_size=(40, 32), camera_rate_hz=CAMERA_RATE_HZ)
+    record_episode(env, 4, tmp_path / "switch_toggle_00004.mcap")
+    data = tmp_path / "d.zarr"
+    ingest_files([tmp_path / "switch_toggle_00004.mcap"], data,
+                 IngestConfig(image_size=(20, 16), wrench_mean_s=wrench_mean_s), progress=False)  # fmt: skip
+    ep = open_dataset(data).episode(0)
+    adapter = ObservationAdapter(wrench_key, (20, 16), 90, wrench_mean_s)
+    obs = env.reset(4)
+    teacher = env.task.make_teacher(env)
+    rows = []
+    while True:
+        rows.append(adapter.row(obs, use_images=True))
+        res = env.step(*teacher.act(obs))
+        obs = res.obs
+        if res.done:
+            rows.append(adapter.row(obs, use_images=True))
+            break
+    n = len(ep["tcp_pos"])
+    assert len(rows) == n
+    np.testing.assert_array_equal(np.stack([r.image for r in rows]), ep["camera0_rgb"])
+    np.testing.assert_allclose(np.stack([r.tcp_pos_m for r in rows]), ep["tcp_pos"], atol=1e-6)
+    np.testing.assert_allclose(np.stack([r.wrench for r in rows]), ep[wrench_key], atol=1e-4)
+
+
+def test_eval_loop_runs_a_checkpoint_and_writes_its_results(tmp_path: Path, tiny_checkpoint: Path) -> None:
+    cfg = EvalConfig(task="box_flip", trials=2, seed_base=500, camera_size=(32, 32), max_seconds=0.8, strip_trials=2, rerun=True)
+    out = tmp_path / "eval"
+    summary = evaluate(tiny_checkpoint, cfg, out, progress=False)
+    res = json.loads((out / "results.json").read_text())
+    assert res["n_trials"] == 2 and [t["seed"] for t in res["trials"]] == [500, 501]
+    assert res["mode"] == "closed_loop" and res["method"] == "implicitrdp"
+    for t in res["trials"]:  # an untrained policy does not flip the box in 0.8 s: the time limit ends it
+        assert not t["success"] and t["failure"] and "time limit 0.8 s" in t["reason"] and t["steps"] == 8
+    assert res["n_success"] + res["n_timeout"] + res["n_failure_force"] <= 2 and summary["n_success"] == 0
+    md = (out / "results.md").read_text()
+    assert "| implicitrdp | box_flip | 0/2 |" in md and "| 500 | failure | time limit 0.8 s reached | 8 |" in md
+    for name in ("wrench/trial_000.png", "wrench/trial_001.png", "strip.png", "attention.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    entities = read_rrd(out / "rollout.rrd")  # the first rollout, read back from the Rerun file
+    assert {"camera/rgb", "world/tcp", "plots/force_world_n"} <= set(entities)
+    # the same seeds give the same rollouts (seeded noise, deterministic physics)
+    again = evaluate(tiny_checkpoint, EvalConfig(**{**cfg.__dict__, "plots": False, "rerun": False}), tmp_path / "again", progress=False)
+    assert [t["max_force_n"] for t in again["trials"]] == [t["max_force_n"] for t in res["trials"]]
+
+
+def test_cli_refuses_seeds_that_were_recorded_and_bad_checkpoints(tmp_path: Path, tiny_checkpoint: Path, capsys) -> None:
+    env = make_env("box_flip", seed=7, image_size=(32, 32), camera_rate_hz=CAMERA_RATE_HZ)
+    env.task.max_duration_s = 0.3
+    record_episode(env, 7, tmp_path / "box_flip_00007.mcap")
+    ingest_files([tmp_path / "box_flip_00007.mcap"], tmp_path / "d.zarr", IngestConfig(), progress=False)
+    rc = main(["--checkpoint", str(tiny_checkpoint), "--task", "box_flip", "--trials", "2", "--seed-base", "6",
+               "--data", str(tmp_path / "d.zarr"), "--out", str(tmp_path / "e"), "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "overlap the recorded seeds" in err and "Traceback" not in err
+    assert not (tmp_path / "e" / "results.json").exists()
+    rc = main(["--checkpoint", str(tmp_path), "--task", "box_flip", "--out", str(tmp_path / "e"), "--no-progress"])
+    assert rc == 2 and "not an irdp checkpoint (missing config.json)" in capsys.readouterr().err

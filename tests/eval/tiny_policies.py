@@ -1,0 +1,58 @@
+"""Tiny policies from real configurations (random weights) and random observation rows, for tests/eval."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import torch
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+torch.set_num_threads(1)  # shared 2-core machine: no OpenMP oversubscription
+
+TINY = {
+    "window": {"image_hw": [24, 24], "crop_hw": [20, 20], "horizon": 16, "n_obs_steps": 2},
+    "model": {"d_model": 32, "n_layers": 2, "n_heads": 4, "vision_width": 16, "dropout": 0.0, "unet_dims": [32, 64], "time_dim": 32},
+    "diffusion": {"inference_steps": 4},
+    "train": {"device": "cpu"},
+}
+
+
+def tiny_policy(variant: str = "implicitrdp", seed: int = 0, **window: object):
+    """A random-weight policy of `variant` with a normaliser covering plausible sim ranges."""
+    from irdp_data.torch_dataset import action_dim, proprio_dim
+    from irdp_model.config import deep_merge, resolve_config
+    from irdp_model.normalizer import Normalizer
+    from irdp_model.policy import Policy, build_model
+
+    cfg = resolve_config("default", None, deep_merge(TINY, {"window": dict(window)}), variant)
+    torch.manual_seed(seed)
+    model = build_model(cfg)
+    w = cfg.window
+    p, a = proprio_dim(w), action_dim(w)
+    stats = {
+        "proprio": (np.full(p, -0.3), np.full(p, 0.3)),
+        "wrench": (np.array([-5, -5, -5, -0.2, -0.2, -0.2]), np.array([5, 5, 5, 0.2, 0.2, 0.2])),
+        "action": (np.full(a, -0.05), np.full(a, 0.05)),
+    }
+    if w.aux_target == "virtual_target":
+        lo, hi = stats["action"]
+        lo[-1], hi[-1] = 200.0, 10000.0  # k_adp
+    return Policy(cfg, model, Normalizer(stats))
+
+
+def random_rows(n: int, seed: int, image_hw: tuple[int, int] = (24, 24)):
+    from irdp_model.inference import ObsRow
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for k in range(n):
+        quat = (Rotation.from_euler("xyz", [np.pi, 0.05 * k, 0.0]) * Rotation.from_rotvec(0.02 * rng.standard_normal(3))).as_quat()
+        rows.append(ObsRow(
+            image=rng.integers(0, 255, (*image_hw, 3), dtype=np.uint8),
+            tcp_pos_m=np.array([0.01 * k, 0.0, 0.1]) + 0.002 * rng.standard_normal(3),
+            tcp_quat_xyzw=quat,
+            wrench=np.concatenate([3.0 * rng.standard_normal(3), 0.1 * rng.standard_normal(3)]),
+        ))  # fmt: skip
+    return rows
