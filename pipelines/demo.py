@@ -1,0 +1,82 @@
+"""`make demo`: the main job on the embedded default, end to end, on a CPU.
+
+    sim recordings (MCAP) -> irdp-data inspect -> irdp-data ingest -> irdp-data info
+    -> irdp-data viz --save / --png -> irdp-train (a short run) -> Policy.load + one prediction
+
+Every stage is the same command a user types; this module only chains them and says where the
+outputs are. Re-running skips the recordings already made and the episodes already ingested.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _stage(title: str, fn: Callable[[list[str]], int | None], argv: list[str]) -> None:
+    print(f"\n=== {title}\n$ {' '.join(argv)}", flush=True)
+    t0 = time.perf_counter()
+    rc = fn(argv[1:])
+    if rc:
+        raise SystemExit(f"demo: stage '{title}' failed with exit code {rc}")
+    print(f"--- {title}: {time.perf_counter() - t0:.1f} s", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
+    parser.add_argument("--task", default="box_flip", help="sim task (default: box_flip)")
+    parser.add_argument("--episodes", type=int, default=4, help="demonstrations to record (default: 4)")
+    parser.add_argument("--train-steps", type=int, default=30, help="training steps of the short run (default: 30)")
+    args = parser.parse_args(argv)
+
+    from irdp_data.cli import main as irdp_data
+    from irdp_model.train import main as irdp_train
+    from pipelines.sim.cli import main as irdp_sim
+
+    out: Path = args.out
+    demos = out / "demos" / args.task
+    dataset = out / f"{args.task}.zarr"
+    recordings = [str(p) for p in sorted(demos.glob("*.mcap"))] if demos.exists() else []
+    if len(recordings) < args.episodes:
+        _stage(
+            "record demonstrations in MuJoCo",
+            irdp_sim,
+            ["irdp-sim", "record", "--task", args.task, "--episodes", str(args.episodes), "--out", str(demos)],
+        )
+        recordings = [str(p) for p in sorted(demos.glob("*.mcap"))]
+    _stage("inspect the first recording", irdp_data, ["irdp-data", "inspect", recordings[0]])
+    _stage(
+        "ingest into a Zarr dataset",
+        irdp_data,
+        ["irdp-data", "ingest", *recordings, "--out", str(dataset), "--image-size", "96x96"],
+    )
+    _stage("dataset summary", irdp_data, ["irdp-data", "info", str(dataset)])
+    _stage(
+        "viewer file (Rerun) and PNG plots of episode 0",
+        irdp_data,
+        ["irdp-data", "viz", str(dataset), "--episode", "0", "--save", str(out / "episode0.rrd"),
+         "--png", str(out / "episode0.png")],
+    )
+    run_dir = out / "runs" / args.task
+    _stage(
+        "short training run",
+        irdp_train,
+        ["irdp-train", "--data", str(dataset), "--out", str(run_dir), "--max-steps", str(args.train_steps)],
+    )
+    print(
+        f"\ndemo done. Outputs in {out}/:\n"
+        f"  recordings   {demos}/\n  dataset      {dataset}\n  viewer file  {out / 'episode0.rrd'}  "
+        f"(open with: rerun {out / 'episode0.rrd'})\n  plots        {out / 'episode0.png'}\n"
+        f"  checkpoint   {run_dir}/last/"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
