@@ -9,10 +9,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from collections.abc import Callable
 
 from irdp_data.errors import IrdpError
 
-__all__ = ["main", "run_cli"]
+__all__ = ["main", "run_cli", "guarded"]
 
 SUBCOMMANDS = {
     "inspect": "irdp_data.inspect",
@@ -35,8 +36,14 @@ def run_cli(prog: str, description: str, subcommands: dict[str, str], argv: list
         )
         module.add_arguments(p)
     args = parser.parse_args(argv)
+    return guarded(lambda: modules[args.command].run(args))
+
+
+def guarded(body: Callable[[], int | None]) -> int:
+    """Run a command's body the way every toolkit CLI does: an IrdpError is one line on stderr and
+    exit 2 (no traceback), Ctrl-C exits 130; otherwise the body's exit code (None = 0)."""
     try:
-        return int(modules[args.command].run(args) or 0)
+        return int(body() or 0)
     except IrdpError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

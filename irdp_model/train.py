@@ -29,7 +29,8 @@ from typing import Any
 
 import yaml
 
-from irdp_data.errors import ConfigError, IrdpError
+from irdp_data.cli import guarded
+from irdp_data.errors import ConfigError
 
 __all__ = ["main", "train", "validate", "build_parser", "config_from_args", "model_inputs", "diffusion_loss", "lr_factor", "ema_update", "setup_distributed"]
 
@@ -356,18 +357,15 @@ def main(argv: list[str] | None = None) -> int:
     # when torch is not imported yet (the console script, torchrun -m).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     args = build_parser().parse_args(argv)
-    try:
-        cfg = config_from_args(args)
-        out = train(args, cfg)
+
+    def body() -> int:
+        out = train(args, config_from_args(args))
         if int(os.environ.get("RANK", "0")) == 0:
             print(f"checkpoint: {out}")
         return 0
-    except IrdpError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+
+    try:
+        return guarded(body)
     finally:
         _shutdown_distributed()
 

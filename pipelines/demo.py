@@ -1,7 +1,8 @@
 """`make demo`: the main job on the embedded default, end to end, on a CPU.
 
     sim recordings (MCAP) -> irdp-data inspect -> irdp-data ingest -> irdp-data info
-    -> irdp-data viz --save / --png -> irdp-train (a short run) -> Policy.load + one prediction
+    -> irdp-data viz --save / --png -> irdp-train (a short run)
+    -> irdp-eval (the checkpoint closed loop in the sim for a few seconds, consistent inference)
 
 Every stage is the same command a user types; this module only chains them and says where the
 outputs are. Re-running skips the recordings already made and the episodes already ingested.
@@ -37,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from irdp_data.cli import main as irdp_data
     from irdp_model.train import main as irdp_train
+    from pipelines.evaluate import main as irdp_eval
     from pipelines.sim.cli import main as irdp_sim
 
     out: Path = args.out
@@ -69,11 +71,18 @@ def main(argv: list[str] | None = None) -> int:
         irdp_train,
         ["irdp-train", "--data", str(dataset), "--out", str(run_dir), "--max-steps", str(args.train_steps)],
     )
+    # A 30-step policy does not solve the task; this stage shows the loop runs, not a success rate.
+    _stage(
+        "closed-loop rollouts of the checkpoint (short)",
+        irdp_eval,
+        ["irdp-eval", "--checkpoint", str(run_dir / "last"), "--task", args.task, "--data", str(dataset),
+         "--trials", "2", "--max-seconds", "3", "--out", str(out / "eval")],
+    )
     print(
         f"\ndemo done. Outputs in {out}/:\n"
         f"  recordings   {demos}/\n  dataset      {dataset}\n  viewer file  {out / 'episode0.rrd'}  "
         f"(open with: rerun {out / 'episode0.rrd'})\n  plots        {out / 'episode0.png'}\n"
-        f"  checkpoint   {run_dir}/last/"
+        f"  checkpoint   {run_dir}/last/\n  rollouts     {out / 'eval'}/  (results.md, wrench/, strip.png)"
     )
     return 0
 

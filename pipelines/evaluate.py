@@ -35,7 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from irdp_data.errors import ConfigError, IrdpError
+from irdp_data.cli import guarded
+from irdp_data.errors import ConfigError
 
 __all__ = [
     "EvalConfig", "ObservationAdapter", "Trial", "run_trial", "dataset_rows", "evaluate", "results_markdown",
@@ -469,7 +470,8 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: no spinning threads on a shared CPU
     os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco loads (the task registry imports it)
     args = build_parser().parse_args(argv)
-    try:
+
+    def body() -> int:
         from pipelines.sim.tasks import get_task
 
         get_task(args.task)
@@ -485,12 +487,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{s['method']} on {s['task']}: {s['n_success']}/{s['n_trials']} successes "
               f"({s['n_failure_force']} force-limit failures, {s['n_timeout']} time-outs); {args.out / 'results.md'}")  # fmt: skip
         return 0
-    except IrdpError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+
+    return guarded(body)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ it stopped; training resumes from its last checkpoint):
 Methods are the training variants of `irdp_model.config.VARIANTS` that the tables use (DP is the
 CNN U-Net baseline; RDP is not part of this toolkit and stays "not yet run"). Schedules:
   reduced  40 demos, a small network (2 layers x 128 wide, quarter-width ResNet-18 on 40x40
-           crops), 800 training steps, 10 trials per method; sized for the shared 2-core machine
+           crops), 2000 training steps, 10 trials per method; sized for the shared 2-core machine
   full     40 demos, the `default` preset at its 3000 steps (use `--preset paper` for the
            paper's network), 20 trials per method, as the paper; for a GPU
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
@@ -85,7 +85,7 @@ class Schedule:
 
 SCHEDULES: dict[str, Schedule] = {
     "reduced": Schedule(
-        episodes=40, image_size="96x96", preset="default", max_steps=800, batch_size=16, trials=10,
+        episodes=40, image_size="96x96", preset="default", max_steps=2000, batch_size=16, trials=10,
         overrides=("window.image_hw=[48,48]", "window.crop_hw=[40,40]", "model.d_model=128", "model.n_layers=2",
                    "model.vision_width=16", "train.warmup_steps=50", "train.val_every=400", "train.ckpt_every=0",
                    "train.workers=0", "train.threads=1"),
@@ -108,13 +108,20 @@ def methods_for(task: str, only: list[str] | None = None) -> list[str]:
 
 
 def _add_time(work: Path, key: str, seconds: float) -> None:
-    """Accumulate the wall time of a stage in WORK/timings.json (across resumed invocations)."""
+    """Accumulate the wall time of a stage in WORK/timings.json (across resumed invocations).
+
+    Locked: invocations for different tasks may share WORK and finish stages at the same time.
+    """
+    import fcntl
+
     path = work / "timings.json"
-    times = json.loads(path.read_text()) if path.is_file() else {}
-    times[key] = round(times.get(key, 0.0) + seconds, 1)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(times, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    with open(work / ".timings.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        times = json.loads(path.read_text()) if path.is_file() else {}
+        times[key] = round(times.get(key, 0.0) + seconds, 1)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(times, indent=1, sort_keys=True))
+        os.replace(tmp, path)
 
 
 def _run(cmd: list[str], log: Path, work: Path, key: str) -> None:
@@ -345,12 +352,14 @@ def main(argv: list[str] | None = None) -> int:
     from dataclasses import replace
     from datetime import datetime, timezone
 
-    from irdp_data.errors import ConfigError, IrdpError
+    from irdp_data.cli import guarded
+    from irdp_data.errors import ConfigError
     from pipelines.sim.tasks import TASK_NAMES
 
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
-    try:
+
+    def body() -> int:
         tasks = [t for t in args.tasks.split(",") if t]
         bad = [t for t in tasks if t not in TASK_NAMES]
         if bad or not tasks:
@@ -402,12 +411,8 @@ def main(argv: list[str] | None = None) -> int:
             _write_outputs(args.out, results, meta, work)
             print(f"tables: {args.out / 'tables.md'}")
         return 0
-    except IrdpError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+
+    return guarded(body)
 
 
 if __name__ == "__main__":
