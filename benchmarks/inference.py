@@ -5,17 +5,23 @@
 
 Per preset (random weights: latency does not depend on the values), in one run on the same
 inputs and the same chunk:
-  cached      `ConsistentRunner.act` on a fast step: GRU over the chunk's wrench, then 8 DDIM
-              steps that run the denoiser only on the prefix rows that changed (l + 1 rows),
-              reusing the cached slow tokens, their keys/values and the settled rows' activations
+  cached      `ConsistentRunner.act` on a fast step: the GRU continued over the wrench rows that
+              changed, then 8 DDIM steps that run the denoiser only on those rows (l + 1),
+              reusing the cached slow tokens, the memory keys/values (the new fast tokens' once
+              for all DDIM steps) and the settled rows' activations; functional ops under
+              `torch.inference_mode` (irdp_model.inference._PrefixCache)
   slow-cache  the paper's Alg. 1 caching only (slow tokens, their keys/values, the noise): the
               full padded prefix is denoised at every step (`incremental=False`)
   uncached    the same step as a naive loop does it: the ResNet re-encodes the h_o images, the slow
               keys/values are recomputed at every denoiser call, then GRU + 8 full DDIM steps
   refresh     the slow-loop step of the runner (once every h_e steps): slow encoding + a fast step
 Wall-clock p50 / p99 and the process-CPU p50 (robust on a shared machine) are printed, with the
-ratio to the cached step. Targets: default preset cached p99 <= 30 ms on this CPU, >= 3x faster
-than uncached (the paper: < 30 ms per fast step on an RTX 4090).
+ratios to the cached step (wall p50 and CPU p50). Targets: cached p99 <= 30 ms on this CPU and
+>= 3x faster than uncached (wall p50), checked for every preset (the paper: < 30 ms per fast
+step on an RTX 4090; the paper-size network reads ~2 GB of weights per fast step here, so its
+p99 target is out of reach on this CPU: memory bandwidth, not overhead). Threads: 2 by default;
+the cached step's matmuls have 1-2 rows, too small for torch to split, so the thread count
+barely changes it (measured); it is the ResNet of the other steps that uses the second core.
 """
 
 from __future__ import annotations
@@ -104,22 +110,22 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()[0]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, load average {load:.2f} at start")
     print()
-    print("| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) | / cached (CPU p50) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     verdicts = []
     for preset in args.presets.split(","):
         res = measure(preset, args.steps)
-        base = float(np.median(res["cached"][0]))
+        base, base_cpu = float(np.median(res["cached"][0])), float(np.median(res["cached"][1]))
         for name in ("cached", "slow-cache", "uncached", "refresh"):
             wall, cpu = res[name]
-            ratio = f"{np.median(wall) / base:.2f}x" if name != "cached" else "1.00x"
-            print(f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} | {ratio} |")
+            ratio, ratio_cpu = np.median(wall) / base, np.median(cpu) / base_cpu
+            print(f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} "
+                  f"| {ratio:.2f}x | {ratio_cpu:.2f}x |")  # fmt: skip
         p99 = float(np.percentile(res["cached"][0], 99))
         speedup = float(np.median(res["uncached"][0]) / base)
-        if preset == "default":
-            verdicts.append(f"default cached p99 {p99:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99 <= TARGET_P99_MS else 'NOT met'}")
-            verdicts.append(f"default uncached / cached {speedup:.2f}x (target >= {TARGET_SPEEDUP:g}x): "
-                            f"{'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}")  # fmt: skip
+        verdicts.append(f"{preset} cached p99 {p99:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99 <= TARGET_P99_MS else 'NOT met'}")
+        verdicts.append(f"{preset} uncached / cached {speedup:.2f}x (target >= {TARGET_SPEEDUP:g}x): "
+                        f"{'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}")  # fmt: skip
     print()
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
     for v in verdicts:

@@ -63,8 +63,9 @@ class RunConfig:
 
 # Presets. `default` is sized for this 2-core CPU (docs/training.md, benchmark table): the
 # sim's 96x96 frames resized to 72x72 and cropped to 64x64, a half-width ResNet-18 and a 4-layer
-# 192-wide transformer (a cached closed-loop step, GRU + 8 DDIM denoiser calls, costs ~24 ms of
-# one core; 256 wide costs ~40 ms). `paper` is the paper's model size (7 layers, 4 heads, 768 wide, full-width
+# 192-wide transformer (a closed-loop step, GRU + 8 DDIM denoiser calls on the full horizon, cost
+# ~24 ms of one core, 256 wide ~40 ms; the incremental cache of irdp_model/inference.py now makes
+# it ~10 ms, benchmarks/inference.py). `paper` is the paper's model size (7 layers, 4 heads, 768 wide, full-width
 # ResNet-18) on the same image size; set window.image_hw / crop_hw for real camera data.
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {

@@ -26,10 +26,16 @@ The slow loop refreshes every h_e steps (paper: 0.6 s = 6 steps).
 What a fast step costs (`InferenceConfig.incremental`, on by default for the transformer): the
 denoiser is causal, so at every DDIM step the rows of the prefix whose inputs did not change since
 the previous fast step (same noise, same fast tokens) have the same activations in every layer.
-`_PrefixCache` keeps, per DDIM step and layer, their self-attention and fast-token keys/values
-and the finished rows, and runs the layers only on the new rows (l + 1 rows per step instead of
-the padded horizon). The result equals the full-prefix `model.denoise` to float rounding (the
-matmul shapes differ, so not bit for bit; tested to 1e-5).
+`_PrefixCache` keeps, per DDIM step and layer, their self-attention keys/values, per layer the
+cross-attention memory of every DDIM step (time token per step; slow and fast tokens shared, as
+they do not depend on the DDIM step, so the new fast tokens' keys/values are computed once per
+fast step, not once per DDIM step), the DDIM coefficients of the fixed time steps and the
+finished rows, and runs the layers only on the new rows (l + 1 rows per step instead of the
+padded horizon). Likewise the GRU continues from the cached hidden state of the last settled
+row and runs on the changed wrench rows only. On those few rows a step is ~1000 tiny ops, so it
+runs them as functional ops on the model's weights under `torch.inference_mode` (no module call
+hooks, no autograd bookkeeping). The result equals the full-prefix `model.denoise` (and the
+one-shot GRU) to float rounding (the matmul shapes differ, so not bit for bit; tested to 1e-5).
 
 RecedingHorizonRunner (DP baseline, variants without SSL; any model with mode="receding"):
 one chunk per refresh from the same slow observation schedule, then rows h_o - 1 + l .. of it
@@ -42,15 +48,17 @@ steps): the paper's attention figure (`Runner.attention`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from irdp_data.errors import ConfigError
-from irdp_model.diffusion import ddim_sample
-from irdp_model.model import CausalTransformerDenoiser, SlowContext, sinusoidal_embedding
+from irdp_model.diffusion import DiffusionConfig, NoiseSchedule, ddim_sample
+from irdp_model.model import CausalTransformerDenoiser, DecoderBlock, SlowContext, sinusoidal_embedding
 from irdp_model.policy import ActionChunk, Policy
 
 __all__ = [
@@ -135,41 +143,114 @@ def chunk_wrench_rows(history: list[np.ndarray], t_index: int, n_obs_steps: int,
     return np.stack([history[j] for j in idx])
 
 
+def _ddim_coefs(schedule: NoiseSchedule, k: int, k_prev: int) -> tuple[float, float, float, float]:
+    """The scalars `NoiseSchedule.ddim_step` computes for (k, k_prev): sqrt(abar), sqrt(1 - abar) and the same of k_prev."""
+    abar = schedule.alphas_cumprod[k].item()
+    abar_prev = schedule.alphas_cumprod[k_prev].item() if k_prev >= 0 else 1.0
+    return math.sqrt(abar), math.sqrt(1.0 - abar), math.sqrt(abar_prev), math.sqrt(1.0 - abar_prev)
+
+
+def _ddim_update(cfg: DiffusionConfig, coefs: tuple[float, float, float, float], out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """`NoiseSchedule.ddim_step` with its scalars precomputed (same operations in the same order: bit-identical, tested)."""
+    a, s, a_prev, s_prev = coefs
+    if cfg.prediction == "eps":
+        x0, eps = (x - s * out) / a, out
+    elif cfg.prediction == "sample":
+        x0, eps = out, (x - a * out) / s
+    else:
+        x0, eps = a * x - s * out, a * out + s * x
+    if cfg.clip_sample:
+        x0 = x0.clamp(-1.0, 1.0)
+    return a_prev * x0 + s_prev * eps
+
+
+def _block_params(blk: DecoderBlock) -> dict[str, Any]:
+    """References (no copies) to one decoder block's parameters, as (weight, bias) pairs for
+    `F.linear` and (shape, weight, bias, eps) for `F.layer_norm`. (Fusing the query and key/value
+    projections into one matmul, or transposed weight copies, measured no faster here.)"""
+    sa, ca, mlp = blk.self_attn, blk.cross_attn, blk.mlp
+    assert isinstance(mlp[0], torch.nn.Linear) and isinstance(mlp[1], torch.nn.GELU) and isinstance(mlp[3], torch.nn.Linear)
+    lin = lambda m: (m.weight, m.bias)  # noqa: E731
+    return {"ln": [(n.normalized_shape, n.weight, n.bias, n.eps) for n in (blk.norm1, blk.norm2, blk.norm3)],
+            "q": lin(sa.q), "kv": lin(sa.kv), "self_out": lin(sa.out), "cross_q": lin(ca.q), "cross_kv": lin(ca.kv),
+            "cross_out": lin(ca.out), "mlp_in": lin(mlp[0]), "gelu": mlp[1].approximate, "mlp_out": lin(mlp[3])}  # fmt: skip
+
+
 class _PrefixCache:
     """Incremental DDIM over a growing prefix of one chunk (see the module docstring).
 
-    Mirrors `CausalTransformerDenoiser.forward` row-wise with the model's own modules: every
-    layer but attention is per row, and a row attends only to itself and earlier rows, so rows
-    [s0, L) can be computed from the cached keys/values of rows [0, s0). Keys/values live in
-    preallocated per-(DDIM step, layer) buffers: a step writes its new rows in place (no concat)."""
+    Mirrors `CausalTransformerDenoiser.forward` row-wise on the model's weights: functional ops
+    (no module hooks), rows as 2-D (L, D) matrices, attention 4-D as the model has it (a 3-D
+    call falls back to the slower unfused CPU kernel), all under `torch.inference_mode`: a fast
+    step is ~1000 tiny ops, so per-op overhead is much of what it costs. Every layer but
+    attention is per row, and a row attends only to itself and earlier rows, so rows [s0, L) can
+    be computed from the cached keys/values of rows [0, s0). Cached per chunk:
+      - per DDIM step and layer, the self-attention keys/values of the rows done so far
+        (preallocated; a step writes its new rows in place, no concat);
+      - per layer, the cross-attention memory [time, slow..., fast...] for all DDIM steps at
+        once, (steps, 2, 1, heads, 1 + S + horizon, dk): the time-token part per step, the slow and
+        the fast-token parts shared (fast tokens do not depend on the DDIM step, so their keys
+        and values are computed once per fast step, not once per DDIM step);
+      - the DDIM coefficients of the fixed time steps and the finished rows;
+      - the fast tokens and the raw wrench rows they came from (`encode_fast` continues the GRU)."""
 
     def __init__(self, policy: Policy, slow: SlowContext) -> None:
         den = policy.model.denoiser
         assert isinstance(den, CausalTransformerDenoiser) and not den.training
-        self.den, self.schedule = den, policy.schedule
-        self.steps = self.schedule.timesteps()
-        self.ratio = self.schedule.cfg.train_steps // self.schedule.cfg.inference_steps
+        self.den, self.cfg = den, policy.schedule.cfg
+        self.blocks = [_block_params(blk) for blk in den.blocks]
+        steps = policy.schedule.timesteps()
+        ratio = self.cfg.train_steps // self.cfg.inference_steps
+        self.coefs = [_ddim_coefs(policy.schedule, k, k - ratio) for k in steps]
         self.n_mem = 1 + slow.tokens.shape[1]  # memory = [time, slow..., fast...]
         self.fast: torch.Tensor | None = None  # (1, n, D) fast tokens of the rows done so far
-        self.done: torch.Tensor | None = None  # (1, horizon, A) denoised rows (the first n valid)
-        # per DDIM step, per layer: self-attention K, V (1, heads, horizon, dk) and memory K, V
-        # (1, heads, 1 + S + horizon, dk) whose time and slow part is filled once here
-        self.self_kv: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
-        self.mem_kv: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
-        h = den.horizon
-        for k in self.steps:
-            t = den.mem_norm(den.time_mlp(sinusoidal_embedding(torch.tensor([k]), den.time_dim))[:, None])
-            selfs, mems = [], []
+        self.wrench: np.ndarray | None = None  # (n, 6) raw wrench rows of the last `encode_fast` ...
+        self.enc_fast: torch.Tensor | None = None  # ... and their tokens (1, n, D)
+        self.gru_rows = 0  # wrench rows the last `encode_fast` ran the GRU on
+        self.last_rows = 0  # rows the last `sample` ran the layers on (l + 1 after the first step)
+        h, d = den.horizon, den.action_pos.shape[-1]
+        blk0 = den.blocks[0].self_attn
+        self.heads, self.dk, self.d = blk0.h, blk0.dk, d
+        self.dev = dev = den.action_pos.device
+        with torch.inference_mode():
+            self.done = torch.empty(h, den.head.out_features, device=dev)  # denoised rows (the first n valid)
+            self.self_kv = [[torch.empty(2, 1, self.heads, h, self.dk, device=dev) for _ in den.blocks] for _ in steps]
+            # the time tokens of all DDIM steps in one batch: (steps, D)
+            t = den.mem_norm(den.time_mlp(sinusoidal_embedding(torch.tensor(steps, device=dev), den.time_dim)))
+            self.mem: list[torch.Tensor] = []
             for blk, (k_slow, v_slow) in zip(den.blocks, slow.kv):
-                t_k, t_v = blk.cross_attn.keys_values(t)
-                b, heads, _, dk = t_k.shape
-                mem = [torch.empty(b, heads, self.n_mem + h, dk) for _ in range(2)]
-                for buf, tt, ss in zip(mem, (t_k, t_v), (k_slow, v_slow)):
-                    buf[:, :, :1], buf[:, :, 1 : self.n_mem] = tt, ss
-                mems.append((mem[0], mem[1]))
-                selfs.append((torch.empty(b, heads, h, dk), torch.empty(b, heads, h, dk)))
-            self.self_kv.append(selfs)
-            self.mem_kv.append(mems)
+                t_k, t_v = blk.cross_attn.keys_values(t[None])  # (1, heads, steps, dk)
+                mem = torch.empty(len(steps), 2, 1, self.heads, self.n_mem + h, self.dk, device=dev)
+                mem[:, 0, :, :, 0], mem[:, 1, :, :, 0] = t_k.permute(2, 0, 1, 3), t_v.permute(2, 0, 1, 3)
+                mem[:, 0, :, :, 1 : self.n_mem], mem[:, 1, :, :, 1 : self.n_mem] = k_slow, v_slow
+                self.mem.append(mem)
+
+    def encode_fast(self, policy: Policy, wrench: np.ndarray) -> torch.Tensor:
+        """`policy.encode_fast(wrench)` (1, L, D), continuing the GRU from the previous call's
+        hidden state after the leading rows whose raw wrench did not change (a GRU's output is its
+        hidden state, and row j depends on rows <= j only). The first call of a chunk runs the
+        padded GRU as `encode_fast` does; later calls run it on the changed rows (l + 1), so new
+        tokens match the one-shot encoding to float rounding, settled ones bit for bit (tested)."""
+        with torch.inference_mode():
+            s0 = 0
+            if self.wrench is not None:
+                n = min(len(self.wrench), len(wrench))
+                diff = np.flatnonzero((self.wrench[:n] != wrench[:n]).any(axis=1))
+                s0 = int(diff[0]) if diff.size else n
+            if s0 == 0:
+                fast = policy.encode_fast(wrench)
+                self.gru_rows = policy.config.window.horizon
+            elif s0 == len(wrench):
+                fast = self.enc_fast[:, :s0]
+                self.gru_rows = 0
+            else:
+                enc = policy.model.force_encoder
+                w_n = policy.normalizer.normalize("wrench", torch.as_tensor(np.asarray(wrench[s0:], np.float32), device=self.dev)[None])
+                new, _ = enc.gru(F.gelu(enc.inp(w_n)), self.enc_fast[:, s0 - 1][None].contiguous())
+                fast = torch.cat([self.enc_fast[:, :s0], new], dim=1)
+                self.gru_rows = len(wrench) - s0
+        self.wrench, self.enc_fast = np.array(wrench, copy=True), fast
+        return fast
 
     def _settled(self, fast: torch.Tensor) -> int:
         """How many leading rows have the same fast tokens as before (their activations are reused)."""
@@ -179,34 +260,49 @@ class _PrefixCache:
         same = (self.fast[0, :n] == fast[0, :n]).all(dim=-1)
         return int(n if bool(same.all()) else int(torch.nonzero(~same)[0, 0]))
 
-    @torch.no_grad()
     def sample(self, fast: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Normalised prefix (1, L, A) for fast tokens (1, L, D) and the chunk's noise prefix (1, L, A)."""
-        den, n = self.den, noise.shape[1]
-        s0 = self._settled(fast)
-        if n <= s0:
-            return self.done[:, :n]
-        rows = slice(s0, n)
-        causal = torch.ones(n - s0, n, dtype=torch.bool).tril(diagonal=s0)  # new row r sees rows <= s0 + r
-        cross_mask = torch.cat([torch.ones(n - s0, self.n_mem, dtype=torch.bool), causal], dim=1)
-        fast_new = den.mem_norm(fast[:, rows] + den.fast_pos[:, rows])
-        m_rows = slice(self.n_mem + s0, self.n_mem + n)
-        x = noise[:, rows]
-        for s, k in enumerate(self.steps):
-            h_x = den.action_in(x) + den.action_pos[:, rows]
-            for blk, (sk, sv), (mk, mv) in zip(den.blocks, self.self_kv[s], self.mem_kv[s]):
-                h = blk.norm1(h_x)
-                sk[:, :, rows], sv[:, :, rows] = blk.self_attn.keys_values(h)
-                mk[:, :, m_rows], mv[:, :, m_rows] = blk.cross_attn.keys_values(fast_new)
-                h_x = h_x + blk.self_attn(h, sk[:, :, :n], sv[:, :, :n], causal)
-                h_x = h_x + blk.cross_attn(blk.norm2(h_x), mk[:, :, : self.n_mem + n], mv[:, :, : self.n_mem + n], cross_mask)
-                h_x = h_x + blk.mlp(blk.norm3(h_x))
-            x = self.schedule.ddim_step(den.head(den.norm_out(h_x)), k, k - self.ratio, x)
-        if self.done is None:
-            self.done = torch.empty(1, den.horizon, x.shape[-1])
-        self.done[:, rows] = x
-        self.fast = fast
-        return self.done[:, :n].clone()
+        with torch.inference_mode():
+            n = noise.shape[1]
+            s0 = self._settled(fast)
+            if n > s0:
+                self._run(fast, noise, s0, n)
+            self.fast = fast
+        return self.done[None, :n].clone()  # outside inference mode: an ordinary tensor for the caller
+
+    def _run(self, fast: torch.Tensor, noise: torch.Tensor, s0: int, n: int) -> None:
+        den, heads, dk, d = self.den, self.heads, self.dk, self.d
+        r, rows, m_end = n - s0, slice(s0, n), self.n_mem + n
+        self.last_rows = r
+        # new row j sees rows <= s0 + j; additive float masks (0 visible, -inf hidden)
+        dev = self.dev
+        hidden = torch.ones(r, n, dtype=torch.bool, device=dev).triu_(diagonal=s0 + 1)
+        causal = torch.zeros(r, n, device=dev).masked_fill_(hidden, float("-inf"))
+        cross_mask = torch.cat([torch.zeros(r, self.n_mem, device=dev), causal], dim=1)
+        norm = den.mem_norm
+        fast_new = F.layer_norm(fast[0, rows] + den.fast_pos[0, rows], norm.normalized_shape, norm.weight, norm.bias, norm.eps)
+        for w, mem in zip(self.blocks, self.mem):  # fast tokens' memory keys/values, for every DDIM step at once
+            mem[:, :, :, :, self.n_mem + s0 : m_end] = F.linear(fast_new, *w["cross_kv"]).view(1, r, 2, heads, dk).permute(2, 0, 3, 1, 4)
+        pos = den.action_pos[0, rows]
+        ln_out = (den.norm_out.normalized_shape, den.norm_out.weight, den.norm_out.bias, den.norm_out.eps)
+        x = noise[0, rows]
+        for s, coefs in enumerate(self.coefs):
+            h_x = F.linear(x, den.action_in.weight, den.action_in.bias) + pos
+            for w, kv, mem in zip(self.blocks, self.self_kv[s], self.mem):
+                ln1, ln2, ln3 = w["ln"]
+                h = F.layer_norm(h_x, *ln1)
+                kv[:, :, :, rows] = F.linear(h, *w["kv"]).view(1, r, 2, heads, dk).permute(2, 0, 3, 1, 4)
+                k, v = kv[:, :, :, :n].unbind(0)
+                y = F.scaled_dot_product_attention(F.linear(h, *w["q"]).view(1, r, heads, dk).transpose(1, 2), k, v, attn_mask=causal)
+                h_x = h_x + F.linear(y.transpose(1, 2).reshape(r, d), *w["self_out"])
+                q = F.linear(F.layer_norm(h_x, *ln2), *w["cross_q"]).view(1, r, heads, dk).transpose(1, 2)
+                mk, mv = mem[s, :, :, :, :m_end].unbind(0)
+                y = F.scaled_dot_product_attention(q, mk, mv, attn_mask=cross_mask)
+                h_x = h_x + F.linear(y.transpose(1, 2).reshape(r, d), *w["cross_out"])
+                h_x = h_x + F.linear(F.gelu(F.linear(F.layer_norm(h_x, *ln3), *w["mlp_in"]), approximate=w["gelu"]), *w["mlp_out"])
+            out = F.linear(F.layer_norm(h_x, *ln_out), den.head.weight, den.head.bias)
+            x = _ddim_update(self.cfg, coefs, out, x)
+        self.done[rows] = x
 
 
 class Runner:
@@ -323,7 +419,10 @@ class ConsistentRunner(Runner):
         """The cached-slow part of step i: (fast tokens, normalised prefix chunk) of length h_o + i + l."""
         length = self.h_o + i + self.cfg.latency_steps
         rows = chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, length)
-        fast = self.policy.encode_fast(rows)
+        if self._cache is not None:
+            fast = self._cache.encode_fast(self.policy, rows)
+        else:
+            fast = self.policy.encode_fast(rows)
         return fast, self._sample(fast, self.noise[:, :length])
 
     def act(self, obs: ObsRow) -> Target:

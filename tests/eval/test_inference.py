@@ -8,13 +8,17 @@ import torch
 from tiny_policies import random_rows, tiny_policy
 
 from irdp_data.errors import ConfigError
+from irdp_model.diffusion import DiffusionConfig, NoiseSchedule
 from irdp_model.inference import (
     ConsistentRunner,
     InferenceConfig,
     RecedingHorizonRunner,
+    _ddim_coefs,
+    _ddim_update,
     chunk_wrench_rows,
     make_runner,
 )
+from irdp_model.model import sinusoidal_embedding
 
 
 def _one_shot(policy, runner, wrench_rows: np.ndarray) -> torch.Tensor:
@@ -169,10 +173,63 @@ def test_incremental_path_runs_only_new_rows_and_matches_the_full_prefix_path() 
         a = fast.act(row)
         i = n % 6
         # chunk start: the h_o + l rows of the first prefix; then the held row that got observed + the new one
-        assert rows_seen == [h_o + 1 if i == 0 else 2] * steps, (n, rows_seen)
+        assert fast._cache.last_rows == (h_o + 1 if i == 0 else 2), (n, fast._cache.last_rows)
+        assert rows_seen == []  # the functional fast path never calls the full-horizon denoiser
         rows_seen.clear()
         b = full.act(row)
         assert rows_seen == [horizon] * steps  # the full path denoises the padded horizon every step
         np.testing.assert_allclose(a.pos_m, b.pos_m, atol=1e-6)
         np.testing.assert_allclose(a.chunk.raw, b.chunk.raw, rtol=1e-5, atol=1e-5)  # k_adp is ~1e4 N/m
     handle.remove()
+
+
+@pytest.mark.parametrize("prediction", ["v", "eps", "sample"])
+@pytest.mark.parametrize("clip", [True, False])
+def test_precomputed_ddim_coefficients_give_the_schedules_step_bit_for_bit(prediction: str, clip: bool) -> None:
+    schedule = NoiseSchedule(DiffusionConfig(prediction=prediction, clip_sample=clip))
+    ratio = schedule.cfg.train_steps // schedule.cfg.inference_steps
+    gen = torch.Generator().manual_seed(0)
+    for k in schedule.timesteps():
+        out, x = torch.randn(3, 10, generator=gen), 2.0 * torch.randn(3, 10, generator=gen)
+        expected = schedule.ddim_step(out, k, k - ratio, x)
+        torch.testing.assert_close(_ddim_update(schedule.cfg, _ddim_coefs(schedule, k, k - ratio), out, x), expected, atol=0, rtol=0)
+
+
+def test_prefix_cache_memory_keys_values_match_the_modules_at_every_ddim_step() -> None:
+    """The cross-attention memory is filled once per chunk (time, slow) and once per fast step for
+    all DDIM steps (fast tokens): it must equal [time_k, slow, fast] as the denoiser builds it."""
+    policy = tiny_policy("implicitrdp")
+    den = policy.model.denoiser
+    runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=4))
+    for row in random_rows(4, seed=11):
+        runner.act(row)
+    cache, n = runner._cache, runner._cache.fast.shape[1]
+    with torch.no_grad():
+        extra_fast = den.mem_norm(cache.fast + den.fast_pos[:, :n])
+        for s, k in enumerate(policy.schedule.timesteps()):
+            t = den.mem_norm(den.time_mlp(sinusoidal_embedding(torch.tensor([k]), den.time_dim))[:, None])
+            for blk, (k_slow, v_slow), mem in zip(den.blocks, runner.slow.kv, cache.mem):
+                t_kv, f_kv = blk.cross_attn.keys_values(t), blk.cross_attn.keys_values(extra_fast)
+                for j in range(2):  # keys, values
+                    expected = torch.cat([t_kv[j], (k_slow, v_slow)[j], f_kv[j]], dim=2)
+                    torch.testing.assert_close(mem[s, j, :, :, : cache.n_mem + n], expected, atol=1e-6, rtol=0)
+
+
+def test_incremental_fast_tokens_continue_the_gru_and_match_the_one_shot_encoding() -> None:
+    """The cached fast step runs the GRU only on the changed wrench rows, from the cached hidden
+    state: settled tokens are reused bit for bit, new ones equal the padded one-shot encoding."""
+    policy = tiny_policy("implicitrdp")
+    h_o = policy.config.window.n_obs_steps
+    runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=2, seed=1))
+    previous = None
+    for i, row in enumerate(random_rows(6, seed=12)):
+        runner.act(row)
+        cache = runner._cache
+        length = h_o + i + 2
+        assert cache.gru_rows == (policy.config.window.horizon if i == 0 else 3)  # padded first call, then l + 1 rows
+        fast = cache.fast
+        expected = policy.encode_fast(chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length))
+        torch.testing.assert_close(fast, expected, atol=1e-6, rtol=0)
+        if previous is not None:  # the rows observed before this step: reused, not recomputed
+            torch.testing.assert_close(fast[:, : length - 3], previous[:, : length - 3], atol=0, rtol=0)
+        previous = fast
