@@ -90,10 +90,11 @@ def make_recording(path: Path, minutes: float) -> dict:
     return meta
 
 
-def floor_seconds(path: Path, needed: list[int], threads: int) -> float:
-    """Read every message; decode exactly the needed frames at full size on `threads` threads."""
+def floor_seconds(path: Path, needed: list[int], threads: int) -> tuple[float, float]:
+    """Read every message; decode exactly the needed frames at full size on `threads` threads.
+    Returns (wall seconds, CPU seconds of this process)."""
     needed_set = set(needed)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     pool = ThreadPoolExecutor(threads) if threads > 1 else None
     pending = []
     with open_recording(path) as rec:
@@ -113,11 +114,11 @@ def floor_seconds(path: Path, needed: list[int], threads: int) -> float:
         fut.result()
     if pool is not None:
         pool.shutdown()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - cpu0
 
 
-def ingest_run(path: Path, workdir: Path) -> tuple[float, float]:
-    """(wall seconds, peak RSS MiB) of `irdp-data ingest --image-size 320x240` as a subprocess."""
+def ingest_run(path: Path, workdir: Path) -> tuple[float, float, float]:
+    """(wall seconds, peak RSS MiB, CPU seconds) of `irdp-data ingest --image-size 320x240` as a subprocess."""
     out = workdir / f"{path.stem}.zarr"
     shutil.rmtree(out, ignore_errors=True)
     exe = Path(sys.executable).with_name("irdp-data")
@@ -130,7 +131,7 @@ def ingest_run(path: Path, workdir: Path) -> tuple[float, float]:
     if proc.returncode != 0:
         raise SystemExit(f"ingest failed ({proc.returncode}): {' '.join(cmd)}")
     shutil.rmtree(out, ignore_errors=True)
-    return wall, usage.ru_maxrss / 1024.0  # Linux reports KiB
+    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime  # Linux reports KiB
 
 
 def main() -> int:
@@ -140,21 +141,25 @@ def main() -> int:
     args = p.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
     rows = []
+    load_before = os.getloadavg()
     for minutes in args.minutes:
         rec = args.cache / f"long_{minutes:g}min.mcap"
         meta = make_recording(rec, minutes)
         with tempfile.TemporaryDirectory(dir=args.cache) as work:
             floor_seconds(rec, meta["needed_frames"][:50], 1)  # warm the page cache
-            floor1 = floor_seconds(rec, meta["needed_frames"], 1)
-            floor2 = floor_seconds(rec, meta["needed_frames"], 2)
-            wall, rss = ingest_run(rec, Path(work))
-        rows.append((minutes, meta, floor1, floor2, wall, rss))
+            floor1, floor1_cpu = floor_seconds(rec, meta["needed_frames"], 1)
+            floor2, _ = floor_seconds(rec, meta["needed_frames"], 2)
+            wall, rss, cpu = ingest_run(rec, Path(work))
+        rows.append((minutes, meta, floor1, floor2, wall, rss, floor1_cpu, cpu))
     load = os.getloadavg()
-    print(f"\ningest benchmark, {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    print(
+        f"\ningest benchmark, {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
+        f"(at the start: {load_before[0]:.2f})"
+    )
     print("| recording | size | grid frames | floor 1 thread [s] | floor 2 threads [s] | ingest [s] "
           "| ingest / floor | ingest / floor2 | real time | peak RSS [MiB] |")  # fmt: skip
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for minutes, meta, floor1, floor2, wall, rss in rows:
+    for minutes, meta, floor1, floor2, wall, rss, _, _ in rows:
         print(
             f"| {minutes:g} min | {meta['bytes'] / 2**20:.0f} MiB | {len(meta['needed_frames'])} | {floor1:.2f} | "
             f"{floor2:.2f} | {wall:.2f} | {wall / floor1:.2f}x | {wall / floor2:.2f}x | "
@@ -162,6 +167,11 @@ def main() -> int:
         )
     if len(rows) > 1:
         print(f"\npeak RSS {rows[-1][0]:g} min / {rows[0][0]:g} min: {rows[-1][5] / rows[0][5]:.2f}x (target <= 1.2x)")
+    # CPU seconds (user + sys, all threads / the subprocess) depend less on other jobs than wall time does.
+    print("\n| recording | floor 1 thread CPU [s] | ingest CPU [s] | ingest / floor CPU |")
+    print("| --- | --- | --- | --- |")
+    for minutes, _, _, _, _, _, floor_cpu, cpu in rows:
+        print(f"| {minutes:g} min | {floor_cpu:.2f} | {cpu:.2f} | {cpu / floor_cpu:.2f}x |")
     worst = max(r[4] / r[2] for r in rows)
     slowest = min(r[1]["duration_s"] / r[4] for r in rows)
     print(f"ingest / floor (worst): {worst:.2f}x (target <= 1.3x); real time (slowest): {slowest:.1f}x (target >= 30x)")

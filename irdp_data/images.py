@@ -14,7 +14,7 @@ import numpy as np
 
 from irdp_data.errors import DecodeError
 
-__all__ = ["decode_image", "decode_jpeg_or_png", "encode_image", "resize_rgb", "RAW_ENCODINGS"]
+__all__ = ["decode_compressed", "decode_image", "decode_jpeg_or_png", "encode_image", "resize_rgb", "RAW_ENCODINGS"]
 
 # Raw sensor_msgs/Image encodings we read: channels and the channel order relative to RGB.
 RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
@@ -26,6 +26,9 @@ RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
     "8uc1": (1, cv2.COLOR_GRAY2RGB),
     "8uc3": (3, cv2.COLOR_BGR2RGB),  # OpenCV's default order
 }
+
+
+_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", 0)  # OpenCV >= 4.10 decodes straight to RGB
 
 
 def _stamp_ns(msg: Any) -> int | None:
@@ -52,6 +55,34 @@ def decode_jpeg_or_png(data: bytes | np.ndarray) -> np.ndarray | None:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def decode_compressed(
+    fmt: str,
+    data: Any,
+    size_wh: tuple[int, int] | None = None,
+    *,
+    file: str | Path | None = None,
+    topic: str | None = None,
+    t_ns: int | None = None,
+) -> np.ndarray:
+    """(H,W,3) uint8 RGB from a CompressedImage's `format` and `data`, resized to `size_wh` if given.
+
+    Equals `resize_rgb(decode_image(msg), size_wh)` bit for bit, cheaper: the decoder writes RGB
+    itself where OpenCV can (4.10+), else the area resize, which works per channel, runs on the
+    BGR output and the channel swap on the smaller image. Each OpenCV call is a GIL round trip
+    for a decoding thread, so fewer calls matter as much as fewer cycles.
+    """
+    where = {"file": file, "topic": topic, "t_ns": t_ns}
+    if "compresseddepth" in str(fmt).lower():
+        raise DecodeError(f"unsupported CompressedImage format {fmt!r} (depth)", **where)
+    buf = _as_u8(data)
+    img = cv2.imdecode(buf, _IMREAD_RGB or cv2.IMREAD_COLOR) if buf.size else None
+    if img is None:
+        raise DecodeError(f"undecodable {fmt or 'compressed'} image ({len(data)} bytes)", **where)
+    if size_wh is not None:
+        img = resize_rgb(img, size_wh)
+    return img if _IMREAD_RGB else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
 def decode_image(msg: Any, *, file: str | Path | None = None, topic: str | None = None) -> np.ndarray:
     """(H,W,3) uint8 RGB from a sensor_msgs/CompressedImage (JPEG/PNG) or sensor_msgs/Image.
 
@@ -60,13 +91,7 @@ def decode_image(msg: Any, *, file: str | Path | None = None, topic: str | None 
     """
     where = {"file": file, "topic": topic, "t_ns": _stamp_ns(msg)}
     if hasattr(msg, "format"):  # CompressedImage
-        fmt = str(msg.format).lower()
-        if "compresseddepth" in fmt:
-            raise DecodeError(f"unsupported CompressedImage format {msg.format!r} (depth)", **where)
-        rgb = decode_jpeg_or_png(msg.data)
-        if rgb is None:
-            raise DecodeError(f"undecodable {msg.format or 'compressed'} image ({len(msg.data)} bytes)", **where)
-        return rgb
+        return decode_compressed(msg.format, msg.data, **where)
     encoding = str(msg.encoding).lower()
     if encoding not in RAW_ENCODINGS:
         raise DecodeError(f"unsupported Image encoding {msg.encoding!r} (expected one of rgb8, bgr8, mono8)", **where)

@@ -31,11 +31,11 @@ import time
 import uuid
 import warnings as warnings_module
 from collections import deque
-from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -243,54 +243,46 @@ def _exit_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, daemon=True, name="irdp-parent-watch").start()
 
 
-def _decode_frame(payload: tuple[dict[str, Any], tuple[int, int] | None, str, str]) -> np.ndarray:
-    """In a decoding process: one camera message's fields -> RGB uint8, resized."""
-    from types import SimpleNamespace
+class _Compressed(NamedTuple):
+    """A CompressedImage as the fast parser gives it: all that decoding needs."""
 
-    from irdp_data.images import decode_image, resize_rgb
+    fmt: str
+    data: Any  # memoryview into the message's bytes
+    t_ns: int  # header stamp, for error messages
 
-    fields, size_wh, file, topic = payload
-    sec, nanosec = divmod(fields.pop("t_ns"), 1_000_000_000)
-    msg = SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec)), **fields)
-    rgb = decode_image(msg, file=file, topic=topic)
+
+def _decode_frame(handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str) -> np.ndarray:
+    """In a decoding thread: one camera frame (a _Compressed or a message object) -> RGB uint8, resized."""
+    from irdp_data.images import decode_compressed, decode_image, resize_rgb
+    from irdp_data.messages import has_header, stamp_ns
+
+    if isinstance(handle, _Compressed):
+        return decode_compressed(handle.fmt, handle.data, size_wh, file=file, topic=topic, t_ns=handle.t_ns)
+    if hasattr(handle, "format"):
+        t_ns = stamp_ns(handle) if has_header(handle) else None
+        return decode_compressed(handle.format, handle.data, size_wh, file=file, topic=topic, t_ns=t_ns)
+    rgb = decode_image(handle, file=file, topic=topic)
     return resize_rgb(rgb, size_wh) if size_wh else rgb
 
 
-def _frame_fields(msg: Any) -> dict[str, Any]:
-    """The picklable part of a CompressedImage / Image that decoding needs."""
-    from irdp_data.messages import stamp_ns
-
-    if hasattr(msg, "format"):
-        return {"t_ns": stamp_ns(msg), "format": str(msg.format), "data": msg.data}
-    names = ("height", "width", "encoding", "step", "data")
-    return {"t_ns": stamp_ns(msg), **{n: getattr(msg, n) for n in names}}
-
-
 class _FrameDecoder:
-    """Decodes (and resizes) the camera frames the grid uses in worker processes, in order.
+    """Decodes (and resizes) the camera frames the grid uses on worker threads, in order.
 
-    Processes, not threads: the reading thread is busy with Python code, and decoding threads
-    would keep taking the GIL from it between the (GIL-free) OpenCV calls. A frame costs a
-    pickle of its JPEG bytes one way and of its (resized) pixels back. Memory is bounded: at
-    most `max_pending` frames are in flight or waiting to be written.
+    Threads, not processes: OpenCV releases the GIL for the decode and the resize, which is
+    nearly all of a frame's cost, and threads need no pickling of JPEG bytes and pixels and no
+    interpreter start-up per worker. Memory is bounded: at most `max_pending` frames are in
+    flight or waiting to be written.
     """
 
     def __init__(self, workers: int, size_wh: tuple[int, int] | None, file: str, topic: str) -> None:
-        import multiprocessing
-
-        # spawn: the parent has threads (zarr's event loop), which fork does not copy safely.
-        ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(
-            max_workers=workers, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)
-        )
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="irdp-decode")
         self._size = size_wh
         self._file, self._topic = file, topic
         self._futures: dict[int, Future] = {}
         self.max_pending = 4 * workers + 4
 
-    def submit(self, frame_id: int, msg: Any) -> None:
-        payload = (_frame_fields(msg), self._size, self._file, self._topic)
-        self._futures[frame_id] = self._pool.submit(_decode_frame, payload)
+    def submit(self, frame_id: int, handle: Any) -> None:
+        self._futures[frame_id] = self._pool.submit(_decode_frame, handle, self._size, self._file, self._topic)
 
     @property
     def pending(self) -> int:
@@ -334,11 +326,16 @@ def _physics(batch: Any, cfg: IngestConfig, wrench_frame: str) -> dict[str, np.n
 
 
 class _Feeder:
-    """Chosen topics' messages -> checked samples -> StampCleaner per stream -> GridSync.
+    """Chosen connections' raw messages -> checked samples -> StampCleaner per stream -> GridSync.
 
-    One bound handler per topic, no per-message generators or numpy calls: this loop runs once
-    per message (1.5 kHz of wrench and pose in a typical recording) on the thread that reads.
+    One bound handler per connection, no per-message generators or numpy calls: this loop runs
+    once per message (1.5 kHz of wrench and pose in a typical recording) on the thread that
+    reads. Standard WrenchStamped / PoseStamped / CompressedImage connections are parsed with
+    the readers' struct-based parsers; anything else (and any message those decline) goes
+    through the generic deserializer and `irdp_data.messages`, with the same checks after.
     """
+
+    _FAST_KIND = {"wrench": "wrench", "pose": "pose", "camera": "image"}  # stream -> fast parser kind
 
     def __init__(
         self, choice: StreamChoice, cfg: IngestConfig, file: str, sync: Any, tf_chain: _TfChain | None
@@ -354,45 +351,114 @@ class _Feeder:
             k: StampCleaner(round(cfg.reorder_window_s * 1e9), round(cfg.max_gap_s * 1e9)) for k in choice.topics
         }
         self._offset = {k: round(getattr(cfg, f"{k}_offset_s") * 1e9) for k in _KINDS}
-        self.handlers: dict[str, list[Callable[[Any], None]]] = {}
+        self.kinds: dict[str, list[str]] = {}  # topic -> streams (or "tf_static") it feeds
         for kind, topic in choice.topics.items():
-            self.handlers.setdefault(topic, []).append(getattr(self, f"_on_{kind}"))
+            self.kinds.setdefault(topic, []).append(kind)
         if self.tf is not None and self.tf.static_topic:
-            self.handlers.setdefault(self.tf.static_topic, []).append(self._on_tf_static)
+            self.kinds.setdefault(self.tf.static_topic, []).append("tf_static")
 
-    def _on_camera(self, raw: Any) -> None:
-        t = self._m.stamp_ns(raw.msg) + self._offset["camera"]
-        for t_ns, msg in self.cleaners["camera"].push(t, raw.msg):
-            self.sync.add_frame(t_ns, msg)
+    def bind(self, readers: list[Any]) -> dict[Any, Callable[[Any, int], None]]:
+        """Connection key -> handler(bytes, log_t_ns), for the readers of `self.kinds`' topics."""
+        from irdp_data.readers import STANDARD_KIND
 
-    def _on_wrench(self, raw: Any) -> None:
-        t = self._m.stamp_ns(raw.msg) + self._offset["wrench"]
-        w = self._m.wrench6(raw.msg).tolist()  # plain floats: per-sample numpy calls cost more than the maths
+        handlers = {}
+        for r in readers:
+            kinds = self.kinds[r.topic]
+            fast_kind = STANDARD_KIND.get(r.msgtype) if r.fast is not None else None
+            if len(kinds) == 1 and fast_kind is not None and fast_kind == self._FAST_KIND.get(kinds[0]) and not (kinds[0] == "pose" and self.tf):
+                handlers[r.key] = getattr(self, f"_fast_{kinds[0]}")(r)
+            else:
+                handlers[r.key] = self._generic(r, kinds)
+        return handlers
+
+    # -- per connection handlers -----------------------------------------------------------
+    def _fast_wrench(self, r: Any) -> Callable[[Any, int], None]:
+        parse, decode, topic, add, m = r.fast, r.decode, r.topic, self._wrench, self._m
+
+        def handle(data: Any, log_t_ns: int) -> None:
+            v = parse(data)
+            if v is None:
+                msg = decode(data, log_t_ns)
+                v = (m.stamp_ns(msg), m.wrench6(msg).tolist())
+            add(v[0], v[1], topic)
+
+        return handle
+
+    def _fast_pose(self, r: Any) -> Callable[[Any, int], None]:
+        parse, decode, topic, add, m = r.fast, r.decode, r.topic, self._pose, self._m
+
+        def handle(data: Any, log_t_ns: int) -> None:
+            v = parse(data)
+            if v is None:
+                msg = decode(data, log_t_ns)
+                pos, quat = m.pose7(msg)
+                v = (m.stamp_ns(msg), pos.tolist(), quat.tolist())
+            add(v[0], v[1], v[2], topic)
+
+        return handle
+
+    def _fast_camera(self, r: Any) -> Callable[[Any, int], None]:
+        parse, decode, add, m = r.fast, r.decode, self._frame, self._m
+
+        def handle(data: Any, log_t_ns: int) -> None:
+            v = parse(data)
+            if v is None:
+                msg = decode(data, log_t_ns)
+                add(m.stamp_ns(msg), msg)
+            else:
+                add(v[0], _Compressed(v[1], v[2], v[0]))
+
+        return handle
+
+    def _generic(self, r: Any, kinds: list[str]) -> Callable[[Any, int], None]:
+        decode, topic, m = r.decode, r.topic, self._m
+
+        def handle(data: Any, log_t_ns: int) -> None:
+            msg = decode(data, log_t_ns)
+            for kind in kinds:
+                if kind == "camera":
+                    self._frame(m.stamp_ns(msg), msg)
+                elif kind == "wrench":
+                    t = m.stamp_ns(msg)
+                    self._wrench(t, m.wrench6(msg).tolist(), topic)  # plain floats: numpy per sample costs more
+                elif kind == "pose":
+                    self._pose_msg(msg, topic)
+                else:
+                    assert self.tf is not None
+                    self.tf.update(msg, m, static=True)
+
+        return handle
+
+    # -- checks, then the cleaners and the grid ---------------------------------------------
+    def _frame(self, stamp_ns: int, handle: Any) -> None:
+        for t_ns, h in self.cleaners["camera"].push(stamp_ns + self._offset["camera"], handle):
+            self.sync.add_frame(t_ns, h)
+
+    def _wrench(self, stamp_ns: int, w: Any, topic: str) -> None:
+        t = stamp_ns + self._offset["wrench"]
         if not math.isfinite(sum(w)):  # any NaN or inf makes the sum non-finite
-            raise BadValueError(f"non-finite wrench {w}", file=self.file, topic=raw.topic, t_ns=t)
+            raise BadValueError(f"non-finite wrench {list(w)}", file=self.file, topic=topic, t_ns=t)
         for t_ns, value in self.cleaners["wrench"].push(t, w):
             self.sync.add_wrench(t_ns, value)
 
-    def _on_pose(self, raw: Any) -> None:
+    def _pose_msg(self, msg: Any, topic: str) -> None:
         if self.tf is not None:
-            found = self.tf.update(raw.msg, self._m)
+            found = self.tf.update(msg, self._m)
             if found is None:
                 return
-            t, pos, quat = found
+            self._pose(*found, topic)
         else:
-            t = self._m.stamp_ns(raw.msg)
-            pos_a, quat_a = self._m.pose7(raw.msg)
-            pos, quat = pos_a.tolist(), quat_a.tolist()
-        t += self._offset["pose"]
-        norm = math.hypot(*quat)
-        if not (math.isfinite(sum(pos)) and math.isfinite(norm) and norm > 1e-6):
-            raise BadValueError(f"invalid pose {pos} {quat}", file=self.file, topic=raw.topic, t_ns=t)
-        for t_ns, (p, q) in self.cleaners["pose"].push(t, (pos, [v / norm for v in quat])):
-            self.sync.add_pose(t_ns, p, q)
+            pos_a, quat_a = self._m.pose7(msg)
+            self._pose(self._m.stamp_ns(msg), pos_a.tolist(), quat_a.tolist(), topic)
 
-    def _on_tf_static(self, raw: Any) -> None:
-        assert self.tf is not None
-        self.tf.update(raw.msg, self._m, static=True)
+    def _pose(self, stamp_ns: int, pos: Any, quat: Any, topic: str) -> None:
+        t = stamp_ns + self._offset["pose"]
+        qx, qy, qz, qw = quat
+        norm = math.hypot(qx, qy, qz, qw)
+        if not (math.isfinite(sum(pos)) and math.isfinite(norm) and norm > 1e-6):
+            raise BadValueError(f"invalid pose {list(pos)} {list(quat)}", file=self.file, topic=topic, t_ns=t)
+        for t_ns, (p, q) in self.cleaners["pose"].push(t, (pos, (qx / norm, qy / norm, qz / norm, qw / norm))):
+            self.sync.add_pose(t_ns, p, q)
 
     def finish(self) -> None:
         add = {"camera": self.sync.add_frame, "wrench": self.sync.add_wrench}
@@ -534,6 +600,9 @@ def ingest_file(
             wrench_frame = "world" if wrench_frame_is_base(choice.msgtypes["wrench"]) else "tcp"
         sync = GridSync(cfg.rate_hz, camera=camera, wrench_mean_ns=round(cfg.wrench_mean_s * 1e9))
         feeder = _Feeder(choice, cfg, file, sync, _TfChain.for_recording(rec, choice, cfg))
+        readers = rec.readers(list(feeder.kinds))
+        handlers = feeder.bind(readers)
+        topic_of = {r.key: r.topic for r in readers}
         cleaners = feeder.cleaners
         decoder = _FrameDecoder(cfg.decode_threads, cfg.image_size, file, choice.topics.get("camera", "")) if camera else None
         waiting: deque[Any] = deque()  # grid batches whose frames are still being decoded
@@ -572,19 +641,16 @@ def ingest_file(
             total=round(duration_s, 1), unit="s", desc=path.name[:30], disable=not progress,
             leave=False, position=progress_position, bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s",
         )  # fmt: skip
-        topic = ""
+        key: Any = None  # the connection being handled, to name its topic in a stamp error
+        start_ns = rec.start_ns  # a property that costs rosbags a scan of its index
         try:
             with writer.episode(provenance) as ep:
-                handlers = feeder.handlers
-                for n, raw in enumerate(rec.messages(list(handlers))):
-                    topic = raw.topic
-                    for handle in handlers[topic]:
-                        handle(raw)
-                    if n % 64 == 0:
+                for n, (key, log_t_ns, data) in enumerate(rec.raw_by_conn(readers)):
+                    handlers[key](data, log_t_ns)
+                    if n % 1024 == 0:  # ~0.7 s of a typical recording: grid rows in batches of ~7
                         drain(ep)
-                        if n % 1024 == 0:
-                            bar.update(round((raw.log_t_ns - rec.start_ns) * 1e-9, 1) - bar.n)
-                topic = None
+                        bar.update(round((log_t_ns - start_ns) * 1e-9, 1) - bar.n)
+                key = None
                 feeder.finish()
                 drain(ep, final=True)
                 _check_streams(file, choice, cleaners, sync)
@@ -598,7 +664,7 @@ def ingest_file(
                     warnings=list(warnings),
                 )
         except StampRefusal as err:
-            topic = topic or choice.topics.get(err.kind or "")
+            topic = topic_of.get(key) or choice.topics.get(err.kind or "")
             raise TimestampError(err.reason, file=file, topic=topic, t_ns=err.t_ns) from None
         finally:
             bar.close()
@@ -717,7 +783,7 @@ def ingest_files(
                     result = err
                 done(result, str(p))
         return reports
-    from concurrent.futures import as_completed
+    from concurrent.futures import ProcessPoolExecutor, as_completed  # here: only --jobs > 1 needs processes
 
     with ProcessPoolExecutor(max_workers=cfg.jobs, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)}

@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "StreamKind",
@@ -82,6 +81,8 @@ def wrench6(msg: Any) -> np.ndarray:
 
 def _franka_pose(msg: Any) -> tuple[np.ndarray, np.ndarray]:
     # O_T_EE is a column-major 4x4 homogeneous transform (base from end effector).
+    from scipy.spatial.transform import Rotation  # here: importing scipy.spatial costs ~0.3 s
+
     m = np.asarray(msg.O_T_EE, dtype=np.float64).reshape(4, 4).T
     return m[:3, 3].copy(), Rotation.from_matrix(m[:3, :3]).as_quat()
 

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 import zarr
-from zarr.codecs import BloscCodec
+from zarr.codecs import BloscCodec, BytesCodec
 
 from irdp_data.errors import DatasetError
 
@@ -68,6 +68,39 @@ _LOWDIM_CHUNK_ROWS = 4096
 # rewrites an old frame; lz4 because decoding speed matters more than size for training reads.
 _IMAGE_CODEC = BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle")
 _LOWDIM_CODEC = BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")
+
+
+_FRAME_CODECS = (BytesCodec(endian=None), BloscCodec(typesize=1, cname="lz4", clevel=5, shuffle="noshuffle", blocksize=0))
+
+
+def _frames_writable(arr: Any, root: Path) -> bool:
+    """An image array of ours (one uint8 frame per chunk, `_IMAGE_CODEC`) on a local folder."""
+    return (
+        arr.ndim == 4
+        and arr.dtype == np.uint8
+        and arr.chunks == (1,) + arr.shape[1:]
+        and tuple(arr.metadata.codecs) == _FRAME_CODECS
+        and (root / arr.path / "zarr.json").is_file()
+    )
+
+
+def _write_frames(arr: Any, root: Path, row0: int, frames: np.ndarray) -> None:
+    """Write whole one-frame chunks as zarr would (blosc lz4 of the raw bytes, write-to-temp +
+    rename), without zarr's per-chunk asyncio round trips (~1 ms of GIL time per frame, as much
+    as decoding the JPEG). tests/data/test_ingest_fast.py checks the bytes match zarr's."""
+    from numcodecs import Blosc
+
+    codec = Blosc(cname="lz4", clevel=5, shuffle=Blosc.NOSHUFFLE, blocksize=0)
+    folder = root / arr.path
+    made: set[Path] = set()
+    for k, frame in enumerate(frames):
+        path = folder / arr.metadata.encode_chunk_key((row0 + k,) + (0,) * (arr.ndim - 1))
+        if path.parent not in made:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            made.add(path.parent)
+        tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
+        tmp.write_bytes(codec.encode(np.ascontiguousarray(frame)))
+        os.replace(tmp, path)
 
 
 def _lock_path(path: Path) -> Path:
@@ -145,6 +178,13 @@ def open_dataset(path: str | Path) -> Dataset:
 # Writing
 
 
+# Arrays with rows smaller than this (everything but images) are written every
+# _SMALL_FLUSH_ROWS rows rather than every flush_rows: each write of one is a zarr resize plus a
+# read-modify-write of its edge chunk (~1.5 ms), a tenth of an ingest's CPU when done per 64 rows.
+_SMALL_ROW_BYTES = 4096
+_SMALL_FLUSH_ROWS = 1024
+
+
 @dataclass
 class EpisodeWriter:
     """Buffers rows and flushes them in slabs past the committed end. Created by DatasetWriter."""
@@ -153,9 +193,10 @@ class EpisodeWriter:
     start_row: int
     flush_rows: int = 64
     provenance: dict[str, Any] = field(default_factory=dict)  # may be completed until the commit
-    n_rows: int = 0
+    n_rows: int = 0  # rows written for every array
     _buffer: dict[str, list[np.ndarray]] = field(default_factory=dict)
-    _buffered: int = 0
+    _buffered: int = 0  # rows appended since the last flush of the large arrays
+    _written: dict[str, int] = field(default_factory=dict)  # key -> rows written
 
     def append(self, rows: Mapping[str, np.ndarray]) -> None:
         """Append rows (each value (n, ...) with the same n) for the contract's keys."""
@@ -166,15 +207,25 @@ class EpisodeWriter:
             self._buffer.setdefault(key, []).append(np.asarray(value))
         self._buffered += next(iter(lengths.values()))
         if self._buffered >= self.flush_rows:
-            self.flush()
+            self.flush(final=False)
 
-    def flush(self) -> None:
-        if not self._buffered:
+    def flush(self, final: bool = True) -> None:
+        """Write buffered rows; final=False leaves small arrays buffered until they hold
+        _SMALL_FLUSH_ROWS rows (when the episode also has large ones: images)."""
+        if not any(self._buffer.values()):
             return
-        slab = {k: np.concatenate(v) for k, v in self._buffer.items()}
-        self.writer._write_rows(self.start_row + self.n_rows, slab)
-        self.n_rows += self._buffered
-        self._buffer, self._buffered = {}, 0
+        slab = {k: np.concatenate(v) for k, v in self._buffer.items() if v}
+        if not final:
+            large = {k for k, v in slab.items() if v[:1].nbytes >= _SMALL_ROW_BYTES}
+            if large:
+                slab = {k: v for k, v in slab.items() if k in large or len(v) >= _SMALL_FLUSH_ROWS}
+        rows0 = {k: self.start_row + self._written.get(k, 0) for k in slab}
+        self.writer._write_rows(rows0, slab, all_keys=set(self._buffer))
+        for k, v in slab.items():
+            self._written[k] = self._written.get(k, 0) + len(v)
+            self._buffer[k] = []
+        self.n_rows = min(self._written.get(k, 0) for k in self._buffer)
+        self._buffered = 0
 
 
 class DatasetWriter:
@@ -292,23 +343,36 @@ class DatasetWriter:
             self._rollback(journal)
             raise
 
-    def _write_rows(self, row0: int, slab: Mapping[str, np.ndarray]) -> None:
+    def _write_rows(
+        self, row0: int | Mapping[str, int], slab: Mapping[str, np.ndarray], all_keys: set[str] | None = None
+    ) -> None:
+        """Write `slab` (key -> rows) at row `row0` (or row0[key]); `all_keys` are the episode's keys."""
         data = self.group["data"]
         existing = dict(data.arrays())
-        if existing and set(slab) != set(existing):
+        keys = set(slab) if all_keys is None else all_keys
+        committed = int(self.group.attrs["n_episodes"]) > 0
+        if set(existing) - keys or (committed and keys != set(existing)):
             raise DatasetError(
-                f"{self.target}: episode has arrays {sorted(slab)}, dataset has {sorted(existing)}"
+                f"{self.target}: episode has arrays {sorted(keys)}, dataset has {sorted(existing)}"
                 " (e.g. a --no-camera episode into a dataset with images)"
             )
-        n = next(iter(slab.values())).shape[0]
         for key, value in slab.items():
+            n = value.shape[0]
+            r0 = row0 if isinstance(row0, int) else row0[key]
             arr = existing.get(key)
             if arr is None:
                 arr = self._create_array(key, value)
             if arr.shape[1:] != value.shape[1:]:
                 raise DatasetError(f"{self.target}: {key} rows have shape {value.shape[1:]}, dataset has {arr.shape[1:]}")
-            arr.resize((row0 + n,) + arr.shape[1:])
-            arr[row0 : row0 + n] = value.astype(arr.dtype, copy=False)
+            arr.resize((r0 + n,) + arr.shape[1:])
+            value = value.astype(arr.dtype, copy=False)
+            if _frames_writable(arr, self.path):
+                _write_frames(arr, self.path, r0, value)
+                continue
+            # write_empty_chunks: skip zarr's per-chunk "all fill value?" test (a full-size compare
+            # and allocation per chunk); the stored values are the same.
+            arr = arr.with_config({"write_empty_chunks": True})
+            arr[r0 : r0 + n] = value
 
     def _create_array(self, key: str, value: np.ndarray) -> Any:
         trailing, dtype = CONTRACT.get(key, (value.shape[1:], str(value.dtype)))
@@ -322,6 +386,9 @@ class DatasetWriter:
             dtype=dtype,
             chunks=chunks,
             compressors=_IMAGE_CODEC if is_image else _LOWDIM_CODEC,
+            # flat chunk files ("c.17.0.0.0"): the default nests a folder per index, three
+            # mkdirs per stored frame, which cost more than compressing it.
+            chunk_key_encoding={"name": "default", "separator": "."},
         )
 
     def _commit(self, ep: EpisodeWriter, provenance: dict[str, Any], journal: dict[str, Any]) -> None:

@@ -15,11 +15,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from irdp_data.errors import InputError, UnsupportedFormatError
+from irdp_data.readers._fastcdr import STANDARD_KIND
 from irdp_data.readers.base import RawMessage, Recording, RecordingWarning, TopicInfo
 from irdp_data.readers.mcap_reader import MCAP_MAGIC, McapRecording, mcap_metadata
 from irdp_data.readers.rosbags_reader import RosbagsRecording
 
-__all__ = ["open_recording", "Recording", "RawMessage", "TopicInfo", "RecordingWarning"]
+__all__ = ["STANDARD_KIND", "open_recording", "Recording", "RawMessage", "TopicInfo", "RecordingWarning"]
 
 _ROS1_MAGIC = b"#ROSBAG V2.0\n"
 _SQLITE_MAGIC = b"SQLite format 3\x00"

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import warnings
 from collections import Counter
-from collections.abc import Collection, Iterable, Iterator
+from collections.abc import Callable, Collection, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from irdp_data.errors import DecodeError, MissingStreamError, UnsupportedFormatError
 from irdp_data.readers._types import TypeRegistry
 from irdp_data.readers.base import RawMessage, RawRecord, RecordingWarning, TopicInfo
 
-__all__ = ["Conn", "RecordingBase", "topic_infos"]
+__all__ = ["Conn", "ConnReader", "RecordingBase", "topic_infos"]
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,16 @@ class Conn:
     msgtype: str
     count: int
     encoding: str
+
+
+class ConnReader(NamedTuple):
+    """How to turn one connection's raw messages into values (see RecordingBase.readers)."""
+
+    key: Any
+    topic: str
+    msgtype: str
+    decode: Callable[[Any, int], Any]  # (bytes, log_t_ns) -> message object; raises DecodeError
+    fast: Callable[[Any], Any] | None  # readers._fastcdr parser (tuple or None: use decode), if any
 
 
 def topic_infos(conns: Iterable[Conn]) -> list[TopicInfo]:
@@ -67,6 +77,7 @@ class RecordingBase:
         self._topics: list[TopicInfo] | None = None
         self._decoders: dict[Any, Any] = {}  # conn key -> deserializer
         self._why_not: dict[Any, str] = {}  # conn key -> why it cannot be decoded
+        self._fast: dict[Any, Any] = {}  # conn key -> struct-based parser (standard high-rate types)
 
     def _bind_decoders(self, registries: Collection[TypeRegistry]) -> None:
         for reg in registries:
@@ -75,6 +86,8 @@ class RecordingBase:
             for reg in registries:
                 if (des := reg.deserializer(c.key)) is not None:
                     self._decoders[c.key] = des
+                    if (fast := reg.fast(c.key)) is not None:
+                        self._fast[c.key] = fast
                     break
                 if (why := reg.error(c.key)) is not None:
                     self._why_not[c.key] = why
@@ -143,6 +156,31 @@ class RecordingBase:
             except Exception as err:  # noqa: BLE001
                 raise self._decode_error(topic, msgtype, log_t_ns, err) from None
             yield RawMessage(topic, msgtype, log_t_ns, msg)
+
+    def readers(self, topics: Iterable[str]) -> list[ConnReader]:
+        """One ConnReader per connection of `topics` (refused like `messages`), for `raw_by_conn`."""
+        conns = self._select(topics)
+        for c in conns:
+            if c.key not in self._decoders:
+                self._refuse(c)
+        return [ConnReader(c.key, c.topic, c.msgtype, self._decode_fn(c), self._fast.get(c.key)) for c in conns]
+
+    def _decode_fn(self, c: Conn) -> Any:
+        des, topic, msgtype = self._decoders[c.key], c.topic, c.msgtype
+
+        def decode(data: Any, log_t_ns: int) -> Any:
+            try:
+                return des(data)
+            except Exception as err:  # noqa: BLE001
+                raise self._decode_error(topic, msgtype, log_t_ns, err) from None
+
+        return decode
+
+    def raw_by_conn(self, readers: list[ConnReader]) -> Iterator[tuple[Any, int, Any]]:
+        """(connection key, log_t_ns, bytes) of the readers' connections in log-time order, undecoded:
+        the caller decodes with the matching ConnReader (its fast parser first, if any)."""
+        by_key = {c.key: c for c in self._conns}
+        return self._raw([by_key[r.key] for r in readers])
 
     def _refuse(self, c: Conn) -> None:
         if c.encoding not in ("cdr", "ros1"):

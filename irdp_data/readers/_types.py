@@ -15,6 +15,8 @@ from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from irdp_data.readers._fastcdr import FastParser, fast_parser
+
 __all__ = ["Deserializer", "TypeRegistry"]
 
 Deserializer = Callable[[Any], Any]  # raw bytes -> message object
@@ -50,6 +52,7 @@ class TypeRegistry:
         self._pending: list[_Pending] = []
         self._deser: dict[Any, Deserializer] = {}
         self._errors: dict[Any, str] = {}
+        self._fast: dict[Any, FastParser] = {}
 
     def add(self, key: Any, msgtype: str, fmt: MessageDefinitionFormat, text: str) -> None:
         """Register a connection's definition (parsed now, compiled in `build`)."""
@@ -106,10 +109,16 @@ class TypeRegistry:
             des = store.deserialize_ros1
         else:
             des = store.deserialize_cdr
+            if (fast := fast_parser(store.fielddefs, msgtype)) is not None:
+                self._fast[p.key] = fast
         self._deser[p.key] = lambda raw, _d=des, _t=msgtype: _d(raw, _t)
 
     def deserializer(self, key: Any) -> Deserializer | None:
         return self._deser.get(key)
+
+    def fast(self, key: Any) -> FastParser | None:
+        """A struct-based parser for a standard high-rate type on this connection, or None."""
+        return self._fast.get(key)
 
     def error(self, key: Any) -> str | None:
         """Why a connection cannot be decoded, or None."""

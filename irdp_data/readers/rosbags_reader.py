@@ -7,6 +7,8 @@ decoder (`benchmarks/readers.py`). It streams chunk by chunk, so memory stays fl
 
 from __future__ import annotations
 
+import operator
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
@@ -15,6 +17,8 @@ from rosbags.rosbag1 import Reader as Ros1Reader
 from rosbags.rosbag1 import ReaderError as Ros1ReaderError
 from rosbags.rosbag2 import Reader as Ros2Reader
 from rosbags.rosbag2 import ReaderError as Ros2ReaderError
+from rosbags.rosbag2.storage_mcap import McapReader as McapStorage
+from rosbags.rosbag2.storage_mcap import decompress as mcap_decompress
 
 from irdp_data.errors import UnsupportedFormatError
 from irdp_data.readers._common import Conn, RecordingBase
@@ -22,6 +26,11 @@ from irdp_data.readers._types import TypeRegistry
 from irdp_data.readers.sidecars import read_sidecars
 
 __all__ = ["RosbagsRecording"]
+
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_MSG_HEAD = struct.Struct("<HIQQ")  # MCAP message record: channel id, sequence, log time, publish time
+_log_time = operator.itemgetter(1)
 
 
 def _ros2_format(path: Path) -> str:
@@ -63,11 +72,66 @@ class RosbagsRecording(RecordingBase):
         return int(self._reader.end_time) - 1 if self._reader.message_count else 0
 
     def _raw(self, conns: list[Conn]) -> Iterator[tuple[Any, int, Any]]:
+        chunks = self._plain_chunks()
         try:
+            if chunks is not None:
+                yield from self._raw_chunks(chunks, {c.key for c in conns})
+                return
             for connection, log_t_ns, data in self._reader.messages(connections=[self._rosbags_conn[c.key] for c in conns]):
                 yield connection.id, log_t_ns, data
         except (Ros1ReaderError, Ros2ReaderError) as err:
             raise UnsupportedFormatError(f"cannot read on: {err}", file=self.path) from None
+
+    def _plain_chunks(self) -> list[Any] | None:
+        """A bare MCAP file's chunks in file order, when reading them one after the other gives
+        exactly rosbags' log-time order: chunks whose time ranges do not overlap (what recorders
+        write). None otherwise, and for every other kind of file."""
+        storage = getattr(self._reader, "storage", None)
+        if self.format != "mcap" or not isinstance(storage, McapStorage) or not storage.chunks:
+            return None
+        if {c.id for c in storage.connections} != set(self._rosbags_conn):
+            return None
+        chunks = sorted(storage.chunks, key=lambda c: c.chunk_start_offset)
+        if any(a.message_end_time > b.message_start_time for a, b in zip(chunks, chunks[1:])):
+            return None
+        return chunks
+
+    def _raw_chunks(self, chunks: list[Any], keys: set[int]) -> Iterator[tuple[int, int, bytes]]:
+        """rosbags' McapReader.messages for plain chunks, without its per-message BytesIO, heap
+        merge and generator layers (~2x faster on 1.5 kHz of small messages). The same checks:
+        chunk CRC and size (rosbags' decompress), record bounds; stable log-time sort per chunk."""
+        bio = self._reader.storage.bio
+        for chunk in chunks:
+            if not any(chunk.channel_count.get(k, 0) for k in keys):
+                continue
+            bio.seek(chunk.chunk_start_offset + 9 + 24)
+            (crc,) = _U32.unpack(bio.read(4))
+            bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+            compressed = bio.read(chunk.compressed_size)
+            if len(compressed) != chunk.compressed_size:
+                raise Ros2ReaderError("unexpected end of file in a chunk")
+            raw = mcap_decompress(compressed, chunk.compression, chunk.uncompressed_size, crc)
+            out: list[tuple[int, int, bytes]] = []
+            t_first, t_last = chunk.message_start_time, chunk.message_end_time  # rosbags drops stamps outside
+            pos, end = 0, len(raw)
+            unpack_len, unpack_msg = _U64.unpack_from, _MSG_HEAD.unpack_from
+            try:
+                while pos < end:
+                    (length,) = unpack_len(raw, pos + 1)
+                    body = pos + 9
+                    pos = body + length
+                    if pos > end:
+                        raise Ros2ReaderError(f"record overruns its chunk at offset {chunk.chunk_start_offset}")
+                    if raw[body - 9] == 0x05:
+                        if length < 22:
+                            raise Ros2ReaderError(f"message record of {length} bytes")
+                        channel_id, _, log_t_ns, _ = unpack_msg(raw, body)
+                        if channel_id in keys and t_first <= log_t_ns <= t_last:
+                            out.append((channel_id, log_t_ns, raw[body + 22 : pos]))
+            except struct.error as err:
+                raise Ros2ReaderError(f"bad record in the chunk at offset {chunk.chunk_start_offset}: {err}") from None
+            out.sort(key=_log_time)
+            yield from out
 
     def close(self) -> None:
         self._reader.close()
