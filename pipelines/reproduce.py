@@ -281,7 +281,8 @@ def plot_attention_comparison(task: str, results: dict[str, dict[str, Any]], pat
 
 
 def _copy_figures(work: Path, out: Path, results: dict[str, dict[str, Any]]) -> list[str]:
-    """Small, commit-ready figures in OUT/figures: attention comparison, strips and wrench curves."""
+    """Small, commit-ready figures in OUT/figures: the attention comparison per task, and strips and
+    wrench curves of Table I's methods (every method's are in WORK/eval/<task>/<method>/)."""
     import shutil
 
     fig_dir = out / "figures"
@@ -291,7 +292,7 @@ def _copy_figures(work: Path, out: Path, results: dict[str, dict[str, Any]]) -> 
         att = plot_attention_comparison(task, by_method, fig_dir / f"{task}_attention.png")
         if att is not None:
             written.append(att.name)
-        for method in by_method:
+        for method in (m for _, m in TABLES[0].rows if m in by_method):
             src = work / "eval" / task / method
             for name, dst in (("strip.png", f"{task}_{method}_strip.png"), ("wrench/trial_000.png", f"{task}_{method}_wrench_trial0.png")):
                 if (src / name).is_file():
