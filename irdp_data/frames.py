@@ -13,8 +13,9 @@ __all__ = ["wrench_tcp_to_world", "wrench_world_to_tcp", "compose_poses", "rotat
 
 
 def rotation_matrices(quat_xyzw: np.ndarray, inverse: bool = False) -> np.ndarray:
-    """(N, 4) quaternions (normalised here) -> (N, 3, 3) rotation matrices (their inverses with `inverse`)."""
-    q = np.asarray(quat_xyzw, dtype=np.float64)
+    """(N, 4) quaternions, or one (4,), normalised here -> (N, 3, 3) rotation matrices (their
+    inverses with `inverse`)."""
+    q = np.atleast_2d(np.asarray(quat_xyzw, dtype=np.float64))
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     x, y, z, w = q.T
     if inverse:  # the conjugate
@@ -34,13 +35,14 @@ def rotation_matrices(quat_xyzw: np.ndarray, inverse: bool = False) -> np.ndarra
 
 
 def _rotate_wrench(wrench: np.ndarray, quat_xyzw: np.ndarray, inverse: bool) -> np.ndarray:
-    m = rotation_matrices(quat_xyzw, inverse)
     v = np.asarray(wrench, dtype=np.float64)
+    m = np.broadcast_to(rotation_matrices(quat_xyzw, inverse), (len(v), 3, 3))  # one pose for all rows, or one each
     return np.concatenate([np.einsum("ijk,ik->ij", m, v[:, :3]), np.einsum("ijk,ik->ij", m, v[:, 3:])], axis=1)
 
 
 def wrench_tcp_to_world(wrench_tcp: np.ndarray, quat_world_tcp_xyzw: np.ndarray) -> np.ndarray:
-    """Rotate (N, 6) [F, T] from the TCP frame into world axes with the TCP orientation at the same instant.
+    """Rotate (N, 6) [F, T] from the TCP frame into world axes with the TCP orientation at the same
+    instant ((N, 4), or one (4,) for every row).
 
     Only the axes change: the torque stays about the TCP point (no lever-arm term), which is what
     the virtual target and the policy use.

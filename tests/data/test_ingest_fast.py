@@ -138,6 +138,8 @@ def test_wrench_rotation_equals_scipy_bit_for_bit() -> None:
     w = rng.normal(size=(5000, 6)) * 7
     for rot, got in ((Rotation.from_quat(q), wrench_tcp_to_world(w, q)), (Rotation.from_quat(q).inv(), wrench_world_to_tcp(w, q))):
         assert np.array_equal(got, np.concatenate([rot.apply(w[:, :3]), rot.apply(w[:, 3:])], axis=1))
+    one = Rotation.from_quat(q[0])  # one orientation for every row
+    np.testing.assert_allclose(wrench_tcp_to_world(w, q[0]), np.concatenate([one.apply(w[:, :3]), one.apply(w[:, 3:])], axis=1), atol=1e-12)
 
 
 @pytest.mark.parametrize("kind", ["jpeg", "png"])
