@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dataset_snapshot import snapshot
 from recording_factory import T0_NS, Truth, frame_index, write_recording
 from scipy.spatial.transform import Rotation
 
@@ -28,14 +29,6 @@ SEC = 1_000_000_000
 def cli(*argv: str) -> int:
     """`irdp-data` with the subcommands of this area (the dispatch code is the real one)."""
     return run_cli("irdp-data", "test", {"ingest": "irdp_data.ingest", "info": "irdp_data.info"}, [*map(str, argv)])
-
-
-def snapshot(path: Path) -> dict:
-    ds = open_dataset(path)
-    out = {"attrs": json.dumps(ds.attrs, sort_keys=True), "ends": ds.episode_ends.tolist()}
-    for k in ds.keys:
-        out[k] = np.asarray(ds.arrays[k][: ds.n_steps]).tobytes()
-    return out
 
 
 def check_against_truth(ep: dict[str, np.ndarray], truth: Truth, image_wh: tuple[int, int] | None = (32, 24)) -> None:

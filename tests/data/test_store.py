@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
 import signal
 import subprocess
 import sys
@@ -13,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dataset_snapshot import snapshot
 import zarr
 
 from irdp_data.errors import DatasetError
@@ -41,15 +40,6 @@ def _append(path: Path, rows: dict[str, np.ndarray], source: str, slab: int = 7)
             n = len(rows["timestamp"])
             for i in range(0, n, 5):  # several appends and flushes per episode
                 ep.append({k: v[i : i + 5] for k, v in rows.items()})
-
-
-def _snapshot(path: Path) -> dict:
-    """Everything a reader can see: the committed rows of every array, ends and attributes."""
-    ds = open_dataset(path)
-    out = {"attrs": json.dumps(ds.attrs, sort_keys=True), "ends": ds.episode_ends.tolist()}
-    for k in ds.keys:
-        out[k] = np.asarray(ds.arrays[k][: ds.n_steps]).tobytes()
-    return out
 
 
 def test_append_and_read_back_follow_the_contract(tmp_path):
@@ -84,14 +74,14 @@ def test_append_and_read_back_follow_the_contract(tmp_path):
 def test_a_failing_episode_leaves_the_dataset_exactly_as_before(tmp_path):
     path = tmp_path / "d.zarr"
     _append(path, _rows(13, 1), "a")
-    before = _snapshot(path)
+    before = snapshot(path)
     rows = _rows(40, 2)
     with DatasetWriter(path) as ds:
         with pytest.raises(RuntimeError):
             with ds.episode({"source": "b", "sha256": "b"}, flush_rows=8) as ep:
                 ep.append({k: v[:30] for k, v in rows.items()})  # flushed past the committed end
                 raise RuntimeError("bad input in the middle of the episode")
-    assert _snapshot(path) == before
+    assert snapshot(path) == before
     assert open_dataset(path).arrays["tcp_pos"].shape == (13, 3)  # the grown rows are gone too
     assert not (path / ".irdp_journal.json").exists()
     _append(path, _rows(5, 3), "c")  # and the next episode lands right after the first
@@ -112,7 +102,7 @@ def test_a_failing_first_episode_leaves_nothing_behind(tmp_path):
 def test_mismatched_episodes_are_refused_and_rolled_back(tmp_path):
     path = tmp_path / "d.zarr"
     _append(path, _rows(9, 1), "a")
-    before = _snapshot(path)
+    before = snapshot(path)
     with pytest.raises(DatasetError, match="no-camera"):
         _append(path, _rows(9, 2, image=False), "b")
     bad = _rows(9, 3)
@@ -125,7 +115,7 @@ def test_mismatched_episodes_are_refused_and_rolled_back(tmp_path):
     with pytest.raises(DatasetError, match="no rows"):
         with DatasetWriter(path) as ds, ds.episode({"source": "e"}):
             pass
-    assert _snapshot(path) == before
+    assert snapshot(path) == before
 
 
 def test_not_a_dataset_is_refused(tmp_path):
@@ -173,12 +163,12 @@ def _writer(tmp_path: Path, path: Path, source: str, n: int, mode: str) -> subpr
 def test_kill_9_mid_episode_is_rolled_back_by_the_next_writer(tmp_path):
     path = tmp_path / "d.zarr"
     _append(path, _rows(12, 1), "a")
-    before = _snapshot(path)
+    before = snapshot(path)
     proc = _writer(tmp_path, path, "killed", 60, "die")
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGKILL and "flushed" in out
     assert (path / ".irdp_journal.json").exists()  # the crash left a half-written episode
-    assert _snapshot(path) == before  # which readers do not see
+    assert snapshot(path) == before  # which readers do not see
     _append(path, _rows(4, 5), "b")  # the next writer rolls it back, then appends
     ds = open_dataset(path)
     assert ds.episode_ends.tolist() == [12, 16] and [e["source"] for e in ds.attrs["episodes"]] == ["a", "b"]

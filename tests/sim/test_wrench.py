@@ -12,11 +12,11 @@ from pipelines.sim.tasks.base import tool_quat
 
 def _press(env, quat, depth_m):
     """Hold the tool over free table, `depth_m` below first contact, until it settles."""
-    obs = env.reset(0)
+    env.reset(0)
     # The tip sphere's lowest point along -z, for this orientation, is the TCP point minus the radius.
     above = np.array([0.15, 0.1, TIP_RADIUS_M + 0.03])
     for _ in range(4):
-        obs = env.step(above, quat).obs
+        env.step(above, quat)
     target = above - np.array([0.0, 0.0, 0.03 + depth_m])
     for _ in range(8):
         res = env.step(target, quat)
