@@ -78,7 +78,7 @@ def measure(preset: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]
 
     def fast_inputs() -> tuple[int, torch.Tensor]:
         length = h_o + runner.step_index - runner.chunk_start + lat
-        return length, policy.encode_fast(chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length))
+        return length, policy.encode_fast(chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length, runner.lag))
 
     def slow_cache_step() -> None:
         length, fast = fast_inputs()

@@ -2,7 +2,9 @@
 
 For a window whose last observed step is t (10 Hz grid rows, inside one episode):
 - slow observation: images and proprioception at t-h_o+1 .. t;
-- fast observation F_t: the wrench at t-h_o+1 .. t-h_o+h_a, aligned with the action chunk;
+- fast observation F_t: one wrench row per action row; action row j (the pose at step j) is paired
+  with the wrench at step j - `fast_lag_steps` (1: the newest reading when the target for step j
+  is commanded, at step j - 1);
 - augmented action chunk a_aug over the same indices: [pose action, aux], the pose action being
   the TCP pose (the controller's target in kinesthetic teaching) relative to the TCP pose at t,
   aux being [x_vt (3, same frame as the action), k_adp (1)] for VRR, the wrench (6) for force
@@ -61,6 +63,11 @@ class WindowConfig:
     relative_actions: bool = True  # actions relative to the TCP pose at t (UMI); False: world poses
     aux_target: Literal["none", "force", "virtual_target"] = "virtual_target"  # appended to a_aug
     wrench_key: Literal["wrench_tcp", "wrench_world"] = "wrench_tcp"  # fast observation (sensor frame)
+    # Steps between a fast wrench row and the action row it conditions. The actions are recorded
+    # poses, so the target for step j is sent at step j - 1, when the wrench of step j is not
+    # measured yet: 1 keeps training causal in the way a controller runs. 0 pairs each action with
+    # the wrench at its own step (right when actions are logged commands rather than poses).
+    fast_lag_steps: int = 1
     image_key: str = "camera0_rgb"  # camera array; "" trains without images
     image_hw: tuple[int, int] = (72, 72)  # frames are resized to this first (the sim records 96x96)
     crop_hw: tuple[int, int] = (64, 64)  # random crop at training, centre crop at inference
@@ -74,6 +81,10 @@ class WindowConfig:
             )
         if any(c > i or c < 8 for c, i in zip(self.crop_hw, self.image_hw)):
             raise ConfigError(f"window.crop_hw: expected 8 <= crop <= image_hw {list(self.image_hw)}, got {list(self.crop_hw)}")
+        if not 0 <= self.fast_lag_steps <= self.horizon - self.n_obs_steps:
+            raise ConfigError(
+                f"window.fast_lag_steps: expected 0 <= x <= horizon - n_obs_steps = {self.horizon - self.n_obs_steps}, got {self.fast_lag_steps}"
+            )
         if not 0.0 <= self.val_fraction < 1.0:
             raise ConfigError(f"window.val_fraction: expected 0 <= x < 1, got {self.val_fraction}")
         if not 0.0 <= self.color_jitter < 1.0:
@@ -226,6 +237,7 @@ class WindowDataset(torch.utils.data.Dataset):
         h_o, h_a = cfg.n_obs_steps, cfg.horizon
         offsets = np.arange(h_a) - (h_o - 1)  # chunk rows t-h_o+1 .. t-h_o+h_a; the first h_o are observed
         self.chunk_rows = np.clip(self.t_rows[:, None] + offsets[None], start, last)
+        self.wrench_rows = np.clip(self.chunk_rows - cfg.fast_lag_steps, start, last)
         n = ds.n_steps
         self._low = {k: np.asarray(ds.arrays[k][:n], dtype=np.float64) for k in _LOWDIM_KEYS}
         self._ds = ds if cfg.use_images else None
@@ -238,10 +250,10 @@ class WindowDataset(torch.utils.data.Dataset):
         obs = rows[:, : cfg.n_obs_steps]
         ref = obs[:, -1]
         proprio = make_proprio(low["tcp_pos"][obs], low["tcp_quat"][obs], cfg)
-        wrench = low[cfg.wrench_key][rows]
+        wrench = low[cfg.wrench_key][self.wrench_rows[windows]]
         action = make_actions(
             low["tcp_pos"][rows], low["tcp_quat"][rows], low["virtual_target"][rows], low["stiffness"][rows],
-            wrench, low["tcp_pos"][ref], low["tcp_quat"][ref], cfg,
+            low[cfg.wrench_key][rows], low["tcp_pos"][ref], low["tcp_quat"][ref], cfg,
         )
         return proprio.astype(np.float32), wrench.astype(np.float32), action.astype(np.float32)
 
@@ -270,11 +282,12 @@ class WindowDataset(torch.utils.data.Dataset):
         return sample
 
     def lowdim_stats(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Per-dimension (min, max) of proprio, wrench and action over all windows (the normaliser's fit)."""
-        return {
-            name: (arr.reshape(-1, arr.shape[-1]).min(0), arr.reshape(-1, arr.shape[-1]).max(0))
-            for name, arr in (("proprio", self.proprio), ("wrench", self.wrench), ("action", self.action))
-        }
+        """(min, max) over all windows, the normaliser's fit: per dimension for proprio and wrench,
+        per chunk row and dimension for the action. Relative targets spread with the distance
+        into the future (the next row moves millimetres, the last one centimetres); one range for
+        all rows would leave the rows a closed loop executes a sliver of [-1, 1]."""
+        per_dim = {k: a.reshape(-1, a.shape[-1]) for k, a in (("proprio", self.proprio), ("wrench", self.wrench))}
+        return {**{k: (a.min(0), a.max(0)) for k, a in per_dim.items()}, "action": (self.action.min(0), self.action.max(0))}
 
 
 def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

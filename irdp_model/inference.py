@@ -17,8 +17,8 @@ control instant (l = 0 re-commands the current pose at each chunk start).
 ConsistentRunner (SSL models), per chunk: encode the slow observation once (`encode_slow` also
 computes the slow tokens' cross-attention keys/values, cached in `SlowContext`), draw A^K from
 the runner's seeded generator, cache both. Per step: encode the wrench rows of the chunk so far
-(rows not observed yet, the last l, hold the newest sample: a causal GRU lets only those tokens
-see the fill), denoise the prefix of A^K of length h_o + i + l with DDIM eta = 0, execute its
+(row j pairs with the wrench of step j - `window.fast_lag_steps`; rows not observed yet, the
+last l - lag, hold the newest sample: a causal GRU lets only those tokens see the fill), denoise the prefix of A^K of length h_o + i + l with DDIM eta = 0, execute its
 last row. Because DDIM eta = 0 is deterministic and the denoiser is causal, step i's prefix
 equals the first rows of a one-shot denoise of the full chunk with the same wrench (tested).
 The slow loop refreshes every h_e steps (paper: 0.6 s = 6 steps).
@@ -134,11 +134,12 @@ class AttentionShare:
     other: float  # time and proprioception tokens
 
 
-def chunk_wrench_rows(history: list[np.ndarray], t_index: int, n_obs_steps: int, length: int) -> np.ndarray:
-    """Wrench rows of a chunk whose newest slow observation is step `t_index`: steps
-    t - h_o + 1 .. t - h_o + length, steps before the episode repeating its first row (the
-    dataset's edge padding) and steps not observed yet holding the newest observed row."""
-    first = t_index - n_obs_steps + 1
+def chunk_wrench_rows(history: list[np.ndarray], t_index: int, n_obs_steps: int, length: int, lag: int) -> np.ndarray:
+    """Wrench rows for the first `length` rows of a chunk whose newest slow observation is step
+    `t_index`: steps t - h_o + 1 - lag .. t - h_o + length - lag (`window.fast_lag_steps`), steps
+    before the episode repeating its first row (the dataset's edge padding) and steps not
+    observed yet holding the newest observed row (none when lag >= latency)."""
+    first = t_index - n_obs_steps + 1 - lag
     idx = np.clip(np.arange(first, first + length), 0, len(history) - 1)
     return np.stack([history[j] for j in idx])
 
@@ -312,7 +313,7 @@ class Runner:
         w = policy.config.window
         cfg.check(w.horizon, w.n_obs_steps)
         self.policy, self.cfg = policy, cfg
-        self.h_o, self.horizon = w.n_obs_steps, w.horizon
+        self.h_o, self.horizon, self.lag = w.n_obs_steps, w.horizon, w.fast_lag_steps
         self.model = policy.model
         self._attn = self.model.attention_modules()[:1] if cfg.record_attention else []
         if cfg.record_attention and not self._attn:
@@ -418,7 +419,7 @@ class ConsistentRunner(Runner):
     def fast_step(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The cached-slow part of step i: (fast tokens, normalised prefix chunk) of length h_o + i + l."""
         length = self.h_o + i + self.cfg.latency_steps
-        rows = chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, length)
+        rows = chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, length, self.lag)
         if self._cache is not None:
             fast = self._cache.encode_fast(self.policy, rows)
         else:
@@ -445,7 +446,7 @@ class RecedingHorizonRunner(Runner):
             self._refresh()
             fast = None
             if self.model.uses_fast:  # an SSL model run open loop: the newest wrench held over the chunk
-                fast = self.policy.encode_fast(chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, self.horizon))
+                fast = self.policy.encode_fast(chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, self.horizon, self.lag))
             t = self.chunk_start
             self._chunk = self.policy.decode(self._sample(fast, self.noise), self.pos[t], self.quat[t])
         i = self.step_index - self.chunk_start

@@ -335,9 +335,11 @@ class ImplicitRDP(nn.Module):
     """Slow encoder (vision + proprioception [+ force when force_input == 'slow']), fast encoder
     (GRU, SSL only) and a denoiser. See the module docstring for the call sequence."""
 
-    def __init__(self, cfg: ModelConfig, *, action_dim: int, proprio_dim: int, horizon: int, n_obs_steps: int, use_images: bool = True) -> None:
+    def __init__(self, cfg: ModelConfig, *, action_dim: int, proprio_dim: int, horizon: int, n_obs_steps: int, use_images: bool = True,
+                 fast_lag_steps: int = 0) -> None:
         super().__init__()
         self.cfg, self.horizon, self.n_obs_steps = cfg, horizon, n_obs_steps
+        self.fast_lag_steps = fast_lag_steps  # the window's wrench rows lag the chunk rows by this
         d = cfg.d_model
         self.vision = ResNet18GN(cfg.vision_width) if use_images else None
         self.vision_proj = nn.Linear(self.vision.out_dim, d) if self.vision is not None else None
@@ -384,9 +386,11 @@ class ImplicitRDP(nn.Module):
         return self.denoiser(noisy, k, slow, fast)
 
     def encode_window(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor) -> tuple[SlowContext, torch.Tensor | None]:
-        """Both encoders on a dataset window: wrench (B, horizon, 6) aligned with the chunk; its
-        first h_o rows are the observed ones that a model without SSL takes as slow input."""
-        slow = self.encode_slow(images, proprio, wrench[:, : self.n_obs_steps] if self.slow_force_proj is not None else None)
+        """Both encoders on a dataset window: wrench (B, horizon, 6) one row per chunk row, lagging
+        it by `fast_lag_steps`; rows lag .. lag + h_o - 1 are the observed steps that a model
+        without SSL takes as slow input."""
+        lag, h_o = self.fast_lag_steps, self.n_obs_steps
+        slow = self.encode_slow(images, proprio, wrench[:, lag : lag + h_o] if self.slow_force_proj is not None else None)
         return slow, self.encode_fast(wrench)
 
     def forward(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor, noisy: torch.Tensor, k: torch.Tensor) -> torch.Tensor:

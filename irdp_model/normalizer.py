@@ -1,7 +1,10 @@
-"""Per-dimension min-max normalisation to [-1, 1], stored with the checkpoint as JSON.
+"""Min-max normalisation to [-1, 1], stored with the checkpoint as JSON.
 
-A dimension whose range is (nearly) zero is only centred: dividing by its range would blow
-sensor noise up to full scale.
+Statistics are per dimension (shape (D,)) or, for a sequence such as the action chunk, per row
+and dimension (shape (L, D)): then a prefix of length l < L uses the first l rows. A dimension
+whose range is (nearly) zero is only centred when normalised (dividing by its range would blow
+sensor noise up to full scale) and decodes to its constant: training never showed it anything
+else (the relative pose at "now", a tool orientation that never changed).
 """
 
 from __future__ import annotations
@@ -18,29 +21,33 @@ _MIN_RANGE = 1e-4
 
 
 class Normalizer:
-    """Maps each named field (proprio, wrench, action) x -> x * scale + offset, last axis per dimension."""
+    """Maps each named field (proprio, wrench, action) x -> x * scale + offset, per dimension (and row)."""
 
     def __init__(self, stats: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
         self.stats = {k: (np.asarray(lo, np.float32), np.asarray(hi, np.float32)) for k, (lo, hi) in stats.items()}
-        self._params: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        # per field: scale, offset, is-narrow mask, centre (each (D,) or (L, D))
+        self._params: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         for name, (lo, hi) in self.stats.items():
             span = hi - lo
             wide = span > _MIN_RANGE
+            centre = ((lo + hi) / 2.0).astype(np.float32)
             scale = np.where(wide, 2.0 / np.where(wide, span, 1.0), 1.0).astype(np.float32)
-            offset = np.where(wide, -1.0 - lo * scale, -(lo + hi) / 2.0).astype(np.float32)
-            self._params[name] = (scale, offset)
+            offset = np.where(wide, -1.0 - lo * scale, -centre).astype(np.float32)
+            self._params[name] = (scale, offset, ~wide, centre)
 
-    def _get(self, name: str, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        scale, offset = self._params[name]
-        return torch.as_tensor(scale, device=like.device), torch.as_tensor(offset, device=like.device)
+    def _get(self, name: str, like: torch.Tensor) -> list[torch.Tensor]:
+        params = self._params[name]
+        if params[0].ndim == 2:  # per row: the input is a chunk (..., l, D) or one of its prefixes
+            params = tuple(p[: like.shape[-2]] for p in params)
+        return [torch.as_tensor(p, device=like.device) for p in params]
 
     def normalize(self, name: str, x: torch.Tensor) -> torch.Tensor:
-        scale, offset = self._get(name, x)
+        scale, offset, _, _ = self._get(name, x)
         return x * scale + offset
 
     def unnormalize(self, name: str, x: torch.Tensor) -> torch.Tensor:
-        scale, offset = self._get(name, x)
-        return (x - offset) / scale
+        scale, offset, narrow, centre = self._get(name, x)
+        return torch.where(narrow, centre.to(x.dtype), (x - offset) / scale)
 
     def to_json(self) -> dict[str, Any]:
         return {k: {"min": lo.tolist(), "max": hi.tolist()} for k, (lo, hi) in self.stats.items()}

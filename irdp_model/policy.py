@@ -2,7 +2,7 @@
 
 A checkpoint is a folder (never a pickle):
     config.json          resolved RunConfig, versions, training step
-    normalizer.json      per-dimension min/max of proprio, wrench, action
+    normalizer.json      min/max of proprio, wrench (per dimension) and action (per chunk row and dimension)
     model.safetensors    inference weights (the EMA weights when training wrote them)
 
 Inputs are built from raw observations by the same functions the training dataset uses
@@ -51,7 +51,7 @@ def build_model(cfg: RunConfig) -> ImplicitRDP:
     w = cfg.window
     return ImplicitRDP(
         cfg.model, action_dim=action_dim(w), proprio_dim=proprio_dim(w), horizon=w.horizon,
-        n_obs_steps=w.n_obs_steps, use_images=w.use_images,
+        n_obs_steps=w.n_obs_steps, use_images=w.use_images, fast_lag_steps=w.fast_lag_steps,
     )
 
 
@@ -85,6 +85,8 @@ class Policy:
             if not (path / name).is_file():
                 raise DatasetError(f"{path}: not an irdp checkpoint (missing {name})")
         meta = json.loads((path / "config.json").read_text())
+        # checkpoints written before window.fast_lag_steps existed paired each action with its own step's wrench
+        meta["config"].get("window", {}).setdefault("fast_lag_steps", 0)
         cfg = load_config(RunConfig, None, meta["config"])
         model = build_model(cfg)
         model.load_state_dict(load_file(str(path / "model.safetensors")))
@@ -145,7 +147,7 @@ class Policy:
     def decode(self, chunk_n: torch.Tensor, ref_pos_m: np.ndarray, ref_quat_xyzw: np.ndarray) -> ActionChunk:
         """Normalised chunk (1, L, A) or (L, A) -> absolute targets, with the reference = TCP pose at t."""
         w = self.config.window
-        raw = self.normalizer.unnormalize("action", chunk_n.reshape(-1, chunk_n.shape[-1])).double().cpu().numpy()
+        raw = self.normalizer.unnormalize("action", chunk_n.reshape(-1, *chunk_n.shape[-2:])[0]).double().cpu().numpy()
         lay = action_layout(w)
         ref_pos, ref_quat = np.asarray(ref_pos_m, np.float64), np.asarray(ref_quat_xyzw, np.float64)
         if w.relative_actions:
@@ -165,9 +167,10 @@ class Policy:
         """One-shot chunk for open-loop execution (DP baseline, variants without SSL).
 
         obs: "images" (>= h_o, H, W, 3) uint8, "tcp_pos" (>= h_o, 3), "tcp_quat" (>= h_o, 4),
-        "wrench" (>= h_o, 6) at 10 Hz; the last h_o rows are used. For an SSL model the future
-        wrench is unknown: the last observed wrench is held for the rest of the chunk (the
-        closed-loop runner streams the real one instead).
+        "wrench" (>= h_o, 6) at 10 Hz; the last h_o rows are used (an SSL model's fast rows also
+        take the `fast_lag_steps` rows before them, the first row repeated when there are fewer).
+        For an SSL model the future wrench is unknown: the last observed wrench is held for the
+        rest of the chunk (the closed-loop runner streams the real one instead).
         """
         w = self.config.window
         h_o = w.n_obs_steps
@@ -178,7 +181,9 @@ class Policy:
         if self.model.uses_fast:
             if wrench is None:
                 raise ValueError("predict_chunk: this SSL policy needs obs['wrench'] (>= h_o, 6)")
-            held = np.concatenate([wrench, np.repeat(wrench[-1:], w.horizon - h_o, axis=0)])
+            observed = np.asarray(obs["wrench"], np.float64)
+            past = observed[np.clip(np.arange(len(observed) - h_o - w.fast_lag_steps, len(observed)), 0, None)]
+            held = np.concatenate([past, np.repeat(past[-1:], w.horizon - len(past), axis=0)])
             fast = self.encode_fast(held)
         chunk = self.sample(slow, fast, self.initial_noise(generator))
         return self.decode(chunk, pos[-1], quat[-1])

@@ -14,7 +14,8 @@ it stopped; training resumes from its last checkpoint):
 Methods are the training variants of `irdp_model.config.VARIANTS` that the tables use (DP is the
 CNN U-Net baseline; RDP is not part of this toolkit and stays "not yet run"). Schedules:
   reduced  40 demos, a small network (2 layers x 128 wide, quarter-width ResNet-18 on 40x40
-           crops), 2000 training steps, 10 trials per method; sized for the shared 2-core machine
+           crops), 2000 training steps, 20 trials per method (as the paper); sized for the shared
+           2-core machine
   full     40 demos, the `default` preset at its 3000 steps (use `--preset paper` for the
            paper's network), 20 trials per method, as the paper; for a GPU
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
@@ -85,7 +86,7 @@ class Schedule:
 
 SCHEDULES: dict[str, Schedule] = {
     "reduced": Schedule(
-        episodes=40, image_size="96x96", preset="default", max_steps=2000, batch_size=16, trials=10,
+        episodes=40, image_size="96x96", preset="default", max_steps=2000, batch_size=16, trials=20,
         overrides=("window.image_hw=[48,48]", "window.crop_hw=[40,40]", "model.d_model=128", "model.n_layers=2",
                    "model.vision_width=16", "train.warmup_steps=50", "train.val_every=400", "train.ckpt_every=0",
                    "train.workers=0", "train.threads=1"),

@@ -38,7 +38,7 @@ def test_streaming_prefix_equals_one_shot_denoise(latency: int) -> None:
         length = h_o + i + latency
         assert target.chunk_row == length - 1 == h_o - 1 + i + latency
         streamed = runner.fast_step(i)[1]
-        used = chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length)
+        used = chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length, runner.lag)
         # Any future rows: the causal model must not let them change the prefix.
         future = rng.normal(0.0, 3.0, (horizon - length, 6))
         full = _one_shot(policy, runner, np.concatenate([used, future]))
@@ -52,7 +52,7 @@ def test_with_zero_latency_every_executed_action_matches_the_chunk_denoised_at_i
     h_o = policy.config.window.n_obs_steps
     runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=5, latency_steps=0, seed=5))
     targets = [runner.act(r) for r in random_rows(5, seed=2)]
-    observed = chunk_wrench_rows(runner.wrench, 0, h_o, h_o + 4)  # every row of the chunk was observed by now
+    observed = chunk_wrench_rows(runner.wrench, 0, h_o, h_o + 4, runner.lag)  # every row of the chunk was observed by now
     full = _one_shot(policy, runner, np.concatenate([observed, np.zeros((policy.config.window.horizon - len(observed), 6))]))
     chunk = policy.decode(full, runner.pos[0], runner.quat[0])
     for i, t in enumerate(targets):
@@ -160,20 +160,22 @@ def test_attention_shares_are_recorded_per_step_and_sum_to_one() -> None:
     assert not any(a.record for a in policy.model.attention_modules())
 
 
-def test_incremental_path_runs_only_new_rows_and_matches_the_full_prefix_path() -> None:
-    policy = tiny_policy("implicitrdp")
+@pytest.mark.parametrize(("latency", "lag"), [(1, 1), (1, 0), (2, 1)])
+def test_incremental_path_runs_only_new_rows_and_matches_the_full_prefix_path(latency: int, lag: int) -> None:
+    policy = tiny_policy("implicitrdp", fast_lag_steps=lag)
     rows_seen: list[int] = []
     handle = policy.model.denoiser.action_in.register_forward_hook(lambda m, inp, out: rows_seen.append(inp[0].shape[1]))
-    fast = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=9))
-    full = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=9, incremental=False))
+    fast = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=latency, seed=9))
+    full = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=latency, seed=9, incremental=False))
     steps = policy.config.diffusion.inference_steps
     h_o, horizon = policy.config.window.n_obs_steps, policy.config.window.horizon
     for n, row in enumerate(random_rows(9, seed=10)):
         rows_seen.clear()
         a = fast.act(row)
         i = n % 6
-        # chunk start: the h_o + l rows of the first prefix; then the held row that got observed + the new one
-        assert fast._cache.last_rows == (h_o + 1 if i == 0 else 2), (n, fast._cache.last_rows)
+        # chunk start: the h_o + l rows of the first prefix; then the new row and the l - lag held
+        # rows whose wrench got observed (none when the lag covers the latency)
+        assert fast._cache.last_rows == (h_o + latency if i == 0 else 1 + max(0, latency - lag)), (n, fast._cache.last_rows)
         assert rows_seen == []  # the functional fast path never calls the full-horizon denoiser
         rows_seen.clear()
         b = full.act(row)
@@ -226,10 +228,37 @@ def test_incremental_fast_tokens_continue_the_gru_and_match_the_one_shot_encodin
         runner.act(row)
         cache = runner._cache
         length = h_o + i + 2
-        assert cache.gru_rows == (policy.config.window.horizon if i == 0 else 3)  # padded first call, then l + 1 rows
+        lag = policy.config.window.fast_lag_steps
+        assert cache.gru_rows == (policy.config.window.horizon if i == 0 else 3 - lag)  # padded first call, then l - lag + 1 rows
         fast = cache.fast
-        expected = policy.encode_fast(chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length))
+        expected = policy.encode_fast(chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length, runner.lag))
         torch.testing.assert_close(fast, expected, atol=1e-6, rtol=0)
         if previous is not None:  # the rows observed before this step: reused, not recomputed
-            torch.testing.assert_close(fast[:, : length - 3], previous[:, : length - 3], atol=0, rtol=0)
+            torch.testing.assert_close(fast[:, : length - 3 + lag], previous[:, : length - 3 + lag], atol=0, rtol=0)
         previous = fast
+
+
+def test_with_latency_equal_to_the_lag_every_wrench_row_was_observed() -> None:
+    policy = tiny_policy("implicitrdp")  # default window.fast_lag_steps = 1
+    h_o = policy.config.window.n_obs_steps
+    runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=4))
+    for i, row in enumerate(random_rows(6, seed=20)):
+        runner.act(row)
+        rows = chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, h_o + i + 1, runner.lag)
+        # row j is the reading of step t - h_o + j: the last one is the newest reading, nothing held
+        np.testing.assert_array_equal(rows[-1], runner.wrench[-1])
+        if i >= 1:
+            assert not np.array_equal(rows[-1], rows[-2])
+
+
+def test_checkpoint_from_before_the_lag_setting_loads_with_its_old_alignment(tiny_checkpoint) -> None:
+    import json
+
+    from irdp_model.policy import Policy
+
+    assert Policy.load(tiny_checkpoint).config.window.fast_lag_steps == 1
+    meta_path = tiny_checkpoint / "config.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["config"]["window"]["fast_lag_steps"]
+    meta_path.write_text(json.dumps(meta))
+    assert Policy.load(tiny_checkpoint).config.window.fast_lag_steps == 0

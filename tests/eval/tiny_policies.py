@@ -33,11 +33,12 @@ def tiny_policy(variant: str = "implicitrdp", seed: int = 0, **window: object):
     stats = {
         "proprio": (np.full(p, -0.3), np.full(p, 0.3)),
         "wrench": (np.array([-5, -5, -5, -0.2, -0.2, -0.2]), np.array([5, 5, 5, 0.2, 0.2, 0.2])),
-        "action": (np.full(a, -0.05), np.full(a, 0.05)),
+        # per chunk row, as training fits it: later rows spread wider
+        "action": (np.outer(-0.01 * np.arange(1, w.horizon + 1), np.ones(a)), np.outer(0.01 * np.arange(1, w.horizon + 1), np.ones(a))),
     }
     if w.aux_target == "virtual_target":
         lo, hi = stats["action"]
-        lo[-1], hi[-1] = 200.0, 10000.0  # k_adp
+        lo[:, -1], hi[:, -1] = 200.0, 10000.0  # k_adp
     return Policy(cfg, model, Normalizer(stats))
 
 

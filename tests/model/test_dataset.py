@@ -47,13 +47,42 @@ def test_sample_contents_match_the_store(tiny_dataset) -> None:
     rel = to_relative(raw["tcp_pos"][rows], raw["tcp_quat"][rows], ref_p, ref_q, "euler")
     np.testing.assert_allclose(s["action"][:, :6].numpy(), rel, atol=1e-6)
     np.testing.assert_allclose(s["action"][:, 9].numpy(), raw["stiffness"][rows], rtol=1e-6)
-    np.testing.assert_allclose(s["wrench"].numpy(), raw["wrench_tcp"][rows], atol=1e-6)
+    # the fast wrench row paired with action row j is the reading one step earlier (fast_lag_steps = 1)
+    np.testing.assert_allclose(s["wrench"].numpy(), raw["wrench_tcp"][rows - 1], atol=1e-6)
     # the pose action at t (chunk row h_o - 1) is the identity, and so is the proprio at t
     np.testing.assert_allclose(s["action"][1, :6].numpy(), 0.0, atol=1e-6)
     np.testing.assert_allclose(s["proprio"][-1].numpy(), np.concatenate([np.zeros(6), raw["tcp_pos"][t]]), atol=1e-6)
     assert s["images"].shape == (2, 3, 20, 20) and s["images"].dtype == torch.float32
     centre = raw["camera0_rgb"][t, 2:22, 2:22].astype(np.float32) / 255.0
     np.testing.assert_allclose(s["images"][1].permute(1, 2, 0).numpy(), centre, atol=1e-6)
+
+
+@pytest.mark.parametrize("lag", [0, 1, 2])
+def test_fast_wrench_rows_lag_the_action_rows(tiny_dataset, lag: int) -> None:
+    cfg = _cfg(fast_lag_steps=lag, aux_target="force")
+    ds = WindowDataset(tiny_dataset, cfg, episodes=[1])
+    raw = open_dataset(tiny_dataset).episode(1)
+    h_o = cfg.n_obs_steps
+    for t in (0, 1, 7):
+        s = ds[t]
+        rows = np.clip(np.arange(t - h_o + 1, t - h_o + 1 + cfg.horizon), 0, None)
+        np.testing.assert_allclose(s["wrench"].numpy(), raw["wrench_tcp"][np.clip(rows - lag, 0, None)], atol=1e-6)
+        # the observed steps sit at rows lag .. lag + h_o - 1 (a model without SSL takes them there)
+        np.testing.assert_allclose(s["wrench"][lag : lag + h_o].numpy(), raw["wrench_tcp"][rows[:h_o]], atol=1e-6)
+        # the force-prediction target stays the wrench at the action's own step
+        np.testing.assert_allclose(s["action"][:, 6:].numpy(), raw["wrench_tcp"][rows], atol=1e-6)
+    with pytest.raises(ConfigError, match="fast_lag_steps"):
+        _cfg(fast_lag_steps=15)
+
+
+def test_action_stats_are_per_chunk_row(tiny_dataset) -> None:
+    cfg = _cfg()
+    lo, hi = WindowDataset(tiny_dataset, cfg, episodes=[0, 1]).lowdim_stats()["action"]
+    assert lo.shape == hi.shape == (cfg.horizon, action_dim(cfg))
+    np.testing.assert_allclose(hi[cfg.n_obs_steps - 1, :6], 0.0, atol=1e-6)  # the pose at "now" is the reference
+    np.testing.assert_allclose(lo[cfg.n_obs_steps - 1, :6], 0.0, atol=1e-6)
+    span = (hi - lo)[:, 0]
+    assert span[-1] > 3 * span[cfg.n_obs_steps]  # far rows spread wider than the next step
 
 
 @pytest.mark.parametrize(

@@ -133,3 +133,17 @@ def test_config_validation() -> None:
         ModelConfig(d_model=30, n_heads=4)
     with pytest.raises(ConfigError, match="not causal"):
         ModelConfig(denoiser="unet", force_input="fast")
+
+
+@torch.no_grad()
+@pytest.mark.parametrize("lag", [0, 1])
+def test_slow_force_of_a_window_is_its_observed_steps_whatever_the_lag(lag: int) -> None:
+    torch.manual_seed(0)
+    cfg = ModelConfig(d_model=32, n_layers=2, n_heads=4, vision_width=16, dropout=0.0, time_dim=32, force_input="slow")
+    m = ImplicitRDP(cfg, action_dim=A, proprio_dim=P, horizon=H, n_obs_steps=HO, fast_lag_steps=lag).eval()
+    img, pr, w, _, _ = _inputs()
+    slow, _ = m.encode_window(img, pr, w)
+    expected = m.encode_slow(img, pr, w[:, lag : lag + HO])
+    torch.testing.assert_close(slow.tokens, expected.tokens, atol=0, rtol=0)
+    other = m.encode_slow(img, pr, w[:, 1 - lag : 1 - lag + HO])  # the other alignment differs (the test can fail)
+    assert (other.tokens - slow.tokens).abs().max() > 1e-4
