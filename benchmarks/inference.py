@@ -6,7 +6,8 @@
 Per preset (random weights: latency does not depend on the values), in one run on the same
 inputs and the same chunk:
   cached      `ConsistentRunner.act` on a fast step: the GRU continued over the wrench rows that
-              changed, then 8 DDIM steps that run the denoiser only on those rows (l + 1),
+              changed, then 8 DDIM steps that run the denoiser only on those rows (l - lag + 1:
+              one with the defaults l = window.fast_lag_steps = 1),
               reusing the cached slow tokens, the memory keys/values (the new fast tokens' once
               for all DDIM steps) and the settled rows' activations; functional ops under
               `torch.inference_mode` (irdp_model.inference._PrefixCache)
@@ -53,7 +54,7 @@ def _policy(preset: str):
     w = cfg.window
     p, a = proprio_dim(w), action_dim(w)
     stats = {"proprio": (np.full(p, -0.3), np.full(p, 0.3)), "wrench": (np.full(6, -5.0), np.full(6, 5.0)),
-             "action": (np.full(a, -0.05), np.full(a, 0.05))}  # fmt: skip
+             "action": (np.full((w.horizon, a), -0.05), np.full((w.horizon, a), 0.05))}  # per chunk row, as training fits it  # fmt: skip
     return Policy(cfg, build_model(cfg), Normalizer(stats))
 
 

@@ -30,8 +30,8 @@ the previous fast step (same noise, same fast tokens) have the same activations 
 cross-attention memory of every DDIM step (time token per step; slow and fast tokens shared, as
 they do not depend on the DDIM step, so the new fast tokens' keys/values are computed once per
 fast step, not once per DDIM step), the DDIM coefficients of the fixed time steps and the
-finished rows, and runs the layers only on the new rows (l + 1 rows per step instead of the
-padded horizon). Likewise the GRU continues from the cached hidden state of the last settled
+finished rows, and runs the layers only on the new rows (l - lag + 1 rows per step, one with
+the defaults, instead of the padded horizon). Likewise the GRU continues from the cached hidden state of the last settled
 row and runs on the changed wrench rows only. On those few rows a step is ~1000 tiny ops, so it
 runs them as functional ops on the model's weights under `torch.inference_mode` (no module call
 hooks, no autograd bookkeeping). The result equals the full-prefix `model.denoise` (and the
@@ -208,7 +208,7 @@ class _PrefixCache:
         self.wrench: np.ndarray | None = None  # (n, 6) raw wrench rows of the last `encode_fast` ...
         self.enc_fast: torch.Tensor | None = None  # ... and their tokens (1, n, D)
         self.gru_rows = 0  # wrench rows the last `encode_fast` ran the GRU on
-        self.last_rows = 0  # rows the last `sample` ran the layers on (l + 1 after the first step)
+        self.last_rows = 0  # rows the last `sample` ran the layers on (l - lag + 1 after the first step)
         h, d = den.horizon, den.action_pos.shape[-1]
         blk0 = den.blocks[0].self_attn
         self.heads, self.dk, self.d = blk0.h, blk0.dk, d
@@ -230,7 +230,7 @@ class _PrefixCache:
         """`policy.encode_fast(wrench)` (1, L, D), continuing the GRU from the previous call's
         hidden state after the leading rows whose raw wrench did not change (a GRU's output is its
         hidden state, and row j depends on rows <= j only). The first call of a chunk runs the
-        padded GRU as `encode_fast` does; later calls run it on the changed rows (l + 1), so new
+        padded GRU as `encode_fast` does; later calls run it on the changed rows (l - lag + 1), so new
         tokens match the one-shot encoding to float rounding, settled ones bit for bit (tested)."""
         with torch.inference_mode():
             s0 = 0
