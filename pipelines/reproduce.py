@@ -321,8 +321,8 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
         "",
     ]
     if meta["schedule"] != "full":
-        head += ["**This is a reduced schedule** (small network, short training, few trials) so that it fits the shared",
-                 "2-core CPU; its numbers are not comparable to the paper's 20-trial real-robot results.", ""]  # fmt: skip
+        head += ["**This is a reduced schedule** (small network, short training) so that it fits the shared 2-core",
+                 "CPU; its numbers are not comparable to the paper's real-robot results.", ""]  # fmt: skip
     tail = ["### Figures", "", *[f"- `figures/{name}`" for name in figures], ""] if figures else []
     (out / "tables.md").write_text("\n".join(head) + render_tables(results) + "\n" + "\n".join(tail))
 
