@@ -18,9 +18,10 @@ ConsistentRunner (SSL models), per chunk: encode the slow observation once (`enc
 computes the slow tokens' cross-attention keys/values, cached in `SlowContext`), draw A^K from
 the runner's seeded generator, cache both. Per step: encode the wrench rows of the chunk so far
 (row j pairs with the wrench of step j - `window.fast_lag_steps`; rows not observed yet, the
-last l - lag, hold the newest sample: a causal GRU lets only those tokens see the fill), denoise the prefix of A^K of length h_o + i + l with DDIM eta = 0, execute its
-last row. Because DDIM eta = 0 is deterministic and the denoiser is causal, step i's prefix
-equals the first rows of a one-shot denoise of the full chunk with the same wrench (tested).
+last l - lag, hold the newest sample: a causal GRU lets only those tokens see the fill),
+denoise the prefix of A^K of length h_o + i + l with DDIM eta = 0, execute its last row.
+Because DDIM eta = 0 is deterministic and the denoiser is causal, step i's prefix equals the
+first rows of a one-shot denoise of the full chunk with the same wrench (tested).
 The slow loop refreshes every h_e steps (paper: 0.6 s = 6 steps).
 
 What a fast step costs (`InferenceConfig.incremental`, on by default for the transformer): the
@@ -31,10 +32,10 @@ cross-attention memory of every DDIM step (time token per step; slow and fast to
 they do not depend on the DDIM step, so the new fast tokens' keys/values are computed once per
 fast step, not once per DDIM step), the DDIM coefficients of the fixed time steps and the
 finished rows, and runs the layers only on the new rows (l - lag + 1 rows per step, one with
-the defaults, instead of the padded horizon). Likewise the GRU continues from the cached hidden state of the last settled
-row and runs on the changed wrench rows only. On those few rows a step is ~1000 tiny ops, so it
-runs them as functional ops on the model's weights under `torch.inference_mode` (no module call
-hooks, no autograd bookkeeping). The result equals the full-prefix `model.denoise` (and the
+the defaults, instead of the padded horizon). Likewise the GRU continues from the cached hidden
+state of the last settled row and runs on the changed wrench rows only. On those few rows a
+step is ~1000 tiny ops, so it runs them as functional ops on the model's weights under
+`torch.inference_mode` (no module call hooks, no autograd bookkeeping). The result equals the full-prefix `model.denoise` (and the
 one-shot GRU) to float rounding (the matmul shapes differ, so not bit for bit; tested to 1e-5).
 
 RecedingHorizonRunner (DP baseline, variants without SSL; any model with mode="receding"):
@@ -230,8 +231,8 @@ class _PrefixCache:
         """`policy.encode_fast(wrench)` (1, L, D), continuing the GRU from the previous call's
         hidden state after the leading rows whose raw wrench did not change (a GRU's output is its
         hidden state, and row j depends on rows <= j only). The first call of a chunk runs the
-        padded GRU as `encode_fast` does; later calls run it on the changed rows (l - lag + 1), so new
-        tokens match the one-shot encoding to float rounding, settled ones bit for bit (tested)."""
+        padded GRU as `encode_fast` does; later calls run it on the changed rows (l - lag + 1), so
+        new tokens match the one-shot encoding to float rounding, settled ones bit for bit (tested)."""
         with torch.inference_mode():
             s0 = 0
             if self.wrench is not None:
