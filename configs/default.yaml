@@ -7,6 +7,7 @@ window:
   relative_actions: true
   aux_target: virtual_target
   wrench_key: wrench_tcp
+  fast_lag_steps: 1
   image_key: camera0_rgb
   image_hw:
   - 72

@@ -1,5 +1,6 @@
 import json
 import shutil
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +89,12 @@ def test_presets_variants_and_paper_yaml() -> None:
     yaml_path = Path(__file__).parents[2] / "configs" / "paper.yaml"
     assert resolve_config("default", yaml_path) == paper
     assert resolve_config("default", Path(__file__).parents[2] / "configs" / "default.yaml") == resolve_config("default")
+    for name in ("default.yaml", "paper.yaml"):  # "written out whole": every field of every section is there
+        written = read_config_file(Path(__file__).parents[2] / "configs" / name)
+        for section in fields(RunConfig):
+            value = getattr(RunConfig(), section.name)
+            if hasattr(value, "__dataclass_fields__"):
+                assert set(written[section.name]) == {f.name for f in fields(value)}, (name, section.name)
     tiny = {"model": {"d_model": 32, "n_layers": 1, "vision_width": 16, "unet_dims": [32, 64]}}
     for name in VARIANTS:
         cfg = resolve_config("default", None, tiny, variant=name)
