@@ -372,39 +372,38 @@ class _Feeder:
         return handlers
 
     # -- per connection handlers -----------------------------------------------------------
+    # A message the struct parser does not take (it returns None) goes the generic way.
     def _fast_wrench(self, r: Any) -> Callable[[Any, int], None]:
-        parse, decode, topic, add, m = r.fast, r.decode, r.topic, self._wrench, self._m
+        parse, slow, topic, add = r.fast, self._generic(r, ["wrench"]), r.topic, self._wrench
 
         def handle(data: Any, log_t_ns: int) -> None:
             v = parse(data)
             if v is None:
-                msg = decode(data, log_t_ns)
-                v = (m.stamp_ns(msg), m.wrench6(msg).tolist())
-            add(v[0], v[1], topic)
+                slow(data, log_t_ns)
+            else:
+                add(v[0], v[1], topic)
 
         return handle
 
     def _fast_pose(self, r: Any) -> Callable[[Any, int], None]:
-        parse, decode, topic, add, m = r.fast, r.decode, r.topic, self._pose, self._m
+        parse, slow, topic, add = r.fast, self._generic(r, ["pose"]), r.topic, self._pose
 
         def handle(data: Any, log_t_ns: int) -> None:
             v = parse(data)
             if v is None:
-                msg = decode(data, log_t_ns)
-                pos, quat = m.pose7(msg)
-                v = (m.stamp_ns(msg), pos.tolist(), quat.tolist())
-            add(v[0], v[1], v[2], topic)
+                slow(data, log_t_ns)
+            else:
+                add(v[0], v[1], v[2], topic)
 
         return handle
 
     def _fast_camera(self, r: Any) -> Callable[[Any, int], None]:
-        parse, decode, add, m = r.fast, r.decode, self._frame, self._m
+        parse, slow, add = r.fast, self._generic(r, ["camera"]), self._frame
 
         def handle(data: Any, log_t_ns: int) -> None:
             v = parse(data)
             if v is None:
-                msg = decode(data, log_t_ns)
-                add(m.stamp_ns(msg), msg)
+                slow(data, log_t_ns)
             else:
                 add(v[0], _Compressed(v[1], v[2], v[0]))
 

@@ -125,9 +125,13 @@ def test_ingest_with_fast_parsers_equals_generic(tmp_path: Path, monkeypatch: py
     with open_recording(rec) as r:
         assert all(c.fast is None for c in r.readers([t.name for t in r.topics]))
     b = ingest(tmp_path / "generic.zarr")
-    assert a.keys() == b.keys()
+    # parsers that decline every message: the fast handlers hand each one to the generic path
+    monkeypatch.setattr(_types, "fast_parser", lambda *args: (lambda data: None))
+    c = ingest(tmp_path / "declined.zarr")
+    assert a.keys() == b.keys() == c.keys()
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        np.testing.assert_array_equal(c[key], b[key], err_msg=key)
 
 
 def test_wrench_rotation_equals_scipy_bit_for_bit() -> None:
