@@ -60,7 +60,7 @@ import torch.nn.functional as F
 from irdp_data.errors import ConfigError
 from irdp_model.diffusion import DiffusionConfig, NoiseSchedule, ddim_sample
 from irdp_model.model import CausalTransformerDenoiser, DecoderBlock, SlowContext, sinusoidal_embedding
-from irdp_model.policy import ActionChunk, Policy
+from irdp_model.policy import ActionChunk, Policy, chunk_wrench_rows
 
 __all__ = [
     "InferenceConfig",
@@ -133,16 +133,6 @@ class AttentionShare:
     visual: float  # summed weight on the image tokens
     force: float  # summed weight on force tokens (fast tokens, or slow force tokens without SSL)
     other: float  # time and proprioception tokens
-
-
-def chunk_wrench_rows(history: list[np.ndarray], t_index: int, n_obs_steps: int, length: int, lag: int) -> np.ndarray:
-    """Wrench rows for the first `length` rows of a chunk whose newest slow observation is step
-    `t_index`: steps t - h_o + 1 - lag .. t - h_o + length - lag (`window.fast_lag_steps`), steps
-    before the episode repeating its first row (the dataset's edge padding) and steps not
-    observed yet holding the newest observed row (none when lag >= latency)."""
-    first = t_index - n_obs_steps + 1 - lag
-    idx = np.clip(np.arange(first, first + length), 0, len(history) - 1)
-    return np.stack([history[j] for j in idx])
 
 
 def _ddim_coefs(schedule: NoiseSchedule, k: int, k_prev: int) -> tuple[float, float, float, float]:

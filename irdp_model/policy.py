@@ -34,7 +34,7 @@ from irdp_model.diffusion import NoiseSchedule, ddim_sample
 from irdp_model.model import ImplicitRDP, SlowContext
 from irdp_model.normalizer import Normalizer
 
-__all__ = ["Policy", "ActionChunk", "build_model", "versions"]
+__all__ = ["Policy", "ActionChunk", "build_model", "chunk_wrench_rows", "versions"]
 
 CHECKPOINT_FORMAT = 1
 
@@ -53,6 +53,16 @@ def build_model(cfg: RunConfig) -> ImplicitRDP:
         cfg.model, action_dim=action_dim(w), proprio_dim=proprio_dim(w), horizon=w.horizon,
         n_obs_steps=w.n_obs_steps, use_images=w.use_images, fast_lag_steps=w.fast_lag_steps,
     )
+
+
+def chunk_wrench_rows(history: list[np.ndarray], t_index: int, n_obs_steps: int, length: int, lag: int) -> np.ndarray:
+    """Wrench rows for the first `length` rows of a chunk whose newest slow observation is step
+    `t_index`: steps t - h_o + 1 - lag .. t - h_o + length - lag (`window.fast_lag_steps`), steps
+    before the episode repeating its first row (the dataset's edge padding) and steps not
+    observed yet holding the newest observed row (none when lag >= latency)."""
+    first = t_index - n_obs_steps + 1 - lag
+    idx = np.clip(np.arange(first, first + length), 0, len(history) - 1)
+    return np.stack([history[j] for j in idx])
 
 
 @dataclass
@@ -182,8 +192,6 @@ class Policy:
             if wrench is None:
                 raise ValueError("predict_chunk: this SSL policy needs obs['wrench'] (>= h_o, 6)")
             observed = np.asarray(obs["wrench"], np.float64)
-            past = observed[np.clip(np.arange(len(observed) - h_o - w.fast_lag_steps, len(observed)), 0, None)]
-            held = np.concatenate([past, np.repeat(past[-1:], w.horizon - len(past), axis=0)])
-            fast = self.encode_fast(held)
+            fast = self.encode_fast(chunk_wrench_rows(observed, len(observed) - 1, h_o, w.horizon, w.fast_lag_steps))
         chunk = self.sample(slow, fast, self.initial_noise(generator))
         return self.decode(chunk, pos[-1], quat[-1])
