@@ -17,7 +17,7 @@ __all__ = ["main", "run_cli", "guarded"]
 
 SUBCOMMANDS = {
     "inspect": "irdp_data.inspect",
-    "ingest": "irdp_data.ingest",
+    "ingest": "irdp_data.ingest.cli",
     "info": "irdp_data.info",
     "viz": "viewer.cli",
 }

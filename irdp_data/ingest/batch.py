@@ -1,0 +1,163 @@
+"""Many recordings into one dataset: one at a time, or in worker processes that each stage a
+private one-episode dataset which is then committed into the target under its lock."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from irdp_data.config import config_to_dict, load_config
+from irdp_data.errors import IrdpError
+from irdp_data.ingest.pipeline import check_dataset_config, ingest_file
+from irdp_data.ingest.report import IngestReport
+from irdp_data.ingest.streams import source_digest
+from irdp_data.ingest_config import IngestConfig
+
+__all__ = ["ingest_files"]
+
+_Result = IngestReport | IrdpError  # what one input came to; an error pickles as its one line
+
+
+def ingest_files(
+    paths: list[str | Path], out: str | Path, cfg: IngestConfig, *, progress: bool = True
+) -> list[IngestReport]:
+    """Ingest several recordings into `out`, one episode each, `cfg.jobs` at a time.
+
+    With jobs > 1 each file is ingested by a worker process into a private dataset, which is then
+    copied into `out` under its lock (the only serialised part). A bad file raises its IrdpError
+    (episodes committed before it stay) unless cfg.skip_bad: then it is reported as "failed"
+    and the batch carries on.
+    """
+    resolved = config_to_dict(cfg)
+    root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
+    reports: list[IngestReport] = []
+    done = _Tally(cfg.skip_bad, reports).add
+    if cfg.jobs == 1:
+        _ingest_in_process(paths, out, cfg, root, progress, done)
+    else:
+        _ingest_in_workers(paths, out, cfg, root, done)
+    return reports
+
+
+class _Tally:
+    """Collects the reports in the order inputs finish, printing each; a failure raises unless skip_bad."""
+
+    def __init__(self, skip_bad: bool, reports: list[IngestReport]) -> None:
+        self.skip_bad = skip_bad
+        self.reports = reports
+
+    def add(self, result: _Result, source: str) -> None:
+        if isinstance(result, IrdpError):
+            if not self.skip_bad:
+                raise result
+            result = IngestReport(source, "failed", str(result))
+        self.reports.append(result)
+        print(f"failed: {result.message}" if result.status == "failed" else result.message, flush=True)
+
+
+def _ingest_in_process(
+    paths: list[str | Path],
+    out: str | Path,
+    cfg: IngestConfig,
+    root: dict[str, Any],
+    progress: bool,
+    done: Callable[[_Result, str], None],
+) -> None:
+    from irdp_data.store import DatasetWriter
+
+    with DatasetWriter(out, root_attrs=root) as writer:
+        for p in paths:
+            try:
+                result: _Result = ingest_file(p, writer, cfg, progress=progress)
+            except IrdpError as err:
+                result = err
+            done(result, str(p))
+
+
+def _ingest_in_workers(
+    paths: list[str | Path], out: str | Path, cfg: IngestConfig, root: dict[str, Any], done: Callable[[_Result, str], None]
+) -> None:
+    from concurrent.futures import ProcessPoolExecutor, as_completed  # here: only --jobs > 1 needs processes
+
+    with ProcessPoolExecutor(max_workers=cfg.jobs, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
+        futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)}
+        try:
+            for fut in as_completed(futures):
+                result, stage = fut.result()
+                if stage is not None:
+                    try:
+                        result = _commit_stage(Path(stage), out, root, result)
+                    except IrdpError as err:
+                        result = err
+                    finally:
+                        _remove_stage(Path(stage))
+                done(result, futures[fut])
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Worker initializer: leave when the ingest process dies (even by kill -9).
+
+    A pool worker holds both ends of its task pipe, so it never sees EOF from a dead parent and
+    would otherwise wait forever, keeping the parent's stdout/stderr open.
+    """
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="irdp-parent-watch").start()
+
+
+def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> tuple[_Result, str | None]:
+    """In a worker process: ingest one file into a private dataset beside the target.
+
+    Returns (report, stage folder) or (the error, None); IrdpErrors pickle as their one line.
+    """
+    from irdp_data.store import DatasetWriter, open_dataset
+
+    stage = Path(target).parent / f".{Path(target).name}.stage-{uuid.uuid4().hex[:8]}"
+    try:
+        if (Path(target) / "zarr.json").is_file():
+            sha256, _ = source_digest(path)
+            known = [ep.get("sha256") for ep in open_dataset(target).attrs.get("episodes", [])]
+            if sha256 in known:
+                msg = f"skipped {path}: already in {target} as episode {known.index(sha256)} (sha256 {sha256[:12]})"
+                return IngestReport(path, "skipped", msg, episode=known.index(sha256)), None
+        with DatasetWriter(stage) as w:
+            report = ingest_file(path, w, cfg, progress_position=position)
+        return report, str(stage)
+    except IrdpError as err:
+        _remove_stage(stage)
+        return err, None
+
+
+def _remove_stage(stage: Path) -> None:
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.with_name(f".{stage.name}.lock").unlink(missing_ok=True)
+
+
+def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: IngestReport) -> IngestReport:
+    """Copy a worker's one-episode dataset into `out` under its lock."""
+    from irdp_data.store import DatasetWriter, copy_episode, open_dataset
+
+    src = open_dataset(stage)
+    with DatasetWriter(out, root_attrs=root) as writer:
+        if writer.has_source(src.episode_info(0)["sha256"]):  # another ingest committed it meanwhile
+            return dataclasses.replace(report, status="skipped", message=f"skipped {report.source}: already in {out}")
+        check_dataset_config(writer, load_config(IngestConfig, None, root["ingest_config"]))
+        copy_episode(src, 0, writer)
+        episode = int(writer.attrs["n_episodes"]) - 1
+    message = report.message.replace(f"episode {report.episode}", f"episode {episode}", 1)
+    return dataclasses.replace(report, episode=episode, message=message)

@@ -1,0 +1,110 @@
+"""Recordings to a synchronized Zarr dataset, one episode per input.
+
+  irdp-data ingest demos/*.mcap bags/run3/ old/run1.bag --out flip.zarr
+  irdp-data ingest forces.bag --no-camera --wrench-topic /netft_data --out push.zarr
+  irdp-data ingest run.mcap --config ingest.yaml --rate 20 --out run.zarr
+
+Inputs are bare .mcap files, ROS 2 bag directories (sqlite3 or mcap storage) and ROS 1 .bag
+files. With one topic of each kind (camera, wrench, pose) the topics are found by message type;
+among several pose topics, names that say "cmd", "command", "desired", "target" or "goal" are
+commands, not measurements, and are passed over. Otherwise choose with the topic flags.
+
+Synchronization uses header stamps only: a grid at --rate from the first instant all streams
+have data to the last; pose linear + slerp, wrench linear (or a causal mean, --wrench-mean),
+camera the newest frame at or before the grid time. The wrench is rotated into the world frame
+with the TCP orientation at the same instant, then the adaptive stiffness and virtual target are
+computed (paper Sec. III-C). Each episode is committed whole or not at all; a source already in
+the dataset (same sha256) is skipped. Every option can live in a YAML/TOML --config file; flags
+override it; the resolved configuration is stored in the dataset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+
+from irdp_data.config import load_config, read_config_file
+from irdp_data.ingest.batch import ingest_files
+from irdp_data.ingest_config import IngestConfig, parse_image_size
+
+__all__ = ["HELP", "add_arguments", "resolve_config", "run"]
+
+HELP = "recordings (.mcap, ROS 2 bag dirs, ROS 1 .bag) -> synchronized Zarr dataset, one episode each"
+
+_STIFFNESS_FLAGS = ("f_min_n", "f_max_n", "k_min_n_per_m", "k_max_n_per_m", "k_high_n_per_m")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("inputs", nargs="+", metavar="RECORDING", help=".mcap file, ROS 2 bag directory or ROS 1 .bag")
+    p.add_argument("--out", "-o", required=True, metavar="DATASET", help="Zarr dataset to create or append to")
+    p.add_argument("--config", metavar="FILE", help="YAML/TOML file with any of the options below (flags override it)")
+    g = p.add_argument_group("streams")
+    g.add_argument("--camera-topic", help="camera topic (CompressedImage or Image) when there are several")
+    g.add_argument("--wrench-topic", help="WrenchStamped topic when there are several")
+    g.add_argument("--pose-topic", help="PoseStamped / TransformStamped / /tf topic when there are several")
+    g.add_argument("--pose-child-frame", help="with a /tf pose topic: the TCP's child_frame_id")
+    g.add_argument("--pose-parent-frame", help="with /tf: the world/base frame (default: the root of the TF tree)")
+    g.add_argument("--no-camera", action="store_true", default=None, help="force-only recording: store no images")
+    g = p.add_argument_group("synchronization")
+    g.add_argument("--rate", dest="rate_hz", type=float, help="grid rate in Hz (default 10)")
+    g.add_argument("--camera-offset", dest="camera_offset_s", type=float, metavar="S", help="seconds added to camera stamps")
+    g.add_argument("--wrench-offset", dest="wrench_offset_s", type=float, metavar="S", help="seconds added to wrench stamps")
+    g.add_argument("--pose-offset", dest="pose_offset_s", type=float, metavar="S", help="seconds added to pose stamps")
+    g.add_argument("--wrench-mean", dest="wrench_mean_s", type=float, metavar="S",
+                   help="causal mean window over the wrench (default 0: plain interpolation)")  # fmt: skip
+    g.add_argument("--max-gap", dest="max_gap_s", type=float, metavar="S",
+                   help="refuse a stream whose stamps jump by more than this (default 0.5)")  # fmt: skip
+    g.add_argument("--reorder-window", dest="reorder_window_s", type=float, metavar="S",
+                   help="put stamps arriving up to this late back in order (default 0.1)")  # fmt: skip
+    g = p.add_argument_group("values")
+    g.add_argument("--image-size", metavar="WxH", help="resize stored images, e.g. 320x240 (default: as recorded)")
+    g.add_argument("--wrench-sign", type=int, choices=(1, -1),
+                   help="-1 for sensors that report the force the robot applies (stored: force on the TCP)")  # fmt: skip
+    g.add_argument("--wrench-frame", choices=("tcp", "world"),
+                   help="frame the sensor reports in (default: tcp, world for FrankaState)")  # fmt: skip
+    g.add_argument("--f-min", dest="f_min_n", type=float, help="adaptive stiffness: force [N] below which k = k_max (0.5)")
+    g.add_argument("--f-max", dest="f_max_n", type=float, help="force [N] above which k = k_min (5)")
+    g.add_argument("--k-min", dest="k_min_n_per_m", type=float, help="lowest stiffness [N/m] (200)")
+    g.add_argument("--k-max", dest="k_max_n_per_m", type=float, help="highest stiffness [N/m] (10000)")
+    g.add_argument("--k-high", dest="k_high_n_per_m", type=float, help="stiffness across the force [N/m] (10000)")
+    g = p.add_argument_group("batch")
+    g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
+    g.add_argument("--decode-threads", type=int, help="image decoding threads per file (default 2)")
+    g.add_argument("--skip-bad", action="store_true", default=None, help="carry on past bad files, report them at the end")
+    g.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def resolve_config(args: argparse.Namespace) -> IngestConfig:
+    """The config file's values, then the flags the user gave (stiffness keys merged)."""
+    data = read_config_file(args.config) if args.config else {}
+    fields = {f.name for f in dataclasses.fields(IngestConfig)}
+    for name in fields - {"stiffness", "image_size"}:
+        value = getattr(args, name, None)
+        if value is not None:
+            data[name] = value
+    if args.image_size is not None:
+        data["image_size"] = parse_image_size(args.image_size)
+    elif isinstance(data.get("image_size"), str):
+        data["image_size"] = parse_image_size(data["image_size"])
+    stiffness = {k: getattr(args, k) for k in _STIFFNESS_FLAGS if getattr(args, k) is not None}
+    if stiffness:
+        data["stiffness"] = {**data.get("stiffness", {}), **stiffness}
+    return load_config(IngestConfig, None, data)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = resolve_config(args)
+    t0 = time.perf_counter()
+    reports = ingest_files(args.inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty())
+    counts = {s: sum(r.status == s for r in reports) for s in ("ingested", "skipped", "failed")}
+    steps = sum(r.n_steps for r in reports)
+    print(
+        f"{args.out}: {counts['ingested']} ingested ({steps} steps), {counts['skipped']} skipped, "
+        f"{counts['failed']} failed in {time.perf_counter() - t0:.1f} s"
+    )
+    failed = [r for r in reports if r.status == "failed"]
+    for r in failed:
+        print(f"  failed: {r.message}", file=sys.stderr)
+    return 1 if failed else 0

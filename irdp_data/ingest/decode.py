@@ -1,0 +1,70 @@
+"""Camera frames the grid uses -> RGB uint8 arrays, decoded and resized on worker threads."""
+
+from __future__ import annotations
+
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any, NamedTuple
+
+import numpy as np
+
+__all__ = ["Compressed", "FrameDecoder", "decode_frame"]
+
+
+class Compressed(NamedTuple):
+    """A CompressedImage as the fast parser gives it: all that decoding needs."""
+
+    fmt: str
+    data: Any  # memoryview into the message's bytes
+    t_ns: int  # header stamp, for error messages
+
+
+def decode_frame(handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str) -> np.ndarray:
+    """In a decoding thread: one camera frame (a Compressed or a message object) -> RGB uint8, resized."""
+    from irdp_data.images import decode_compressed, decode_image, resize_rgb
+    from irdp_data.messages import has_header, stamp_ns
+
+    if isinstance(handle, Compressed):
+        return decode_compressed(handle.fmt, handle.data, size_wh, file=file, topic=topic, t_ns=handle.t_ns)
+    if hasattr(handle, "format"):
+        t_ns = stamp_ns(handle) if has_header(handle) else None
+        return decode_compressed(handle.format, handle.data, size_wh, file=file, topic=topic, t_ns=t_ns)
+    rgb = decode_image(handle, file=file, topic=topic)
+    return resize_rgb(rgb, size_wh) if size_wh else rgb
+
+
+class FrameDecoder:
+    """Decodes (and resizes) the camera frames the grid uses on worker threads, in order.
+
+    Threads, not processes: OpenCV releases the GIL for the decode and the resize, which is
+    nearly all of a frame's cost, and threads need no pickling of JPEG bytes and pixels and no
+    interpreter start-up per worker. Memory is bounded: at most `max_pending` frames are in
+    flight or waiting to be written.
+    """
+
+    def __init__(self, workers: int, size_wh: tuple[int, int] | None, file: str, topic: str) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="irdp-decode")
+        self._size = size_wh
+        self._file, self._topic = file, topic
+        self._futures: dict[int, Future] = {}
+        self.max_pending = 4 * workers + 4
+
+    def submit(self, frame_id: int, handle: Any) -> None:
+        self._futures[frame_id] = self._pool.submit(decode_frame, handle, self._size, self._file, self._topic)
+
+    @property
+    def pending(self) -> int:
+        return len(self._futures)
+
+    def ready(self, frame_ids: np.ndarray) -> bool:
+        return self._futures[int(frame_ids[-1])].done()  # decodes finish roughly in submission order
+
+    def frames(self, frame_ids: np.ndarray) -> np.ndarray:
+        """(n, H, W, 3) uint8 for the given ids (waits); frames older than the last are released."""
+        images = np.stack([self._futures[int(i)].result() for i in frame_ids])
+        last = int(frame_ids[-1])
+        for fid in [f for f in self._futures if f < last]:
+            del self._futures[fid]
+        return images
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)

@@ -1,0 +1,168 @@
+"""A recording's raw messages -> checked samples -> StampCleaner per stream -> GridSync."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from irdp_data.errors import BadValueError
+from irdp_data.ingest.decode import Compressed
+from irdp_data.ingest.streams import KINDS, StreamChoice
+from irdp_data.ingest.tf_chain import TfChain
+from irdp_data.ingest_config import IngestConfig
+from irdp_data.sync import GridSync, StampCleaner, StampRefusal
+
+__all__ = ["Feeder", "Handler"]
+
+Handler = Callable[[Any, int], None]  # (serialized message, log_t_ns) -> None
+
+
+class Feeder:
+    """Chosen connections' raw messages -> checked samples -> StampCleaner per stream -> GridSync.
+
+    One bound handler per connection, no per-message generators or numpy calls: this loop runs
+    once per message (1.5 kHz of wrench and pose in a typical recording) on the thread that
+    reads. Standard WrenchStamped / PoseStamped / CompressedImage connections are parsed with
+    the readers' struct-based parsers; anything else (and any message those decline) goes
+    through the generic deserializer and `irdp_data.messages`, with the same checks after.
+    """
+
+    _FAST_KIND = {"wrench": "wrench", "pose": "pose", "camera": "image"}  # stream -> fast parser kind
+
+    def __init__(
+        self, choice: StreamChoice, cfg: IngestConfig, file: str, sync: GridSync, tf_chain: TfChain | None
+    ) -> None:
+        from irdp_data import messages
+
+        self._m = messages
+        self.file = file
+        self.choice = choice
+        self.sync = sync
+        self.tf = tf_chain
+        self.cleaners = {
+            k: StampCleaner(round(cfg.reorder_window_s * 1e9), round(cfg.max_gap_s * 1e9)) for k in choice.topics
+        }
+        self._offset = {k: round(getattr(cfg, f"{k}_offset_s") * 1e9) for k in KINDS}
+        self.kinds: dict[str, list[str]] = {}  # topic -> streams (or "tf_static") it feeds
+        for kind, topic in choice.topics.items():
+            self.kinds.setdefault(topic, []).append(kind)
+        if self.tf is not None and self.tf.static_topic:
+            self.kinds.setdefault(self.tf.static_topic, []).append("tf_static")
+
+    def bind(self, readers: list[Any]) -> dict[Any, Handler]:
+        """Connection key -> handler(bytes, log_t_ns), for the readers of `self.kinds`' topics."""
+        from irdp_data.readers import STANDARD_KIND
+
+        handlers = {}
+        for r in readers:
+            kinds = self.kinds[r.topic]
+            fast_kind = STANDARD_KIND.get(r.msgtype) if r.fast is not None else None
+            if len(kinds) == 1 and fast_kind is not None and fast_kind == self._FAST_KIND.get(kinds[0]) and not (kinds[0] == "pose" and self.tf):
+                handlers[r.key] = getattr(self, f"_fast_{kinds[0]}")(r)
+            else:
+                handlers[r.key] = self._generic(r, kinds)
+        return handlers
+
+    # -- per connection handlers -----------------------------------------------------------
+    # A message the struct parser does not take (it returns None) goes the generic way.
+    def _fast_wrench(self, r: Any) -> Handler:
+        parse, slow, topic, add = r.fast, self._generic(r, ["wrench"]), r.topic, self._wrench
+
+        def handle(data: Any, log_t_ns: int) -> None:
+            v = parse(data)
+            if v is None:
+                slow(data, log_t_ns)
+            else:
+                add(v[0], v[1], topic)
+
+        return handle
+
+    def _fast_pose(self, r: Any) -> Handler:
+        parse, slow, topic, add = r.fast, self._generic(r, ["pose"]), r.topic, self._pose
+
+        def handle(data: Any, log_t_ns: int) -> None:
+            v = parse(data)
+            if v is None:
+                slow(data, log_t_ns)
+            else:
+                add(v[0], v[1], v[2], topic)
+
+        return handle
+
+    def _fast_camera(self, r: Any) -> Handler:
+        parse, slow, add = r.fast, self._generic(r, ["camera"]), self._frame
+
+        def handle(data: Any, log_t_ns: int) -> None:
+            v = parse(data)
+            if v is None:
+                slow(data, log_t_ns)
+            else:
+                add(v[0], Compressed(v[1], v[2], v[0]))
+
+        return handle
+
+    def _generic(self, r: Any, kinds: list[str]) -> Handler:
+        decode, topic, m = r.decode, r.topic, self._m
+
+        def handle(data: Any, log_t_ns: int) -> None:
+            msg = decode(data, log_t_ns)
+            for kind in kinds:
+                if kind == "camera":
+                    self._frame(m.stamp_ns(msg), msg)
+                elif kind == "wrench":
+                    t = m.stamp_ns(msg)
+                    self._wrench(t, m.wrench6(msg).tolist(), topic)  # plain floats: numpy per sample costs more
+                elif kind == "pose":
+                    self._pose_msg(msg, topic)
+                else:
+                    assert self.tf is not None
+                    self.tf.update(msg, m, static=True)
+
+        return handle
+
+    # -- checks, then the cleaners and the grid ---------------------------------------------
+    def _frame(self, stamp_ns: int, handle: Any) -> None:
+        for t_ns, h in self.cleaners["camera"].push(stamp_ns + self._offset["camera"], handle):
+            self.sync.add_frame(t_ns, h)
+
+    def _wrench(self, stamp_ns: int, w: Any, topic: str) -> None:
+        t = stamp_ns + self._offset["wrench"]
+        if not math.isfinite(sum(w)):  # any NaN or inf makes the sum non-finite
+            raise BadValueError(f"non-finite wrench {list(w)}", file=self.file, topic=topic, t_ns=t)
+        for t_ns, value in self.cleaners["wrench"].push(t, w):
+            self.sync.add_wrench(t_ns, value)
+
+    def _pose_msg(self, msg: Any, topic: str) -> None:
+        if self.tf is not None:
+            found = self.tf.update(msg, self._m)
+            if found is None:
+                return
+            self._pose(*found, topic)
+        else:
+            pos_a, quat_a = self._m.pose7(msg)
+            self._pose(self._m.stamp_ns(msg), pos_a.tolist(), quat_a.tolist(), topic)
+
+    def _pose(self, stamp_ns: int, pos: Any, quat: Any, topic: str) -> None:
+        t = stamp_ns + self._offset["pose"]
+        qx, qy, qz, qw = quat
+        norm = math.hypot(qx, qy, qz, qw)
+        if not (math.isfinite(sum(pos)) and math.isfinite(norm) and norm > 1e-6):
+            raise BadValueError(f"invalid pose {list(pos)} {list(quat)}", file=self.file, topic=topic, t_ns=t)
+        for t_ns, (p, q) in self.cleaners["pose"].push(t, (pos, (qx / norm, qy / norm, qz / norm, qw / norm))):
+            self.sync.add_pose(t_ns, p, q)
+
+    def finish(self) -> None:
+        """Release what the cleaners still hold (end of the recording)."""
+        add = {"camera": self.sync.add_frame, "wrench": self.sync.add_wrench}
+        for kind, cleaner in self.cleaners.items():
+            try:
+                released = cleaner.finish()
+            except StampRefusal as err:
+                err.kind = kind
+                raise
+            for t_ns, value in released:
+                if kind == "pose":
+                    self.sync.add_pose(t_ns, value[0], value[1])
+                else:
+                    add[kind](t_ns, value)

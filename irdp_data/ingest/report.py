@@ -1,0 +1,73 @@
+"""What an ingest says about one input: the report, the stream checks and the sync report."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from irdp_data.errors import MissingStreamError
+from irdp_data.ingest.streams import StreamChoice
+from irdp_data.ingest_config import IngestConfig
+from irdp_data.sync import GridSync, StampCleaner
+
+__all__ = ["IngestReport", "announce_repairs", "check_streams", "sync_report"]
+
+
+@dataclass
+class IngestReport:
+    """What happened to one input."""
+
+    source: str
+    status: str  # "ingested", "skipped" or "failed"
+    message: str = ""  # the one-line summary or error
+    n_steps: int = 0
+    episode: int | None = None  # index in the dataset
+    seconds: float = 0.0
+    warnings: list[str] = field(default_factory=list)
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+
+def check_streams(file: str, choice: StreamChoice, cleaners: dict[str, StampCleaner], sync: GridSync) -> None:
+    """Refuse a recording whose streams are too short to make an episode."""
+    for kind, cleaner in cleaners.items():
+        if cleaner.stats.kept < 2:
+            raise MissingStreamError(
+                f"{kind} stream has {cleaner.stats.kept} usable message(s): too short to ingest",
+                file=file,
+                topic=choice.topics[kind],
+            )
+    if sync.rows_emitted < 2:
+        raise MissingStreamError(
+            f"the streams overlap for less than one grid step ({sync.rows_emitted} row): too short to ingest",
+            file=file,
+        )
+
+
+def sync_report(
+    cfg: IngestConfig, choice: StreamChoice, cleaners: dict[str, StampCleaner], sync: GridSync
+) -> dict[str, Any]:
+    """The grid and what each stream looked like, stored in the episode's provenance."""
+    report: dict[str, Any] = {
+        "grid": {
+            "rate_hz": cfg.rate_hz,
+            "rows": sync.rows_emitted,
+            "t_start_ns": sync.t0_ns,
+            "t_end_ns": sync.t0_ns + (sync.rows_emitted - 1) * sync.period_ns,
+        },
+        "streams": {kind: {"topic": choice.topics[kind], **c.stats.report()} for kind, c in cleaners.items()},
+    }
+    if "camera" in choice.topics:
+        report["camera"] = sync.camera_report()
+    return report
+
+
+def announce_repairs(warn: Callable[[str], None], topic: str, st: dict[str, Any]) -> None:
+    """Warn about the stamps the cleaner put back in order or dropped."""
+    if st["reordered"]:
+        warn(
+            f"topic {topic}: {st['reordered']} header stamps arrived out of order (up to "
+            f"{st['max_lateness_ms']:.1f} ms late) and were put back in stamp order"
+        )
+    if st["duplicates_dropped"]:
+        warn(f"topic {topic}: {st['duplicates_dropped']} repeated header stamps dropped (first message kept)")
