@@ -44,7 +44,7 @@ TARGET_SPEEDUP = 3.0
 
 
 def _policy(preset: str):
-    from irdp_data.torch_dataset import action_dim, proprio_dim
+    from irdp_model.windows import action_dim, proprio_dim
     from irdp_model.config import resolve_config
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import Policy, build_model

@@ -64,7 +64,7 @@ def _train_rate(cfg, batch: dict, steps: int) -> tuple[float, float]:
 
 
 def _loader_rate(cfg, data: Path, workers: int, n_batches: int) -> float:
-    from irdp_data.torch_dataset import WindowBatchSampler, WindowDataset, collate
+    from irdp_model.windows import WindowBatchSampler, WindowDataset, collate
 
     ds = WindowDataset(data, cfg.window)
     loader = torch.utils.data.DataLoader(ds, batch_sampler=WindowBatchSampler(len(ds), cfg.train.batch_size, 0),
@@ -91,7 +91,7 @@ def main() -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    from irdp_data.torch_dataset import WindowBatchSampler, WindowDataset, collate
+    from irdp_model.windows import WindowBatchSampler, WindowDataset, collate
     from irdp_model.config import resolve_config
 
     print(f"torch {torch.__version__}, OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {os.getloadavg()[0]:.2f}")

@@ -14,9 +14,9 @@ from typing import Any, Literal
 
 from irdp_data.config import load_config, read_config_file
 from irdp_data.errors import ConfigError
-from irdp_data.torch_dataset import WindowConfig
 from irdp_model.diffusion import DiffusionConfig
 from irdp_model.model import ModelConfig
+from irdp_model.windows import WindowConfig
 
 __all__ = ["TrainConfig", "RunConfig", "PRESETS", "VARIANTS", "resolve_config", "deep_merge"]
 

@@ -6,7 +6,7 @@ A checkpoint is a folder (never a pickle):
     model.safetensors    inference weights (the EMA weights when training wrote them)
 
 Inputs are built from raw observations by the same functions the training dataset uses
-(`irdp_data.torch_dataset.make_proprio`, `image_transform`), so deployment matches training.
+(`irdp_model.windows.make_proprio`, `image_transform`), so deployment matches training.
 
 Time indexing of a chunk (what a runner needs): row j of a chunk is the pose target for grid
 step t - h_o + 1 + j, t being the last observed step; row h_o - 1 is "now" and row h_o the next
@@ -27,12 +27,12 @@ from safetensors.torch import load_file, save_file
 
 from irdp_data.config import config_to_dict, load_config
 from irdp_data.errors import DatasetError
-from irdp_data.torch_dataset import action_dim, action_layout, image_transform, make_proprio, proprio_dim
 from irdp_model.actions import point_to_absolute, pose_from_vector, to_absolute
 from irdp_model.config import RunConfig
 from irdp_model.diffusion import NoiseSchedule, ddim_sample
 from irdp_model.model import ImplicitRDP, SlowContext
 from irdp_model.normalizer import Normalizer
+from irdp_model.windows import action_dim, action_layout, image_transform, make_proprio, proprio_dim
 
 __all__ = ["Policy", "ActionChunk", "build_model", "chunk_wrench_rows", "versions"]
 

@@ -176,7 +176,7 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
     """Dataset split, normaliser, model, EMA copy, AdamW (two LR groups), DDP wrapper."""
     import torch
 
-    from irdp_data.torch_dataset import WindowDataset, split_episodes
+    from irdp_model.windows import WindowDataset, split_episodes
     from irdp_data.store import open_dataset
     from irdp_model.diffusion import NoiseSchedule
     from irdp_model.normalizer import Normalizer
@@ -244,7 +244,7 @@ def _resume(run: _Run) -> None:
 def _train_loader(run: _Run) -> Any:
     import torch
 
-    from irdp_data.torch_dataset import WindowBatchSampler, collate
+    from irdp_model.windows import WindowBatchSampler, collate
 
     tc = run.cfg.train
     sampler = WindowBatchSampler(len(run.train_set), tc.batch_size, tc.seed, run.step, run.rank, run.world)
@@ -280,7 +280,7 @@ def validate(run: _Run) -> dict[str, float]:
     """EMA model on held-out episodes: diffusion loss (fixed noise) and DDIM action error."""
     import torch
 
-    from irdp_data.torch_dataset import action_layout, collate
+    from irdp_model.windows import action_layout, collate
     from irdp_model.diffusion import ddim_sample
 
     if run.val_set is None:

@@ -1,6 +1,6 @@
 """The action chunks the training loader builds, drawn back in world coordinates (`viz --chunks`).
 
-At each grid step t the loader (`irdp_data.torch_dataset.WindowDataset`) makes an augmented
+At each grid step t the loader (`irdp_model.windows.WindowDataset`) makes an augmented
 action chunk over rows t-h_o+1 .. t-h_o+h_a: TCP poses relative to the TCP at t, and (with
 aux_target "virtual_target") the virtual targets in the same frame plus k_adp. Mapping them back
 through the TCP pose at t must land on the recorded path and targets; a loader or frame bug
@@ -27,7 +27,7 @@ def world_chunks(
     dataset_path: str | Path, episode_index: int, episode: Mapping[str, np.ndarray], cfg: Any
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Per step: chunk TCP positions (n, h_a, 3) [m] in world, and virtual targets (n, h_a, 3) + k_adp (n, h_a) when present."""
-    from irdp_data.torch_dataset import WindowDataset, action_layout
+    from irdp_model.windows import WindowDataset, action_layout
     from irdp_model.actions import point_to_absolute, pose_from_vector, to_absolute
 
     cfg = replace(cfg, image_key="")  # low-dimensional parts only: no image decoding

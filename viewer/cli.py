@@ -85,7 +85,7 @@ def _dataset_job(args: argparse.Namespace) -> tuple[str, Any, Any, Any]:
 
 
 def _chunk_config(args: argparse.Namespace) -> Any:
-    from irdp_data.torch_dataset import WindowConfig
+    from irdp_model.windows import WindowConfig
 
     return WindowConfig() if args.horizon is None else WindowConfig(horizon=args.horizon)
 

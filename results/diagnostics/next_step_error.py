@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from irdp_data.store import open_dataset
-from irdp_data.torch_dataset import WindowDataset, split_episodes
+from irdp_model.windows import WindowDataset, split_episodes
 from irdp_model.policy import Policy
 
 torch.set_num_threads(1)

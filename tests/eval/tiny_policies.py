@@ -20,7 +20,7 @@ TINY = {
 
 def tiny_policy(variant: str = "implicitrdp", seed: int = 0, **window: object):
     """A random-weight policy of `variant` with a normaliser covering plausible sim ranges."""
-    from irdp_data.torch_dataset import action_dim, proprio_dim
+    from irdp_model.windows import action_dim, proprio_dim
     from irdp_model.config import deep_merge, resolve_config
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import Policy, build_model

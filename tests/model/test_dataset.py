@@ -4,7 +4,7 @@ import torch
 
 from irdp_data.errors import ConfigError, DatasetError
 from irdp_data.store import open_dataset
-from irdp_data.torch_dataset import (
+from irdp_model.windows import (
     WindowBatchSampler,
     WindowConfig,
     WindowDataset,
