@@ -13,7 +13,9 @@ The policy sees what the ingest would have stored: the frame rendered at the rec
 size, JPEG-compressed as the recorder does, resized with `irdp_data.images.resize_rgb` to the
 dataset's image size; the wrench at the 10 Hz instants as the ingest samples it (optionally its
 causal mean). --data reads these settings (and the recorded seeds, which must not overlap the
-evaluation's) from the training dataset; without it the recorder's defaults apply.
+evaluation's, and the adaptive-stiffness parameters the --rerun recording's k_adp and virtual
+target are computed with) from the training dataset; without it the recorder's and the ingest's
+defaults apply.
 
 OUT gets results.json (per trial: seed, success, reason, steps, forces, latency), results.md (the
 table), wrench/trial_NNN.png (force curves with the task's limit), strip.png (camera frames of
@@ -36,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from irdp_data.cli import guarded
+from irdp_data.compliance import StiffnessParams
 from irdp_data.errors import ConfigError
 
 __all__ = [
@@ -200,14 +203,19 @@ def run_trial(env: Any, runner: Any, adapter: ObservationAdapter, seed: int, kee
     return trial
 
 
-def dataset_rows(trial: Trial) -> dict[str, np.ndarray]:
-    """A rollout (run with keep_frames) in the dataset's layout, so the viewer draws it like a demonstration."""
+def dataset_rows(trial: Trial, stiffness: StiffnessParams | None = None) -> dict[str, np.ndarray]:
+    """A rollout (run with keep_frames) in the dataset's layout, so the viewer draws it like a demonstration.
+
+    `stiffness`: the training dataset's adaptive-stiffness parameters (its root attribute
+    `stiffness_params`), so k_adp and the virtual target are the ones its demonstrations have;
+    None: the ingest's defaults.
+    """
     from irdp_data.compliance import adaptive_stiffness, virtual_target
     from irdp_data.frames import wrench_tcp_to_world
 
     pos, quat = trial.tcp_pos_m, trial.tcp_quat_xyzw
     w_world = wrench_tcp_to_world(trial.wrench_tcp, quat)
-    k = adaptive_stiffness(w_world[:, :3])
+    k = adaptive_stiffness(w_world[:, :3], stiffness or StiffnessParams())
     return {"timestamp": trial.t_s, "camera0_rgb": np.stack(trial.frames), "tcp_pos": pos, "tcp_quat": quat,
             "wrench_tcp": trial.wrench_tcp, "wrench_world": w_world, "stiffness": k,
             "virtual_target": virtual_target(pos, w_world[:, :3], k)}  # fmt: skip
@@ -297,14 +305,15 @@ def plot_attention(trial: Trial, path: Path, title: str, window: int = 10) -> Pa
     return path
 
 
-def write_rerun(trial: Trial, path: Path, recording_id: str) -> Path:
+def write_rerun(trial: Trial, path: Path, recording_id: str, stiffness: StiffnessParams | None = None) -> Path:
     """The first rollout as a Rerun recording in the dataset layout (`viewer` draws it like a demo)."""
     from viewer.blueprint import dataset_blueprint
     from viewer.dataset_view import log_dataset_episode
     from viewer.session import record_to_file
 
-    rows = dataset_rows(trial)
-    return record_to_file(path, recording_id, dataset_blueprint(True), lambda rec: log_dataset_episode(rec, rows))
+    params = stiffness or StiffnessParams()
+    rows = dataset_rows(trial, params)
+    return record_to_file(path, recording_id, dataset_blueprint(True), lambda rec: log_dataset_episode(rec, rows, params))
 
 
 # --------------------------------------------------------------------------------------------
@@ -312,11 +321,12 @@ def write_rerun(trial: Trial, path: Path, recording_id: str) -> Path:
 
 
 def _dataset_settings(data: Path) -> dict[str, Any]:
-    """Camera size, stored image size, wrench window and recorded seeds of a training dataset."""
+    """Camera size, stored image size, wrench window, stiffness parameters and recorded seeds of a training dataset."""
     from irdp_data.store import open_dataset
+    from viewer.dataset_view import stiffness_params_from_attrs
 
     ds = open_dataset(data)
-    out: dict[str, Any] = {"seeds": set()}
+    out: dict[str, Any] = {"seeds": set(), "stiffness": stiffness_params_from_attrs(ds.attrs)}
     if "camera0_rgb" in ds.arrays:
         h, w = ds.arrays["camera0_rgb"].shape[1:3]
         out["image_size"] = (int(w), int(h))
@@ -393,7 +403,7 @@ def evaluate(checkpoint: str | Path, cfg: EvalConfig, out: str | Path, data: str
             if cfg.plots:
                 plot_wrench(tr, limit, out / "wrench" / f"trial_{n:03d}.png", f"{method} / {cfg.task}")
             if n == 0 and cfg.rerun:
-                write_rerun(tr, out / "rollout.rrd", f"irdp-eval-{method}-{cfg.task}-{seed}")
+                write_rerun(tr, out / "rollout.rrd", f"irdp-eval-{method}-{cfg.task}-{seed}", settings.get("stiffness"))
             if n == 0 and cfg.plots and tr.attention:
                 plot_attention(tr, out / "attention.png", f"{method} / {cfg.task} seed {seed}")
             if not cfg.plots or n >= 4 * cfg.strip_trials:  # frames only of trials the strip may show

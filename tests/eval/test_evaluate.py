@@ -77,3 +77,27 @@ def test_cli_refuses_seeds_that_were_recorded_and_bad_checkpoints(tmp_path: Path
     assert not (tmp_path / "e" / "results.json").exists()
     rc = main(["--checkpoint", str(tmp_path), "--task", "box_flip", "--out", str(tmp_path / "e"), "--no-progress"])
     assert rc == 2 and "not an irdp checkpoint (missing config.json)" in capsys.readouterr().err
+
+
+def test_rollout_recording_uses_the_datasets_stiffness_parameters(tmp_path: Path, tiny_checkpoint: Path) -> None:
+    """--data with non-default ACP parameters: the rollout's k_adp follows them, not the paper's defaults."""
+    from irdp_data.compliance import StiffnessParams, adaptive_stiffness
+
+    env = make_env("box_flip", seed=7, image_size=(32, 32), camera_rate_hz=CAMERA_RATE_HZ)
+    env.task.max_duration_s = 0.3
+    record_episode(env, 7, tmp_path / "box_flip_00007.mcap")
+    params = StiffnessParams(f_min_n=0.2, f_max_n=2.0, k_min_n_per_m=300.0, k_max_n_per_m=8000.0, k_high_n_per_m=9000.0)
+    ingest_files([tmp_path / "box_flip_00007.mcap"], tmp_path / "d.zarr", IngestConfig(stiffness=params), progress=False)
+    cfg = EvalConfig(task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.5, plots=False, rerun=True)
+    evaluate(tiny_checkpoint, cfg, tmp_path / "eval", data=tmp_path / "d.zarr", progress=False)
+    entities = read_rrd(tmp_path / "eval" / "rollout.rrd")
+
+    def series(entity: str) -> np.ndarray:
+        (column,) = entities[entity].temporal.values()
+        return np.array([np.ravel(v) for v in column.values], np.float64)
+
+    force_world = series("plots/force_world_n")  # (n, 3): Fx, Fy, Fz per step
+    k = series("plots/stiffness_n_per_m")[:, 0]
+    assert force_world.shape == (len(k), 3) and len(k) >= 4
+    np.testing.assert_allclose(k, adaptive_stiffness(force_world, params), rtol=1e-6)
+    assert not np.allclose(k, adaptive_stiffness(force_world))  # the defaults would give other values
