@@ -1,6 +1,6 @@
 """ACP adaptive stiffness and virtual targets (paper Sec. III-C). Pure numpy, no I/O.
 
-Sign convention (DESIGN.md): the wrench is the one the environment applies to the TCP, so a
+Sign convention (docs/ingest.md, "Physics"): the stored wrench is the one the environment applies to the TCP, so a
 table under a tool pushing down gives +z. Then the virtual target lies inside the pushed surface:
     x_vt = x_tcp - f_world / k_adp
 """

@@ -31,7 +31,7 @@ class IngestConfig:
     wrench_offset_s: float = 0.0  # added to wrench header stamps
     pose_offset_s: float = 0.0  # added to pose header stamps
     image_size: tuple[int, int] | None = None  # stored (width, height); None keeps the camera's size
-    wrench_sign: Literal[1, -1] = 1  # -1 for sensors reporting the force the robot applies (DESIGN.md sign)
+    wrench_sign: Literal[1, -1] = 1  # -1 for sensors reporting the force the robot applies (stored: the force on the TCP)
     wrench_frame: Literal["tcp", "world"] | None = None  # frame the sensor reports in; None: tcp (world for FrankaState)
     wrench_mean_s: float = 0.0  # causal mean window over the wrench before sampling; 0: plain interpolation
     stiffness: StiffnessParams = field(default_factory=StiffnessParams)  # adaptive stiffness (paper defaults)

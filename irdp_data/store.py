@@ -1,4 +1,5 @@
-"""The Zarr v3 episode store (DESIGN.md, "The dataset contract").
+"""The Zarr v3 episode store: the keys, trailing shapes and dtypes of `CONTRACT` (docs/ingest.md,
+"What is stored").
 
 Layout follows diffusion_policy's ReplayBuffer: time-major arrays in `data/`, episodes
 concatenated, `meta/episode_ends` cumulative and exclusive.

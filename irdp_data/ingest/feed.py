@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from irdp_data.errors import BadValueError
@@ -11,6 +11,7 @@ from irdp_data.ingest.decode import Compressed
 from irdp_data.ingest.streams import KINDS, StreamChoice
 from irdp_data.ingest.tf_chain import TfChain
 from irdp_data.ingest_config import IngestConfig
+from irdp_data.readers.base import ConnReader
 from irdp_data.sync import GridSync, StampCleaner, StampRefusal
 
 __all__ = ["Feeder", "Handler"]
@@ -50,7 +51,7 @@ class Feeder:
         if self.tf is not None and self.tf.static_topic:
             self.kinds.setdefault(self.tf.static_topic, []).append("tf_static")
 
-    def bind(self, readers: list[Any]) -> dict[Any, Handler]:
+    def bind(self, readers: list[ConnReader]) -> dict[Any, Handler]:
         """Connection key -> handler(bytes, log_t_ns), for the readers of `self.kinds`' topics."""
         from irdp_data.readers import STANDARD_KIND
 
@@ -66,7 +67,7 @@ class Feeder:
 
     # -- per connection handlers -----------------------------------------------------------
     # A message the struct parser does not take (it returns None) goes the generic way.
-    def _fast_wrench(self, r: Any) -> Handler:
+    def _fast_wrench(self, r: ConnReader) -> Handler:
         parse, slow, topic, add = r.fast, self._generic(r, ["wrench"]), r.topic, self._wrench
 
         def handle(data: Any, log_t_ns: int) -> None:
@@ -78,7 +79,7 @@ class Feeder:
 
         return handle
 
-    def _fast_pose(self, r: Any) -> Handler:
+    def _fast_pose(self, r: ConnReader) -> Handler:
         parse, slow, topic, add = r.fast, self._generic(r, ["pose"]), r.topic, self._pose
 
         def handle(data: Any, log_t_ns: int) -> None:
@@ -90,7 +91,7 @@ class Feeder:
 
         return handle
 
-    def _fast_camera(self, r: Any) -> Handler:
+    def _fast_camera(self, r: ConnReader) -> Handler:
         parse, slow, add = r.fast, self._generic(r, ["camera"]), self._frame
 
         def handle(data: Any, log_t_ns: int) -> None:
@@ -102,7 +103,7 @@ class Feeder:
 
         return handle
 
-    def _generic(self, r: Any, kinds: list[str]) -> Handler:
+    def _generic(self, r: ConnReader, kinds: list[str]) -> Handler:
         decode, topic, m = r.decode, r.topic, self._m
 
         def handle(data: Any, log_t_ns: int) -> None:
@@ -126,7 +127,7 @@ class Feeder:
         for t_ns, h in self.cleaners["camera"].push(stamp_ns + self._offset["camera"], handle):
             self.sync.add_frame(t_ns, h)
 
-    def _wrench(self, stamp_ns: int, w: Any, topic: str) -> None:
+    def _wrench(self, stamp_ns: int, w: Sequence[float], topic: str) -> None:
         t = stamp_ns + self._offset["wrench"]
         if not math.isfinite(sum(w)):  # any NaN or inf makes the sum non-finite
             raise BadValueError(f"non-finite wrench {list(w)}", file=self.file, topic=topic, t_ns=t)
@@ -143,7 +144,7 @@ class Feeder:
             pos_a, quat_a = self._m.pose7(msg)
             self._pose(self._m.stamp_ns(msg), pos_a.tolist(), quat_a.tolist(), topic)
 
-    def _pose(self, stamp_ns: int, pos: Any, quat: Any, topic: str) -> None:
+    def _pose(self, stamp_ns: int, pos: Sequence[float], quat: Sequence[float], topic: str) -> None:
         t = stamp_ns + self._offset["pose"]
         qx, qy, qz, qw = quat
         norm = math.hypot(qx, qy, qz, qw)

@@ -30,7 +30,7 @@ from irdp_data.sync import GridSync, StampRefusal
 if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is ingested, not by `--help`
     from tqdm import tqdm
 
-    from irdp_data.readers.base import Recording
+    from irdp_data.readers.base import ConnReader, Recording
     from irdp_data.store import DatasetWriter, EpisodeWriter
 
 __all__ = ["check_dataset_config", "ingest_file"]
@@ -128,7 +128,7 @@ class _FileStreams:
     choice: StreamChoice
     sync: GridSync
     feeder: Feeder
-    readers: list[Any]
+    readers: list[ConnReader]
     handlers: dict[Any, Handler]
     rows: RowWriter
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,7 @@ class TfChain:
         self.child = child.lstrip("/")
         self.root = root.lstrip("/")
         self.static_topic = static_topic
-        self.edges: dict[str, tuple[str, int, Any, Any]] = {}  # child -> (parent, stamp, pos, quat)
+        self.edges: dict[str, tuple[str, int, np.ndarray, np.ndarray]] = {}  # child -> (parent, stamp, pos, quat)
         self.last_ns: int | None = None
 
     @classmethod
@@ -42,8 +43,8 @@ class TfChain:
             root = _tree_root(rec, [t for t in (topic, static) if t], child, topic)
         return cls(child, root, static)
 
-    def update(self, msg: Any, m: Any, static: bool = False) -> tuple[int, list[float], list[float]] | None:
-        """Take a TFMessage's transforms; the child's pose (stamp_ns, pos, quat) when it changed."""
+    def update(self, msg: Any, m: ModuleType, static: bool = False) -> tuple[int, list[float], list[float]] | None:
+        """Take a TFMessage's transforms (`m`: irdp_data.messages); the child's pose (stamp_ns, pos, quat) when it changed."""
         from irdp_data.frames import compose_poses
 
         touched = False

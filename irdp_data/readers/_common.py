@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import warnings
 from collections import Counter
-from collections.abc import Callable, Collection, Iterable, Iterator
+from collections.abc import Collection, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 from irdp_data.errors import DecodeError, MissingStreamError, UnsupportedFormatError
 from irdp_data.readers._types import TypeRegistry
-from irdp_data.readers.base import RawMessage, RawRecord, RecordingWarning, TopicInfo
+from irdp_data.readers.base import ConnReader, RawMessage, RawRecord, RecordingWarning, TopicInfo
 
 __all__ = ["Conn", "ConnReader", "RecordingBase", "topic_infos"]
 
@@ -25,16 +25,6 @@ class Conn:
     msgtype: str
     count: int
     encoding: str
-
-
-class ConnReader(NamedTuple):
-    """How to turn one connection's raw messages into values (see RecordingBase.readers)."""
-
-    key: Any
-    topic: str
-    msgtype: str
-    decode: Callable[[Any, int], Any]  # (bytes, log_t_ns) -> message object; raises DecodeError
-    fast: Callable[[Any], Any] | None  # readers._fastcdr parser (tuple or None: use decode), if any
 
 
 def topic_infos(conns: Iterable[Conn]) -> list[TopicInfo]:

@@ -1,18 +1,20 @@
 """What every reader gives: topic listings and decoded messages in log-time order.
 
-A reader is the only code that imports `mcap` or `rosbags`. Decoded messages are plain objects
-with attribute access (`msg.header.stamp.sec`), whichever library produced them; turning them
-into numbers is `irdp_data.messages`'s job.
+The readers (this package) and the writers (`irdp_data.writers`) are the only code that imports
+`mcap` or `rosbags`. Decoded messages are plain objects with attribute access
+(`msg.header.stamp.sec`), whichever library produced them; turning them into numbers is
+`irdp_data.messages`'s job. `Recording` lists everything a reader offers its callers (`inspect`,
+the ingest).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
-__all__ = ["TopicInfo", "RawMessage", "RawRecord", "Recording", "RecordingWarning"]
+__all__ = ["TopicInfo", "RawMessage", "RawRecord", "ConnReader", "Recording", "RecordingWarning"]
 
 
 class RecordingWarning(UserWarning):
@@ -48,6 +50,16 @@ class RawRecord(NamedTuple):
     conn: Any  # the reader's connection key, for Recording.decode
 
 
+class ConnReader(NamedTuple):
+    """How to turn one connection's raw messages into values (see Recording.readers)."""
+
+    key: Any  # the reader's connection key, as raw_by_conn yields it
+    topic: str
+    msgtype: str
+    decode: Callable[[Any, int], Any]  # (bytes, log_t_ns) -> message object; raises DecodeError
+    fast: Callable[[Any], Any] | None  # readers._fastcdr parser (tuple or None: use decode), if any
+
+
 class Recording(Protocol):
     path: Path
     format: str  # "mcap", "ros2-sqlite3", "ros2-mcap", "ros1"
@@ -79,8 +91,17 @@ class Recording(Protocol):
         """Decode one raw record (DecodeError / UnsupportedFormatError when it cannot be)."""
         ...
 
+    def readers(self, topics: Iterable[str]) -> list[ConnReader]:
+        """One ConnReader per connection of `topics` (refused like `messages`), for `raw_by_conn`."""
+        ...
+
+    def raw_by_conn(self, readers: list[ConnReader]) -> Iterator[tuple[Any, int, Any]]:
+        """(connection key, log_t_ns, bytes) of the readers' connections in log-time order, undecoded:
+        the fast path of the ingest, which decodes with the matching ConnReader."""
+        ...
+
     def close(self) -> None: ...
 
-    def __enter__(self) -> "Recording": ...
+    def __enter__(self) -> Recording: ...
 
     def __exit__(self, *exc: object) -> None: ...

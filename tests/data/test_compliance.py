@@ -38,7 +38,7 @@ def test_invalid_stiffness_parameters_say_what_was_expected(kwargs):
 
 
 def test_virtual_target_lies_inside_the_pushed_surface():
-    # A table pushes the tool up with +4 N (DESIGN.md sign): the target is below the TCP.
+    # A table pushes the tool up with +4 N (the stored sign: force on the TCP): the target is below the TCP.
     tcp = np.array([[0.4, 0.1, 0.02]])
     f = np.array([[0.0, 0.0, 4.0]])
     k = adaptive_stiffness(f)
