@@ -44,10 +44,10 @@ TARGET_SPEEDUP = 3.0
 
 
 def _policy(preset: str):
-    from irdp_model.windows import action_dim, proprio_dim
     from irdp_model.config import resolve_config
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import Policy, build_model
+    from irdp_model.windows import action_dim, proprio_dim
 
     cfg = resolve_config(preset, None, {"train": {"device": "cpu"}})
     torch.manual_seed(0)
@@ -94,7 +94,7 @@ def measure(preset: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]
         runner.act(rows[0])  # warm-up (allocations, first-call overheads)
         for row in rows[1:]:
             refresh = runner.step_index + 1 - runner.chunk_start >= runner.cfg.exec_horizon
-            out["refresh" if refresh else "cached"].append(_timed(lambda: runner.act(row)))
+            out["refresh" if refresh else "cached"].append(_timed(lambda row=row: runner.act(row)))
             if not refresh:  # the same step, the same inputs, the other two ways
                 out["slow-cache"].append(_timed(slow_cache_step))
                 out["uncached"].append(_timed(naive_step))

@@ -76,7 +76,7 @@ def bench_paths(path: Path) -> None:
         t_m2, _ = _time(mcap_ros2, topics)
         t_tk, n_tk = _time(toolkit, topics)
         assert n_tk == n, (n_tk, n)
-        us = lambda t: t / n * 1e6  # noqa: E731
+        us = lambda t, n=n: t / n * 1e6  # noqa: E731
         print(f"{'+'.join(topics):<16} {n:>7} {us(t_floor):>10.1f} {us(t_m2):>8.1f} ({t_m2 / t_floor:4.2f}x) "
               f"{us(t_tk):>8.1f} ({t_tk / t_floor:4.2f}x)")  # fmt: skip
 

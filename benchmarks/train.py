@@ -91,8 +91,8 @@ def main() -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    from irdp_model.windows import WindowBatchSampler, WindowDataset, collate
     from irdp_model.config import resolve_config
+    from irdp_model.windows import WindowBatchSampler, WindowDataset, collate
 
     print(f"torch {torch.__version__}, OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {os.getloadavg()[0]:.2f}")
     rows = []

@@ -190,7 +190,7 @@ _SMALL_FLUSH_ROWS = 1024
 class EpisodeWriter:
     """Buffers rows and flushes them in slabs past the committed end. Created by DatasetWriter."""
 
-    writer: "DatasetWriter"
+    writer: DatasetWriter
     start_row: int
     flush_rows: int = 64
     provenance: dict[str, Any] = field(default_factory=dict)  # may be completed until the commit
@@ -246,7 +246,7 @@ class DatasetWriter:
         self.group: Any = None
 
     # -- lock and recovery ---------------------------------------------------------------
-    def __enter__(self) -> "DatasetWriter":
+    def __enter__(self) -> DatasetWriter:
         self.target.parent.mkdir(parents=True, exist_ok=True)
         self._lock_file = open(_lock_path(self.target), "a+")
         try:

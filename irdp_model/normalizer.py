@@ -53,5 +53,5 @@ class Normalizer:
         return {k: {"min": lo.tolist(), "max": hi.tolist()} for k, (lo, hi) in self.stats.items()}
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> "Normalizer":
+    def from_json(cls, data: Mapping[str, Any]) -> Normalizer:
         return cls({k: (np.asarray(v["min"], np.float32), np.asarray(v["max"], np.float32)) for k, v in data.items()})

@@ -88,7 +88,7 @@ class Policy:
 
     # -- checkpoints ---------------------------------------------------------------------
     @classmethod
-    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> "Policy":
+    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> Policy:
         """Load a checkpoint folder (e.g. runs/flip/last). Reads JSON and safetensors only."""
         path = Path(path)
         for name in ("config.json", "normalizer.json", "model.safetensors"):

@@ -176,11 +176,11 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
     """Dataset split, normaliser, model, EMA copy, AdamW (two LR groups), DDP wrapper."""
     import torch
 
-    from irdp_model.windows import WindowDataset, split_episodes
     from irdp_data.store import open_dataset
     from irdp_model.diffusion import NoiseSchedule
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import build_model
+    from irdp_model.windows import WindowDataset, split_episodes
 
     tc = cfg.train
     rank, world, device = setup_distributed(tc.device)
@@ -280,8 +280,8 @@ def validate(run: _Run) -> dict[str, float]:
     """EMA model on held-out episodes: diffusion loss (fixed noise) and DDIM action error."""
     import torch
 
-    from irdp_model.windows import action_layout, collate
     from irdp_model.diffusion import ddim_sample
+    from irdp_model.windows import action_layout, collate
 
     if run.val_set is None:
         return {}

@@ -352,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: no spinning threads on a shared CPU
     from dataclasses import replace
-    from datetime import datetime, timezone
+    from datetime import UTC, datetime
 
     from irdp_data.cli import guarded
     from irdp_data.errors import ConfigError
@@ -403,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
                 "git_revision": _git_revision(),
                 "schedule": args.schedule,
                 "schedule_detail": detail,
-                "finished_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                "finished_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
                 "wall_s": time.perf_counter() - t0,
                 "stage_wall_s": sum(timings.values()),
                 "stage_wall_s_by_key": timings,

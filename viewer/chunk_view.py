@@ -27,8 +27,8 @@ def world_chunks(
     dataset_path: str | Path, episode_index: int, episode: Mapping[str, np.ndarray], cfg: Any
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Per step: chunk TCP positions (n, h_a, 3) [m] in world, and virtual targets (n, h_a, 3) + k_adp (n, h_a) when present."""
-    from irdp_model.windows import WindowDataset, action_layout
     from irdp_model.actions import point_to_absolute, pose_from_vector, to_absolute
+    from irdp_model.windows import WindowDataset, action_layout
 
     cfg = replace(cfg, image_key="")  # low-dimensional parts only: no image decoding
     windows = WindowDataset(dataset_path, cfg, episodes=[episode_index], augment=False)

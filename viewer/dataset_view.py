@@ -19,7 +19,15 @@ from scipy.spatial.transform import Rotation
 from irdp_data.compliance import StiffnessParams, stiffness_matrix
 from irdp_data.errors import ConfigError
 from viewer import entities as ent
-from viewer.series import AXIS_COLORS, blob_array, row_blocks, send_force_norm, send_series, stiffness_colors, time_indexes
+from viewer.series import (
+    AXIS_COLORS,
+    blob_array,
+    row_blocks,
+    send_force_norm,
+    send_series,
+    stiffness_colors,
+    time_indexes,
+)
 
 __all__ = [
     "REQUIRED_KEYS",

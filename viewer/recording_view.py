@@ -29,7 +29,15 @@ from irdp_data.errors import ConfigError, MissingStreamError
 from irdp_data.images import decode_image
 from irdp_data.readers.base import RawMessage
 from viewer import entities as ent
-from viewer.series import AXIS_COLORS, IMAGE_BLOCK_BYTES, blob_array, send_force_norm, send_series, send_thresholds, time_indexes
+from viewer.series import (
+    AXIS_COLORS,
+    IMAGE_BLOCK_BYTES,
+    blob_array,
+    send_force_norm,
+    send_series,
+    send_thresholds,
+    time_indexes,
+)
 
 __all__ = [
     "RecordingViewOptions",

@@ -65,9 +65,9 @@ def episode_path(out_dir: str | Path, task: str, seed: int, fmt: RecordingFormat
 
 
 def _versions() -> dict[str, str]:
-    import mujoco
-
     from importlib.metadata import PackageNotFoundError, version
+
+    import mujoco
 
     try:
         irdp_version = version("irdp")

@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from irdp_data.store import open_dataset
-from irdp_model.windows import WindowDataset, split_episodes
 from irdp_model.policy import Policy
+from irdp_model.windows import WindowDataset, split_episodes
 
 torch.set_num_threads(1)
 policy = Policy.load(sys.argv[1])
@@ -50,7 +50,7 @@ with torch.no_grad():
 rec, pred, held, force = map(np.asarray, (rec, pred, held, force))
 for name, m in (("free", force < 0.5), ("contact", force >= 0.5), ("all", np.ones_like(force, bool))):
     t = rec[m]
-    slope = lambda p: float((p * t).sum() / (t * t).sum())  # noqa: E731
+    slope = lambda p, t=t: float((p * t).sum() / (t * t).sum())  # noqa: E731
     print(f"{name:8s} n={m.sum():4d} step {1e3 * np.linalg.norm(t, axis=1).mean():5.2f} mm | "
           f"error {1e3 * np.linalg.norm(pred[m] - t, axis=1).mean():5.2f} mm, slope {slope(pred[m]):.2f} | "
           f"held wrench: error {1e3 * np.linalg.norm(held[m] - t, axis=1).mean():5.2f} mm, slope {slope(held[m]):.2f}")

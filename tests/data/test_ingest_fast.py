@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from recording_factory import write_recording
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from irdp_data import messages as M
@@ -91,7 +92,7 @@ def test_fast_parsers_decline_unusual_bytes() -> None:
     bad = bytearray(raw)
     bad[16] = 0xFF  # frame_id "\xffcp" is not UTF-8: rosbags refuses it, so the parser must not accept it
     assert parse(bytes(bad)) is None
-    with pytest.raises(Exception):
+    with pytest.raises(SerdeError):
         STORE.deserialize_cdr(bytes(bad), WRENCH)
 
 

@@ -21,8 +21,8 @@ from mcap.writer import Writer as McapWriter
 from scipy.spatial.transform import Rotation
 
 from irdp_data import messages as M
-from irdp_data.images import decode_image, encode_image, resize_rgb
 from irdp_data.errors import DecodeError, InputError, MissingStreamError, UnsupportedFormatError
+from irdp_data.images import decode_image, encode_image, resize_rgb
 from irdp_data.readers import RecordingWarning, open_recording
 from irdp_data.writers import RecordingWriter
 

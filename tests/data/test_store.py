@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dataset_snapshot import snapshot
 import zarr
+from dataset_snapshot import snapshot
 
 from irdp_data.errors import DatasetError
 from irdp_data.store import CONTRACT, DatasetWriter, open_dataset

@@ -20,10 +20,10 @@ TINY = {
 
 def tiny_policy(variant: str = "implicitrdp", seed: int = 0, **window: object):
     """A random-weight policy of `variant` with a normaliser covering plausible sim ranges."""
-    from irdp_model.windows import action_dim, proprio_dim
     from irdp_model.config import deep_merge, resolve_config
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import Policy, build_model
+    from irdp_model.windows import action_dim, proprio_dim
 
     cfg = resolve_config("default", None, deep_merge(TINY, {"window": dict(window)}), variant)
     torch.manual_seed(seed)
@@ -43,8 +43,9 @@ def tiny_policy(variant: str = "implicitrdp", seed: int = 0, **window: object):
 
 
 def random_rows(n: int, seed: int, image_hw: tuple[int, int] = (24, 24)):
-    from irdp_model.inference import ObsRow
     from scipy.spatial.transform import Rotation
+
+    from irdp_model.inference import ObsRow
 
     rng = np.random.default_rng(seed)
     rows = []

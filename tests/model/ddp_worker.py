@@ -12,9 +12,9 @@ from safetensors.torch import save_file
 
 
 def grads_for_global_batch(data: str, out: str, overrides: dict, variant: str) -> dict[str, torch.Tensor]:
-    from irdp_model.windows import WindowBatchSampler, collate
     from irdp_model.config import resolve_config
     from irdp_model.train import _build, diffusion_loss
+    from irdp_model.windows import WindowBatchSampler, collate
 
     torch.set_num_threads(1)
     cfg = resolve_config("default", None, overrides, variant)

@@ -10,11 +10,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from irdp_data.compliance import adaptive_stiffness, virtual_target
 from irdp_data.frames import wrench_tcp_to_world
 from irdp_data.store import DatasetWriter
-from scipy.spatial.transform import Rotation
 
 __all__ = ["synthetic_episode", "write_synthetic_dataset"]
 

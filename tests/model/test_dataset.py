@@ -4,6 +4,7 @@ import torch
 
 from irdp_data.errors import ConfigError, DatasetError
 from irdp_data.store import open_dataset
+from irdp_model.actions import to_relative
 from irdp_model.windows import (
     WindowBatchSampler,
     WindowConfig,
@@ -14,7 +15,6 @@ from irdp_model.windows import (
     proprio_dim,
     split_episodes,
 )
-from irdp_model.actions import to_relative
 
 
 def _cfg(**kw) -> WindowConfig:

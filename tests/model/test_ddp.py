@@ -6,9 +6,8 @@ from pathlib import Path
 
 import pytest
 import torch
-from safetensors.torch import load_file
-
 from ddp_worker import grads_for_global_batch
+from safetensors.torch import load_file
 
 
 @pytest.mark.parametrize(

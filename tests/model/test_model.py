@@ -72,7 +72,7 @@ def test_streaming_ddim_prefixes_equal_the_one_shot_chunk() -> None:
     full = ddim_sample(lambda z, kk: m.denoise(z, kk, slow, m.encode_fast(w)), x, sched)
     for length in range(1, H + 1):
         fast = m.encode_fast(w[:, :length])
-        prefix = ddim_sample(lambda z, kk: m.denoise(z, kk, slow, fast), x[:, :length], sched)
+        prefix = ddim_sample(lambda z, kk, fast=fast: m.denoise(z, kk, slow, fast), x[:, :length], sched)
         assert torch.equal(prefix, full[:, :length])
 
 

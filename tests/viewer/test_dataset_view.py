@@ -6,13 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from viewer_data import helix_episode, viz, write_dataset
 
 from irdp_data.compliance import StiffnessParams, stiffness_matrix
 from viewer import entities as ent
 from viewer.dataset_view import compliance_ellipsoids, seconds_to_ns, stiffness_params_from_attrs
 from viewer.rrd import read_rrd
-
-from viewer_data import helix_episode, viz, write_dataset
 
 
 @pytest.fixture(scope="module")
