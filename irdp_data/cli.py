@@ -20,6 +20,8 @@ SUBCOMMANDS = {
     "ingest": "irdp_data.ingest",
     "info": "irdp_data.info",
     "viz": "viewer.cli",
+    "export": "irdp_data.export.cli",
+    "import-lerobot": "irdp_data.export.lerobot_import",
 }
 
 

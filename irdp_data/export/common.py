@@ -1,0 +1,69 @@
+"""What every export shares: the action it derives, the episode's task string, and the output
+folder built beside the target and moved into place only when complete."""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from irdp_data.errors import DatasetError
+
+__all__ = ["ACTION_NAMES", "next_pose_action", "episode_task", "dataset_rate_hz", "staged_output"]
+
+# action[t] = the TCP pose at row t+1 of the same episode (the last row repeats its own pose):
+# the absolute next-step target pose diffusion_policy-style codebases train on.
+ACTION_NAMES = ["x", "y", "z", "qx", "qy", "qz", "qw"]
+
+
+def next_pose_action(tcp_pos_m: np.ndarray, tcp_quat_xyzw: np.ndarray, episode_ends: np.ndarray) -> np.ndarray:
+    """(N, 7) float32 [tcp_pos, tcp_quat] of the next row within each episode; an episode's last
+    row repeats its own pose (there is no next one to aim for)."""
+    pose = np.concatenate([np.asarray(tcp_pos_m), np.asarray(tcp_quat_xyzw)], axis=1).astype(np.float32)
+    nxt = np.arange(1, len(pose) + 1)
+    last = np.asarray(episode_ends, dtype=np.int64) - 1
+    nxt[last] = last
+    return pose[nxt]
+
+
+def episode_task(provenance: dict[str, Any], fallback: str) -> str:
+    """The episode's task label where the provenance has one (`labels.task` or `task`), else `fallback`."""
+    labels = provenance.get("labels")
+    task = labels.get("task") if isinstance(labels, dict) else None
+    task = task or provenance.get("task")
+    return str(task) if task else fallback
+
+
+def dataset_rate_hz(attrs: dict[str, Any], default: float = 10.0) -> float:
+    """The grid rate the dataset was built at (its ingest configuration), `default` when unrecorded."""
+    rate = (attrs.get("ingest_config") or {}).get("rate_hz")
+    return float(rate) if rate else default
+
+
+@contextlib.contextmanager
+def staged_output(out: str | Path, overwrite: bool) -> Iterator[Path]:
+    """Yield a fresh folder beside `out`; on success it replaces `out`, on failure it is removed,
+    so an interrupted export never leaves a half-written `out` (nor deletes the old one)."""
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise DatasetError(f"{out}: already exists (pass --overwrite to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
+    stage.mkdir()
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    if out.exists():
+        old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+        out.rename(old)
+        stage.rename(out)
+        shutil.rmtree(old) if old.is_dir() else old.unlink()
+    else:
+        stage.rename(out)

@@ -1,0 +1,320 @@
+"""An irdp dataset -> a LeRobotDataset v3.0 directory (parquet + MP4), with pyarrow and PyAV.
+
+  irdp-data export flip.zarr --format lerobot --out flip_lerobot --repo-id me/flip
+
+Layout (checked against lerobot 0.6.1's and 0.4.4's source, both codebase "v3.0"):
+  meta/info.json                        codebase_version, fps, features, path templates, totals
+  meta/stats.json                       per feature min/max/mean/std/count/q01..q99 over the dataset
+  meta/irdp.json                        ours: source dataset, repo id, action definition, stiffness
+  meta/tasks.parquet                    task strings (the pandas index) -> task_index
+  meta/episodes/chunk-000/file-000.parquet  one row per episode: length, tasks, file indices,
+                                        dataset_from/to_index, video from/to_timestamp, stats/...
+  data/chunk-CCC/file-FFF.parquet       one row per frame: the features + timestamp, frame_index,
+                                        episode_index, index, task_index
+  videos/<key>/chunk-CCC/file-FFF.mp4   episodes concatenated; frame k of a file at k / fps s
+Files roll over to the next index at `data_files_size_in_mb` / `video_files_size_in_mb` (at an
+episode boundary), file indices to the next chunk after `chunks_size` files, as LeRobot does.
+
+`timestamp` is LeRobot's: seconds since the episode's start (frame_index / fps); the absolute
+start (irdp's epoch seconds) is kept in the episodes table as `irdp/start_time_s` so an import
+restores it. Image statistics are over at most `_STATS_FRAMES` frames an episode, scaled to [0, 1],
+shape (3, 1, 1), as LeRobot computes them; quantiles are exact (numpy), not histogram estimates.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from irdp_data.errors import ConfigError, DatasetError
+from irdp_data.export.common import ACTION_NAMES, dataset_rate_hz, episode_task, next_pose_action, staged_output
+from irdp_data.store import open_dataset
+
+__all__ = ["LerobotExportConfig", "export_lerobot", "CAMERA_KEY", "CODEBASE_VERSION", "FEATURE_MAP"]
+
+CODEBASE_VERSION = "v3.0"
+CAMERA_KEY = "observation.images.camera0"
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+_STATS_FRAMES = 100
+_SLAB_ROWS = 64  # frames read from the dataset at a time
+
+# LeRobot feature -> (irdp keys concatenated in this order, names of the columns).
+FEATURE_MAP: dict[str, tuple[tuple[str, ...], list[str]]] = {
+    "observation.state": (("tcp_pos", "tcp_quat"), ["x", "y", "z", "qx", "qy", "qz", "qw"]),
+    "observation.wrench": (("wrench_tcp",), ["fx", "fy", "fz", "tx", "ty", "tz"]),
+    "observation.wrench_world": (("wrench_world",), ["fx", "fy", "fz", "tx", "ty", "tz"]),
+    "observation.stiffness": (("stiffness",), ["k_n_per_m"]),
+    "observation.virtual_target": (("virtual_target",), ["x", "y", "z"]),
+    "action": (("action",), ACTION_NAMES),
+}
+_INDEX_FEATURES = {  # LeRobot's DEFAULT_FEATURES
+    "timestamp": "float32",
+    "frame_index": "int64",
+    "episode_index": "int64",
+    "index": "int64",
+    "task_index": "int64",
+}
+
+
+@dataclass(frozen=True)
+class LerobotExportConfig:
+    """What `irdp-data export --format lerobot` can be told."""
+
+    repo_id: str | None = None  # recorded in the dataset card fields; None: "local/<dataset name>"
+    fps: int | None = None  # must equal the dataset's grid rate (no resampling); None: that rate
+    task: str | None = None  # task string for episodes whose provenance has none; None: the dataset's name
+    vcodec: str = "h264"  # FFmpeg encoder: h264 decodes everywhere; libsvtav1 is LeRobot's default (frames >= 64 px)
+    crf: int = 18  # encoder quality (lower = closer to the source, larger files)
+    robot_type: str | None = None
+    chunks_size: int = 1000  # files per chunk folder
+    data_files_size_in_mb: int = 100  # a data parquet file rolls over past this size
+    video_files_size_in_mb: int = 200  # a video file rolls over past this size
+
+    def __post_init__(self) -> None:
+        if self.fps is not None and self.fps <= 0:
+            raise ConfigError(f"fps: expected > 0, got {self.fps}")
+        if min(self.chunks_size, self.data_files_size_in_mb, self.video_files_size_in_mb) <= 0:
+            raise ConfigError("chunks_size, data_files_size_in_mb, video_files_size_in_mb: expected > 0")
+
+
+def _stats(values: np.ndarray, axis: int | tuple[int, ...], keepdims: bool) -> dict[str, np.ndarray]:
+    v = np.asarray(values, dtype=np.float64)
+    out = {
+        "min": v.min(axis=axis, keepdims=keepdims),
+        "max": v.max(axis=axis, keepdims=keepdims),
+        "mean": v.mean(axis=axis, keepdims=keepdims),
+        "std": v.std(axis=axis, keepdims=keepdims),
+        "count": np.array([v.shape[0]]),
+    }
+    for q in QUANTILES:
+        out[f"q{int(round(q * 100)):02d}"] = np.quantile(v, q, axis=axis, keepdims=keepdims)
+    return out
+
+
+def _column_stats(values: np.ndarray) -> dict[str, np.ndarray]:
+    """LeRobot's low-dimensional stats: over rows, shape (D,) (or (1,) for a scalar feature)."""
+    return _stats(values, axis=0, keepdims=values.ndim == 1)
+
+
+def _image_stats(frames_rgb: np.ndarray) -> dict[str, np.ndarray]:
+    """Per channel over (frames, H, W), scaled to [0, 1], shape (3, 1, 1) (LeRobot's layout)."""
+    chw = np.moveaxis(np.asarray(frames_rgb, dtype=np.float64) / 255.0, -1, 1)
+    stats = _stats(chw, axis=(0, 2, 3), keepdims=True)
+    return {k: (v[0] if k != "count" else v) for k, v in stats.items()}
+
+
+def _features(image_hw: tuple[int, int] | None, video: dict[str, Any] | None) -> dict[str, Any]:
+    feats: dict[str, Any] = {}
+    if image_hw is not None:
+        feats[CAMERA_KEY] = {"dtype": "video", "shape": [*image_hw, 3], "names": ["height", "width", "channels"],
+                             "info": video}  # fmt: skip
+    for key, (_, names) in FEATURE_MAP.items():
+        feats[key] = {"dtype": "float32", "shape": [len(names)], "names": names}
+    for key, dtype in _INDEX_FEATURES.items():
+        feats[key] = {"dtype": dtype, "shape": [1], "names": None}
+    return feats
+
+
+def _next_index(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
+    return (chunk + 1, 0) if file + 1 >= chunks_size else (chunk, file + 1)
+
+
+def _tasks_table(tasks: list[str]) -> Any:
+    """meta/tasks.parquet as pandas writes a DataFrame indexed by task (LeRobot reads it with
+    pandas.read_parquet and looks tasks up by index), without importing pandas."""
+    import pyarrow as pa
+
+    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "task": pa.array(tasks, pa.string())})
+    pandas_meta = {
+        "index_columns": ["task"],
+        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+                            "metadata": {"encoding": "UTF-8"}}],  # fmt: skip
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
+            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.2.0",
+    }
+    return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+
+
+def _row_arrays(ep: dict[str, np.ndarray], action: np.ndarray) -> dict[str, np.ndarray]:
+    """LeRobot feature -> (n, D) float32 rows of one episode."""
+    src = {**ep, "action": action}
+    return {
+        key: np.concatenate([np.asarray(src[k], np.float32).reshape(len(action), -1) for k in keys], axis=1)
+        for key, (keys, _) in FEATURE_MAP.items()
+    }
+
+
+def _data_table(rows: dict[str, np.ndarray], index: dict[str, np.ndarray]) -> Any:
+    import pyarrow as pa
+
+    cols: dict[str, Any] = {}
+    for key, v in rows.items():
+        if v.shape[1] == 1:  # shape (1,) features are plain columns, as datasets.Value
+            cols[key] = pa.array(v[:, 0], pa.float32())
+        else:  # shape (D,): fixed-size lists, as datasets.Sequence(length=D)
+            cols[key] = pa.FixedSizeListArray.from_arrays(pa.array(v.reshape(-1), pa.float32()), v.shape[1])
+    for key, v in index.items():
+        cols[key] = pa.array(v, pa.float32() if key == "timestamp" else pa.int64())
+    return pa.table(cols)
+
+
+def _json_safe(stats: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
+    return {f: {s: np.asarray(v).tolist() for s, v in d.items()} for f, d in stats.items()}
+
+
+def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfig = LerobotExportConfig(),
+                   overwrite: bool = False, progress: bool = True) -> Path:  # fmt: skip
+    """Write `dataset` as a LeRobotDataset v3.0 directory at `out`; returns `out`."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from tqdm import tqdm
+
+    from irdp_data.export.video import Mp4Writer, video_info
+
+    ds = open_dataset(dataset)
+    if ds.n_episodes == 0:
+        raise DatasetError(f"{ds.path}: no committed episodes to export")
+    rate = dataset_rate_hz(ds.attrs)
+    fps = cfg.fps if cfg.fps is not None else int(round(rate))
+    if abs(fps - rate) > 1e-9:
+        raise ConfigError(f"--fps: expected the dataset's grid rate {rate:g} Hz (no resampling), got {fps}")
+    fallback_task = cfg.task or ds.path.name.removesuffix(".zarr")
+    has_camera = "camera0_rgb" in ds.arrays
+    image_hw = tuple(ds.arrays["camera0_rgb"].shape[1:3]) if has_camera else None
+    n = ds.n_steps
+    action = next_pose_action(ds.arrays["tcp_pos"][:n], ds.arrays["tcp_quat"][:n], ds.episode_ends)
+
+    tasks: list[str] = []
+    episode_rows: list[dict[str, Any]] = []
+    all_rows: dict[str, list[np.ndarray]] = {}
+    image_samples: list[np.ndarray] = []
+    video = None
+    with staged_output(out, overwrite) as stage:
+        data_at, video_at = (0, 0), (0, 0)
+        data_writer = video_writer = None
+        video_frames_in_file = 0
+        bar = tqdm(total=n, unit="step", desc="export lerobot", disable=not progress or None, file=sys.stderr, leave=False)
+        try:
+            for e in range(ds.n_episodes):
+                sl = ds.episode_slice(e)
+                length = sl.stop - sl.start
+                ep = ds.episode(e, keys=[k for k in ds.keys if k != "camera0_rgb"])  # images go in slabs below
+                task = episode_task(ds.episode_info(e), fallback_task)
+                if task not in tasks:
+                    tasks.append(task)
+                rows = _row_arrays(ep, action[sl])
+                index = {
+                    "timestamp": np.arange(length) / fps,
+                    "frame_index": np.arange(length),
+                    "episode_index": np.full(length, e),
+                    "index": np.arange(sl.start, sl.stop),
+                    "task_index": np.full(length, tasks.index(task)),
+                }
+                ep_stats = {k: _column_stats(v) for k, v in rows.items()}
+                ep_stats.update({k: _column_stats(np.asarray(v, np.float64)) for k, v in index.items()})
+                for k, v in {**rows, **index}.items():
+                    all_rows.setdefault(k, []).append(np.asarray(v))
+
+                if data_writer is not None and data_writer_path.stat().st_size >= cfg.data_files_size_in_mb * 2**20:
+                    data_writer.close()
+                    data_writer, data_at = None, _next_index(*data_at, cfg.chunks_size)
+                table = _data_table(rows, index)
+                if data_writer is None:
+                    data_writer_path = stage / DATA_PATH.format(chunk_index=data_at[0], file_index=data_at[1])
+                    data_writer_path.parent.mkdir(parents=True, exist_ok=True)
+                    data_writer = pq.ParquetWriter(data_writer_path, table.schema)
+                data_writer.write_table(table)
+                row: dict[str, Any] = {
+                    "episode_index": e,
+                    "tasks": [task],
+                    "length": length,
+                    "data/chunk_index": data_at[0],
+                    "data/file_index": data_at[1],
+                    "dataset_from_index": sl.start,
+                    "dataset_to_index": sl.stop,
+                }
+                if has_camera:
+                    if video_writer is not None and video_writer.size_bytes() >= cfg.video_files_size_in_mb * 2**20:
+                        video_writer.close()
+                        video_writer, video_at = None, _next_index(*video_at, cfg.chunks_size)
+                    if video_writer is None:
+                        path = stage / VIDEO_PATH.format(video_key=CAMERA_KEY, chunk_index=video_at[0], file_index=video_at[1])
+                        video_writer = Mp4Writer(path, fps, image_hw[1], image_hw[0], cfg.vcodec, cfg.crf)
+                        video = video_info(video_writer)
+                    start = video_writer.n_frames
+                    picks = np.unique(np.linspace(0, length - 1, min(length, _STATS_FRAMES)).round().astype(int))
+                    samples = []
+                    for r0 in range(0, length, _SLAB_ROWS):  # memory stays flat on long episodes
+                        frames = np.asarray(ds.arrays["camera0_rgb"][sl.start + r0 : sl.start + min(r0 + _SLAB_ROWS, length)])
+                        video_writer.write(frames)
+                        samples.append(frames[picks[(picks >= r0) & (picks < r0 + len(frames))] - r0])
+                    sample = np.concatenate(samples)
+                    image_samples.append(sample)
+                    ep_stats[CAMERA_KEY] = _image_stats(sample)
+                    row.update({
+                        f"videos/{CAMERA_KEY}/chunk_index": video_at[0],
+                        f"videos/{CAMERA_KEY}/file_index": video_at[1],
+                        f"videos/{CAMERA_KEY}/from_timestamp": start / fps,
+                        f"videos/{CAMERA_KEY}/to_timestamp": (start + length) / fps,
+                    })  # fmt: skip
+                row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+                for feat, st in ep_stats.items():
+                    for name, value in st.items():
+                        row[f"stats/{feat}/{name}"] = np.asarray(value).tolist()
+                row["irdp/start_time_s"] = float(ep["timestamp"][0])
+                row["irdp/source"] = str(ds.episode_info(e).get("source", ""))
+                episode_rows.append(row)
+                bar.update(length)
+        finally:
+            bar.close()
+            if data_writer is not None:
+                data_writer.close()
+            if video_writer is not None:
+                video_writer.close()
+
+        episodes = pa.Table.from_pylist(episode_rows)
+        path = stage / EPISODES_PATH.format(chunk_index=0, file_index=0)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(episodes, path)
+        pq.write_table(_tasks_table(tasks), stage / "meta" / "tasks.parquet")
+        stats = {k: _column_stats(np.concatenate(v)) for k, v in all_rows.items()}
+        if has_camera:
+            stats[CAMERA_KEY] = _image_stats(np.concatenate(image_samples))
+        info = {
+            "codebase_version": CODEBASE_VERSION,
+            "robot_type": cfg.robot_type,
+            "total_episodes": ds.n_episodes,
+            "total_frames": n,
+            "total_tasks": len(tasks),
+            "chunks_size": cfg.chunks_size,
+            "data_files_size_in_mb": cfg.data_files_size_in_mb,
+            "video_files_size_in_mb": cfg.video_files_size_in_mb,
+            "fps": fps,
+            "splits": {"train": f"0:{ds.n_episodes}"},
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH if has_camera else None,
+            "features": _features(image_hw, video),
+        }
+        irdp = {
+            "repo_id": cfg.repo_id or f"local/{ds.path.name.removesuffix('.zarr')}",
+            "source": str(ds.path),
+            "action": "next-step TCP pose [x, y, z, qx, qy, qz, qw]: row t+1 of the episode, last row repeated",
+            "stiffness_params": ds.attrs.get("stiffness_params"),
+        }
+        (stage / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+        (stage / "meta" / "stats.json").write_text(json.dumps(_json_safe(stats), indent=4))
+        # ours, beside LeRobot's files (its info.json loader warns about keys it does not know)
+        (stage / "meta" / "irdp.json").write_text(json.dumps(irdp, indent=4))
+    return Path(out)

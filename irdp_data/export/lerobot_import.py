@@ -1,0 +1,296 @@
+"""Import a LeRobot v3.0 dataset that has a wrench and a TCP pose into an irdp dataset.
+
+  irdp-data import-lerobot my_lerobot_dataset --out my.zarr
+  irdp-data import-lerobot DIR --out my.zarr --state-key observation.eef --quat-order wxyz \\
+      --wrench-key observation.ft --wrench-frame world --camera-key observation.images.wrist
+
+So a LeRobot user with a force sensor can train ImplicitRDP. Each LeRobot episode becomes one irdp
+episode, appended with the store's atomic episode commit. The TCP pose is read from `--state-key`
+(position at columns pos-start..+3, then the quaternion), the wrench from `--wrench-key`; the
+world/TCP wrench pair is completed with irdp_data/frames.py and stiffness and virtual target are
+recomputed from the world force with the given ACP parameters (irdp_data/compliance.py), exactly
+as an ingest does. Timestamps: LeRobot's (seconds since the episode start) plus the episode's
+`irdp/start_time_s` where an irdp export wrote one, else plus 0. Frames are decoded with PyAV at
+their LeRobot times (`from_timestamp` + timestamp). An episode whose imported arrays hash to one
+already in the dataset is skipped, so importing twice is a no-op.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from irdp_data.compliance import StiffnessParams, adaptive_stiffness, virtual_target
+from irdp_data.errors import BadValueError, DatasetError, DecodeError
+from irdp_data.frames import wrench_tcp_to_world, wrench_world_to_tcp
+
+__all__ = ["HELP", "LerobotImportConfig", "import_lerobot", "add_arguments", "run"]
+
+HELP = "import a LeRobot v3.0 dataset with a wrench and a TCP pose into an irdp dataset"
+
+_SLAB_ROWS = 64
+_SYNC_TOLERANCE_S = 1e-4  # LeRobot's own check_timestamps_sync tolerance
+
+
+@dataclass(frozen=True)
+class LerobotImportConfig:
+    """Which LeRobot features hold the streams, and how to read them."""
+
+    state_key: str = "observation.state"  # feature with the TCP pose in the world/base frame
+    pos_start: int = 0  # position [m] = state[pos_start : pos_start + 3], quaternion = the next 4
+    quat_order: Literal["xyzw", "wxyz"] = "xyzw"  # order of the quaternion in the state
+    wrench_key: str = "observation.wrench"  # feature with [Fx, Fy, Fz, Tx, Ty, Tz] in N, N m
+    wrench_frame: Literal["tcp", "world"] = "tcp"  # frame the wrench is expressed in
+    wrench_sign: Literal[1, -1] = 1  # -1 for sensors reporting the force the robot applies
+    camera_key: str | None = "observation.images.camera0"  # a video feature; None: store no images
+    stiffness: StiffnessParams = field(default_factory=StiffnessParams)
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise DatasetError(f"{path}: cannot read: {' '.join(str(err).split())}") from None
+
+
+def _read_table(path: Path, columns: list[str] | None = None) -> Any:
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(path, columns=columns)
+    except Exception as err:  # pyarrow raises several types for missing/corrupt files and columns
+        raise DatasetError(f"{path}: cannot read parquet: {' '.join(str(err).split())}") from None
+
+
+def _column(table: Any, key: str, path: Path) -> np.ndarray:
+    """One column as a numpy array, (n,) or (n, D) for fixed-size / variable lists."""
+    import pyarrow as pa
+
+    col = table.column(key).combine_chunks()
+    if pa.types.is_fixed_size_list(col.type):
+        return col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), col.type.list_size)
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        return np.array(col.to_pylist(), dtype=np.float64)
+    return col.to_numpy(zero_copy_only=False)
+
+
+def _check_features(root: Path, info: dict[str, Any], cfg: LerobotImportConfig) -> None:
+    feats = info.get("features", {})
+    need = {cfg.state_key: cfg.pos_start + 7, cfg.wrench_key: 6}
+    for key, width in need.items():
+        if key not in feats:
+            raise DatasetError(f"{root}/meta/info.json: no feature {key!r}; features are {sorted(feats)}")
+        shape = feats[key].get("shape", [])
+        if len(shape) != 1 or shape[0] < width:
+            raise DatasetError(f"{root}/meta/info.json: feature {key!r} has shape {shape}, expected ({width},) or wider")
+    if cfg.camera_key is not None:
+        ft = feats.get(cfg.camera_key)
+        if ft is None:
+            raise DatasetError(f"{root}/meta/info.json: no feature {cfg.camera_key!r} (pass --camera-key, or --no-camera)")
+        if ft.get("dtype") != "video":
+            raise DatasetError(f"{root}/meta/info.json: {cfg.camera_key!r} is {ft.get('dtype')!r}; only video features are imported")
+
+
+def _episodes(root: Path) -> list[dict[str, Any]]:
+    files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    if not files:
+        raise DatasetError(f"{root}: no meta/episodes/chunk-*/file-*.parquet")
+    rows = [row for f in files for row in _read_table(f).drop_columns(
+        [c for c in _read_table(f).column_names if c.startswith("stats/")]).to_pylist()]  # fmt: skip
+    return sorted(rows, key=lambda r: r["episode_index"])
+
+
+def _sha256_file(path: Path, cache: dict[Path, str]) -> str:
+    if path not in cache:
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        cache[path] = h.hexdigest()
+    return cache[path]
+
+
+def _physics(pos: np.ndarray, quat: np.ndarray, wrench: np.ndarray, cfg: LerobotImportConfig) -> dict[str, np.ndarray]:
+    """The contract's physical arrays from pose and wrench (what an ingest derives from its streams)."""
+    wrench = cfg.wrench_sign * wrench
+    if cfg.wrench_frame == "tcp":
+        w_tcp, w_world = wrench, wrench_tcp_to_world(wrench, quat)
+    else:
+        w_tcp, w_world = wrench_world_to_tcp(wrench, quat), wrench
+    k = adaptive_stiffness(w_world[:, :3], cfg.stiffness)
+    return {
+        "tcp_pos": pos,
+        "tcp_quat": quat,
+        "wrench_tcp": w_tcp,
+        "wrench_world": w_world,
+        "stiffness": k,
+        "virtual_target": virtual_target(pos, w_world[:, :3], k),
+    }
+
+
+def _episode_lowdim(root: Path, info: dict[str, Any], ep: dict[str, Any], cfg: LerobotImportConfig,
+                    tables: dict[Path, Any]) -> dict[str, np.ndarray]:  # fmt: skip
+    path = root / info["data_path"].format(chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"])
+    if path not in tables:
+        tables.clear()  # one data file in memory at a time
+        tables[path] = _read_table(path, ["episode_index", "frame_index", "timestamp", cfg.state_key, cfg.wrench_key])
+    table = tables[path]
+    e = ep["episode_index"]
+    mask = _column(table, "episode_index", path) == e
+    frame_index = _column(table, "frame_index", path)[mask]
+    order = np.argsort(frame_index, kind="stable")
+    where = f"{path}: episode {e}"
+    if len(order) != ep["length"] or not np.array_equal(frame_index[order], np.arange(ep["length"])):
+        raise DatasetError(f"{where}: has {len(order)} rows with frame_index not 0..{ep['length'] - 1}")
+    t_s = _column(table, "timestamp", path)[mask][order].astype(np.float64)
+    state = _column(table, cfg.state_key, path)[mask][order].astype(np.float64)
+    wrench = _column(table, cfg.wrench_key, path)[mask][order][:, :6].astype(np.float64)
+    fps = float(info["fps"])
+    if np.abs(t_s - np.arange(len(t_s)) / fps).max(initial=0.0) > _SYNC_TOLERANCE_S:
+        raise DatasetError(f"{where}: timestamps are not frame_index / fps ({fps:g} Hz); irdp datasets are on a grid")
+    pos = state[:, cfg.pos_start : cfg.pos_start + 3]
+    quat = state[:, cfg.pos_start + 3 : cfg.pos_start + 7]
+    if cfg.quat_order == "wxyz":
+        quat = quat[:, [1, 2, 3, 0]]
+    for key, value in ((cfg.state_key, state), (cfg.wrench_key, wrench)):
+        bad = ~np.isfinite(value).all(axis=1)
+        if bad.any():
+            raise BadValueError(f"{key}: non-finite value at frame {int(np.argmax(bad))}", file=f"{path} episode {e}")
+    norms = np.linalg.norm(quat, axis=1)
+    if (np.abs(norms - 1.0) > 1e-3).any():
+        i = int(np.argmax(np.abs(norms - 1.0)))
+        raise BadValueError(f"{cfg.state_key}: quaternion norm {norms[i]:.4g} at frame {i} (check --pos-start / --quat-order)",
+                            file=f"{path} episode {e}")  # fmt: skip
+    start = float(ep.get("irdp/start_time_s") or 0.0)
+    rows = _physics(pos, quat / norms[:, None], wrench, cfg)
+    rows["timestamp"] = start + t_s
+    return rows
+
+
+def _frames(root: Path, info: dict[str, Any], ep: dict[str, Any], key: str) -> tuple[Path, Any]:
+    """The episode's video file and an iterator over its frames (RGB uint8), in order."""
+    from irdp_data.export.video import read_frames
+
+    chunk, file = ep[f"videos/{key}/chunk_index"], ep[f"videos/{key}/file_index"]
+    path = root / info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
+    if not path.is_file():
+        raise DecodeError(f"episode {ep['episode_index']}: video file missing", file=path)
+    t0, t1 = float(ep[f"videos/{key}/from_timestamp"]), float(ep[f"videos/{key}/to_timestamp"])
+    return path, (frame for _, frame in read_frames(path, t0, t1))
+
+
+def _dataset_config(cfg: LerobotImportConfig, fps: float) -> dict[str, Any]:
+    """The ingest configuration this import amounts to (stored like an ingest's, so that a later
+    ingest or import into the same dataset is held to the same rate, camera and stiffness)."""
+    from irdp_data.config import config_to_dict
+    from irdp_data.ingest_config import IngestConfig
+
+    return config_to_dict(IngestConfig(rate_hz=fps, no_camera=cfg.camera_key is None, wrench_sign=cfg.wrench_sign,
+                                       wrench_frame=cfg.wrench_frame, stiffness=cfg.stiffness))  # fmt: skip
+
+
+def import_lerobot(src: str | Path, out: str | Path, cfg: LerobotImportConfig = LerobotImportConfig(),
+                   progress: bool = True) -> tuple[int, int]:  # fmt: skip
+    """Append every episode of the LeRobot v3.0 dataset at `src` to the irdp dataset `out`.
+    Returns (episodes imported, episodes skipped as already present)."""
+    from tqdm import tqdm
+
+    from irdp_data.store import DatasetWriter
+
+    root = Path(src)
+    if not (root / "meta" / "info.json").is_file():
+        raise DatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
+    info = _read_json(root / "meta" / "info.json")
+    if info.get("codebase_version") != "v3.0":
+        raise DatasetError(f"{root}/meta/info.json: codebase_version {info.get('codebase_version')!r}, expected 'v3.0'"
+                           " (convert older datasets with lerobot's converter first)")  # fmt: skip
+    _check_features(root, info, cfg)
+    episodes = _episodes(root)
+    fps = float(info["fps"])
+    resolved = _dataset_config(cfg, fps)
+    imported = skipped = 0
+    tables: dict[Path, Any] = {}
+    digests: dict[Path, str] = {}
+    with DatasetWriter(out, root_attrs={"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}) as writer:
+        stored = writer.attrs.get("ingest_config") or {}
+        for key in ("rate_hz", "no_camera", "stiffness"):  # the store itself checks the frame size
+            if key in stored and stored[key] != resolved[key]:
+                raise DatasetError(f"{writer.target}: dataset was built with {key}={stored[key]}, got {key}={resolved[key]}")
+        bar = tqdm(episodes, unit="episode", desc="import lerobot", disable=not progress or None, file=sys.stderr, leave=False)
+        for ep in bar:
+            rows = _episode_lowdim(root, info, ep, cfg, tables)
+            sha = hashlib.sha256()
+            for key in sorted(rows):
+                sha.update(key.encode() + np.ascontiguousarray(rows[key], dtype=np.float64).tobytes())
+            video, frames = (None, None) if cfg.camera_key is None else _frames(root, info, ep, cfg.camera_key)
+            if video is not None:  # the frames: the file's content and the episode's span in it
+                sha.update(f"{_sha256_file(video, digests)}:{ep[f'videos/{cfg.camera_key}/from_timestamp']}".encode())
+            digest = sha.hexdigest()
+            if writer.has_source(digest):
+                skipped += 1
+                continue
+            e, n = ep["episode_index"], ep["length"]
+            provenance = {
+                "source": f"{root}#episode={e}",
+                "sha256": digest,
+                "format": "lerobot-v3.0",
+                "topics": {"pose": cfg.state_key, "wrench": cfg.wrench_key, **({"camera": cfg.camera_key} if video else {})},
+                "rates_hz": {"pose": fps, "wrench": fps, **({"camera": fps} if video else {})},
+                "task": (ep.get("tasks") or [None])[0],
+            }
+            with writer.episode(provenance, flush_rows=_SLAB_ROWS) as ew:
+                for r0 in range(0, n, _SLAB_ROWS):
+                    slab = {k: v[r0 : r0 + _SLAB_ROWS] for k, v in rows.items()}
+                    if frames is not None:
+                        images = [f for _, f in zip(range(len(slab["timestamp"])), frames)]
+                        if len(images) != len(slab["timestamp"]):
+                            raise DecodeError(f"episode {e}: video has {r0 + len(images)} frames, episode {n}", file=video)
+                        slab["camera0_rgb"] = np.stack(images)
+                    ew.append(slab)
+            imported += 1
+    return imported, skipped
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", metavar="LEROBOT_DIR", help="a LeRobot v3.0 dataset folder (meta/info.json, data/, videos/)")
+    p.add_argument("--out", "-o", required=True, metavar="DATASET", help="irdp Zarr dataset to create or append to")
+    g = p.add_argument_group("streams")
+    g.add_argument("--state-key", default="observation.state",
+                   help="feature holding the TCP pose in the world/base frame (default observation.state)")  # fmt: skip
+    g.add_argument("--pos-start", type=int, default=0,
+                   help="column of the state where the position [m] starts; the quaternion follows (default 0)")  # fmt: skip
+    g.add_argument("--quat-order", choices=("xyzw", "wxyz"), default="xyzw", help="quaternion order in the state (default xyzw)")
+    g.add_argument("--wrench-key", default="observation.wrench", help="feature with Fx,Fy,Fz [N], Tx,Ty,Tz [N m] (default observation.wrench)")
+    g.add_argument("--wrench-frame", choices=("tcp", "world"), default="tcp", help="frame the wrench is in (default tcp)")
+    g.add_argument("--wrench-sign", type=int, choices=(1, -1), default=1,
+                   help="-1 for sensors that report the force the robot applies (stored: force on the TCP)")  # fmt: skip
+    g.add_argument("--camera-key", default="observation.images.camera0",
+                   help="video feature stored as camera0_rgb (default observation.images.camera0)")  # fmt: skip
+    g.add_argument("--no-camera", action="store_true", help="import force and pose only: store no images")
+    g = p.add_argument_group("adaptive stiffness (recomputed from the world force)")
+    d = StiffnessParams()
+    g.add_argument("--f-min", dest="f_min_n", type=float, default=d.f_min_n, help=f"force [N] below which k = k_max ({d.f_min_n:g})")
+    g.add_argument("--f-max", dest="f_max_n", type=float, default=d.f_max_n, help=f"force [N] above which k = k_min ({d.f_max_n:g})")
+    g.add_argument("--k-min", dest="k_min_n_per_m", type=float, default=d.k_min_n_per_m, help=f"lowest stiffness [N/m] ({d.k_min_n_per_m:g})")
+    g.add_argument("--k-max", dest="k_max_n_per_m", type=float, default=d.k_max_n_per_m, help=f"highest stiffness [N/m] ({d.k_max_n_per_m:g})")
+    g.add_argument("--k-high", dest="k_high_n_per_m", type=float, default=d.k_high_n_per_m,
+                   help=f"stiffness across the force [N/m] ({d.k_high_n_per_m:g})")  # fmt: skip
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    stiffness = StiffnessParams(**{f.name: getattr(args, f.name) for f in dataclasses.fields(StiffnessParams)})
+    cfg = LerobotImportConfig(state_key=args.state_key, pos_start=args.pos_start, quat_order=args.quat_order,
+                              wrench_key=args.wrench_key, wrench_frame=args.wrench_frame, wrench_sign=args.wrench_sign,
+                              camera_key=None if args.no_camera else args.camera_key, stiffness=stiffness)  # fmt: skip
+    imported, skipped = import_lerobot(args.source, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty())
+    print(f"{args.out}: {imported} episode(s) imported from {args.source}, {skipped} already present")
+    return 0
