@@ -75,8 +75,8 @@ class LerobotExportConfig:
     crf: int = 18  # encoder quality (lower = closer to the source, larger files)
     robot_type: str | None = None
     chunks_size: int = 1000  # files per chunk folder
-    data_files_size_in_mb: int = 100  # a data parquet file rolls over past this size
-    video_files_size_in_mb: int = 200  # a video file rolls over past this size
+    data_files_size_in_mb: float = 100  # a data parquet file rolls over past this size (an int in LeRobot's own)
+    video_files_size_in_mb: float = 200  # a video file rolls over past this size
 
     def __post_init__(self) -> None:
         if self.fps is not None and self.fps <= 0:

@@ -46,6 +46,7 @@ class Mp4Writer:
         self.pix_fmt = pix_fmt
         self.width, self.height = width, height
         self.n_frames = 0
+        self.encoded_bytes = 0
 
     def write(self, frames_rgb: np.ndarray) -> None:
         import av
@@ -54,11 +55,14 @@ class Mp4Writer:
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
             frame.pts = self.n_frames
             frame.time_base = Fraction(1, self.fps)
-            self._container.mux(self._stream.encode(frame))
+            packets = self._stream.encode(frame)
+            self.encoded_bytes += sum(p.size for p in packets)
+            self._container.mux(packets)
             self.n_frames += 1
 
     def size_bytes(self) -> int:
-        return self.path.stat().st_size if self.path.exists() else 0
+        """Bytes of video encoded so far (the file on disk lags behind the muxer's buffers)."""
+        return self.encoded_bytes
 
     def close(self) -> None:
         if self._container is not None:
