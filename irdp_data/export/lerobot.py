@@ -104,11 +104,32 @@ def _column_stats(values: np.ndarray) -> dict[str, np.ndarray]:
     return _stats(values, axis=0, keepdims=values.ndim == 1)
 
 
-def _image_stats(frames_rgb: np.ndarray) -> dict[str, np.ndarray]:
-    """Per channel over (frames, H, W), scaled to [0, 1], shape (3, 1, 1) (LeRobot's layout)."""
-    chw = np.moveaxis(np.asarray(frames_rgb, dtype=np.float64) / 255.0, -1, 1)
-    stats = _stats(chw, axis=(0, 2, 3), keepdims=True)
-    return {k: (v[0] if k != "count" else v) for k, v in stats.items()}
+def _image_histogram(frames_rgb: np.ndarray) -> np.ndarray:
+    """(3, 256) counts of each channel's values: image stats in one pass, summable over episodes."""
+    flat = np.asarray(frames_rgb, dtype=np.uint8).reshape(-1, 3)
+    return np.stack([np.bincount(flat[:, c], minlength=256) for c in range(3)])
+
+
+def _image_stats(histogram: np.ndarray) -> dict[str, np.ndarray]:
+    """LeRobot's image stats from channel histograms: per channel, scaled to [0, 1], shape (3, 1, 1).
+    Quantiles are np.quantile's (linear between order statistics), read off the cumulative counts."""
+    levels = np.arange(256) / 255.0
+    count = histogram.sum(axis=1)
+    mean = histogram @ levels / count
+    out = {
+        "min": np.array([levels[np.flatnonzero(h)[0]] for h in histogram]),
+        "max": np.array([levels[np.flatnonzero(h)[-1]] for h in histogram]),
+        "mean": mean,
+        "std": np.sqrt(histogram @ levels**2 / count - mean**2).clip(0.0),
+    }
+    cum = np.cumsum(histogram, axis=1)
+    for q in QUANTILES:
+        pos = (count - 1) * q
+        lo, hi = np.floor(pos).astype(int), np.ceil(pos).astype(int)
+        v_lo = levels[[np.searchsorted(c, i, side="right") for c, i in zip(cum, lo)]]
+        v_hi = levels[[np.searchsorted(c, i, side="right") for c, i in zip(cum, hi)]]
+        out[f"q{int(round(q * 100)):02d}"] = v_lo + (pos - lo) * (v_hi - v_lo)
+    return {k: v.reshape(3, 1, 1) for k, v in out.items()}  # "count" (frames) is the caller's
 
 
 def _features(image_hw: tuple[int, int] | None, video: dict[str, Any] | None) -> dict[str, Any]:
@@ -199,7 +220,8 @@ def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfi
     tasks: list[str] = []
     episode_rows: list[dict[str, Any]] = []
     all_rows: dict[str, list[np.ndarray]] = {}
-    image_samples: list[np.ndarray] = []
+    n_sampled = 0
+    image_histogram = None  # (3, 256) counts over every episode's sampled frames
     video = None
     with staged_output(out, overwrite) as stage:
         data_at, video_at = (0, 0), (0, 0)
@@ -255,14 +277,14 @@ def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfi
                         video = video_info(video_writer)
                     start = video_writer.n_frames
                     picks = np.unique(np.linspace(0, length - 1, min(length, _STATS_FRAMES)).round().astype(int))
-                    samples = []
+                    histogram = np.zeros((3, 256), np.int64)
                     for r0 in range(0, length, _SLAB_ROWS):  # memory stays flat on long episodes
                         frames = np.asarray(ds.arrays["camera0_rgb"][sl.start + r0 : sl.start + min(r0 + _SLAB_ROWS, length)])
                         video_writer.write(frames)
-                        samples.append(frames[picks[(picks >= r0) & (picks < r0 + len(frames))] - r0])
-                    sample = np.concatenate(samples)
-                    image_samples.append(sample)
-                    ep_stats[CAMERA_KEY] = _image_stats(sample)
+                        histogram += _image_histogram(frames[picks[(picks >= r0) & (picks < r0 + len(frames))] - r0])
+                    n_sampled += len(picks)
+                    image_histogram = histogram if image_histogram is None else image_histogram + histogram
+                    ep_stats[CAMERA_KEY] = {**_image_stats(histogram), "count": np.array([len(picks)])}
                     row.update({
                         f"videos/{CAMERA_KEY}/chunk_index": video_at[0],
                         f"videos/{CAMERA_KEY}/file_index": video_at[1],
@@ -291,7 +313,7 @@ def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfi
         pq.write_table(_tasks_table(tasks), stage / "meta" / "tasks.parquet")
         stats = {k: _column_stats(np.concatenate(v)) for k, v in all_rows.items()}
         if has_camera:
-            stats[CAMERA_KEY] = _image_stats(np.concatenate(image_samples))
+            stats[CAMERA_KEY] = {**_image_stats(image_histogram), "count": np.array([n_sampled])}
         info = {
             "codebase_version": CODEBASE_VERSION,
             "robot_type": cfg.robot_type,

@@ -144,3 +144,70 @@ def test_episode_task_reads_labels_then_task_then_fallback():
     assert episode_task({"labels": {"task": "a"}, "task": "b"}, "c") == "a"
     assert episode_task({"task": "b"}, "c") == "b"
     assert episode_task({"labels": {"success": True}}, "c") == "c"
+
+
+# LeRobot 0.4.4 loads a v3.0 dataset's tables with these calls (lerobot/datasets/utils.py:
+# load_nested_dataset, get_hf_features_from_features, load_tasks; lerobot_dataset.py:
+# load_hf_dataset). LeRobotDataset itself cannot be imported on this machine: it needs
+# torchvision, whose PyPI wheels are CUDA builds that do not load against the CPU torch here.
+READ_LIKE_LEROBOT = """
+import json, sys
+from pathlib import Path
+import datasets, pandas as pd, pyarrow.dataset as pa_ds
+root, episode = Path(sys.argv[1]), int(sys.argv[2])
+info = json.loads((root / 'meta/info.json').read_text())
+feats = {}
+for key, ft in info['features'].items():
+    if ft['dtype'] == 'video':
+        continue
+    shape = tuple(ft['shape'])
+    if shape == (1,):
+        feats[key] = datasets.Value(dtype=ft['dtype'])
+    else:
+        feats[key] = datasets.Sequence(length=shape[0], feature=datasets.Value(dtype=ft['dtype']))
+paths = [str(p) for p in sorted((root / 'data').glob('*/*.parquet'))]
+data = datasets.Dataset.from_parquet(paths, filters=pa_ds.field('episode_index').isin([episode]),
+                                     features=datasets.Features(feats))
+eps = datasets.Dataset.from_parquet([str(p) for p in sorted((root / 'meta/episodes').glob('*/*.parquet'))])
+eps = eps.select_columns([k for k in eps.features if not k.startswith('stats/')])
+tasks = pd.read_parquet(root / 'meta/tasks.parquet')
+row = eps[episode]
+print(json.dumps({
+    'rows': len(data), 'state0': data[0]['observation.state'], 'frame_index': [int(v) for v in data['frame_index']],
+    'length': row['length'], 'from': row['dataset_from_index'], 'task': row['tasks'][0],
+    'task_index': int(tasks.loc[row['tasks'][0]].task_index), 'tasks_index': list(tasks.index),
+}))
+"""
+
+
+@pytest.mark.slow
+def test_tables_load_with_lerobots_readers(labelled, exported, tmp_path):
+    from venvs import cached_venv, run_in
+
+    python = cached_venv("lerobot-tables", ["datasets>=4,<5", "pandas"])
+    import os
+
+    os.environ["HF_DATASETS_CACHE"] = str(tmp_path / "hf")  # inherited by the script
+    got = json.loads(run_in(python, READ_LIKE_LEROBOT, str(exported), "1"))
+    src = open_dataset(labelled)
+    sl = src.episode_slice(1)
+    assert got["rows"] == got["length"] == sl.stop - sl.start and got["from"] == sl.start
+    assert got["frame_index"] == list(range(sl.stop - sl.start))
+    pose0 = np.concatenate([src.arrays["tcp_pos"][sl.start], src.arrays["tcp_quat"][sl.start]])
+    np.testing.assert_array_equal(np.float32(got["state0"]), pose0)
+    assert got["task"] == "fallback task" and got["task_index"] == 1
+    assert got["tasks_index"] == ["insert the peg", "fallback task"]
+
+
+def test_image_stats_from_histograms_equal_numpy():
+    from irdp_data.export.lerobot import _image_histogram, _image_stats
+
+    frames = np.random.default_rng(0).integers(0, 256, (7, 5, 6, 3), dtype=np.uint8)
+    frames[..., 2] //= 3  # channels differ
+    stats = _image_stats(_image_histogram(frames))
+    chw = np.moveaxis(frames / 255.0, -1, 1)
+    for name, fn in {"min": np.min, "max": np.max, "mean": np.mean, "std": np.std}.items():
+        np.testing.assert_allclose(stats[name], fn(chw, axis=(0, 2, 3), keepdims=True)[0], atol=1e-12, err_msg=name)
+    for q in (0.01, 0.1, 0.5, 0.9, 0.99):
+        expected = np.quantile(chw, q, axis=(0, 2, 3), keepdims=True)[0]
+        np.testing.assert_allclose(stats[f"q{int(round(q * 100)):02d}"], expected, atol=1e-12)
