@@ -126,8 +126,8 @@ def _image_stats(histogram: np.ndarray) -> dict[str, np.ndarray]:
     for q in QUANTILES:
         pos = (count - 1) * q
         lo, hi = np.floor(pos).astype(int), np.ceil(pos).astype(int)
-        v_lo = levels[[np.searchsorted(c, i, side="right") for c, i in zip(cum, lo)]]
-        v_hi = levels[[np.searchsorted(c, i, side="right") for c, i in zip(cum, hi)]]
+        v_lo = levels[[np.searchsorted(c, i, side="right") for c, i in zip(cum, lo, strict=True)]]
+        v_hi = levels[[np.searchsorted(c, i, side="right") for c, i in zip(cum, hi, strict=True)]]
         out[f"q{int(round(q * 100)):02d}"] = v_lo + (pos - lo) * (v_hi - v_lo)
     return {k: v.reshape(3, 1, 1) for k, v in out.items()}  # "count" (frames) is the caller's
 
@@ -226,7 +226,7 @@ def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfi
     with staged_output(out, overwrite) as stage:
         data_at, video_at = (0, 0), (0, 0)
         data_writer = video_writer = None
-        video_frames_in_file = 0
+        data_path = stage / DATA_PATH.format(chunk_index=0, file_index=0)
         bar = tqdm(total=n, unit="step", desc="export lerobot", disable=not progress or None, file=sys.stderr, leave=False)
         try:
             for e in range(ds.n_episodes):
@@ -249,14 +249,14 @@ def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfi
                 for k, v in {**rows, **index}.items():
                     all_rows.setdefault(k, []).append(np.asarray(v))
 
-                if data_writer is not None and data_writer_path.stat().st_size >= cfg.data_files_size_in_mb * 2**20:
+                if data_writer is not None and data_path.stat().st_size >= cfg.data_files_size_in_mb * 2**20:
                     data_writer.close()
                     data_writer, data_at = None, _next_index(*data_at, cfg.chunks_size)
                 table = _data_table(rows, index)
                 if data_writer is None:
-                    data_writer_path = stage / DATA_PATH.format(chunk_index=data_at[0], file_index=data_at[1])
-                    data_writer_path.parent.mkdir(parents=True, exist_ok=True)
-                    data_writer = pq.ParquetWriter(data_writer_path, table.schema)
+                    data_path = stage / DATA_PATH.format(chunk_index=data_at[0], file_index=data_at[1])
+                    data_path.parent.mkdir(parents=True, exist_ok=True)
+                    data_writer = pq.ParquetWriter(data_path, table.schema)
                 data_writer.write_table(table)
                 row: dict[str, Any] = {
                     "episode_index": e,

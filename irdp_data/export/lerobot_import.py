@@ -96,15 +96,19 @@ def _check_features(root: Path, info: dict[str, Any], cfg: LerobotImportConfig) 
         if ft is None:
             raise DatasetError(f"{root}/meta/info.json: no feature {cfg.camera_key!r} (pass --camera-key, or --no-camera)")
         if ft.get("dtype") != "video":
-            raise DatasetError(f"{root}/meta/info.json: {cfg.camera_key!r} is {ft.get('dtype')!r}; only video features are imported")
+            raise DatasetError(
+                f"{root}/meta/info.json: {cfg.camera_key!r} is {ft.get('dtype')!r}; only video features are imported"
+            )
 
 
 def _episodes(root: Path) -> list[dict[str, Any]]:
     files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not files:
         raise DatasetError(f"{root}: no meta/episodes/chunk-*/file-*.parquet")
-    rows = [row for f in files for row in _read_table(f).drop_columns(
-        [c for c in _read_table(f).column_names if c.startswith("stats/")]).to_pylist()]  # fmt: skip
+    rows = []
+    for f in files:
+        table = _read_table(f)
+        rows += table.drop_columns([c for c in table.column_names if c.startswith("stats/")]).to_pylist()
     return sorted(rows, key=lambda r: r["episode_index"])
 
 
@@ -179,6 +183,8 @@ def _frames(root: Path, info: dict[str, Any], ep: dict[str, Any], key: str) -> t
     """The episode's video file and an iterator over its frames (RGB uint8), in order."""
     from irdp_data.export.video import read_frames
 
+    if f"videos/{key}/chunk_index" not in ep:
+        raise DatasetError(f"{root}: episode {ep['episode_index']} has no videos/{key}/... columns in meta/episodes")
     chunk, file = ep[f"videos/{key}/chunk_index"], ep[f"videos/{key}/file_index"]
     path = root / info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
     if not path.is_file():
@@ -250,7 +256,7 @@ def import_lerobot(src: str | Path, out: str | Path, cfg: LerobotImportConfig = 
                 for r0 in range(0, n, _SLAB_ROWS):
                     slab = {k: v[r0 : r0 + _SLAB_ROWS] for k, v in rows.items()}
                     if frames is not None:
-                        images = [f for _, f in zip(range(len(slab["timestamp"])), frames)]
+                        images = [f for _, f in zip(range(len(slab["timestamp"])), frames, strict=False)]
                         if len(images) != len(slab["timestamp"]):
                             raise DecodeError(f"episode {e}: video has {r0 + len(images)} frames, episode {n}", file=video)
                         slab["camera0_rgb"] = np.stack(images)
@@ -268,7 +274,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--pos-start", type=int, default=0,
                    help="column of the state where the position [m] starts; the quaternion follows (default 0)")  # fmt: skip
     g.add_argument("--quat-order", choices=("xyzw", "wxyz"), default="xyzw", help="quaternion order in the state (default xyzw)")
-    g.add_argument("--wrench-key", default="observation.wrench", help="feature with Fx,Fy,Fz [N], Tx,Ty,Tz [N m] (default observation.wrench)")
+    g.add_argument("--wrench-key", default="observation.wrench",
+                   help="feature with Fx,Fy,Fz [N], Tx,Ty,Tz [N m] (default observation.wrench)")  # fmt: skip
     g.add_argument("--wrench-frame", choices=("tcp", "world"), default="tcp", help="frame the wrench is in (default tcp)")
     g.add_argument("--wrench-sign", type=int, choices=(1, -1), default=1,
                    help="-1 for sensors that report the force the robot applies (stored: force on the TCP)")  # fmt: skip
@@ -277,12 +284,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-camera", action="store_true", help="import force and pose only: store no images")
     g = p.add_argument_group("adaptive stiffness (recomputed from the world force)")
     d = StiffnessParams()
-    g.add_argument("--f-min", dest="f_min_n", type=float, default=d.f_min_n, help=f"force [N] below which k = k_max ({d.f_min_n:g})")
-    g.add_argument("--f-max", dest="f_max_n", type=float, default=d.f_max_n, help=f"force [N] above which k = k_min ({d.f_max_n:g})")
-    g.add_argument("--k-min", dest="k_min_n_per_m", type=float, default=d.k_min_n_per_m, help=f"lowest stiffness [N/m] ({d.k_min_n_per_m:g})")
-    g.add_argument("--k-max", dest="k_max_n_per_m", type=float, default=d.k_max_n_per_m, help=f"highest stiffness [N/m] ({d.k_max_n_per_m:g})")
-    g.add_argument("--k-high", dest="k_high_n_per_m", type=float, default=d.k_high_n_per_m,
-                   help=f"stiffness across the force [N/m] ({d.k_high_n_per_m:g})")  # fmt: skip
+    for flag, name, text in (
+        ("--f-min", "f_min_n", "force [N] below which k = k_max"),
+        ("--f-max", "f_max_n", "force [N] above which k = k_min"),
+        ("--k-min", "k_min_n_per_m", "lowest stiffness [N/m]"),
+        ("--k-max", "k_max_n_per_m", "highest stiffness [N/m]"),
+        ("--k-high", "k_high_n_per_m", "stiffness across the force [N/m]"),
+    ):
+        g.add_argument(flag, dest=name, type=float, default=getattr(d, name), help=f"{text} (default {getattr(d, name):g})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

@@ -211,3 +211,41 @@ def test_image_stats_from_histograms_equal_numpy():
     for q in (0.01, 0.1, 0.5, 0.9, 0.99):
         expected = np.quantile(chw, q, axis=(0, 2, 3), keepdims=True)[0]
         np.testing.assert_allclose(stats[f"q{int(round(q * 100)):02d}"], expected, atol=1e-12)
+
+
+def test_force_only_dataset_round_trips_without_video(sim_dataset, tmp_path):
+    src = open_dataset(sim_dataset)
+    force_only = tmp_path / "force.zarr"
+    with DatasetWriter(force_only, root_attrs={"ingest_config": {**src.attrs["ingest_config"], "no_camera": True}}) as w:
+        for i in range(src.n_episodes):
+            with w.episode({"source": f"ep{i}", "sha256": f"{i:064x}"}) as ep:
+                ep.append(src.episode(i, keys=[k for k in src.keys if k != "camera0_rgb"]))
+    out = tmp_path / "lr"
+    assert main(["export", str(force_only), "--format", "lerobot", "--out", str(out), "--no-progress"]) == 0
+    meta = info(out)
+    assert meta["video_path"] is None and KEY not in meta["features"] and not (out / "videos").exists()
+    back = tmp_path / "back.zarr"
+    assert main(["import-lerobot", str(out), "--out", str(back), "--no-camera", "--no-progress"]) == 0
+    got = open_dataset(back)
+    assert got.keys == sorted(k for k in src.keys if k != "camera0_rgb")
+    np.testing.assert_array_equal(got.arrays["wrench_tcp"][:], src.arrays["wrench_tcp"][: src.n_steps])
+    # without --no-camera the import names the missing feature
+    assert main(["import-lerobot", str(out), "--out", str(tmp_path / "x.zarr"), "--no-progress"]) == 2
+
+
+def test_odd_frame_size_is_refused_in_one_line(tmp_path, capsys):
+    path = tmp_path / "odd.zarr"
+    n = 4
+    rows = {
+        "timestamp": 1.7e9 + np.arange(n) / 10, "tcp_pos": np.zeros((n, 3), np.float32),
+        "tcp_quat": np.tile(np.float32([0, 0, 0, 1]), (n, 1)), "wrench_tcp": np.zeros((n, 6), np.float32),
+        "wrench_world": np.zeros((n, 6), np.float32), "stiffness": np.full(n, 1e4, np.float32),
+        "virtual_target": np.zeros((n, 3), np.float32), "camera0_rgb": np.zeros((n, 5, 7, 3), np.uint8),
+    }  # fmt: skip
+    with DatasetWriter(path) as w, w.episode({"source": "odd", "sha256": "0" * 64}) as ep:
+        ep.append(rows)
+    out = tmp_path / "lr"
+    assert main(["export", str(path), "--format", "lerobot", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "even" in err and "7x5" in err and err.count("\n") == 1
+    assert not out.exists() and not list(tmp_path.glob(".lr.*"))

@@ -72,7 +72,8 @@ def test_stiffness_recomputed_with_given_params_and_no_camera(sim_dataset, rolle
     w = back.arrays["wrench_world"][:].astype(np.float64)
     k = adaptive_stiffness(w[:, :3], params)
     np.testing.assert_allclose(back.arrays["stiffness"][:], k, rtol=1e-6)
-    np.testing.assert_allclose(back.arrays["virtual_target"][:], virtual_target(back.arrays["tcp_pos"][:], w[:, :3], k), atol=1e-6)
+    vt = virtual_target(back.arrays["tcp_pos"][:], w[:, :3], k)
+    np.testing.assert_allclose(back.arrays["virtual_target"][:], vt, atol=1e-6)
     assert not np.allclose(back.arrays["stiffness"][:], src.arrays["stiffness"][:])  # the sim presses past 2 N
     # a later import into it with other parameters is refused (every episode shares them)
     assert _import(rolled_export, out, "--no-camera") == 2
@@ -84,7 +85,7 @@ def _rewrite_state_wxyz_and_world_wrench(root):
     for path in sorted((root / "data").glob("chunk-*/file-*.parquet")):
         t = pq.read_table(path)
 
-        def vectors(name):
+        def vectors(name, t=t):
             col = t.column(name).combine_chunks()
             return col.flatten().to_numpy().reshape(len(col), col.type.list_size)
 

@@ -27,7 +27,8 @@ def cached_venv(name: str, requirements: list[str]) -> Path:
         if marker.is_file() and marker.read_text() == want and python.is_file():
             return python
         subprocess.run([sys.executable, "-m", "venv", "--clear", str(venv)], check=True, capture_output=True)
-        pip = subprocess.run([str(python), "-m", "pip", "install", "-q", *requirements], capture_output=True, text=True, timeout=600)
+        install = [str(python), "-m", "pip", "install", "-q", *requirements]
+        pip = subprocess.run(install, capture_output=True, text=True, timeout=600)
         if pip.returncode != 0:
             tail = " ".join(pip.stderr.split()[-40:])
             pytest.skip(f"cannot install {requirements} into {venv} (package registry unreachable?): {tail}")
