@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--fps", type=int, help="frame rate [Hz]; must equal the dataset's grid rate (default: that rate, 10)")
     g.add_argument("--task", help="task string for episodes whose provenance has no task label (default: dataset name)")
     g.add_argument("--vcodec", default="h264",
-                   help="FFmpeg video encoder (default h264; libsvtav1 is LeRobot's own default, frames >= 64 px)")  # fmt: skip
+                   help="FFmpeg video encoder (default h264; libsvtav1 is LeRobot's own default)")  # fmt: skip
     g.add_argument("--crf", type=int, default=18, help="encoder quality, lower is closer to the source (default 18)")
     g.add_argument("--robot-type", help="robot_type written to meta/info.json (default: none)")
 

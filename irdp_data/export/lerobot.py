@@ -71,7 +71,7 @@ class LerobotExportConfig:
     repo_id: str | None = None  # recorded in the dataset card fields; None: "local/<dataset name>"
     fps: int | None = None  # must equal the dataset's grid rate (no resampling); None: that rate
     task: str | None = None  # task string for episodes whose provenance has none; None: the dataset's name
-    vcodec: str = "h264"  # FFmpeg encoder: h264 decodes everywhere; libsvtav1 is LeRobot's default (frames >= 64 px)
+    vcodec: str = "h264"  # FFmpeg encoder: h264 decodes everywhere; libsvtav1 is LeRobot's default
     crf: int = 18  # encoder quality (lower = closer to the source, larger files)
     robot_type: str | None = None
     chunks_size: int = 1000  # files per chunk folder
