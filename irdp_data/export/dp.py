@@ -27,6 +27,7 @@ __all__ = ["export_dp", "DP_COMPRESSOR"]
 # diffusion_policy's ReplayBuffer.resolve_compressor('default').
 DP_COMPRESSOR = Blosc(cname="lz4", clevel=5, shuffle=Blosc.NOSHUFFLE)
 _LOWDIM_CHUNK_ROWS = 10_000
+_IMAGE_SLAB_ROWS = 64  # frames copied at a time
 
 
 def _create(group: zarr.Group, key: str, shape: tuple[int, ...], dtype: np.dtype) -> zarr.Array:
@@ -59,11 +60,11 @@ def export_dp(dataset: str | Path, out: str | Path, overwrite: bool = False, pro
                                  compressors=DP_COMPRESSOR)  # fmt: skip
         ends[:] = ds.episode_ends
         targets = {k: _create(data, k, (n, *a.shape[1:]), a.dtype) for k, a in ds.arrays.items()}
-        bar = tqdm(total=n, unit="step", desc="export dp", disable=not progress or None, file=sys.stderr, leave=False)
+        bar = tqdm(total=n * len(targets), unit="row", desc="export dp", disable=not progress or None, file=sys.stderr, leave=False)
         with bar:
-            for i in range(ds.n_episodes):  # one episode in memory at a time
-                sl = ds.episode_slice(i)
-                for key, arr in ds.arrays.items():
-                    targets[key][sl] = np.asarray(arr[sl])
-                bar.update(sl.stop - sl.start)
+            for key, arr in ds.arrays.items():  # in slabs: memory stays flat however long the dataset
+                step = _IMAGE_SLAB_ROWS if arr.ndim == 4 else _LOWDIM_CHUNK_ROWS  # whole target chunks
+                for r0 in range(0, n, step):
+                    targets[key][r0 : r0 + step] = np.asarray(arr[r0 : min(r0 + step, n)])
+                    bar.update(min(step, n - r0))
     return Path(out)
