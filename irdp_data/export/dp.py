@@ -60,7 +60,8 @@ def export_dp(dataset: str | Path, out: str | Path, overwrite: bool = False, pro
                                  compressors=DP_COMPRESSOR)  # fmt: skip
         ends[:] = ds.episode_ends
         targets = {k: _create(data, k, (n, *a.shape[1:]), a.dtype) for k, a in ds.arrays.items()}
-        bar = tqdm(total=n * len(targets), unit="row", desc="export dp", disable=not progress or None, file=sys.stderr, leave=False)
+        quiet = not progress or None  # None: tqdm's own "only on a terminal"
+        bar = tqdm(total=n * len(targets), unit="row", desc="export dp", disable=quiet, file=sys.stderr, leave=False)
         with bar:
             for key, arr in ds.arrays.items():  # in slabs: memory stays flat however long the dataset
                 step = _IMAGE_SLAB_ROWS if arr.ndim == 4 else _LOWDIM_CHUNK_ROWS  # whole target chunks
