@@ -46,10 +46,14 @@ def dataset_rate_hz(attrs: dict[str, Any], default: float = 10.0) -> float:
 
 
 @contextlib.contextmanager
-def staged_output(out: str | Path, overwrite: bool) -> Iterator[Path]:
+def staged_output(out: str | Path, overwrite: bool, source: str | Path) -> Iterator[Path]:
     """Yield a fresh folder beside `out`; on success it replaces `out`, on failure it is removed,
-    so an interrupted export never leaves a half-written `out` (nor deletes the old one)."""
+    so an interrupted export never leaves a half-written `out` (nor deletes the old one).
+    `out` may not be, contain or lie inside `source` (--overwrite would delete the source)."""
     out = Path(out)
+    src, dst = Path(source).resolve(), out.resolve()
+    if src == dst or src in dst.parents or dst in src.parents:
+        raise DatasetError(f"{out}: the export may not overwrite or lie inside its source {source}")
     if out.exists() and not overwrite:
         raise DatasetError(f"{out}: already exists (pass --overwrite to replace it)")
     out.parent.mkdir(parents=True, exist_ok=True)

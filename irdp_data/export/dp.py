@@ -42,7 +42,7 @@ def export_dp(dataset: str | Path, out: str | Path, overwrite: bool = False, pro
     ds = open_dataset(dataset)
     n = ds.n_steps
     action = next_pose_action(ds.arrays["tcp_pos"][:n], ds.arrays["tcp_quat"][:n], ds.episode_ends)
-    with staged_output(out, overwrite) as stage:
+    with staged_output(out, overwrite, ds.path) as stage:
         root = zarr.open_group(store=str(stage), mode="w", zarr_format=2)
         data, meta = root.require_group("data"), root.require_group("meta")
         root.attrs.put(

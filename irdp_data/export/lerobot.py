@@ -223,7 +223,7 @@ def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfi
     n_sampled = 0
     image_histogram = None  # (3, 256) counts over every episode's sampled frames
     video = None
-    with staged_output(out, overwrite) as stage:
+    with staged_output(out, overwrite, ds.path) as stage:
         data_at, video_at = (0, 0), (0, 0)
         data_writer = video_writer = None
         data_path = stage / DATA_PATH.format(chunk_index=0, file_index=0)

@@ -91,3 +91,9 @@ def test_bad_input_is_one_line_and_leaves_out_alone(sim_dataset, tmp_path, capsy
     assert main(["export", str(sim_dataset), "--format", "dp", "--out", str(out), "--overwrite", "--no-progress"]) == 0
     assert not (out / "keep.txt").exists() and (out / ".zgroup").is_file()
     assert not list(tmp_path.glob(".dp.zarr.*"))  # no staging folder left behind
+
+    # --out onto (or into) the source is refused even with --overwrite: it would delete the source
+    for target in (sim_dataset, sim_dataset / "sub"):
+        assert main(["export", str(sim_dataset), "--format", "dp", "--out", str(target), "--overwrite"]) == 2
+        assert "its source" in capsys.readouterr().err
+    assert open_dataset(sim_dataset).n_episodes == 2
