@@ -169,7 +169,8 @@ class RecordingWriter:
             "geometry_msgs/msg/Wrench", "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Point",
             "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/Pose", "geometry_msgs/msg/PoseStamped",
             "geometry_msgs/msg/Transform", "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage",
-            "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage",
+            "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo",
+            "sensor_msgs/msg/RegionOfInterest",
         )}  # fmt: skip
 
     # ----------------------------------------------------------------- custom types, raw writes
@@ -383,6 +384,31 @@ class RecordingWriter:
         mt = "tf2_msgs/msg/TFMessage"
         items = [self._transform_stamped(stamp_ns, p, q, f, c, 0) for p, q, f, c in transforms]
         self.write_raw(topic, mt, log_t_ns, self._t[mt](items))
+
+    def write_camera_info(
+        self,
+        topic: str,
+        stamp_ns: int,
+        log_t_ns: int,
+        size_wh: tuple[int, int],
+        k3x3: Any,
+        frame_id: str,
+        distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+        distortion_model: str = "plumb_bob",
+    ) -> None:
+        """sensor_msgs/CameraInfo of an unrectified monocular camera: K [px], D, R = I, P = [K | 0].
+
+        ROS 1 names the matrices D, K, R, P; ROS 2 d, k, r, p (same values, row-major).
+        """
+        mt = "sensor_msgs/msg/CameraInfo"
+        k = np.asarray(k3x3, np.float64).reshape(3, 3)
+        p = np.hstack([k, np.zeros((3, 1))]).reshape(-1)
+        w, h = int(size_wh[0]), int(size_wh[1])
+        roi = self._t["sensor_msgs/msg/RegionOfInterest"](0, 0, 0, 0, False)
+        d = np.asarray(distortion, np.float64)
+        msg = self._t[mt](self._hdr(topic, mt, stamp_ns, frame_id), h, w, distortion_model, d, k.reshape(-1),
+                          np.eye(3).reshape(-1), p, 0, 0, roi)  # fmt: skip
+        self.write_raw(topic, mt, log_t_ns, msg)
 
     def write_metadata(self, name: str, values: dict[str, str]) -> None:
         """An MCAP metadata record; for bags a JSON sidecar (`irdp_data.readers.sidecars`)."""

@@ -1,11 +1,22 @@
 """Record scripted-teacher demonstrations as the files a real robot would give (one per episode).
 
 Topics (header stamps = sim time + a fixed epoch, log times a few ms later, like a real recorder):
-- /wrist_camera/image_raw/compressed  sensor_msgs/msg/CompressedImage, JPEG, 30 Hz, frame "wrist_camera"
+- /wrist_camera/image_raw/compressed  sensor_msgs/msg/CompressedImage, JPEG, 30 Hz, frame "wrist_camera_optical"
+- /wrist_camera/camera_info           sensor_msgs/msg/CameraInfo, with every frame (same stamp): K from
+                                      MuJoCo's fovy and the image size (`scene.camera_matrix`), plumb_bob zeros
 - /ft_sensor/wrench                   geometry_msgs/msg/WrenchStamped, 500 Hz, TCP frame "tcp",
                                       the wrench the environment applies to the fingertip, noise + bias
 - /tcp_pose                           geometry_msgs/msg/PoseStamped, 500 Hz, base frame "base"
 - /tcp_pose_cmd                       geometry_msgs/msg/PoseStamped, 10 Hz, the commanded target
+- /tf                                 tf2_msgs/msg/TFMessage, 500 Hz (the /tcp_pose stamps): base -> flange,
+                                      as a robot driver publishes its last link
+- /tf_static                          tf2_msgs/msg/TFMessage, once at the start: flange -> tcp (the tool),
+                                      tcp -> ft_sensor, tcp -> wrist_camera_optical (`static_transforms`)
+Frames, all read from the MuJoCo model: "base" is the world; "tcp" the mocap body (the fingertip's
+rest point, +z out of the tool); "flange" the arm-side face of the flange geom and "ft_sensor" the
+centre of the sensor geom, both with the tcp's axes; "wrist_camera_optical" the MuJoCo camera
+turned into ROS's optical convention (x right, y down, z forward; MuJoCo cameras look along -z
+with y up, a half turn about x).
 Metadata record "irdp_sim" (MCAP metadata; a JSON sidecar for bags): task, seed, randomized
 parameters (JSON), success, reason, duration, rates, software versions.
 """
@@ -20,15 +31,19 @@ from typing import Any
 
 import numpy as np
 
+from irdp_data.frames import compose_poses
 from irdp_data.images import encode_image
 from irdp_data.writers import RecordingFormat, RecordingWriter
+from pipelines.sim.scene import camera_matrix
 
 __all__ = [
     "EPOCH_NS",
     "TOPICS",
+    "FRAMES",
     "EpisodeSummary",
     "episode_path",
     "record_episode",
+    "static_transforms",
 ]
 
 EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: sim time 0 of seed 0
@@ -38,9 +53,15 @@ TOPICS = {
     "wrench": "/ft_sensor/wrench",
     "pose": "/tcp_pose",
     "cmd": "/tcp_pose_cmd",
+    "camera_info": "/wrist_camera/camera_info",
+    "tf": "/tf",
+    "tf_static": "/tf_static",
 }
+FRAMES = {"base": "base", "flange": "flange", "tcp": "tcp", "ft": "ft_sensor", "camera": "wrist_camera_optical"}
 # How much later than the header stamp each stream reaches the recorder (transport, encoding).
-LOG_DELAY_NS = {"image": 8_000_000, "wrench": 2_000_000, "pose": 1_000_000, "cmd": 500_000}
+LOG_DELAY_NS = {"image": 8_000_000, "camera_info": 8_000_000, "wrench": 2_000_000, "pose": 1_000_000,
+                "tf": 1_000_000, "tf_static": 1_000_000, "cmd": 500_000}  # fmt: skip
+_HALF_TURN_X_XYZW = (1.0, 0.0, 0.0, 0.0)  # MuJoCo camera frame -> ROS optical frame
 CAMERA_RATE_HZ = 30.0
 JPEG_QUALITY = 90
 
@@ -64,6 +85,25 @@ def episode_path(out_dir: str | Path, task: str, seed: int, fmt: RecordingFormat
     return Path(out_dir) / f"{stem}{suffix}"
 
 
+def static_transforms(model: Any) -> list[tuple[np.ndarray, np.ndarray, str, str]]:
+    """(pos [m], quat xyzw, parent, child) of the fixed frames of the tool, read from the MuJoCo model."""
+    tcp = model.body("tcp").id
+    flange, sensor, cam = model.geom("flange"), model.geom("sensor"), model.camera("wrist")
+    for what, body in (("flange geom", flange.bodyid[0]), ("sensor geom", sensor.bodyid[0]), ("wrist camera", cam.bodyid[0])):
+        if body != tcp:
+            raise ValueError(f"{what}: expected on the tcp body, got body {body}")
+    axes = np.array([0.0, 0.0, 0.0, 1.0])
+    flange_pos = flange.pos - np.array([0.0, 0.0, flange.size[1]])  # the face towards the arm (tool -z)
+    tcp_in_flange = 0.0 - flange_pos  # the flange has the tcp's axes (0.0 - : no -0.0 entries)
+    cam_quat = compose_poses(np.zeros(3), np.roll(cam.quat, -1), np.zeros(3), np.array(_HALF_TURN_X_XYZW))[1]
+    f = FRAMES
+    return [
+        (tcp_in_flange, axes, f["flange"], f["tcp"]),
+        (sensor.pos.copy(), axes, f["tcp"], f["ft"]),
+        (cam.pos.copy(), cam_quat, f["tcp"], f["camera"]),
+    ]
+
+
 def _versions() -> dict[str, str]:
     import mujoco
 
@@ -74,6 +114,14 @@ def _versions() -> dict[str, str]:
     except PackageNotFoundError:
         irdp_version = "unknown"
     return {"irdp": irdp_version, "mujoco": mujoco.__version__, "numpy": np.__version__, "python": platform.python_version()}
+
+
+def _inverse(pos: np.ndarray, quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """T^-1 of one rigid transform."""
+    from scipy.spatial.transform import Rotation
+
+    inv = Rotation.from_quat(quat_xyzw).inv()
+    return -inv.apply(pos), inv.as_quat()
 
 
 class _Stream:
@@ -96,11 +144,15 @@ class _Stream:
         for log_t, _, kind, payload in self.items[:n]:
             stamp = payload[0]
             if kind == "image":
-                w.write_compressed_image(TOPICS["image"], stamp, log_t, payload[1], "jpeg", "wrist_camera")
+                w.write_compressed_image(TOPICS["image"], stamp, log_t, payload[1], "jpeg", FRAMES["camera"])
+            elif kind == "camera_info":
+                w.write_camera_info(TOPICS["camera_info"], stamp, log_t, payload[1], payload[2], FRAMES["camera"])
+            elif kind in ("tf", "tf_static"):
+                w.write_tf(stamp, log_t, payload[1], topic=TOPICS[kind])
             elif kind == "wrench":
                 w.write_wrench(TOPICS["wrench"], stamp, log_t, payload[1], "tcp")
             else:
-                w.write_pose(TOPICS[kind], stamp, log_t, payload[1], payload[2], "base")
+                w.write_pose(TOPICS[kind], stamp, log_t, payload[1], payload[2], FRAMES["base"])
         del self.items[:n]
 
 
@@ -114,10 +166,25 @@ def record_episode(env: Any, seed: int, path: str | Path, fmt: RecordingFormat =
     teacher = env.task.make_teacher(env)
     epoch_ns = EPOCH_NS + int(seed) * SEED_SPACING_NS
     max_force = 0.0
+    statics = static_transforms(env.model)
+    flange_in_tcp = _inverse(*statics[0][:2])  # statics[0]: flange -> tcp
+    k_px = camera_matrix(float(env.model.camera("wrist").fovy[0]), env.image_size)
     with RecordingWriter(path, fmt=fmt, overwrite=overwrite) as writer:
         out = _Stream(writer, epoch_ns)
-        out.add("image", 0, encode_image(obs.rgb, "jpeg", JPEG_QUALITY))
-        out.add("pose", 0, obs.tcp_pos_m, obs.tcp_quat_xyzw)
+
+        def image(t_ns: int, rgb: np.ndarray) -> None:
+            out.add("image", t_ns, encode_image(rgb, "jpeg", JPEG_QUALITY))
+            out.add("camera_info", t_ns, env.image_size, k_px)
+
+        def poses(t_ns: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
+            flange_pos, flange_quat = compose_poses(pos, quat, *flange_in_tcp)
+            for k in range(len(t_ns)):
+                out.add("pose", int(t_ns[k]), pos[k], quat[k])
+                out.add("tf", int(t_ns[k]), [(flange_pos[k], flange_quat[k], FRAMES["base"], FRAMES["flange"])])
+
+        out.add("tf_static", 0, statics)
+        image(0, obs.rgb)
+        poses(np.zeros(1, np.int64), obs.tcp_pos_m[None], obs.tcp_quat_xyzw[None])
         out.add("wrench", 0, obs.wrench_tcp[0])
         while True:
             t_cmd = env.t_ns
@@ -125,9 +192,9 @@ def record_episode(env: Any, seed: int, path: str | Path, fmt: RecordingFormat =
             res = env.step(pos, quat)
             out.add("cmd", t_cmd, res.cmd_pos_m, res.cmd_quat_xyzw)
             for t_ns, rgb in res.frames:
-                out.add("image", t_ns, encode_image(rgb, "jpeg", JPEG_QUALITY))
-            for k in range(len(res.pose_t_ns)):
-                out.add("pose", int(res.pose_t_ns[k]), res.pose_pos_m[k], res.pose_quat_xyzw[k])
+                image(t_ns, rgb)
+            poses(res.pose_t_ns, res.pose_pos_m, res.pose_quat_xyzw)
+            for k in range(len(res.obs.wrench_t_ns)):
                 out.add("wrench", int(res.obs.wrench_t_ns[k]), res.obs.wrench_tcp[k])
             out.flush(before_t_ns=env.t_ns + min(LOG_DELAY_NS.values()))  # the next period logs later
             max_force = max(max_force, res.max_force_n)

@@ -24,6 +24,7 @@ __all__ = [
     "TIP_RADIUS_M",
     "TIP_LENGTH_M",
     "build_mjcf",
+    "camera_matrix",
     "camera_xyaxes",
 ]
 
@@ -47,6 +48,19 @@ def camera_xyaxes(pos: np.ndarray, aim: np.ndarray, up_hint: np.ndarray) -> np.n
     x_cam /= np.linalg.norm(x_cam)
     y_cam = np.cross(z_cam, x_cam)
     return np.concatenate([x_cam, y_cam])
+
+
+def camera_matrix(fovy_deg: float, size_wh: tuple[int, int]) -> np.ndarray:
+    """The 3x3 intrinsics K [px] of a MuJoCo camera with vertical field of view `fovy_deg` rendering
+    `size_wh` = (width, height) images, in the ROS/OpenCV convention (optical frame x right, y down,
+    z forward; pixel centres at integer coordinates, so the image centre is ((w-1)/2, (h-1)/2)).
+
+    MuJoCo renders a symmetric frustum whose height spans fovy, with square pixels:
+    fy = (h/2) / tan(fovy/2) and fx = fy.
+    """
+    w, h = size_wh
+    f_px = (h / 2.0) / np.tan(np.radians(fovy_deg) / 2.0)
+    return np.array([[f_px, 0.0, (w - 1) / 2.0], [0.0, f_px, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
 def _fmt(v: object) -> str:
