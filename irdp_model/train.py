@@ -9,8 +9,10 @@
   torchrun --nproc-per-node 4 -m irdp_model.train --data ...     # DDP (gloo on CPU, NCCL on GPU)
 
 The run folder gets config.yaml (resolved), metrics.jsonl (one JSON row per log step and per
-validation; TensorBoard is not a dependency), last/ (updated at every validation and at the
-end) and step_XXXXXXX/ every train.ckpt_every steps. Checkpoints load with `Policy.load(folder)`.
+validation), the same scalars as TensorBoard event files when `tensorboard` is installed
+(`pip install 'irdp[tensorboard]'`; a wandb run too with --wandb), last/ (updated at every
+validation and at the end) and step_XXXXXXX/ every train.ckpt_every steps. Checkpoints load
+with `Policy.load(folder)`.
 Configuration: preset -> --variant -> --config FILE -> --set -> the flags below.
 """
 
@@ -18,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import math
 import os
 import sys
@@ -52,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="auto, cpu, cuda, cuda:N")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last (bit for bit on CPU)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs still go to metrics.jsonl)")
+    p.add_argument("--wandb", default=None, metavar="PROJECT",
+                   help="also log the scalars to this Weights & Biases project (needs `pip install wandb`; its run files go to OUT)")
     return p
 
 
@@ -170,6 +173,7 @@ class _Run:
     train_set: Any
     val_set: Any
     step: int = 0
+    logger: Any = None  # irdp_model.metrics_log.MetricsLogger, set by train()
 
 
 def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
@@ -307,9 +311,7 @@ def validate(run: _Run) -> dict[str, float]:
 
 
 def _log(run: _Run, row: dict[str, Any]) -> None:
-    if run.rank == 0:
-        with open(run.out / "metrics.jsonl", "a") as f:
-            f.write(json.dumps({"step": run.step, **row}) + "\n")
+    run.logger.log(run.step, row)  # rank 0 only: the logger is disabled elsewhere
 
 
 def train(args: argparse.Namespace, cfg: Any) -> Path:
@@ -327,6 +329,14 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     if run.rank == 0:
         run.out.mkdir(parents=True, exist_ok=True)
         save_config(cfg, run.out / "config.yaml")
+    from dataclasses import asdict
+
+    from irdp_model.metrics_log import MetricsLogger
+
+    run.logger = MetricsLogger(run.out, enabled=run.rank == 0, wandb_project=getattr(args, "wandb", None),
+                               config=asdict(cfg), resume_step=run.step if args.resume else None)  # fmt: skip
+    if run.rank == 0:
+        print(run.logger.where(), flush=True)
     loader = iter(_train_loader(run))
     bar = tqdm(total=tc.max_steps, initial=run.step, disable=args.no_progress or run.rank != 0, dynamic_ncols=True)
     t0, steps0 = time.perf_counter(), run.step
@@ -348,6 +358,7 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     if run.rank == 0:
         _log(run, validate(run))
     _save(run, "last")
+    run.logger.close()
     return run.out / "last"
 
 
