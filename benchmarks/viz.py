@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "viewer"))
-from viewer_data import helix_episode  # noqa: E402  (the test suite's synthetic episode)
+from viewer_data import camera_like_frames, helix_episode  # noqa: E402  (the test suite's synthetic episode)
 
 from irdp_data.compliance import StiffnessParams  # noqa: E402
 from viewer import entities as ent  # noqa: E402
@@ -72,21 +72,25 @@ def _time_it(fn, path: Path) -> float:
 def _dataset_table(minutes: float, image_hw: tuple[int, int], tmp: Path) -> None:
     params = StiffnessParams()
     n = int(round(minutes * 600))
-    episode = helix_episode(n, image_hw=image_hw)
+    episode = helix_episode(n, image_hw=None)
+    episode["camera0_rgb"] = camera_like_frames(n, image_hw)  # smooth frames: JPEG sizes like a camera's
     # warm-up (imports, first-call costs) on a short episode, for both loggers
-    short = helix_episode(20, image_hw=image_hw)
+    short = {k: v[:20] for k, v in episode.items()}
+    raw = DatasetViewOptions(jpeg_quality=0)
     _time_it(lambda rec: log_dataset_episode(rec, short, params), tmp / "warm.rrd")
     _time_it(lambda rec: _log_rowwise(rec, short, params), tmp / "warm.rrd")
     rows = []
-    for name, fn in (("columnar send_columns (irdp-data viz)", lambda rec: log_dataset_episode(rec, episode, params)),
-                     ("per-row rr.log loop (baseline)", lambda rec: _log_rowwise(rec, episode, params))):  # fmt: skip
+    for name, fn in (("columnar, raw frames (--jpeg-quality 0)", lambda rec: log_dataset_episode(rec, episode, params, raw)),
+                     ("per-row rr.log loop, raw (baseline)", lambda rec: _log_rowwise(rec, episode, params)),
+                     ("columnar, JPEG q90 (the default)", lambda rec: log_dataset_episode(rec, episode, params))):  # fmt: skip
         seconds = _time_it(fn, tmp / "bench.rrd")
         rows.append((name, seconds, seconds / minutes, (tmp / "bench.rrd").stat().st_size / 1e6))
     print(f"\ndataset episode: {minutes:g} min at 10 Hz ({n} steps), camera {image_hw[1]}x{image_hw[0]}, written to an .rrd")
     print(f"{'logger':<40} {'total [s]':>10} {'s per min of data':>18} {'file [MB]':>10}")
     for name, seconds, per_min, mb in rows:
         print(f"{name:<40} {seconds:>10.3f} {per_min:>18.3f} {mb:>10.1f}")
-    print(f"{'speed-up, columnar over per-row':<40} {rows[1][1] / rows[0][1]:>10.1f}x")
+    print(f"{'speed-up, columnar raw over per-row raw':<40} {rows[1][1] / rows[0][1]:>10.1f}x")
+    print(f"{'file size, JPEG q90 over raw':<40} {rows[2][3] / rows[0][3]:>10.2f}x")
 
 
 def _raw_table(seconds_of_data: float, tmp: Path) -> None:

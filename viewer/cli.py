@@ -43,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--web-port", type=int, default=9090, help="--serve: HTTP port of the web viewer (default 9090)")
     parser.add_argument("--force-scale", type=float, default=None, metavar="M_PER_N",
                         help="datasets: arrow length per newton of world force (default 0.01 m/N)")  # fmt: skip
+    parser.add_argument("--jpeg-quality", type=int, default=None, metavar="Q",
+                        help="datasets: camera frames logged as JPEG of quality Q, 1-100 (default 90: a small .rrd); "
+                             "0 logs the stored RGB arrays unchanged (exact values, ~10x larger)")  # fmt: skip
     parser.add_argument("--chunks", action="store_true",
                         help="datasets: also draw the action chunks the training loader builds, mapped back to world (imports torch)")
     parser.add_argument("--horizon", type=int, default=None, help="--chunks: steps per action chunk (default: the loader's, 16)")
@@ -69,7 +72,8 @@ def _dataset_job(args: argparse.Namespace) -> tuple[str, Any, Any, Any]:
     index = args.episode % ds.n_episodes  # episode_slice has checked the range
     episode = ds.episode(index)
     params = stiffness_params_from_attrs(ds.attrs)
-    options = DatasetViewOptions() if args.force_scale is None else DatasetViewOptions(force_scale_m_per_n=args.force_scale)
+    given = {"force_scale_m_per_n": args.force_scale, "jpeg_quality": args.jpeg_quality}
+    options = DatasetViewOptions(**{k: v for k, v in given.items() if v is not None})
     blueprint = dataset_blueprint(has_camera="camera0_rgb" in episode)
     print(f"{args.source}: episode {index} of {ds.n_episodes}, {sl.stop - sl.start} steps", flush=True)
     chunk_cfg = _chunk_config(args) if args.chunks else None

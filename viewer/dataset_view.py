@@ -5,6 +5,8 @@ frame and its path in 3D, the world force as an arrow at the TCP, the virtual ta
 line from the TCP, coloured by stiffness), the compliance ellipsoid from the 3x3 stiffness matrix,
 and time series of wrench, |f| with the f_min / f_max thresholds, k_adp and the TCP-to-target
 distance. Every entity is sent with one `send_columns` call (images in blocks of ~256 KiB).
+Camera frames go in as JPEG (`rr.EncodedImage`, quality `jpeg_quality`, 90 by default) so the
+.rrd of a long episode stays small; `jpeg_quality=0` logs the stored RGB arrays unchanged.
 """
 
 from __future__ import annotations
@@ -40,11 +42,14 @@ class DatasetViewOptions:
     force_scale_m_per_n: float = 0.01  # arrow length per newton of world force (5 N -> 5 cm)
     compliance_scale_m: float = 0.03  # ellipsoid semi-axis at k_min; it shrinks as k_min / k
     axis_length_m: float = 0.05  # length of the drawn TCP frame axes
+    jpeg_quality: int = 90  # camera frames as JPEG of this quality (1-100); 0: the raw RGB arrays, exact
 
     def __post_init__(self) -> None:
         for name in ("force_scale_m_per_n", "compliance_scale_m", "axis_length_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: expected > 0, got {getattr(self, name)}")
+        if not (isinstance(self.jpeg_quality, int) and 0 <= self.jpeg_quality <= 100):
+            raise ConfigError(f"jpeg_quality: expected an integer 0-100 (0: raw frames), got {self.jpeg_quality!r}")
 
 
 def stiffness_params_from_attrs(attrs: Mapping[str, Any]) -> StiffnessParams:
@@ -101,7 +106,7 @@ def log_dataset_episode(
     indexes = time_indexes(t_ns, steps)
     rec.log(ent.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     if "camera0_rgb" in episode:
-        _log_camera(rec, t_ns, steps, np.asarray(episode["camera0_rgb"]))
+        _log_camera(rec, t_ns, steps, np.asarray(episode["camera0_rgb"]), options.jpeg_quality)
     pos = np.asarray(episode["tcp_pos"], np.float64)
     force_world = np.asarray(episode["wrench_world"], np.float64)[:, :3]
     stiffness = np.asarray(episode["stiffness"], np.float64)
@@ -114,12 +119,23 @@ def log_dataset_episode(
     _log_plots(rec, indexes, t_ns, steps, episode, pos, target, params)
 
 
-def _log_camera(rec: Any, t_ns: np.ndarray, steps: np.ndarray, rgb: np.ndarray) -> None:
+def _log_camera(rec: Any, t_ns: np.ndarray, steps: np.ndarray, rgb: np.ndarray, jpeg_quality: int) -> None:
     import rerun as rr
 
     n, height, width, _ = rgb.shape
-    fmt = rr.components.ImageFormat(width=width, height=height, color_model="RGB", channel_datatype="U8")
     path = f"{ent.CAMERA}/rgb"
+    if jpeg_quality:
+        from irdp_data.images import encode_image
+
+        # Encoded one block at a time, so only one block of JPEG bytes is held (the raw frames are
+        # the caller's array, e.g. a zarr-backed episode already in memory).
+        rec.log(path, rr.EncodedImage.from_fields(media_type="image/jpeg"), static=True)
+        for rows in row_blocks(n, rgb[0].nbytes // 8):  # ~8x smaller than raw at q90: similar block bytes
+            blobs = [encode_image(frame, "jpeg", jpeg_quality) for frame in rgb[rows]]
+            columns = rr.EncodedImage.columns(blob=blob_array(blobs))
+            rec.send_columns(path, indexes=time_indexes(t_ns[rows], steps[rows]), columns=columns)
+        return
+    fmt = rr.components.ImageFormat(width=width, height=height, color_model="RGB", channel_datatype="U8")
     rec.log(path, rr.Image.from_fields(format=fmt), static=True)
     for rows in row_blocks(n, rgb[0].nbytes):
         columns = rr.Image.columns(buffer=blob_array(rgb[rows]))

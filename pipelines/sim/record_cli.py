@@ -5,8 +5,9 @@
 
 Episode i uses seed S+i (randomized scene, sensor noise, teacher variation all follow from it),
 so re-running with the same --seed gives the same recordings. Each file holds a wrist camera
-(JPEG, 30 Hz), the F/T wrench in the TCP frame (500 Hz), the TCP pose (500 Hz), the commanded
-pose (10 Hz) and an "irdp_sim" metadata record with the task, seed, parameters and whether the
+(JPEG, 30 Hz) with its camera info, the F/T wrench in the TCP frame (500 Hz), the TCP pose
+(500 Hz), /tf (base -> flange, 500 Hz) and /tf_static (flange -> tcp, the F/T sensor and camera
+frames), the commanded pose (10 Hz) and an "irdp_sim" metadata record with the task, seed, parameters and whether the
 demonstration succeeded (failed ones are kept and marked). `irdp-data ingest OUT/*.mcap` reads
 them with no topic flags. A summary.json beside the files lists every episode.
 """

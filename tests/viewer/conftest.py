@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 from viewer_data import helix_episode, write_dataset
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # a simulator recording is made headless in test_recording_view
 
 
 @pytest.fixture(scope="session")

@@ -12,14 +12,14 @@ from viewer import entities as ent
 from viewer.dataset_view import compliance_ellipsoids, seconds_to_ns, stiffness_params_from_attrs
 from viewer.rrd import read_rrd
 
-from viewer_data import helix_episode, viz, write_dataset
+from viewer_data import camera_like_frames, helix_episode, viz, write_dataset
 
 
 @pytest.fixture(scope="module")
 def saved(helix_dataset: tuple[Path, list], tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict]:
     path, episodes = helix_dataset
     out = tmp_path_factory.mktemp("rrd") / "ep1.rrd"
-    assert viz(str(path), "--episode", "1", "--save", str(out)) == 0
+    assert viz(str(path), "--episode", "1", "--jpeg-quality", "0", "--save", str(out)) == 0  # raw frames: exact
     return read_rrd(out), episodes[1]
 
 
@@ -157,3 +157,33 @@ def test_bad_option_values_are_config_errors(helix_dataset: tuple[Path, list], t
                                              capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     assert viz(str(helix_dataset[0]), "--force-scale", "0", "--save", str(tmp_path / "x.rrd")) == 2
     assert "force_scale_m_per_n: expected > 0, got 0.0" in capsys.readouterr().err
+    assert viz(str(helix_dataset[0]), "--jpeg-quality", "101", "--save", str(tmp_path / "x.rrd")) == 2
+    assert "jpeg_quality: expected an integer 0-100 (0: raw frames), got 101" in capsys.readouterr().err
+
+
+def test_jpeg_frames_decode_back_to_the_dataset(tmp_path: Path) -> None:
+    """By default the frames go in as JPEG: each decodes to its stored frame within JPEG's error, and is small."""
+    from irdp_data.images import decode_jpeg_or_png
+
+    ep = helix_episode(30, image_hw=None)
+    ep["camera0_rgb"] = camera_like_frames(30, (96, 128))
+    path = write_dataset(tmp_path / "cam.zarr", [ep])
+    sizes = {}
+    for quality in ("90", "0"):
+        out = tmp_path / f"q{quality}.rrd"
+        assert viz(str(path), "--jpeg-quality", quality, "--save", str(out)) == 0
+        sizes[quality] = out.stat().st_size
+    data = read_rrd(tmp_path / "q90.rrd")
+    column = data[f"{ent.CAMERA}/rgb"].temporal["EncodedImage:blob"]
+    assert data[f"{ent.CAMERA}/rgb"].static["EncodedImage:media_type"] == ["image/jpeg"]
+    assert column.n_rows == 30
+    np.testing.assert_array_equal(column.times[ent.TIME], seconds_to_ns(ep["timestamp"]))
+    for blob, frame in zip(column.values, ep["camera0_rgb"]):
+        decoded = decode_jpeg_or_png(bytes(np.asarray(blob, np.uint8)))
+        assert decoded.shape == frame.shape
+        err = np.abs(decoded.astype(np.int16) - frame)
+        assert err.mean() < 2.0 and np.percentile(err, 99) < 40  # JPEG q90: small on average, ringing at edges
+    shifted = decode_jpeg_or_png(bytes(np.asarray(column.values[0], np.uint8)))
+    assert np.abs(shifted.astype(np.int16) - ep["camera0_rgb"][-1]).mean() > 5  # frames are told apart
+    jpeg_bytes = sum(len(blob) for blob in column.values)
+    assert jpeg_bytes < ep["camera0_rgb"].nbytes / 8 and sizes["90"] < sizes["0"]

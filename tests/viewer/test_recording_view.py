@@ -165,3 +165,29 @@ def test_tf_child_frames_become_pose_streams(tmp_path: Path) -> None:
     assert tool.n_rows == 15 and data["world/poses/tf/cam"].temporal["Transform3D:translation"].n_rows == 15
     np.testing.assert_allclose(tool.stacked()[:, 0, 2], 0.01 * np.arange(15), atol=1e-7)
     assert data["streams/tf/timing/interval_ms"].temporal["Scalars:scalars"].n_rows == 15
+
+
+def test_sim_recording_camera_is_its_jpeg_bytes(tmp_path: Path) -> None:
+    """A simulator recording (camera info, /tf, /tf_static beside the streams): the camera goes into the
+    .rrd as the recording's own JPEG bytes, so it decodes to exactly the frames the recording holds."""
+    from irdp_data.images import decode_jpeg_or_png
+    from pipelines.sim.env import make_env
+    from pipelines.sim.record import TOPICS, record_episode
+
+    path = tmp_path / "sim.mcap"
+    record_episode(make_env("switch_toggle", seed=0, image_size=(48, 40), camera_rate_hz=30), 3, path)
+    with open_recording(path) as recording:
+        counts = {t.name: t.count for t in recording.topics}
+        jpegs = [bytes(m.msg.data) for m in recording.messages([TOPICS["image"]])]
+        flange_z = [m.msg.transforms[0].transform.translation.z for m in recording.messages([TOPICS["tf"]])]
+    out = tmp_path / "sim.rrd"
+    assert viz(str(path), "--save", str(out)) == 0
+    data = read_rrd(out)
+    blobs = data[f"{ent.CAMERA}/{TOPICS['image'].strip('/')}"].temporal["EncodedImage:blob"]
+    got = [bytes(np.asarray(b, np.uint8)) for b in blobs.values]
+    assert got == jpegs and len(got) == counts[TOPICS["image"]]
+    assert decode_jpeg_or_png(got[-1]).shape == (40, 48, 3)
+    for topic in (TOPICS["camera_info"], TOPICS["tf"], TOPICS["tf_static"]):
+        assert data[f"{ent.raw_stream_path(topic)}/timing/interval_ms"].temporal["Scalars:scalars"].n_rows == counts[topic]
+    flange = data["world/poses/tf/flange"].temporal["Transform3D:translation"].stacked()[:, 0]
+    np.testing.assert_allclose(flange[:, 2], flange_z, atol=1e-6)

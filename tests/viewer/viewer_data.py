@@ -44,6 +44,21 @@ def helix_episode(n_steps: int, rate_hz: float = 10.0, image_hw: tuple[int, int]
     return episode
 
 
+def camera_like_frames(n: int, hw: tuple[int, int]) -> np.ndarray:
+    """Smooth shading with a moving disc and an edge: what a camera sees, not noise (JPEG's worst case)."""
+    h, w = hw
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    frames = np.empty((n, h, w, 3), np.uint8)
+    for i in range(n):
+        cx, cy = w * (0.3 + 0.4 * i / n), h * 0.5
+        disc = (x - cx) ** 2 + (y - cy) ** 2 < (0.2 * h) ** 2
+        base = np.stack([80 + 100 * x / w, 60 + 120 * y / h, np.full_like(x, 140.0)], axis=-1)
+        base[disc] = (230, 120, 30)
+        base[:, : w // 8] = 20  # a dark border column
+        frames[i] = base.round().astype(np.uint8)
+    return frames
+
+
 def write_dataset(path: Path, episodes: list[dict[str, np.ndarray]], root_attrs: dict | None = None) -> Path:
     with DatasetWriter(path, root_attrs=root_attrs) as ds:
         for i, ep in enumerate(episodes):
