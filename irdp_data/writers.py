@@ -52,11 +52,13 @@ _ROS1_TFMESSAGE = ("tf2_msgs/msg/TFMessage", "geometry_msgs/TransformStamped[] t
 _IMAGE_CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1}
 
 
-def _qos(depth: int) -> Qos:
-    """A plain reliable/volatile QoS; the depth tells publishers of one topic apart."""
+def _qos(depth: int, latched: bool = False) -> Qos:
+    """A plain reliable/volatile QoS (transient-local when `latched`, as tf2's static broadcaster
+    offers /tf_static); the depth tells publishers of one topic apart."""
     zero = QosTime(0, 0)
+    durability = QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE
     return Qos(
-        QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, QosDurability.VOLATILE,
+        QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability,
         zero, zero, QosLiveliness.AUTOMATIC, zero, False,
     )  # fmt: skip
 
@@ -230,7 +232,8 @@ class RecordingWriter:
             # rosbag2 tells connections of one topic and type apart by their QoS profiles.
             n = self._ros2_publishers.setdefault((topic, msgtype), 0)
             self._ros2_publishers[(topic, msgtype)] = n + 1
-            conn = self._bag.add_connection(topic, msgtype, typestore=self.typestore, offered_qos_profiles=[_qos(10 + n)])
+            qos = _qos(10 + n, latched=topic == "/tf_static")
+            conn = self._bag.add_connection(topic, msgtype, typestore=self.typestore, offered_qos_profiles=[qos])
         self._connections[key] = conn
         self._seq[key] = 0
         return conn

@@ -102,6 +102,10 @@ def _read(path, fmt, topics):
         return out
     with AnyReader([path]) as reader:
         conns = [c for c in reader.connections if c.topic in out]
+        for c in conns:
+            if fmt == "ros2":  # latched like tf2's static broadcaster, everything else volatile
+                (qos,) = c.ext.offered_qos_profiles
+                assert (qos.durability.name == "TRANSIENT_LOCAL") == (c.topic == "/tf_static"), c.topic
         for c, _, raw in reader.messages(connections=conns):
             out[c.topic].append((c.msgtype, reader.deserialize(raw, c.msgtype)))
     return out
