@@ -150,7 +150,7 @@ class _Stream:
             elif kind in ("tf", "tf_static"):
                 w.write_tf(stamp, log_t, payload[1], topic=TOPICS[kind])
             elif kind == "wrench":
-                w.write_wrench(TOPICS["wrench"], stamp, log_t, payload[1], "tcp")
+                w.write_wrench(TOPICS["wrench"], stamp, log_t, payload[1], FRAMES["tcp"])
             else:
                 w.write_pose(TOPICS[kind], stamp, log_t, payload[1], payload[2], FRAMES["base"])
         del self.items[:n]
@@ -177,7 +177,7 @@ def record_episode(env: Any, seed: int, path: str | Path, fmt: RecordingFormat =
             out.add("camera_info", t_ns, env.image_size, k_px)
 
         def poses(t_ns: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
-            flange_pos, flange_quat = compose_poses(pos, quat, *flange_in_tcp)
+            flange_pos, flange_quat = compose_poses(pos, quat, *flange_in_tcp)  # (n,) poses with one offset
             for k in range(len(t_ns)):
                 out.add("pose", int(t_ns[k]), pos[k], quat[k])
                 out.add("tf", int(t_ns[k]), [(flange_pos[k], flange_quat[k], FRAMES["base"], FRAMES["flange"])])
