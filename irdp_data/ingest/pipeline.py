@@ -71,7 +71,7 @@ def ingest_file(
         choice = select_streams(rec, cfg)
         for note in choice.notes:
             notes.say(f"{file}: {note}")
-        streams = _FileStreams.wire(rec, choice, cfg)
+        streams = _FileStreams.wire(rec, file, choice, cfg)
         provenance = _provenance(path, size, rec, choice, cfg, streams.rows.wrench_frame)
         bar = _progress_bar(rec, path, progress, progress_position)
         try:
@@ -125,6 +125,7 @@ class _Notes:
 class _FileStreams:
     """One recording's chosen streams, wired from its readers through the grid to the episode."""
 
+    file: str  # the input as the user named it (rec.path may be a bag directory's inner file)
     choice: StreamChoice
     sync: GridSync
     feeder: Feeder
@@ -133,8 +134,7 @@ class _FileStreams:
     rows: RowWriter
 
     @classmethod
-    def wire(cls, rec: Recording, choice: StreamChoice, cfg: IngestConfig) -> _FileStreams:
-        file = str(rec.path)
+    def wire(cls, rec: Recording, file: str, choice: StreamChoice, cfg: IngestConfig) -> _FileStreams:
         camera = "camera" in choice.topics
         wrench_frame = cfg.wrench_frame
         if wrench_frame is None:
@@ -147,7 +147,7 @@ class _FileStreams:
         handlers = feeder.bind(readers)
         topic = choice.topics.get("camera", "")
         decoder = FrameDecoder(cfg.decode_threads, cfg.image_size, file, topic) if camera else None
-        return cls(choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame))
+        return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame))
 
     def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm) -> None:
         """Every message of the chosen connections through the grid into `ep`; a stamp sequence
@@ -167,7 +167,7 @@ class _FileStreams:
             self.rows.drain(ep, final=True)
         except StampRefusal as err:
             topic = topic_of.get(key) or self.choice.topics.get(err.kind or "")
-            raise TimestampError(err.reason, file=str(rec.path), topic=topic, t_ns=err.t_ns) from None
+            raise TimestampError(err.reason, file=self.file, topic=topic, t_ns=err.t_ns) from None
 
     def check_and_report(self, cfg: IngestConfig, notes: _Notes) -> dict[str, Any]:
         """Refuse streams too short to ingest; the sync report, with its repairs announced."""
