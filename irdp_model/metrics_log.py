@@ -22,9 +22,20 @@ from typing import Any
 
 from irdp_data.errors import ConfigError
 
-__all__ = ["MetricsLogger", "TENSORBOARD_HINT"]
+__all__ = ["MetricsLogger", "TENSORBOARD_HINT", "require_wandb"]
 
 TENSORBOARD_HINT = "pip install 'irdp[tensorboard]'"
+
+
+def require_wandb(project: str | None) -> Any:
+    """The wandb module when `project` is given (None otherwise); a one-line ConfigError without the package."""
+    if project is None:
+        return None
+    try:
+        import wandb
+    except ImportError:
+        raise ConfigError(f"--wandb {project}: the wandb package is not installed (pip install wandb)") from None
+    return wandb
 
 
 def _scalars(row: dict[str, Any]) -> dict[str, float]:
@@ -44,11 +55,8 @@ class MetricsLogger:
         self._wandb: Any = None
         if not enabled:
             return
-        if wandb_project is not None:
-            try:
-                import wandb
-            except ImportError:
-                raise ConfigError(f"--wandb {wandb_project}: the wandb package is not installed (pip install wandb)") from None
+        wandb = require_wandb(wandb_project)
+        if wandb is not None:
             self._wandb = wandb.init(project=wandb_project, dir=str(self.out), config=config)
         try:
             from torch.utils.tensorboard import SummaryWriter

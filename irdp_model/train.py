@@ -319,7 +319,9 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     from tqdm import tqdm
 
     from irdp_data.config import save_config
+    from irdp_model.metrics_log import MetricsLogger, require_wandb
 
+    require_wandb(getattr(args, "wandb", None))  # before the dataset and model are built
     run = _build(args.data, args.out, cfg)
     tc = cfg.train
     if args.resume:
@@ -330,8 +332,6 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
         run.out.mkdir(parents=True, exist_ok=True)
         save_config(cfg, run.out / "config.yaml")
     from dataclasses import asdict
-
-    from irdp_model.metrics_log import MetricsLogger
 
     run.logger = MetricsLogger(run.out, enabled=run.rank == 0, wandb_project=getattr(args, "wandb", None),
                                config=asdict(cfg), resume_step=run.step if args.resume else None)  # fmt: skip

@@ -58,4 +58,4 @@ def test_wandb_without_the_package_is_one_line(tiny_dataset, tiny_overrides, tmp
     assert main(_args(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "2", "--wandb", "irdp")) == 2
     err = capsys.readouterr().err.strip()
     assert err == "error: --wandb irdp: the wandb package is not installed (pip install wandb)"
-    assert not (tmp_path / "run" / "last").exists()  # nothing trained
+    assert not (tmp_path / "run").exists()  # stopped before anything was built or written
