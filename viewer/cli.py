@@ -2,15 +2,16 @@
 
   irdp-data viz flip.zarr --episode 3                 # opens the native Rerun viewer
   irdp-data viz flip.zarr --episode 3 --save ep3.rrd  # headless: a recording file to share
+  irdp-data viz flip.zarr --save ep0.rrd --jpeg-quality 0   # camera frames raw (exact) instead of JPEG q90
   irdp-data viz flip.zarr --episode 3 --png ep3.png   # force / virtual-target plots as a PNG
   irdp-data viz demo.mcap --save raw.rrd              # a raw recording, every stream at its native rate
   irdp-data viz flip.zarr --serve                     # web viewer on 127.0.0.1 (forward the ports over ssh)
 
-Datasets show the camera frame, the TCP frame and path in 3D, the world force as an arrow at the
-TCP, the virtual target (point and line from the TCP, coloured by k_adp), the compliance
-ellipsoid, and plots of wrench (TCP and world), |f| with f_min / f_max, k_adp and the
-TCP-to-target distance, on two timelines: `time` (header stamps) and `step` (grid index);
-with --chunks also the action chunk the training loader builds at each step, back in world.
+Datasets show the camera frame (as JPEG, --jpeg-quality), the TCP frame and path in 3D, the
+world force as an arrow at the TCP, the virtual target (point and line from the TCP, coloured by
+k_adp), the compliance ellipsoid, and plots of wrench (TCP and world), |f| with f_min / f_max,
+k_adp and the TCP-to-target distance, on two timelines: `time` (header stamps) and `step` (grid
+index); with --chunks also the action chunk the training loader builds at each step, back in world.
 Raw recordings show each topic at its own rate on `time` (log time), with the interval between
 header stamps plotted per topic and gaps / repeated stamps listed in a log panel.
 --save and --png write files only; --serve also writes a recording (to --save or a temporary
@@ -45,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="datasets: arrow length per newton of world force (default 0.01 m/N)")  # fmt: skip
     parser.add_argument("--jpeg-quality", type=int, default=None, metavar="Q",
                         help="datasets: camera frames logged as JPEG of quality Q, 1-100 (default 90: a small .rrd); "
-                             "0 logs the stored RGB arrays unchanged (exact values, ~10x larger)")  # fmt: skip
+                             "0 logs the stored RGB arrays unchanged (exact values; files 4-15x larger, docs/viewer.md)")  # fmt: skip
     parser.add_argument("--chunks", action="store_true",
                         help="datasets: also draw the action chunks the training loader builds, mapped back to world (imports torch)")
     parser.add_argument("--horizon", type=int, default=None, help="--chunks: steps per action chunk (default: the loader's, 16)")
