@@ -1,4 +1,4 @@
-"""`irdp-data`: inspect, ingest, info, viz.
+"""`irdp-data`: inspect, ingest, info, replay, viz.
 
 Each subcommand lives in its own module exposing HELP, add_arguments(parser) and run(args) -> int.
 Errors a user can hit (IrdpError) print as one line without a traceback and exit 2.
@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "inspect": "irdp_data.inspect",
     "ingest": "irdp_data.ingest.cli",
     "info": "irdp_data.info",
+    "replay": "irdp_data.replay",
     "viz": "viewer.cli",
 }
 

@@ -107,27 +107,30 @@ def interp_pose(
 def causal_mean(t_src_ns: np.ndarray, values: np.ndarray, t_query_ns: np.ndarray, window_ns: int) -> np.ndarray:
     """Mean of the linear interpolant of `values` over [t - window, t] (clipped to the data's start).
 
-    Exact for the piecewise-linear signal: the difference of its running (trapezoid) integral.
-    With window 0 this is plain linear interpolation.
+    Exact for the piecewise-linear signal: a trapezoid sum over the samples inside each window,
+    its ends interpolated. Each row is computed from its own window's samples only (int64 offsets
+    from the window's start), so the result does not depend on how much older data the caller
+    still holds: the ingest (batches of rows) and the live path (one row at a time, trimmed
+    buffers) get the same bits. With window 0 this is plain linear interpolation.
     """
     t_src = np.asarray(t_src_ns)
     t_q = np.asarray(t_query_ns)
     if window_ns <= 0 or len(t_src) == 1:
         return interp_linear(t_src, values, t_q)
     v = np.asarray(values, dtype=np.float64)
-    rel_s = (t_src - t_src[0]).astype(np.float64) * 1e-9
-    integral = np.concatenate([np.zeros((1, v.shape[1])), np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(rel_s)[:, None], axis=0)])
-
-    def integral_at(t_ns: np.ndarray) -> np.ndarray:
-        i, frac = _bracket(t_src, t_ns)
-        dt_s = frac * (rel_s[i + 1] - rel_s[i])
-        v_at = v[i] + frac[:, None] * (v[i + 1] - v[i])
-        return integral[i] + 0.5 * (v[i] + v_at) * dt_s[:, None]
-
-    t_lo = np.maximum(t_q - window_ns, t_src[0])
-    width_s = (t_q - t_lo).astype(np.float64) * 1e-9
-    mean = (integral_at(t_q) - integral_at(t_lo)) / np.where(width_s > 0, width_s, 1.0)[:, None]
-    return np.where(width_s[:, None] > 0, mean, interp_linear(t_src, v, t_q))
+    out = np.empty((len(t_q), v.shape[1]))
+    for r, t in enumerate(t_q.tolist()):  # ~10 rows a second of data: a loop over rows is cheap
+        t_lo = max(t - window_ns, int(t_src[0]))
+        if t_lo >= t:
+            out[r] = interp_linear(t_src, v, np.array([t], np.int64))[0]
+            continue
+        inside = slice(int(np.searchsorted(t_src, t_lo, side="right")), int(np.searchsorted(t_src, t, side="left")))
+        ends = interp_linear(t_src, v, np.array([t_lo, t], np.int64))
+        knot_t = np.concatenate([[0], t_src[inside] - t_lo, [t - t_lo]]).astype(np.float64) * 1e-9
+        knot_v = np.concatenate([ends[:1], v[inside], ends[1:]])
+        area = np.sum(0.5 * (knot_v[1:] + knot_v[:-1]) * np.diff(knot_t)[:, None], axis=0)
+        out[r] = area / ((t - t_lo) * 1e-9)
+    return out
 
 
 def newest_at_or_before(t_src_ns: np.ndarray, t_query_ns: np.ndarray) -> np.ndarray:

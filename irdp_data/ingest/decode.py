@@ -19,10 +19,17 @@ class Compressed(NamedTuple):
 
 
 def decode_frame(handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str) -> np.ndarray:
-    """In a decoding thread: one camera frame (a Compressed or a message object) -> RGB uint8, resized."""
+    """One camera frame (a Compressed, a message object, or an (H, W, 3) uint8 RGB array a live
+    driver hands over) -> RGB uint8, resized; run on the ingest's decoding threads and by
+    `irdp_data.live`."""
+    from irdp_data.errors import DecodeError
     from irdp_data.images import decode_compressed, decode_image, resize_rgb
     from irdp_data.messages import has_header, stamp_ns
 
+    if isinstance(handle, np.ndarray):
+        if handle.dtype != np.uint8 or handle.ndim != 3 or handle.shape[2] != 3:
+            raise DecodeError(f"expected an (H, W, 3) uint8 RGB image, got {handle.dtype} {handle.shape}", file=file, topic=topic)
+        return resize_rgb(handle, size_wh) if size_wh else handle
     if isinstance(handle, Compressed):
         return decode_compressed(handle.fmt, handle.data, size_wh, file=file, topic=topic, t_ns=handle.t_ns)
     if hasattr(handle, "format"):

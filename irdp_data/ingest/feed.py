@@ -67,7 +67,7 @@ class Feeder:
     # -- per connection handlers -----------------------------------------------------------
     # A message the struct parser does not take (it returns None) goes the generic way.
     def _fast_wrench(self, r: Any) -> Handler:
-        parse, slow, topic, add = r.fast, self._generic(r, ["wrench"]), r.topic, self._wrench
+        parse, slow, topic, add = r.fast, self._generic(r, ["wrench"]), r.topic, self.wrench
 
         def handle(data: Any, log_t_ns: int) -> None:
             v = parse(data)
@@ -79,7 +79,7 @@ class Feeder:
         return handle
 
     def _fast_pose(self, r: Any) -> Handler:
-        parse, slow, topic, add = r.fast, self._generic(r, ["pose"]), r.topic, self._pose
+        parse, slow, topic, add = r.fast, self._generic(r, ["pose"]), r.topic, self.pose
 
         def handle(data: Any, log_t_ns: int) -> None:
             v = parse(data)
@@ -91,7 +91,7 @@ class Feeder:
         return handle
 
     def _fast_camera(self, r: Any) -> Handler:
-        parse, slow, add = r.fast, self._generic(r, ["camera"]), self._frame
+        parse, slow, add = r.fast, self._generic(r, ["camera"]), self.frame
 
         def handle(data: Any, log_t_ns: int) -> None:
             v = parse(data)
@@ -103,47 +103,53 @@ class Feeder:
         return handle
 
     def _generic(self, r: Any, kinds: list[str]) -> Handler:
-        decode, topic, m = r.decode, r.topic, self._m
+        decode, topic, take = r.decode, r.topic, self.take_message
 
         def handle(data: Any, log_t_ns: int) -> None:
-            msg = decode(data, log_t_ns)
-            for kind in kinds:
-                if kind == "camera":
-                    self._frame(m.stamp_ns(msg), msg)
-                elif kind == "wrench":
-                    t = m.stamp_ns(msg)
-                    self._wrench(t, m.wrench6(msg).tolist(), topic)  # plain floats: numpy per sample costs more
-                elif kind == "pose":
-                    self._pose_msg(msg, topic)
-                else:
-                    assert self.tf is not None
-                    self.tf.update(msg, m, static=True)
+            take(decode(data, log_t_ns), kinds, topic)
 
         return handle
 
+    def take_message(self, msg: Any, kinds: list[str], topic: str) -> None:
+        """One decoded message object (any ROS 1 / ROS 2 type `irdp_data.messages` reads) into the
+        streams `kinds` it feeds; what the ingest's generic path and `irdp_data.live` both call."""
+        m = self._m
+        for kind in kinds:
+            if kind == "camera":
+                self.frame(m.stamp_ns(msg), msg)
+            elif kind == "wrench":
+                t = m.stamp_ns(msg)
+                self.wrench(t, m.wrench6(msg).tolist(), topic)  # plain floats: numpy per sample costs more
+            elif kind == "pose":
+                self.pose_msg(msg, topic)
+            else:
+                assert self.tf is not None
+                self.tf.update(msg, m, static=True)
+
     # -- checks, then the cleaners and the grid ---------------------------------------------
-    def _frame(self, stamp_ns: int, handle: Any) -> None:
+    # Public: `irdp_data.live` feeds samples through these same checks, offsets and cleaners.
+    def frame(self, stamp_ns: int, handle: Any) -> None:
         for t_ns, h in self.cleaners["camera"].push(stamp_ns + self._offset["camera"], handle):
             self.sync.add_frame(t_ns, h)
 
-    def _wrench(self, stamp_ns: int, w: Any, topic: str) -> None:
+    def wrench(self, stamp_ns: int, w: Any, topic: str) -> None:
         t = stamp_ns + self._offset["wrench"]
         if not math.isfinite(sum(w)):  # any NaN or inf makes the sum non-finite
             raise BadValueError(f"non-finite wrench {list(w)}", file=self.file, topic=topic, t_ns=t)
         for t_ns, value in self.cleaners["wrench"].push(t, w):
             self.sync.add_wrench(t_ns, value)
 
-    def _pose_msg(self, msg: Any, topic: str) -> None:
+    def pose_msg(self, msg: Any, topic: str) -> None:
         if self.tf is not None:
             found = self.tf.update(msg, self._m)
             if found is None:
                 return
-            self._pose(*found, topic)
+            self.pose(*found, topic)
         else:
             pos_a, quat_a = self._m.pose7(msg)
-            self._pose(self._m.stamp_ns(msg), pos_a.tolist(), quat_a.tolist(), topic)
+            self.pose(self._m.stamp_ns(msg), pos_a.tolist(), quat_a.tolist(), topic)
 
-    def _pose(self, stamp_ns: int, pos: Any, quat: Any, topic: str) -> None:
+    def pose(self, stamp_ns: int, pos: Any, quat: Any, topic: str) -> None:
         t = stamp_ns + self._offset["pose"]
         qx, qy, qz, qw = quat
         norm = math.hypot(qx, qy, qz, qw)

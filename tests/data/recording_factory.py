@@ -96,22 +96,27 @@ def write_recording(
     bad_image_at_s: float | None = None,
     latency_s: dict[str, float] | None = None,
     wrench_in_world: bool = False,
+    stamp_jitter_s: float = 0.0,
 ) -> Truth:
     """Write a recording; returns the ground truth (camera stamps included).
 
     Header stamps are the true sample instants; log times are later by a per-stream latency,
-    so log order and stamp order differ across streams as in real recorders.
+    so log order and stamp order differ across streams as in real recorders. `stamp_jitter_s`
+    moves every header stamp by a seeded uniform offset in [-jitter, +jitter] (a clock that
+    samples unevenly; keep it under half the fastest period so each stream stays in order).
     """
     truth = Truth()
     lat = {"camera": 0.015, "wrench": 0.001, "pose": 0.002, **(latency_s or {})}
     events: list[tuple[int, int, str, object]] = []  # (log_t_ns, order, kind, payload)
+    jitter_rng = np.random.default_rng(7)
 
     def add(kind: str, stamp_ns: int, payload: object = None) -> None:
         events.append((stamp_ns + round(lat[kind.split(":")[0]] * SEC), len(events), kind, (stamp_ns, payload)))
 
     def stamps(rate_hz: float, start_s: float = 0.0) -> np.ndarray:
         n = int(np.floor((duration_s - start_s) * rate_hz + 1e-9)) + 1
-        return T0_NS + np.round((start_s + np.arange(n) / rate_hz) * SEC).astype(np.int64)
+        jitter = jitter_rng.uniform(-stamp_jitter_s, stamp_jitter_s, n) if stamp_jitter_s else np.zeros(n)
+        return T0_NS + np.round((start_s + np.arange(n) / rate_hz + jitter) * SEC).astype(np.int64)
 
     if camera is not None:
         truth.camera_stamps_ns = stamps(camera_hz, camera_start_s)

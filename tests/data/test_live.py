@@ -1,0 +1,134 @@
+"""Live observations and `irdp-data replay`: the rows a robot loop sees equal what the ingest stores."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from recording_factory import T0_NS, Truth, write_recording  # noqa: E402
+
+from irdp_data.cli import main  # noqa: E402
+from irdp_data.errors import BadValueError, TimestampError  # noqa: E402
+from irdp_data.ingest_config import IngestConfig  # noqa: E402
+from irdp_data.live import LiveObservations, StreamLateError  # noqa: E402
+
+MS = 1_000_000
+
+# Camera frames logged 120 ms after their stamp (a slow camera driver), jittered stamps, a causal
+# wrench mean and a resize: every stage of the ingest is exercised.
+LAGGY = {"latency_s": {"camera": 0.12, "pose": 0.004}, "stamp_jitter_s": 0.0008}
+INGEST_FLAGS = ["--wrench-mean", "0.02", "--image-size", "16x12", "--camera-offset", "-0.01"]
+
+
+def _ingest_and_replay(tmp_path: Path, rec: Path, flags: list[str]) -> tuple[dict, dict]:
+    from irdp_data.store import open_dataset
+
+    ds = tmp_path / "ds.zarr"
+    assert main(["ingest", str(rec), "--out", str(ds), "--no-progress", *flags]) == 0
+    rows_out = tmp_path / "rows.npz"
+    assert main(["replay", str(rec), "--dataset", str(ds), "--rows-out", str(rows_out)]) == 0
+    stored = open_dataset(ds).episode(0)
+    return stored, dict(np.load(rows_out))
+
+
+@pytest.mark.parametrize(
+    "fmt,storage,extra",
+    [
+        ("mcap", "mcap", {}),
+        ("ros2", "sqlite3", {"wrench_fault": "shuffle"}),  # out-of-order wrench stamps put back by the cleaner
+        ("ros1", "mcap", {"pose_as": "tf"}),  # the pose composed from /tf + /tf_static
+    ],
+)
+def test_replay_rows_equal_ingested_rows_bit_for_bit(tmp_path: Path, fmt: str, storage: str, extra: dict) -> None:
+    rec = tmp_path / ("rec.bag" if fmt == "ros1" else "rec" if fmt == "ros2" else "rec.mcap")
+    write_recording(rec, fmt, storage, duration_s=2.0, **LAGGY, **extra)  # type: ignore[arg-type]
+    flags = INGEST_FLAGS + (["--pose-topic", "/tf", "--pose-child-frame", "tool0"] if extra.get("pose_as") == "tf" else [])
+    stored, replayed = _ingest_and_replay(tmp_path, rec, flags)
+    assert len(stored["timestamp"]) >= 15
+    for key, value in stored.items():
+        assert replayed[key].dtype == value.dtype, key
+        assert replayed[key].shape == value.shape, key
+        assert np.array_equal(replayed[key], value), key  # bit for bit (float32 as stored)
+    # each row became complete only after its grid time: the camera's 120 ms lag bounds it below
+    lag_ms = (replayed["ready_log_ns"] - replayed["t_ns"]) / MS
+    assert lag_ms.min() >= 100.0
+
+
+def test_replay_force_only_recording(tmp_path: Path) -> None:
+    rec = tmp_path / "f.mcap"
+    write_recording(rec, duration_s=1.5, camera=None, stamp_jitter_s=0.0005)
+    stored, replayed = _ingest_and_replay(tmp_path, rec, ["--no-camera", "--wrench-mean", "0.05"])
+    assert "camera0_rgb" not in replayed
+    for key, value in stored.items():
+        assert np.array_equal(replayed[key], value), key
+
+
+def _stream(live: LiveObservations, t_end_s: float, *, skip_pose_after_s: float | None = None) -> None:
+    """Feed the analytic signals as plain arrays, in stamp order (camera 30 Hz, wrench 500 Hz, pose 100 Hz)."""
+    events = []
+    for rate, kind in ((30, "camera"), (500, "wrench"), (100, "pose")):
+        for k in range(int(t_end_s * rate) + 1):
+            events.append((T0_NS + round(k * 1e9 / rate), kind, k))
+    for t_ns, kind, k in sorted(events):
+        t_s = np.array([(t_ns - T0_NS) / 1e9])
+        if kind == "camera":
+            live.add_frame(t_ns=t_ns, image=np.full((12, 16, 3), k, np.uint8))
+        elif kind == "wrench":
+            live.add_wrench(t_ns=t_ns, wrench=Truth.wrench_tcp(t_s)[0])
+        elif skip_pose_after_s is None or t_s[0] <= skip_pose_after_s:
+            live.add_pose(t_ns=t_ns, pos=Truth.pos(t_s)[0], quat=Truth.quat(t_s)[0])
+
+
+def test_live_rows_from_plain_arrays_follow_the_contract() -> None:
+    live = LiveObservations(IngestConfig(reorder_window_s=0.0))
+    assert live.latest() is None
+    _stream(live, 1.0)
+    row = live.latest()
+    assert row is not None
+    t_s = (int(row["t_ns"]) - T0_NS) / 1e9
+    assert row["tcp_pos"].dtype == np.float32 and row["camera0_rgb"].shape == (12, 16, 3)
+    np.testing.assert_allclose(row["tcp_pos"], Truth.pos([t_s])[0], atol=1e-4)
+    np.testing.assert_allclose(row["wrench_world"], Truth.wrench_world([t_s])[0], atol=1e-3)
+    assert int(row["camera0_rgb"][0, 0, 0]) == int(np.floor(t_s * 30 + 1e-9))  # newest frame at or before t
+    assert live.row_at(int(row["t_ns"]))["t_ns"] == row["t_ns"]
+
+
+def test_live_reports_a_late_stream_and_never_fills_it() -> None:
+    live = LiveObservations(IngestConfig(reorder_window_s=0.0))
+    with pytest.raises(StreamLateError, match="camera: no message yet"):
+        live.row_at(T0_NS)
+    _stream(live, 1.0, skip_pose_after_s=0.5)  # the pose driver stops at 0.5 s
+    newest = live.latest()
+    assert newest is not None and int(newest["t_ns"]) <= T0_NS + 500 * MS
+    with pytest.raises(StreamLateError, match="pose: newest stamp"):
+        live.row_at(T0_NS + 700 * MS)
+    status = live.status(T0_NS + 1000 * MS)
+    assert status["pose"]["lag_ms"] == pytest.approx(500.0)
+    assert status["wrench"]["lag_ms"] == pytest.approx(0.0)
+
+
+def test_live_refuses_bad_values_and_stamps_like_the_ingest() -> None:
+    live = LiveObservations(IngestConfig(reorder_window_s=0.0, no_camera=True))
+    with pytest.raises(BadValueError, match="non-finite wrench"):
+        live.add_wrench(t_ns=T0_NS, wrench=[0, 0, np.nan, 0, 0, 0])
+    live.reset()
+    live.add_wrench(t_ns=T0_NS + 10 * MS, wrench=np.zeros(6))
+    with pytest.raises(TimestampError, match="goes back"):
+        live.add_wrench(t_ns=T0_NS, wrench=np.zeros(6))
+    live.reset()
+    live.add_pose(t_ns=T0_NS, pos=[0, 0, 0], quat=[0, 0, 0, 1])
+    with pytest.raises(TimestampError, match="jump"):
+        live.add_pose(t_ns=T0_NS + 2_000 * MS, pos=[0, 0, 0], quat=[0, 0, 0, 1])
+
+
+def test_live_is_configured_from_a_dataset(tmp_path: Path) -> None:
+    rec = tmp_path / "r.mcap"
+    write_recording(rec, duration_s=1.0)
+    ds = tmp_path / "d.zarr"
+    assert main(["ingest", str(rec), "--out", str(ds), "--no-progress", "--image-size", "8x6", "--wrench-sign", "-1"]) == 0
+    live = LiveObservations.from_dataset(ds, reorder_window_s=0.0)
+    assert live.cfg.image_size == (8, 6) and live.cfg.wrench_sign == -1 and live.cfg.reorder_window_s == 0.0
