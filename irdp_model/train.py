@@ -170,6 +170,7 @@ class _Run:
     train_set: Any
     val_set: Any
     step: int = 0
+    ingest_config: dict[str, Any] | None = None  # the dataset's, stored in each checkpoint's config.json
 
 
 def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
@@ -206,7 +207,7 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     noise_gen = torch.Generator(device="cpu").manual_seed(tc.seed * 7919 + rank)
     return _Run(cfg, Path(out), rank, world, device, model, net, ema, optimizer, normalizer,
-                NoiseSchedule(cfg.diffusion), noise_gen, train_set, val_set)
+                NoiseSchedule(cfg.diffusion), noise_gen, train_set, val_set, ingest_config=ds.attrs.get("ingest_config"))
 
 
 def _rng_state(run: _Run) -> dict[str, Any]:
@@ -223,7 +224,9 @@ def _save(run: _Run, name: str) -> None:
         return
     policy = Policy(run.cfg, run.ema, run.normalizer, run.device, step=run.step)
     meta = {"step": run.step, "world_size": run.world, "normalizer": run.normalizer.to_json()}
-    write_checkpoint(run.out / name, policy.save, run.model, run.ema, run.optimizer, _rng_state(run), meta)
+    # the dataset's ingest configuration travels with the policy: irdp_data.live builds the same rows from it
+    extra = {"ingest_config": run.ingest_config} if run.ingest_config is not None else None
+    write_checkpoint(run.out / name, lambda path: policy.save(path, extra), run.model, run.ema, run.optimizer, _rng_state(run), meta)
 
 
 def _resume(run: _Run) -> None:
