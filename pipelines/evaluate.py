@@ -3,6 +3,15 @@
     irdp-eval --checkpoint runs/flip/last --task box_flip --trials 20 --out eval/flip
     irdp-eval --checkpoint runs/flip/last --task box_flip --data flip.zarr --out eval/flip --rerun
     irdp-eval --checkpoint runs/flip_dp/last --task box_flip --mode receding --out eval/flip_dp
+    irdp-eval --server tcp://127.0.0.1:5555 --task box_flip --no-plots --out eval/flip_served
+
+With --server the trials run through a running `irdp-serve` (the robot's path: observation rows
+sent by `irdp_model.client.PolicyClient`, the runner on the server) instead of an in-process
+runner; with the same checkpoint, seeds and inference settings the results are the same, trial
+for trial (tested). The server's --exec-horizon, --latency and --mode must match this command's.
+Recording attention (the plots of an in-process run of a transformer) takes the runner off its
+incremental path, which equals it only to float rounding; the server never records it, so
+compare a served evaluation with an in-process one run with --no-plots.
 
 Trials use held-out seeds --seed-base + i (default 1000000 + i; `irdp-sim record` uses 0, 1, ...),
 so the scene, the sensor noise and the policy's noise differ from every demonstration. SSL
@@ -39,7 +48,7 @@ from irdp_data.cli import guarded
 from irdp_data.errors import ConfigError
 
 __all__ = [
-    "EvalConfig", "ObservationAdapter", "Trial", "run_trial", "dataset_rows", "evaluate", "results_markdown",
+    "EvalConfig", "ObservationAdapter", "ServedRunner", "Trial", "run_trial", "dataset_rows", "evaluate", "results_markdown",
     "plot_wrench", "plot_attention", "image_strip", "smooth", "build_parser", "main",
 ]  # fmt: skip
 
@@ -159,14 +168,31 @@ class Trial:
                 "latency_ms_mean": round(float(lat.mean()), 3), "latency_ms_p99": round(float(np.percentile(lat, 99)), 3)}  # fmt: skip
 
 
+class ServedRunner:
+    """A running irdp-serve in the place of an in-process runner (reset / act / attention)."""
+
+    def __init__(self, client: Any) -> None:
+        self.client = client
+        self.info = client.hello()
+        self.use_images = bool(self.info["policy"]["use_images"])
+        self.attention: list[Any] = []  # the server does not send attention
+
+    def reset(self, seed: int | None = None) -> None:
+        self.client.reset(seed)
+
+    def act(self, row: Any) -> Any:
+        return self.client.act(row)
+
+
 def run_trial(env: Any, runner: Any, adapter: ObservationAdapter, seed: int, keep_frames: bool = False) -> Trial:
-    """One episode of `env` from `seed`, driven by `runner` until the task's success or failure rule fires."""
+    """One episode of `env` from `seed`, driven by `runner` (in-process, or a ServedRunner) until
+    the task's success or failure rule fires."""
     from scipy.spatial.transform import Rotation
 
     obs = env.reset(seed)
     runner.reset(seed)
     adapter.reset()
-    use_images = runner.policy.config.window.use_images
+    use_images = runner.use_images if isinstance(runner, ServedRunner) else runner.policy.config.window.use_images
     lat, t_s, f_world, refreshed, frames = [], [], [], [], []
     f_t, f_n, true_f = [], [], []
     pos, quat, w_tcp = [], [], []
@@ -349,19 +375,50 @@ def results_markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluate(checkpoint: str | Path, cfg: EvalConfig, out: str | Path, data: str | Path | None = None,
-             progress: bool = True, device: str = "cpu") -> dict[str, Any]:  # fmt: skip
-    """Run `cfg.trials` trials of the checkpoint in `cfg.task`; write OUT's files; return the summary."""
+def _policy_facts(checkpoint: str | Path | None, cfg: EvalConfig, server: str | None, device: str) -> tuple[Any, dict[str, Any]]:
+    """(runner, what the evaluation needs to know of the policy), in-process or from the server."""
+    from irdp_model.inference import InferenceConfig, make_runner
+
+    if server is not None:
+        from irdp_model.client import PolicyClient
+
+        runner = ServedRunner(PolicyClient(server, timeout_s=30.0))
+        info = runner.info
+        inf = info["inference"]
+        mine = {"mode": cfg.mode, "exec_horizon": cfg.exec_horizon, "latency_steps": cfg.latency_steps}
+        theirs = {k: inf[k] for k in mine}
+        if mine != theirs:
+            raise ConfigError(f"--server: the server runs {theirs}, this evaluation asks for {mine}; restart irdp-serve with the same settings")
+        p = info["policy"]
+        mode = "closed_loop" if inf["runner"] == "ConsistentRunner" else "receding"
+        return runner, {"wrench_key": p["wrench_key"], "variant": p["variant"], "step": p["step"], "mode": mode,
+                        "checkpoint": info["checkpoint"], "server": server}  # fmt: skip
+    from irdp_model.policy import Policy
+
+    if checkpoint is None:
+        raise ConfigError("irdp-eval: expected --checkpoint (or --server)")
+    policy = Policy.load(checkpoint, device)
+    has_attention = bool(policy.model.attention_modules())
+    inf = InferenceConfig(mode=cfg.mode, exec_horizon=cfg.exec_horizon, latency_steps=cfg.latency_steps,  # type: ignore[arg-type]
+                          record_attention=cfg.plots and has_attention)  # fmt: skip
+    runner = make_runner(policy, inf)
+    mode = "closed_loop" if type(runner).__name__ == "ConsistentRunner" else "receding"
+    return runner, {"wrench_key": policy.config.window.wrench_key, "variant": policy.config.variant, "step": policy.step,
+                    "mode": mode, "checkpoint": str(checkpoint), "server": None}  # fmt: skip
+
+
+def evaluate(checkpoint: str | Path | None, cfg: EvalConfig, out: str | Path, data: str | Path | None = None,
+             progress: bool = True, device: str = "cpu", server: str | None = None) -> dict[str, Any]:  # fmt: skip
+    """Run `cfg.trials` trials of the checkpoint (or of the policy a running irdp-serve at `server`
+    holds) in `cfg.task`; write OUT's files; return the summary."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
     from tqdm import tqdm
 
-    from irdp_model.inference import InferenceConfig, make_runner
-    from irdp_model.policy import Policy
     from pipelines.sim.env import make_env
 
     out = Path(out)
-    policy = Policy.load(checkpoint, device)
+    runner, facts = _policy_facts(checkpoint, cfg, server, device)
     settings = _dataset_settings(Path(data)) if data is not None else {"seeds": set()}
     clash = settings["seeds"] & set(cfg.seeds)
     if clash:
@@ -369,15 +426,10 @@ def evaluate(checkpoint: str | Path, cfg: EvalConfig, out: str | Path, data: str
     camera = cfg.camera_size or settings.get("camera_size") or settings.get("image_size") or (128, 128)
     image_size = cfg.image_size or settings.get("image_size")
     wrench_mean_s = settings.get("wrench_mean_s", cfg.wrench_mean_s) if data is not None else cfg.wrench_mean_s
-    w = policy.config.window
-    has_attention = bool(policy.model.attention_modules())
-    inf = InferenceConfig(mode=cfg.mode, exec_horizon=cfg.exec_horizon, latency_steps=cfg.latency_steps,  # type: ignore[arg-type]
-                          record_attention=cfg.plots and has_attention)  # fmt: skip
-    runner = make_runner(policy, inf)
-    mode = "closed_loop" if type(runner).__name__ == "ConsistentRunner" else "receding"
+    mode = facts["mode"]
     env = make_env(cfg.task, seed=cfg.seeds[0], image_size=camera)
-    adapter = ObservationAdapter(w.wrench_key, image_size, cfg.jpeg_quality, wrench_mean_s)
-    method = cfg.method or policy.config.variant
+    adapter = ObservationAdapter(facts["wrench_key"], image_size, cfg.jpeg_quality, wrench_mean_s)
+    method = cfg.method or facts["variant"]
     limit = getattr(env.task, "force_limit_n", None)
     if cfg.max_seconds is not None:  # the env reads the limit from its task object at every step
         env.task.max_duration_s = min(env.task.max_duration_s, cfg.max_seconds)
@@ -410,8 +462,8 @@ def evaluate(checkpoint: str | Path, cfg: EvalConfig, out: str | Path, data: str
             image_strip(sorted(picked, key=lambda t: t.seed), out / "strip.png")
     lat = np.concatenate([np.asarray(t.latency_ms) for t in trials])
     summary = {
-        "method": method, "task": cfg.task, "checkpoint": str(checkpoint), "checkpoint_step": policy.step,
-        "variant": policy.config.variant, "mode": mode, "exec_horizon": cfg.exec_horizon, "latency_steps": cfg.latency_steps,
+        "method": method, "task": cfg.task, "checkpoint": facts["checkpoint"], "checkpoint_step": facts["step"],
+        "variant": facts["variant"], "server": facts["server"], "mode": mode, "exec_horizon": cfg.exec_horizon, "latency_steps": cfg.latency_steps,
         "n_trials": len(trials), "n_success": sum(t.success for t in trials),
         "n_failure_force": sum(t.failure and "force" in t.reason for t in trials),
         "n_timeout": sum(t.failure and "time limit" in t.reason for t in trials),
@@ -444,7 +496,9 @@ def _size(text: str | None) -> tuple[int, int] | None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="irdp-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", required=True, help="checkpoint folder (e.g. runs/flip/last)")
+    p.add_argument("--checkpoint", default=None, help="checkpoint folder (e.g. runs/flip/last); not with --server")
+    p.add_argument("--server", default=None, metavar="ENDPOINT",
+                   help="run the policy of a running irdp-serve instead, e.g. tcp://127.0.0.1:5555")  # fmt: skip
     p.add_argument("--task", required=True, help="box_flip, switch_toggle or hole_insert")
     p.add_argument("--trials", type=int, default=20, help="number of trials (default 20, as the paper)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
@@ -475,6 +529,8 @@ def main(argv: list[str] | None = None) -> int:
         from pipelines.sim.tasks import get_task
 
         get_task(args.task)
+        if (args.checkpoint is None) == (args.server is None):
+            raise ConfigError("irdp-eval: expected exactly one of --checkpoint and --server")
         if args.threads > 0:
             import torch
 
@@ -483,7 +539,7 @@ def main(argv: list[str] | None = None) -> int:
                          exec_horizon=args.exec_horizon, latency_steps=args.latency, camera_size=_size(args.camera_size),
                          image_size=_size(args.image_size), wrench_mean_s=args.wrench_mean, plots=not args.no_plots,
                          rerun=args.rerun, max_seconds=args.max_seconds)  # fmt: skip
-        s = evaluate(args.checkpoint, cfg, args.out, data=args.data, progress=not args.no_progress)
+        s = evaluate(args.checkpoint, cfg, args.out, data=args.data, progress=not args.no_progress, server=args.server)
         print(f"{s['method']} on {s['task']}: {s['n_success']}/{s['n_trials']} successes "
               f"({s['n_failure_force']} force-limit failures, {s['n_timeout']} time-outs); {args.out / 'results.md'}")  # fmt: skip
         return 0

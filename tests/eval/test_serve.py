@@ -17,6 +17,7 @@ from tiny_policies import random_rows
 
 zmq = pytest.importorskip("zmq")
 
+from irdp_data.errors import ConfigError  # noqa: E402
 from irdp_model.client import PolicyClient, SafetyStop, ServerError, ServerUnavailable, pack, unpack  # noqa: E402
 from irdp_model.inference import InferenceConfig, make_runner  # noqa: E402
 from irdp_model.policy import Policy  # noqa: E402
@@ -160,3 +161,33 @@ def test_serve_cli_refuses_bad_limits(tiny_checkpoint: Path, capsys) -> None:
 
     assert main(["--checkpoint", str(tiny_checkpoint), "--workspace", "1,2,3"]) == 2
     assert "--workspace: expected xmin,ymin,zmin,xmax,ymax,zmax" in capsys.readouterr().err
+
+
+def test_evaluation_through_the_server_equals_in_process_evaluation(serve, tmp_path: Path, tiny_checkpoint: Path) -> None:
+    from pipelines.evaluate import EvalConfig, evaluate
+
+    cfg = EvalConfig(task="box_flip", trials=2, seed_base=500, camera_size=(32, 32), max_seconds=0.8, plots=False)
+    local = evaluate(tiny_checkpoint, cfg, tmp_path / "local", progress=False)
+    server = serve(SafetyConfig())  # the default limits: they do not bind on these trials
+    served = evaluate(None, cfg, tmp_path / "served", progress=False, server=server.endpoint)
+    assert served["server"] == server.endpoint and served["mode"] == local["mode"] == "closed_loop"
+    drop = ("latency_ms_mean", "latency_ms_p99")
+    assert [{k: v for k, v in t.items() if k not in drop} for t in served["trials"]] == [
+        {k: v for k, v in t.items() if k not in drop} for t in local["trials"]
+    ]
+    assert server.served == sum(t["steps"] for t in local["trials"])
+    # an evaluation asking for other inference settings than the server runs is refused, not run
+    with pytest.raises(ConfigError, match="the server runs"):
+        evaluate(None, EvalConfig(**{**cfg.__dict__, "exec_horizon": 4}), tmp_path / "x", progress=False, server=server.endpoint)
+
+
+def test_eval_cli_takes_a_server_or_a_checkpoint(serve, tmp_path: Path, tiny_checkpoint: Path, capsys) -> None:
+    from pipelines.evaluate import main
+
+    server = serve()
+    common = ["--task", "box_flip", "--trials", "1", "--seed-base", "700", "--max-seconds", "0.3", "--camera-size", "32x32",
+              "--no-plots", "--no-progress"]  # fmt: skip
+    assert main(["--server", server.endpoint, "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "a"), *common]) == 2
+    assert "exactly one of --checkpoint and --server" in capsys.readouterr().err
+    assert main(["--server", server.endpoint, "--out", str(tmp_path / "b"), *common]) == 0
+    assert "implicitrdp on box_flip: 0/1 successes" in capsys.readouterr().out
