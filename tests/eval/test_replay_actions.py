@@ -1,0 +1,40 @@
+"""irdp-data replay --checkpoint --actions-out: the runner's targets on the replayed rows."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "data"))
+from recording_factory import write_recording  # noqa: E402
+
+from irdp_data.cli import main  # noqa: E402
+from irdp_data.store import open_dataset  # noqa: E402
+from irdp_model.inference import InferenceConfig, ObsRow, make_runner  # noqa: E402
+from irdp_model.policy import Policy  # noqa: E402
+
+
+def test_replay_writes_the_runners_targets_for_the_ingested_rows(tmp_path: Path, tiny_checkpoint: Path) -> None:
+    rec, ds = tmp_path / "r.mcap", tmp_path / "d.zarr"
+    write_recording(rec, duration_s=1.5, latency_s={"camera": 0.08})
+    assert main(["ingest", str(rec), "--out", str(ds), "--no-progress", "--image-size", "24x24"]) == 0
+    rows_out, actions_out = tmp_path / "rows.npz", tmp_path / "a.npz"
+    assert main(["replay", str(rec), "--dataset", str(ds), "--checkpoint", str(tiny_checkpoint), "--seed", "3",
+                 "--rows-out", str(rows_out), "--actions-out", str(actions_out)]) == 0  # fmt: skip
+    targets = np.load(actions_out)
+    ep = open_dataset(ds).episode(0)
+    runner = make_runner(Policy.load(tiny_checkpoint), InferenceConfig(seed=3))
+    runner.reset(3)
+    want = [runner.act(ObsRow(ep["camera0_rgb"][i], ep["tcp_pos"][i], ep["tcp_quat"][i], ep["wrench_tcp"][i])) for i in range(len(ep["timestamp"]))]
+    assert targets["pos_m"].shape == (len(want), 3)
+    np.testing.assert_array_equal(targets["pos_m"], np.stack([t.pos_m for t in want]))
+    np.testing.assert_array_equal(targets["refreshed"], [t.refreshed for t in want])
+
+
+def test_replay_without_a_checkpoint_refuses_actions_out(tmp_path: Path, capsys) -> None:
+    rec = tmp_path / "r.mcap"
+    write_recording(rec, duration_s=0.5)
+    assert main(["replay", str(rec), "--rows-out", str(tmp_path / "x.npz"), "--actions-out", str(tmp_path / "a.npz")]) == 2
+    assert "--actions-out: expected --checkpoint" in capsys.readouterr().err
