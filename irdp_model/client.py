@@ -15,7 +15,7 @@ for no gain on a point-to-point link.
 
 Messages are msgpack maps with `"v": PROTOCOL_VERSION`; a server answers any other version with
 an error naming both. Requests: `{"op": "hello"}`, `{"op": "reset", "seed": int | None}`,
-`{"op": "act", "obs": {...}}`. Replies: `{"ok": true, ...}` or `{"ok": false, "error": kind,
+`{"op": "act", "obs": {...}}`, `{"op": "ping", "obs": {...} (optional)}`. Replies: `{"ok": true, ...}` or `{"ok": false, "error": kind,
 "message": one line}`. A REQ socket whose reply does not come within `timeout_s` is closed and
 reopened (a half-finished exchange would block it forever), and the call raises ServerUnavailable.
 """
@@ -204,6 +204,12 @@ class PolicyClient:
         t = reply["target"]
         return ServedTarget(decode_array(t["pos_m"]).copy(), decode_array(t["quat_xyzw"]).copy(), int(t["chunk_row"]),
                             int(t["fast_step"]), bool(t["refreshed"]), list(reply.get("limited", [])))  # fmt: skip
+
+    def ping(self, observation: Any = None) -> None:
+        """A round trip without a policy step (with an observation: encoded, sent and decoded as
+        by act): is the server there, and what does the transport cost."""
+        fields = {} if observation is None else {"obs": encode_observation(observation, self.image_format, self.jpeg_quality)}
+        self.request("ping", **fields)
 
     def close(self) -> None:
         if self._sock is not None:

@@ -145,7 +145,11 @@ class PolicyServer:
                 return pack({"ok": True})
             if op == "act":
                 return self._act(req.get("obs"))
-            raise _BadRequest("bad_request", f"unknown op {op!r} (expected hello, reset or act)")
+            if op == "ping":  # liveness, and the transport's own cost: the observation decoded, no policy step
+                if "obs" in req:
+                    self._observation(req["obs"])
+                return pack({"ok": True})
+            raise _BadRequest("bad_request", f"unknown op {op!r} (expected hello, reset, act or ping)")
         except _BadRequest as err:
             return pack({"ok": False, "error": err.kind, "message": err.message})
         except IrdpError as err:
