@@ -299,7 +299,9 @@ class LiveObservations:
     def _note(self, kind: str, msg: Any, t_ns: int | None) -> None:
         from irdp_data.messages import has_header, stamp_ns
 
-        if msg is not None and has_header(msg):
+        if msg is not None and kind == "pose" and self.feeder.tf is not None:
+            t_ns = self.feeder.tf.last_ns  # a TFMessage has no header: the chain's newest stamp
+        elif msg is not None and has_header(msg):
             t_ns = stamp_ns(msg)
         if t_ns is not None:
             t = int(t_ns) + round(getattr(self.cfg, f"{kind}_offset_s") * 1e9)
