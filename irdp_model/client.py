@@ -7,11 +7,11 @@
         robot.command(target.pos_m, target.quat_xyzw)
 
 Transport: ZeroMQ REQ/REP over TCP (pyzmq) with msgpack bodies. Why: one request gets one reply,
-which is what a 10 Hz loop does; zmq frames messages and reconnects by itself; a loopback round trip with a
-72x72 PNG observation took ~1 ms (median, benchmarks/serve.py's ping); msgpack carries bytes natively, so arrays travel
-as raw little-endian bytes (exact floats, no text round trip) and images as PNG (lossless, the
-default) or JPEG bytes. websockets would add an HTTP handshake and an asyncio loop on both sides
-for no gain on a point-to-point link.
+which is what a 10 Hz loop does; zmq frames messages and reconnects by itself; a loopback round
+trip with a 72x72 PNG observation took ~1 ms (median, benchmarks/serve.py's ping); msgpack
+carries bytes natively, so arrays travel as raw little-endian bytes (exact floats, no text round
+trip) and images as PNG (lossless, the default) or JPEG bytes. websockets would add an HTTP
+handshake and an asyncio loop on both sides for no gain on a point-to-point link.
 
 Messages are msgpack maps with `"v": PROTOCOL_VERSION`; a server answers any other version with
 an error naming both. Requests: `{"op": "hello"}`, `{"op": "reset", "seed": int | None}`,
