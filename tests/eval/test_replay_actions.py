@@ -38,3 +38,32 @@ def test_replay_without_a_checkpoint_refuses_actions_out(tmp_path: Path, capsys)
     write_recording(rec, duration_s=0.5)
     assert main(["replay", str(rec), "--rows-out", str(tmp_path / "x.npz"), "--actions-out", str(tmp_path / "a.npz")]) == 2
     assert "--actions-out: expected --checkpoint" in capsys.readouterr().err
+
+
+def test_a_trained_checkpoint_carries_the_ingest_configuration(tmp_path: Path) -> None:
+    """ingest -> irdp-train -> replay with the checkpoint alone: its stored ingest configuration
+    gives the dataset's rows, and the policy's targets come with them."""
+    import json
+
+    from tiny_policies import TINY
+
+    from irdp_data.live import LiveObservations
+    from irdp_model.train import main as train
+
+    recs = [tmp_path / f"r{i}.mcap" for i in range(2)]
+    for i, rec in enumerate(recs):
+        write_recording(rec, duration_s=2.5 + 0.5 * i)
+    ds = tmp_path / "d.zarr"
+    assert main(["ingest", *map(str, recs), "--out", str(ds), "--no-progress", "--image-size", "24x24", "--wrench-sign", "-1"]) == 0
+    sets = [f"{s}.{k}={json.dumps(v)}" for s, values in TINY.items() for k, v in values.items()]
+    args = ["--data", str(ds), "--out", str(tmp_path / "run"), "--no-progress", "--max-steps", "2"]
+    assert train(args + [a for s in sets for a in ("--set", s)] + ["--set", "train.workers=0", "--set", "train.batch_size=4"]) == 0
+    ckpt = tmp_path / "run" / "last"
+    live = LiveObservations.from_checkpoint(ckpt)
+    assert live.cfg.wrench_sign == -1 and live.cfg.image_size == (24, 24)
+    rows_out, actions_out = tmp_path / "rows.npz", tmp_path / "a.npz"
+    assert main(["replay", str(recs[1]), "--checkpoint", str(ckpt), "--rows-out", str(rows_out), "--actions-out", str(actions_out)]) == 0
+    stored, replayed = open_dataset(ds).episode(1), np.load(rows_out)
+    for key, value in stored.items():
+        assert np.array_equal(replayed[key], value), key
+    assert np.load(actions_out)["pos_m"].shape == (len(stored["timestamp"]), 3)
