@@ -32,7 +32,8 @@ every stream in stamp order (it changes which stamps are refused, never a value)
 Late or missing streams are reported, never filled: `row_at` raises StreamLateError naming each
 stream that has not reached t (and by how much); `status(now_ns)` reports every stream's newest
 stamp and lag. A stream that jumps or goes back raises TimestampError, a NaN raises BadValueError,
-exactly as the ingest refuses them; `reset()` starts over.
+exactly as the ingest refuses them; `reset()` starts over. The methods take one lock, so
+driver callbacks on several threads may feed it while the control loop reads.
 
 No torch, no irdp_model: this is the ground floor (DESIGN.md).
 """
@@ -40,11 +41,13 @@ No torch, no irdp_model: this is the ground floor (DESIGN.md).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import threading
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -71,6 +74,20 @@ CONTRACT_DTYPES = {
     "stiffness": np.float32,
     "virtual_target": np.float32,
 }
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _locked(method: _F) -> _F:
+    """Drivers call back on their own threads: one lock serialises feeding and reading."""
+
+    @functools.wraps(method)
+    def wrapper(self: LiveObservations, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
 
 
 class StreamLateError(IrdpError):
@@ -138,6 +155,7 @@ class LiveObservations:
         self.source = source
         self._tf_template = tf_chain
         self._history_len = history
+        self._lock = threading.RLock()
         self.reset()
 
     @classmethod
@@ -155,6 +173,7 @@ class LiveObservations:
     def from_dataset(cls, path: str | Path, **kwargs: Any) -> LiveObservations:
         return cls.from_ingest_config(ingest_config_from(path), **kwargs)
 
+    @_locked
     def reset(self) -> None:
         """Forget every sample and row (a new episode, or after a stream error)."""
         cfg = self.cfg
@@ -172,6 +191,7 @@ class LiveObservations:
         self.newest_ns: dict[str, int | None] = dict.fromkeys(self.topics)  # newest stamp fed, offset applied
 
     # -- feeding -------------------------------------------------------------------------------
+    @_locked
     def add_frame(self, msg: Any = None, *, t_ns: int | None = None, image: Any = None) -> None:
         """A camera frame: a CompressedImage / Image message, or `t_ns` (header stamp) with an
         (H, W, 3) uint8 RGB array or an `irdp_data.ingest.decode.Compressed`."""
@@ -183,6 +203,7 @@ class LiveObservations:
             self._guard("camera", lambda: self.feeder.frame(int(t_ns), image))  # type: ignore[arg-type]
         self._note("camera", msg, t_ns)
 
+    @_locked
     def add_wrench(self, msg: Any = None, *, t_ns: int | None = None, wrench: Any = None) -> None:
         """A wrench: a WrenchStamped / FrankaState message, or `t_ns` with 6 values Fx..Tz [N, N m]
         as the sensor reports them (the configured sign and frame are applied here)."""
@@ -195,6 +216,7 @@ class LiveObservations:
             self._guard("wrench", lambda: self.feeder.wrench(int(t_ns), values, topic))  # type: ignore[arg-type]
         self._note("wrench", msg, t_ns)
 
+    @_locked
     def add_pose(self, msg: Any = None, *, t_ns: int | None = None, pos: Any = None, quat: Any = None) -> None:
         """The TCP pose: a PoseStamped / TransformStamped / FrankaState / TFMessage (with a
         tf_chain) message, or `t_ns` with pos [m] (3,) and quat x,y,z,w (4,), world from TCP."""
@@ -208,6 +230,7 @@ class LiveObservations:
             self._guard("pose", lambda: self.feeder.pose(int(t_ns), p, q, topic))  # type: ignore[arg-type]
         self._note("pose", msg, t_ns)
 
+    @_locked
     def add_tf_static(self, msg: Any) -> None:
         """A /tf_static TFMessage (with a tf_chain)."""
         if self.feeder.tf is None:
@@ -221,6 +244,7 @@ class LiveObservations:
             return
         getattr(self, {"camera": "add_frame", "wrench": "add_wrench", "pose": "add_pose"}[kind])(msg)
 
+    @_locked
     def finish(self) -> None:
         """No more messages (the end of a replayed recording): release what the cleaners hold."""
         try:
@@ -230,6 +254,7 @@ class LiveObservations:
         self._drain()
 
     # -- rows ----------------------------------------------------------------------------------
+    @_locked
     def pop_rows(self) -> dict[str, np.ndarray] | None:
         """The grid rows completed since the last call, stacked (the dataset's keys and dtypes),
         or None. Call it at least every `history` rows (replay calls it after every message)."""
@@ -239,6 +264,7 @@ class LiveObservations:
         self._pending.clear()
         return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
+    @_locked
     def latest(self) -> dict[str, np.ndarray] | None:
         """The newest complete row (one row: arrays without the leading axis), or None."""
         return _one(self._history[-1]) if self._history else None
@@ -252,6 +278,7 @@ class LiveObservations:
     def period_ns(self) -> int:
         return self.sync.period_ns
 
+    @_locked
     def row_at(self, t_ns: int) -> dict[str, np.ndarray]:
         """The row at grid time `t_ns` (one of grid_start_ns + k * period_ns, among the last
         `history` rows); StreamLateError while some stream has not reached it."""
@@ -268,6 +295,7 @@ class LiveObservations:
             raise ConfigError(f"row_at: t={t_ns / 1e9:.6f}s is older than the {len(self._history)} rows kept")
         raise StreamLateError(t_ns, self._late(t_ns))
 
+    @_locked
     def status(self, now_ns: int) -> dict[str, dict[str, Any]]:
         """Per stream: its newest stamp fed and how far it is behind `now_ns` [ms] (None: no message)."""
         return {

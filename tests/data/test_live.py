@@ -146,3 +146,47 @@ def test_replay_equals_ingest_on_real_recordings(tmp_path: Path, real_recordings
     stored, replayed = _ingest_and_replay(tmp_path, real_recordings / name, flags)
     for key, value in stored.items():
         assert np.array_equal(replayed[key], value), key
+
+
+def test_live_fed_from_driver_threads_gives_the_same_rows_as_one_thread() -> None:
+    """Each stream on its own thread (in stamp order), rows read while they feed: the rows do not
+    depend on how the streams interleave."""
+    import threading
+
+    def samples(rate: float, kind: str) -> list:
+        out = []
+        for k in range(int(1.5 * rate) + 1):
+            t_ns = T0_NS + round(k * 1e9 / rate)
+            t_s = np.array([(t_ns - T0_NS) / 1e9])
+            if kind == "camera":
+                out.append(("add_frame", {"t_ns": t_ns, "image": np.full((12, 16, 3), k, np.uint8)}))
+            elif kind == "wrench":
+                out.append(("add_wrench", {"t_ns": t_ns, "wrench": Truth.wrench_tcp(t_s)[0]}))
+            else:
+                out.append(("add_pose", {"t_ns": t_ns, "pos": Truth.pos(t_s)[0], "quat": Truth.quat(t_s)[0]}))
+        return out
+
+    streams = [samples(30, "camera"), samples(500, "wrench"), samples(100, "pose")]
+    cfg = IngestConfig(reorder_window_s=0.0, wrench_mean_s=0.03)
+
+    one = LiveObservations(cfg)
+    for name, kw in sorted((s for st in streams for s in st), key=lambda s: s[1]["t_ns"]):
+        getattr(one, name)(**kw)
+    want = one.pop_rows()
+
+    live = LiveObservations(cfg, history=1000)
+    threads = [threading.Thread(target=lambda st=st: [getattr(live, n)(**kw) for n, kw in st]) for st in streams]
+    got = []
+    for th in threads:
+        th.start()
+    while any(th.is_alive() for th in threads):
+        rows = live.pop_rows()
+        if rows is not None:
+            got.append(rows)
+    for th in threads:
+        th.join()
+    rest = live.pop_rows()
+    got += [rest] if rest is not None else []
+    assert want is not None and len(want["timestamp"]) == 16  # 0 .. 1.5 s
+    for key, value in want.items():
+        assert np.array_equal(np.concatenate([g[key] for g in got]), value), key
