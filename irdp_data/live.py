@@ -20,9 +20,9 @@ stores for the same messages, bit for bit (`irdp-data replay` checks it on recor
 When a row is ready (the latency this implies; docs/deploy.md works it through):
   - the grid starts at the first instant every stream has data (as the ingest), so no row
     exists before the last stream's first message arrives;
-  - the row at grid time t needs a sample of every stream at or after t (pose and wrench are
-    interpolated between the samples around t; the camera frame is the newest at or before t,
-    and a later frame may still come until one stamped after t arrived);
+  - the row at grid time t needs a pose and a wrench sample stamped after t (they are
+    interpolated between the samples around t) and a camera frame at or after t (the frame is
+    the newest at or before t, and a later one may still come until then);
   - each StampCleaner holds a sample until a stamp `reorder_window_s` newer arrived, to put
     out-of-order stamps back in order.
 So row t is complete about max(reorder_window_s + one sample period, camera period) after t,
@@ -95,7 +95,7 @@ class StreamLateError(IrdpError):
 
     def __init__(self, t_ns: int, late: dict[str, str]) -> None:
         self.t_ns = t_ns
-        self.late = late  # stream -> why ("no message yet", "newest stamp 12.3 ms before t")
+        self.late = late  # stream -> why ("no message yet", "newest stamp -12.3 ms from t ...")
         detail = "; ".join(f"{k}: {v}" for k, v in late.items())
         super().__init__(f"row at t={t_ns / 1e9:.6f}s is not complete: {detail}")
 
@@ -309,8 +309,8 @@ class LiveObservations:
         for kind, newest in self.newest_ns.items():
             if newest is None:
                 late[kind] = "no message yet"
-            elif newest < t_ns + round(self.cfg.reorder_window_s * 1e9):
-                late[kind] = f"newest stamp {(t_ns - newest) * 1e-6:+.1f} ms from t (needs one past t + the reorder window)"
+            elif newest + (kind == "camera") <= t_ns + round(self.cfg.reorder_window_s * 1e9):  # camera: at t is enough
+                late[kind] = f"newest stamp {(newest - t_ns) * 1e-6:+.1f} ms from t (needs one past t + the reorder window)"
         if not late:
             late["grid"] = "rows are written once every stream passed t; none has yet"
         return late

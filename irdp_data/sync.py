@@ -333,8 +333,12 @@ class GridSync:
     e.g. from StampCleaner) and call `pop_ready()` whenever convenient: it returns the grid rows
     that every stream already covers (or None). Rows come out once, in order. The grid starts at
     the first instant all streams have data; because each stream's stamps only grow, a row at
-    t <= min(last stamp of each stream) can never change, which is why this works on the fly and
-    why the last row, after all samples are in, is the last instant all streams have data.
+    t <= min(last stamp of each stream) can never change, which is why this works on the fly.
+    Until `finish()` (no more samples), a row waits until pose and wrench each have a sample
+    strictly after t, so it is always interpolated between the two samples around t, never
+    extrapolated to the newest one: a row's bits then do not depend on when it was taken
+    (the ingest's batches, the live path's single rows). After `finish()` the rows up to the
+    last instant all streams have data come out.
     """
 
     def __init__(self, rate_hz: float, camera: bool, wrench_mean_ns: int = 0) -> None:
@@ -349,6 +353,7 @@ class GridSync:
         self._frame_first_ns: int | None = None
         self._t0_ns: int | None = None
         self._next_k = 0
+        self._finished = False
         # sync-report counters for the camera
         self.frames_received = 0
         self.frames_used = 0
@@ -374,6 +379,10 @@ class GridSync:
             while len(self._frames) > 1 and self._frames[1][0] <= bound:
                 del self._frames[0]
 
+    def finish(self) -> None:
+        """No more samples will come: the rows up to the newest stamps become ready."""
+        self._finished = True
+
     @property
     def t0_ns(self) -> int | None:
         return self._t0_ns
@@ -392,6 +401,8 @@ class GridSync:
             return None
         if self._t0_ns is None:
             self._t0_ns = max(firsts)  # type: ignore[type-var]
+        if not self._finished:  # pose and wrench need a sample after t (lasts[:2]); a frame at t is final
+            lasts[0], lasts[1] = lasts[0] - 1, lasts[1] - 1  # type: ignore[operator]
         return self._t0_ns, min(lasts)  # type: ignore[type-var]
 
     def pop_ready(self) -> GridBatch | None:

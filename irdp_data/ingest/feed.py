@@ -159,7 +159,7 @@ class Feeder:
             self.sync.add_pose(t_ns, p, q)
 
     def finish(self) -> None:
-        """Release what the cleaners still hold (end of the recording)."""
+        """Release what the cleaners still hold and close the grid (end of the recording)."""
         add = {"camera": self.sync.add_frame, "wrench": self.sync.add_wrench}
         for kind, cleaner in self.cleaners.items():
             try:
@@ -172,3 +172,4 @@ class Feeder:
                     self.sync.add_pose(t_ns, value[0], value[1])
                 else:
                     add[kind](t_ns, value)
+        self.sync.finish()

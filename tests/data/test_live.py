@@ -187,6 +187,44 @@ def test_live_fed_from_driver_threads_gives_the_same_rows_as_one_thread() -> Non
         th.join()
     rest = live.pop_rows()
     got += [rest] if rest is not None else []
-    assert want is not None and len(want["timestamp"]) == 16  # 0 .. 1.5 s
+    assert want is not None and len(want["timestamp"]) == 15  # 0 .. 1.4 s: the row at 1.5 s waits for a later sample
     for key, value in want.items():
         assert np.array_equal(np.concatenate([g[key] for g in got]), value), key
+
+
+def test_grid_rows_have_the_same_float64_bits_however_they_are_taken() -> None:
+    """Rows taken after every sample (live) or in a few large batches (the ingest) are the same
+    float64 values, also where grid times fall on sample stamps and with a causal wrench mean
+    (GridSync waits for a sample after t; causal_mean sums each row's own window)."""
+    from irdp_data.sync import GridSync
+
+    def run(take_every: int) -> list:
+        sync = GridSync(rate_hz=10.0, camera=True, wrench_mean_ns=30 * MS)
+        events = [(T0_NS + k * 50 * MS, "camera", k) for k in range(31)]  # grid times are stamps of every stream
+        events += [(T0_NS + k * 10 * MS, "pose", k) for k in range(151)]
+        events += [(T0_NS + k * 2 * MS, "wrench", k) for k in range(751)]
+        batches = []
+        for n, (t, kind, k) in enumerate(sorted(events)):
+            t_s = np.array([(t - T0_NS) / 1e9])
+            if kind == "camera":
+                sync.add_frame(t, k)
+            elif kind == "pose":
+                # q and -q alternate (drivers that canonicalise w >= 0 flip the sign): a row at a
+                # sample's stamp must be that sample, not the far end of the previous interval
+                sync.add_pose(t, Truth.pos(t_s)[0].tolist(), ((-1) ** k * Truth.quat(t_s)[0]).tolist())
+            else:
+                sync.add_wrench(t, Truth.wrench_tcp(t_s)[0].tolist())
+            if n % take_every == 0:
+                while (b := sync.pop_ready()) is not None:
+                    batches.append(b)
+        sync.finish()
+        while (b := sync.pop_ready()) is not None:
+            batches.append(b)
+        return batches
+
+    live, batched = run(1), run(997)
+    assert len(batched) < len(live)
+    for key in ("t_ns", "tcp_pos", "tcp_quat", "wrench", "frame_ids"):
+        a = np.concatenate([getattr(b, key) for b in live])
+        b = np.concatenate([getattr(b, key) for b in batched])
+        assert a.dtype == b.dtype and np.array_equal(a, b), key

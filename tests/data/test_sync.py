@@ -113,7 +113,9 @@ def test_cleaner_refuses_stamps_far_in_the_past_and_jumps():
     assert err.value.t_ns == T0 + 900 * MS
 
 
-def _collect(sync: GridSync):
+def _collect(sync: GridSync, finish: bool = False):
+    if finish:
+        sync.finish()
     batches = []
     while (b := sync.pop_ready()) is not None:
         batches.append(b)
@@ -139,7 +141,7 @@ def test_grid_sync_streams_rows_and_picks_the_newest_frame():
             sync.add_wrench(t, (s, 0, 0, 0, 0, -s))
         if k % 7 == 0:
             batches += _collect(sync)
-    batches += _collect(sync)
+    batches += _collect(sync, finish=True)
     t_grid = np.concatenate([b.t_ns for b in batches])
     assert t_grid[0] == T0 + 50 * MS  # the first instant all streams have data
     last_cam = T0 + 10 * MS + 59 * 33_333_333
@@ -175,7 +177,7 @@ def test_grid_sync_slow_camera_repeats_frames_and_waits_for_late_streams():
         sync.add_wrench(T0 + k * MS, (0.0,) * 6)
     for k in range(0, 2001, 20):
         sync.add_pose(T0 + 100 * MS + k * MS, (0, 0, 0), (0, 0, 0, 1))
-    batches = _collect(sync)
+    batches = _collect(sync, finish=True)
     ids = np.concatenate([b.frame_ids for b in batches])
     frames = {fid: h for b in batches for fid, h in b.new_frames.items()}
     t_grid = np.concatenate([b.t_ns for b in batches])
@@ -192,7 +194,7 @@ def test_grid_sync_without_camera_and_with_a_wrench_mean():
         sync.add_wrench(t, (k * 1e-3,) * 6)
         if k % 4 == 0:
             sync.add_pose(t, (0, 0, 0), (0, 0, 0, 1))
-    b = _collect(sync)
+    b = _collect(sync, finish=True)
     t_grid = np.concatenate([x.t_ns for x in b])
     w = np.concatenate([x.wrench for x in b])
     assert len(t_grid) == 21 and all(x.frame_ids is None for x in b)
