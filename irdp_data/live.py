@@ -225,6 +225,7 @@ class LiveObservations:
             self._guard("pose", lambda: self.feeder.take_message(msg, ["pose"], topic))
         else:
             self._stamp_given(t_ns, pos, "pos")
+            self._stamp_given(t_ns, quat, "quat")
             p = [float(v) for v in np.asarray(pos, np.float64).reshape(3)]
             q = [float(v) for v in np.asarray(quat, np.float64).reshape(4)]
             self._guard("pose", lambda: self.feeder.pose(int(t_ns), p, q, topic))  # type: ignore[arg-type]
