@@ -18,6 +18,8 @@ Safety the server enforces on every step (each can be switched off with 0 / "non
   --max-step M      a target further than M [m] from the observed TCP position is pulled back
                     along the same direction to M: the largest move commanded per 10 Hz period
                     (default 0.05 m)
+  --max-turn R      a target orientation more than R [rad] from the observed one is turned back
+                    (slerp) to R (default: off)
 A reply says which limits changed the target (`limited`). A request that cannot be read (not
 msgpack, a wrong protocol version, a missing field) gets an error reply naming what was wrong,
 and the server keeps serving.
@@ -56,12 +58,15 @@ class SafetyConfig:
     workspace_min_m: tuple[float, float, float] | None = None  # target positions are clipped into [min, max]
     workspace_max_m: tuple[float, float, float] | None = None
     max_step_m: float | None = 0.05  # largest distance from the observed TCP position to the target
+    max_turn_rad: float | None = None  # largest rotation from the observed TCP orientation to the target
 
     def __post_init__(self) -> None:
         if self.force_limit_n is not None and not self.force_limit_n > 0:
             raise ConfigError(f"--force-limit: expected > 0 N, got {self.force_limit_n}")
         if self.max_step_m is not None and not self.max_step_m > 0:
             raise ConfigError(f"--max-step: expected > 0 m, got {self.max_step_m}")
+        if self.max_turn_rad is not None and not 0 < self.max_turn_rad <= math.pi:
+            raise ConfigError(f"--max-turn: expected 0 < angle <= pi rad, got {self.max_turn_rad}")
         if (self.workspace_min_m is None) != (self.workspace_max_m is None):
             raise ConfigError("--workspace: expected both corners")
         if self.workspace_min_m is not None and any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m or ())):
@@ -72,6 +77,18 @@ class _BadRequest(Exception):
     def __init__(self, kind: str, message: str) -> None:
         super().__init__(message)
         self.kind, self.message = kind, message
+
+
+def _turn_limit(quat: np.ndarray, observed: np.ndarray, max_rad: float) -> np.ndarray | None:
+    """The target orientation turned back towards the observed one to `max_rad`, or None if within."""
+    from irdp_data.sync import slerp
+
+    q, q0 = np.asarray(quat, np.float64), np.asarray(observed, np.float64)
+    q, q0 = q / np.linalg.norm(q), q0 / np.linalg.norm(q0)
+    angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(q, q0)))))
+    if angle <= max_rad:
+        return None
+    return slerp(q0[None], q[None], np.array([max_rad / angle]))[0]
 
 
 def _limit(pos_m: np.ndarray, observed_m: np.ndarray, safety: SafetyConfig) -> tuple[np.ndarray, list[str]]:
@@ -198,9 +215,15 @@ class PolicyServer:
         target = self.runner.act(row)
         self.served += 1
         pos, limited = _limit(target.pos_m, row.tcp_pos_m, self.safety)
+        quat = np.asarray(target.quat_xyzw, np.float64)
+        if self.safety.max_turn_rad is not None:
+            turned = _turn_limit(quat, np.asarray(row.tcp_quat_xyzw, np.float64), self.safety.max_turn_rad)
+            if turned is not None:
+                quat = turned
+                limited.append("max_turn")
         reply = {
             "ok": True, "limited": limited,
-            "target": {"pos_m": encode_array(pos), "quat_xyzw": encode_array(np.asarray(target.quat_xyzw)),
+            "target": {"pos_m": encode_array(pos), "quat_xyzw": encode_array(quat),
                        "chunk_row": int(target.chunk_row), "fast_step": int(target.fast_step), "refreshed": bool(target.refreshed)},
         }  # fmt: skip
         return pack(reply)
@@ -273,6 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force-limit", type=float, default=50.0, help="stop the episode above this observed |F| in N (default 50; 0: off)")
     p.add_argument("--workspace", default=None, help="clip targets into xmin,ymin,zmin,xmax,ymax,zmax in m (default: off)")
     p.add_argument("--max-step", type=float, default=0.05, help="largest target distance from the observed TCP per step in m (default 0.05; 0: off)")
+    p.add_argument("--max-turn", type=float, default=0.0, help="largest target rotation from the observed TCP per step in rad (default 0: off)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     return p
@@ -290,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
 
             torch.set_num_threads(args.threads)
         lo, hi = _workspace(args.workspace)
-        safety = SafetyConfig(_optional(args.force_limit), lo, hi, _optional(args.max_step))
+        safety = SafetyConfig(_optional(args.force_limit), lo, hi, _optional(args.max_step), _optional(args.max_turn))
         inference = InferenceConfig(mode=args.mode, exec_horizon=args.exec_horizon, latency_steps=args.latency, seed=args.seed)
         server = PolicyServer.from_checkpoint(args.checkpoint, inference, safety, args.device)
         t0 = time.perf_counter()

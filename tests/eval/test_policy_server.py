@@ -125,6 +125,13 @@ def test_workspace_and_step_limits_bound_the_target(serve) -> None:
             t = client.act(row)
             assert np.linalg.norm(t.pos_m - row.tcp_pos_m) <= 1e-4 + 1e-12
             assert t.limited == ["max_step"]
+    server = serve(SafetyConfig(force_limit_n=None, max_step_m=None, max_turn_rad=1e-3))
+    with PolicyClient(server.endpoint) as client:
+        client.reset(0)
+        for row in rows:
+            t = client.act(row)
+            dot = abs(float(np.dot(t.quat_xyzw, row.tcp_quat_xyzw / np.linalg.norm(row.tcp_quat_xyzw))))
+            assert 2 * np.arccos(min(1.0, dot)) == pytest.approx(1e-3, abs=1e-6) and t.limited == ["max_turn"]
     lo, hi = (0.5, 0.5, 0.5), (0.6, 0.6, 0.6)  # far from every row: every target lands on the box
     server = serve(SafetyConfig(force_limit_n=None, workspace_min_m=lo, workspace_max_m=hi, max_step_m=None))
     with PolicyClient(server.endpoint) as client:
