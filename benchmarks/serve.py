@@ -11,12 +11,16 @@ processes on this shared machine hits both alike. Timed:
   in-process   `runner.act(row)` (wall clock)
   served       `PolicyClient.act(row)`: encode (PNG image, raw-byte arrays, msgpack), ZeroMQ
                round trip on loopback, decode, the server's runner.act, the safety limits, reply
+  CPU          process CPU time of both processes during each step (psutil for the server;
+               its 10 ms clock ticks average out in the mean): what the transport costs in
+               work, not in waiting for a core
   ping         `PolicyClient.ping(row)`: the same encode, round trip and decode without the
                policy step: the transport's own cost, free of the difference in when each
                process gets a core (which dominates "served - in-process" on a loaded machine)
 Fast steps (those that do not refresh the slow loop) and refresh steps are reported apart.
-Target: the transport adds <= 2 ms at p99: served p99 - in-process p99 on fast steps, and the
-ping p99 (both are printed; the run passes when either holds, and says which).
+Target: the transport adds <= 2 ms at p99: served p99 - in-process p99 on fast steps. On a
+loaded machine (load average above the core count, which the run reports) wall-clock tails
+are set by the scheduler; the ping and the CPU rows then say what the transport itself costs.
 """
 
 from __future__ import annotations
@@ -39,15 +43,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 TARGET_ADDED_MS = 2.0
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="default", help="irdp-train preset of the random policy (default: default)")
-    p.add_argument("--steps", type=int, default=200, help="control steps timed on each path (default 200)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads in each process (default 1)")
-    p.add_argument("--image-format", choices=("png", "jpeg"), default="png", help="how the client sends images (default png)")
-    args = p.parse_args(argv)
-    torch.set_num_threads(args.threads)
-
+def _measure(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], tuple[int, int]]:
+    """Per step: in-process and served wall times [ms], the ping [ms], whether the step refreshed."""
     from inference import _policy  # benchmarks/inference.py's random policy of a preset
     from tiny_policies import random_rows
 
@@ -58,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     policy = _policy(args.preset)
     hw = tuple(policy.config.window.image_hw)
     rows = random_rows(args.steps, seed=0, image_hw=hw)  # type: ignore[arg-type]
+    import psutil
+
+    out: dict[str, list] = {"local": [], "served": [], "ping": [], "refreshed": [], "local_cpu": [], "served_cpu": []}
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = Path(tmp) / "ckpt"
         ckpt.mkdir()
@@ -69,53 +69,80 @@ def main(argv: list[str] | None = None) -> int:
             line = server.stdout.readline()  # type: ignore[union-attr]
             if "listening on" not in line:
                 raise SystemExit(f"irdp-serve did not start: {line!r}")
-            endpoint = line.split()[-1]
-            client = PolicyClient(endpoint, timeout_s=30.0, image_format=args.image_format)
+            client = PolicyClient(line.split()[-1], timeout_s=30.0, image_format=args.image_format)
+            child = psutil.Process(server.pid)
+
+            def cpu_s() -> float:  # this process and the server's, user + system
+                a, b = time.process_time(), child.cpu_times()
+                return a + b.user + b.system
+
             local = make_runner(Policy.load(ckpt), InferenceConfig(seed=0))
             local.reset(0)
             client.reset(0)
-            t_local, t_served, refreshed, t_ping = [], [], [], []
             for row in rows:
                 t0 = time.perf_counter()
                 client.ping(row)
-                t_ping.append(1e3 * (time.perf_counter() - t0))
-                t0 = time.perf_counter()
+                c1, t1 = cpu_s(), time.perf_counter()
                 mine = local.act(row)
-                t1 = time.perf_counter()
+                c2, t2 = cpu_s(), time.perf_counter()
                 theirs = client.act(row)
-                t2 = time.perf_counter()
+                c3, t3 = cpu_s(), time.perf_counter()
+                out["local_cpu"].append(1e3 * (c2 - c1))
+                out["served_cpu"].append(1e3 * (c3 - c2))
                 if not np.array_equal(mine.pos_m, theirs.pos_m):
                     raise SystemExit("served target differs from the in-process one")
-                t_local.append(1e3 * (t1 - t0))
-                t_served.append(1e3 * (t2 - t1))
-                refreshed.append(mine.refreshed)
+                for key, value in (("ping", t1 - t0), ("local", t2 - t1), ("served", t3 - t2)):
+                    out[key].append(1e3 * value)
+                out["refreshed"].append(mine.refreshed)
             client.close()
         finally:
             server.terminate()
             server.wait(10)
-    lo, sv, rf = np.asarray(t_local), np.asarray(t_served), np.asarray(refreshed)
-    print(f"preset {args.preset}, {args.steps} steps, images {hw[1]}x{hw[0]} as {args.image_format}, "
-          f"{args.threads} torch thread(s) per process, server in a child process on loopback")  # fmt: skip
+    return {k: np.asarray(v) for k, v in out.items()}, hw  # type: ignore[return-value]
+
+
+def _report(t: dict[str, np.ndarray]) -> bool:
+    """Print the table; True when the target is met."""
     print(f"{'steps':<10} {'n':>4} {'in-process p50':>15} {'p99':>8} {'served p50':>11} {'p99':>8} {'added p50':>10} {'added p99':>10}")
     diff_ok = False
-    for name, sel in (("fast", ~rf), ("refresh", rf)):
+    for name, sel in (("fast", ~t["refreshed"]), ("refresh", t["refreshed"])):
         if not sel.any():
             continue
-        a, b = lo[sel], sv[sel]
+        a, b = t["local"][sel], t["served"][sel]
         d50 = np.percentile(b, 50) - np.percentile(a, 50)
         d99 = np.percentile(b, 99) - np.percentile(a, 99)
         print(f"{name:<10} {sel.sum():>4} {np.percentile(a, 50):>12.2f} ms {np.percentile(a, 99):>5.2f} ms "
               f"{np.percentile(b, 50):>8.2f} ms {np.percentile(b, 99):>5.2f} ms {d50:>7.2f} ms {d99:>7.2f} ms")  # fmt: skip
         if name == "fast":
             diff_ok = d99 <= TARGET_ADDED_MS
-    pg = np.asarray(t_ping)
+    pg = t["ping"]
     print(f"{'ping':<10} {len(pg):>4} {'':>15} {'':>8} {np.percentile(pg, 50):>8.2f} ms {np.percentile(pg, 99):>5.2f} ms"
           f"   (transport only: encode, round trip, decode)")  # fmt: skip
-    ping_ok = np.percentile(pg, 99) <= TARGET_ADDED_MS
-    ok = diff_ok or ping_ok
-    print(f"target: transport adds <= {TARGET_ADDED_MS:g} ms at p99: served - in-process {'met' if diff_ok else 'NOT met'}, "
-          f"ping {'met' if ping_ok else 'NOT met'}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    return 0 if ok else 1
+    fast = ~t["refreshed"]
+    cpu_local, cpu_served = t["local_cpu"][fast].mean(), t["served_cpu"][fast].mean()
+    print(f"{'CPU mean':<10} {fast.sum():>4} {cpu_local:>12.2f} ms {'':>8} {cpu_served:>8.2f} ms {'':>8} "
+          f"{cpu_served - cpu_local:>7.2f} ms   (fast steps, CPU time of client + server processes)")  # fmt: skip
+    load = os.getloadavg()[0]
+    print(f"target: the transport adds <= {TARGET_ADDED_MS:g} ms to a fast step at p99 (served - in-process): "
+          f"{'met' if diff_ok else 'NOT met'}")
+    if load > (os.cpu_count() or 1):
+        print(f"warning: load average {load:.1f} on {os.cpu_count()} cores: wall-clock tails here are the scheduler's, "
+              "not the transport's; the ping and CPU rows are the robust figures")
+    return diff_ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", default="default", help="irdp-train preset of the random policy (default: default)")
+    p.add_argument("--steps", type=int, default=200, help="control steps timed on each path (default 200)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads in each process (default 1)")
+    p.add_argument("--image-format", choices=("png", "jpeg"), default="png", help="how the client sends images (default png)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    times, hw = _measure(args)
+    print(f"preset {args.preset}, {args.steps} steps, images {hw[1]}x{hw[0]} as {args.image_format}, "
+          f"{args.threads} torch thread(s) per process, server in a child process on loopback")  # fmt: skip
+    return 0 if _report(times) else 1
 
 
 if __name__ == "__main__":
