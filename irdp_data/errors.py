@@ -14,10 +14,14 @@ __all__ = [
     "MissingStreamError",
     "AmbiguousStreamError",
     "DecodeError",
+    "CorruptRecordingError",
+    "PartialRecordingError",
     "BadValueError",
     "TimestampError",
     "DatasetError",
+    "StorageError",
     "ConfigError",
+    "CheckpointError",
 ]
 
 
@@ -71,8 +75,17 @@ class DecodeError(InputError):
     """A message (image, CDR payload) could not be decoded."""
 
 
+class CorruptRecordingError(InputError):
+    """The reader library failed on the file's bytes (a damaged chunk, index or database)."""
+
+
+class PartialRecordingError(InputError):
+    """A recording with less data than it promises (truncated, a hole, fewer messages than its
+    index lists): refused unless --salvage."""
+
+
 class BadValueError(InputError):
-    """NaN or infinite values in a stream."""
+    """NaN, infinite, float32-overflowing or physically absurd values in a stream."""
 
 
 class TimestampError(InputError):
@@ -83,5 +96,13 @@ class DatasetError(IrdpError):
     """A dataset on disk is missing, locked, or does not follow the contract."""
 
 
+class StorageError(DatasetError):
+    """The file system refused a write (disk full, a file where a folder should be, ...)."""
+
+
 class ConfigError(IrdpError):
     """A configuration value is invalid: says what was expected and what was given."""
+
+
+class CheckpointError(DatasetError):
+    """A checkpoint folder that is incomplete, corrupt, or whose config does not match its weights."""

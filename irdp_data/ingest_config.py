@@ -40,6 +40,7 @@ class IngestConfig:
     decode_threads: int = 2  # image decoding threads (OpenCV releases the GIL)
     jobs: int = 1  # files ingested in parallel processes
     skip_bad: bool = False  # carry on past a bad file and report it at the end
+    salvage: bool = False  # keep what can be read of a truncated / damaged recording (marked salvaged) instead of refusing it
 
     def __post_init__(self) -> None:
         if not 0.0 < self.rate_hz <= 1000.0:

@@ -73,6 +73,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
     g.add_argument("--decode-threads", type=int, help="image decoding threads per file (default 2)")
     g.add_argument("--skip-bad", action="store_true", default=None, help="carry on past bad files, report them at the end")
+    g.add_argument("--salvage", action="store_true", default=None,
+                   help="keep what can be read of a truncated or damaged recording (default: refuse it); the "
+                        "episode is marked salvaged, with what was lost, in its provenance (irdp-data info)")  # fmt: skip
     g.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 

@@ -13,9 +13,16 @@ from irdp_data.ingest.tf_chain import TfChain
 from irdp_data.ingest_config import IngestConfig
 from irdp_data.sync import GridSync, StampCleaner, StampRefusal
 
-__all__ = ["Feeder", "Handler"]
+__all__ = ["Feeder", "Handler", "MAX_FORCE_N", "MAX_TORQUE_NM", "MAX_POSITION_M"]
 
 Handler = Callable[[Any, int], None]  # (serialized message, log_t_ns) -> None
+
+# Bounds past which a value is refused as physically absurd (a corrupt or mis-scaled message):
+# 100 kN and 10 kN m are above the range of industrial 6-axis sensors; 1 km from the robot's base.
+# Each is far inside float32 (3.4e38), so a stored value can never overflow to inf.
+MAX_FORCE_N = 1e5
+MAX_TORQUE_NM = 1e4
+MAX_POSITION_M = 1e3
 
 
 class Feeder:
@@ -128,8 +135,11 @@ class Feeder:
 
     def _wrench(self, stamp_ns: int, w: Any, topic: str) -> None:
         t = stamp_ns + self._offset["wrench"]
-        if not math.isfinite(sum(w)):  # any NaN or inf makes the sum non-finite
-            raise BadValueError(f"non-finite wrench {list(w)}", file=self.file, topic=topic, t_ns=t)
+        # NaN fails every comparison, so one test refuses NaN, inf and absurd values alike
+        if not (abs(w[0]) <= MAX_FORCE_N and abs(w[1]) <= MAX_FORCE_N and abs(w[2]) <= MAX_FORCE_N
+                and abs(w[3]) <= MAX_TORQUE_NM and abs(w[4]) <= MAX_TORQUE_NM and abs(w[5]) <= MAX_TORQUE_NM):  # fmt: skip
+            what = "non-finite" if not math.isfinite(sum(w)) else f"absurd (beyond {MAX_FORCE_N:g} N / {MAX_TORQUE_NM:g} N m)"
+            raise BadValueError(f"{what} wrench {list(w)}", file=self.file, topic=topic, t_ns=t)
         for t_ns, value in self.cleaners["wrench"].push(t, w):
             self.sync.add_wrench(t_ns, value)
 
@@ -147,8 +157,12 @@ class Feeder:
         t = stamp_ns + self._offset["pose"]
         qx, qy, qz, qw = quat
         norm = math.hypot(qx, qy, qz, qw)
-        if not (math.isfinite(sum(pos)) and math.isfinite(norm) and norm > 1e-6):
-            raise BadValueError(f"invalid pose {list(pos)} {list(quat)}", file=self.file, topic=topic, t_ns=t)
+        if not (abs(pos[0]) <= MAX_POSITION_M and abs(pos[1]) <= MAX_POSITION_M and abs(pos[2]) <= MAX_POSITION_M
+                and math.isfinite(norm) and norm > 1e-6):  # fmt: skip
+            why = "" if math.isfinite(sum(pos)) else " (non-finite)"
+            if math.isfinite(sum(pos)) and max(map(abs, pos)) > MAX_POSITION_M:
+                why = f" (position beyond {MAX_POSITION_M:g} m)"
+            raise BadValueError(f"invalid pose{why} {list(pos)} {list(quat)}", file=self.file, topic=topic, t_ns=t)
         for t_ns, (p, q) in self.cleaners["pose"].push(t, (pos, (qx / norm, qy / norm, qz / norm, qw / norm))):
             self.sync.add_pose(t_ns, p, q)
 

@@ -65,7 +65,7 @@ def ingest_file(
         skipped.seconds = time.perf_counter() - t_start
         return skipped
     check_dataset_config(writer, cfg)
-    with _open(path) as rec:
+    with _open(path, cfg.salvage) as rec:
         for line in rec.warnings:  # the reader's own lines name the file already
             notes.reader_warning(line)
         choice = select_streams(rec, cfg)
@@ -76,10 +76,17 @@ def ingest_file(
         bar = _progress_bar(rec, path, progress, progress_position)
         try:
             with writer.episode(provenance) as ep:
+                n_warned = len(rec.warnings)
                 streams.feed(rec, ep, bar)
+                for line in rec.warnings[n_warned:]:  # losses found while reading (salvage only)
+                    notes.reader_warning(line)
                 report = streams.check_and_report(cfg, notes)
+                sha256 = digest.result()[0]
+                _warn_if_source_changed(writer, provenance["source"], sha256, notes)
+                if rec.losses:
+                    ep.provenance.update(salvaged=True, lost=list(rec.losses))
                 ep.provenance.update(
-                    sha256=digest.result()[0],
+                    sha256=sha256,
                     sync_report=report,
                     rates_hz={k: s["rate_hz"] for k, s in report["streams"].items()},
                     warnings=list(notes.lines),
@@ -208,12 +215,22 @@ def _already_stored(
     return None
 
 
-def _open(path: Path) -> Recording:
+def _warn_if_source_changed(writer: DatasetWriter, source: str, sha256: str, notes: _Notes) -> None:
+    """A path ingested before with other content was edited in place: say so (it becomes a new episode)."""
+    for index, ep in enumerate(writer.attrs["episodes"]):
+        if ep.get("source") == source and ep.get("sha256") not in (None, sha256):
+            notes.warn(
+                f"the source changed since episode {index} was ingested from it (sha256 {ep['sha256'][:12]} then, "
+                f"{sha256[:12]} now): stored as a new episode"
+            )
+
+
+def _open(path: Path, salvage: bool) -> Recording:
     from irdp_data.readers import RecordingWarning, open_recording
 
     with warnings_module.catch_warnings():
         warnings_module.simplefilter("ignore", RecordingWarning)  # announced by the caller, once
-        return open_recording(path)
+        return open_recording(path, salvage=salvage)
 
 
 def _provenance(

@@ -1,20 +1,26 @@
 """Open any supported recording: `open_recording(path) -> Recording`.
 
 - a bare `.mcap` (ROS 2 CDR): rosbags when the file is intact (fastest), else the `mcap`
-  library (non-ROS encodings are listed but refused; a truncated file is salvaged with a warning);
+  library (non-ROS encodings are listed but refused; a truncated file is refused, or with
+  salvage=True read up to its last complete record with a warning);
 - a ROS 2 bag directory (sqlite3 or mcap storage) or a lone `.db3`: rosbags (a directory whose
-  single .mcap file is truncated is salvaged like a bare one);
+  single .mcap file is truncated is treated like a bare one);
 - a ROS 1 `.bag`: rosbags.
 
 The format is told by content (magic bytes), not by name. No ROS install is needed: message
 definitions come from the recording itself.
+
+Damaged files: whatever a reader library raises (zstd, struct, OverflowError, MemoryError, OSError,
+apsw, assertions) is an InputError subclass naming the file, at open and while reading; a stream
+with fewer messages than the file's index lists is a PartialRecordingError. salvage=True keeps
+what can be read instead and lists the losses in `Recording.losses`.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from irdp_data.errors import InputError, UnsupportedFormatError
+from irdp_data.errors import CorruptRecordingError, InputError, IrdpError, UnsupportedFormatError
 from irdp_data.readers._fastcdr import STANDARD_KIND
 from irdp_data.readers.base import RawMessage, Recording, RecordingWarning, TopicInfo
 from irdp_data.readers.mcap_reader import MCAP_MAGIC, McapRecording, mcap_metadata
@@ -26,20 +32,32 @@ _ROS1_MAGIC = b"#ROSBAG V2.0\n"
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
-def open_recording(path: str | Path) -> Recording:
-    """Open a recording for reading; raises UnsupportedFormatError / InputError with a one-line reason."""
+def open_recording(path: str | Path, salvage: bool = False) -> Recording:
+    """Open a recording for reading; raises UnsupportedFormatError / InputError with a one-line reason.
+
+    salvage: read what can be read of a truncated or damaged file (see the module docstring).
+    """
     path = Path(path)
+    try:
+        return _open(path, salvage)
+    except IrdpError:
+        raise
+    except Exception as err:  # noqa: BLE001  (a reader library failing on damaged bytes, whatever it raises)
+        raise CorruptRecordingError(f"damaged recording: cannot open it ({type(err).__name__}: {err})", file=path) from None
+
+
+def _open(path: Path, salvage: bool) -> Recording:
     if not path.exists():
         raise InputError("no such file or directory", file=path)
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             try:
-                return RosbagsRecording(path, "ros2")
-            except UnsupportedFormatError:
+                return RosbagsRecording(path, "ros2", salvage)
+            except Exception:
                 inner = sorted(path.glob("*.mcap"))
                 if len(inner) != 1:
                     raise
-                rec = McapRecording(inner[0])  # a recorder killed mid-file: salvage it like a bare MCAP
+                rec = McapRecording(inner[0], salvage)  # a recorder killed mid-file: read it like a bare MCAP
                 rec.format = "ros2-mcap"
                 return rec
         raise UnsupportedFormatError("a directory without metadata.yaml is not a ROS 2 bag", file=path)
@@ -53,17 +71,17 @@ def open_recording(path: str | Path) -> Recording:
     if head.startswith(MCAP_MAGIC):
         if path.suffix == ".mcap":
             try:
-                rec = RosbagsRecording(path, "ros2")
-            except UnsupportedFormatError:
-                pass  # truncated, non-ROS profile or encoding: the mcap library copes
+                rec = RosbagsRecording(path, "ros2", salvage)
+            except Exception:  # noqa: BLE001  (truncated, non-ROS profile or encoding, damaged: the mcap library judges)
+                pass
             else:
                 rec.metadata = mcap_metadata(path)
                 return rec
-        return McapRecording(path)
+        return McapRecording(path, salvage)
     if head.startswith(_ROS1_MAGIC):
-        return RosbagsRecording(path, "ros1")
+        return RosbagsRecording(path, "ros1", salvage)
     if head.startswith(b"#ROSBAG V"):
         raise UnsupportedFormatError(f"unsupported ROS bag version {head[9:12].decode(errors='replace')} (expected 2.0)", file=path)
     if head.startswith(_SQLITE_MAGIC) and path.suffix == ".db3":
-        return RosbagsRecording(path, "ros2")
+        return RosbagsRecording(path, "ros2", salvage)
     raise UnsupportedFormatError(f"not an MCAP file, ROS 2 bag or ROS 1 bag (starts with {head[:8]!r})", file=path)

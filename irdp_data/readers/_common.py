@@ -9,7 +9,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from irdp_data.errors import DecodeError, MissingStreamError, UnsupportedFormatError
+from irdp_data.errors import (
+    CorruptRecordingError,
+    DecodeError,
+    IrdpError,
+    MissingStreamError,
+    PartialRecordingError,
+    UnsupportedFormatError,
+)
 from irdp_data.readers._types import TypeRegistry
 from irdp_data.readers.base import RawMessage, RawRecord, RecordingWarning, TopicInfo
 
@@ -68,9 +75,11 @@ class RecordingBase:
     path: Path
     format: str
 
-    def __init__(self, path: Path, fmt: str) -> None:
+    def __init__(self, path: Path, fmt: str, salvage: bool = False) -> None:
         self.path = path
         self.format = fmt
+        self.salvage = salvage  # read what can be read of a damaged file (losses noted) instead of refusing it
+        self.losses: list[str] = []  # with salvage: what was lost, one line each (for the provenance)
         self.warnings: list[str] = []
         self.metadata: dict[str, dict[str, str]] = {}
         self._conns: list[Conn] = []
@@ -120,11 +129,54 @@ class RecordingBase:
     def _raw(self, conns: list[Conn]) -> Iterator[tuple[Any, int, Any]]:
         raise NotImplementedError
 
+    def _checked(self, conns: list[Conn]) -> Iterator[tuple[Any, int, Any]]:
+        """`_raw`, with two guarantees: whatever the reader library raises on damaged bytes
+        becomes one CorruptRecordingError naming the file, topic and time where reading stopped;
+        and a stream that ends with fewer (or more) messages than the file's own index lists is
+        a PartialRecordingError. With `salvage` both end the stream instead, noted in `losses`."""
+        counts = dict.fromkeys((c.key for c in conns), 0)
+        last: tuple[Any, int, Any] | None = None
+        try:
+            for last in self._raw(conns):
+                counts[last[0]] += 1
+                yield last
+        except IrdpError:
+            raise
+        except Exception as err:  # noqa: BLE001  (zstd, struct, OverflowError, MemoryError, apsw, asserts ...)
+            topic = next((c.topic for c in conns if last is not None and c.key == last[0]), None)
+            reason = f"damaged recording: the reader failed ({type(err).__name__}: {err})"
+            if last is not None:
+                reason += f" after the message at log time {last[1] / 1e9:.6f}s (t)"
+            if not self.salvage:
+                raise CorruptRecordingError(f"{reason}; --salvage keeps what can be read", file=self.path,
+                                            topic=topic, t_ns=None if last is None else last[1]) from None  # fmt: skip
+            self._lose(reason)
+        self._check_counts(conns, counts, None if last is None else last[1])
+
+    def _check_counts(self, conns: list[Conn], counts: dict[Any, int], end_ns: int | None) -> None:
+        by_topic: dict[str, list[int]] = {}
+        for c in conns:
+            got_promised = by_topic.setdefault(c.topic, [0, 0])
+            got_promised[0] += counts[c.key]
+            got_promised[1] += c.count
+        short = {t: gp for t, gp in by_topic.items() if gp[0] != gp[1]}
+        if not short:
+            return
+        what = "; ".join(f"topic {t}: the index lists {p} messages, {g} could be read" for t, (g, p) in sorted(short.items()))
+        end = "no message" if end_ns is None else f"the data read ends at log time {end_ns / 1e9:.6f}s"
+        if not self.salvage:
+            raise PartialRecordingError(f"partial recording: {what}, {end}; --salvage keeps what can be read", file=self.path)
+        self._lose(f"{what}, {end}")
+
+    def _lose(self, what: str) -> None:
+        self.losses.append(" ".join(what.split()))
+        self._warn(f"salvaged: {what}")
+
     def raw_messages(self, topics: Iterable[str]) -> Iterator[RawRecord]:
         """Undecoded messages of any encoding, in log-time order (for counting and stamps)."""
         conns = self._select(topics, ros_only=False)
         by_key = {c.key: c for c in conns}
-        for key, log_t_ns, data in self._raw(conns):
+        for key, log_t_ns, data in self._checked(conns):
             c = by_key[key]
             yield RawRecord(c.topic, c.msgtype, log_t_ns, data, key)
 
@@ -149,7 +201,7 @@ class RecordingBase:
             if c.key not in self._decoders:
                 self._refuse(c)
         table = {c.key: (self._decoders[c.key], c.topic, c.msgtype) for c in conns}
-        for key, log_t_ns, data in self._raw(conns):
+        for key, log_t_ns, data in self._checked(conns):
             des, topic, msgtype = table[key]
             try:
                 msg = des(data)
@@ -180,7 +232,7 @@ class RecordingBase:
         """(connection key, log_t_ns, bytes) of the readers' connections in log-time order, undecoded:
         the caller decodes with the matching ConnReader (its fast parser first, if any)."""
         by_key = {c.key: c for c in self._conns}
-        return self._raw([by_key[r.key] for r in readers])
+        return self._checked([by_key[r.key] for r in readers])
 
     def _refuse(self, c: Conn) -> None:
         if c.encoding not in ("cdr", "ros1"):

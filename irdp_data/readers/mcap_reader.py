@@ -2,9 +2,10 @@
 
 Two cases land here: a non-ROS profile or encoding (JSON, protobuf: topics are listed, reading
 them raises UnsupportedFormatError), and a truncated file (a recorder that died before writing
-the summary). A truncated file is salvaged: everything up to the last complete record is read,
-with a RecordingWarning saying where the file ends; the incomplete chunk is lost. The salvage
-path reads in file order (our writers write in log-time order).
+the summary). A truncated file is refused (PartialRecordingError, saying where its data ends)
+unless opened with salvage=True: then everything up to the last complete record is read, with a
+RecordingWarning saying where the file ends; the incomplete chunk is lost. The salvage path reads
+in file order (our writers write in log-time order).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from rosbags.interfaces import MessageDefinitionFormat
 
-from irdp_data.errors import UnsupportedFormatError
+from irdp_data.errors import PartialRecordingError, UnsupportedFormatError
 from irdp_data.readers._common import Conn, RecordingBase
 from irdp_data.readers._types import TypeRegistry
 
@@ -50,8 +51,8 @@ def mcap_metadata(path: Path) -> dict[str, dict[str, str]]:
 
 
 class McapRecording(RecordingBase):
-    def __init__(self, path: Path) -> None:
-        super().__init__(path, "mcap")
+    def __init__(self, path: Path, salvage: bool = False) -> None:
+        super().__init__(path, "mcap", salvage)
         self._file: BinaryIO = open(path, "rb")  # noqa: SIM115  (closed in close())
         self._salvaged = False  # a truncated file: read linearly up to its last complete record
         self._tail_error: str | None = None
@@ -137,10 +138,14 @@ class McapRecording(RecordingBase):
         if truncated or self._tail_error is not None:
             self._salvaged = True
             end = "no message" if last is None else f"the last at log time {last / 1e9:.6f}s"
-            self._warn(
-                f"truncated MCAP ({self._tail_error or 'no footer'}): salvaged {sum(counts.values())} messages "
-                f"in the first {good_offset} of {self.path.stat().st_size} bytes, {end}; the rest is lost"
+            what = (
+                f"truncated MCAP ({self._tail_error or 'no footer'}): {sum(counts.values())} messages readable "
+                f"in the first {good_offset} of {self.path.stat().st_size} bytes, {end}"
             )
+            if not self.salvage:
+                raise PartialRecordingError(f"{what}; the rest is lost (--salvage keeps what can be read)", file=self.path)
+            self.losses.append(f"{what}; the rest is lost")
+            self._warn(f"{what}: salvaged, the rest is lost")
         return counts
 
     @property

@@ -42,8 +42,8 @@ def _ros2_format(path: Path) -> str:
 class RosbagsRecording(RecordingBase):
     """A recording rosbags can index: `kind` "ros1" for .bag, "ros2" for bag dirs, .db3 and .mcap files."""
 
-    def __init__(self, path: Path, kind: Literal["ros1", "ros2"]) -> None:
-        super().__init__(path, "ros1" if kind == "ros1" else _ros2_format(path))
+    def __init__(self, path: Path, kind: Literal["ros1", "ros2"], salvage: bool = False) -> None:
+        super().__init__(path, "ros1" if kind == "ros1" else _ros2_format(path), salvage)
         ros1 = kind == "ros1"
         self._reader: Ros1Reader | Ros2Reader = Ros1Reader(path) if ros1 else Ros2Reader(path)
         try:
@@ -72,15 +72,13 @@ class RosbagsRecording(RecordingBase):
         return int(self._reader.end_time) - 1 if self._reader.message_count else 0
 
     def _raw(self, conns: list[Conn]) -> Iterator[tuple[Any, int, Any]]:
+        # What the library raises on damaged bytes is turned into one line by RecordingBase._checked.
         chunks = self._plain_chunks()
-        try:
-            if chunks is not None:
-                yield from self._raw_chunks(chunks, {c.key for c in conns})
-                return
-            for connection, log_t_ns, data in self._reader.messages(connections=[self._rosbags_conn[c.key] for c in conns]):
-                yield connection.id, log_t_ns, data
-        except (Ros1ReaderError, Ros2ReaderError) as err:
-            raise UnsupportedFormatError(f"cannot read on: {err}", file=self.path) from None
+        if chunks is not None:
+            yield from self._raw_chunks(chunks, {c.key for c in conns})
+            return
+        for connection, log_t_ns, data in self._reader.messages(connections=[self._rosbags_conn[c.key] for c in conns]):
+            yield connection.id, log_t_ns, data
 
     def _plain_chunks(self) -> list[Any] | None:
         """A bare MCAP file's chunks in file order, when reading them one after the other gives

@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from irdp_data import messages as M
 from irdp_data.images import decode_image, encode_image, resize_rgb
-from irdp_data.errors import DecodeError, InputError, MissingStreamError, UnsupportedFormatError
+from irdp_data.errors import DecodeError, InputError, MissingStreamError, PartialRecordingError, UnsupportedFormatError
 from irdp_data.readers import RecordingWarning, open_recording
 from irdp_data.writers import RecordingWriter
 
@@ -162,15 +162,19 @@ def _long_mcap(path: Path, n: int = 3000) -> None:
                 w.write_compressed_image("/cam", T0 + i * 1_000_000, T0 + i * 1_000_000, noise[k * 8192 : (k + 1) * 8192])
 
 
-def test_truncated_mcap_is_salvaged_with_a_warning(tmp_path: Path) -> None:
+def test_truncated_mcap_is_refused_or_salvaged_with_a_warning(tmp_path: Path) -> None:
     full = tmp_path / "full.mcap"
     _long_mcap(full)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.6)])
+    with pytest.raises(PartialRecordingError, match=r"truncated MCAP.*the last at log time 1700000001\.\d+s") as err:
+        open_recording(cut)
+    assert "cut.mcap" in str(err.value) and "--salvage" in str(err.value) and "\n" not in str(err.value)
     with pytest.warns(RecordingWarning, match="truncated MCAP"):
-        rec = open_recording(cut)
+        rec = open_recording(cut, salvage=True)
     with rec:
         assert len(rec.warnings) == 1 and "cut.mcap" in rec.warnings[0] and "salvaged" in rec.warnings[0]
+        assert len(rec.losses) == 1 and "truncated MCAP" in rec.losses[0]
         ft = next(t for t in rec.topics if t.name == "/ft")
         got = [M.wrench6(m.msg)[0] for m in rec.messages(["/ft"])]
     # a prefix of the original, complete records only, and the count agrees with the listing
@@ -187,8 +191,10 @@ def test_truncated_ros2_mcap_bag_directory_is_salvaged(tmp_path: Path) -> None:
                 w.write_compressed_image("/cam", T0 + i, T0 + i, np.random.default_rng(i).bytes(8192))
     (inner,) = bag.glob("*.mcap")
     inner.write_bytes(inner.read_bytes()[: inner.stat().st_size // 2])
+    with pytest.raises(PartialRecordingError, match="truncated MCAP"):
+        open_recording(bag)
     with pytest.warns(RecordingWarning, match="truncated MCAP"):
-        rec = open_recording(bag)
+        rec = open_recording(bag, salvage=True)
     with rec:
         assert rec.format == "ros2-mcap"
         got = [M.wrench6(m.msg)[0] for m in rec.messages(["/ft"])]
