@@ -9,15 +9,23 @@ single write never tears. An episode append touches many files, so it runs under
   2. write `.irdp_journal.json` (atomic) with every array's shape and the root attributes;
   3. grow the arrays and write the new rows (old rows keep their values: the edge chunk is
      rewritten whole with the old values in it);
-  4. append to `meta/episode_ends`, then replace the root attributes (which hold `n_episodes`);
-  5. delete the journal: this is the commit.
-A writer that finds a journal (a crash between 2 and 5) shrinks every array back to the recorded
-shape and restores the attributes, which leaves the dataset exactly as before that episode.
-Readers take no lock: they trust `attrs["n_episodes"]` (written last) and read only the rows of
-the first `n_episodes` episodes, so they never see a half-written one.
+  4. append to `meta/episode_ends`;
+  5. replace the root attributes (which hold `n_episodes`) in one atomic rename: this is the
+     commit point, the instant readers see the episode;
+  6. delete the journal (housekeeping).
+A writer that finds a journal looks at `n_episodes`: still the journal's count (a crash before
+5) and it shrinks every array back to the recorded shape and restores the attributes, which
+leaves the dataset exactly as before that episode; one more (a crash between 5 and 6) and the
+episode is committed: it only deletes the journal and leftover temporary files. Recovery never
+undoes a committed episode. Readers take no lock: they trust `attrs["n_episodes"]` and read only
+the rows of the first `n_episodes` episodes, so they never see a half-written one.
 
 A dataset that does not exist yet is built in a temporary folder beside the target and renamed
 into place at its first commit, so a crash during the first episode leaves nothing behind.
+
+Leftovers of crashed or interrupted writers (temporary folders of new datasets, `--jobs` stage
+datasets of a process that is gone, their lock files) are removed by the next writer. A file
+system error (disk full) is a StorageError: one line, and what can be rolled back is.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec, BytesCodec
 
-from irdp_data.errors import DatasetError
+from irdp_data.errors import DatasetError, StorageError
 
 __all__ = [
     "FORMAT_VERSION",
@@ -47,6 +55,8 @@ __all__ = [
     "EpisodeWriter",
     "open_dataset",
     "copy_episode",
+    "stage_name",
+    "remove_stages",
 ]
 
 FORMAT_VERSION = 1
@@ -105,6 +115,48 @@ def _write_frames(arr: Any, root: Path, row0: int, frames: np.ndarray) -> None:
 
 def _lock_path(path: Path) -> Path:
     return path.parent / f".{path.name}.lock"
+
+
+def stage_name(target: Path, owner_pid: int) -> Path:
+    """A private stage dataset beside `target` for a `--jobs` worker, named after the ingest
+    process that owns it, so a later writer can tell a live one from a killed one's leftover."""
+    return target.parent / f".{target.name}.stage-{owner_pid}-{uuid.uuid4().hex[:8]}"
+
+
+def remove_stages(target: Path, owner_pid: int | None = None) -> None:
+    """Remove stage datasets beside `target` (with their temporary folders and lock files): those
+    of `owner_pid`, or with None those whose owner process is gone."""
+    parent, name = target.parent, target.name
+    for path in [*parent.glob(f".{name}.stage-*"), *parent.glob(f"..{name}.stage-*")]:
+        pid = _stage_owner(path.name)
+        if (pid != owner_pid) if owner_pid is not None else (pid is not None and _alive(pid)):
+            continue
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+
+
+def _stage_owner(name: str) -> int | None:
+    try:
+        return int(name.split(".stage-", 1)[1].split("-", 1)[0])
+    except (IndexError, ValueError):
+        return None  # not ours to judge: an older name without a pid is removed as stale
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _stored_n_episodes(path: Path) -> int:
+    """`n_episodes` as a reader sees it now (the root zarr.json on disk, not a cached copy)."""
+    return int(json.loads((path / "zarr.json").read_text())["attributes"].get("n_episodes", 0))
 
 
 def _atomic_write_json(path: Path, obj: Any) -> None:
@@ -246,7 +298,12 @@ class DatasetWriter:
 
     # -- lock and recovery ---------------------------------------------------------------
     def __enter__(self) -> "DatasetWriter":
-        self.target.parent.mkdir(parents=True, exist_ok=True)
+        if self.target.exists() and not self.target.is_dir():
+            raise DatasetError(f"{self.target}: exists and is not a folder (a dataset is a folder)")
+        try:
+            self.target.parent.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):
+            raise DatasetError(f"{self.target}: a parent of the dataset is not a folder") from None
         self._lock_file = open(_lock_path(self.target), "a+")
         try:
             fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -281,18 +338,52 @@ class DatasetWriter:
             self._lock_file = None
 
     def _clean_stale_temp_dirs(self) -> None:
+        """Temporary folders of new datasets (only a lock holder makes them, so none is live), and
+        stage datasets of ingest processes that are gone."""
         for stale in self.target.parent.glob(f".{self.target.name}.tmp-*"):
             shutil.rmtree(stale, ignore_errors=True)
+        if ".stage-" not in self.target.name:
+            remove_stages(self.target)
 
     def _recover(self) -> None:
         journal_path = self.path / _JOURNAL
         if not journal_path.exists():
+            # a crash while writing the journal or the root attributes leaves a temp file at the root only
+            for partial in self.path.glob("*.partial"):
+                partial.unlink(missing_ok=True)
             return
-        journal = json.loads(journal_path.read_text())
+        try:
+            journal = json.loads(journal_path.read_text())
+        except ValueError:  # the journal is written atomically, so this is not our crash
+            raise DatasetError(f"{journal_path}: unreadable journal; the dataset needs a look by hand") from None
+        if _stored_n_episodes(self.path) > journal["n_episodes"]:
+            # the commit point (the attributes) was passed: the episode is committed, keep it
+            print(f"warning: {self.path}: finishing the commit of an episode a crashed ingest left", flush=True)
+            self._remove_leftovers()
+            return
         print(f"warning: {self.path}: rolling back an episode left half-written by a crashed ingest", flush=True)
         self._rollback(journal)
 
+    def _remove_leftovers(self) -> None:
+        for partial in self.path.rglob("*.partial"):
+            partial.unlink(missing_ok=True)
+        (self.path / _JOURNAL).unlink(missing_ok=True)
+
     def _rollback(self, journal: dict[str, Any]) -> None:
+        """Back to the journal's state; a file system error (disk full) mid-way is a StorageError
+        (readers still see only committed episodes: `n_episodes` was not advanced, and the next
+        writer finishes the rollback from the journal, which is left in place for it)."""
+        try:
+            self._undo(journal)
+        except OSError as err:
+            for partial in self.path.rglob("*.partial"):  # free what we can
+                partial.unlink(missing_ok=True)
+            raise StorageError(
+                f"{self.target}: could not roll back the episode ({err.strerror or err}); committed episodes are "
+                "intact and the next ingest finishes the rollback"
+            ) from None
+
+    def _undo(self, journal: dict[str, Any]) -> None:
         for name, arr in list(self.group["data"].arrays()):
             if name in journal["shapes"]:
                 arr.resize(tuple(journal["shapes"][name]))
@@ -301,9 +392,7 @@ class DatasetWriter:
         if "episode_ends" in self.group["meta"]:
             self.group["meta/episode_ends"].resize((journal["n_episodes"],))
         self.group.attrs.put(journal["attrs"])
-        for partial in self.path.rglob("*.partial"):
-            partial.unlink(missing_ok=True)
-        (self.path / _JOURNAL).unlink(missing_ok=True)
+        self._remove_leftovers()
 
     # -- queries -------------------------------------------------------------------------
     @property
@@ -339,8 +428,14 @@ class DatasetWriter:
             if ep.n_rows == 0:
                 raise DatasetError(f"{provenance.get('source', self.target)}: episode has no rows")
             self._commit(ep, ep.provenance, journal)
-        except BaseException:
+        except BaseException as err:
+            if _stored_n_episodes(self.path) > journal["n_episodes"]:
+                raise  # failed after the commit point: the episode stays (housekeeping is redone later)
             self._rollback(journal)
+            if isinstance(err, OSError):
+                raise StorageError(
+                    f"{self.target}: writing the episode failed ({err.strerror or err}); the dataset is as it was"
+                ) from None
             raise
 
     def _write_rows(

@@ -7,7 +7,6 @@ import dataclasses
 import os
 import shutil
 import time
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -85,23 +84,28 @@ def _ingest_in_workers(
 ) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed  # here: only --jobs > 1 needs processes
 
-    with ProcessPoolExecutor(max_workers=cfg.jobs, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)}
-        try:
-            for fut in as_completed(futures):
-                result, stage = fut.result()
-                if stage is not None:
-                    try:
-                        result = _commit_stage(Path(stage), out, root, result)
-                    except IrdpError as err:
-                        result = err
-                    finally:
-                        _remove_stage(Path(stage))
-                done(result, futures[fut])
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+    from irdp_data.store import remove_stages
+
+    try:
+        with ProcessPoolExecutor(max_workers=cfg.jobs, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
+            futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)}
+            try:
+                for fut in as_completed(futures):
+                    result, stage = fut.result()
+                    if stage is not None:
+                        try:
+                            result = _commit_stage(Path(stage), out, root, result)
+                        except IrdpError as err:
+                            result = err
+                        finally:
+                            _remove_stage(Path(stage))
+                    done(result, futures[fut])
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                raise
+    finally:  # stages of inputs that were running when the batch stopped (an error, Ctrl-C)
+        remove_stages(Path(out), os.getpid())
 
 
 def _exit_with_parent(parent_pid: int) -> None:
@@ -125,9 +129,9 @@ def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> t
 
     Returns (report, stage folder) or (the error, None); IrdpErrors pickle as their one line.
     """
-    from irdp_data.store import DatasetWriter, open_dataset
+    from irdp_data.store import DatasetWriter, open_dataset, stage_name
 
-    stage = Path(target).parent / f".{Path(target).name}.stage-{uuid.uuid4().hex[:8]}"
+    stage = stage_name(Path(target), os.getppid())  # owned by the ingest process, not this worker
     try:
         if (Path(target) / "zarr.json").is_file():
             sha256, _ = source_digest(path)

@@ -1,0 +1,159 @@
+"""Seeded fuzzing of the ingest over the three formats (issue #13).
+
+Each case damages a real recording written by the libraries' writers (truncation, bit flips, a
+zeroed 4 KiB block, a duplicated chunk or byte range, a cut header) and ingests it into a copy
+of a one-episode dataset. Every case must end one of two ways:
+  - a clean refusal: exit 2, exactly one `error:` line naming the file, no traceback, and the
+    dataset byte-identical to before (no temporary folders left beside it);
+  - a complete, correct episode: exit 0 and every array equal to the clean file's episode.
+The default run covers ~100 cases; `-m slow` runs a bigger sweep with other seeds.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from dataset_snapshot import snapshot
+from recording_factory import write_recording
+
+from irdp_data.cli import run_cli
+from irdp_data.store import open_dataset
+
+FORMATS = [  # (fmt, ros2 storage, name)
+    ("mcap", "mcap", "rec.mcap"),
+    ("ros2", "mcap", "rec_ros2_mcap"),
+    ("ros2", "sqlite3", "rec_ros2_sqlite3"),
+    ("ros1", "mcap", "rec.bag"),
+]
+MUTATIONS = ("truncate", "bitflip", "zero_block", "duplicate_chunk", "duplicate_range", "cut_header")
+
+
+def _cli(*argv: object) -> int:
+    return run_cli("irdp-data", "test", {"ingest": "irdp_data.ingest.cli"}, [*map(str, argv)])
+
+
+def _data_file(rec: Path) -> Path:
+    """The file holding the messages: the recording itself, or the bag directory's storage file."""
+    if rec.is_dir():
+        (inner,) = [p for p in rec.iterdir() if p.suffix in (".mcap", ".db3")]
+        return inner
+    return rec
+
+
+def _mcap_chunk_spans(data: bytes) -> list[tuple[int, int]]:
+    """(offset, length) of every chunk record (opcode 0x06) of an MCAP file, walking its records."""
+    spans, pos = [], 8
+    while pos + 9 <= len(data):
+        op, length = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if op == 0x06:
+            spans.append((pos, 9 + length))
+        if op == 0x0F or length > len(data):  # footer, or garbage
+            break
+        pos += 9 + length
+    return spans
+
+
+def mutate(data: bytes, kind: str, rng: np.random.Generator) -> bytes:
+    n = len(data)
+    if kind == "truncate":
+        return data[: int(rng.integers(1, n))]
+    if kind == "bitflip":
+        buf = bytearray(data)
+        for pos in rng.integers(0, n, int(rng.integers(1, 9))):
+            buf[pos] ^= 1 << int(rng.integers(0, 8))
+        return bytes(buf)
+    if kind == "zero_block":
+        start = int(rng.integers(0, max(1, n // 4096))) * 4096
+        return data[:start] + bytes(min(4096, n - start)) + data[start + 4096 :]
+    if kind == "duplicate_chunk":
+        spans = _mcap_chunk_spans(data) if data[:8] == b"\x89MCAP0\r\n" else []
+        if spans:
+            off, length = spans[int(rng.integers(0, len(spans)))]
+            return data[: off + length] + data[off : off + length] + data[off + length :]
+        kind = "duplicate_range"  # other formats: a repeated byte range
+    if kind == "duplicate_range":
+        a = int(rng.integers(0, n - 1))
+        b = min(n, a + int(rng.integers(16, 8192)))
+        return data[:b] + data[a:b] + data[b:]
+    if kind == "cut_header":
+        return data[int(rng.integers(1, 64)) :] if rng.random() < 0.5 else data[: int(rng.integers(1, 64))]
+    raise ValueError(kind)
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Path, dict[str, np.ndarray]]]:
+    """name -> (clean recording, one-episode dataset of another recording, the clean file's episode)."""
+    root = tmp_path_factory.mktemp("fuzz")
+    out = {}
+    for fmt, storage, name in FORMATS:
+        rec = root / name
+        write_recording(rec, fmt, storage, duration_s=1.2, camera_hz=10.0, wrench_hz=200.0, pose_hz=50.0, image_wh=(16, 12))
+        other = root / f"other-{name}"
+        write_recording(other, fmt, storage, duration_s=0.8, camera_hz=10.0, wrench_hz=200.0, pose_hz=50.0, image_wh=(16, 12))
+        base, ref = root / f"base-{name}.zarr", root / f"ref-{name}.zarr"
+        assert _cli("ingest", other, "--out", base, "--no-progress") == 0
+        assert _cli("ingest", rec, "--out", ref, "--no-progress") == 0
+        out[name] = (rec, base, open_dataset(ref).episode(0))
+    return out
+
+
+def _run_case(tmp: Path, rec: Path, base: Path, ref: dict[str, np.ndarray], kind: str, seed: int, capsys) -> str:
+    """Damage a copy of `rec`, ingest it into a copy of `base`; returns "refused" or "ingested"."""
+    rng = np.random.default_rng(seed)
+    case = tmp / f"case-{seed}"
+    case.mkdir()
+    bad = case / rec.name
+    if rec.is_dir():
+        shutil.copytree(rec, bad)
+    else:
+        shutil.copy(rec, bad)
+    target = _data_file(bad)
+    target.write_bytes(mutate(target.read_bytes(), kind, rng))
+    out = case / "d.zarr"
+    shutil.copytree(base, out)
+    before = snapshot(out)
+    capsys.readouterr()
+    code = _cli("ingest", bad, "--out", out, "--no-progress")
+    err = capsys.readouterr().err
+    where = f"{kind} seed {seed} on {rec.name}: exit {code}\n{err}"
+    assert "Traceback" not in err, where
+    leftovers = sorted(p.name for p in case.iterdir() if p.name.startswith(".d.zarr") and p.name != ".d.zarr.lock")
+    assert not leftovers, (where, leftovers)
+    if code == 2:
+        lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+        assert len(lines) == 1 and str(bad) in lines[0], where
+        assert snapshot(out) == before, where
+        shutil.rmtree(case)
+        return "refused"
+    assert code == 0, where
+    ds = open_dataset(out)
+    assert ds.n_episodes == 2, where
+    got = ds.episode(1)
+    for key, value in ref.items():
+        assert np.array_equal(got[key], value), (where, key)
+    shutil.rmtree(case)
+    return "ingested"
+
+
+def _sweep(clean, tmp_path, capsys, seeds: range) -> dict[str, int]:
+    tally: dict[str, int] = {}
+    for seed in seeds:
+        name = FORMATS[seed % len(FORMATS)][2]
+        kind = MUTATIONS[(seed // len(FORMATS)) % len(MUTATIONS)]
+        rec, base, ref = clean[name]
+        result = _run_case(tmp_path, rec, base, ref, kind, seed, capsys)
+        tally[result] = tally.get(result, 0) + 1
+    return tally
+
+
+def test_fuzzed_recordings_are_refused_cleanly_or_ingested_correctly(clean, tmp_path, capsys):
+    tally = _sweep(clean, tmp_path, capsys, range(96))  # 4 formats x 6 mutations x 4 seeds
+    assert tally.get("refused", 0) > 48  # most damage must be noticed, not only survived
+
+
+@pytest.mark.slow
+def test_fuzz_bigger_sweep(clean, tmp_path, capsys):
+    _sweep(clean, tmp_path, capsys, range(1000, 1600))
