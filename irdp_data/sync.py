@@ -5,8 +5,9 @@ pushed one at a time in log order and grid rows come out as soon as every stream
 them, so memory stays flat however long the recording is.
 
   StampCleaner     per stream: restores stamp order within a short window (real bags publish
-                   in batches, so stamps arrive slightly out of log order), drops repeated stamps,
-                   refuses stamps that go back further than the window or jump over a gap.
+                   in batches, so stamps arrive slightly out of log order), drops repeated stamps
+                   and lone stamps far ahead of their neighbours (a corrupt stamp), refuses
+                   stamps that go back further than the window or jump over a gap.
   GridSync         the grid (from the first instant all streams have data to the last, at
                    `rate_hz`), pose linear + slerp, wrench linear (optionally a causal mean),
                    camera: the newest frame at or before the grid time, never a later one.
@@ -157,6 +158,8 @@ class StreamStats:
     kept: int = 0
     duplicates_dropped: int = 0
     reordered: int = 0  # arrived after a later stamp, put back in order
+    outliers_dropped: int = 0  # lone stamps far ahead of the stream (the next one carried on from before)
+    first_outlier_ns: int | None = None
     max_lateness_ns: int = 0  # how far behind the newest stamp a reordered one arrived
     first_t_ns: int | None = None
     last_t_ns: int | None = None
@@ -174,6 +177,8 @@ class StreamStats:
             "rate_hz": round(rate_hz, 3),
             "duplicates_dropped": self.duplicates_dropped,
             "reordered": self.reordered,
+            "outliers_dropped": self.outliers_dropped,
+            "first_outlier_ns": self.first_outlier_ns,
             "max_lateness_ms": round(self.max_lateness_ns * 1e-6, 3),
             "max_gap_ms": round(self.max_dt_ns * 1e-6, 3),
             "max_jitter_ms": round(jitter_ns * 1e-6, 3),
@@ -187,9 +192,12 @@ class StampCleaner:
 
     A stamp is held until the newest stamp seen is `reorder_window_ns` past it, so stamps that
     arrive up to that late are put back in order. A stamp equal to one already seen is a repeat:
-    dropped (first one wins). A stamp older than what was already released, or a step between
-    consecutive stamps larger than `max_gap_ns`, raises StampRefusal: interpolating across it
-    would invent data.
+    dropped (first one wins). A stamp more than `max_gap_ns` ahead of the newest is a suspect,
+    judged by the next one: if that carries on from before the jump, the suspect was a lone
+    corrupt stamp and is dropped (counted in `outliers_dropped`; re-sorting the stream around it
+    would put its value at the wrong time and drop the real sample there); otherwise the stream
+    really jumped. A stamp older than what was already released, or a step between consecutive
+    stamps larger than `max_gap_ns`, raises StampRefusal: interpolating across it would invent data.
     """
 
     def __init__(self, reorder_window_ns: int, max_gap_ns: int) -> None:
@@ -200,10 +208,33 @@ class StampCleaner:
         self._held_t: deque[int] = deque()
         self._held_items: deque[Any] = deque()
         self._released_ns: int | None = None
+        self._suspect: tuple[int, Any] | None = None  # a stamp far ahead, until the next one judges it
 
     def push(self, t_ns: int, item: Any) -> list[tuple[int, Any]]:
+        self.stats.received += 1
+        out: list[tuple[int, Any]] = []
+        if self._suspect is not None:
+            s_t, s_item = self._suspect
+            self._suspect = None
+            if t_ns < s_t - self.max_gap_ns:  # the stream carried on from before the jump
+                self._drop_outlier(s_t)
+            else:
+                out = self._accept(s_t, s_item)
+        held_t = self._held_t
+        newest = held_t[-1] if held_t else self._released_ns
+        if newest is not None and t_ns - newest > self.max_gap_ns:
+            self._suspect = (t_ns, item)
+            return out
+        released = self._accept(t_ns, item)
+        return out + released if out else released
+
+    def _drop_outlier(self, t_ns: int) -> None:
         st = self.stats
-        st.received += 1
+        st.outliers_dropped += 1
+        if st.first_outlier_ns is None:
+            st.first_outlier_ns = t_ns
+
+    def _accept(self, t_ns: int, item: Any) -> list[tuple[int, Any]]:
         held_t = self._held_t
         if not held_t or t_ns > held_t[-1]:
             held_t.append(t_ns)
@@ -227,8 +258,13 @@ class StampCleaner:
         self._held_items.insert(i, item)
 
     def finish(self) -> list[tuple[int, Any]]:
-        """Release everything still held (end of the recording)."""
-        return self._release(None)
+        """Release everything still held (end of the recording). A suspect last stamp has no
+        neighbour after it to judge it: it goes through, and the gap check refuses it."""
+        out: list[tuple[int, Any]] = []
+        if self._suspect is not None:
+            out = self._accept(*self._suspect)
+            self._suspect = None
+        return out + self._release(None)
 
     def _release(self, up_to_ns: int | None) -> list[tuple[int, Any]]:
         out: list[tuple[int, Any]] = []

@@ -7,6 +7,12 @@
 A checkpoint is written into a temporary sibling folder and renamed into place; a previous
 version is moved aside first and deleted after, so at any instant either the old or the new
 folder is complete (`load_train_state` falls back to the moved-aside one after a crash).
+
+Loading trusts nothing in the folder: `safetensors_header` reads and checks a weights file's
+header (its first 8 + N bytes) without loading a tensor, and `check_against_weights` compares a
+config with it before any layer is built: a config that asks for 10^9 layers or a 10^6-wide
+model is refused in milliseconds, not after building for a minute or allocating terabytes.
+Every problem is a one-line CheckpointError naming the file.
 """
 
 from __future__ import annotations
@@ -17,12 +23,127 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from irdp_data.errors import DatasetError
+from irdp_data.errors import CheckpointError, IrdpError
 
-__all__ = ["write_checkpoint", "load_train_state", "find_checkpoint"]
+__all__ = [
+    "write_checkpoint",
+    "load_train_state",
+    "find_checkpoint",
+    "safetensors_header",
+    "read_json",
+    "check_against_weights",
+    "load_weights",
+]
+
+_MAX_HEADER_BYTES = 100 * 2**20  # safetensors' own limit
+_DTYPE_BYTES = {"BOOL": 1, "U8": 1, "I8": 1, "F8_E4M3": 1, "F8_E5M2": 1, "I16": 2, "U16": 2, "F16": 2, "BF16": 2,
+                "I32": 4, "U32": 4, "F32": 4, "I64": 8, "U64": 8, "F64": 8}  # fmt: skip
+
+
+def read_json(path: Path) -> Any:
+    """A checkpoint's JSON file, or a one-line CheckpointError."""
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: missing") from None
+    except (ValueError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"{path}: not valid JSON ({err})") from None
+
+
+def safetensors_header(path: Path) -> dict[str, tuple[str, tuple[int, ...]]]:
+    """name -> (dtype, shape) from a safetensors file's header, checked against the file's size
+    (every tensor's byte range inside the file, sized by its dtype and shape, none overlapping)."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(8)
+            if len(head) < 8:
+                raise CheckpointError(f"{path}: truncated safetensors file ({size} bytes)")
+            n = int.from_bytes(head, "little")
+            if n > min(_MAX_HEADER_BYTES, size - 8):
+                raise CheckpointError(f"{path}: corrupt safetensors file (header of {n} bytes in a file of {size})")
+            header = json.loads(f.read(n))
+    except OSError as err:
+        raise CheckpointError(f"{path}: cannot read ({err.strerror or err})") from None
+    except (ValueError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"{path}: corrupt safetensors header ({err})") from None
+    if not isinstance(header, dict):
+        raise CheckpointError(f"{path}: corrupt safetensors header (not a JSON object)")
+    out: dict[str, tuple[str, tuple[int, ...]]] = {}
+    spans = []
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        try:
+            dtype, shape, (lo, hi) = entry["dtype"], tuple(int(d) for d in entry["shape"]), entry["data_offsets"]
+            nbytes = _DTYPE_BYTES[dtype] * int(np.prod(shape, dtype=np.float64))
+        except (KeyError, TypeError, ValueError):
+            raise CheckpointError(f"{path}: corrupt safetensors header (entry {name!r})") from None
+        if min(shape, default=0) < 0 or not 0 <= lo <= hi or hi - lo != nbytes:
+            raise CheckpointError(f"{path}: corrupt safetensors header ({name}: shape {shape} {dtype}, bytes {lo}..{hi})")
+        spans.append((lo, hi))
+        out[name] = (dtype, shape)
+    spans.sort()
+    end = 0
+    for lo, hi in spans:
+        if lo < end:
+            raise CheckpointError(f"{path}: corrupt safetensors header (overlapping tensors)")
+        end = hi
+    if 8 + n + end != size:
+        raise CheckpointError(f"{path}: truncated or corrupt safetensors file ({size} bytes, the header needs {8 + n + end})")
+    return out
+
+
+def check_against_weights(path: Path, cfg: Any, build: Any, header: dict[str, tuple[str, tuple[int, ...]]]) -> None:
+    """Refuse a config whose model would not have the weights' shapes, before building it.
+
+    First cheap bounds from the header (the sizes that make building expensive cannot exceed what
+    the weights hold), then the model built on torch's "meta" device (no memory) and compared
+    name by name with the header.
+    """
+    n_tensors = len(header)
+    widest = max((max(shape, default=1) for _, shape in header.values()), default=0)
+    m, w = cfg.model, cfg.window
+    bounds = {
+        "model.n_layers": (m.n_layers, n_tensors),
+        "model.d_model": (m.d_model, widest),
+        "model.d_model * model.mlp_ratio": (m.d_model * m.mlp_ratio, widest),
+        "window.horizon": (w.horizon, widest),
+    }
+    for name, (value, limit) in bounds.items():
+        if value > limit:
+            raise CheckpointError(
+                f"{path}: config {name}={value} does not match the weights (at most {limit} from their shapes)"
+            )
+    try:
+        with torch.device("meta"):
+            model = build(cfg)
+    except IrdpError:
+        raise
+    except Exception as err:  # noqa: BLE001  (a config the model cannot be built from)
+        raise CheckpointError(f"{path}: cannot build the model of its config ({type(err).__name__}: {err})") from None
+    want = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    have = {k: shape for k, (_, shape) in header.items()}
+    missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
+    wrong = sorted(k for k in set(want) & set(have) if want[k] != have[k])
+    if missing or extra or wrong:
+        what = [f"{len(missing)} missing (e.g. {missing[0]})"] if missing else []
+        what += [f"{len(extra)} unexpected (e.g. {extra[0]})"] if extra else []
+        what += [f"{len(wrong)} of other shapes (e.g. {wrong[0]}: config {want[wrong[0]]}, weights {have[wrong[0]]})"] if wrong else []
+        raise CheckpointError(f"{path}: config does not match the weights: " + ", ".join(what))
+
+
+def load_weights(path: Path) -> dict[str, torch.Tensor]:
+    """safetensors' load_file with its failures as a CheckpointError (the header was checked first)."""
+    try:
+        return load_file(str(path))
+    except Exception as err:  # noqa: BLE001  (safetensors raises its own error types)
+        raise CheckpointError(f"{path}: cannot load the weights ({type(err).__name__}: {err})") from None
 
 
 def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -87,10 +208,19 @@ def load_train_state(
     """Restore weights, EMA and optimizer in place; returns (meta, rng tensors)."""
     found = find_checkpoint(folder)
     if found is None:
-        raise DatasetError(f"{folder}: no checkpoint to resume from")
-    tensors = load_file(str(found / "train_state.safetensors"))
-    meta = json.loads((found / "train_state.json").read_text())
-    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
-    ema_model.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("ema/")})
-    optimizer.load_state_dict(_optimizer_state(tensors, meta["optimizer"]))
+        raise CheckpointError(f"{folder}: no checkpoint to resume from")
+    weights = found / "train_state.safetensors"
+    header = safetensors_header(weights)
+    want = {f"model/{k}": tuple(v.shape) for k, v in model.state_dict().items()}
+    wrong = sorted(k for k, shape in want.items() if k not in header or header[k][1] != shape)
+    if wrong:
+        raise CheckpointError(f"{weights}: does not match the run's model ({len(wrong)} weights missing or of other shapes, e.g. {wrong[0]})")
+    tensors = load_weights(weights)
+    meta = read_json(found / "train_state.json")
+    try:
+        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
+        ema_model.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("ema/")})
+        optimizer.load_state_dict(_optimizer_state(tensors, meta["optimizer"]))
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(f"{found}: train state does not fit the run ({type(err).__name__}: {err})") from None
     return meta, {k[4:]: v for k, v in tensors.items() if k.startswith("rng/")}

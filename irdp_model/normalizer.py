@@ -53,5 +53,19 @@ class Normalizer:
         return {k: {"min": lo.tolist(), "max": hi.tolist()} for k, (lo, hi) in self.stats.items()}
 
     @classmethod
+    def load_checked(cls, path: Any, data: Any) -> "Normalizer":
+        """from_json for a file from disk: a broken one is a one-line CheckpointError naming it."""
+        from irdp_data.errors import CheckpointError
+
+        try:
+            norm = cls.from_json(data)
+        except (AttributeError, KeyError, TypeError, ValueError) as err:
+            raise CheckpointError(f"{path}: broken normaliser ({type(err).__name__}: {err})") from None
+        for name, (lo, hi) in norm.stats.items():
+            if lo.shape != hi.shape or lo.ndim not in (1, 2) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+                raise CheckpointError(f"{path}: broken normaliser ({name}: min/max of shapes {lo.shape}/{hi.shape}, or not finite)")
+        return norm
+
+    @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> "Normalizer":
         return cls({k: (np.asarray(v["min"], np.float32), np.asarray(v["max"], np.float32)) for k, v in data.items()})

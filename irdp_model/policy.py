@@ -23,10 +23,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from irdp_data.config import config_to_dict, load_config
-from irdp_data.errors import DatasetError
+from irdp_data.errors import CheckpointError, DatasetError
 from irdp_model.actions import point_to_absolute, pose_from_vector, to_absolute
 from irdp_model.config import RunConfig
 from irdp_model.diffusion import NoiseSchedule, ddim_sample
@@ -94,13 +94,21 @@ class Policy:
         for name in ("config.json", "normalizer.json", "model.safetensors"):
             if not (path / name).is_file():
                 raise DatasetError(f"{path}: not an irdp checkpoint (missing {name})")
-        meta = json.loads((path / "config.json").read_text())
+        from irdp_model.checkpoint import check_against_weights, load_weights, read_json, safetensors_header
+
+        meta = read_json(path / "config.json")
+        if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+            raise CheckpointError(f"{path / 'config.json'}: expected an object with a 'config' object, got {str(meta)[:60]}")
         # checkpoints written before window.fast_lag_steps existed paired each action with its own step's wrench
-        meta["config"].get("window", {}).setdefault("fast_lag_steps", 0)
+        window = meta["config"].get("window", {})
+        if isinstance(window, dict):
+            window.setdefault("fast_lag_steps", 0)
         cfg = load_config(RunConfig, None, meta["config"])
+        weights = path / "model.safetensors"
+        check_against_weights(weights, cfg, build_model, safetensors_header(weights))  # before building anything
+        normalizer = Normalizer.load_checked(path / "normalizer.json", read_json(path / "normalizer.json"))
         model = build_model(cfg)
-        model.load_state_dict(load_file(str(path / "model.safetensors")))
-        normalizer = Normalizer.from_json(json.loads((path / "normalizer.json").read_text()))
+        model.load_state_dict(load_weights(weights))
         return cls(cfg, model, normalizer, device, step=int(meta.get("step", 0)))
 
     def save(self, path: str | Path, extra_meta: dict[str, Any] | None = None) -> None:

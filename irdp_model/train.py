@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
     p.add_argument("--device", default=None, help="auto, cpu, cuda, cuda:N")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last (bit for bit on CPU)")
+    p.add_argument("--save-every-min", type=float, default=10.0, metavar="MIN",
+                   help="also save OUT/last every MIN minutes of wall time (default 10; 0: only at validations and "
+                        "the end); Ctrl-C always saves it before stopping")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs still go to metrics.jsonl)")
     return p
 
@@ -322,6 +325,9 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     tc = cfg.train
     if args.resume:
         _resume(run)
+        if run.step >= tc.max_steps:  # nothing to continue: write nothing
+            print(f"{run.out}: the run is finished (step {run.step} of max_steps {tc.max_steps}); nothing to do")
+            return run.out / "last"
     elif (run.out / "last").exists():
         raise ConfigError(f"{run.out}: already holds a run; pass --resume to continue it or choose another --out")
     if run.rank == 0:
@@ -330,6 +336,26 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     loader = iter(_train_loader(run))
     bar = tqdm(total=tc.max_steps, initial=run.step, disable=args.no_progress or run.rank != 0, dynamic_ncols=True)
     t0, steps0 = time.perf_counter(), run.step
+    save_every_s = getattr(args, "save_every_min", 0.0) * 60.0
+    saved_at = time.monotonic()
+    try:
+        _loop(run, args, loader, bar, t0, steps0, save_every_s, saved_at)
+    except KeyboardInterrupt:  # Ctrl-C: keep what was trained, for --resume
+        bar.close()
+        if run.step > steps0:
+            _save(run, "last")
+            if run.rank == 0:
+                print(f"interrupted at step {run.step}: saved {run.out / 'last'}; --resume continues from it", file=sys.stderr)
+        raise
+    bar.close()
+    if run.rank == 0:
+        _log(run, validate(run))
+    _save(run, "last")
+    return run.out / "last"
+
+
+def _loop(run: _Run, args: argparse.Namespace, loader: Any, bar: Any, t0: float, steps0: int, save_every_s: float, saved_at: float) -> None:
+    tc = run.cfg.train
     while run.step < tc.max_steps:
         loss, grad_norm = _train_step(run, next(loader))
         rate = (run.step - steps0) / max(1e-9, time.perf_counter() - t0)
@@ -344,11 +370,9 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
             _save(run, "last")
         if tc.ckpt_every and run.step % tc.ckpt_every == 0:
             _save(run, f"step_{run.step:07d}")
-    bar.close()
-    if run.rank == 0:
-        _log(run, validate(run))
-    _save(run, "last")
-    return run.out / "last"
+        if save_every_s > 0 and time.monotonic() - saved_at >= save_every_s and run.step < tc.max_steps:
+            _save(run, "last")  # wall-clock insurance; DDP ranks may disagree on time, but only rank 0 writes
+            saved_at = time.monotonic()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,7 +5,8 @@
     -> irdp-eval (the checkpoint closed loop in the sim for a few seconds, consistent inference)
 
 Every stage is the same command a user types; this module only chains them and says where the
-outputs are. Re-running skips the recordings already made and the episodes already ingested.
+outputs are. Re-running skips the recordings already made and the episodes already ingested, and
+resumes the training run (which says it is finished when it is).
 """
 
 from __future__ import annotations
@@ -69,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     _stage(
         "short training run",
         irdp_train,
-        ["irdp-train", "--data", str(dataset), "--out", str(run_dir), "--max-steps", str(args.train_steps)],
+        ["irdp-train", "--data", str(dataset), "--out", str(run_dir), "--max-steps", str(args.train_steps),
+         *(["--resume"] if (run_dir / "last").exists() else [])],  # a re-run continues (or finds it finished)
     )
     # A 30-step policy does not solve the task; this stage shows the loop runs, not a success rate.
     _stage(

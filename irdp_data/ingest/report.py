@@ -69,5 +69,10 @@ def announce_repairs(warn: Callable[[str], None], topic: str, st: dict[str, Any]
             f"topic {topic}: {st['reordered']} header stamps arrived out of order (up to "
             f"{st['max_lateness_ms']:.1f} ms late) and were put back in stamp order"
         )
+    if st.get("outliers_dropped"):
+        warn(
+            f"topic {topic}: {st['outliers_dropped']} lone header stamp(s) far ahead of their neighbours dropped "
+            f"(the first at t={st['first_outlier_ns'] / 1e9:.6f}s): a corrupt stamp, not data"
+        )
     if st["duplicates_dropped"]:
         warn(f"topic {topic}: {st['duplicates_dropped']} repeated header stamps dropped (first message kept)")

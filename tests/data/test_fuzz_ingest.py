@@ -6,7 +6,13 @@ of a one-episode dataset. Every case must end one of two ways:
   - a clean refusal: exit 2, exactly one `error:` line naming the file, no traceback, and the
     dataset byte-identical to before (no temporary folders left beside it);
   - a complete, correct episode: exit 0 and every array equal to the clean file's episode.
-The default run covers ~100 cases; `-m slow` runs a bigger sweep with other seeds.
+One exception, a limit of the formats rather than of the ingest: ROS 1 bags, sqlite3 bags and
+rosbags-written MCAP chunks carry no checksum over message payloads, so a flipped bit inside a
+float of one message is valid data to any reader. There, a bit-flip case may also be ingested
+with the same grid stamps and at most two changed rows per flipped bit (the rows interpolating
+across that message). The bare MCAP (chunk CRCs) gets no such allowance. The default run covers
+96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases: 3 such flips, see
+the report of issue #13).
 """
 
 from __future__ import annotations
@@ -132,10 +138,23 @@ def _run_case(tmp: Path, rec: Path, base: Path, ref: dict[str, np.ndarray], kind
     ds = open_dataset(out)
     assert ds.n_episodes == 2, where
     got = ds.episode(1)
+    changed: set[int] = set()
     for key, value in ref.items():
-        assert np.array_equal(got[key], value), (where, key)
+        assert got[key].shape == value.shape, (where, key)
+        changed |= set(np.nonzero((got[key] != value).reshape(len(value), -1).any(axis=1))[0].tolist())
+    if changed and kind == "bitflip" and rec.name != "rec.mcap":  # no payload checksum (see the docstring)
+        flipped = int(np.unpackbits(np.frombuffer(_xor(rec, bad), np.uint8)).sum())
+        assert np.array_equal(got["timestamp"], ref["timestamp"]) and len(changed) <= 2 * flipped, (where, changed)
+        shutil.rmtree(case)
+        return "ingested with flipped values"
+    assert not changed, (where, sorted(changed))
     shutil.rmtree(case)
     return "ingested"
+
+
+def _xor(rec: Path, bad: Path) -> bytes:
+    a, b = _data_file(rec).read_bytes(), _data_file(bad).read_bytes()
+    return bytes(x ^ y for x, y in zip(a, b))
 
 
 def _sweep(clean, tmp_path, capsys, seeds: range) -> dict[str, int]:

@@ -1,0 +1,179 @@
+"""Hostile and broken checkpoints, and training that is interrupted (issue #13)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+from irdp_data.config import load_config
+from irdp_data.errors import CheckpointError, ConfigError
+from irdp_model.checkpoint import safetensors_header
+from irdp_model.config import RunConfig
+from irdp_model.normalizer import Normalizer
+from irdp_model.policy import Policy, build_model
+from irdp_model.windows import action_dim, proprio_dim
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    import copy
+
+    from conftest import TINY
+
+    cfg = load_config(RunConfig, None, copy.deepcopy(TINY))
+    w = cfg.window
+    stats = {
+        "proprio": (np.zeros(proprio_dim(w)), np.ones(proprio_dim(w))),
+        "wrench": (np.zeros(6), np.ones(6)),
+        "action": (np.zeros((w.horizon, action_dim(w))), np.ones((w.horizon, action_dim(w)))),
+    }
+    folder = tmp_path_factory.mktemp("ckpt") / "last"
+    folder.mkdir()
+    Policy(cfg, build_model(cfg), Normalizer(stats)).save(folder)
+    Policy.load(folder)  # the intact one loads
+    return folder
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    dst.mkdir()
+    for f in src.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    return dst
+
+
+def _edit_config(folder: Path, **sections: dict) -> None:
+    meta = json.loads((folder / "config.json").read_text())
+    for section, values in sections.items():
+        meta["config"][section].update(values)
+    (folder / "config.json").write_text(json.dumps(meta))
+
+
+def _refused(folder: Path, match: str) -> str:
+    with pytest.raises((CheckpointError, ConfigError), match=match) as err:
+        Policy.load(folder)
+    assert "\n" not in str(err.value)
+    return str(err.value)
+
+
+@pytest.mark.parametrize(
+    "section, values",
+    [("model", {"n_layers": 1_000_000_000}), ("model", {"d_model": 1_000_000}), ("window", {"horizon": 1_000_000_000})],
+)
+def test_hostile_configs_are_refused_before_building(ckpt, tmp_path, section, values):
+    bad = _copy(ckpt, tmp_path / "bad")
+    _edit_config(bad, **{section: values})
+    key = f"{section}.{next(iter(values))}"
+    msg = _refused(bad, "does not match the weights")
+    assert key in msg and str(bad / "model.safetensors") in msg
+
+
+def test_a_config_of_other_shapes_is_refused(ckpt, tmp_path):
+    bad = _copy(ckpt, tmp_path / "bad")
+    _edit_config(bad, model={"n_layers": 1})  # cheap to build, but the weights hold two layers
+    _refused(bad, "config does not match the weights: .* unexpected")
+
+
+def test_broken_config_json(ckpt, tmp_path):
+    bad = _copy(ckpt, tmp_path / "bad")
+    (bad / "config.json").write_text("{not json")
+    _refused(bad, "config.json: not valid JSON")
+    (bad / "config.json").write_text("{}")
+    _refused(bad, "expected an object with a 'config' object")
+    (bad / "config.json").write_text('{"config": {}}')  # the default model: not these weights
+    _refused(bad, "does not match the weights")
+
+
+def test_truncated_or_corrupt_safetensors(ckpt, tmp_path):
+    bad = _copy(ckpt, tmp_path / "bad")
+    weights = (ckpt / "model.safetensors").read_bytes()
+    for data, match in [
+        (weights[:4], "truncated safetensors"),
+        (weights[: len(weights) // 2], "truncated or corrupt safetensors"),
+        ((2**40).to_bytes(8, "little") + weights[8:], "corrupt safetensors file"),
+        (weights[:8] + b"#" + weights[9:], "corrupt safetensors header"),
+    ]:
+        (bad / "model.safetensors").write_bytes(data)
+        _refused(bad, match)
+
+
+def test_broken_normaliser(ckpt, tmp_path):
+    bad = _copy(ckpt, tmp_path / "bad")
+    for text in ('{"proprio": {"min": [0, 1]}}', '{"proprio": {"min": [0, 1], "max": [0]}}', "[1, 2]", '{"wrench": {"min": ["a"], "max": [1]}}'):
+        (bad / "normalizer.json").write_text(text)
+        _refused(bad, "normalizer.json: broken normaliser")
+
+
+def test_safetensors_header_matches_the_tensors(ckpt):
+    header = safetensors_header(ckpt / "model.safetensors")
+    tensors = load_file(str(ckpt / "model.safetensors"))
+    assert {k: v[1] for k, v in header.items()} == {k: tuple(t.shape) for k, t in tensors.items()}
+
+
+# -- interrupted training ------------------------------------------------------------------------
+
+
+def _train_cmd(data: Path, out: Path, tiny: dict, *extra: str) -> list[str]:
+    args = [sys.executable, "-m", "irdp_model.train", "--data", str(data), "--out", str(out), "--no-progress"]
+    for section, values in tiny.items():
+        for key, value in values.items():
+            args += ["--set", f"{section}.{key}={json.dumps(value)}"]
+    return args + list(extra)
+
+
+def _steps(run: Path) -> list[int]:
+    if not (run / "metrics.jsonl").exists():
+        return []
+    return [r["step"] for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if "loss" in r]
+
+
+def _wait_for(cond, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    t0 = time.monotonic()
+    while not cond():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < timeout_s, "training did not get there in time"
+        time.sleep(0.2)
+
+
+@pytest.mark.slow  # two training processes (~30 s on the shared 2-core machine)
+def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tiny_dataset, tiny_overrides, tmp_path):
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd()), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen(_train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", "100000", "--save-every-min", "0"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+    _wait_for(lambda: len(_steps(run)) >= 2, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted at step" in err and "Traceback" not in err
+    step = json.loads((run / "last" / "config.json").read_text())["step"]
+    assert step >= 2
+    # --resume with a smaller max-steps than done: finished, and nothing is written
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
+    done = subprocess.run(_train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", str(step), "--resume"),
+                          capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
+    assert done.returncode == 0 and "the run is finished" in done.stdout, done.stderr
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
+
+
+@pytest.mark.slow
+def test_periodic_save_survives_kill_9(tiny_dataset, tiny_overrides, tmp_path):
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd()), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen(_train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", "100000", "--save-every-min", "0.001"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)  # fmt: skip
+    try:
+        _wait_for(lambda: (run / "last" / "config.json").is_file(), proc)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert json.loads((run / "last" / "config.json").read_text())["step"] >= 1
+    Policy.load(run / "last")
