@@ -55,6 +55,8 @@ def describe_dataset(path: str | Path) -> dict[str, Any]:
                 "topics": prov.get("topics", {}),
                 "rates_hz": prov.get("rates_hz", {}),
                 "warnings": prov.get("warnings", []),
+                "salvaged": bool(prov.get("salvaged", False)),
+                "lost": prov.get("lost", []),
                 "sync_report": prov.get("sync_report", {}),
             }
         )
@@ -102,6 +104,8 @@ def format_summary(d: dict[str, Any]) -> str:
         )
         for kind, topic in ep["topics"].items():
             lines.append(f"         {kind}: {topic}")
+        for lost in ep["lost"] if ep["salvaged"] else []:
+            lines.append(f"         salvaged: {lost}")
     return "\n".join(lines)
 
 

@@ -71,7 +71,7 @@ def frame_index(rgb: np.ndarray) -> int:
     return int(round((r - 16) / 8)) + 28 * int(round((g - 16) / 8))
 
 
-StampFault = Literal["repeat", "shuffle", "backwards", "jump"]
+StampFault = Literal["repeat", "shuffle", "backwards", "jump", "outlier"]
 CameraKind = Literal["jpeg", "png", "rgb8", "bgr8", "mono8"]
 
 
@@ -135,6 +135,8 @@ def write_recording(
             if kind == "camera":
                 _write_frame(w, camera, int(payload), stamp, log_t, image_wh, bad_image_at_s)  # type: ignore[arg-type]
             elif kind.startswith("wrench"):
+                if isinstance(payload, tuple) and payload[0] == "value_at":  # a corrupt stamp on a real sample
+                    t_s = np.array([(payload[1] - T0_NS) / SEC])
                 wr = (Truth.wrench_world if wrench_in_world else Truth.wrench_tcp)(t_s)[0]
                 if nan_wrench_at_s is not None and abs(t_s[0] - nan_wrench_at_s) < 0.5 / wrench_hz:
                     wr[2] = np.nan
@@ -187,6 +189,9 @@ def _apply_wrench_fault(events: list, fault: StampFault | None) -> list:
     elif fault == "backwards":  # one stamp 1 s in the past
         log_t, order, kind, (stamp, payload) = out[mid]
         out[mid] = (log_t, order, kind, (stamp - SEC, payload))
+    elif fault == "outlier":  # one stamp 2 s in the future (its log time and value kept)
+        log_t, order, kind, (stamp, payload) = out[mid]
+        out[mid] = (log_t, order, kind, (stamp + 2 * SEC, ("value_at", stamp)))
     elif fault == "jump":  # the wrench clock jumps 2 s ahead half-way
         out = [
             (lt, o, k, (s + 2 * SEC, p)) if k == "wrench" and i >= mid else (lt, o, k, (s, p))

@@ -198,3 +198,19 @@ def test_grid_sync_without_camera_and_with_a_wrench_mean():
     assert len(t_grid) == 21 and all(x.frame_ids is None for x in b)
     s = (t_grid - T0) * 1e-9
     np.testing.assert_allclose(w[1:, 0], s[1:] - 0.010, atol=1e-12)  # lags by half the window
+
+
+def test_cleaner_drops_a_lone_stamp_far_ahead_but_refuses_a_real_jump():
+    c = StampCleaner(reorder_window_ns=10 * MS, max_gap_ns=200 * MS)
+    out = []
+    for t in (0, 10, 20, 2020, 30, 40, 50, 2030):  # 2020: a corrupt stamp; 2030 the last one, a jump
+        out += c.push(T0 + t * MS, t)
+    assert c.stats.outliers_dropped == 1 and c.stats.first_outlier_ns == T0 + 2020 * MS
+    assert [item for _, item in out] == [0, 10, 20, 30, 40]
+    assert c.stats.reordered == 0
+    with pytest.raises(StampRefusal, match="jump"):
+        c.finish()  # a jump at the very end has nothing after it to judge it: refused
+    c = StampCleaner(reorder_window_ns=10 * MS, max_gap_ns=200 * MS)
+    with pytest.raises(StampRefusal, match="jump"):
+        for t in (0, 10, 20, 2020, 2030, 2040):  # the clock really jumped: the stream carries on from there
+            c.push(T0 + t * MS, t)
