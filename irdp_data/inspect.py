@@ -154,13 +154,15 @@ def _streams(rec: Any) -> dict[str, Any]:
 def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True) -> dict[str, Any]:
     """Everything `inspect` reports about one recording, as plain JSON-able data.
 
-    A file that cannot be opened gives {"path", "error"} instead of raising.
+    A file that cannot be opened gives {"path", "error"} instead of raising. A truncated or
+    damaged one is described as far as it can be read (salvage mode), its losses in "warnings"
+    and "partial" (the ingest refuses it without --salvage).
     """
     from irdp_data.readers import open_recording
 
     path = Path(path)
     try:
-        rec = open_recording(path)
+        rec = open_recording(path, salvage=True)
     except IrdpError as err:
         return {"path": str(path), "error": str(err)}
     with rec:
@@ -216,6 +218,9 @@ def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True
         desc["topics"] = topics
         if stamps_error:
             desc["read_error"] = stamps_error
+        desc["warnings"] = list(rec.warnings)  # with what reading found
+        if rec.losses:
+            desc["partial"] = list(rec.losses)
         desc["streams"] = _streams(rec)
     return desc
 
