@@ -164,11 +164,11 @@ def test_a_crash_after_the_commit_point_keeps_the_episode(tmp_path):
 
 @pytest.fixture
 def small_disk(tmp_path):
-    """A 2 MiB tmpfs when this process may mount one; else None (the test uses RLIMIT_FSIZE)."""
+    """A 2 MiB tmpfs (4096 inodes) when this process may mount one; else None."""
     mnt = tmp_path / "mnt"
     mnt.mkdir()
     if shutil.which("mount") and os.geteuid() == 0:
-        done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True)
+        done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m,nr_inodes=4096", "tmpfs", str(mnt)], capture_output=True)
         if done.returncode == 0:
             yield mnt
             subprocess.run(["umount", str(mnt)], check=False)
@@ -222,31 +222,41 @@ def test_disk_full_during_an_ingest_is_one_line_and_the_dataset_unchanged(tmp_pa
     assert open_dataset(path).n_episodes == 2
 
 
-def test_disk_full_during_the_rollback_is_one_line(tmp_path, monkeypatch):
-    """The rollback itself hits ENOSPC: one StorageError line; readers see only committed episodes,
-    and the next writer finishes the rollback from the journal."""
-    import errno
-
-    path = tmp_path / "d.zarr"
+def test_disk_full_during_the_rollback_is_one_line(tmp_path, small_disk):
+    """The file system runs out of inodes mid-episode (a tmpfs with nr_inodes), so the rollback's
+    own metadata writes (temp file + rename) fail too:
+    one StorageError line; readers see only committed episodes, temp files are gone, and once
+    there is room the next writer finishes the rollback from the journal."""
+    if small_disk is None:
+        pytest.skip("needs a small tmpfs (mount not permitted here)")
+    path = small_disk / "d.zarr"
     _append(path, _rows(7, 1), "a")
     before = snapshot(path)
-    real_put = DatasetWriter._undo
-
-    def full_disk(self, journal):
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    monkeypatch.setattr(DatasetWriter, "_undo", full_disk)
+    fillers = small_disk / "fillers"
+    fillers.mkdir()
     with pytest.raises(StorageError) as err:
         with DatasetWriter(path) as ds:
             with ds.episode({"source": "b", "sha256": "b" * 4}, flush_rows=2) as ep:
-                ep.append(_rows(5, 2))
+                ep.append(_rows(2, 2))
                 ep.flush()
-                raise RuntimeError("the ingest failed")
-    assert "\n" not in str(err.value) and "No space left on device" in str(err.value) and str(path) in str(err.value)
+                # no inode left: no new file (a chunk, nor the rollback's temp files) can be made
+                try:
+                    for i in range(100_000):
+                        (fillers / str(i)).touch()
+                except OSError:
+                    pass
+                ep.append(_rows(2, 3))  # new frame chunks: no inode for them
+                ep.flush()
+    line = str(err.value)
+    assert "\n" not in line and "No space left on device" in line and str(path) in line, line
     assert not list(path.rglob("*.partial"))
     assert snapshot(path) == before  # readers are fine
-    monkeypatch.setattr(DatasetWriter, "_undo", real_put)
+    rolled_back = not (path / ".irdp_journal.json").exists()
+    print("rollback", "completed" if rolled_back else "left to the next writer", "on the full disk")
+    shutil.rmtree(fillers)
     with DatasetWriter(path):
         pass
     assert not (path / ".irdp_journal.json").exists()
     assert all(open_dataset(path).arrays[k].shape[0] == 7 for k in ("tcp_pos", "camera0_rgb"))
+    _append(path, _rows(3, 4), "next")
+    assert open_dataset(path).n_episodes == 2
