@@ -23,21 +23,17 @@ from irdp_model.policy import Policy, build_model
 from irdp_model.windows import action_dim, proprio_dim
 
 
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    import copy
-
-    from conftest import TINY
-
-    cfg = load_config(RunConfig, None, copy.deepcopy(TINY))
+@pytest.fixture()
+def ckpt(tmp_path: Path, tiny_overrides: dict) -> Path:
+    cfg = load_config(RunConfig, None, tiny_overrides)
     w = cfg.window
     stats = {
         "proprio": (np.zeros(proprio_dim(w)), np.ones(proprio_dim(w))),
         "wrench": (np.zeros(6), np.ones(6)),
         "action": (np.zeros((w.horizon, action_dim(w))), np.ones((w.horizon, action_dim(w)))),
     }
-    folder = tmp_path_factory.mktemp("ckpt") / "last"
-    folder.mkdir()
+    folder = tmp_path / "ckpt" / "last"
+    folder.mkdir(parents=True)
     Policy(cfg, build_model(cfg), Normalizer(stats)).save(folder)
     Policy.load(folder)  # the intact one loads
     return folder
