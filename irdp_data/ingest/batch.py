@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -13,7 +14,7 @@ from typing import Any
 
 from irdp_data.config import config_to_dict, load_config
 from irdp_data.errors import IrdpError
-from irdp_data.ingest.pipeline import check_dataset_config, ingest_file
+from irdp_data.ingest.pipeline import check_dataset_config, ingest_file, source_changed
 from irdp_data.ingest.report import IngestReport
 from irdp_data.ingest.streams import source_digest
 from irdp_data.ingest_config import IngestConfig
@@ -161,6 +162,10 @@ def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: In
         if writer.has_source(src.episode_info(0)["sha256"]):  # another ingest committed it meanwhile
             return dataclasses.replace(report, status="skipped", message=f"skipped {report.source}: already in {out}")
         check_dataset_config(writer, load_config(IngestConfig, None, root["ingest_config"]))
+        info = src.episode_info(0)
+        changed = source_changed(writer.attrs["episodes"], info["source"], info["sha256"])
+        if changed is not None:  # the worker's private dataset could not know
+            print(f"warning: {report.source}: {changed}", file=sys.stderr, flush=True)
         copy_episode(src, 0, writer)
         episode = int(writer.attrs["n_episodes"]) - 1
     message = report.message.replace(f"episode {report.episode}", f"episode {episode}", 1)

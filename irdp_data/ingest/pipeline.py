@@ -33,7 +33,7 @@ if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is inges
     from irdp_data.readers.base import Recording
     from irdp_data.store import DatasetWriter, EpisodeWriter
 
-__all__ = ["check_dataset_config", "ingest_file"]
+__all__ = ["check_dataset_config", "ingest_file", "source_changed"]
 
 
 def ingest_file(
@@ -217,12 +217,20 @@ def _already_stored(
 
 def _warn_if_source_changed(writer: DatasetWriter, source: str, sha256: str, notes: _Notes) -> None:
     """A path ingested before with other content was edited in place: say so (it becomes a new episode)."""
-    for index, ep in enumerate(writer.attrs["episodes"]):
+    text = source_changed(writer.attrs["episodes"], source, sha256)
+    if text is not None:
+        notes.warn(text)
+
+
+def source_changed(episodes: list[dict[str, Any]], source: str, sha256: str) -> str | None:
+    """The warning for a source path stored before with another sha256, else None."""
+    for index, ep in enumerate(episodes):
         if ep.get("source") == source and ep.get("sha256") not in (None, sha256):
-            notes.warn(
+            return (
                 f"the source changed since episode {index} was ingested from it (sha256 {ep['sha256'][:12]} then, "
                 f"{sha256[:12]} now): stored as a new episode"
             )
+    return None
 
 
 def _open(path: Path, salvage: bool) -> Recording:

@@ -210,6 +210,10 @@ def test_a_source_edited_in_place_is_announced(tmp_path, capsys):
     assert cli("ingest", rec, "--out", out, "--no-progress") == 0
     assert "the source changed since episode 0 was ingested from it" in capsys.readouterr().err
     assert "source changed" in " ".join(open_dataset(out).episode_info(1)["warnings"])
+    rec.unlink()
+    write_recording(rec, **{**_SMALL, "duration_s": 1.3})  # and again, through --jobs workers
+    assert cli("ingest", rec, "--out", out, "--no-progress", "--jobs", "2") == 0
+    assert "the source changed since episode 0 was ingested from it" in capsys.readouterr().err
 
 
 def test_leftovers_of_an_interrupted_parallel_ingest_are_removed(tmp_path):
