@@ -121,8 +121,10 @@ def test_live_refuses_bad_values_and_stamps_like_the_ingest() -> None:
         live.add_wrench(t_ns=T0_NS, wrench=np.zeros(6))
     live.reset()
     live.add_pose(t_ns=T0_NS, pos=[0, 0, 0], quat=[0, 0, 0, 1])
+    # A stamp far ahead is held as a suspect outlier; the next stamp, carrying on after it, makes it a jump.
+    live.add_pose(t_ns=T0_NS + 2_000 * MS, pos=[0, 0, 0], quat=[0, 0, 0, 1])
     with pytest.raises(TimestampError, match="jump"):
-        live.add_pose(t_ns=T0_NS + 2_000 * MS, pos=[0, 0, 0], quat=[0, 0, 0, 1])
+        live.add_pose(t_ns=T0_NS + 2_010 * MS, pos=[0, 0, 0], quat=[0, 0, 0, 1])
 
 
 def test_live_is_configured_from_a_dataset(tmp_path: Path) -> None:
