@@ -25,20 +25,25 @@ _Result = IngestReport | IrdpError  # what one input came to; an error pickles a
 
 
 def ingest_files(
-    paths: list[str | Path], out: str | Path, cfg: IngestConfig, *, progress: bool = True
+    paths: list[str | Path], out: str | Path, cfg: IngestConfig, *, progress: bool = True, ray: str | None = None
 ) -> list[IngestReport]:
     """Ingest several recordings into `out`, one episode each, `cfg.jobs` at a time.
 
     With jobs > 1 each file is ingested by a worker process into a private dataset, which is then
     copied into `out` under its lock (the only serialised part). A bad file raises its IrdpError
     (episodes committed before it stay) unless cfg.skip_bad: then it is reported as "failed"
-    and the batch carries on.
+    and the batch carries on. With `ray` ("local" or a cluster address) the files are Ray tasks
+    instead (ray_batch.py), committed here in input order.
     """
     resolved = config_to_dict(cfg)
     root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
     reports: list[IngestReport] = []
     done = _Tally(cfg.skip_bad, reports).add
-    if cfg.jobs == 1:
+    if ray is not None:
+        from irdp_data.ingest.ray_batch import ingest_on_ray  # here: ray is an optional extra
+
+        ingest_on_ray(paths, out, cfg, root, done, ray)
+    elif cfg.jobs == 1:
         _ingest_in_process(paths, out, cfg, root, progress, done)
     else:
         _ingest_in_workers(paths, out, cfg, root, done)

@@ -71,6 +71,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--k-high", dest="k_high_n_per_m", type=float, help="stiffness across the force [N/m] (10000)")
     g = p.add_argument_group("batch")
     g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
+    g.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="files as tasks on a Ray cluster: alone, start one on this machine (all its CPUs); "
+                   "with ADDRESS (host:6379, auto) join that cluster, whose nodes must share the inputs' and "
+                   "--out's filesystem at the same path. Overrides --jobs. Needs pip install 'irdp[cluster]'")  # fmt: skip
     g.add_argument("--decode-threads", type=int, help="image decoding threads per file (default 2)")
     g.add_argument("--skip-bad", action="store_true", default=None, help="carry on past bad files, report them at the end")
     g.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -97,7 +101,9 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
 def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     t0 = time.perf_counter()
-    reports = ingest_files(args.inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty())
+    reports = ingest_files(
+        args.inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty(), ray=args.ray
+    )
     counts = {s: sum(r.status == s for r in reports) for s in ("ingested", "skipped", "failed")}
     steps = sum(r.n_steps for r in reports)
     print(

@@ -1,0 +1,164 @@
+"""Many recordings into one dataset on a Ray cluster (`irdp-data ingest … --ray [ADDRESS]`).
+
+Each file is a Ray task running batch.py's `_stage_worker`: it ingests the file into a private
+one-episode stage dataset beside the target, on storage every node shares. The driver (this
+process) is the only writer of the target: it commits the stages through batch.py's
+`_commit_stage` (the dataset's lock and journal) in the order the inputs were given, so the
+result equals `--jobs 1` on the same inputs, and a worker that dies loses nothing committed.
+
+Ray is optional (`pip install 'irdp[cluster]'`) and imported only here, only when asked for.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from irdp_data.errors import IrdpError
+from irdp_data.ingest.batch import _commit_stage, _remove_stage, _stage_worker
+from irdp_data.ingest_config import IngestConfig
+
+__all__ = ["LOCAL", "ClusterError", "commit_in_order", "ingest_on_ray"]
+
+LOCAL = "local"  # --ray without an address: start a cluster on this machine
+_INSTALL = "ray is not installed; install the cluster extra: pip install 'irdp[cluster]' (or pip install 'ray>=2.40')"
+
+_Result = Any  # IngestReport | IrdpError, as batch.py's
+_Done = Callable[[_Result, str], None]
+
+
+class ClusterError(IrdpError):
+    """Ray is missing or unreachable, or a task died on the cluster (a worker killed, a node lost)."""
+
+
+def ingest_on_ray(
+    paths: Sequence[str | os.PathLike],
+    out: str | Path,
+    cfg: IngestConfig,
+    root: dict[str, Any],
+    done: _Done,
+    address: str,
+) -> None:
+    """Stage every file as a Ray task; commit the stages here in input order (see the module doc)."""
+    ray = _import_ray()
+    started = _connect(ray, address)
+    try:
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        print(f"ray: {cpus} CPUs in the cluster; {len(paths)} files, committed in input order into {out}", flush=True)
+        # max_retries: a task whose worker process died (killed, out of memory) runs once more;
+        # a file that raises is not retried (its IrdpError comes back as the task's value).
+        task = ray.remote(num_cpus=1, max_retries=1)(_stage_in_cwd)
+        cwd = os.getcwd()
+
+        def submit(i: int, path: str) -> Any:
+            return task.remote(cwd, path, str(out), cfg, i % max(1, cpus))
+
+        def result(ref: Any, path: str) -> tuple[_Result, str | None]:
+            try:
+                return ray.get(ref)
+            except ray.exceptions.RayError as err:  # the task died, not the file: reported like a bad file
+                return ClusterError(f"{path}: ingest task failed on the cluster: {_first_line(err)}"), None
+
+        # Two tasks per CPU in flight: workers stay busy while the driver commits, and at most
+        # that many finished stages wait on disk for the one ahead of them.
+        commit_in_order([str(p) for p in paths], out, root, done, submit, result, window=2 * max(1, cpus))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def commit_in_order(
+    paths: Sequence[str],
+    out: str | Path,
+    root: dict[str, Any],
+    done: _Done,
+    submit: Callable[[int, str], Any],
+    result: Callable[[Any, str], tuple[_Result, str | None]],
+    window: int,
+) -> None:
+    """Keep `window` files staging ahead; commit each stage when all inputs before it are done.
+
+    `submit(i, path)` starts staging input i and returns a handle; `result(handle, path)` waits
+    for it: (report, stage folder) or (error, None), as `_stage_worker` returns. When `done`
+    raises (a bad file without skip_bad) the files already staging are waited for and their
+    stages removed, so nothing is left beside the dataset.
+    """
+    pending: deque[tuple[str, Any]] = deque()
+    todo = iter(enumerate(paths))
+
+    def refill() -> None:
+        for i, path in todo:
+            pending.append((path, submit(i, path)))
+            if len(pending) >= window:
+                return
+
+    refill()
+    try:
+        while pending:
+            path, handle = pending[0]
+            res, stage = result(handle, path)
+            pending.popleft()
+            refill()
+            if stage is not None:
+                try:
+                    res = _commit_stage(Path(stage), out, root, res)
+                except IrdpError as err:
+                    res = err
+                finally:
+                    _remove_stage(Path(stage))
+            done(res, path)
+    except IrdpError:
+        for path, handle in pending:
+            _, stage = result(handle, path)
+            if stage is not None:
+                _remove_stage(Path(stage))
+        raise
+
+
+def _stage_in_cwd(cwd: str, path: str, target: str, cfg: IngestConfig, position: int) -> tuple[_Result, str | None]:
+    """The Ray task: `_stage_worker` from the driver's working directory, so relative inputs,
+    the stage folder and the messages read as with --jobs 1 (this needs the shared filesystem
+    mounted at the same path on every node)."""
+    try:
+        os.chdir(cwd)
+    except OSError as err:
+        return ClusterError(f"{path}: this node has no {cwd} ({err.strerror}); inputs and --out must be on a "
+                            "filesystem mounted at the same path on every node"), None  # fmt: skip
+    return _stage_worker(path, target, cfg, position)
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise ClusterError(f"--ray: {_INSTALL}") from None
+    return ray
+
+
+def _connect(ray: Any, address: str) -> bool:
+    """Start a local cluster or join `address`; True when this call started the connection."""
+    if ray.is_initialized():  # a caller (a notebook, a test) already connected
+        return False
+    # Workers inherit the driver's interpreter and PYTHONPATH on a local cluster; the variables
+    # below go to every worker of this job on any node. No per-file progress bars from workers
+    # (they would interleave in the driver's output); the driver prints a line per committed file.
+    env = {"TQDM_DISABLE": "1"}
+    if os.environ.get("PYTHONPATH"):
+        env["PYTHONPATH"] = os.environ["PYTHONPATH"]
+    kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env}, "include_dashboard": False, "log_to_driver": True}
+    try:
+        if address == LOCAL:
+            ray.init(**kwargs)
+        else:
+            ray.init(address=address, **kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        raise ClusterError(f"--ray {address}: cannot connect to the Ray cluster: {_first_line(err)}") from None
+    return True
+
+
+def _first_line(err: BaseException) -> str:
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    return " ".join(lines[-1:]) or type(err).__name__  # a RayTaskError's last line is the cause
