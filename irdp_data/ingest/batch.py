@@ -125,7 +125,9 @@ def _exit_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, daemon=True, name="irdp-parent-watch").start()
 
 
-def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> tuple[_Result, str | None]:
+def _stage_worker(
+    path: str, target: str, cfg: IngestConfig, position: int, progress: bool = True
+) -> tuple[_Result, str | None]:
     """In a worker process: ingest one file into a private dataset beside the target.
 
     Returns (report, stage folder) or (the error, None); IrdpErrors pickle as their one line.
@@ -141,7 +143,7 @@ def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> t
                 msg = f"skipped {path}: already in {target} as episode {known.index(sha256)} (sha256 {sha256[:12]})"
                 return IngestReport(path, "skipped", msg, episode=known.index(sha256)), None
         with DatasetWriter(stage) as w:
-            report = ingest_file(path, w, cfg, progress_position=position)
+            report = ingest_file(path, w, cfg, progress=progress, progress_position=position)
         return report, str(stage)
     except IrdpError as err:
         _remove_stage(stage)

@@ -127,7 +127,9 @@ def _stage_in_cwd(cwd: str, path: str, target: str, cfg: IngestConfig, position:
     except OSError as err:
         return ClusterError(f"{path}: this node has no {cwd} ({err.strerror}); inputs and --out must be on a "
                             "filesystem mounted at the same path on every node"), None  # fmt: skip
-    return _stage_worker(path, target, cfg, position)
+    # No progress bars: Ray would interleave every worker's in the driver's output; the driver
+    # prints a line per committed file instead.
+    return _stage_worker(path, target, cfg, position, progress=False)
 
 
 def _import_ray() -> Any:
@@ -142,13 +144,10 @@ def _connect(ray: Any, address: str) -> bool:
     """Start a local cluster or join `address`; True when this call started the connection."""
     if ray.is_initialized():  # a caller (a notebook, a test) already connected
         return False
-    # Workers inherit the driver's interpreter and PYTHONPATH on a local cluster; the variables
-    # below go to every worker of this job on any node. No per-file progress bars from workers
-    # (they would interleave in the driver's output); the driver prints a line per committed file.
-    env = {"TQDM_DISABLE": "1"}
-    if os.environ.get("PYTHONPATH"):
-        env["PYTHONPATH"] = os.environ["PYTHONPATH"]
-    kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env}, "include_dashboard": False, "log_to_driver": True}
+    # Workers on a local cluster inherit the driver's interpreter and environment; on other nodes
+    # they run the Python the node's `ray start` ran, so the driver's PYTHONPATH goes with the job.
+    env = {"PYTHONPATH": os.environ["PYTHONPATH"]} if os.environ.get("PYTHONPATH") else {}
+    kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env}, "include_dashboard": False}
     try:
         if address == LOCAL:
             ray.init(**kwargs)

@@ -80,7 +80,7 @@ def _ordered_commit(paths: list[Path], out: Path, cfg: IngestConfig, window: int
     with ProcessPoolExecutor(max_workers=2) as pool:
         commit_in_order(
             [str(p) for p in paths], out, root, _Tally(cfg.skip_bad, reports).add,
-            submit=lambda i, p: pool.submit(_stage_worker, p, str(out), cfg, i),
+            submit=lambda i, p: pool.submit(_stage_worker, p, str(out), cfg, i, False),
             result=lambda fut, p: fut.result(), window=window,
         )  # fmt: skip
     return reports
@@ -117,7 +117,7 @@ def test_ray_missing_says_how_to_install(recordings, tmp_path, monkeypatch, caps
 
 def test_ray_ingest_equals_jobs_1_on_a_two_cpu_cluster(recordings, serial, tmp_path, capsys) -> None:
     ray = pytest.importorskip("ray", reason="ray is the optional extra: pip install 'irdp[cluster]'")
-    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"TQDM_DISABLE": "1"}})
+    ray.init(num_cpus=2, include_dashboard=False)
     try:
         out = tmp_path / "ray.zarr"
         assert cli("ingest", *recordings, "--out", out, "--ray", "--skip-bad") == 1  # the bad file
