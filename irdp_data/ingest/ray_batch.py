@@ -148,6 +148,8 @@ def _connect(ray: Any, address: str) -> bool:
     # they run the Python the node's `ray start` ran, so the driver's PYTHONPATH goes with the job.
     env = {"PYTHONPATH": os.environ["PYTHONPATH"]} if os.environ.get("PYTHONPATH") else {}
     kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env}, "include_dashboard": False}
+    if address != LOCAL:
+        _check_reachable(address)
     try:
         if address == LOCAL:
             ray.init(**kwargs)
@@ -156,6 +158,22 @@ def _connect(ray: Any, address: str) -> bool:
     except (ConnectionError, RuntimeError, ValueError) as err:
         raise ClusterError(f"--ray {address}: cannot connect to the Ray cluster: {_first_line(err)}") from None
     return True
+
+
+def _check_reachable(address: str) -> None:
+    """A HOST:PORT nobody listens on: say so now (ray.init would retry for minutes)."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or "://" in address or not port.isdigit():
+        return  # "auto", ray://…: Ray resolves these itself
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as err:
+        raise ClusterError(
+            f"--ray {address}: no Ray cluster answers there ({err.strerror or err}); "
+            "start one with `ray start --head --port PORT` or pass --ray alone for a local one"
+        ) from None
 
 
 def _first_line(err: BaseException) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -112,6 +113,16 @@ def test_ray_missing_says_how_to_install(recordings, tmp_path, monkeypatch, caps
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError, as where it is absent
     assert cli("ingest", recordings[1], "--out", tmp_path / "d.zarr", "--ray") == 2
     assert "pip install 'irdp[cluster]'" in capsys.readouterr().err
+    assert not (tmp_path / "d.zarr").exists()
+
+
+def test_ray_address_nobody_listens_on_is_a_one_line_error(recordings, tmp_path, capsys) -> None:
+    pytest.importorskip("ray", reason="ray is the optional extra: pip install 'irdp[cluster]'")
+    with socket.socket() as s:  # a port that was free a moment ago
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert cli("ingest", recordings[1], "--out", tmp_path / "d.zarr", "--ray", f"127.0.0.1:{port}") == 2
+    assert f"--ray 127.0.0.1:{port}: no Ray cluster answers there" in capsys.readouterr().err
     assert not (tmp_path / "d.zarr").exists()
 
 
