@@ -177,5 +177,14 @@ def test_ray_worker_killed_mid_file_loses_nothing_committed(recordings, serial, 
         watcher.join()
         assert killed
         assert_same_dataset(ref, out)
+        # What the killed attempt leaves is its hidden, never-read stage (see docs/scale.md).
+        left = {q.name for q in tmp_path.iterdir()} - {
+            "long.mcap",
+            "ray.zarr",
+            "ref.zarr",
+            ".ray.zarr.lock",
+            ".ref.zarr.lock",
+        }
+        assert all(name.startswith("..ray.zarr.stage-") for name in left), left
     finally:
         ray.shutdown()
