@@ -60,7 +60,7 @@ def ingest_on_ray(
             try:
                 return ray.get(ref)
             except ray.exceptions.RayError as err:  # the task died, not the file: reported like a bad file
-                return ClusterError(f"{path}: ingest task failed on the cluster: {_first_line(err)}"), None
+                return ClusterError(f"{path}: ingest task failed on the cluster: {_one_line(err)}"), None
 
         # Two tasks per CPU in flight: workers stay busy while the driver commits, and at most
         # that many finished stages wait on disk for the one ahead of them.
@@ -156,7 +156,7 @@ def _connect(ray: Any, address: str) -> bool:
         else:
             ray.init(address=address, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as err:
-        raise ClusterError(f"--ray {address}: cannot connect to the Ray cluster: {_first_line(err)}") from None
+        raise ClusterError(f"--ray {address}: cannot connect to the Ray cluster: {_one_line(err)}") from None
     return True
 
 
@@ -176,6 +176,6 @@ def _check_reachable(address: str) -> None:
         ) from None
 
 
-def _first_line(err: BaseException) -> str:
+def _one_line(err: BaseException) -> str:
     lines = [line.strip() for line in str(err).splitlines() if line.strip()]
     return " ".join(lines[-1:]) or type(err).__name__  # a RayTaskError's last line is the cause
