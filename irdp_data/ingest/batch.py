@@ -25,20 +25,25 @@ _Result = IngestReport | IrdpError  # what one input came to; an error pickles a
 
 
 def ingest_files(
-    paths: list[str | Path], out: str | Path, cfg: IngestConfig, *, progress: bool = True
+    paths: list[str | Path], out: str | Path, cfg: IngestConfig, *, progress: bool = True, ray: str | None = None
 ) -> list[IngestReport]:
     """Ingest several recordings into `out`, one episode each, `cfg.jobs` at a time.
 
     With jobs > 1 each file is ingested by a worker process into a private dataset, which is then
     copied into `out` under its lock (the only serialised part). A bad file raises its IrdpError
     (episodes committed before it stay) unless cfg.skip_bad: then it is reported as "failed"
-    and the batch carries on.
+    and the batch carries on. With `ray` ("local" or a cluster address) the files are Ray tasks
+    instead (ray_batch.py), committed here in input order.
     """
     resolved = config_to_dict(cfg)
     root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
     reports: list[IngestReport] = []
     done = _Tally(cfg.skip_bad, reports).add
-    if cfg.jobs == 1:
+    if ray is not None:
+        from irdp_data.ingest.ray_batch import ingest_on_ray  # here: ray is an optional extra
+
+        ingest_on_ray(paths, out, cfg, root, done, ray)
+    elif cfg.jobs == 1:
         _ingest_in_process(paths, out, cfg, root, progress, done)
     else:
         _ingest_in_workers(paths, out, cfg, root, done)
@@ -125,7 +130,9 @@ def _exit_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, daemon=True, name="irdp-parent-watch").start()
 
 
-def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> tuple[_Result, str | None]:
+def _stage_worker(
+    path: str, target: str, cfg: IngestConfig, position: int, progress: bool = True
+) -> tuple[_Result, str | None]:
     """In a worker process: ingest one file into a private dataset beside the target.
 
     Returns (report, stage folder) or (the error, None); IrdpErrors pickle as their one line.
@@ -141,7 +148,7 @@ def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> t
                 msg = f"skipped {path}: already in {target} as episode {known.index(sha256)} (sha256 {sha256[:12]})"
                 return IngestReport(path, "skipped", msg, episode=known.index(sha256)), None
         with DatasetWriter(stage) as w:
-            report = ingest_file(path, w, cfg, progress_position=position)
+            report = ingest_file(path, w, cfg, progress=progress, progress_position=position)
         return report, str(stage)
     except IrdpError as err:
         _remove_stage(stage)
