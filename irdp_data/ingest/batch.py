@@ -131,15 +131,18 @@ def _exit_with_parent(parent_pid: int) -> None:
 
 
 def _stage_worker(
-    path: str, target: str, cfg: IngestConfig, position: int, progress: bool = True
+    path: str, target: str, cfg: IngestConfig, position: int, progress: bool = True, owner_pid: int | None = None
 ) -> tuple[_Result, str | None]:
     """In a worker process: ingest one file into a private dataset beside the target.
 
-    Returns (report, stage folder) or (the error, None); IrdpErrors pickle as their one line.
+    The stage is named after the ingest process that owns it (`owner_pid`; by default this
+    worker's parent, the `--jobs` ingest), not the worker, so the next writer can tell a live
+    batch's stages from a killed one's. Returns (report, stage folder) or (the error, None);
+    IrdpErrors pickle as their one line.
     """
     from irdp_data.store import DatasetWriter, open_dataset, stage_name
 
-    stage = stage_name(Path(target), os.getppid())  # owned by the ingest process, not this worker
+    stage = stage_name(Path(target), owner_pid if owner_pid is not None else os.getppid())
     try:
         if (Path(target) / "zarr.json").is_file():
             sha256, _ = source_digest(path)

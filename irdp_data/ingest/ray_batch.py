@@ -51,10 +51,10 @@ def ingest_on_ray(
         # max_retries: a task whose worker process died (killed, out of memory) runs once more;
         # a file that raises is not retried (its IrdpError comes back as the task's value).
         task = ray.remote(num_cpus=1, max_retries=1)(_stage_in_cwd)
-        cwd = os.getcwd()
+        cwd, driver_pid = os.getcwd(), os.getpid()  # stages are owned by this driver, not a worker's raylet
 
         def submit(i: int, path: str) -> Any:
-            return task.remote(cwd, path, str(out), cfg, i % max(1, cpus))
+            return task.remote(cwd, path, str(out), cfg, i % max(1, cpus), driver_pid)
 
         def result(ref: Any, path: str) -> tuple[_Result, str | None]:
             try:
@@ -118,7 +118,9 @@ def commit_in_order(
         raise
 
 
-def _stage_in_cwd(cwd: str, path: str, target: str, cfg: IngestConfig, position: int) -> tuple[_Result, str | None]:
+def _stage_in_cwd(
+    cwd: str, path: str, target: str, cfg: IngestConfig, position: int, owner_pid: int
+) -> tuple[_Result, str | None]:
     """The Ray task: `_stage_worker` from the driver's working directory, so relative inputs,
     the stage folder and the messages read as with --jobs 1 (this needs the shared filesystem
     mounted at the same path on every node)."""
@@ -129,7 +131,7 @@ def _stage_in_cwd(cwd: str, path: str, target: str, cfg: IngestConfig, position:
                             "filesystem mounted at the same path on every node"), None  # fmt: skip
     # No progress bars: Ray would interleave every worker's in the driver's output; the driver
     # prints a line per committed file instead.
-    return _stage_worker(path, target, cfg, position, progress=False)
+    return _stage_worker(path, target, cfg, position, progress=False, owner_pid=owner_pid)
 
 
 def _import_ray() -> Any:
