@@ -54,6 +54,8 @@ class NoiseSchedule:
     def __init__(self, cfg: DiffusionConfig) -> None:
         self.cfg = cfg
         self.alphas_cumprod = _squared_cosine_alphas_cumprod(cfg.train_steps).float()
+        self._ddim_coefs: dict[tuple[int, int], tuple[float, float, float, float]] = {}
+        self._step_batches: dict[tuple[int, torch.device], list[torch.Tensor]] = {}
 
     def _coef(self, k: torch.Tensor, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         abar = self.alphas_cumprod.to(like.device)[k].view(-1, *([1] * (like.dim() - 1)))
@@ -77,11 +79,24 @@ class NoiseSchedule:
         ratio = self.cfg.train_steps // self.cfg.inference_steps
         return [i * ratio for i in reversed(range(self.cfg.inference_steps))]
 
+    def step_batches(self, batch: int, device: torch.device) -> list[torch.Tensor]:
+        """The DDIM steps as (batch,) long tensors, made once per (batch, device) and kept (read only)."""
+        key = (batch, device)
+        if key not in self._step_batches:
+            with torch.inference_mode(False):  # ordinary tensors, whatever mode the first call ran in
+                self._step_batches[key] = [torch.full((batch,), k, dtype=torch.long, device=device) for k in self.timesteps()]
+        return self._step_batches[key]
+
     def ddim_step(self, out: torch.Tensor, k: int, k_prev: int, x: torch.Tensor) -> torch.Tensor:
-        """One eta = 0 DDIM step from step k to k_prev (k_prev < 0 means the clean sample)."""
-        abar = self.alphas_cumprod[k].item()
-        abar_prev = self.alphas_cumprod[k_prev].item() if k_prev >= 0 else 1.0
-        a, s = math.sqrt(abar), math.sqrt(1.0 - abar)
+        """One eta = 0 DDIM step from step k to k_prev (k_prev < 0 means the clean sample); the
+        only implementation (the streaming runner calls it too, on a few rows: its scalars are
+        computed once per (k, k_prev) and kept, as a step is a handful of tiny tensor ops)."""
+        coefs = self._ddim_coefs.get((k, k_prev))
+        if coefs is None:
+            abar = self.alphas_cumprod[k].item()
+            abar_prev = self.alphas_cumprod[k_prev].item() if k_prev >= 0 else 1.0
+            coefs = self._ddim_coefs[(k, k_prev)] = (math.sqrt(abar), math.sqrt(1.0 - abar), math.sqrt(abar_prev), math.sqrt(1.0 - abar_prev))
+        a, s, a_prev, s_prev = coefs
         if self.cfg.prediction == "eps":
             x0, eps = (x - s * out) / a, out
         elif self.cfg.prediction == "sample":
@@ -90,7 +105,7 @@ class NoiseSchedule:
             x0, eps = a * x - s * out, a * out + s * x
         if self.cfg.clip_sample:
             x0 = x0.clamp(-1.0, 1.0)
-        return math.sqrt(abar_prev) * x0 + math.sqrt(1.0 - abar_prev) * eps
+        return a_prev * x0 + s_prev * eps
 
 
 def ddim_sample(
@@ -98,9 +113,7 @@ def ddim_sample(
 ) -> torch.Tensor:
     """Run DDIM from `noise` (B, L, A); `denoise(x, k_b)` returns the model output for batch steps k_b."""
     x = noise
-    steps = schedule.timesteps()
     ratio = schedule.cfg.train_steps // schedule.cfg.inference_steps
-    for k in steps:
-        k_b = torch.full((x.shape[0],), k, dtype=torch.long, device=x.device)
+    for k, k_b in zip(schedule.timesteps(), schedule.step_batches(x.shape[0], x.device)):
         x = schedule.ddim_step(denoise(x, k_b), k, k - ratio, x)
     return x

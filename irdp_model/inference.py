@@ -49,17 +49,15 @@ steps): the paper's attention figure (`Runner.attention`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from irdp_data.errors import ConfigError
-from irdp_model.diffusion import DiffusionConfig, NoiseSchedule, ddim_sample
-from irdp_model.model import CausalTransformerDenoiser, DecoderBlock, SlowContext, sinusoidal_embedding
+from irdp_model.diffusion import ddim_sample
+from irdp_model.model import CausalTransformerDenoiser, SlowContext
 from irdp_model.policy import ActionChunk, Policy, chunk_wrench_rows
 
 __all__ = [
@@ -135,166 +133,53 @@ class AttentionShare:
     other: float  # time and proprioception tokens
 
 
-def _ddim_coefs(schedule: NoiseSchedule, k: int, k_prev: int) -> tuple[float, float, float, float]:
-    """The scalars `NoiseSchedule.ddim_step` computes for (k, k_prev): sqrt(abar), sqrt(1 - abar) and the same of k_prev."""
-    abar = schedule.alphas_cumprod[k].item()
-    abar_prev = schedule.alphas_cumprod[k_prev].item() if k_prev >= 0 else 1.0
-    return math.sqrt(abar), math.sqrt(1.0 - abar), math.sqrt(abar_prev), math.sqrt(1.0 - abar_prev)
-
-
-def _ddim_update(cfg: DiffusionConfig, coefs: tuple[float, float, float, float], out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """`NoiseSchedule.ddim_step` with its scalars precomputed (same operations in the same order: bit-identical, tested)."""
-    a, s, a_prev, s_prev = coefs
-    if cfg.prediction == "eps":
-        x0, eps = (x - s * out) / a, out
-    elif cfg.prediction == "sample":
-        x0, eps = out, (x - a * out) / s
-    else:
-        x0, eps = a * x - s * out, a * out + s * x
-    if cfg.clip_sample:
-        x0 = x0.clamp(-1.0, 1.0)
-    return a_prev * x0 + s_prev * eps
-
-
-def _block_params(blk: DecoderBlock) -> dict[str, Any]:
-    """References (no copies) to one decoder block's parameters, as (weight, bias) pairs for
-    `F.linear` and (shape, weight, bias, eps) for `F.layer_norm`. (Fusing the query and key/value
-    projections into one matmul, or transposed weight copies, measured no faster here.)"""
-    sa, ca, mlp = blk.self_attn, blk.cross_attn, blk.mlp
-    assert isinstance(mlp[0], torch.nn.Linear) and isinstance(mlp[1], torch.nn.GELU) and isinstance(mlp[3], torch.nn.Linear)
-    lin = lambda m: (m.weight, m.bias)  # noqa: E731
-    return {"ln": [(n.normalized_shape, n.weight, n.bias, n.eps) for n in (blk.norm1, blk.norm2, blk.norm3)],
-            "q": lin(sa.q), "kv": lin(sa.kv), "self_out": lin(sa.out), "cross_q": lin(ca.q), "cross_kv": lin(ca.kv),
-            "cross_out": lin(ca.out), "mlp_in": lin(mlp[0]), "gelu": mlp[1].approximate, "mlp_out": lin(mlp[3])}  # fmt: skip
-
-
-class _PrefixCache:
-    """Incremental DDIM over a growing prefix of one chunk (see the module docstring).
-
-    Mirrors `CausalTransformerDenoiser.forward` row-wise on the model's weights: functional ops
-    (no module hooks), rows as 2-D (L, D) matrices, attention 4-D as the model has it (a 3-D
-    call falls back to the slower unfused CPU kernel), all under `torch.inference_mode`: a fast
-    step is ~1000 tiny ops, so per-op overhead is much of what it costs. Every layer but
-    attention is per row, and a row attends only to itself and earlier rows, so rows [s0, L) can
-    be computed from the cached keys/values of rows [0, s0). Cached per chunk:
-      - per DDIM step and layer, the self-attention keys/values of the rows done so far
-        (preallocated; a step writes its new rows in place, no concat);
-      - per layer, the cross-attention memory [time, slow..., fast...] for all DDIM steps at
-        once, (steps, 2, 1, heads, 1 + S + horizon, dk): the time-token part per step, the slow and
-        the fast-token parts shared (fast tokens do not depend on the DDIM step, so their keys
-        and values are computed once per fast step, not once per DDIM step);
-      - the DDIM coefficients of the fixed time steps and the finished rows;
-      - the fast tokens and the raw wrench rows they came from (`encode_fast` continues the GRU)."""
+class _ChunkState:
+    """The incremental fast steps of one chunk (see the module docstring): the denoiser's
+    `DenoiserCache`, the raw wrench rows and fast tokens of the last step, and the denoised rows.
+    Works out which rows changed since the last step and calls the model's own incremental
+    mode on those: `encode_fast` continuing the GRU, `ddim_sample` over `denoise` with the cache."""
 
     def __init__(self, policy: Policy, slow: SlowContext) -> None:
-        den = policy.model.denoiser
-        assert isinstance(den, CausalTransformerDenoiser) and not den.training
-        self.den, self.cfg = den, policy.schedule.cfg
-        self.blocks = [_block_params(blk) for blk in den.blocks]
-        steps = policy.schedule.timesteps()
-        ratio = self.cfg.train_steps // self.cfg.inference_steps
-        self.coefs = [_ddim_coefs(policy.schedule, k, k - ratio) for k in steps]
-        self.n_mem = 1 + slow.tokens.shape[1]  # memory = [time, slow..., fast...]
-        self.fast: torch.Tensor | None = None  # (1, n, D) fast tokens of the rows done so far
-        self.wrench: np.ndarray | None = None  # (n, 6) raw wrench rows of the last `encode_fast` ...
-        self.enc_fast: torch.Tensor | None = None  # ... and their tokens (1, n, D)
-        self.gru_rows = 0  # wrench rows the last `encode_fast` ran the GRU on
-        self.last_rows = 0  # rows the last `sample` ran the layers on (l - lag + 1 after the first step)
-        h, d = den.horizon, den.action_pos.shape[-1]
-        blk0 = den.blocks[0].self_attn
-        self.heads, self.dk, self.d = blk0.h, blk0.dk, d
-        self.dev = dev = den.action_pos.device
+        self.policy, self.slow = policy, slow
         with torch.inference_mode():
-            self.done = torch.empty(h, den.head.out_features, device=dev)  # denoised rows (the first n valid)
-            self.self_kv = [[torch.empty(2, 1, self.heads, h, self.dk, device=dev) for _ in den.blocks] for _ in steps]
-            # the time tokens of all DDIM steps in one batch: (steps, D)
-            t = den.mem_norm(den.time_mlp(sinusoidal_embedding(torch.tensor(steps, device=dev), den.time_dim)))
-            self.mem: list[torch.Tensor] = []
-            for blk, (k_slow, v_slow) in zip(den.blocks, slow.kv):
-                t_k, t_v = blk.cross_attn.keys_values(t[None])  # (1, heads, steps, dk)
-                mem = torch.empty(len(steps), 2, 1, self.heads, self.n_mem + h, self.dk, device=dev)
-                mem[:, 0, :, :, 0], mem[:, 1, :, :, 0] = t_k.permute(2, 0, 1, 3), t_v.permute(2, 0, 1, 3)
-                mem[:, 0, :, :, 1 : self.n_mem], mem[:, 1, :, :, 1 : self.n_mem] = k_slow, v_slow
-                self.mem.append(mem)
+            self.cache = policy.model.new_cache(slow, policy.schedule.timesteps())
+        self.wrench: np.ndarray | None = None  # (n, 6) raw wrench rows of the last step ...
+        self.fast: torch.Tensor | None = None  # ... and their fast tokens (1, n, D)
+        self.done: torch.Tensor | None = None  # (1, n, A) the denoised prefix of the last step
+        self.gru_rows = 0  # wrench rows the last step ran the GRU on
+        self.last_rows = 0  # prefix rows the last step ran the denoiser on (l - lag + 1 after the first step)
 
-    def encode_fast(self, policy: Policy, wrench: np.ndarray) -> torch.Tensor:
-        """`policy.encode_fast(wrench)` (1, L, D), continuing the GRU from the previous call's
-        hidden state after the leading rows whose raw wrench did not change (a GRU's output is its
-        hidden state, and row j depends on rows <= j only). The first call of a chunk runs the
-        padded GRU as `encode_fast` does; later calls run it on the changed rows (l - lag + 1), so
-        new tokens match the one-shot encoding to float rounding, settled ones bit for bit (tested)."""
+    def _first_changed(self, wrench: np.ndarray) -> int:
+        """The first row whose raw wrench differs from the last step's (rows past the last step count as changed)."""
+        if self.wrench is None:
+            return 0
+        n = min(len(self.wrench), len(wrench))
+        diff = np.flatnonzero((self.wrench[:n] != wrench[:n]).any(axis=1))
+        return int(diff[0]) if diff.size else n
+
+    def step(self, wrench: np.ndarray, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Wrench rows (L, 6) and the chunk's noise prefix (1, L, A) -> (fast tokens (1, L, D), normalised prefix (1, L, A))."""
+        policy, model, n = self.policy, self.policy.model, len(wrench)
         with torch.inference_mode():
-            s0 = 0
-            if self.wrench is not None:
-                n = min(len(self.wrench), len(wrench))
-                diff = np.flatnonzero((self.wrench[:n] != wrench[:n]).any(axis=1))
-                s0 = int(diff[0]) if diff.size else n
-            if s0 == 0:
+            s0 = self._first_changed(wrench)
+            if s0 == 0:  # the chunk's first step: the one-shot (padded) GRU
                 fast = policy.encode_fast(wrench)
                 self.gru_rows = policy.config.window.horizon
-            elif s0 == len(wrench):
-                fast = self.enc_fast[:, :s0]
-                self.gru_rows = 0
+            elif s0 < n:  # a row's fast token depends on the wrench rows up to it only
+                w_n = policy.normalizer.normalize("wrench", torch.as_tensor(np.asarray(wrench[s0:], np.float32), device=self.slow.tokens.device)[None])
+                fast = torch.cat([self.fast[:, :s0], model.encode_fast(w_n, state=self.fast[:, s0 - 1])], dim=1)
+                self.gru_rows = n - s0
             else:
-                enc = policy.model.force_encoder
-                w_n = policy.normalizer.normalize("wrench", torch.as_tensor(np.asarray(wrench[s0:], np.float32), device=self.dev)[None])
-                new, _ = enc.gru(F.gelu(enc.inp(w_n)), self.enc_fast[:, s0 - 1][None].contiguous())
-                fast = torch.cat([self.enc_fast[:, :s0], new], dim=1)
-                self.gru_rows = len(wrench) - s0
-        self.wrench, self.enc_fast = np.array(wrench, copy=True), fast
-        return fast
-
-    def _settled(self, fast: torch.Tensor) -> int:
-        """How many leading rows have the same fast tokens as before (their activations are reused)."""
-        if self.fast is None:
-            return 0
-        n = min(self.fast.shape[1], fast.shape[1])
-        same = (self.fast[0, :n] == fast[0, :n]).all(dim=-1)
-        return int(n if bool(same.all()) else int(torch.nonzero(~same)[0, 0]))
-
-    def sample(self, fast: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """Normalised prefix (1, L, A) for fast tokens (1, L, D) and the chunk's noise prefix (1, L, A)."""
-        with torch.inference_mode():
-            n = noise.shape[1]
-            s0 = self._settled(fast)
-            if n > s0:
-                self._run(fast, noise, s0, n)
-            self.fast = fast
-        return self.done[None, :n].clone()  # outside inference mode: an ordinary tensor for the caller
-
-    def _run(self, fast: torch.Tensor, noise: torch.Tensor, s0: int, n: int) -> None:
-        den, heads, dk, d = self.den, self.heads, self.dk, self.d
-        r, rows, m_end = n - s0, slice(s0, n), self.n_mem + n
-        self.last_rows = r
-        # new row j sees rows <= s0 + j; additive float masks (0 visible, -inf hidden)
-        dev = self.dev
-        hidden = torch.ones(r, n, dtype=torch.bool, device=dev).triu_(diagonal=s0 + 1)
-        causal = torch.zeros(r, n, device=dev).masked_fill_(hidden, float("-inf"))
-        cross_mask = torch.cat([torch.zeros(r, self.n_mem, device=dev), causal], dim=1)
-        norm = den.mem_norm
-        fast_new = F.layer_norm(fast[0, rows] + den.fast_pos[0, rows], norm.normalized_shape, norm.weight, norm.bias, norm.eps)
-        for w, mem in zip(self.blocks, self.mem):  # fast tokens' memory keys/values, for every DDIM step at once
-            mem[:, :, :, :, self.n_mem + s0 : m_end] = F.linear(fast_new, *w["cross_kv"]).view(1, r, 2, heads, dk).permute(2, 0, 3, 1, 4)
-        pos = den.action_pos[0, rows]
-        ln_out = (den.norm_out.normalized_shape, den.norm_out.weight, den.norm_out.bias, den.norm_out.eps)
-        x = noise[0, rows]
-        for s, coefs in enumerate(self.coefs):
-            h_x = F.linear(x, den.action_in.weight, den.action_in.bias) + pos
-            for w, kv, mem in zip(self.blocks, self.self_kv[s], self.mem):
-                ln1, ln2, ln3 = w["ln"]
-                h = F.layer_norm(h_x, *ln1)
-                kv[:, :, :, rows] = F.linear(h, *w["kv"]).view(1, r, 2, heads, dk).permute(2, 0, 3, 1, 4)
-                k, v = kv[:, :, :, :n].unbind(0)
-                y = F.scaled_dot_product_attention(F.linear(h, *w["q"]).view(1, r, heads, dk).transpose(1, 2), k, v, attn_mask=causal)
-                h_x = h_x + F.linear(y.transpose(1, 2).reshape(r, d), *w["self_out"])
-                q = F.linear(F.layer_norm(h_x, *ln2), *w["cross_q"]).view(1, r, heads, dk).transpose(1, 2)
-                mk, mv = mem[s, :, :, :, :m_end].unbind(0)
-                y = F.scaled_dot_product_attention(q, mk, mv, attn_mask=cross_mask)
-                h_x = h_x + F.linear(y.transpose(1, 2).reshape(r, d), *w["cross_out"])
-                h_x = h_x + F.linear(F.gelu(F.linear(F.layer_norm(h_x, *ln3), *w["mlp_in"]), approximate=w["gelu"]), *w["mlp_out"])
-            out = F.linear(F.layer_norm(h_x, *ln_out), den.head.weight, den.head.bias)
-            x = _ddim_update(self.cfg, coefs, out, x)
-        self.done[rows] = x
+                fast, self.gru_rows = self.fast[:, :n], 0
+            start = min(s0, 0 if self.done is None else self.done.shape[1])  # rows before it: same noise, same fast tokens
+            self.last_rows = n - start
+            out = self.done[:, :n] if self.done is not None else None
+            if n > start:
+                fast_new, steps = fast[:, start:], iter(self.cache.steps)
+                x = ddim_sample(lambda z, k: model.denoise(z, k, self.slow, fast_new, next(steps), start), noise[:, start:n], policy.schedule)
+                out = x if start == 0 else torch.cat([self.done[:, :start], x], dim=1)
+            self.wrench, self.fast, self.done = np.array(wrench, copy=True), fast, out
+        return fast, out.clone()  # the prefix outside inference mode: an ordinary tensor for the caller
 
 
 class Runner:
@@ -311,7 +196,7 @@ class Runner:
             raise ConfigError("inference.record_attention: this model has no attention layers (the U-Net baseline)")
         # attention figures need the weights of the full call, so recording turns the incremental path off
         self._incremental = cfg.incremental and not cfg.record_attention and isinstance(self.model.denoiser, CausalTransformerDenoiser)
-        self._cache: _PrefixCache | None = None
+        self._cache: _ChunkState | None = None
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -351,11 +236,9 @@ class Runner:
         self.chunk_start = self.step_index
         self.slow = self._encode_slow(self.chunk_start)
         self.noise = self.policy.initial_noise(self.generator)
-        self._cache = _PrefixCache(self.policy, self.slow) if self._incremental else None
+        self._cache = _ChunkState(self.policy, self.slow) if self._incremental else None
 
     def _sample(self, fast: torch.Tensor | None, noise: torch.Tensor) -> torch.Tensor:
-        if self._cache is not None and fast is not None:
-            return self._cache.sample(fast, noise)
         if not self._attn:
             return self.policy.sample(self.slow, fast, noise)
         shares: list[np.ndarray] = []
@@ -412,9 +295,8 @@ class ConsistentRunner(Runner):
         length = self.h_o + i + self.cfg.latency_steps
         rows = chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, length, self.lag)
         if self._cache is not None:
-            fast = self._cache.encode_fast(self.policy, rows)
-        else:
-            fast = self.policy.encode_fast(rows)
+            return self._cache.step(rows, self.noise[:, :length])
+        fast = self.policy.encode_fast(rows)
         return fast, self._sample(fast, self.noise[:, :length])
 
     def act(self, obs: ObsRow) -> Target:

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -36,7 +36,7 @@ from torch import nn
 
 from irdp_data.errors import ConfigError
 
-__all__ = ["ModelConfig", "SlowContext", "ResNet18GN", "ForceGRU", "ImplicitRDP"]
+__all__ = ["ModelConfig", "SlowContext", "KVCache", "DenoiserCache", "ResNet18GN", "ForceGRU", "ImplicitRDP"]
 
 
 @dataclass
@@ -120,14 +120,19 @@ class ForceGRU(nn.Module):
         self.inp = nn.Linear(6, d_model)
         self.gru = nn.GRU(d_model, d_model, batch_first=True)
 
-    def forward(self, wrench: torch.Tensor) -> torch.Tensor:
+    def forward(self, wrench: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """(B, L, 6) normalised wrench, L <= horizon -> (B, L, D).
 
-        Padded to the horizon and cut back, for the reason given in CausalTransformerDenoiser:
-        the GRU is causal, and equal shapes make the first L outputs bit-identical."""
+        Without `state`: rows 0 .. L - 1, padded to the horizon and cut back, for the reason given
+        in CausalTransformerDenoiser: the GRU is causal, and equal shapes make the first L outputs
+        bit-identical. With `state` (B, D), the token of the row before wrench[:, 0] (a GRU's
+        output is its hidden state): the GRU continues from there on these rows only (the
+        incremental mode; equal to the one-shot tokens to float rounding, tested)."""
         n = wrench.shape[1]
         if n > self.horizon:
             raise ValueError(f"encode_fast: expected at most {self.horizon} wrench rows, got {n}")
+        if state is not None:
+            return self.gru(F.gelu(self.inp(wrench)), state[None].contiguous())[0]
         out, _ = self.gru(F.gelu(self.inp(F.pad(wrench, (0, 0, 0, self.horizon - n)))))
         return out[:, :n]
 
@@ -140,7 +145,44 @@ def sinusoidal_embedding(k: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 # --------------------------------------------------------------------------------------------
-# Attention with masks and cacheable keys/values.
+# Attention with masks and a key/value cache (the incremental mode of the denoiser).
+
+
+class KVCache:
+    """Keys and values of one self-attention layer, (2, B, heads, capacity, dk) preallocated:
+    rows [0, length) are valid. `write(pos, kv)` stores the new rows' keys/values at pos ..
+    (overwriting any from pos on) and returns those of rows [0, pos + r), so a query row sees
+    the earlier rows without recomputing them."""
+
+    def __init__(self, buffer: torch.Tensor) -> None:
+        self.buffer, self.length = buffer, 0
+
+    def write(self, pos: int, kv: torch.Tensor) -> torch.Tensor:
+        if pos > self.length:
+            raise ValueError(f"KVCache.write: rows [0, {self.length}) are cached, got position {pos}")
+        end = pos + kv.shape[3]
+        self.buffer[:, :, :, pos:end] = kv
+        self.length = end
+        return self.buffer[:, :, :, :end]
+
+
+# The hot layers below are written for the incremental fast step, ~1000 ops on 1-3 rows, whose
+# cost is mostly per-op overhead on a CPU (measured here): they reach submodules and parameters
+# through the `_modules` / `_parameters` dicts (an `nn.Module.__getattr__` costs ~1 us), call
+# functional ops and each other's `forward` (a module call's hook dispatch costs as much as a
+# 1-row matmul), skip dropout's call in eval, and keep the tokens as a 2-D (B * L, D) matrix
+# (a 1-row matmul on a 3-D input is slower). Same ops on the same parameters in training; the
+# state_dict is unchanged.
+
+
+def _linear(m: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    p = m._parameters
+    return F.linear(x, p["weight"], p["bias"])
+
+
+def _layer_norm(m: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    p = m._parameters
+    return torch.layer_norm(x, m.normalized_shape, p["weight"], p["bias"], m.eps)
 
 
 class Attention(nn.Module):
@@ -156,24 +198,37 @@ class Attention(nn.Module):
         self.record = False
         self.weights: torch.Tensor | None = None
 
-    def keys_values(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, L, D) -> keys, values (B, heads, L, dk)."""
-        b, n, _ = x.shape
-        k, v = self.kv(x).view(b, n, 2, self.h, self.dk).permute(2, 0, 3, 1, 4)
-        return k, v
+    def keys_values(self, x: torch.Tensor, batch: int | None = None) -> torch.Tensor:
+        """(B, L, D), or rows (B * L, D) with `batch` = B -> keys and values stacked, (2, B, heads, L, dk)."""
+        b = x.shape[0] if batch is None else batch
+        return _linear(self._modules["kv"], x).view(b, -1, 2, self.h, self.dk).permute(2, 0, 3, 1, 4)
 
-    def forward(self, x: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """x (B, Lq, D) attends to k, v (B, heads, Lk, dk) where mask (Lq, Lk) is True."""
-        b, n, d = x.shape
-        q = self.q(x).view(b, n, self.h, self.dk).transpose(1, 2)
+    def forward(self, x: torch.Tensor, batch: int, mask: torch.Tensor | None, kv: torch.Tensor | None = None,
+                cache: KVCache | None = None, pos: int = 0) -> torch.Tensor:
+        """x (B * Lq, D), the rows of `batch` = B sequences, attends where mask (Lq, Lk) is True (None:
+        everywhere) to kv, (2, B, heads, Lk, dk) or a (keys, values) pair (cross-attention) or, when kv is None, to its own
+        keys/values (self-attention); with a cache, x holds rows pos .. pos + Lq - 1 of each
+        sequence and also attends to the cached rows before pos. Returns (B * Lq, D)."""
+        if kv is None:  # self-attention (`keys_values`, inlined: this is the hot path)
+            p = self._modules["kv"]._parameters
+            kv = F.linear(x, p["weight"], p["bias"]).view(batch, -1, 2, self.h, self.dk).permute(2, 0, 3, 1, 4)
+        if cache is not None:
+            kv = cache.write(pos, kv)
+        k, v = kv if type(kv) is tuple else kv.unbind(0)
+        p, n = self._modules["q"]._parameters, x.shape[0] // batch
+        q = F.linear(x, p["weight"], p["bias"])
+        # (B, heads, Lq, dk); with one query row the head split is a view, no transpose needed
+        q = q.view(batch, self.h, 1, self.dk) if n == 1 else q.view(batch, n, self.h, self.dk).transpose(1, 2)
         if self.record:
             logits = (q @ k.transpose(-1, -2)) / math.sqrt(self.dk)
-            w = logits.masked_fill(~mask, float("-inf")).softmax(-1)
+            w = logits if mask is None else logits.masked_fill(~mask, float("-inf"))
+            w = w.softmax(-1)
             self.weights = w.detach()
             y = w @ v
         else:
             y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
-        return self.out(y.transpose(1, 2).reshape(b, n, d))
+        p = self._modules["out"]._parameters
+        return F.linear((y if n == 1 else y.transpose(1, 2)).reshape(x.shape), p["weight"], p["bias"])
 
 
 class DecoderBlock(nn.Module):
@@ -188,30 +243,93 @@ class DecoderBlock(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(d, cfg.mlp_ratio * d), nn.GELU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.mlp_ratio * d, d))
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, x: torch.Tensor, mem_k: torch.Tensor, mem_v: torch.Tensor, self_mask: torch.Tensor, cross_mask: torch.Tensor) -> torch.Tensor:
-        h = self.norm1(x)
-        k, v = self.self_attn.keys_values(h)
-        x = x + self.drop(self.self_attn(h, k, v, self_mask))
-        x = x + self.drop(self.cross_attn(self.norm2(x), mem_k, mem_v, cross_mask))
-        return x + self.drop(self.mlp(self.norm3(x)))
+    def forward(self, x: torch.Tensor, batch: int, mem_kv: torch.Tensor, self_mask: torch.Tensor | None, cross_mask: torch.Tensor | None,
+                cache: KVCache | None = None, pos: int = 0) -> torch.Tensor:
+        """x (B * L, D): rows pos .. pos + L - 1 of `batch` = B sequences (pos > 0 only with a cache
+        of the earlier rows' self-attention K/V)."""
+        m, train = self._modules, self.training
+        n1, n2, n3 = m["norm1"], m["norm2"], m["norm3"]
+        shape = n1.normalized_shape
+        p = n1._parameters
+        y = m["self_attn"].forward(torch.layer_norm(x, shape, p["weight"], p["bias"], n1.eps), batch, self_mask, cache=cache, pos=pos)
+        x = x + (m["drop"](y) if train else y)
+        p = n2._parameters
+        y = m["cross_attn"].forward(torch.layer_norm(x, shape, p["weight"], p["bias"], n2.eps), batch, cross_mask, kv=mem_kv)
+        x = x + (m["drop"](y) if train else y)
+        fc1, act, fc_drop, fc2 = m["mlp"]._modules.values()
+        p, p1, p2 = n3._parameters, fc1._parameters, fc2._parameters
+        y = F.gelu(F.linear(torch.layer_norm(x, shape, p["weight"], p["bias"], n3.eps), p1["weight"], p1["bias"]), approximate=act.approximate)
+        y = F.linear(fc_drop(y) if train else y, p2["weight"], p2["bias"])
+        return x + (m["drop"](y) if train else y)
 
 
 @dataclass
 class SlowContext:
     """What `encode_slow` returns: slow tokens (B, S, D) and, for the transformer, each layer's
-    cross-attention keys/values of those tokens (computed once, reused for every denoise call)."""
+    cross-attention keys/values of those tokens, (2, B, heads, S, dk) (computed once, reused for
+    every denoise call)."""
 
     tokens: torch.Tensor
-    kv: list[tuple[torch.Tensor, torch.Tensor]] = field(default_factory=list)
+    kv: list[torch.Tensor] = field(default_factory=list)
+
+
+class DenoiserCache:
+    """The incremental state of one chunk for `CausalTransformerDenoiser.forward(..., cache=, pos=)`,
+    made by `new_cache(slow, timesteps)`; `steps[s]` is what the call at DDIM step s takes.
+
+    Per chunk constants, computed here once: per layer the cross-attention memory [time, slow...,
+    fast...] of every DDIM step at once, (steps, 2, B, heads, 1 + S + horizon, dk): the time
+    token's K/V per step, the slow tokens' (from `SlowContext.kv`) shared. The fast tokens' K/V
+    do not depend on the DDIM step either: the first call that brings new fast tokens writes
+    them for all steps, the other DDIM steps of that fast step find them there. Per DDIM step and
+    layer, the self-attention K/V of the rows done so far (`KVCache`)."""
+
+    def __init__(self, den: "CausalTransformerDenoiser", slow: SlowContext, timesteps: list[int]) -> None:
+        if not slow.kv:
+            raise ValueError("new_cache: the slow context has no keys/values (use ImplicitRDP.encode_slow)")
+        b, s = slow.tokens.shape[:2]
+        blk0 = den.blocks[0].self_attn
+        heads, dk, h = blk0.h, blk0.dk, den.horizon
+        dev, dt = slow.tokens.device, slow.tokens.dtype
+        self.slow, self.timesteps, self.n_mem = slow, list(timesteps), 1 + s
+        time = den.time_tokens(torch.tensor(self.timesteps, device=dev))  # (steps, 1, D): all DDIM steps in one batch
+        self.memory: list[torch.Tensor] = []
+        for blk, kv_slow in zip(den.blocks, slow.kv):
+            mem = torch.empty(len(self.timesteps), 2, b, heads, self.n_mem + h, dk, device=dev, dtype=dt)
+            mem[:, :, :, :, :1] = blk.cross_attn.keys_values(time).transpose(0, 1)[:, :, None]
+            mem[:, :, :, :, 1 : self.n_mem] = kv_slow
+            self.memory.append(mem)
+        self.steps = [_StepCache(self, i, [KVCache(torch.empty(2, b, heads, h, dk, device=dev, dtype=dt)) for _ in den.blocks])
+                      for i in range(len(self.timesteps))]  # fmt: skip
+        self.fast_rows = 0  # memory rows of fast tokens that are valid
+        # per fast step: the (fast tokens, pos, rows) of the call, each step's per-layer memory (K, V) and the masks
+        self.src: tuple[torch.Tensor | None, int, int] | None = None
+        self.views: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
+        self.masks: tuple[torch.Tensor | None, torch.Tensor | None] = (None, None)
+        self.action_pos = den.action_pos[:, :0]
+
+
+@dataclass
+class _StepCache:
+    chunk: DenoiserCache
+    index: int  # the DDIM step: timesteps[index]
+    self_kv: list[KVCache]
 
 
 class CausalTransformerDenoiser(nn.Module):
-    """A prefix (L < horizon) is zero-padded to the full horizon and the output cut back to L.
-    The masks hide the padding from earlier positions (exp(-inf) = 0 whatever the padded
-    values), and equal shapes make every floating-point reduction identical, so the first L rows
-    equal the full-length call bit for bit. Padding only the keys is not enough: CPU kernels for
-    matmul and attention change their accumulation order with the number of rows (measured:
-    nn.Linear(256, 1024) on 1..10 rows of one sample differs from the same rows inside 16)."""
+    """One-shot (no cache): a prefix (L < horizon) is zero-padded to the full horizon and the
+    output cut back to L. The masks hide the padding from earlier positions (exp(-inf) = 0
+    whatever the padded values), and equal shapes make every floating-point reduction identical,
+    so the first L rows equal the full-length call bit for bit. Padding only the keys is not
+    enough: CPU kernels for matmul and attention change their accumulation order with the number
+    of rows (measured: nn.Linear(256, 1024) on 1..10 rows of one sample differs from the same
+    rows inside 16).
+
+    Incremental (a `DenoiserCache` step and a position pos): the call gets rows pos .. pos + r - 1
+    only and runs every layer on those r rows, the earlier rows entering through the cached
+    self-attention K/V and fast-token memory. Every layer but attention is per row and a row sees
+    only itself and earlier rows, so the output equals the one-shot call's rows to float rounding
+    (different matmul shapes, so not bit for bit; tested to 1e-5)."""
 
     def __init__(self, cfg: ModelConfig, action_dim: int, horizon: int) -> None:
         super().__init__()
@@ -230,38 +348,94 @@ class CausalTransformerDenoiser(nn.Module):
         if self.fast_pos is not None:
             nn.init.normal_(self.fast_pos, std=0.02)
 
-    def slow_kv(self, slow_tokens: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    def slow_kv(self, slow_tokens: torch.Tensor) -> list[torch.Tensor]:
         mem = self.mem_norm(slow_tokens)
         return [blk.cross_attn.keys_values(mem) for blk in self.blocks]
 
-    def forward(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None) -> torch.Tensor:
+    def time_tokens(self, k: torch.Tensor) -> torch.Tensor:
+        """Diffusion steps (B,) -> normalised time tokens (B, 1, D), the first memory token."""
+        return self.mem_norm(self.time_mlp(sinusoidal_embedding(k, self.time_dim))[:, None])
+
+    def fast_tokens(self, fast: torch.Tensor, pos: int) -> torch.Tensor:
+        """Fast tokens (B, L, D) of rows pos .. -> normalised memory tokens."""
+        return self.mem_norm(fast + self.fast_pos[:, pos : pos + fast.shape[1]])
+
+    def new_cache(self, slow: SlowContext, timesteps: list[int]) -> DenoiserCache:
+        """Incremental state for one chunk denoised with DDIM steps `timesteps` from context `slow`."""
+        return DenoiserCache(self, slow, timesteps)
+
+    def forward(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None,
+                cache: _StepCache | None = None, pos: int = 0) -> torch.Tensor:
+        """noisy (B, L, A), fast (B, L, D) -> (B, L, A). Without a cache: rows 0 .. L - 1 (pos must be 0).
+        With `cache` (a `DenoiserCache.steps` entry: its DDIM step's time token is in the cache, k
+        is not read): rows pos .. pos + L - 1, given that the cache holds rows [0, pos) of this chunk."""
         n = noisy.shape[1]
         if fast is not None and fast.shape[1] != n:
             raise ValueError(f"denoise: expected {n} fast tokens for {n} action tokens, got {fast.shape[1]}")
-        if n > self.horizon:
-            raise ValueError(f"denoise: expected at most {self.horizon} action tokens, got {n}")
-        dev, h = noisy.device, self.horizon
-        if n < h:
-            noisy = F.pad(noisy, (0, 0, 0, h - n))
-            fast = F.pad(fast, (0, 0, 0, h - n)) if fast is not None else None
-        x = self.action_in(noisy) + self.action_pos
-        extra = self.time_mlp(sinusoidal_embedding(k, self.time_dim))[:, None]  # (B, 1, D), always visible
-        if (fast is not None) != (self.fast_pos is not None):
+        if pos + n > self.horizon:
+            raise ValueError(f"denoise: expected rows up to the horizon {self.horizon}, got {pos} + {n}")
+        if (fast is not None) != (self._parameters.get("fast_pos") is not None):
             raise ValueError(f"denoise: fast tokens {'given to a model without SSL' if fast is not None else 'missing for an SSL model'}")
+        if cache is None:
+            if pos:
+                raise ValueError("denoise: a position needs a cache of the rows before it")
+            mems, self_mask, cross_mask, rows = self._one_shot_memory(k, slow, fast)
+            if n < rows:
+                noisy = F.pad(noisy, (0, 0, 0, rows - n))
+            kvs: list[KVCache | None] = [None] * len(self.blocks)
+        else:
+            mems, self_mask, cross_mask = self._cached_memory(cache, slow, fast, pos, n)
+            kvs = cache.self_kv
+        m, (b, rows) = self._modules, noisy.shape[:2]
+        action_pos = self._parameters["action_pos"] if cache is None else cache.chunk.action_pos  # the latter: rows pos .. pos + n - 1
+        x = (_linear(m["action_in"], noisy) + action_pos).view(b * rows, -1)
+        for blk, mem, kv in zip(m["blocks"], mems, kvs):
+            x = blk.forward(x, b, mem, self_mask, cross_mask, kv, pos)
+        out = _linear(m["head"], _layer_norm(m["norm_out"], x)).view(b, rows, -1)
+        return out if rows == n else out[:, :n]  # cut after the head: a 1-row matmul rounds differently
+
+    def _one_shot_memory(self, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None):
+        """Per layer memory K/V [time, slow..., fast...] and the masks of the padded horizon."""
+        h, dev = self.horizon, slow.tokens.device
+        extra = self.time_tokens(k)  # (B, 1, D), always visible
         if fast is not None:
-            extra = torch.cat([extra, fast + self.fast_pos], dim=1)
-        extra = self.mem_norm(extra)
+            extra = torch.cat([extra, self.fast_tokens(F.pad(fast, (0, 0, 0, h - fast.shape[1])), 0)], dim=1)
         s = slow.tokens.shape[1]
         causal = torch.ones(h, h, dtype=torch.bool, device=dev).tril()
         cross_mask = torch.cat([torch.ones(h, 1 + s, dtype=torch.bool, device=dev), causal[:, : h if fast is not None else 0]], dim=1)
-        kv = slow.kv or self.slow_kv(slow.tokens)
-        for blk, (k_slow, v_slow) in zip(self.blocks, kv):
-            k_ex, v_ex = blk.cross_attn.keys_values(extra)
-            # memory order: [time, slow..., fast...]
-            mem_k = torch.cat([k_ex[:, :, :1], k_slow, k_ex[:, :, 1:]], dim=2)
-            mem_v = torch.cat([v_ex[:, :, :1], v_slow, v_ex[:, :, 1:]], dim=2)
-            x = blk(x, mem_k, mem_v, causal, cross_mask)
-        return self.head(self.norm_out(x))[:, :n]  # cut after the head: a 1-row matmul rounds differently
+        mems = []
+        for blk, kv_slow in zip(self.blocks, slow.kv or self.slow_kv(slow.tokens)):
+            kv_ex = blk.cross_attn.keys_values(extra)
+            mems.append(torch.cat([kv_ex[:, :, :, :1], kv_slow, kv_ex[:, :, :, 1:]], dim=3))  # [time, slow..., fast...]
+        return mems, causal, cross_mask, h
+
+    def _cached_memory(self, cache: _StepCache, slow: SlowContext, fast: torch.Tensor | None, pos: int, n: int):
+        """Per layer memory (K, V) of this DDIM step up to fast row pos + n - 1 and the masks of rows
+        pos .. pos + n - 1. The first DDIM step of a fast step (new fast tokens or rows) writes the
+        fast tokens' K/V for every step and slices every step's memory; the others look them up."""
+        chunk = cache.chunk
+        if chunk.slow is not slow:
+            raise ValueError("denoise: the cache was made for another slow context")
+        src = chunk.src
+        if src is None or src[0] is not fast or src[1] != pos or src[2] != n:
+            end = pos + n
+            if fast is not None:
+                if pos > chunk.fast_rows:
+                    raise ValueError(f"denoise: fast rows [0, {chunk.fast_rows}) are cached, got position {pos}")
+                tok = self.fast_tokens(fast, pos)
+                for blk, mem in zip(self.blocks, chunk.memory):  # once for every DDIM step
+                    mem[:, :, :, :, chunk.n_mem + pos : chunk.n_mem + end] = blk.cross_attn.keys_values(tok)
+                chunk.fast_rows = end
+            m_end = chunk.n_mem + (end if fast is not None else 0)
+            chunk.views = [[tuple(mem[i, :, :, :, :m_end].unbind(0)) for mem in chunk.memory] for i in range(len(chunk.steps))]
+            chunk.masks = (None, None)  # one new row sees every cached row and itself: no mask
+            if n > 1:
+                self_mask = torch.ones(n, end, dtype=torch.bool, device=slow.tokens.device).tril(diagonal=pos)
+                visible = torch.ones(n, chunk.n_mem, dtype=torch.bool, device=self_mask.device)
+                chunk.masks = (self_mask, torch.cat([visible, self_mask] if fast is not None else [visible], dim=1))
+            chunk.action_pos = self.action_pos[:, pos:end]
+            chunk.src = (fast, pos, n)
+        return chunk.views[cache.index], *chunk.masks
 
 
 # --------------------------------------------------------------------------------------------
@@ -377,13 +551,24 @@ class ImplicitRDP(nn.Module):
         kv = self.denoiser.slow_kv(slow) if isinstance(self.denoiser, CausalTransformerDenoiser) else []
         return SlowContext(tokens=slow, kv=kv)
 
-    def encode_fast(self, wrench: torch.Tensor) -> torch.Tensor | None:
-        """(B, L, 6) normalised wrench -> (B, L, D) causal fast tokens; None for models without SSL."""
-        return self.force_encoder(wrench) if self.force_encoder is not None else None
+    def encode_fast(self, wrench: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor | None:
+        """(B, L, 6) normalised wrench -> (B, L, D) causal fast tokens; None for models without SSL.
+        `state` (B, D): continue from the token of the row before wrench[:, 0] (see ForceGRU)."""
+        return self.force_encoder(wrench, state) if self.force_encoder is not None else None
 
-    def denoise(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None) -> torch.Tensor:
-        """(B, L, A) noisy chunk prefix (L <= horizon), k (B,) diffusion steps -> (B, L, A) model output."""
-        return self.denoiser(noisy, k, slow, fast)
+    def denoise(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None,
+                cache: Any = None, pos: int = 0) -> torch.Tensor:
+        """(B, L, A) noisy chunk prefix (L <= horizon), k (B,) diffusion steps -> (B, L, A) model output.
+        With `cache` (an entry of `new_cache(...).steps`, transformer only): rows pos .. pos + L - 1."""
+        if cache is None:
+            return self.denoiser(noisy, k, slow, fast)
+        return self.denoiser(noisy, k, slow, fast, cache, pos)
+
+    def new_cache(self, slow: SlowContext, timesteps: list[int]) -> DenoiserCache:
+        """The incremental denoiser's state for one chunk (transformer only; see DenoiserCache)."""
+        if not isinstance(self.denoiser, CausalTransformerDenoiser):
+            raise ValueError("new_cache: the U-Net denoiser has no incremental mode (it is not causal)")
+        return self.denoiser.new_cache(slow, timesteps)
 
     def encode_window(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor) -> tuple[SlowContext, torch.Tensor | None]:
         """Both encoders on a dataset window: wrench (B, horizon, 6) one row per chunk row, lagging

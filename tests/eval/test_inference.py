@@ -8,13 +8,10 @@ import torch
 from tiny_policies import random_rows, tiny_policy
 
 from irdp_data.errors import ConfigError
-from irdp_model.diffusion import DiffusionConfig, NoiseSchedule
 from irdp_model.inference import (
     ConsistentRunner,
     InferenceConfig,
     RecedingHorizonRunner,
-    _ddim_coefs,
-    _ddim_update,
     chunk_wrench_rows,
     make_runner,
 )
@@ -164,57 +161,46 @@ def test_attention_shares_are_recorded_per_step_and_sum_to_one() -> None:
 def test_incremental_path_runs_only_new_rows_and_matches_the_full_prefix_path(latency: int, lag: int) -> None:
     policy = tiny_policy("implicitrdp", fast_lag_steps=lag)
     rows_seen: list[int] = []
-    handle = policy.model.denoiser.action_in.register_forward_hook(lambda m, inp, out: rows_seen.append(inp[0].shape[1]))
+    handle = policy.model.denoiser.register_forward_pre_hook(lambda m, args: rows_seen.append(args[0].shape[1]))
     fast = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=latency, seed=9))
     full = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=latency, seed=9, incremental=False))
     steps = policy.config.diffusion.inference_steps
-    h_o, horizon = policy.config.window.n_obs_steps, policy.config.window.horizon
+    h_o = policy.config.window.n_obs_steps
     for n, row in enumerate(random_rows(9, seed=10)):
         rows_seen.clear()
         a = fast.act(row)
         i = n % 6
         # chunk start: the h_o + l rows of the first prefix; then the new row and the l - lag held
         # rows whose wrench got observed (none when the lag covers the latency)
-        assert fast._cache.last_rows == (h_o + latency if i == 0 else 1 + max(0, latency - lag)), (n, fast._cache.last_rows)
-        assert rows_seen == []  # the functional fast path never calls the full-horizon denoiser
+        expected = h_o + latency if i == 0 else 1 + max(0, latency - lag)
+        assert fast._cache.last_rows == expected, (n, fast._cache.last_rows)
+        assert rows_seen == [expected] * steps  # the same denoiser module, on the changed rows only
         rows_seen.clear()
         b = full.act(row)
-        assert rows_seen == [horizon] * steps  # the full path denoises the padded horizon every step
+        assert rows_seen == [h_o + i + latency] * steps  # the full path denoises the whole prefix every step
         np.testing.assert_allclose(a.pos_m, b.pos_m, atol=1e-6)
         np.testing.assert_allclose(a.chunk.raw, b.chunk.raw, rtol=1e-5, atol=1e-5)  # k_adp is ~1e4 N/m
     handle.remove()
 
 
-@pytest.mark.parametrize("prediction", ["v", "eps", "sample"])
-@pytest.mark.parametrize("clip", [True, False])
-def test_precomputed_ddim_coefficients_give_the_schedules_step_bit_for_bit(prediction: str, clip: bool) -> None:
-    schedule = NoiseSchedule(DiffusionConfig(prediction=prediction, clip_sample=clip))
-    ratio = schedule.cfg.train_steps // schedule.cfg.inference_steps
-    gen = torch.Generator().manual_seed(0)
-    for k in schedule.timesteps():
-        out, x = torch.randn(3, 10, generator=gen), 2.0 * torch.randn(3, 10, generator=gen)
-        expected = schedule.ddim_step(out, k, k - ratio, x)
-        torch.testing.assert_close(_ddim_update(schedule.cfg, _ddim_coefs(schedule, k, k - ratio), out, x), expected, atol=0, rtol=0)
-
-
-def test_prefix_cache_memory_keys_values_match_the_modules_at_every_ddim_step() -> None:
+def test_chunk_cache_memory_keys_values_match_the_modules_at_every_ddim_step() -> None:
     """The cross-attention memory is filled once per chunk (time, slow) and once per fast step for
-    all DDIM steps (fast tokens): it must equal [time_k, slow, fast] as the denoiser builds it."""
+    all DDIM steps (fast tokens): it must equal [time_k, slow, fast] as the one-shot call builds it."""
     policy = tiny_policy("implicitrdp")
     den = policy.model.denoiser
     runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=4))
     for row in random_rows(4, seed=11):
         runner.act(row)
-    cache, n = runner._cache, runner._cache.fast.shape[1]
+    state = runner._cache
+    cache, n = state.cache, state.fast.shape[1]
+    assert cache.fast_rows == n
     with torch.no_grad():
-        extra_fast = den.mem_norm(cache.fast + den.fast_pos[:, :n])
+        extra_fast = den.mem_norm(state.fast + den.fast_pos[:, :n])
         for s, k in enumerate(policy.schedule.timesteps()):
             t = den.mem_norm(den.time_mlp(sinusoidal_embedding(torch.tensor([k]), den.time_dim))[:, None])
-            for blk, (k_slow, v_slow), mem in zip(den.blocks, runner.slow.kv, cache.mem):
-                t_kv, f_kv = blk.cross_attn.keys_values(t), blk.cross_attn.keys_values(extra_fast)
-                for j in range(2):  # keys, values
-                    expected = torch.cat([t_kv[j], (k_slow, v_slow)[j], f_kv[j]], dim=2)
-                    torch.testing.assert_close(mem[s, j, :, :, : cache.n_mem + n], expected, atol=1e-6, rtol=0)
+            for blk, kv_slow, mem in zip(den.blocks, runner.slow.kv, cache.memory):
+                expected = torch.cat([blk.cross_attn.keys_values(t), kv_slow, blk.cross_attn.keys_values(extra_fast)], dim=3)
+                torch.testing.assert_close(mem[s, :, :, :, : cache.n_mem + n], expected, atol=1e-6, rtol=0)
 
 
 def test_incremental_fast_tokens_continue_the_gru_and_match_the_one_shot_encoding() -> None:
@@ -231,6 +217,7 @@ def test_incremental_fast_tokens_continue_the_gru_and_match_the_one_shot_encodin
         lag = policy.config.window.fast_lag_steps
         assert cache.gru_rows == (policy.config.window.horizon if i == 0 else 3 - lag)  # padded first call, then l - lag + 1 rows
         fast = cache.fast
+        assert fast.shape[1] == length
         expected = policy.encode_fast(chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length, runner.lag))
         torch.testing.assert_close(fast, expected, atol=1e-6, rtol=0)
         if previous is not None:  # the rows observed before this step: reused, not recomputed
