@@ -6,11 +6,11 @@
 Per preset (random weights: latency does not depend on the values), in one run on the same
 inputs and the same chunk:
   cached      `ConsistentRunner.act` on a fast step: the GRU continued over the wrench rows that
-              changed, then 8 DDIM steps that run the denoiser only on those rows (l - lag + 1:
-              one with the defaults l = window.fast_lag_steps = 1),
-              reusing the cached slow tokens, the memory keys/values (the new fast tokens' once
-              for all DDIM steps) and the settled rows' activations; functional ops under
-              `torch.inference_mode` (irdp_model.inference._PrefixCache)
+              changed, then 8 DDIM steps that run the denoiser's incremental mode only on those
+              rows (l - lag + 1: one with the defaults l = window.fast_lag_steps = 1), reusing the
+              chunk's `DenoiserCache` (slow and time tokens' keys/values, the new fast tokens'
+              once for all DDIM steps, the settled rows' self-attention keys/values) under
+              `torch.inference_mode` (irdp_model.inference._ChunkState)
   slow-cache  the paper's Alg. 1 caching only (slow tokens, their keys/values, the noise): the
               full padded prefix is denoised at every step (`incremental=False`)
   uncached    the same step as a naive loop does it: the ResNet re-encodes the h_o images, the slow

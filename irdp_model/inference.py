@@ -26,17 +26,16 @@ The slow loop refreshes every h_e steps (paper: 0.6 s = 6 steps).
 
 What a fast step costs (`InferenceConfig.incremental`, on by default for the transformer): the
 denoiser is causal, so at every DDIM step the rows of the prefix whose inputs did not change since
-the previous fast step (same noise, same fast tokens) have the same activations in every layer.
-`_PrefixCache` keeps, per DDIM step and layer, their self-attention keys/values, per layer the
-cross-attention memory of every DDIM step (time token per step; slow and fast tokens shared, as
-they do not depend on the DDIM step, so the new fast tokens' keys/values are computed once per
-fast step, not once per DDIM step), the DDIM coefficients of the fixed time steps and the
-finished rows, and runs the layers only on the new rows (l - lag + 1 rows per step, one with
-the defaults, instead of the padded horizon). Likewise the GRU continues from the cached hidden
-state of the last settled row and runs on the changed wrench rows only. On those few rows a
-step is ~1000 tiny ops, so it runs them as functional ops on the model's weights under
-`torch.inference_mode` (no module call hooks, no autograd bookkeeping). The result equals the full-prefix `model.denoise` (and the
-one-shot GRU) to float rounding (the matmul shapes differ, so not bit for bit; tested to 1e-5).
+the previous fast step (same noise, same wrench rows) have the same activations in every layer.
+`_ChunkState` finds the first changed row and runs the model's own incremental mode from there:
+`encode_fast(rows, state=...)` continues the GRU from the token of the last unchanged row (a
+GRU's output is its hidden state), and `ddim_sample` (the one DDIM loop) calls `model.denoise`
+with the chunk's `DenoiserCache` (irdp_model/model.py: the self-attention K/V per DDIM step and
+layer, the cross-attention memory of every DDIM step with the time and slow tokens' K/V computed
+once per chunk and the new fast tokens' once per fast step) on the changed rows only (l - lag + 1
+per step, one with the defaults, instead of the padded horizon). The result equals the
+full-prefix `model.denoise` (and the one-shot GRU) to float rounding (the matmul shapes differ,
+so not bit for bit; tested to 1e-5).
 
 RecedingHorizonRunner (DP baseline, variants without SSL; any model with mode="receding"):
 one chunk per refresh from the same slow observation schedule, then rows h_o - 1 + l .. of it

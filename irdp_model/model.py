@@ -9,13 +9,20 @@ consistent-inference runner (Alg. 1) makes:
     fast = model.encode_fast(wrench)            # (B, L, D), each token sees only wrench[:, :s+1]
     out  = model.denoise(noisy, k, slow, fast)  # (B, L, A) v / eps / x0 per DiffusionConfig
 
+and their incremental mode (the transformer's streaming fast step, the same forward code):
+
+    cache = model.new_cache(slow, schedule.timesteps())          # per chunk: K/V caches, per-chunk constants
+    fast_new = model.encode_fast(wrench[:, s0:], state=fast[:, s0 - 1])   # the GRU continued from row s0 - 1
+    out_new = model.denoise(noisy[:, s0:], k, slow, fast_new, cache.steps[i], s0)  # rows s0.. of DDIM step i
+
 Inputs are normalised (see `Policy`): images float in [0, 1] (B, h_o, 3, H, W), proprioception
 (B, h_o, P), wrench (B, L, 6), noisy chunk (B, L, A), k (B,) long.
 
 Causality (what makes closed-loop streaming possible): action token s attends to the time token
 and all slow tokens, to fast (force) tokens j <= s, and to action tokens j <= s. Every other
 layer is per-position, so for any L <= horizon `denoise` on the first L positions returns the
-first L rows of the full-length call. Slow tokens never change inside a chunk, so their
+first L rows of the full-length call, and rows s0.. can be computed from the cached keys/values
+of rows < s0 (the incremental mode). Slow tokens never change inside a chunk, so their
 cross-attention keys/values are computed once in `encode_slow` and reused by every `denoise`.
 
 Choices: pooled ResNet features (one token per frame) rather than spatial tokens: the slow
@@ -28,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -557,10 +564,10 @@ class ImplicitRDP(nn.Module):
         return self.force_encoder(wrench, state) if self.force_encoder is not None else None
 
     def denoise(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None,
-                cache: Any = None, pos: int = 0) -> torch.Tensor:
+                cache: _StepCache | None = None, pos: int = 0) -> torch.Tensor:
         """(B, L, A) noisy chunk prefix (L <= horizon), k (B,) diffusion steps -> (B, L, A) model output.
         With `cache` (an entry of `new_cache(...).steps`, transformer only): rows pos .. pos + L - 1."""
-        if cache is None:
+        if cache is None and not pos:
             return self.denoiser(noisy, k, slow, fast)
         return self.denoiser(noisy, k, slow, fast, cache, pos)
 

@@ -147,3 +147,51 @@ def test_slow_force_of_a_window_is_its_observed_steps_whatever_the_lag(lag: int)
     torch.testing.assert_close(slow.tokens, expected.tokens, atol=0, rtol=0)
     other = m.encode_slow(img, pr, w[:, 1 - lag : 1 - lag + HO])  # the other alignment differs (the test can fail)
     assert (other.tokens - slow.tokens).abs().max() > 1e-4
+
+
+@torch.no_grad()
+@pytest.mark.parametrize("rows", [[16], [3, 1, 1, 4, 7], [1] * 16])
+def test_incremental_forward_equals_the_full_forward_at_every_position(rows: list[int]) -> None:
+    """The denoiser's cached mode (rows pos .. pos + r - 1 against the cached K/V of the earlier rows)
+    gives the rows of the one-shot call, at every DDIM step the cache was made for."""
+    m = _model()
+    img, pr, w, x, _ = _inputs()
+    slow = m.encode_slow(img, pr)
+    fast = m.encode_fast(w)
+    cache = m.new_cache(slow, [84, 40])
+    for step, k in zip(cache.steps, (84, 40)):
+        kk = torch.full((3,), k)
+        full = m.denoise(x, kk, slow, fast)
+        pos, outs = 0, []
+        for r in rows:
+            outs.append(m.denoise(x[:, pos : pos + r], kk, slow, fast[:, pos : pos + r], step, pos))
+            pos += r
+        torch.testing.assert_close(torch.cat(outs, dim=1), full, atol=1e-5, rtol=0)
+        assert (full[:, 1:] - full[:, :1]).abs().max() > 1e-3  # the rows differ: a misplaced row would fail
+
+
+@torch.no_grad()
+def test_incremental_forward_recomputes_rows_from_a_position_whose_inputs_changed() -> None:
+    m = _model()
+    img, pr, w, x, _ = _inputs()
+    kk = torch.full((3,), 40)
+    slow = m.encode_slow(img, pr)
+    fast = m.encode_fast(w)
+    step = m.new_cache(slow, [40]).steps[0]
+    m.denoise(x[:, :9], kk, slow, fast[:, :9], step, 0)
+    w2, x2 = w.clone(), x.clone()
+    w2[:, 6:] += 2.0
+    x2[:, 6:] -= 1.0
+    fast2 = m.encode_fast(w2)
+    # the GRU continues from the token of row 5 (its hidden state) over the changed rows only
+    torch.testing.assert_close(m.encode_fast(w2[:, 6:], state=fast[:, 5]), fast2[:, 6:], atol=1e-5, rtol=0)
+    out = m.denoise(x2[:, 6:12], kk, slow, fast2[:, 6:12], step, 6)
+    expected = m.denoise(x2, kk, slow, fast2)[:, 6:12]
+    torch.testing.assert_close(out, expected, atol=1e-5, rtol=0)
+    assert (expected - m.denoise(x, kk, slow, fast)[:, 6:12]).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="rows \\[0, 12\\) are cached, got position 13"):
+        m.denoise(x2[:, 13:14], kk, slow, fast2[:, 13:14], step, 13)
+    with pytest.raises(ValueError, match="a position needs a cache"):
+        m.denoise(x2[:, 3:5], kk, slow, fast2[:, 3:5], None, 3)
+    with pytest.raises(ValueError, match="no incremental mode"):
+        _model(denoiser="unet", force_input="none").new_cache(slow, [40])
