@@ -285,13 +285,13 @@ class DenoiserCache:
     made by `new_cache(slow, timesteps)`; `steps[s]` is what the call at DDIM step s takes.
 
     Per chunk constants, computed here once: per layer the cross-attention memory [time, slow...,
-    fast...] of every DDIM step at once, (steps, 2, B, heads, 1 + S + horizon, dk): the time
+    fast...] of every DDIM step at once, (2, steps, B, heads, 1 + S + horizon, dk): the time
     token's K/V per step, the slow tokens' (from `SlowContext.kv`) shared. The fast tokens' K/V
     do not depend on the DDIM step either: the first call that brings new fast tokens writes
     them for all steps, the other DDIM steps of that fast step find them there. Per DDIM step and
     layer, the self-attention K/V of the rows done so far (`KVCache`)."""
 
-    def __init__(self, den: "CausalTransformerDenoiser", slow: SlowContext, timesteps: list[int]) -> None:
+    def __init__(self, den: CausalTransformerDenoiser, slow: SlowContext, timesteps: list[int]) -> None:
         if not slow.kv:
             raise ValueError("new_cache: the slow context has no keys/values (use ImplicitRDP.encode_slow)")
         b, s = slow.tokens.shape[:2]
@@ -302,9 +302,9 @@ class DenoiserCache:
         time = den.time_tokens(torch.tensor(self.timesteps, device=dev))  # (steps, 1, D): all DDIM steps in one batch
         self.memory: list[torch.Tensor] = []
         for blk, kv_slow in zip(den.blocks, slow.kv):
-            mem = torch.empty(len(self.timesteps), 2, b, heads, self.n_mem + h, dk, device=dev, dtype=dt)
-            mem[:, :, :, :, :1] = blk.cross_attn.keys_values(time).transpose(0, 1)[:, :, None]
-            mem[:, :, :, :, 1 : self.n_mem] = kv_slow
+            mem = torch.empty(2, len(self.timesteps), b, heads, self.n_mem + h, dk, device=dev, dtype=dt)
+            mem[:, :, :, :, :1] = blk.cross_attn.keys_values(time)[:, :, None]
+            mem[:, :, :, :, 1 : self.n_mem] = kv_slow[:, None]
             self.memory.append(mem)
         self.steps = [_StepCache(self, i, [KVCache(torch.empty(2, b, heads, h, dk, device=dev, dtype=dt)) for _ in den.blocks])
                       for i in range(len(self.timesteps))]  # fmt: skip
@@ -313,11 +313,13 @@ class DenoiserCache:
         self.src: tuple[torch.Tensor | None, int, int] | None = None
         self.views: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
         self.masks: tuple[torch.Tensor | None, torch.Tensor | None] = (None, None)
-        self.action_pos = den.action_pos[:, :0]
+        self.action_pos = den.action_pos[:, :0]  # ... and the rows' position embeddings
 
 
 @dataclass
 class _StepCache:
+    """What one DDIM step's incremental call takes: its chunk's shared state and its own self-attention K/V per layer."""
+
     chunk: DenoiserCache
     index: int  # the DDIM step: timesteps[index]
     self_kv: list[KVCache]
@@ -431,10 +433,14 @@ class CausalTransformerDenoiser(nn.Module):
                     raise ValueError(f"denoise: fast rows [0, {chunk.fast_rows}) are cached, got position {pos}")
                 tok = self.fast_tokens(fast, pos)
                 for blk, mem in zip(self.blocks, chunk.memory):  # once for every DDIM step
-                    mem[:, :, :, :, chunk.n_mem + pos : chunk.n_mem + end] = blk.cross_attn.keys_values(tok)
+                    mem[:, :, :, :, chunk.n_mem + pos : chunk.n_mem + end] = blk.cross_attn.keys_values(tok)[:, None]
                 chunk.fast_rows = end
             m_end = chunk.n_mem + (end if fast is not None else 0)
-            chunk.views = [[tuple(mem[i, :, :, :, :m_end].unbind(0)) for mem in chunk.memory] for i in range(len(chunk.steps))]
+            per_layer = []  # one slice per layer, split into the steps' (K, V): 4 ops a layer, not 3 a step and layer
+            for mem in chunk.memory:
+                keys, values = mem[:, :, :, :, :m_end].unbind(0)
+                per_layer.append(list(zip(keys.unbind(0), values.unbind(0))))
+            chunk.views = [list(step) for step in zip(*per_layer)]
             chunk.masks = (None, None)  # one new row sees every cached row and itself: no mask
             if n > 1:
                 self_mask = torch.ones(n, end, dtype=torch.bool, device=slow.tokens.device).tril(diagonal=pos)

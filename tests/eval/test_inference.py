@@ -200,7 +200,7 @@ def test_chunk_cache_memory_keys_values_match_the_modules_at_every_ddim_step() -
             t = den.mem_norm(den.time_mlp(sinusoidal_embedding(torch.tensor([k]), den.time_dim))[:, None])
             for blk, kv_slow, mem in zip(den.blocks, runner.slow.kv, cache.memory):
                 expected = torch.cat([blk.cross_attn.keys_values(t), kv_slow, blk.cross_attn.keys_values(extra_fast)], dim=3)
-                torch.testing.assert_close(mem[s, :, :, :, : cache.n_mem + n], expected, atol=1e-6, rtol=0)
+                torch.testing.assert_close(mem[:, s, :, :, : cache.n_mem + n], expected, atol=1e-6, rtol=0)
 
 
 def test_incremental_fast_tokens_continue_the_gru_and_match_the_one_shot_encoding() -> None:
