@@ -43,6 +43,7 @@ from scipy.spatial.transform import Rotation
 
 from pipelines.sim.scene import PHYSICS_DT_S
 from pipelines.sim.tasks import Task, get_task
+from pipelines.sim.tasks.perturb import PerturbConfig
 
 __all__ = [
     "CONTROL_PERIOD_S",
@@ -144,6 +145,10 @@ class SimEnv:
         self.tcp_mocap = self.model.body("tcp").mocapid[0]
         self.seed = seed
         self.params: dict[str, float] = {}
+        # Teacher hooks: drifts injected into the scripted teacher (off by default; see tasks/perturb.py)
+        # and what the episode's teacher injected, for the recording's summary.
+        self.teacher_perturb = PerturbConfig()
+        self.injected: list[dict] = []
         self.t_ns = 0
         self.done = True
         self.reset(seed)
@@ -172,7 +177,9 @@ class SimEnv:
         if seed is not None:
             self.seed = int(seed)
         ss = np.random.SeedSequence([self.seed, 7919])
-        param_rng, sensor_rng, self.teacher_rng = (np.random.default_rng(s) for s in ss.spawn(3))
+        # A fourth stream for injected drifts: the first three stay what they were without it.
+        param_rng, sensor_rng, self.teacher_rng, self.perturb_rng = (np.random.default_rng(s) for s in ss.spawn(4))
+        self.injected = []
         self._sensor_rng = sensor_rng
         mujoco.mj_resetData(self.model, self.data)
         self.params = {k: float(v) for k, v in self.task.randomize(self.model, self.data, param_rng).items()}

@@ -48,19 +48,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-size", default="128x128", help="camera WIDTHxHEIGHT (default 128x128)")
     parser.add_argument("--jobs", type=int, default=1, help="episodes recorded in parallel processes (default 1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    parser.add_argument("--perturb", type=float, default=0.0, metavar="PROB",
+                        help="chance (0-1) per episode that each of the task's injected errors happens: the teacher "
+                             "is pushed off its motion and recovers (docs/sim.md lists them and their sizes); "
+                             "what was injected is in summary.json (default 0: the nominal teacher)")
+    parser.add_argument("--perturb-scale", type=float, default=1.0, metavar="S",
+                        help="multiplies the size in mm of every injected error (default 1, at most 3)")  # fmt: skip
 
 
-def _record_one(task: str, seed: int, out: str, fmt: str, image_size: tuple[int, int], overwrite: bool) -> dict:
+def _record_one(task: str, seed: int, out: str, fmt: str, image_size: tuple[int, int], overwrite: bool,
+                perturb: tuple[float, float] = (0.0, 1.0)) -> dict:  # fmt: skip
     from dataclasses import asdict
 
     from pipelines.sim.env import make_env
     from pipelines.sim.record import CAMERA_RATE_HZ, episode_path, record_episode
+    from pipelines.sim.tasks.perturb import PerturbConfig
 
     global _WORKER_ENV
     if _WORKER_ENV is None or _WORKER_ENV.task.name != task or _WORKER_ENV.image_size != image_size:
         _WORKER_ENV = make_env(task, seed=seed, image_size=image_size, camera_rate_hz=CAMERA_RATE_HZ)
+    _WORKER_ENV.teacher_perturb = PerturbConfig(*perturb)
     summary = record_episode(_WORKER_ENV, seed, episode_path(out, task, seed, fmt), fmt, overwrite)  # type: ignore[arg-type]
-    return asdict(summary)
+    return {**asdict(summary), "perturbations": list(_WORKER_ENV.injected)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,12 +85,16 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise ConfigError(f"--jobs: expected >= 1, got {args.jobs}")
     size = parse_image_size(args.image_size)
+    if not 0.0 <= args.perturb <= 1.0:
+        raise ConfigError(f"--perturb: expected a probability 0..1, got {args.perturb}")
+    if not 0.0 < args.perturb_scale <= 3.0:
+        raise ConfigError(f"--perturb-scale: expected (0, 3], got {args.perturb_scale}")
     seeds = [args.seed + i for i in range(args.episodes)]
     existing = [p for s in seeds if (p := episode_path(args.out, args.task, s, args.format)).exists()]
     if existing and not args.overwrite:
         raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
     args.out.mkdir(parents=True, exist_ok=True)
-    job = (args.task, str(args.out), args.format, size, args.overwrite)
+    job = (args.task, str(args.out), args.format, size, args.overwrite, (args.perturb, args.perturb_scale))
     results: list[dict] = []
     bar = tqdm(total=len(seeds), unit="episode", desc=f"record {args.task}")
     if args.jobs == 1:

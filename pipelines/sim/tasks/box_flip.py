@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from pipelines.sim.scene import TIP_RADIUS_M
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, scale_body_mass, tool_quat
+from pipelines.sim.tasks.perturb import Drift
 
 if TYPE_CHECKING:
     from pipelines.sim.env import Observation, SimEnv
@@ -130,6 +131,52 @@ class BoxFlipTeacher:
         self.depth_m = -0.015
         self.stuck_s = 0.0
         self.start = env.last_obs.tcp_pos_m.copy()
+        self._init_drifts(env)
+
+    def _init_drifts(self, env: SimEnv) -> None:
+        """Injected errors (off unless env.teacher_perturb.prob > 0); every draw is made either way.
+
+        - contact_off: the approach ends 3-6 mm off the push point (up/down the face or sideways);
+          the teacher sees it 0.3-0.7 s into the push and moves back over 0.3-0.5 s.
+        - low_follow: once the box tilts 3-12 deg, the fingertip follows the pivoting face 6-12 mm
+          too low (world -z; the learned policies' error, which presses the box down into its
+          hinge); the teacher feels the force pass its target + 1.5-2.5 N, or sees it 0.4-0.8 s
+          after the drift is complete, and lifts back over 0.3-0.5 s.
+        """
+        cfg, rng = env.teacher_perturb, env.perturb_rng
+        on = rng.random(2) < cfg.prob
+        yz = rng.normal(size=2)
+        self.drifts: dict[str, Drift] = {}
+        off = Drift("contact_off", np.array([0.0, yz[0], yz[1]]), cfg.scale * rng.uniform(0.003, 0.006),
+                    grow_s=self.approach_s, see_s=rng.uniform(0.3, 0.7), back_s=rng.uniform(0.3, 0.5))
+        low = Drift("low_follow", np.array([0.0, 0.0, -1.0]), cfg.scale * rng.uniform(0.006, 0.012),
+                    grow_s=rng.uniform(0.3, 0.6), see_s=rng.uniform(0.4, 0.8), back_s=rng.uniform(0.3, 0.5),
+                    feel_n=self.force_n + rng.uniform(1.5, 2.5))  # fmt: skip
+        self.low_tilt = np.deg2rad(rng.uniform(3.0, 12.0))
+        for d, flag in zip((off, low), on):
+            if flag:
+                self.drifts[d.kind] = d
+                env.injected.append(d.log())  # replaced by the final log when the episode ends
+        self._drift_logs = env.injected
+
+    def _drift_offset(self, obs: Observation, tilt: float) -> np.ndarray:
+        """The sum of the injected offsets for this period (zero without drifts)."""
+        if not self.drifts:
+            return np.zeros(3)
+        t_s, f_n = obs.t_ns / 1e9, float(np.linalg.norm(obs.wrench_tcp[-10:, :3].mean(axis=0)))
+        out = np.zeros(3)
+        off, low = self.drifts.get("contact_off"), self.drifts.get("low_follow")
+        if off is not None:
+            off.trigger(t_s)  # grows over the approach, so it is seen only once the push has begun
+            out += off.update(t_s, 0.1, f_n)
+        if low is not None:
+            if self.phase == "push" and tilt > self.low_tilt:
+                low.trigger(t_s)
+            low.update(t_s, 0.1, f_n)
+            out += low.offset()
+        for i, d in enumerate(self.drifts.values()):
+            self._drift_logs[i] = d.log()
+        return out
 
     def _push_point(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pos, rot = self.task.box_pose(self.env)
@@ -149,7 +196,7 @@ class BoxFlipTeacher:
             cmd = self.start + min_jerk(self.t_phase / self.approach_s) * (goal - self.start)
             if self.t_phase >= self.approach_s:
                 self.phase, self.t_phase = "push", 0.0
-            return cmd, self.quat
+            return cmd + self._drift_offset(obs, tilt), self.quat
         if self.phase == "push":
             f = -force_along(obs, n_in)  # the box pushes back against the inward normal
             if f > 0.8 * self.force_n and tilt < np.deg2rad(3.0):
@@ -164,7 +211,7 @@ class BoxFlipTeacher:
                 self.start = obs.tcp_pos_m.copy()
             # Lead the pivoting face a little: the fingertip's friction then lifts instead of holding back.
             lead = self.lead_m if tilt > np.deg2rad(2.0) and target > 0 else 0.0
-            return point + n_in * self.depth_m + up * lead, self.quat
+            return point + n_in * self.depth_m + up * lead + self._drift_offset(obs, tilt), self.quat
         # retreat: back off and up, wait for the box to settle; try again if it fell back flat
         if tilt < np.deg2rad(20.0) and self.t_phase > 1.0:
             self.phase, self.t_phase, self.depth_m = "approach", 0.0, -0.015

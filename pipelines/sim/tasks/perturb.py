@@ -1,0 +1,103 @@
+"""Injected errors in the scripted teachers' motion, so that demonstrations hold recoveries.
+
+A scripted teacher never errs, so a policy that errs is off the demonstrated states exactly when
+feedback should act. In the spirit of DART (Laskey et al. 2017) a perturbed teacher is pushed off
+its nominal motion while it records, and its own feedback brings it back: the recorded pose (the
+action) holds the drift and the return. A `Drift` is one such excursion: an offset of the
+commanded pose that grows while the teacher has not noticed it, and that the teacher takes back
+once it feels it (force above `feel_n`) or sees it (`see_s` after the offset is complete).
+
+`PerturbConfig.prob` is the chance per episode that each of a task's drift kinds is injected;
+`scale` multiplies their sizes. Draws come from the environment's `perturb_rng`, a stream of its
+own, so a perturbed recording keeps the unperturbed one's scene, sensor noise and teacher
+variation. Each teacher logs what it injected in `env.injected` (the recorder's summary.json).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["PerturbConfig", "Drift", "drift_dir"]
+
+
+@dataclass(frozen=True)
+class PerturbConfig:
+    prob: float = 0.0  # chance per episode and drift kind; 0: the nominal teacher
+    scale: float = 1.0  # multiplies every drift's size
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.prob <= 1.0:
+            raise ValueError(f"perturb prob: expected 0..1, got {self.prob}")
+        if not 0.0 < self.scale <= 3.0:
+            raise ValueError(f"perturb scale: expected (0, 3], got {self.scale}")
+
+
+class Drift:
+    """An offset [m, world] that grows to `direction * size_m` over `grow_s`, then is taken back over `back_s`.
+
+    States: armed (waiting for the teacher's trigger) -> growing -> back -> done. `noticed` is
+    "felt" (the measured force passed `feel_n`), "seen" (`see_s` after it fully grew) or "".
+    """
+
+    def __init__(self, kind: str, direction: np.ndarray, size_m: float, grow_s: float, see_s: float,
+                 back_s: float, feel_n: float = np.inf) -> None:  # fmt: skip
+        d = np.asarray(direction, float)
+        self.kind, self.direction, self.size_m = kind, d / np.linalg.norm(d), float(size_m)
+        self.grow_s, self.see_s, self.back_s, self.feel_n = grow_s, see_s, back_s, feel_n
+        self.state, self.frac, self.peak_frac, self.t_s = "armed", 0.0, 0.0, 0.0
+        self.t_start_s = self.t_notice_s = None
+        self.noticed, self.peak_force_n = "", 0.0
+
+    def trigger(self, t_s: float) -> None:
+        if self.state == "armed":
+            self.state, self.t_start_s = "growing", round(t_s, 3)
+
+    @property
+    def active(self) -> bool:
+        return self.state in ("growing", "back")
+
+    def notice(self, t_s: float, how: str) -> None:
+        if self.state == "growing":
+            self.state, self.noticed, self.t_notice_s = "back", how, round(t_s, 3)
+
+    def update(self, t_s: float, dt: float, force_n: float) -> np.ndarray:
+        """Advance one control period; returns the offset to add to the nominal command."""
+        if self.state == "growing":
+            self.t_s += dt
+            self.peak_force_n = max(self.peak_force_n, force_n)
+            self.frac = self.peak_frac = min(self.t_s / self.grow_s, 1.0)
+            if force_n > self.feel_n:
+                self.notice(t_s, "felt")
+            elif self.t_s >= self.grow_s + self.see_s:
+                self.notice(t_s, "seen")
+        elif self.state == "back":
+            self.frac = max(self.frac - dt / self.back_s, 0.0)
+            if self.frac == 0.0:
+                self.state = "done"
+        return self.offset()
+
+    def offset(self) -> np.ndarray:
+        return self.direction * (self.size_m * self.frac)
+
+    def log(self) -> dict:
+        """What was injected, for the recording's summary."""
+        return {
+            "kind": self.kind,
+            "size_mm": round(1000 * self.size_m, 2),
+            "direction": [round(float(v), 3) for v in self.direction],
+            "t_start_s": self.t_start_s,
+            "noticed": self.noticed,
+            "t_notice_s": self.t_notice_s,
+            "reached_mm": round(1000 * self.size_m * self.peak_frac, 2),
+            "peak_force_n": round(self.peak_force_n, 2),
+            "feel_n": None if not np.isfinite(self.feel_n) else round(self.feel_n, 2),
+        }  # fmt: skip
+
+
+def drift_dir(rng: np.random.Generator, dims: int = 2) -> np.ndarray:
+    """A random unit direction in the horizontal plane (dims=2) or in space (dims=3), world axes."""
+    v = rng.normal(size=dims)
+    v /= np.linalg.norm(v)
+    return np.array([v[0], v[1], 0.0]) if dims == 2 else v
