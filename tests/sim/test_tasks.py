@@ -1,5 +1,7 @@
 """Success rules fire on scripted successes and not on scripted failures; the teacher respects box_flip's limit."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -91,3 +93,56 @@ def test_unknown_task_is_a_config_error():
 
     with pytest.raises(ConfigError, match="unknown task 'nope'"):
         get_task("nope")
+
+
+PERTURBED_TASKS = TASK_NAMES
+
+
+@pytest.mark.parametrize("task", PERTURBED_TASKS)
+def test_perturbed_teacher_recovers_and_logs_what_it_injected(task):
+    from pipelines.sim.tasks.perturb import PerturbConfig
+
+    env = make_env(task, seed=0, image_size=(32, 32))
+    env.teacher_perturb = PerturbConfig(prob=1.0)
+    happened = 0
+    for seed in (31, 32, 33):
+        res, max_force = _run_teacher(env, seed)
+        assert res.success, f"seed {seed}: {res.reason}"
+        assert max_force < env.task.force_limit_n
+        assert len(env.injected) == {"box_flip": 2, "switch_toggle": 2, "hole_insert": 1}[task]  # prob 1: every kind
+        for d in env.injected:
+            if d["t_start_s"] is None:  # its moment never came (the tip dropped in before that touch)
+                continue
+            happened += 1
+            assert d["noticed"] in ("felt", "seen"), d  # the teacher corrected it
+            assert d["reached_mm"] > 0.3 * d["size_mm"] > 0.3
+    assert happened >= 2
+
+
+def test_recorded_poses_hold_the_drift(tmp_path):
+    """The drift is in the recorded (measured) TCP pose, and it appears only after the drift starts."""
+    from irdp_data.readers import open_recording
+    from pipelines.sim.cli import main
+    from pipelines.sim.record import TOPICS
+
+    def poses(out, extra):
+        rc = main(["record", "--task", "box_flip", "--episodes", "1", "--seed", "8", "--out", str(out),
+                   "--image-size", "16x16", *extra])  # fmt: skip
+        assert rc == 0
+        with open_recording(out / "box_flip_00008.mcap") as rec:
+            t = [m.log_t_ns for m in rec.messages([TOPICS["pose"]])]
+            p = [[m.msg.pose.position.x, m.msg.pose.position.y, m.msg.pose.position.z] for m in rec.messages([TOPICS["pose"]])]
+        return np.asarray(t), np.asarray(p), json.loads((out / "summary.json").read_text())[0]
+
+    t0, nominal, s0 = poses(tmp_path / "nominal", [])
+    t1, perturbed, s1 = poses(tmp_path / "perturbed", ["--perturb", "1", "--perturb-scale", "1.5"])
+    assert s0["perturbations"] == [] and s1["success"]
+    low = next(d for d in s1["perturbations"] if d["kind"] == "low_follow")
+    n = min(len(nominal), len(perturbed))
+    dev_mm = 1000 * np.linalg.norm(perturbed[:n] - nominal[:n], axis=1)
+    assert dev_mm.max() > 0.8 * max(d["reached_mm"] for d in s1["perturbations"])
+    # low_follow pushes world -z: after it starts the perturbed finger runs lower than anything contact_off explains
+    off = next(d for d in s1["perturbations"] if d["kind"] == "contact_off")
+    k = int(round((low["t_start_s"] + 0.3) * 500))
+    assert low["reached_mm"] > 5.0 and off["noticed"] == "seen"
+    assert np.isclose(t0[0], t1[0]) and (perturbed[k:n, 2] - nominal[k:n, 2]).min() < -0.004

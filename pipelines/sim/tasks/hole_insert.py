@@ -18,6 +18,7 @@ import numpy as np
 
 from pipelines.sim.scene import TIP_RADIUS_M
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, tool_quat
+from pipelines.sim.tasks.perturb import Drift
 
 if TYPE_CHECKING:
     from pipelines.sim.env import Observation, SimEnv
@@ -124,6 +125,32 @@ class HoleTeacher:
         self.turns = 0.0
         self.z_cmd = 0.0
         self.z_touch = 0.0
+        self.n_touch = 0
+        self._init_drifts(env)
+
+    def _init_drifts(self, env) -> None:
+        """Injected errors (off unless env.teacher_perturb.prob > 0); every draw is made either way.
+
+        - press_on: at its first or second touch the teacher does not stop at 1 N but keeps coming
+          down at its descent speed (up to 0.5 s, 6-9 mm through the fingertip spring), feels the
+          force pass 2.5-3.5 N (the limit is 8 N), backs off over 0.3 s and goes on tapping.
+        """
+        cfg, rng = env.teacher_perturb, env.perturb_rng
+        on = rng.random(1) < cfg.prob
+        grow_s = 0.5
+        press = Drift("press_on", np.array([0.0, 0.0, -1.0]), cfg.scale * self.descend_m_s * grow_s, grow_s=grow_s,
+                      see_s=0.0, back_s=0.3, feel_n=rng.uniform(2.5, 3.5))  # fmt: skip
+        self.press_touch = int(rng.integers(1, 3))
+        self.drifts = {press.kind: press} if on[0] else {}
+        self._drift_logs = env.injected
+        self._drift_logs += [d.log() for d in self.drifts.values()]
+
+    def _offset(self, obs: Observation, f_up: float) -> np.ndarray:
+        out = np.zeros(3)
+        for i, d in enumerate(self.drifts.values()):
+            out += d.update(obs.t_ns / 1e9, 0.1, f_up)
+            self._drift_logs[i] = d.log()
+        return out
 
     def _next_touch(self, f_xy: np.ndarray) -> np.ndarray:
         if np.linalg.norm(f_xy) > 0.3:  # on the rim: step towards the hole
@@ -149,9 +176,19 @@ class HoleTeacher:
         if inside or self.phase == "insert":
             self.phase = "insert"
             self.z_cmd = max(self.z_cmd - self.descend_m_s * dt, PLATE_TOP_M - 0.016)
-        elif self.phase == "descend":
-            self.z_cmd -= self.descend_m_s * dt
-            if f_up > 1.0:
+        elif self.phase == "descend" or self.phase == "press_on":
+            press = self.drifts.get("press_on")
+            if self.phase == "descend":
+                self.z_cmd -= self.descend_m_s * dt
+                if f_up > 1.0:
+                    self.n_touch += 1
+                    if press is not None and self.n_touch == self.press_touch:
+                        press.trigger(obs.t_ns / 1e9)
+                        self.phase = "press_on"
+            touched = f_up > 1.0 and self.phase == "descend"
+            if self.phase == "press_on" and press.state != "growing":
+                self.phase, touched = "descend", True  # felt it pressing too hard: back off, then as after any touch
+            if touched:
                 f_xy = np.array([force_along(obs, np.array([1.0, 0.0, 0.0])), force_along(obs, np.array([0.0, 1.0, 0.0]))])
                 self.z_touch, self.next_xy = self.z_cmd, self._next_touch(f_xy)
                 self.phase, self.t_phase = "lift", 0.0
@@ -161,4 +198,4 @@ class HoleTeacher:
         else:  # shift over to the next touch point, then come down again
             self.xy = self.next_xy
             self.phase = "descend"
-        return np.array([self.xy[0], self.xy[1], self.z_cmd]), self.quat
+        return np.array([self.xy[0], self.xy[1], self.z_cmd]) + self._offset(obs, f_up), self.quat

@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, tool_quat
+from pipelines.sim.tasks.perturb import Drift, drift_dir
 
 if TYPE_CHECKING:
     from pipelines.sim.env import Observation, SimEnv
@@ -126,6 +127,47 @@ class SwitchTeacher:
         self.phase, self.t_phase = "approach", 0.0
         self.z_cmd = 0.0
         self.peak_n = 0.0
+        self._init_drifts(env)
+
+    def _init_drifts(self, env: SimEnv) -> None:
+        """Injected errors (off unless env.teacher_perturb.prob > 0); every draw is made either way.
+
+        - misplaced: the approach ends 5-10 mm off the press point (random horizontal direction),
+          so the teacher presses in the wrong place; it feels the force pass 10.5-12.5 N without
+          the switch giving, or sees it 0.4-0.8 s into the press, lifts 8 mm while moving back
+          over the press point (0.5 s), and comes down again.
+        - overpress: after the snap the teacher keeps pressing down at its press rate, feels the
+          force pass 9-12 N (or sees it after 1 s) and lets off as it lifts.
+        """
+        cfg, rng = env.teacher_perturb, env.perturb_rng
+        on = rng.random(2) < cfg.prob
+        off = Drift("misplaced", drift_dir(rng), cfg.scale * rng.uniform(0.005, 0.010), grow_s=self.approach_s,
+                    see_s=rng.uniform(0.4, 0.8), back_s=0.5, feel_n=rng.uniform(10.5, 12.5))
+        over_s = 1.0
+        over = Drift("overpress", np.array([0.0, 0.0, -1.0]), cfg.scale * self.press_rate_m_s * over_s, grow_s=over_s,
+                     see_s=0.0, back_s=0.4, feel_n=rng.uniform(9.0, 12.0))  # fmt: skip
+        self.drifts = {d.kind: d for d, flag in zip((off, over), on) if flag}
+        self._drift_logs = env.injected
+        self._drift_logs += [d.log() for d in self.drifts.values()]
+        self._misplaced_pressing = False
+
+    def _offset(self, obs: Observation, f_up: float) -> np.ndarray:
+        """The sum of the injected offsets for this period (zero without drifts)."""
+        out = np.zeros(3)
+        t_s = obs.t_ns / 1e9
+        for i, d in enumerate(self.drifts.values()):
+            if d.kind == "misplaced":
+                d.trigger(t_s)
+                if self.phase in ("hold", "lift") and d.state == "growing":
+                    out += d.offset()  # it snapped all the same: nothing to correct
+                    continue
+                if self.phase in ("approach", "descend"):
+                    d.t_s = min(d.t_s, d.grow_s - 0.1)  # grows over the approach; seen only once pressing
+            elif self.phase == "hold":
+                d.trigger(t_s)
+            out += d.update(t_s, 0.1, f_up if self.phase != "approach" else 0.0)
+            self._drift_logs[i] = d.log()
+        return out
 
     def act(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         dt = 0.1
@@ -137,7 +179,7 @@ class SwitchTeacher:
             if self.t_phase >= self.approach_s:
                 self.phase, self.t_phase = "descend", 0.0
                 self.press_xy, self.z_cmd = press.copy(), goal[2]
-            return cmd, self.quat
+            return cmd + self._offset(obs, 0.0), self.quat
         f_up = force_along(obs, np.array([0.0, 0.0, 1.0]))
         xy = np.array([self.press_xy[0] + self.offset[0], self.press_xy[1] + self.offset[1]])
         if self.phase == "descend":
@@ -151,9 +193,18 @@ class SwitchTeacher:
             if (self.peak_n > 2.0 and f_up < self.peak_n - 1.5) or self.task.angle_rad(self.env) < -0.1:
                 self.phase, self.t_phase = "hold", 0.0
         elif self.phase == "hold":
-            if self.t_phase >= self.hold_s:
+            over = self.drifts.get("overpress")
+            if self.t_phase >= self.hold_s and (over is None or over.state not in ("armed", "growing")):
                 self.phase, self.t_phase = "lift", 0.0
                 self.lift_from = self.z_cmd
+        elif self.phase == "replace":  # pressed in the wrong place: lift while moving back over the press point
+            self.z_cmd = self.replace_from + min_jerk(self.t_phase / 0.5) * 0.008
+            if self.t_phase >= 0.5:
+                self.phase, self.t_phase, self.peak_n = "descend", 0.0, 0.0
         else:
             self.z_cmd = self.lift_from + min_jerk(self.t_phase / 0.8) * 0.05
-        return np.array([xy[0], xy[1], self.z_cmd]), self.quat
+        offset = self._offset(obs, f_up)
+        mis = self.drifts.get("misplaced")
+        if mis is not None and self.phase == "press" and mis.state == "back":
+            self.phase, self.t_phase, self.replace_from = "replace", 0.0, self.z_cmd
+        return np.array([xy[0], xy[1], self.z_cmd]) + offset, self.quat
