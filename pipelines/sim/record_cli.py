@@ -53,11 +53,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "is pushed off its motion and recovers (docs/sim.md lists them and their sizes); "
                              "what was injected is in summary.json (default 0: the nominal teacher)")
     parser.add_argument("--perturb-scale", type=float, default=1.0, metavar="S",
-                        help="multiplies the size in mm of every injected error (default 1, at most 3)")  # fmt: skip
+                        help="multiplies the size in mm of every injected error (default 1, at most 3)")
+    parser.add_argument("--perturb-kinds", default="", metavar="K1,K2",
+                        help="inject only these kinds of error, e.g. on_top,low_follow (default: all of the task's; "
+                             "docs/sim.md lists them)")  # fmt: skip
 
 
 def _record_one(task: str, seed: int, out: str, fmt: str, image_size: tuple[int, int], overwrite: bool,
-                perturb: tuple[float, float] = (0.0, 1.0)) -> dict:  # fmt: skip
+                perturb: tuple[float, float, tuple[str, ...] | None] = (0.0, 1.0, None)) -> dict:  # fmt: skip
     from dataclasses import asdict
 
     from pipelines.sim.env import make_env
@@ -78,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
 
     from pipelines.sim.record import episode_path
     from pipelines.sim.tasks import get_task
+    from pipelines.sim.tasks.perturb import PERTURB_KINDS
 
     get_task(args.task)  # an unknown name fails here, before anything is written
     if args.episodes < 1:
@@ -94,7 +98,12 @@ def run(args: argparse.Namespace) -> int:
     if existing and not args.overwrite:
         raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
     args.out.mkdir(parents=True, exist_ok=True)
-    job = (args.task, str(args.out), args.format, size, args.overwrite, (args.perturb, args.perturb_scale))
+    kinds = tuple(k for k in args.perturb_kinds.split(",") if k) or None
+    unknown = sorted(set(kinds or ()) - set(PERTURB_KINDS[args.task]))
+    if unknown:
+        raise ConfigError(f"--perturb-kinds: {args.task} has no {', '.join(unknown)}; "
+                          f"expected some of {', '.join(PERTURB_KINDS[args.task])}")  # fmt: skip
+    job = (args.task, str(args.out), args.format, size, args.overwrite, (args.perturb, args.perturb_scale, kinds))
     results: list[dict] = []
     bar = tqdm(total=len(seeds), unit="episode", desc=f"record {args.task}")
     if args.jobs == 1:

@@ -142,6 +142,14 @@ class BoxFlipTeacher:
           too low (world -z; the learned policies' error, which presses the box down into its
           hinge); the teacher feels the force pass its target + 1.5-2.5 N, or sees it 0.4-0.8 s
           after the drift is complete, and lifts back over 0.3-0.5 s.
+        - on_top: the approach runs 25-35 mm too far forward (reached 60 % into it), so the fingertip comes down on the
+          top of the flat box (the learned policies' most common failure: pressing the box into
+          the table); the teacher feels the force pass 2-3.5 N and arcs back (up 12-18 mm, back to
+          the nominal approach) over 0.6-0.9 s.
+        - overpush: 0-0.3 s after the push force first reaches 60 % of its target (the box tilted
+          < 5 deg), the teacher's attention lapses: its force
+          loop stops and the push goes 4-8 mm deeper over 0.3-0.5 s; it feels the force pass its
+          target + 2-3 N (or sees it 0.3 s later) and eases off over 0.3-0.5 s.
         """
         cfg, rng = env.teacher_perturb, env.perturb_rng
         on = rng.random(2) < cfg.prob
@@ -153,8 +161,17 @@ class BoxFlipTeacher:
                     grow_s=rng.uniform(0.3, 0.6), see_s=rng.uniform(0.4, 0.8), back_s=rng.uniform(0.3, 0.5),
                     feel_n=self.force_n + rng.uniform(1.5, 2.5))  # fmt: skip
         self.low_tilt = np.deg2rad(rng.uniform(3.0, 12.0))
-        for d, flag in zip((off, low), on):
-            if flag:
+        on = np.concatenate([on, rng.random(2) < cfg.prob])  # drawn after the first two kinds' draws
+        top = Drift("on_top", np.array([1.0, 0.0, 0.0]), cfg.scale * rng.uniform(0.025, 0.035),
+                    grow_s=0.6 * self.approach_s, see_s=np.inf, back_s=rng.uniform(0.6, 0.9), feel_n=rng.uniform(2.0, 3.5))
+        self.top_lift_m = rng.uniform(0.012, 0.018)
+        push = Drift("overpush", np.array([1.0, 0.0, 0.0]), cfg.scale * rng.uniform(0.004, 0.008),
+                     grow_s=rng.uniform(0.3, 0.5), see_s=0.3, back_s=rng.uniform(0.3, 0.5),
+                     feel_n=self.force_n + rng.uniform(2.0, 3.0))
+        self.push_after_s = rng.uniform(0.0, 0.3)  # this long after the force first reaches 60 % of its target
+        self.push_armed_s = None
+        for d, flag in zip((off, low, top, push), on):
+            if flag and cfg.wants(d.kind):
                 self.drifts[d.kind] = d
                 env.injected.append(d.log())  # replaced by the final log when the episode ends
         self._drift_logs = env.injected
@@ -174,6 +191,21 @@ class BoxFlipTeacher:
                 low.trigger(t_s)
             low.update(t_s, 0.1, f_n)
             out += low.offset()
+        top = self.drifts.get("on_top")
+        if top is not None:
+            top.trigger(t_s)
+            if top.state == "growing" and self.phase != "approach":
+                top.notice(t_s, "seen")  # it missed the box: corrected all the same
+            top.update(t_s, 0.1, f_n)
+            out += top.offset()
+            if top.state == "back":  # arc back over the box's edge rather than drag across its top
+                out[2] += self.top_lift_m * np.sin(np.pi * (1.0 - top.frac))
+        push = self.drifts.get("overpush")
+        if push is not None:
+            if self.push_armed_s is not None and t_s >= self.push_armed_s and tilt < np.deg2rad(5.0):
+                push.trigger(t_s)
+            push.update(t_s, 0.1, f_n)
+            out += push.offset()
         for i, d in enumerate(self.drifts.values()):
             self._drift_logs[i] = d.log()
         return out
@@ -199,13 +231,17 @@ class BoxFlipTeacher:
             return cmd + self._drift_offset(obs, tilt), self.quat
         if self.phase == "push":
             f = -force_along(obs, n_in)  # the box pushes back against the inward normal
+            if f > 0.6 * self.force_n and self.push_armed_s is None:
+                self.push_armed_s = obs.t_ns / 1e9 + self.push_after_s
+            lapse = "overpush" in self.drifts and self.drifts["overpush"].state == "growing"
             if f > 0.8 * self.force_n and tilt < np.deg2rad(3.0):
                 self.stuck_s += dt
                 if self.stuck_s > 1.0:  # it does not give: push a little harder, as a person would
                     self.force_n = min(self.force_n + 0.05, MAX_PUSH_N)
             target = 0.0 if tilt > self.release_tilt else self.force_n
             rate = np.clip(self.gain_m_s_per_n * (target - f), -self.speed_m_s, self.speed_m_s)
-            self.depth_m = float(np.clip(self.depth_m + rate * dt, -0.02, 0.03))
+            if not lapse:
+                self.depth_m = float(np.clip(self.depth_m + rate * dt, -0.02, 0.03))
             if tilt > self.release_tilt and (f < 0.3 or self.depth_m <= -0.005):
                 self.phase, self.t_phase = "retreat", 0.0
                 self.start = obs.tcp_pos_m.copy()

@@ -141,7 +141,7 @@ class HoleTeacher:
         press = Drift("press_on", np.array([0.0, 0.0, -1.0]), cfg.scale * self.descend_m_s * grow_s, grow_s=grow_s,
                       see_s=0.0, back_s=0.3, feel_n=rng.uniform(2.5, 3.5))  # fmt: skip
         self.press_touch = int(rng.integers(1, 3))
-        self.drifts = {press.kind: press} if on[0] else {}
+        self.drifts = {press.kind: press} if on[0] and cfg.wants(press.kind) else {}
         self._drift_logs = env.injected
         self._drift_logs += [d.log() for d in self.drifts.values()]
 

@@ -8,7 +8,7 @@ commanded pose that grows while the teacher has not noticed it, and that the tea
 once it feels it (force above `feel_n`) or sees it (`see_s` after the offset is complete).
 
 `PerturbConfig.prob` is the chance per episode that each of a task's drift kinds is injected;
-`scale` multiplies their sizes. Draws come from the environment's `perturb_rng`, a stream of its
+`scale` multiplies their sizes; `kinds` restricts them. Draws come from the environment's `perturb_rng`, a stream of its
 own, so a perturbed recording keeps the unperturbed one's scene, sensor noise and teacher
 variation. Each teacher logs what it injected in `env.injected` (the recorder's summary.json).
 """
@@ -19,13 +19,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PerturbConfig", "Drift", "drift_dir"]
+__all__ = ["PERTURB_KINDS", "PerturbConfig", "Drift", "drift_dir"]
+
+# The drift kinds each teacher knows (docs/sim.md describes them).
+PERTURB_KINDS = {
+    "box_flip": ("contact_off", "low_follow", "on_top", "overpush"),
+    "switch_toggle": ("misplaced", "overpress"),
+    "hole_insert": ("press_on",),
+}
 
 
 @dataclass(frozen=True)
 class PerturbConfig:
     prob: float = 0.0  # chance per episode and drift kind; 0: the nominal teacher
     scale: float = 1.0  # multiplies every drift's size
+    kinds: tuple[str, ...] | None = None  # only these kinds (None: all of the task's)
+
+    def wants(self, kind: str) -> bool:
+        return self.kinds is None or kind in self.kinds
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.prob <= 1.0:
