@@ -100,7 +100,7 @@ PERTURBED_TASKS = TASK_NAMES
 
 @pytest.mark.parametrize("task", PERTURBED_TASKS)
 def test_perturbed_teacher_recovers_and_logs_what_it_injected(task):
-    from pipelines.sim.tasks.perturb import PerturbConfig
+    from pipelines.sim.tasks.perturb import PERTURB_KINDS, PerturbConfig
 
     env = make_env(task, seed=0, image_size=(32, 32))
     env.teacher_perturb = PerturbConfig(prob=1.0)
@@ -109,7 +109,7 @@ def test_perturbed_teacher_recovers_and_logs_what_it_injected(task):
         res, max_force = _run_teacher(env, seed)
         assert res.success, f"seed {seed}: {res.reason}"
         assert max_force < env.task.force_limit_n
-        assert len(env.injected) == {"box_flip": 2, "switch_toggle": 2, "hole_insert": 1}[task]  # prob 1: every kind
+        assert len(env.injected) == len(PERTURB_KINDS[task])  # prob 1: every kind
         for d in env.injected:
             if d["t_start_s"] is None:  # its moment never came (the tip dropped in before that touch)
                 continue
@@ -135,7 +135,7 @@ def test_recorded_poses_hold_the_drift(tmp_path):
         return np.asarray(t), np.asarray(p), json.loads((out / "summary.json").read_text())[0]
 
     t0, nominal, s0 = poses(tmp_path / "nominal", [])
-    t1, perturbed, s1 = poses(tmp_path / "perturbed", ["--perturb", "1", "--perturb-scale", "1.5"])
+    t1, perturbed, s1 = poses(tmp_path / "perturbed", ["--perturb", "1", "--perturb-scale", "1.5", "--perturb-kinds", "contact_off,low_follow"])
     assert s0["perturbations"] == [] and s1["success"]
     low = next(d for d in s1["perturbations"] if d["kind"] == "low_follow")
     n = min(len(nominal), len(perturbed))
