@@ -130,12 +130,14 @@ def test_recorded_poses_hold_the_drift(tmp_path):
                    "--image-size", "16x16", *extra])  # fmt: skip
         assert rc == 0
         with open_recording(out / "box_flip_00008.mcap") as rec:
-            t = [m.log_t_ns for m in rec.messages([TOPICS["pose"]])]
-            p = [[m.msg.pose.position.x, m.msg.pose.position.y, m.msg.pose.position.z] for m in rec.messages([TOPICS["pose"]])]
+            msgs = list(rec.messages([TOPICS["pose"]]))
+        t = [m.log_t_ns for m in msgs]
+        p = [[m.msg.pose.position.x, m.msg.pose.position.y, m.msg.pose.position.z] for m in msgs]
         return np.asarray(t), np.asarray(p), json.loads((out / "summary.json").read_text())[0]
 
     t0, nominal, s0 = poses(tmp_path / "nominal", [])
-    t1, perturbed, s1 = poses(tmp_path / "perturbed", ["--perturb", "1", "--perturb-scale", "1.5", "--perturb-kinds", "contact_off,low_follow"])
+    extra = ["--perturb", "1", "--perturb-scale", "1.5", "--perturb-kinds", "contact_off,low_follow"]
+    t1, perturbed, s1 = poses(tmp_path / "perturbed", extra)
     assert s0["perturbations"] == [] and s1["success"]
     low = next(d for d in s1["perturbations"] if d["kind"] == "low_follow")
     n = min(len(nominal), len(perturbed))
@@ -143,6 +145,6 @@ def test_recorded_poses_hold_the_drift(tmp_path):
     assert dev_mm.max() > 0.8 * max(d["reached_mm"] for d in s1["perturbations"])
     # low_follow pushes world -z: after it starts the perturbed finger runs lower than anything contact_off explains
     off = next(d for d in s1["perturbations"] if d["kind"] == "contact_off")
-    k = int(round((low["t_start_s"] + 0.3) * 500))
+    k = round((low["t_start_s"] + 0.3) * 500)
     assert low["reached_mm"] > 5.0 and off["noticed"] == "seen"
     assert np.isclose(t0[0], t1[0]) and (perturbed[k:n, 2] - nominal[k:n, 2]).min() < -0.004

@@ -143,7 +143,7 @@ class BoxFlipTeacher:
           hinge); the teacher feels the force pass its target + 1.5-2.5 N, or sees it 0.4-0.8 s
           after the drift is complete, and lifts back over 0.3-0.5 s.
         - on_top: the approach runs 25-35 mm too far forward (reached 60 % into it), so the fingertip comes down on the
-          top of the flat box (the learned policies' most common failure: pressing the box into
+          top of the flat box (one of the learned policies' two failures: pressing the box into
           the table); the teacher feels the force pass 2-3.5 N and arcs back (up 12-18 mm, back to
           the nominal approach) over 0.6-0.9 s.
         - overpush: 0-0.3 s after the push force first reaches 60 % of its target (the box tilted
@@ -163,14 +163,15 @@ class BoxFlipTeacher:
         self.low_tilt = np.deg2rad(rng.uniform(3.0, 12.0))
         on = np.concatenate([on, rng.random(2) < cfg.prob])  # drawn after the first two kinds' draws
         top = Drift("on_top", np.array([1.0, 0.0, 0.0]), cfg.scale * rng.uniform(0.025, 0.035),
-                    grow_s=0.6 * self.approach_s, see_s=np.inf, back_s=rng.uniform(0.6, 0.9), feel_n=rng.uniform(2.0, 3.5))
+                    grow_s=0.6 * self.approach_s, see_s=np.inf, back_s=rng.uniform(0.6, 0.9),
+                    feel_n=rng.uniform(2.0, 3.5))  # fmt: skip
         self.top_lift_m = rng.uniform(0.012, 0.018)
         push = Drift("overpush", np.array([1.0, 0.0, 0.0]), cfg.scale * rng.uniform(0.004, 0.008),
                      grow_s=rng.uniform(0.3, 0.5), see_s=0.3, back_s=rng.uniform(0.3, 0.5),
                      feel_n=self.force_n + rng.uniform(2.0, 3.0))
         self.push_after_s = rng.uniform(0.0, 0.3)  # this long after the force first reaches 60 % of its target
         self.push_armed_s = None
-        for d, flag in zip((off, low, top, push), on):
+        for d, flag in zip((off, low, top, push), on, strict=True):
             if flag and cfg.wants(d.kind):
                 self.drifts[d.kind] = d
                 env.injected.append(d.log())  # replaced by the final log when the episode ends

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PERTURB_KINDS", "PerturbConfig", "Drift", "drift_dir"]
+__all__ = ["PERTURB_KINDS", "Drift", "PerturbConfig", "drift_dir"]
 
 # The drift kinds each teacher knows (docs/sim.md describes them).
 PERTURB_KINDS = {

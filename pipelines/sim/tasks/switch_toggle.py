@@ -146,7 +146,7 @@ class SwitchTeacher:
         over_s = 1.0
         over = Drift("overpress", np.array([0.0, 0.0, -1.0]), cfg.scale * self.press_rate_m_s * over_s, grow_s=over_s,
                      see_s=0.0, back_s=0.4, feel_n=rng.uniform(9.0, 12.0))  # fmt: skip
-        self.drifts = {d.kind: d for d, flag in zip((off, over), on) if flag and cfg.wants(d.kind)}
+        self.drifts = {d.kind: d for d, flag in zip((off, over), on, strict=True) if flag and cfg.wants(d.kind)}
         self._drift_logs = env.injected
         self._drift_logs += [d.log() for d in self.drifts.values()]
         self._misplaced_pressing = False
