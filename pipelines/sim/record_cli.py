@@ -93,16 +93,16 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--perturb: expected a probability 0..1, got {args.perturb}")
     if not 0.0 < args.perturb_scale <= 3.0:
         raise ConfigError(f"--perturb-scale: expected (0, 3], got {args.perturb_scale}")
-    seeds = [args.seed + i for i in range(args.episodes)]
-    existing = [p for s in seeds if (p := episode_path(args.out, args.task, s, args.format)).exists()]
-    if existing and not args.overwrite:
-        raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
-    args.out.mkdir(parents=True, exist_ok=True)
     kinds = tuple(k for k in args.perturb_kinds.split(",") if k) or None
     unknown = sorted(set(kinds or ()) - set(PERTURB_KINDS[args.task]))
     if unknown:
         raise ConfigError(f"--perturb-kinds: {args.task} has no {', '.join(unknown)}; "
                           f"expected some of {', '.join(PERTURB_KINDS[args.task])}")  # fmt: skip
+    seeds = [args.seed + i for i in range(args.episodes)]
+    existing = [p for s in seeds if (p := episode_path(args.out, args.task, s, args.format)).exists()]
+    if existing and not args.overwrite:
+        raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
+    args.out.mkdir(parents=True, exist_ok=True)
     job = (args.task, str(args.out), args.format, size, args.overwrite, (args.perturb, args.perturb_scale, kinds))
     results: list[dict] = []
     bar = tqdm(total=len(seeds), unit="episode", desc=f"record {args.task}")

@@ -148,3 +148,14 @@ def test_recorded_poses_hold_the_drift(tmp_path):
     k = round((low["t_start_s"] + 0.3) * 500)
     assert low["reached_mm"] > 5.0 and off["noticed"] == "seen"
     assert np.isclose(t0[0], t1[0]) and (perturbed[k:n, 2] - nominal[k:n, 2]).min() < -0.004
+
+
+def test_bad_perturb_options_are_one_line_errors(tmp_path, capsys):
+    from pipelines.sim.cli import main
+
+    assert main(["record", "--task", "box_flip", "--out", str(tmp_path / "out"), "--perturb-kinds", "press_on"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "box_flip has no press_on" in err
+    assert main(["record", "--task", "box_flip", "--out", str(tmp_path / "out"), "--perturb", "1.5"]) == 2
+    assert "--perturb: expected a probability" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
