@@ -49,19 +49,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-size", default="128x128", help="camera WIDTHxHEIGHT (default 128x128)")
     parser.add_argument("--jobs", type=int, default=1, help="episodes recorded in parallel processes (default 1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    parser.add_argument("--perturb", type=float, default=0.0, metavar="PROB",
+                        help="chance (0-1) per episode that each of the task's injected errors happens: the teacher "
+                             "is pushed off its motion and recovers (docs/sim.md lists them and their sizes); "
+                             "what was injected is in summary.json (default 0: the nominal teacher)")
+    parser.add_argument("--perturb-scale", type=float, default=1.0, metavar="S",
+                        help="multiplies the size in mm of every injected error (default 1, at most 3)")
+    parser.add_argument("--perturb-kinds", default="", metavar="K1,K2",
+                        help="inject only these kinds of error, e.g. on_top,low_follow (default: all of the task's; "
+                             "docs/sim.md lists them)")  # fmt: skip
 
 
-def _record_one(task: str, seed: int, out: str, fmt: str, image_size: tuple[int, int], overwrite: bool) -> dict:
+def _record_one(task: str, seed: int, out: str, fmt: str, image_size: tuple[int, int], overwrite: bool,
+                perturb: tuple[float, float, tuple[str, ...] | None] = (0.0, 1.0, None)) -> dict:  # fmt: skip
     from dataclasses import asdict
 
     from pipelines.sim.env import make_env
     from pipelines.sim.record import CAMERA_RATE_HZ, episode_path, record_episode
+    from pipelines.sim.tasks.perturb import PerturbConfig
 
     global _WORKER_ENV
     if _WORKER_ENV is None or _WORKER_ENV.task.name != task or _WORKER_ENV.image_size != image_size:
         _WORKER_ENV = make_env(task, seed=seed, image_size=image_size, camera_rate_hz=CAMERA_RATE_HZ)
+    _WORKER_ENV.teacher_perturb = PerturbConfig(*perturb)
     summary = record_episode(_WORKER_ENV, seed, episode_path(out, task, seed, fmt), fmt, overwrite)  # type: ignore[arg-type]
-    return asdict(summary)
+    return {**asdict(summary), "perturbations": list(_WORKER_ENV.injected)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
 
     from pipelines.sim.record import episode_path
     from pipelines.sim.tasks import get_task
+    from pipelines.sim.tasks.perturb import PERTURB_KINDS
 
     get_task(args.task)  # an unknown name fails here, before anything is written
     if args.episodes < 1:
@@ -77,12 +90,21 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise ConfigError(f"--jobs: expected >= 1, got {args.jobs}")
     size = parse_image_size(args.image_size)
+    if not 0.0 <= args.perturb <= 1.0:
+        raise ConfigError(f"--perturb: expected a probability 0..1, got {args.perturb}")
+    if not 0.0 < args.perturb_scale <= 3.0:
+        raise ConfigError(f"--perturb-scale: expected (0, 3], got {args.perturb_scale}")
+    kinds = tuple(k for k in args.perturb_kinds.split(",") if k) or None
+    unknown = sorted(set(kinds or ()) - set(PERTURB_KINDS[args.task]))
+    if unknown:
+        raise ConfigError(f"--perturb-kinds: {args.task} has no {', '.join(unknown)}; "
+                          f"expected some of {', '.join(PERTURB_KINDS[args.task])}")  # fmt: skip
     seeds = [args.seed + i for i in range(args.episodes)]
     existing = [p for s in seeds if (p := episode_path(args.out, args.task, s, args.format)).exists()]
     if existing and not args.overwrite:
         raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
     args.out.mkdir(parents=True, exist_ok=True)
-    job = (args.task, str(args.out), args.format, size, args.overwrite)
+    job = (args.task, str(args.out), args.format, size, args.overwrite, (args.perturb, args.perturb_scale, kinds))
     results: list[dict] = []
     bar = tqdm(total=len(seeds), unit="episode", desc=f"record {args.task}")
     if args.jobs == 1:

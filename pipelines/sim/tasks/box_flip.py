@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from pipelines.sim.scene import TIP_RADIUS_M
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, scale_body_mass, tool_quat
+from pipelines.sim.tasks.perturb import Drift
 
 if TYPE_CHECKING:
     from pipelines.sim.env import Observation, SimEnv
@@ -130,6 +131,85 @@ class BoxFlipTeacher:
         self.depth_m = -0.015
         self.stuck_s = 0.0
         self.start = env.last_obs.tcp_pos_m.copy()
+        self._init_drifts(env)
+
+    def _init_drifts(self, env: SimEnv) -> None:
+        """Injected errors (off unless env.teacher_perturb.prob > 0); every draw is made either way.
+
+        - contact_off: the approach ends 3-6 mm off the push point (up/down the face or sideways);
+          the teacher sees it 0.3-0.7 s into the push and moves back over 0.3-0.5 s.
+        - low_follow: once the box tilts 3-12 deg, the fingertip follows the pivoting face 6-12 mm
+          too low (world -z; the learned policies' error, which presses the box down into its
+          hinge); the teacher feels the force pass its target + 1.5-2.5 N, or sees it 0.4-0.8 s
+          after the drift is complete, and lifts back over 0.3-0.5 s.
+        - on_top: the approach runs 25-35 mm too far forward (reached 60 % into it), so the fingertip comes down on the
+          top of the flat box (one of the learned policies' two failures: pressing the box into
+          the table); the teacher feels the force pass 2-3.5 N and arcs back (up 12-18 mm, back to
+          the nominal approach) over 0.6-0.9 s.
+        - overpush: 0-0.3 s after the push force first reaches 60 % of its target (the box tilted
+          < 5 deg), the teacher's attention lapses: its force
+          loop stops and the push goes 4-8 mm deeper over 0.3-0.5 s; it feels the force pass its
+          target + 2-3 N (or sees it 0.3 s later) and eases off over 0.3-0.5 s.
+        """
+        cfg, rng = env.teacher_perturb, env.perturb_rng
+        on = rng.random(2) < cfg.prob
+        yz = rng.normal(size=2)
+        self.drifts: dict[str, Drift] = {}
+        off = Drift("contact_off", np.array([0.0, yz[0], yz[1]]), cfg.scale * rng.uniform(0.003, 0.006),
+                    grow_s=self.approach_s, see_s=rng.uniform(0.3, 0.7), back_s=rng.uniform(0.3, 0.5))
+        low = Drift("low_follow", np.array([0.0, 0.0, -1.0]), cfg.scale * rng.uniform(0.006, 0.012),
+                    grow_s=rng.uniform(0.3, 0.6), see_s=rng.uniform(0.4, 0.8), back_s=rng.uniform(0.3, 0.5),
+                    feel_n=self.force_n + rng.uniform(1.5, 2.5))  # fmt: skip
+        self.low_tilt = np.deg2rad(rng.uniform(3.0, 12.0))
+        on = np.concatenate([on, rng.random(2) < cfg.prob])  # drawn after the first two kinds' draws
+        top = Drift("on_top", np.array([1.0, 0.0, 0.0]), cfg.scale * rng.uniform(0.025, 0.035),
+                    grow_s=0.6 * self.approach_s, see_s=np.inf, back_s=rng.uniform(0.6, 0.9),
+                    feel_n=rng.uniform(2.0, 3.5))  # fmt: skip
+        self.top_lift_m = rng.uniform(0.012, 0.018)
+        push = Drift("overpush", np.array([1.0, 0.0, 0.0]), cfg.scale * rng.uniform(0.004, 0.008),
+                     grow_s=rng.uniform(0.3, 0.5), see_s=0.3, back_s=rng.uniform(0.3, 0.5),
+                     feel_n=self.force_n + rng.uniform(2.0, 3.0))
+        self.push_after_s = rng.uniform(0.0, 0.3)  # this long after the force first reaches 60 % of its target
+        self.push_armed_s = None
+        for d, flag in zip((off, low, top, push), on, strict=True):
+            if flag and cfg.wants(d.kind):
+                self.drifts[d.kind] = d
+                env.injected.append(d.log())  # replaced by the final log when the episode ends
+        self._drift_logs = env.injected
+
+    def _drift_offset(self, obs: Observation, tilt: float) -> np.ndarray:
+        """The sum of the injected offsets for this period (zero without drifts)."""
+        if not self.drifts:
+            return np.zeros(3)
+        t_s, f_n = obs.t_ns / 1e9, float(np.linalg.norm(obs.wrench_tcp[-10:, :3].mean(axis=0)))
+        out = np.zeros(3)
+        off, low = self.drifts.get("contact_off"), self.drifts.get("low_follow")
+        if off is not None:
+            off.trigger(t_s)  # grows over the approach, so it is seen only once the push has begun
+            out += off.update(t_s, 0.1, f_n)
+        if low is not None:
+            if self.phase == "push" and tilt > self.low_tilt:
+                low.trigger(t_s)
+            low.update(t_s, 0.1, f_n)
+            out += low.offset()
+        top = self.drifts.get("on_top")
+        if top is not None:
+            top.trigger(t_s)
+            if top.state == "growing" and self.phase != "approach":
+                top.notice(t_s, "seen")  # it missed the box: corrected all the same
+            top.update(t_s, 0.1, f_n)
+            out += top.offset()
+            if top.state == "back":  # arc back over the box's edge rather than drag across its top
+                out[2] += self.top_lift_m * np.sin(np.pi * (1.0 - top.frac))
+        push = self.drifts.get("overpush")
+        if push is not None:
+            if self.push_armed_s is not None and t_s >= self.push_armed_s and tilt < np.deg2rad(5.0):
+                push.trigger(t_s)
+            push.update(t_s, 0.1, f_n)
+            out += push.offset()
+        for i, d in enumerate(self.drifts.values()):
+            self._drift_logs[i] = d.log()
+        return out
 
     def _push_point(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pos, rot = self.task.box_pose(self.env)
@@ -149,22 +229,26 @@ class BoxFlipTeacher:
             cmd = self.start + min_jerk(self.t_phase / self.approach_s) * (goal - self.start)
             if self.t_phase >= self.approach_s:
                 self.phase, self.t_phase = "push", 0.0
-            return cmd, self.quat
+            return cmd + self._drift_offset(obs, tilt), self.quat
         if self.phase == "push":
             f = -force_along(obs, n_in)  # the box pushes back against the inward normal
+            if f > 0.6 * self.force_n and self.push_armed_s is None:
+                self.push_armed_s = obs.t_ns / 1e9 + self.push_after_s
+            lapse = "overpush" in self.drifts and self.drifts["overpush"].state == "growing"
             if f > 0.8 * self.force_n and tilt < np.deg2rad(3.0):
                 self.stuck_s += dt
                 if self.stuck_s > 1.0:  # it does not give: push a little harder, as a person would
                     self.force_n = min(self.force_n + 0.05, MAX_PUSH_N)
             target = 0.0 if tilt > self.release_tilt else self.force_n
             rate = np.clip(self.gain_m_s_per_n * (target - f), -self.speed_m_s, self.speed_m_s)
-            self.depth_m = float(np.clip(self.depth_m + rate * dt, -0.02, 0.03))
+            if not lapse:
+                self.depth_m = float(np.clip(self.depth_m + rate * dt, -0.02, 0.03))
             if tilt > self.release_tilt and (f < 0.3 or self.depth_m <= -0.005):
                 self.phase, self.t_phase = "retreat", 0.0
                 self.start = obs.tcp_pos_m.copy()
             # Lead the pivoting face a little: the fingertip's friction then lifts instead of holding back.
             lead = self.lead_m if tilt > np.deg2rad(2.0) and target > 0 else 0.0
-            return point + n_in * self.depth_m + up * lead, self.quat
+            return point + n_in * self.depth_m + up * lead + self._drift_offset(obs, tilt), self.quat
         # retreat: back off and up, wait for the box to settle; try again if it fell back flat
         if tilt < np.deg2rad(20.0) and self.t_phase > 1.0:
             self.phase, self.t_phase, self.depth_m = "approach", 0.0, -0.015
