@@ -102,7 +102,7 @@ class BoxFlip(Task):
             return True, f"box upright ({np.rad2deg(tilt):.0f} deg)"
         return False, ""
 
-    def make_teacher(self, env: SimEnv) -> "BoxFlipTeacher":
+    def make_teacher(self, env: SimEnv) -> BoxFlipTeacher:
         return BoxFlipTeacher(self, env)
 
 

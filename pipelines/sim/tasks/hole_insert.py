@@ -93,7 +93,7 @@ class HoleInsert(Task):
             return True, f"inserted {1000 * (PLATE_TOP_M - tip[2]):.0f} mm"
         return False, ""
 
-    def make_teacher(self, env: SimEnv) -> "HoleTeacher":
+    def make_teacher(self, env: SimEnv) -> HoleTeacher:
         return HoleTeacher(self, env)
 
 

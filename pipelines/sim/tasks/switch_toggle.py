@@ -101,7 +101,7 @@ class SwitchToggle(Task):
         lifted = np.linalg.norm(env.true_wrench_world()[:3]) < 0.2 and tip_z > HINGE_Z_M + 0.02
         return (True, "switch on, finger lifted") if lifted else (False, "")
 
-    def make_teacher(self, env: SimEnv) -> "SwitchTeacher":
+    def make_teacher(self, env: SimEnv) -> SwitchTeacher:
         return SwitchTeacher(self, env)
 
 
