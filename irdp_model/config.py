@@ -17,6 +17,7 @@ from irdp_data.errors import ConfigError
 from irdp_data.torch_dataset import WindowConfig
 from irdp_model.diffusion import DiffusionConfig
 from irdp_model.model import ModelConfig
+from irdp_model.rdp import RDPConfig
 
 __all__ = ["TrainConfig", "RunConfig", "PRESETS", "VARIANTS", "resolve_config", "deep_merge"]
 
@@ -59,6 +60,8 @@ class RunConfig:
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     variant: str = "implicitrdp"  # free-form label used in logs and result tables
+    architecture: Literal["implicitrdp", "rdp"] = "implicitrdp"  # rdp: tokenizer + latent diffusion (irdp_model/rdp.py)
+    rdp: RDPConfig = field(default_factory=RDPConfig)  # the RDP tokenizer (used when architecture == "rdp")
 
 
 # Presets. `default` is sized for this 2-core CPU (docs/training.md, benchmark table): the
@@ -95,6 +98,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "absolute": {"window": {"relative_actions": False}},
     "dp": {"model": {"denoiser": "unet", "force_input": "none"}, "window": {"aux_target": "none"},
            "diffusion": {"prediction": "eps"}},
+    # RDP (Xue et al. 2025): an asymmetric tokenizer, then the DP network diffusing its latent (irdp_model/rdp.py)
+    "rdp": {"architecture": "rdp", "model": {"denoiser": "unet", "force_input": "none"}, "window": {"aux_target": "none"},
+            "diffusion": {"prediction": "eps"}},
 }
 
 

@@ -445,7 +445,11 @@ class RecedingHorizonRunner(Runner):
 
 
 def make_runner(policy: Policy, cfg: InferenceConfig | None = None) -> Runner:
-    """ConsistentRunner for SSL models (mode auto / closed_loop), RecedingHorizonRunner otherwise."""
+    """ConsistentRunner for SSL models (mode auto / closed_loop), RecedingHorizonRunner otherwise; RDPRunner for RDP."""
     cfg = cfg or InferenceConfig()
+    if policy.config.architecture == "rdp":  # RDP's slow-fast loop: latent per chunk, decoded with the newest force
+        from irdp_model.rdp_runner import RDPRunner
+
+        return RDPRunner(policy, cfg)
     closed = cfg.mode == "closed_loop" or (cfg.mode == "auto" and policy.model.uses_fast)
     return ConsistentRunner(policy, cfg) if closed else RecedingHorizonRunner(policy, cfg)

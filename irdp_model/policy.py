@@ -49,6 +49,11 @@ def versions() -> dict[str, str]:
 
 def build_model(cfg: RunConfig) -> ImplicitRDP:
     w = cfg.window
+    if cfg.architecture == "rdp":  # the RDP baseline: tokenizer + latent diffusion
+        from irdp_model.rdp import RDP
+
+        return RDP(cfg.rdp, cfg.model, action_dim=action_dim(w), proprio_dim=proprio_dim(w), horizon=w.horizon,  # type: ignore[return-value]
+                   n_obs_steps=w.n_obs_steps, use_images=w.use_images, fast_lag_steps=w.fast_lag_steps)  # fmt: skip
     return ImplicitRDP(
         cfg.model, action_dim=action_dim(w), proprio_dim=proprio_dim(w), horizon=w.horizon,
         n_obs_steps=w.n_obs_steps, use_images=w.use_images, fast_lag_steps=w.fast_lag_steps,
@@ -98,6 +103,10 @@ class Policy:
         # checkpoints written before window.fast_lag_steps existed paired each action with its own step's wrench
         meta["config"].get("window", {}).setdefault("fast_lag_steps", 0)
         cfg = load_config(RunConfig, None, meta["config"])
+        if cfg.architecture == "rdp" and cls is Policy:
+            from irdp_model.rdp_runner import RDPPolicy
+
+            cls = RDPPolicy
         model = build_model(cfg)
         model.load_state_dict(load_file(str(path / "model.safetensors")))
         normalizer = Normalizer.from_json(json.loads((path / "normalizer.json").read_text()))

@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="irdp Zarr dataset (made by irdp-data ingest)")
     p.add_argument("--out", required=True, help="run folder (config, metrics, checkpoints)")
     p.add_argument("--preset", default="default", choices=["default", "paper"], help="base configuration (default: CPU-sized)")
-    p.add_argument("--variant", default=None, help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp")
+    p.add_argument("--variant", default=None, help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp, "
+                   "rdp (RDP: tokenizer then latent diffusion, in one run; see irdp_model/rdp_train.py)")
     p.add_argument("--config", default=None, help="YAML/TOML file with sections window/model/diffusion/train over the preset")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one value (YAML syntax), repeatable: --set model.d_model=128")
     p.add_argument("--max-steps", type=int, default=None, help="optimiser steps in the whole run")
@@ -318,6 +319,10 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
 
     from irdp_data.config import save_config
 
+    if cfg.architecture == "rdp":  # the RDP baseline trains in two stages (irdp_model/rdp_train.py)
+        from irdp_model.rdp_train import train_rdp
+
+        return train_rdp(args, cfg)
     run = _build(args.data, args.out, cfg)
     tc = cfg.train
     if args.resume:

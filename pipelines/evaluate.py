@@ -374,7 +374,7 @@ def evaluate(checkpoint: str | Path, cfg: EvalConfig, out: str | Path, data: str
     inf = InferenceConfig(mode=cfg.mode, exec_horizon=cfg.exec_horizon, latency_steps=cfg.latency_steps,  # type: ignore[arg-type]
                           record_attention=cfg.plots and has_attention)  # fmt: skip
     runner = make_runner(policy, inf)
-    mode = "closed_loop" if type(runner).__name__ == "ConsistentRunner" else "receding"
+    mode = {"ConsistentRunner": "closed_loop", "RDPRunner": "slow_fast" if cfg.mode != "receding" else "receding"}.get(type(runner).__name__, "receding")
     env = make_env(cfg.task, seed=cfg.seeds[0], image_size=camera)
     adapter = ObservationAdapter(w.wrench_key, image_size, cfg.jpeg_quality, wrench_mean_s)
     method = cfg.method or policy.config.variant

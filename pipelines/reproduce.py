@@ -53,7 +53,7 @@ class Table:
 
 TABLES: tuple[Table, ...] = (
     Table("I", "Success Rate Compared with Baseline Methods", ("box_flip", "switch_toggle", "hole_insert"),
-          (("DP", "dp"), ("RDP", None), ("ImplicitRDP (Ours)", "implicitrdp")),
+          (("DP", "dp"), ("RDP", "rdp"), ("ImplicitRDP (Ours)", "implicitrdp")),
           {"DP": ("0/20", "8/20", "0/20"), "RDP": ("16/20", "10/20", "5/20"), "ImplicitRDP (Ours)": ("18/20", "18/20", "8/20")}),
     Table("II", "Comparison between Open-loop and Closed-loop Control", ("box_flip", "switch_toggle"),
           (("ImplicitRDP w.o. SSL and VRR", "no_ssl_no_vrr"), ("ImplicitRDP w.o. SSL", "no_ssl"), ("ImplicitRDP (Ours)", "implicitrdp")),
@@ -188,7 +188,7 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
         cmd += ["--batch-size", str(sched.batch_size)]
     for item in sched.overrides:
         cmd += ["--set", item]
-    if (run / "last").exists():
+    if (run / "last").exists() or (run / "at" / "last").exists():  # at/: RDP's first stage
         cmd.append("--resume")
     _run(cmd, work / "logs" / f"train_{task}_{method}.log", work, f"train/{task}/{method}")
     return run / "last"
