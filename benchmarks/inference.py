@@ -16,6 +16,10 @@ inputs and the same chunk:
   uncached    the same step as a naive loop does it: the ResNet re-encodes the h_o images, the slow
               keys/values are recomputed at every denoiser call, then GRU + 8 full DDIM steps
   refresh     the slow-loop step of the runner (once every h_e steps): slow encoding + a fast step
+  rdp fast    the RDP baseline's fast step (`RDPRunner.act` between refreshes): its tokenizer's
+              causal decoder over the chunk's wrench rows, the latent cached (same preset's
+              vision encoder and width; the U-Net latent diffusion of irdp_model/rdp.py)
+  rdp refresh RDP's slow-loop step: slow encoding, DDIM on the latent, then a fast step
 Wall-clock p50 / p99 and the process-CPU p50 (robust on a shared machine) are printed, with the
 ratios to the cached step (wall p50 and CPU p50). Targets: cached p99 <= 30 ms on this CPU and
 >= 3x faster than uncached (wall p50), checked for every preset (the paper: < 30 ms per fast
@@ -43,18 +47,22 @@ TARGET_P99_MS = 30.0
 TARGET_SPEEDUP = 3.0
 
 
-def _policy(preset: str):
+def _policy(preset: str, variant: str | None = None):
     from irdp_data.torch_dataset import action_dim, proprio_dim
     from irdp_model.config import resolve_config
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import Policy, build_model
+    from irdp_model.rdp_runner import RDPPolicy
 
-    cfg = resolve_config(preset, None, {"train": {"device": "cpu"}})
+    cfg = resolve_config(preset, None, {"train": {"device": "cpu"}}, variant)
     torch.manual_seed(0)
     w = cfg.window
     p, a = proprio_dim(w), action_dim(w)
     stats = {"proprio": (np.full(p, -0.3), np.full(p, 0.3)), "wrench": (np.full(6, -5.0), np.full(6, 5.0)),
              "action": (np.full((w.horizon, a), -0.05), np.full((w.horizon, a), 0.05))}  # per chunk row, as training fits it  # fmt: skip
+    if cfg.architecture == "rdp":
+        shape = (cfg.rdp.latent_steps, cfg.rdp.latent_dim)
+        return RDPPolicy(cfg, build_model(cfg), Normalizer({**stats, "latent": (np.full(shape, -2.0), np.full(shape, 2.0))}))
     return Policy(cfg, build_model(cfg), Normalizer(stats))
 
 
@@ -67,14 +75,14 @@ def _timed(fn) -> tuple[float, float]:
 def measure(preset: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     from tiny_policies import random_rows
 
-    from irdp_model.inference import ConsistentRunner, InferenceConfig, chunk_wrench_rows
+    from irdp_model.inference import ConsistentRunner, InferenceConfig, chunk_wrench_rows, make_runner
     from irdp_model.model import SlowContext
 
     policy = _policy(preset)
     h, w = policy.config.window.image_hw
     runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
     rows = random_rows(steps + 1, seed=0, image_hw=(h, w))
-    out: dict[str, list[tuple[float, float]]] = {"cached": [], "slow-cache": [], "uncached": [], "refresh": []}
+    out: dict[str, list[tuple[float, float]]] = {"cached": [], "slow-cache": [], "uncached": [], "refresh": [], "rdp fast": [], "rdp refresh": []}
     h_o, lat = runner.h_o, runner.cfg.latency_steps
 
     def fast_inputs() -> tuple[int, torch.Tensor]:
@@ -98,6 +106,11 @@ def measure(preset: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]
             if not refresh:  # the same step, the same inputs, the other two ways
                 out["slow-cache"].append(_timed(slow_cache_step))
                 out["uncached"].append(_timed(naive_step))
+        rdp = make_runner(_policy(preset, "rdp"), InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
+        rdp.act(rows[0])
+        for row in rows[1:]:  # the same observation rows
+            refresh = rdp.step_index + 1 - rdp.chunk_start >= rdp.cfg.exec_horizon
+            out["rdp refresh" if refresh else "rdp fast"].append(_timed(lambda: rdp.act(row)))
     return {k: (np.array([v[0] for v in vals]), np.array([v[1] for v in vals])) for k, vals in out.items()}
 
 
@@ -117,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     for preset in args.presets.split(","):
         res = measure(preset, args.steps)
         base, base_cpu = float(np.median(res["cached"][0])), float(np.median(res["cached"][1]))
-        for name in ("cached", "slow-cache", "uncached", "refresh"):
+        for name in ("cached", "slow-cache", "uncached", "refresh", "rdp fast", "rdp refresh"):
             wall, cpu = res[name]
             ratio, ratio_cpu = np.median(wall) / base, np.median(cpu) / base_cpu
             print(f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} "

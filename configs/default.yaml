@@ -54,3 +54,12 @@ train:
   device: auto
   threads: 0
 variant: implicitrdp
+architecture: implicitrdp
+rdp:
+  latent_steps: 4
+  latent_dim: 4
+  hidden: 128
+  kl_weight: 0.001
+  at_steps: 2000
+  at_batch_size: 64
+  at_lr: 0.001

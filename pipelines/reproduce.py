@@ -12,7 +12,13 @@ it stopped; training resumes from its last checkpoint):
   tables   Tables I-IV in the paper's layout                        OUT/tables.md, OUT/results.json
 
 Methods are the training variants of `irdp_model.config.VARIANTS` that the tables use (DP is the
-CNN U-Net baseline; RDP is not part of this toolkit and stays "not yet run"). Schedules:
+CNN U-Net baseline, RDP the tokenizer + latent diffusion baseline of irdp_model/rdp.py). With
+`--methods`, the tables stage merges the new cells into OUT/results.json of an earlier run of the
+same schedule (its other cells kept, both runs' commands and revisions recorded):
+
+    python -m pipelines.reproduce --methods rdp --tasks box_flip,switch_toggle,hole_insert --out results/
+
+Schedules:
   reduced  40 demos, a small network (2 layers x 128 wide, quarter-width ResNet-18 on 40x40
            crops), 2000 training steps, 20 trials per method (as the paper); sized for the shared
            2-core machine
@@ -302,6 +308,28 @@ def _copy_figures(work: Path, out: Path, results: dict[str, dict[str, Any]]) -> 
     return written
 
 
+def _merge_previous(out: Path, results: dict[str, dict[str, Any]], meta: dict[str, Any], only: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Cells of `only` from this run over OUT/results.json of an earlier run of the same schedule;
+    the header keeps the earlier run's command and revision and lists this one's."""
+    from irdp_data.errors import ConfigError
+
+    prev_file = out / "results.json"
+    if not prev_file.is_file():
+        return results, meta
+    prev = json.loads(prev_file.read_text())
+    if prev.get("schedule_detail") != meta["schedule_detail"]:
+        raise ConfigError(f"{prev_file}: written with another schedule ({prev.get('schedule_detail')!r}); "
+                          f"its cells cannot share a table with this run's ({meta['schedule_detail']!r})")  # fmt: skip
+    merged = {task: dict(by) for task, by in prev.get("results", {}).items()}
+    for task, by in results.items():
+        merged.setdefault(task, {}).update(by)
+    this = {"methods": only, **{k: meta[k] for k in ("command", "git_revision", "finished_utc")}}
+    runs = [r for r in prev.get("merged_runs", []) if r["methods"] != only] + [this]  # a rerun of the same methods replaces its record
+    keep = {k: prev[k] for k in ("command", "git_revision", "finished_utc", "wall_s") if k in prev}
+    timings = {**prev.get("stage_wall_s_by_key", {}), **meta["stage_wall_s_by_key"]}
+    return merged, {**meta, **keep, "merged_runs": runs, "stage_wall_s_by_key": timings, "stage_wall_s": sum(timings.values())}
+
+
 def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str, Any], work: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     figures = _copy_figures(work, out, results)
@@ -317,12 +345,16 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
         f"- schedule: **{meta['schedule']}** ({meta['schedule_detail']})",
         f"- finished: {meta['finished_utc']}; wall time summed over all (resumed) invocations: "
         f"{meta['stage_wall_s'] / 60:.1f} min (per stage in results.json, `stage_wall_s_by_key`)",
-        "- cells: successes / trials on held-out seeds; '—' = not run in this schedule; RDP is not part of this toolkit.",
+        "- cells: successes / trials on held-out seeds; '—' = not run in this schedule.",
         "",
     ]
+    for run in meta.get("merged_runs", []):
+        head.insert(-2, f"- cells of {', '.join(run['methods'])} from `{run['command']}` at {run['git_revision']} "
+                        f"(finished {run['finished_utc']}), merged into the earlier run's")  # fmt: skip
     if meta["schedule"] != "full":
         head += ["**This is a reduced schedule** (small network, short training) so that it fits the shared 2-core",
                  "CPU; its numbers are not comparable to the paper's real-robot results.", ""]  # fmt: skip
+    figures = sorted(set(figures) | {p.name for p in (out / "figures").glob("*.png")})  # with those of a merged earlier run
     tail = ["### Figures", "", *[f"- `figures/{name}`" for name in figures], ""] if figures else []
     (out / "tables.md").write_text("\n".join(head) + render_tables(results) + "\n" + "\n".join(tail))
 
@@ -410,6 +442,8 @@ def main(argv: list[str] | None = None) -> int:
                 "load_average_at_end": os.getloadavg()[0],
                 "eval_seed_base": EVAL_SEED_BASE,
             }
+            if only:
+                results, meta = _merge_previous(args.out, results, meta, only)
             _write_outputs(args.out, results, meta, work)
             print(f"tables: {args.out / 'tables.md'}")
         return 0

@@ -11,8 +11,8 @@ from pipelines.reproduce import TABLES, main, methods_for, render_tables
 
 
 def test_methods_follow_the_tables_and_hole_insert_needs_only_table_one() -> None:
-    assert methods_for("box_flip") == ["dp", "implicitrdp", "no_ssl_no_vrr", "no_ssl", "aux_none", "aux_force", "eps", "sample", "rot6d"]
-    assert methods_for("hole_insert") == ["dp", "implicitrdp"]
+    assert methods_for("box_flip") == ["dp", "rdp", "implicitrdp", "no_ssl_no_vrr", "no_ssl", "aux_none", "aux_force", "eps", "sample", "rot6d"]
+    assert methods_for("hole_insert") == ["dp", "rdp", "implicitrdp"]
     assert methods_for("switch_toggle", only=["rot6d", "dp"]) == ["dp", "rot6d"]
 
 
@@ -24,7 +24,7 @@ def test_tables_have_the_papers_layout_and_mark_missing_cells() -> None:
     ]
     assert "| Method | Box Flipping | Switch Toggling | Hole Inserting |" in md
     assert "| DP | 1/10 | — | — |" in md
-    assert "| RDP | not yet run | not yet run | not yet run |" in md
+    assert "| RDP | — | — | — |" in md
     assert "| ImplicitRDP (Ours) | 7/10 | — | — |" in md
     assert "| Virtual Target Prediction (Ours) | 7/10 | — |" in md  # the same run fills every table's own row
     assert "| ImplicitRDP (6D Rotation) | — | — |" in md
@@ -33,7 +33,7 @@ def test_tables_have_the_papers_layout_and_mark_missing_cells() -> None:
 def test_bad_arguments_fail_with_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     assert main(["--tasks", "box_flip,peel", "--out", str(tmp_path)]) == 2
     assert "--tasks: expected names from box_flip, switch_toggle, hole_insert" in capsys.readouterr().err
-    assert main(["--methods", "rdp", "--out", str(tmp_path)]) == 2
+    assert main(["--methods", "peel_policy", "--out", str(tmp_path)]) == 2
     assert "--methods: expected names from" in capsys.readouterr().err
 
 
@@ -48,7 +48,7 @@ def test_reduced_pipeline_end_to_end_and_resumes(tmp_path: Path) -> None:
     assert res["results"]["box_flip"]["implicitrdp"]["mode"] == "closed_loop"
     assert res["results"]["box_flip"]["dp"]["mode"] == "receding"
     tables = (tmp_path / "results" / "tables.md").read_text()
-    assert "reduced schedule" in tables and "| RDP | not yet run |" in tables
+    assert "reduced schedule" in tables and "| RDP | — |" in tables
     stamp = (tmp_path / "work" / "eval" / "box_flip" / "dp" / "results.json").stat().st_mtime_ns
     timings = json.loads((tmp_path / "work" / "timings.json").read_text())
     assert main(args) == 0  # everything is done: nothing is recomputed
@@ -64,3 +64,30 @@ def test_attention_comparison_figure_uses_table_three_methods(tmp_path: Path) ->
     path = plot_attention_comparison("box_flip", {"implicitrdp": {"attention_first_trial": att}, "aux_none": {"attention_first_trial": att}},
                                      tmp_path / "att.png")  # fmt: skip
     assert path is not None and path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_methods_run_later_merge_into_the_earlier_tables(tmp_path: Path) -> None:
+    """`--methods rdp` adds its cells to OUT/results.json of an earlier run of the same schedule."""
+    work, out = tmp_path / "work", tmp_path / "results"
+
+    def evaluated(task: str, method: str, n: int) -> None:
+        path = work / "eval" / task / method / "results.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps({"n_success": n, "n_trials": 20, "n_failure_force": 1, "n_timeout": 20 - n - 1, "mode": "x"}))
+
+    evaluated("box_flip", "dp", 2)
+    evaluated("box_flip", "implicitrdp", 12)
+    base = ["--tasks", "box_flip", "--stages", "tables", "--work", str(work), "--out", str(out)]
+    assert main([*base, "--methods", "dp,implicitrdp"]) == 0
+    first = json.loads((out / "results.json").read_text())
+    evaluated("box_flip", "rdp", 7)
+    (work / "eval" / "box_flip" / "dp" / "results.json").unlink()  # not in this run's work dir: kept from the earlier run
+    assert main([*base, "--methods", "rdp"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert {m: r["n_success"] for m, r in res["results"]["box_flip"].items()} == {"dp": 2, "implicitrdp": 12, "rdp": 7}
+    assert res["command"] == first["command"] and [r["methods"] for r in res["merged_runs"]] == [["rdp"]]
+    tables = (out / "tables.md").read_text()
+    assert "| DP | 2/20 | — | — |" in tables and "| RDP | 7/20 | — | — |" in tables and "| ImplicitRDP (Ours) | 12/20 | — | — |" in tables
+    assert "- cells of rdp from `python -m pipelines.reproduce" in tables
+    assert main([*base, "--methods", "rdp", "--max-steps", "10"]) == 2  # another schedule: refused, nothing written
+    assert json.loads((out / "results.json").read_text()) == res

@@ -39,6 +39,12 @@ def tiny_policy(variant: str = "implicitrdp", seed: int = 0, **window: object):
     if w.aux_target == "virtual_target":
         lo, hi = stats["action"]
         lo[:, -1], hi[:, -1] = 200.0, 10000.0  # k_adp
+    if cfg.architecture == "rdp":  # the tokenizer latent's range, as stage 2 fits it
+        from irdp_model.rdp_runner import RDPPolicy
+
+        shape = (cfg.rdp.latent_steps, cfg.rdp.latent_dim)
+        stats["latent"] = (np.full(shape, -2.0), np.full(shape, 2.0))
+        return RDPPolicy(cfg, model, Normalizer(stats))
     return Policy(cfg, model, Normalizer(stats))
 
 
