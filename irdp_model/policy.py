@@ -103,14 +103,15 @@ class Policy:
         # checkpoints written before window.fast_lag_steps existed paired each action with its own step's wrench
         meta["config"].get("window", {}).setdefault("fast_lag_steps", 0)
         cfg = load_config(RunConfig, None, meta["config"])
-        if cfg.architecture == "rdp" and cls is Policy:
+        make = cls
+        if cfg.architecture == "rdp" and cls is Policy:  # the RDP baseline: latent sampling + tokenizer decoding
             from irdp_model.rdp_runner import RDPPolicy
 
-            cls = RDPPolicy
+            make = RDPPolicy
         model = build_model(cfg)
         model.load_state_dict(load_file(str(path / "model.safetensors")))
         normalizer = Normalizer.from_json(json.loads((path / "normalizer.json").read_text()))
-        return cls(cfg, model, normalizer, device, step=int(meta.get("step", 0)))
+        return make(cfg, model, normalizer, device, step=int(meta.get("step", 0)))
 
     def save(self, path: str | Path, extra_meta: dict[str, Any] | None = None) -> None:
         """Write the three files into `path` (an existing folder; the caller makes it atomic)."""

@@ -96,7 +96,7 @@ def test_rdp_resume_continues_bit_for_bit(tiny_dataset, tiny_overrides, tmp_path
     assert main(_args(tiny_dataset, b, tiny_overrides, "--max-steps", "4", "--resume")) == 0
     sa, sb = load_file(str(a / "last" / "train_state.safetensors")), load_file(str(b / "last" / "train_state.safetensors"))
     assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
-    ldp = lambda run: [r["loss"] for r in _rows(run) if r["stage"] == "ldp" and "loss" in r]  # noqa: E731
+    ldp = lambda run: [r["loss"] for r in _rows(run) if r["stage"] == "ldp" and "loss" in r]
     assert ldp(a)[2:] == ldp(b)
     assert not any(r["stage"] == "at" and "loss" in r for r in _rows(b))  # the finished tokenizer was not retrained
     assert Normalizer.from_json(json.loads((b / "last" / "normalizer.json").read_text())).stats.keys() >= {"latent", "action"}
