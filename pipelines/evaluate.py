@@ -452,7 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE, help=f"first trial seed (default {DEFAULT_SEED_BASE})")
     p.add_argument("--method", default="", help="label in the tables (default: the checkpoint's variant)")
     p.add_argument("--mode", choices=("auto", "closed_loop", "receding"), default="auto",
-                   help="auto: consistent inference for SSL models, receding horizon otherwise")  # fmt: skip
+                   help="auto: consistent inference for SSL models, RDP's slow-fast loop for RDP, receding horizon otherwise")  # fmt: skip
     p.add_argument("--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)")
     p.add_argument("--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1)")
     p.add_argument("--camera-size", default=None, help="rendered WIDTHxHEIGHT (default: the dataset's, else 128x128)")

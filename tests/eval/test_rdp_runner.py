@@ -81,3 +81,14 @@ def test_rdp_checkpoint_round_trips(tmp_path) -> None:
     b = loaded.predict_chunk(obs, torch.Generator().manual_seed(0))
     assert a.pos_m.shape == (16, 3)
     np.testing.assert_array_equal(a.pos_m, b.pos_m)
+
+
+def test_irdp_eval_runs_an_rdp_checkpoint_with_its_slow_fast_loop(tmp_path) -> None:
+    from pipelines.evaluate import EvalConfig, evaluate
+
+    tiny_policy("rdp").save(tmp_path)
+    cfg = EvalConfig(task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.5, plots=False)
+    res = evaluate(tmp_path, cfg, tmp_path / "eval", progress=False)
+    assert res["mode"] == "slow_fast" and res["method"] == "rdp" and res["trials"][0]["steps"] == 5
+    res = evaluate(tmp_path, EvalConfig(**{**cfg.__dict__, "mode": "receding"}), tmp_path / "eval_rec", progress=False)
+    assert res["mode"] == "receding"
