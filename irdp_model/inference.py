@@ -184,6 +184,8 @@ class _ChunkState:
 class Runner:
     """Shared bookkeeping: the observation history, the chunk schedule, the seeded noise."""
 
+    loop = "receding"  # how the runner executes a chunk, as evaluations report it
+
     def __init__(self, policy: Policy, cfg: InferenceConfig) -> None:
         w = policy.config.window
         cfg.check(w.horizon, w.n_obs_steps)
@@ -284,6 +286,8 @@ class Runner:
 class ConsistentRunner(Runner):
     """Paper Alg. 1 (see the module docstring); needs a model with a fast (SSL) force encoder."""
 
+    loop = "closed_loop"
+
     def __init__(self, policy: Policy, cfg: InferenceConfig) -> None:
         if not policy.model.uses_fast:
             raise ConfigError(f"inference.mode: closed_loop needs a model with SSL (force_input 'fast'), got {policy.config.model.force_input!r}")
@@ -326,7 +330,11 @@ class RecedingHorizonRunner(Runner):
 
 
 def make_runner(policy: Policy, cfg: InferenceConfig | None = None) -> Runner:
-    """ConsistentRunner for SSL models (mode auto / closed_loop), RecedingHorizonRunner otherwise."""
+    """ConsistentRunner for SSL models (mode auto / closed_loop), RecedingHorizonRunner otherwise; RDPRunner for RDP."""
     cfg = cfg or InferenceConfig()
+    if policy.config.architecture == "rdp":  # RDP's slow-fast loop: latent per chunk, decoded with the newest force
+        from irdp_model.rdp_runner import RDPRunner
+
+        return RDPRunner(policy, cfg)
     closed = cfg.mode == "closed_loop" or (cfg.mode == "auto" and policy.model.uses_fast)
     return ConsistentRunner(policy, cfg) if closed else RecedingHorizonRunner(policy, cfg)

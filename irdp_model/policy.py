@@ -49,6 +49,11 @@ def versions() -> dict[str, str]:
 
 def build_model(cfg: RunConfig) -> ImplicitRDP:
     w = cfg.window
+    if cfg.architecture == "rdp":  # the RDP baseline: tokenizer + latent diffusion
+        from irdp_model.rdp import RDP
+
+        return RDP(cfg.rdp, cfg.model, action_dim=action_dim(w), proprio_dim=proprio_dim(w), horizon=w.horizon,  # type: ignore[return-value]
+                   n_obs_steps=w.n_obs_steps, use_images=w.use_images, fast_lag_steps=w.fast_lag_steps)  # fmt: skip
     return ImplicitRDP(
         cfg.model, action_dim=action_dim(w), proprio_dim=proprio_dim(w), horizon=w.horizon,
         n_obs_steps=w.n_obs_steps, use_images=w.use_images, fast_lag_steps=w.fast_lag_steps,
@@ -104,12 +109,17 @@ class Policy:
         if isinstance(window, dict):
             window.setdefault("fast_lag_steps", 0)
         cfg = load_config(RunConfig, None, meta["config"])
+        make = cls
+        if cfg.architecture == "rdp" and cls is Policy:  # the RDP baseline: latent sampling + tokenizer decoding
+            from irdp_model.rdp_runner import RDPPolicy
+
+            make = RDPPolicy
         weights = path / "model.safetensors"
         check_against_weights(weights, cfg, build_model, safetensors_header(weights))  # before building anything
         normalizer = Normalizer.load_checked(path / "normalizer.json", read_json(path / "normalizer.json"))
         model = build_model(cfg)
         model.load_state_dict(load_weights(weights))
-        return cls(cfg, model, normalizer, device, step=int(meta.get("step", 0)))
+        return make(cfg, model, normalizer, device, step=int(meta.get("step", 0)))
 
     def save(self, path: str | Path, extra_meta: dict[str, Any] | None = None) -> None:
         """Write the three files into `path` (an existing folder; the caller makes it atomic)."""

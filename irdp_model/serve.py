@@ -135,7 +135,7 @@ class PolicyServer:
             "policy": {"variant": policy.config.variant, "step": policy.step, "use_images": w.use_images,
                        "wrench_key": w.wrench_key, "image_hw": list(w.image_hw), "n_obs_steps": w.n_obs_steps,
                        "horizon": w.horizon, "uses_attention": bool(policy.model.attention_modules())},
-            "inference": {**asdict(inference), "runner": type(runner).__name__},
+            "inference": {**asdict(inference), "runner": type(runner).__name__, "loop": runner.loop},
             "safety": asdict(safety),
         }  # fmt: skip
         return cls(runner, safety, info)

@@ -43,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="irdp Zarr dataset (made by irdp-data ingest)")
     p.add_argument("--out", required=True, help="run folder (config, metrics, checkpoints)")
     p.add_argument("--preset", default="default", choices=["default", "paper"], help="base configuration (default: CPU-sized)")
-    p.add_argument("--variant", default=None, help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp")
+    p.add_argument("--variant", default=None, help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp, "
+                   "rdp (RDP: tokenizer then latent diffusion, in one run; see irdp_model/rdp_train.py)")
     p.add_argument("--config", default=None, help="YAML/TOML file with sections window/model/diffusion/train over the preset")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one value (YAML syntax), repeatable: --set model.d_model=128")
     p.add_argument("--max-steps", type=int, default=None, help="optimiser steps in the whole run")
@@ -309,7 +310,7 @@ def validate(run: _Run) -> dict[str, float]:
             images, proprio, wrench, _ = model_inputs(batch, run.normalizer)
             slow, fast = run.ema.encode_window(images, proprio, wrench)
             noise = torch.randn(batch["action"].shape, generator=gen).to(run.device)
-            pred = run.normalizer.unnormalize("action", ddim_sample(lambda x, kk: run.ema.denoise(x, kk, slow, fast), noise, run.schedule))
+            pred = run.normalizer.unnormalize("action", ddim_sample(lambda x, kk, slow=slow, fast=fast: run.ema.denoise(x, kk, slow, fast), noise, run.schedule))
             err = (pred - batch["action"])[..., lay["pose"]]
             pos_err.append(float(err[..., :3].norm(dim=-1).mean()))
             rot_err.append(float(err[..., 3:].abs().mean()))
@@ -328,6 +329,11 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     from irdp_model.metrics_log import MetricsLogger, require_wandb
 
     require_wandb(getattr(args, "wandb", None))  # before the dataset and model are built
+
+    if cfg.architecture == "rdp":  # the RDP baseline trains in two stages (irdp_model/rdp_train.py)
+        from irdp_model.rdp_train import train_rdp
+
+        return train_rdp(args, cfg)
     run = _build(args.data, args.out, cfg)
     tc = cfg.train
     if args.resume:

@@ -400,8 +400,7 @@ def _policy_facts(checkpoint: str | Path | None, cfg: EvalConfig, server: str | 
         if mine != theirs:
             raise ConfigError(f"--server: the server runs {theirs}, this evaluation asks for {mine}; restart irdp-serve with the same settings")
         p = info["policy"]
-        mode = "closed_loop" if inf["runner"] == "ConsistentRunner" else "receding"
-        return runner, {"wrench_key": p["wrench_key"], "variant": p["variant"], "step": p["step"], "mode": mode,
+        return runner, {"wrench_key": p["wrench_key"], "variant": p["variant"], "step": p["step"], "mode": inf["loop"],
                         "checkpoint": info["checkpoint"], "server": server}  # fmt: skip
     from irdp_model.policy import Policy
 
@@ -412,9 +411,8 @@ def _policy_facts(checkpoint: str | Path | None, cfg: EvalConfig, server: str | 
     inf = InferenceConfig(mode=cfg.mode, exec_horizon=cfg.exec_horizon, latency_steps=cfg.latency_steps,  # type: ignore[arg-type]
                           record_attention=cfg.plots and has_attention)  # fmt: skip
     runner = make_runner(policy, inf)
-    mode = "closed_loop" if type(runner).__name__ == "ConsistentRunner" else "receding"
     return runner, {"wrench_key": policy.config.window.wrench_key, "variant": policy.config.variant, "step": policy.step,
-                    "mode": mode, "checkpoint": str(checkpoint), "server": None}  # fmt: skip
+                    "mode": runner.loop, "checkpoint": str(checkpoint), "server": None}  # fmt: skip
 
 
 def evaluate(checkpoint: str | Path | None, cfg: EvalConfig, out: str | Path, data: str | Path | None = None,
@@ -516,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE, help=f"first trial seed (default {DEFAULT_SEED_BASE})")
     p.add_argument("--method", default="", help="label in the tables (default: the checkpoint's variant)")
     p.add_argument("--mode", choices=("auto", "closed_loop", "receding"), default="auto",
-                   help="auto: consistent inference for SSL models, receding horizon otherwise")  # fmt: skip
+                   help="auto: consistent inference for SSL models, RDP's slow-fast loop for RDP, receding horizon otherwise")  # fmt: skip
     p.add_argument("--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)")
     p.add_argument("--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1)")
     p.add_argument("--camera-size", default=None, help="rendered WIDTHxHEIGHT (default: the dataset's, else 128x128)")
