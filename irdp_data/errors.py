@@ -104,5 +104,9 @@ class ConfigError(IrdpError):
     """A configuration value is invalid: says what was expected and what was given."""
 
 
+class StageError(IrdpError):
+    """A pipeline's stage (a toolkit command it runs) failed; that command has said why."""
+
+
 class CheckpointError(DatasetError):
     """A checkpoint folder that is incomplete, corrupt, or whose config does not match its weights."""

@@ -65,10 +65,13 @@ class IngestConfig:
 DATA_FIELDS = ("rate_hz", "no_camera", "image_size", "stiffness")
 
 
-def parse_image_size(text: str) -> tuple[int, int]:
-    """'320x240' -> (320, 240)."""
+def parse_image_size(text: str, min_side: int = 1, max_side: int | None = None) -> tuple[int, int]:
+    """'320x240' -> (320, 240) as (width, height); every tool's --image-size goes through here."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise ConfigError(f"--image-size: expected WIDTHxHEIGHT such as 320x240, got {text!r}") from None
+    if min(w, h) < min_side or (max_side is not None and max(w, h) > max_side):
+        bound = f"{min_side}..{max_side}" if max_side is not None else f"at least {min_side}"
+        raise ConfigError(f"--image-size: expected {bound} pixels per side, got {text!r}")
     return w, h

@@ -17,6 +17,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from irdp_data.cli import guarded
+from irdp_data.errors import StageError
+
 __all__ = ["main"]
 
 
@@ -25,7 +28,7 @@ def _stage(title: str, fn: Callable[[list[str]], int | None], argv: list[str]) -
     t0 = time.perf_counter()
     rc = fn(argv[1:])
     if rc:
-        raise SystemExit(f"demo: stage '{title}' failed with exit code {rc}")
+        raise StageError(f"demo: stage '{title}' failed with exit code {rc}")
     print(f"--- {title}: {time.perf_counter() - t0:.1f} s", flush=True)
 
 
@@ -36,7 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=4, help="demonstrations to record (default: 4)")
     parser.add_argument("--train-steps", type=int, default=30, help="training steps of the short run (default: 30)")
     args = parser.parse_args(argv)
+    return guarded(lambda: _run(args))
 
+
+def _run(args: argparse.Namespace) -> int:
     from irdp_data.cli import main as irdp_data
     from irdp_model.train import main as irdp_train
     from pipelines.evaluate import main as irdp_eval

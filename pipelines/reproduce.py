@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from irdp_data.errors import StageError
+
 __all__ = ["TABLES", "SCHEDULES", "Schedule", "Table", "methods_for", "render_tables", "main"]
 
 NOT_YET_RUN = "not yet run"
@@ -141,7 +143,7 @@ def _run(cmd: list[str], log: Path, work: Path, key: str) -> None:
         rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT)
     _add_time(work, key, time.perf_counter() - t0)
     if rc != 0:
-        raise SystemExit(f"error: command failed with exit {rc} (log: {log}): {' '.join(cmd)}")
+        raise StageError(f"command failed with exit {rc} (log: {log}): {' '.join(cmd)}")
 
 
 def _record(task: str, sched: Schedule, work: Path, jobs: int) -> Path:

@@ -19,6 +19,7 @@ import json
 import os
 from pathlib import Path
 
+from irdp_data import ingest_config
 from irdp_data.errors import ConfigError
 
 __all__ = ["HELP", "add_arguments", "run", "parse_image_size"]
@@ -29,14 +30,8 @@ _WORKER_ENV = None
 
 
 def parse_image_size(text: str) -> tuple[int, int]:
-    """'128x96' -> (128, 96) as (width, height)."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ConfigError(f"--image-size: expected WIDTHxHEIGHT such as 128x128, got {text!r}") from None
-    if not (16 <= w <= 1024 and 16 <= h <= 1024):
-        raise ConfigError(f"--image-size: expected 16..1024 per side, got {text!r}")
-    return w, h
+    """'128x96' -> (128, 96) as (width, height); the sim renders 16..1024 pixels per side."""
+    return ingest_config.parse_image_size(text, min_side=16, max_side=1024)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
