@@ -231,6 +231,43 @@ class StampCleaner:
         released = self._accept(t_ns, item)
         return out + released if out else released
 
+    def push_many(self, t_ns: list[int], items: list[Any]) -> tuple[list[int], list[Any]] | None:
+        """Many pushes at once, when that is exactly the same as pushing them one by one (stamps
+        in order, none a repeat or jump, nothing held back or pending): returns the released
+        (stamps, items), the concatenation of what the single pushes would return, with the same
+        stats. Returns None and changes nothing otherwise: the caller pushes them one by one."""
+        if not t_ns or self._suspect is not None:
+            return None
+        held_t = self._held_t
+        before = [self._released_ns] if self._released_ns is not None else []
+        stamps = np.array([*before, *held_t, *t_ns], np.int64)
+        steps = np.diff(stamps)
+        if len(steps) and not (steps.min() > 0 and steps.max() <= self.max_gap_ns):
+            return None
+        # In order, no gap: each push appends, and releases up to its stamp minus the window; the
+        # pushes together release everything up to the last stamp minus the window.
+        all_t = [*held_t, *t_ns]
+        all_items = [*self._held_items, *items]
+        k = bisect.bisect_right(all_t, all_t[-1] - self.reorder_window_ns)
+        st = self.stats
+        st.received += len(t_ns)
+        out_t, out_items = all_t[:k], all_items[:k]
+        self._held_t = deque(all_t[k:])
+        self._held_items = deque(all_items[k:])
+        if k:
+            released = steps[: k - 1 + len(before)]  # each released stamp's step from the one before it
+            if self._released_ns is None:
+                st.first_t_ns = out_t[0]
+            if len(released):
+                lo, hi = int(released.min()), int(released.max())
+                if st.min_dt_ns is None or lo < st.min_dt_ns:
+                    st.min_dt_ns = lo
+                if hi > st.max_dt_ns:
+                    st.max_dt_ns = hi
+            self._released_ns = st.last_t_ns = out_t[-1]
+            st.kept += k
+        return out_t, out_items
+
     def _drop_outlier(self, t_ns: int) -> None:
         st = self.stats
         st.outliers_dropped += 1
@@ -339,6 +376,10 @@ class _Series:
         self._t_new.append(t_ns)
         self._v_new.append(value)
 
+    def extend(self, t_ns: list[int], values: list[Any]) -> None:
+        self._t_new.extend(t_ns)
+        self._v_new.extend(values)
+
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         if self._t_new:
             self.t_ns = np.concatenate([self.t_ns, np.asarray(self._t_new, np.int64)])
@@ -402,6 +443,14 @@ class GridSync:
 
     def add_wrench(self, t_ns: int, wrench6: Any) -> None:
         self._wrench.append(t_ns, wrench6)
+
+    def add_poses(self, t_ns: list[int], rows7: list[Any]) -> None:
+        """add_pose for many samples; rows7 are (x, y, z, qx, qy, qz, qw)."""
+        self._pose.extend(t_ns, rows7)
+
+    def add_wrenches(self, t_ns: list[int], wrench6: list[Any]) -> None:
+        """add_wrench for many samples."""
+        self._wrench.extend(t_ns, wrench6)
 
     def add_frame(self, t_ns: int, handle: Any) -> None:
         self.frames_received += 1

@@ -3,20 +3,29 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
 from typing import Any
+
+import numpy as np
 
 from irdp_data.errors import BadValueError
 from irdp_data.ingest.decode import Compressed
 from irdp_data.ingest.streams import KINDS, StreamChoice
 from irdp_data.ingest.tf_chain import TfChain
 from irdp_data.ingest_config import IngestConfig
+from irdp_data.readers._fastcdr import BULK_WIDTH, bulk_floats
 from irdp_data.readers.base import ConnReader
 from irdp_data.sync import GridSync, StampCleaner, StampRefusal
 
 __all__ = ["Feeder", "Handler", "MAX_FORCE_N", "MAX_TORQUE_NM", "MAX_POSITION_M"]
 
 Handler = Callable[[Any, int], None]  # (serialized message, log_t_ns) -> None
+Record = tuple[Any, int, Any]  # (connection key, log_t_ns, serialized message), as the readers give them
+
+# The bulk fast path (take_batch) is on unless IRDP_BULK_PARSE=0: a switch for the tests that
+# compare it with the message-by-message path, not a user option (both give the same dataset).
+BULK_ENV = "IRDP_BULK_PARSE"
 
 # Bounds past which a value is refused as physically absurd (a corrupt or mis-scaled message):
 # 100 kN and 10 kN m are above the range of industrial 6-axis sensors; 1 km from the robot's base.
@@ -34,6 +43,12 @@ class Feeder:
     reads. Standard WrenchStamped / PoseStamped / CompressedImage connections are parsed with
     the readers' struct-based parsers; anything else (and any message those decline) goes
     through the generic deserializer and `irdp_data.messages`, with the same checks after.
+
+    `take_batch` is the bulk path for a reader's batch (one MCAP chunk): the wrench and pose
+    messages of a standard connection that alone feeds its stream are parsed with numpy at once,
+    checked at once and pushed at once, when that is provably what one by one would do (same
+    layout, values in bounds, stamps in order: `StampCleaner.push_many`); anything else in the
+    batch, or a connection whose batch is irregular, goes message by message in log order.
     """
 
     _FAST_KIND = {"wrench": "wrench", "pose": "pose", "camera": "image"}  # stream -> fast parser kind
@@ -57,20 +72,76 @@ class Feeder:
             self.kinds.setdefault(topic, []).append(kind)
         if self.tf is not None and self.tf.static_topic:
             self.kinds.setdefault(self.tf.static_topic, []).append("tf_static")
+        self._bulk: dict[Any, tuple[str, str]] = {}  # connection key -> (stream, topic), filled by bind
+        self._bulk_on = os.environ.get(BULK_ENV, "1") != "0"
+        self.failed_key: Any = None  # the connection whose message raised in take_batch
 
     def bind(self, readers: list[ConnReader]) -> dict[Any, Handler]:
         """Connection key -> handler(bytes, log_t_ns), for the readers of `self.kinds`' topics."""
         from irdp_data.readers import STANDARD_KIND
 
         handlers = {}
+        n_conns = {t: sum(r.topic == t for r in readers) for t in self.kinds}
         for r in readers:
             kinds = self.kinds[r.topic]
             fast_kind = STANDARD_KIND.get(r.msgtype) if r.fast is not None else None
             if len(kinds) == 1 and fast_kind is not None and fast_kind == self._FAST_KIND.get(kinds[0]) and not (kinds[0] == "pose" and self.tf):
                 handlers[r.key] = getattr(self, f"_fast_{kinds[0]}")(r)
+                # one connection per stream: its cleaner sees its messages alone, in their order
+                if self._bulk_on and kinds[0] in BULK_WIDTH and n_conns[r.topic] == 1:
+                    self._bulk[r.key] = (kinds[0], r.topic)
             else:
                 handlers[r.key] = self._generic(r, kinds)
         return handlers
+
+    # -- the bulk path ----------------------------------------------------------------------
+    def take_batch(self, batch: list[Record], handlers: dict[Any, Handler]) -> None:
+        """A reader's batch of records (log-time order), as handling each in turn would.
+
+        A bulk stream's part is taken at once only when it is known to raise nothing (in bounds,
+        stamps in order); the other streams are independent of it (a cleaner per stream, the grid
+        is order-free across streams), so the first error of the rest, taken in log order, is the
+        first error of the batch. On an error, `failed_key` names the connection it came from."""
+        done: set[Any] = set()
+        for key, (kind, _) in self._bulk.items():
+            datas = [d for k, _, d in batch if k == key]
+            if datas and self._take_many(kind, datas):
+                done.add(key)
+        rest = [r for r in batch if r[0] not in done] if done else batch
+        key = None
+        try:
+            for key, log_t_ns, data in rest:
+                handlers[key](data, log_t_ns)
+        except BaseException:
+            self.failed_key = key
+            raise
+
+    def _take_many(self, kind: str, datas: list[Any]) -> bool:
+        """One connection's messages of a batch parsed, checked and pushed at once; False (and
+        nothing changed) when any of them needs the message-by-message path."""
+        parsed = bulk_floats(datas, BULK_WIDTH[kind])
+        if parsed is None:
+            return False
+        stamps, v = parsed
+        t_ns = (stamps + self._offset[kind]).tolist()
+        if kind == "wrench":
+            if not (np.all(np.abs(v[:, :3]) <= MAX_FORCE_N) and np.all(np.abs(v[:, 3:]) <= MAX_TORQUE_NM)):
+                return False
+            released = self.cleaners["wrench"].push_many(t_ns, v.tolist())
+            if released is None:
+                return False
+            self.sync.add_wrenches(*released)
+            return True
+        pos, quat = v[:, :3], v[:, 3:]
+        norm = np.array(list(map(math.hypot, *quat.T.tolist())))  # math.hypot: the bits `pose` gets
+        if not (np.all(np.abs(pos) <= MAX_POSITION_M) and np.all(np.isfinite(norm)) and np.all(norm > 1e-6)):
+            return False
+        items = list(zip(pos.tolist(), (quat / norm[:, None]).tolist()))
+        released = self.cleaners["pose"].push_many(t_ns, items)
+        if released is None:
+            return False
+        self.sync.add_poses(released[0], [(*p, *q) for p, q in released[1]])
+        return True
 
     # -- per connection handlers -----------------------------------------------------------
     # A message the struct parser does not take (it returns None) goes the generic way.

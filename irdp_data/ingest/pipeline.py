@@ -160,20 +160,18 @@ class _FileStreams:
         """Every message of the chosen connections through the grid into `ep`; a stamp sequence
         the cleaners cannot repair is a TimestampError naming the topic it was on."""
         topic_of = {r.key: r.topic for r in self.readers}
-        handlers = self.handlers
-        key: Any = None  # the connection being handled, to name its topic in a stamp error
+        handlers, feeder = self.handlers, self.feeder
         start_ns = rec.start_ns  # a property that costs rosbags a scan of its index
         try:
-            for n, (key, log_t_ns, data) in enumerate(rec.raw_by_conn(self.readers)):
-                handlers[key](data, log_t_ns)
-                if n % 1024 == 0:  # ~0.7 s of a typical recording: grid rows in batches of ~7
-                    self.rows.drain(ep)
-                    bar.update(round((log_t_ns - start_ns) * 1e-9, 1) - bar.n)
-            key = None
-            self.feeder.finish()
+            for batch in rec.raw_batches_by_conn(self.readers):  # an MCAP chunk, or 2048 messages
+                feeder.take_batch(batch, handlers)  # on a stamp error, failed_key names the connection
+                self.rows.drain(ep)
+                bar.update(round((batch[-1][1] - start_ns) * 1e-9, 1) - bar.n)
+            feeder.failed_key = None
+            feeder.finish()
             self.rows.drain(ep, final=True)
         except StampRefusal as err:
-            topic = topic_of.get(key) or self.choice.topics.get(err.kind or "")
+            topic = topic_of.get(feeder.failed_key) or self.choice.topics.get(err.kind or "")
             raise TimestampError(err.reason, file=self.file, topic=topic, t_ns=err.t_ns) from None
 
     def check_and_report(self, cfg: IngestConfig, notes: _Notes) -> dict[str, Any]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import warnings
 from collections import Counter
 from collections.abc import Collection, Iterable, Iterator
+from operator import itemgetter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,9 @@ from irdp_data.readers._types import TypeRegistry
 from irdp_data.readers.base import ConnReader, RawMessage, RawRecord, RecordingWarning, TopicInfo
 
 __all__ = ["Conn", "ConnReader", "RecordingBase", "topic_infos"]
+
+_BATCH = 2048  # records per batch where the back end does not read in chunks
+_key_of = itemgetter(0)
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,23 @@ class RecordingBase:
     def _raw(self, conns: list[Conn]) -> Iterator[tuple[Any, int, Any]]:
         raise NotImplementedError
 
+    def _raw_batches(self, conns: list[Conn]) -> Iterator[list[tuple[Any, int, Any]]]:
+        """`_raw` in consecutive lists (a back end that reads in chunks yields one per chunk).
+        What was read before a failure is yielded before the failure is raised."""
+        batch: list[tuple[Any, int, Any]] = []
+        try:
+            for rec in self._raw(conns):
+                batch.append(rec)
+                if len(batch) >= _BATCH:
+                    yield batch
+                    batch = []
+        except Exception:
+            if batch:
+                yield batch
+            raise
+        if batch:
+            yield batch
+
     def _checked(self, conns: list[Conn]) -> Iterator[tuple[Any, int, Any]]:
         """`_raw`, with two guarantees: whatever the reader library raises on damaged bytes
         becomes one CorruptRecordingError naming the file, topic and time where reading stopped;
@@ -133,15 +154,33 @@ class RecordingBase:
         except IrdpError:
             raise
         except Exception as err:  # noqa: BLE001  (zstd, struct, OverflowError, MemoryError, apsw, asserts ...)
-            topic = next((c.topic for c in conns if last is not None and c.key == last[0]), None)
-            reason = f"damaged recording: the reader failed ({type(err).__name__}: {err})"
-            if last is not None:
-                reason += f" after the message at log time {last[1] / 1e9:.6f}s (t)"
-            if not self.salvage:
-                raise CorruptRecordingError(f"{reason}; --salvage keeps what can be read", file=self.path,
-                                            topic=topic, t_ns=None if last is None else last[1]) from None  # fmt: skip
-            self._lose(reason)
+            self._reader_failed(conns, err, last)
         self._check_counts(conns, counts, None if last is None else last[1])
+
+    def _checked_batches(self, conns: list[Conn]) -> Iterator[list[tuple[Any, int, Any]]]:
+        """`_checked` in consecutive lists of the same records, with the same guarantees."""
+        counts: Counter[Any] = Counter(dict.fromkeys((c.key for c in conns), 0))
+        last: tuple[Any, int, Any] | None = None
+        try:
+            for batch in self._raw_batches(conns):
+                counts.update(map(_key_of, batch))
+                last = batch[-1]
+                yield batch
+        except IrdpError:
+            raise
+        except Exception as err:  # noqa: BLE001  (as in _checked)
+            self._reader_failed(conns, err, last)
+        self._check_counts(conns, counts, None if last is None else last[1])
+
+    def _reader_failed(self, conns: list[Conn], err: Exception, last: tuple[Any, int, Any] | None) -> None:
+        topic = next((c.topic for c in conns if last is not None and c.key == last[0]), None)
+        reason = f"damaged recording: the reader failed ({type(err).__name__}: {err})"
+        if last is not None:
+            reason += f" after the message at log time {last[1] / 1e9:.6f}s (t)"
+        if not self.salvage:
+            raise CorruptRecordingError(f"{reason}; --salvage keeps what can be read", file=self.path,
+                                        topic=topic, t_ns=None if last is None else last[1]) from None  # fmt: skip
+        self._lose(reason)
 
     def _check_counts(self, conns: list[Conn], counts: dict[Any, int], end_ns: int | None) -> None:
         by_topic: dict[str, list[int]] = {}
@@ -223,6 +262,12 @@ class RecordingBase:
         the caller decodes with the matching ConnReader (its fast parser first, if any)."""
         by_key = {c.key: c for c in self._conns}
         return self._checked([by_key[r.key] for r in readers])
+
+    def raw_batches_by_conn(self, readers: list[ConnReader]) -> Iterator[list[tuple[Any, int, Any]]]:
+        """`raw_by_conn` in consecutive lists (one per MCAP chunk where the file has chunks), so
+        the caller can parse a batch of one connection's messages at once."""
+        by_key = {c.key: c for c in self._conns}
+        return self._checked_batches([by_key[r.key] for r in readers])
 
     def _refuse(self, c: Conn) -> None:
         if c.encoding not in ("cdr", "ros1"):

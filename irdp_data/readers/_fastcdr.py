@@ -16,10 +16,12 @@ Parser outputs (t_ns is the header stamp):
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["FastParser", "fast_parser", "STANDARD_KIND"]
+import numpy as np
+
+__all__ = ["FastParser", "fast_parser", "bulk_floats", "STANDARD_KIND", "BULK_WIDTH"]
 
 FastParser = Callable[[Any], Any]  # raw CDR bytes -> tuple, or None: use the generic path
 
@@ -125,6 +127,54 @@ def _floats(count: int, split: int | None = None) -> FastParser:
             return None
 
     return parse
+
+
+BULK_WIDTH = {"wrench": 6, "pose": 7}  # float64s after the header, for bulk_floats
+_bulk_dtypes: dict[tuple[int, int, int], np.dtype] = {}
+
+
+def bulk_floats(datas: Sequence[Any], count: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Many messages of one header + `count` float64s layout (WrenchStamped, PoseStamped) at once:
+    (stamps int64 ns (m,), values float64 (m, count)), exactly what `_floats` gives message by
+    message. None unless every message has the same length, the same frame_id, and is one that
+    `_floats` takes: the caller then goes message by message, as before."""
+    if not datas:
+        return None
+    lengths = set(map(len, datas))
+    if len(lengths) != 1:
+        return None
+    (size,) = lengths
+    first = datas[0]
+    if size < 16:
+        return None
+    (n,) = _U32.unpack_from(first, 12)
+    if n == 0 or n > 4096:
+        return None
+    values_at = 16 + n + -(12 + n) % 8
+    if not 0 <= size - (values_at + 8 * count) <= 3:
+        return None
+    key = (size, values_at, count)
+    dtype = _bulk_dtypes.get(key)
+    if dtype is None:
+        dtype = _bulk_dtypes[key] = np.dtype({
+            "names": ["head", "sec", "nsec", "n", "values"],
+            "formats": ["<u2", "<i4", "<u4", "<u4", ("<f8", (count,))],
+            "offsets": [0, 4, 8, 12, values_at],
+            "itemsize": size,
+        })  # fmt: skip
+    raw = b"".join(datas)
+    rec = np.frombuffer(raw, dtype)
+    if not (np.all(rec["head"] == 0x0100) and np.all(rec["n"] == n)):  # b"\x00\x01": little-endian CDR
+        return None
+    frame_ids = np.frombuffer(raw, np.uint8).reshape(len(datas), size)[:, 16 : 15 + n]
+    if not np.array_equal(frame_ids, np.broadcast_to(frame_ids[0], frame_ids.shape)):
+        return None
+    try:
+        str(bytes(frame_ids[0]), "utf-8")  # rosbags refuses a frame_id that is not UTF-8: so do we
+    except UnicodeDecodeError:
+        return None
+    t_ns = rec["sec"].astype(np.int64) * 1_000_000_000 + rec["nsec"].astype(np.int64)
+    return t_ns, np.array(rec["values"], np.float64)
 
 
 def _parse_wrench() -> FastParser:

@@ -75,10 +75,20 @@ class RosbagsRecording(RecordingBase):
         # What the library raises on damaged bytes is turned into one line by RecordingBase._checked.
         chunks = self._plain_chunks()
         if chunks is not None:
-            yield from self._raw_chunks(chunks, {c.key for c in conns})
+            for out in self._raw_chunks(chunks, {c.key for c in conns}):
+                yield from out
             return
         for connection, log_t_ns, data in self._reader.messages(connections=[self._rosbags_conn[c.key] for c in conns]):
             yield connection.id, log_t_ns, data
+
+    def _raw_batches(self, conns: list[Conn]) -> Iterator[list[tuple[Any, int, Any]]]:
+        chunks = self._plain_chunks()
+        if chunks is None:
+            yield from super()._raw_batches(conns)
+            return
+        for out in self._raw_chunks(chunks, {c.key for c in conns}):
+            if out:
+                yield out
 
     def _plain_chunks(self) -> list[Any] | None:
         """A bare MCAP file's chunks in file order, when reading them one after the other gives
@@ -94,10 +104,11 @@ class RosbagsRecording(RecordingBase):
             return None
         return chunks
 
-    def _raw_chunks(self, chunks: list[Any], keys: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    def _raw_chunks(self, chunks: list[Any], keys: set[int]) -> Iterator[list[tuple[int, int, bytes]]]:
         """rosbags' McapReader.messages for plain chunks, without its per-message BytesIO, heap
         merge and generator layers (~2x faster on 1.5 kHz of small messages). The same checks:
-        chunk CRC and size (rosbags' decompress), record bounds; stable log-time sort per chunk."""
+        chunk CRC and size (rosbags' decompress), record bounds; stable log-time sort per chunk.
+        One list per chunk, in log-time order."""
         bio = self._reader.storage.bio
         for chunk in chunks:
             if not any(chunk.channel_count.get(k, 0) for k in keys):
@@ -129,7 +140,7 @@ class RosbagsRecording(RecordingBase):
             except struct.error as err:
                 raise Ros2ReaderError(f"bad record in the chunk at offset {chunk.chunk_start_offset}: {err}") from None
             out.sort(key=_log_time)
-            yield from out
+            yield out
 
     def close(self) -> None:
         self._reader.close()
