@@ -1,17 +1,20 @@
 """Ingest speed and memory against the floor, on long recordings (not a test).
 
   python benchmarks/ingest.py            # 1-minute and 5-minute recordings, cached under /tmp
-  python benchmarks/ingest.py --minutes 1 3 --cache /tmp/irdp-bench
+  python benchmarks/ingest.py --minutes 1 3 --cache /tmp/irdp-bench-ingest
 
 Recordings: 30 Hz 640x480 JPEG camera (camera-like detail), 1 kHz wrench, 500 Hz pose, written
 with RecordingWriter as bare MCAP. For each one, in the same run:
-  floor     read every message of the file (the project's reader) and decode, at full size and
-            on one thread, exactly the JPEG frames the 10 Hz grid needs; nothing else;
-  floor2    the same with the decodes on two threads (what both cores can give);
-  ingest    `irdp-data ingest REC --image-size 320x240` as a subprocess (wall time, peak RSS);
-and prints their ratio, the real-time factor (recording seconds per wall second) and the peak RSS
-of the longest run against the shortest. Targets: ingest <= 1.3x floor, >= 30x real time, peak
-RSS of the 5-minute run within 1.2x of the 1-minute run.
+  floor       read every message of the file (the project's reader) and decode, at full size and
+              on one thread, exactly the JPEG frames the 10 Hz grid needs; nothing else;
+  floor2      the same with the decodes on two threads (what both cores can give);
+  ingest      `irdp-data ingest REC --image-size 320x240` as a subprocess (wall, CPU, peak RSS);
+  ingest/msg  the same with the bulk parsing off (IRDP_BULK_PARSE=0: one call per message);
+  full        `irdp-data ingest REC` at the recorded size (what the floor decodes);
+and prints the ratios, the real-time factor (recording seconds per wall second), CPU seconds
+(user + sys, which depend less on other jobs than wall time) and the load average, and the
+peak RSS of the longest run against the shortest. Targets: 320x240 ingest >= 40x real time;
+full-size ingest <= 1.3x floor; peak RSS of the 5-minute run within 1.2x of the 1-minute run.
 """
 
 from __future__ import annotations
@@ -117,14 +120,17 @@ def floor_seconds(path: Path, needed: list[int], threads: int) -> tuple[float, f
     return time.perf_counter() - t0, time.process_time() - cpu0
 
 
-def ingest_run(path: Path, workdir: Path) -> tuple[float, float, float]:
-    """(wall seconds, peak RSS MiB, CPU seconds) of `irdp-data ingest --image-size 320x240` as a subprocess."""
+def ingest_run(path: Path, workdir: Path, image_size: str | None = "320x240", bulk: bool = True) -> tuple[float, float, float]:
+    """(wall seconds, peak RSS MiB, CPU seconds) of `irdp-data ingest [--image-size ...]` as a subprocess."""
     out = workdir / f"{path.stem}.zarr"
     shutil.rmtree(out, ignore_errors=True)
     exe = Path(sys.executable).with_name("irdp-data")
-    cmd = [str(exe), "ingest", str(path), "--out", str(out), "--image-size", "320x240", "--no-progress"]
+    cmd = [str(exe), "ingest", str(path), "--out", str(out), "--no-progress"]
+    if image_size is not None:
+        cmd += ["--image-size", image_size]
+    env = {**os.environ, "IRDP_BULK_PARSE": "1" if bulk else "0"}
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env=env)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -149,32 +155,39 @@ def main() -> int:
             floor_seconds(rec, meta["needed_frames"][:50], 1)  # warm the page cache
             floor1, floor1_cpu = floor_seconds(rec, meta["needed_frames"], 1)
             floor2, _ = floor_seconds(rec, meta["needed_frames"], 2)
-            wall, rss, cpu = ingest_run(rec, Path(work))
-        rows.append((minutes, meta, floor1, floor2, wall, rss, floor1_cpu, cpu))
+            small = ingest_run(rec, Path(work))
+            per_msg = ingest_run(rec, Path(work), bulk=False)
+            full = ingest_run(rec, Path(work), image_size=None)
+        rows.append((minutes, meta, floor1, floor2, floor1_cpu, small, per_msg, full))
     load = os.getloadavg()
     print(
         f"\ningest benchmark, {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
         f"(at the start: {load_before[0]:.2f})"
     )
-    print("| recording | size | grid frames | floor 1 thread [s] | floor 2 threads [s] | ingest [s] "
-          "| ingest / floor | ingest / floor2 | real time | peak RSS [MiB] |")  # fmt: skip
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for minutes, meta, floor1, floor2, wall, rss, _, _ in rows:
+    print("| recording | size | grid frames | floor 1 thread [s] | floor 2 threads [s] | ingest 320x240 [s] | real time "
+          "| ingest, per message [s] | real time | ingest full size [s] | full / floor | full / floor2 | peak RSS [MiB] |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for minutes, meta, floor1, floor2, _, small, per_msg, full in rows:
+        dur = meta["duration_s"]
         print(
             f"| {minutes:g} min | {meta['bytes'] / 2**20:.0f} MiB | {len(meta['needed_frames'])} | {floor1:.2f} | "
-            f"{floor2:.2f} | {wall:.2f} | {wall / floor1:.2f}x | {wall / floor2:.2f}x | "
-            f"{meta['duration_s'] / wall:.1f}x | {rss:.0f} |"
+            f"{floor2:.2f} | {small[0]:.2f} | {dur / small[0]:.1f}x | {per_msg[0]:.2f} | {dur / per_msg[0]:.1f}x | "
+            f"{full[0]:.2f} | {full[0] / floor1:.2f}x | {full[0] / floor2:.2f}x | {small[1]:.0f} / {full[1]:.0f} |"
         )
     if len(rows) > 1:
-        print(f"\npeak RSS {rows[-1][0]:g} min / {rows[0][0]:g} min: {rows[-1][5] / rows[0][5]:.2f}x (target <= 1.2x)")
+        print(f"\npeak RSS (320x240) {rows[-1][0]:g} min / {rows[0][0]:g} min: {rows[-1][5][1] / rows[0][5][1]:.2f}x (target <= 1.2x)")
     # CPU seconds (user + sys, all threads / the subprocess) depend less on other jobs than wall time does.
-    print("\n| recording | floor 1 thread CPU [s] | ingest CPU [s] | ingest / floor CPU |")
-    print("| --- | --- | --- | --- |")
-    for minutes, _, _, _, _, _, floor_cpu, cpu in rows:
-        print(f"| {minutes:g} min | {floor_cpu:.2f} | {cpu:.2f} | {cpu / floor_cpu:.2f}x |")
-    worst = max(r[4] / r[2] for r in rows)
-    slowest = min(r[1]["duration_s"] / r[4] for r in rows)
-    print(f"ingest / floor (worst): {worst:.2f}x (target <= 1.3x); real time (slowest): {slowest:.1f}x (target >= 30x)")
+    print("\n| recording | floor 1 thread CPU [s] | ingest 320x240 CPU [s] | real time per CPU s | per message CPU [s] "
+          "| full size CPU [s] | full / floor CPU |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for minutes, meta, _, _, floor_cpu, small, per_msg, full in rows:
+        print(
+            f"| {minutes:g} min | {floor_cpu:.2f} | {small[2]:.2f} | {meta['duration_s'] / small[2]:.1f}x | "
+            f"{per_msg[2]:.2f} | {full[2]:.2f} | {full[2] / floor_cpu:.2f}x |"
+        )
+    worst = max(r[7][0] / r[2] for r in rows)
+    slowest = min(r[1]["duration_s"] / r[5][0] for r in rows)
+    print(f"full size / floor (worst): {worst:.2f}x (target <= 1.3x); 320x240 real time (slowest): {slowest:.1f}x (target >= 40x)")
     return 0
 
 

@@ -29,7 +29,9 @@ __all__ = ["RosbagsRecording"]
 
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
-_MSG_HEAD = struct.Struct("<HIQQ")  # MCAP message record: channel id, sequence, log time, publish time
+# a record's opcode and length, and (read for every record, used for messages) a message's
+# channel id, sequence (skipped) and log time
+_REC_HEAD = struct.Struct("<BQH4xQ")
 _log_time = operator.itemgetter(1)
 
 
@@ -123,18 +125,20 @@ class RosbagsRecording(RecordingBase):
             out: list[tuple[int, int, bytes]] = []
             t_first, t_last = chunk.message_start_time, chunk.message_end_time  # rosbags drops stamps outside
             pos, end = 0, len(raw)
-            unpack_len, unpack_msg = _U64.unpack_from, _MSG_HEAD.unpack_from
+            unpack_len, unpack_rec = _U64.unpack_from, _REC_HEAD.unpack_from
             try:
                 while pos < end:
-                    (length,) = unpack_len(raw, pos + 1)
+                    try:  # one unpack a record: every record a chunk holds has 23 bytes or more
+                        op, length, channel_id, log_t_ns = unpack_rec(raw, pos)
+                    except struct.error:  # a short record at the end: too short for a message anyway
+                        op, (length,) = raw[pos], unpack_len(raw, pos + 1)
                     body = pos + 9
                     pos = body + length
                     if pos > end:
                         raise Ros2ReaderError(f"record overruns its chunk at offset {chunk.chunk_start_offset}")
-                    if raw[body - 9] == 0x05:
+                    if op == 0x05:
                         if length < 22:
                             raise Ros2ReaderError(f"message record of {length} bytes")
-                        channel_id, _, log_t_ns, _ = unpack_msg(raw, body)
                         if channel_id in keys and t_first <= log_t_ns <= t_last:
                             out.append((channel_id, log_t_ns, raw[body + 22 : pos]))
             except struct.error as err:
