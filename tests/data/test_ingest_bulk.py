@@ -92,7 +92,9 @@ def _wrench_bytes(frame_id: str, values: list[float], sec: int = 1_700_000_000, 
 
 def _pose_bytes(frame_id: str, values: list[float], sec: int) -> bytes:
     T = STORE.types
-    head = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=999_999_999), frame_id=frame_id)
+    head = T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=999_999_999), frame_id=frame_id
+    )
     p = T["geometry_msgs/msg/Point"](x=values[0], y=values[1], z=values[2])
     q = T["geometry_msgs/msg/Quaternion"](x=values[3], y=values[4], z=values[5], w=values[6])
     msg = T[POSE](header=head, pose=T["geometry_msgs/msg/Pose"](position=p, orientation=q))
@@ -170,7 +172,9 @@ CASES = [
 
 @pytest.mark.parametrize("fmt", ["mcap", "ros2", "ros1"])
 @pytest.mark.parametrize("case", range(len(CASES)))
-def test_ingest_bulk_equals_message_by_message(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str, case: int) -> None:
+def test_ingest_bulk_equals_message_by_message(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str, case: int
+) -> None:
     rec = tmp_path / ("rec.bag" if fmt == "ros1" else "rec.mcap" if fmt == "mcap" else "rec")
     # raw 320x240 frames fill a 1 MiB MCAP chunk every ~5 frames: ~20 chunks, each a bulk batch;
     # bags are read in batches of _BATCH records, made small here so there are many too
