@@ -29,7 +29,9 @@ __all__ = ["RosbagsRecording"]
 
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
-_MSG_HEAD = struct.Struct("<HIQQ")  # MCAP message record: channel id, sequence, log time, publish time
+# a record's opcode and length, and (read for every record, used for messages) a message's
+# channel id, sequence (skipped) and log time
+_REC_HEAD = struct.Struct("<BQH4xQ")
 _log_time = operator.itemgetter(1)
 
 
@@ -75,10 +77,20 @@ class RosbagsRecording(RecordingBase):
         # What the library raises on damaged bytes is turned into one line by RecordingBase._checked.
         chunks = self._plain_chunks()
         if chunks is not None:
-            yield from self._raw_chunks(chunks, {c.key for c in conns})
+            for out in self._raw_chunks(chunks, {c.key for c in conns}):
+                yield from out
             return
         for connection, log_t_ns, data in self._reader.messages(connections=[self._rosbags_conn[c.key] for c in conns]):
             yield connection.id, log_t_ns, data
+
+    def _raw_batches(self, conns: list[Conn]) -> Iterator[list[tuple[Any, int, Any]]]:
+        chunks = self._plain_chunks()
+        if chunks is None:
+            yield from super()._raw_batches(conns)
+            return
+        for out in self._raw_chunks(chunks, {c.key for c in conns}):
+            if out:
+                yield out
 
     def _plain_chunks(self) -> list[Any] | None:
         """A bare MCAP file's chunks in file order, when reading them one after the other gives
@@ -94,10 +106,11 @@ class RosbagsRecording(RecordingBase):
             return None
         return chunks
 
-    def _raw_chunks(self, chunks: list[Any], keys: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    def _raw_chunks(self, chunks: list[Any], keys: set[int]) -> Iterator[list[tuple[int, int, bytes]]]:
         """rosbags' McapReader.messages for plain chunks, without its per-message BytesIO, heap
         merge and generator layers (~2x faster on 1.5 kHz of small messages). The same checks:
-        chunk CRC and size (rosbags' decompress), record bounds; stable log-time sort per chunk."""
+        chunk CRC and size (rosbags' decompress), record bounds; stable log-time sort per chunk.
+        One list per chunk, in log-time order."""
         bio = self._reader.storage.bio
         for chunk in chunks:
             if not any(chunk.channel_count.get(k, 0) for k in keys):
@@ -112,24 +125,26 @@ class RosbagsRecording(RecordingBase):
             out: list[tuple[int, int, bytes]] = []
             t_first, t_last = chunk.message_start_time, chunk.message_end_time  # rosbags drops stamps outside
             pos, end = 0, len(raw)
-            unpack_len, unpack_msg = _U64.unpack_from, _MSG_HEAD.unpack_from
+            unpack_len, unpack_rec = _U64.unpack_from, _REC_HEAD.unpack_from
             try:
                 while pos < end:
-                    (length,) = unpack_len(raw, pos + 1)
+                    try:  # one unpack a record: every record a chunk holds has 23 bytes or more
+                        op, length, channel_id, log_t_ns = unpack_rec(raw, pos)
+                    except struct.error:  # a short record at the end: too short for a message anyway
+                        op, (length,) = raw[pos], unpack_len(raw, pos + 1)
                     body = pos + 9
                     pos = body + length
                     if pos > end:
                         raise Ros2ReaderError(f"record overruns its chunk at offset {chunk.chunk_start_offset}")
-                    if raw[body - 9] == 0x05:
+                    if op == 0x05:
                         if length < 22:
                             raise Ros2ReaderError(f"message record of {length} bytes")
-                        channel_id, _, log_t_ns, _ = unpack_msg(raw, body)
                         if channel_id in keys and t_first <= log_t_ns <= t_last:
                             out.append((channel_id, log_t_ns, raw[body + 22 : pos]))
             except struct.error as err:
                 raise Ros2ReaderError(f"bad record in the chunk at offset {chunk.chunk_start_offset}: {err}") from None
             out.sort(key=_log_time)
-            yield from out
+            yield out
 
     def close(self) -> None:
         self._reader.close()
