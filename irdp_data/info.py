@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["HELP", "add_arguments", "run", "describe_dataset", "format_summary"]
+__all__ = ["HELP", "add_arguments", "run", "describe_dataset", "format_summary", "episode_salvaged", "task_counts"]
 
 HELP = "summary of a dataset: episodes, lengths, rates, value ranges, provenance"
 
@@ -54,6 +54,11 @@ def describe_dataset(path: str | Path) -> dict[str, Any]:
                 "format": prov.get("format"),
                 "topics": prov.get("topics", {}),
                 "rates_hz": prov.get("rates_hz", {}),
+                "task": prov.get("task"),
+                "success": prov.get("success"),
+                "tags": prov.get("tags", []),
+                "salvaged": episode_salvaged(prov),
+                "segment": prov.get("segment"),
                 "warnings": prov.get("warnings", []),
                 "sync_report": prov.get("sync_report", {}),
             }
@@ -66,9 +71,35 @@ def describe_dataset(path: str | Path) -> dict[str, Any]:
         "rate_hz": cfg.get("rate_hz"),
         "ingest_config": cfg,
         "stiffness_params": ds.attrs.get("stiffness_params"),
+        "tasks": task_counts(ds.attrs.get("episodes", [])[: ds.n_episodes]),
+        "history": ds.attrs.get("history", []),
         "keys": keys,
         "episodes": episodes,
     }
+
+
+def episode_salvaged(prov: dict[str, Any]) -> bool:
+    """Kept from a partial recording: the provenance says so, or a reader's warning did."""
+    return bool(prov.get("salvaged")) or any("salvaged" in str(w) for w in prov.get("warnings", []))
+
+
+def task_counts(episodes: list[dict[str, Any]]) -> dict[str, int]:
+    """Episodes per task label ("" for episodes without one), in first-seen order."""
+    counts: dict[str, int] = {}
+    for prov in episodes:
+        task = prov.get("task") or ""
+        counts[task] = counts.get(task, 0) + 1
+    return counts
+
+
+def _fmt_labels(ep: dict[str, Any]) -> str:
+    success = {True: "success", False: "FAILED", None: "success ?"}[ep["success"]]
+    parts = [f"task {ep['task'] or '?'}", success]
+    if ep["tags"]:
+        parts.append("tags " + ",".join(ep["tags"]))
+    if ep["salvaged"]:
+        parts.append("SALVAGED")
+    return "  ".join(parts)
 
 
 def _fmt_range(key: str, entry: dict[str, Any]) -> str:
@@ -86,6 +117,8 @@ def format_summary(d: dict[str, Any]) -> str:
     lines = [f"{d['path']}: {d['n_episodes']} episodes, {d['n_steps']} steps{secs}, format {d['format_version']}"]
     if d["stiffness_params"]:
         lines.append("stiffness: " + ", ".join(f"{k}={v:g}" for k, v in d["stiffness_params"].items()))
+    if d["tasks"]:
+        lines.append("tasks: " + ", ".join(f"{t or '(none)'} ({n})" for t, n in d["tasks"].items()))
     lines.append("keys:")
     width = max((len(k) for k in d["keys"]), default=0)
     for key, e in d["keys"].items():
@@ -100,6 +133,7 @@ def format_summary(d: dict[str, Any]) -> str:
             f"  {ep['index']:>3}  {ep['steps']:>6} steps  {ep['duration_s']:8.1f} s  {ep['format'] or '?':<12} "
             f"{ep['source']}  sha256 {sha}  [{rates}]{warn}"
         )
+        lines.append(f"         {_fmt_labels(ep)}")
         for kind, topic in ep["topics"].items():
             lines.append(f"         {kind}: {topic}")
     return "\n".join(lines)
@@ -107,7 +141,7 @@ def format_summary(d: dict[str, Any]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET", help="a Zarr dataset written by `irdp-data ingest`")
-    p.add_argument("--json", action="store_true", help="print the full description (incl. sync reports) as JSON")
+    p.add_argument("--json", action="store_true", help="print everything as JSON: per episode source, sha256, task, success, tags, steps, salvaged, sync report")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -40,6 +40,10 @@ class IngestConfig:
     decode_threads: int = 2  # image decoding threads (OpenCV releases the GIL)
     jobs: int = 1  # files ingested in parallel processes
     skip_bad: bool = False  # carry on past a bad file and report it at the end
+    # Episode labels given at ingest; they override the recording's metadata (irdp_data/labels.py).
+    task: str | None = None  # e.g. "box_flip"
+    success: bool | None = None  # None: from the recording's metadata, else unknown
+    tags: tuple[str, ...] = ()  # free tags, added to the recording's
 
     def __post_init__(self) -> None:
         if not 0.0 < self.rate_hz <= 1000.0:

@@ -28,6 +28,7 @@ import time
 from irdp_data.config import load_config, read_config_file
 from irdp_data.ingest.batch import ingest_files
 from irdp_data.ingest_config import IngestConfig, parse_image_size
+from irdp_data.labels import parse_success
 
 __all__ = ["HELP", "add_arguments", "resolve_config", "run"]
 
@@ -69,6 +70,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--k-min", dest="k_min_n_per_m", type=float, help="lowest stiffness [N/m] (200)")
     g.add_argument("--k-max", dest="k_max_n_per_m", type=float, help="highest stiffness [N/m] (10000)")
     g.add_argument("--k-high", dest="k_high_n_per_m", type=float, help="stiffness across the force [N/m] (10000)")
+    g = p.add_argument_group("labels (default: from the recording's metadata, e.g. the sim's irdp_sim record)")
+    g.add_argument("--task", help="task label of every episode of this ingest, e.g. box_flip (overrides the recording's)")
+    g.add_argument("--success", choices=("true", "false"), help="success label (overrides the recording's)")
+    g.add_argument("--tag", dest="tags", action="append", metavar="TAG",
+                   help="free tag added to every episode (repeatable), e.g. --tag k_low --tag day3")  # fmt: skip
     g = p.add_argument_group("batch")
     g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
     g.add_argument("--decode-threads", type=int, help="image decoding threads per file (default 2)")
@@ -80,10 +86,14 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
     """The config file's values, then the flags the user gave (stiffness keys merged)."""
     data = read_config_file(args.config) if args.config else {}
     fields = {f.name for f in dataclasses.fields(IngestConfig)}
-    for name in fields - {"stiffness", "image_size"}:
+    for name in fields - {"stiffness", "image_size", "success", "tags"}:
         value = getattr(args, name, None)
         if value is not None:
             data[name] = value
+    if getattr(args, "success", None) is not None:
+        data["success"] = parse_success(args.success)
+    if getattr(args, "tags", None):
+        data["tags"] = [*data.get("tags", []), *args.tags]
     if args.image_size is not None:
         data["image_size"] = parse_image_size(args.image_size)
     elif isinstance(data.get("image_size"), str):

@@ -219,6 +219,8 @@ def _open(path: Path) -> Recording:
 def _provenance(
     path: Path, size: int, rec: Recording, choice: StreamChoice, cfg: IngestConfig, wrench_frame: str
 ) -> dict[str, Any]:
+    from irdp_data.labels import episode_labels
+
     return {
         "source": str(path.resolve()),
         "sha256": None,  # filled in before the commit
@@ -230,6 +232,7 @@ def _provenance(
         "wrench_frame_in_source": wrench_frame,
         "ingest_config": config_to_dict(cfg),
         "ingested_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **episode_labels(rec.metadata, cfg.task, cfg.success, cfg.tags),  # task, success, tags
     }
 
 
