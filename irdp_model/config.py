@@ -41,6 +41,11 @@ class TrainConfig:
     seed: int = 0  # seeds the split, data order, augmentation, noise and init
     device: str = "auto"  # "auto" (cuda if available), "cpu", "cuda", "cuda:1", ...
     threads: int = 0  # torch intra-op threads on CPU; 0 leaves torch's default
+    # Which episodes train (irdp_data/selection.py): all None/False = every episode of one task.
+    episodes: str | None = None  # "0-9,12": dataset episode indices and inclusive ranges
+    task: str | None = None  # only episodes with this task label (several: comma-separated)
+    success_only: bool = False  # only episodes labelled success=true
+    any_task: bool = False  # allow several tasks in one unconditioned policy (refused otherwise)
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "max_steps", "log_every", "val_batches"):

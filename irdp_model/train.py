@@ -51,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="seed of split, data order, augmentation, noise and init")
     p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
     p.add_argument("--device", default=None, help="auto, cpu, cuda, cuda:N")
+    p.add_argument("--episodes", default=None, metavar="LIST", help="train on these dataset episodes only, e.g. 0-9,12 (default: all)")
+    p.add_argument("--task", default=None, help="train on episodes with this task label (irdp-data info lists them); needed when the dataset holds several")
+    p.add_argument("--success-only", action="store_true", help="leave out episodes labelled success=false or unlabelled")
+    p.add_argument("--any-task", action="store_true", help="allow several tasks in one (unconditioned) policy instead of refusing")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last (bit for bit on CPU)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs still go to metrics.jsonl)")
     p.add_argument("--wandb", default=None, metavar="PROJECT",
@@ -75,7 +79,8 @@ def _set_overrides(items: list[str]) -> dict[str, Any]:
 def config_from_args(args: argparse.Namespace) -> Any:
     from irdp_model.config import deep_merge, resolve_config
 
-    flags = {"max_steps": args.max_steps, "batch_size": args.batch_size, "seed": args.seed, "workers": args.workers, "device": args.device}
+    flags = {"max_steps": args.max_steps, "batch_size": args.batch_size, "seed": args.seed, "workers": args.workers, "device": args.device,
+             "episodes": args.episodes, "task": args.task, "success_only": args.success_only or None, "any_task": args.any_task or None}
     overrides = deep_merge(_set_overrides(args.set), {"train": {k: v for k, v in flags.items() if v is not None}})
     return resolve_config(args.preset, args.config, overrides, args.variant)
 
@@ -180,18 +185,23 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
     """Dataset split, normaliser, model, EMA copy, AdamW (two LR groups), DDP wrapper."""
     import torch
 
+    from irdp_data.selection import Selection
     from irdp_data.store import open_dataset
     from irdp_model.diffusion import NoiseSchedule
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import build_model
-    from irdp_model.windows import WindowDataset, split_episodes
+    from irdp_model.windows import WindowDataset, split_episodes, training_episodes
 
     tc = cfg.train
     rank, world, device = setup_distributed(tc.device)
     if tc.threads > 0:
         torch.set_num_threads(tc.threads)
-    ds = open_dataset(data)
-    train_eps, val_eps = split_episodes(ds.n_episodes, cfg.window.val_fraction, tc.seed)
+    chosen = training_episodes(data, Selection(tc.episodes, tc.task, tc.success_only), tc.any_task)
+    train_idx, val_idx = split_episodes(len(chosen), cfg.window.val_fraction, tc.seed)
+    train_eps, val_eps = [chosen[i] for i in train_idx], [chosen[i] for i in val_idx]
+    n_total = open_dataset(data).n_episodes
+    if rank == 0 and len(chosen) < n_total:
+        print(f"{data}: training on {len(chosen)} of {n_total} episodes", flush=True)
     train_set = WindowDataset(data, cfg.window, train_eps, augment=True)
     val_set = WindowDataset(data, cfg.window, val_eps, augment=False) if val_eps else None
     normalizer = Normalizer(train_set.lowdim_stats())

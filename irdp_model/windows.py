@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from irdp_data.errors import ConfigError, DatasetError
+from irdp_data.selection import Selection, refuse_mixed_tasks, select_episodes
 from irdp_data.store import open_dataset
 from irdp_model.actions import point_to_relative, pose_vector, rotation_dim, to_relative
 
@@ -42,6 +43,7 @@ __all__ = [
     "action_dim",
     "proprio_dim",
     "split_episodes",
+    "training_episodes",
     "make_proprio",
     "make_actions",
     "image_transform",
@@ -127,6 +129,19 @@ def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[lis
         n_val = 0
     order = np.random.default_rng(seed).permutation(n_episodes)
     return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
+
+
+def training_episodes(path: str | Path, selection: Selection, any_task: bool = False) -> list[int]:
+    """The dataset's episodes a run trains and validates on: the selection, refused when it holds
+    several tasks (an unconditioned policy would average them) unless `any_task`."""
+    ds = open_dataset(path)
+    episodes = ds.attrs.get("episodes", [])[: ds.n_episodes]
+    chosen = select_episodes(episodes, selection)
+    if not chosen:
+        raise DatasetError(f"{path}: no episode matches the selection ({selection.describe()})")
+    if not any_task:
+        refuse_mixed_tasks(episodes, chosen, str(path))
+    return chosen
 
 
 # --------------------------------------------------------------------------------------------
