@@ -1,4 +1,4 @@
-"""`irdp-data`: inspect, ingest, info, viz.
+"""`irdp-data`: inspect, ingest, info, viz, export, and the dataset operations (filter, merge, remove, recompute).
 
 Each subcommand lives in its own module exposing HELP, add_arguments(parser) and run(args) -> int.
 Errors a user can hit (IrdpError) print as one line without a traceback and exit 2.
@@ -22,6 +22,10 @@ SUBCOMMANDS = {
     "viz": "viewer.cli",
     "export": "irdp_data.export.cli",
     "import-lerobot": "irdp_data.export.lerobot_import",
+    "filter": "irdp_data.ops_cli.filter",
+    "merge": "irdp_data.ops_cli.merge",
+    "remove": "irdp_data.ops_cli.remove",
+    "recompute": "irdp_data.ops_cli.recompute",
 }
 
 

@@ -29,7 +29,7 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -417,15 +417,26 @@ class DatasetWriter:
         self.group.attrs.put({**self.attrs, **values})
 
 
-def copy_episode(src: Dataset, index: int, writer: DatasetWriter, slab_rows: int = 256) -> None:
+def copy_episode(
+    src: Dataset,
+    index: int,
+    writer: DatasetWriter,
+    slab_rows: int = 256,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    transform: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None,
+) -> None:
     """Append episode `index` of `src` to `writer` as one new episode, in slabs (memory stays flat).
 
     Used by parallel ingests: each worker builds its episode in a private dataset, and the copy
-    into the shared one is the only part that holds the lock.
+    into the shared one is the only part that holds the lock; and by the dataset operations
+    (irdp_data/dataset_ops.py), which may give the new episode's `provenance` (default: the
+    source's) and a row-wise `transform` of each slab (key -> rows, e.g. recomputed stiffness).
     """
     sl = src.episode_slice(index)
-    with writer.episode(src.episode_info(index), flush_rows=slab_rows) as ep:
+    with writer.episode(provenance if provenance is not None else src.episode_info(index), flush_rows=slab_rows) as ep:
         for row in range(sl.start, sl.stop, slab_rows):
             stop = min(row + slab_rows, sl.stop)
-            ep.append({k: np.asarray(arr[row:stop]) for k, arr in src.arrays.items()})
+            slab = {k: np.asarray(arr[row:stop]) for k, arr in src.arrays.items()}
+            ep.append(transform(slab) if transform is not None else slab)
         ep.provenance.pop("n_steps", None)  # recounted at the commit
