@@ -311,6 +311,14 @@ class DatasetWriter:
     def attrs(self) -> dict[str, Any]:
         return dict(self.group.attrs)
 
+    def image_size(self, key: str) -> tuple[int, int] | None:
+        """(width, height) of the image array `key` as stored, None when there is none yet."""
+        data = self.group["data"] if "data" in self.group else None
+        if data is None or key not in data or data[key].ndim != 4:
+            return None
+        height, width = data[key].shape[1:3]
+        return int(width), int(height)
+
     def has_source(self, sha256: str) -> bool:
         return any(ep.get("sha256") == sha256 for ep in self.attrs["episodes"])
 

@@ -129,14 +129,19 @@ def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> t
 
     stage = Path(target).parent / f".{Path(target).name}.stage-{uuid.uuid4().hex[:8]}"
     try:
+        size_wh = None  # frames are resized to what the target stores (ingest_file's rule)
         if (Path(target) / "zarr.json").is_file():
             sha256, _ = source_digest(path)
-            known = [ep.get("sha256") for ep in open_dataset(target).attrs.get("episodes", [])]
+            existing = open_dataset(target)
+            known = [ep.get("sha256") for ep in existing.attrs.get("episodes", [])]
+            if "camera0_rgb" in existing.arrays and cfg.image_size is None:
+                height, width = existing.arrays["camera0_rgb"].shape[1:3]
+                size_wh = (int(width), int(height))
             if sha256 in known:
                 msg = f"skipped {path}: already in {target} as episode {known.index(sha256)} (sha256 {sha256[:12]})"
                 return IngestReport(path, "skipped", msg, episode=known.index(sha256)), None
         with DatasetWriter(stage) as w:
-            report = ingest_file(path, w, cfg, progress_position=position)
+            report = ingest_file(path, w, cfg, progress_position=position, image_size_wh=size_wh)
         return report, str(stage)
     except IrdpError as err:
         _remove_stage(stage)
@@ -148,6 +153,28 @@ def _remove_stage(stage: Path) -> None:
     stage.with_name(f".{stage.name}.lock").unlink(missing_ok=True)
 
 
+def _fit_frames(src: Any, writer: Any, report: IngestReport) -> Callable[[dict[str, Any]], dict[str, Any]] | None:
+    """A worker that started before the target held frames stored them at their own size: resize
+    them to the target's on the copy (what an in-process ingest does while decoding), said once."""
+    from irdp_data.images import resize_rgb
+
+    want, have = writer.image_size("camera0_rgb"), None
+    if "camera0_rgb" in src.arrays:
+        height, width = src.arrays["camera0_rgb"].shape[1:3]
+        have = (int(width), int(height))
+    if want is None or have is None or want == have:
+        return None
+    print(f"warning: {report.source}: camera frames are {have[0]}x{have[1]}, resized to the dataset's {want[0]}x{want[1]}")
+
+    def fit(slab: dict[str, Any]) -> dict[str, Any]:
+        import numpy as np
+
+        slab["camera0_rgb"] = np.stack([resize_rgb(f, want) for f in slab["camera0_rgb"]])
+        return slab
+
+    return fit
+
+
 def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: IngestReport) -> IngestReport:
     """Copy a worker's one-episode dataset into `out` under its lock."""
     from irdp_data.store import DatasetWriter, copy_episode, open_dataset
@@ -157,7 +184,7 @@ def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: In
         if writer.has_source(src.episode_info(0)["sha256"]):  # another ingest committed it meanwhile
             return dataclasses.replace(report, status="skipped", message=f"skipped {report.source}: already in {out}")
         check_dataset_config(writer, load_config(IngestConfig, None, root["ingest_config"]))
-        copy_episode(src, 0, writer)
+        copy_episode(src, 0, writer, transform=_fit_frames(src, writer, report))
         episode = int(writer.attrs["n_episodes"]) - 1
     message = report.message.replace(f"episode {report.episode}", f"episode {episode}", 1)
     return dataclasses.replace(report, episode=episode, message=message)

@@ -1,19 +1,22 @@
 """Recordings to a synchronized Zarr dataset, one episode per input.
 
   irdp-data ingest demos/*.mcap bags/run3/ old/run1.bag --out flip.zarr
+  irdp-data ingest demos/ --task box_flip --tag day3 --out flip.zarr
   irdp-data ingest forces.bag --no-camera --wrench-topic /netft_data --out push.zarr
   irdp-data ingest run.mcap --config ingest.yaml --rate 20 --out run.zarr
 
 Inputs are bare .mcap files, ROS 2 bag directories (sqlite3 or mcap storage) and ROS 1 .bag
-files. With one topic of each kind (camera, wrench, pose) the topics are found by message type;
-among several pose topics, names that say "cmd", "command", "desired", "target" or "goal" are
+files; a folder stands for every recording inside it (recursively, sorted; other files such as
+the recorder's summary.json are passed over with a note). With one topic of each kind (camera,
+wrench, pose) the topics are found by message type; among several pose topics, names that say "cmd", "command", "desired", "target" or "goal" are
 commands, not measurements, and are passed over. Otherwise choose with the topic flags.
 
 Synchronization uses header stamps only: a grid at --rate from the first instant all streams
 have data to the last; pose linear + slerp, wrench linear (or a causal mean, --wrench-mean),
 camera the newest frame at or before the grid time. The wrench is rotated into the world frame
 with the TCP orientation at the same instant, then the adaptive stiffness and virtual target are
-computed (paper Sec. III-C). Each episode is committed whole or not at all; a source already in
+computed (paper Sec. III-C). Frames of another size than the dataset's are resized to it (said
+once per recording). Each episode is committed whole or not at all; a source already in
 the dataset (same sha256) is skipped. Every option can live in a YAML/TOML --config file; flags
 override it; the resolved configuration is stored in the dataset.
 """
@@ -26,7 +29,9 @@ import sys
 import time
 
 from irdp_data.config import load_config, read_config_file
+from irdp_data.errors import MissingStreamError
 from irdp_data.ingest.batch import ingest_files
+from irdp_data.ingest.inputs import expand_inputs
 from irdp_data.ingest_config import IngestConfig, parse_image_size
 from irdp_data.labels import parse_success
 
@@ -38,7 +43,8 @@ _STIFFNESS_FLAGS = ("f_min_n", "f_max_n", "k_min_n_per_m", "k_max_n_per_m", "k_h
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("inputs", nargs="+", metavar="RECORDING", help=".mcap file, ROS 2 bag directory or ROS 1 .bag")
+    p.add_argument("inputs", nargs="+", metavar="RECORDING",
+                   help=".mcap file, ROS 2 bag directory, ROS 1 .bag, a folder of them (recursive, sorted) or a quoted glob")  # fmt: skip
     p.add_argument("--out", "-o", required=True, metavar="DATASET", help="Zarr dataset to create or append to")
     p.add_argument("--config", metavar="FILE", help="YAML/TOML file with any of the options below (flags override it)")
     g = p.add_argument_group("streams")
@@ -107,7 +113,12 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
 def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     t0 = time.perf_counter()
-    reports = ingest_files(args.inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty())
+    inputs, notes = expand_inputs(args.inputs)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    if not inputs:
+        raise MissingStreamError("no recordings found", file=" ".join(args.inputs))
+    reports = ingest_files(inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty())
     counts = {s: sum(r.status == s for r in reports) for s in ("ingested", "skipped", "failed")}
     steps = sum(r.n_steps for r in reports)
     print(

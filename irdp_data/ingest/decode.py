@@ -47,9 +47,21 @@ class FrameDecoder:
         self._file, self._topic = file, topic
         self._futures: dict[int, Future] = {}
         self.max_pending = 4 * workers + 4
+        self._probe = True  # the first frame is decoded at its own size once, to tell first_wh
+
+    first_wh: tuple[int, int] | None = None  # the recording's own frame size, from its first frame
 
     def submit(self, frame_id: int, handle: Any) -> None:
-        self._futures[frame_id] = self._pool.submit(decode_frame, handle, self._size, self._file, self._topic)
+        fn, self._probe = (self._first_frame, False) if self._probe else (decode_frame, False)
+        self._futures[frame_id] = self._pool.submit(fn, handle, self._size, self._file, self._topic)
+
+    def _first_frame(self, handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str) -> np.ndarray:
+        """Decoded at its own size, noted, then resized like every other frame."""
+        from irdp_data.images import resize_rgb
+
+        rgb = decode_frame(handle, None, file, topic)
+        self.first_wh = (int(rgb.shape[1]), int(rgb.shape[0]))
+        return resize_rgb(rgb, size_wh) if size_wh else rgb
 
     @property
     def pending(self) -> int:

@@ -44,11 +44,14 @@ def ingest_file(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
     progress_position: int = 0,
+    image_size_wh: tuple[int, int] | None = None,
 ) -> IngestReport:
     """Ingest one recording as one new episode of `writer` (a DatasetWriter held open).
 
     Returns an IngestReport ("ingested" or "skipped" when the same sha256 is already stored);
-    raises an IrdpError for bad input, after the store has rolled the episode back.
+    raises an IrdpError for bad input, after the store has rolled the episode back. Camera frames
+    are stored at cfg.image_size, else `image_size_wh` (a staging worker's target), else the size
+    the dataset already holds (frames of another size are resized, said once), else as recorded.
     """
     from tqdm import tqdm
 
@@ -65,19 +68,22 @@ def ingest_file(
         skipped.seconds = time.perf_counter() - t_start
         return skipped
     check_dataset_config(writer, cfg)
+    stored_wh = writer.image_size("camera0_rgb")  # frames of another size are resized to it
+    size_wh = cfg.image_size or image_size_wh or stored_wh
     with _open(path) as rec:
         for line in rec.warnings:  # the reader's own lines name the file already
             notes.reader_warning(line)
         choice = select_streams(rec, cfg)
         for note in choice.notes:
             notes.say(f"{file}: {note}")
-        streams = _FileStreams.wire(rec, file, choice, cfg)
+        streams = _FileStreams.wire(rec, file, choice, cfg, size_wh)
         provenance = _provenance(path, size, rec, choice, cfg, streams.rows.wrench_frame)
         bar = _progress_bar(rec, path, progress, progress_position)
         try:
             with writer.episode(provenance) as ep:
                 streams.feed(rec, ep, bar)
                 report = streams.check_and_report(cfg, notes)
+                _note_resize(streams, size_wh, cfg, notes)
                 ep.provenance.update(
                     sha256=digest.result()[0],
                     sync_report=report,
@@ -134,7 +140,9 @@ class _FileStreams:
     rows: RowWriter
 
     @classmethod
-    def wire(cls, rec: Recording, file: str, choice: StreamChoice, cfg: IngestConfig) -> _FileStreams:
+    def wire(
+        cls, rec: Recording, file: str, choice: StreamChoice, cfg: IngestConfig, size_wh: tuple[int, int] | None
+    ) -> _FileStreams:
         camera = "camera" in choice.topics
         wrench_frame = cfg.wrench_frame
         if wrench_frame is None:
@@ -146,7 +154,7 @@ class _FileStreams:
         readers = rec.readers(list(feeder.kinds))
         handlers = feeder.bind(readers)
         topic = choice.topics.get("camera", "")
-        decoder = FrameDecoder(cfg.decode_threads, cfg.image_size, file, topic) if camera else None
+        decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic) if camera else None
         return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame))
 
     def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm) -> None:
@@ -181,6 +189,14 @@ class _FileStreams:
     def close(self) -> None:
         if self.rows.decoder is not None:
             self.rows.decoder.close()
+
+
+def _note_resize(streams: _FileStreams, size_wh: tuple[int, int] | None, cfg: IngestConfig, notes: _Notes) -> None:
+    """Say once when a recording's frames were resized to the size the dataset already stores."""
+    decoder = streams.rows.decoder
+    first = decoder.first_wh if decoder is not None else None
+    if cfg.image_size is None and size_wh is not None and first is not None and first != tuple(size_wh):
+        notes.warn(f"camera frames are {first[0]}x{first[1]}, resized to the dataset's {size_wh[0]}x{size_wh[1]}")
 
 
 def _hash_in_background(path: Path) -> Future[tuple[str, int]]:
