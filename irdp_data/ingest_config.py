@@ -44,6 +44,12 @@ class IngestConfig:
     task: str | None = None  # e.g. "box_flip"
     success: bool | None = None  # None: from the recording's metadata, else unknown
     tags: tuple[str, ...] = ()  # free tags, added to the recording's
+    # Segmentation and trimming (irdp_data/ingest/segments.py); none of them: one episode per recording.
+    split_on_gap_s: float | None = None  # cut where the pose stream pauses longer than this [s]
+    split_topic: str | None = None  # cut at the edges of this std_msgs/Bool or sensor_msgs/Joy topic
+    trim_static: bool = False  # drop the still start and end of each episode
+    trim_speed_m_s: float = 0.01  # "still": TCP speed below this [m/s] ...
+    trim_force_n: float = 1.0  # ... and |force| below this [N]
 
     def __post_init__(self) -> None:
         if not 0.0 < self.rate_hz <= 1000.0:
@@ -60,6 +66,14 @@ class IngestConfig:
             raise ConfigError(f"reorder_window_s: expected 0 <= window < max_gap_s, got {self.reorder_window_s}")
         if self.decode_threads < 1 or self.jobs < 1:
             raise ConfigError(f"decode_threads, jobs: expected >= 1, got {self.decode_threads}, {self.jobs}")
+        if self.split_on_gap_s is not None and self.split_on_gap_s <= 0:
+            raise ConfigError(f"split_on_gap_s: expected > 0, got {self.split_on_gap_s}")
+        if self.split_on_gap_s is not None and self.split_topic is not None:
+            raise ConfigError("split_on_gap_s, split_topic: expected one way to cut a recording, got both")
+        if self.jobs > 1 and (self.split_on_gap_s is not None or self.split_topic is not None or self.trim_static):
+            raise ConfigError(f"jobs: expected 1 with --split-on-gap / --split-topic / --trim-static, got {self.jobs}")
+        if self.trim_speed_m_s < 0 or self.trim_force_n < 0:
+            raise ConfigError(f"trim_speed_m_s, trim_force_n: expected >= 0, got {self.trim_speed_m_s}, {self.trim_force_n}")
         if self.no_camera and self.camera_topic:
             raise ConfigError(f"no_camera: expected no camera_topic with no_camera, got {self.camera_topic!r}")
 

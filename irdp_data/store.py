@@ -433,15 +433,20 @@ def copy_episode(
     *,
     provenance: Mapping[str, Any] | None = None,
     transform: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None,
+    rows: slice | None = None,
 ) -> None:
     """Append episode `index` of `src` to `writer` as one new episode, in slabs (memory stays flat).
 
     Used by parallel ingests: each worker builds its episode in a private dataset, and the copy
     into the shared one is the only part that holds the lock; and by the dataset operations
     (irdp_data/dataset_ops.py), which may give the new episode's `provenance` (default: the
-    source's) and a row-wise `transform` of each slab (key -> rows, e.g. recomputed stiffness).
+    source's) and a row-wise `transform` of each slab (key -> rows, e.g. recomputed stiffness);
+    `rows` (a slice within the episode) copies only part of it (a trimmed segment).
     """
     sl = src.episode_slice(index)
+    if rows is not None:
+        start, stop, _ = rows.indices(sl.stop - sl.start)
+        sl = slice(sl.start + start, sl.start + stop)
     with writer.episode(provenance if provenance is not None else src.episode_info(index), flush_rows=slab_rows) as ep:
         for row in range(sl.start, sl.stop, slab_rows):
             stop = min(row + slab_rows, sl.stop)

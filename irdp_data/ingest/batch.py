@@ -69,11 +69,16 @@ def _ingest_in_process(
     progress: bool,
     done: Callable[[_Result, str], None],
 ) -> None:
+    from irdp_data.ingest.segments import ingest_segmented, segmenting
     from irdp_data.store import DatasetWriter
 
     with DatasetWriter(out, root_attrs=root) as writer:
         for p in paths:
             try:
+                if segmenting(cfg):  # several episodes from one recording
+                    for report in ingest_segmented(p, writer, cfg, progress=progress):
+                        done(report, str(p))
+                    continue
                 result: _Result = ingest_file(p, writer, cfg, progress=progress)
             except IrdpError as err:
                 result = err

@@ -81,6 +81,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--success", choices=("true", "false"), help="success label (overrides the recording's)")
     g.add_argument("--tag", dest="tags", action="append", metavar="TAG",
                    help="free tag added to every episode (repeatable), e.g. --tag k_low --tag day3")  # fmt: skip
+    g = p.add_argument_group("segments (several demos in one recording; each becomes an episode)")
+    g.add_argument("--split-on-gap", dest="split_on_gap_s", type=float, metavar="S",
+                   help="cut the recording where the pose stream pauses for more than S seconds")  # fmt: skip
+    g.add_argument("--split-topic", metavar="TOPIC",
+                   help="std_msgs/Bool or sensor_msgs/Joy topic: an episode from each press (True) to its release")  # fmt: skip
+    g.add_argument("--trim-static", action="store_true", default=None,
+                   help="drop the still start and end of each episode: rows where the TCP moves slower than "
+                        "--trim-speed and the force is below --trim-force")  # fmt: skip
+    g.add_argument("--trim-speed", dest="trim_speed_m_s", type=float, metavar="M_S", help="still below this TCP speed [m/s] (default 0.01)")
+    g.add_argument("--trim-force", dest="trim_force_n", type=float, metavar="N", help="untouched below this |force| [N] (default 1.0)")
     g = p.add_argument_group("batch")
     g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
     g.add_argument("--decode-threads", type=int, help="image decoding threads per file (default 2)")

@@ -45,6 +45,7 @@ def ingest_file(
     log: Callable[[str], None] | None = None,
     progress_position: int = 0,
     image_size_wh: tuple[int, int] | None = None,
+    window_ns: tuple[int, int] | None = None,
 ) -> IngestReport:
     """Ingest one recording as one new episode of `writer` (a DatasetWriter held open).
 
@@ -52,6 +53,7 @@ def ingest_file(
     raises an IrdpError for bad input, after the store has rolled the episode back. Camera frames
     are stored at cfg.image_size, else `image_size_wh` (a staging worker's target), else the size
     the dataset already holds (frames of another size are resized, said once), else as recorded.
+    `window_ns` (log times, inclusive) ingests only that stretch of the recording (a segment).
     """
     from tqdm import tqdm
 
@@ -63,7 +65,7 @@ def ingest_file(
         raise MissingStreamError("no such file or directory", file=file)
     size = source_size(path)
     digest = _hash_in_background(path)
-    skipped = _already_stored(writer, file, size, digest)
+    skipped = _already_stored(writer, file, size, digest) if window_ns is None else None
     if skipped is not None:
         skipped.seconds = time.perf_counter() - t_start
         return skipped
@@ -81,7 +83,7 @@ def ingest_file(
         bar = _progress_bar(rec, path, progress, progress_position)
         try:
             with writer.episode(provenance) as ep:
-                streams.feed(rec, ep, bar)
+                streams.feed(rec, ep, bar, window_ns)
                 report = streams.check_and_report(cfg, notes)
                 _note_resize(streams, size_wh, cfg, notes)
                 ep.provenance.update(
@@ -157,11 +159,14 @@ class _FileStreams:
         decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic) if camera else None
         return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame))
 
-    def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm) -> None:
+    def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm, window_ns: tuple[int, int] | None = None) -> None:
         """Every message of the chosen connections through the grid into `ep`; a stamp sequence
-        the cleaners cannot repair is a TimestampError naming the topic it was on."""
+        the cleaners cannot repair is a TimestampError naming the topic it was on. With
+        `window_ns`, the streams' messages logged outside it are left out (static TF is kept)."""
         topic_of = {r.key: r.topic for r in self.readers}
         handlers = self.handlers
+        if window_ns is not None:
+            handlers = _windowed(handlers, {r.key for r in self.readers if r.topic in self.choice.topics.values()}, window_ns)
         key: Any = None  # the connection being handled, to name its topic in a stamp error
         start_ns = rec.start_ns  # a property that costs rosbags a scan of its index
         try:
@@ -189,6 +194,20 @@ class _FileStreams:
     def close(self) -> None:
         if self.rows.decoder is not None:
             self.rows.decoder.close()
+
+
+def _windowed(handlers: dict[Any, Handler], streams: set[Any], window_ns: tuple[int, int]) -> dict[Any, Handler]:
+    """Handlers that drop the streams' messages logged outside `window_ns` (a segment)."""
+    lo, hi = window_ns
+
+    def gate(handler: Handler) -> Handler:
+        def handle(data: Any, log_t_ns: int) -> None:
+            if lo <= log_t_ns <= hi:
+                handler(data, log_t_ns)
+
+        return handle
+
+    return {key: gate(h) if key in streams else h for key, h in handlers.items()}
 
 
 def _note_resize(streams: _FileStreams, size_wh: tuple[int, int] | None, cfg: IngestConfig, notes: _Notes) -> None:
