@@ -50,6 +50,7 @@ class IngestConfig:
     trim_static: bool = False  # drop the still start and end of each episode
     trim_speed_m_s: float = 0.01  # "still": TCP speed below this [m/s] ...
     trim_force_n: float = 1.0  # ... and |force| below this [N]
+    keep_raw_wrench: bool = False  # also store the wrench at its recorded rate (raw/wrench_tcp, raw/wrench_t)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.rate_hz <= 1000.0:

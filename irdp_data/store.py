@@ -443,6 +443,8 @@ def copy_episode(
     source's) and a row-wise `transform` of each slab (key -> rows, e.g. recomputed stiffness);
     `rows` (a slice within the episode) copies only part of it (a trimmed segment).
     """
+    from irdp_data.raw_wrench import copy_raw
+
     sl = src.episode_slice(index)
     if rows is not None:
         start, stop, _ = rows.indices(sl.stop - sl.start)
@@ -453,3 +455,5 @@ def copy_episode(
             slab = {k: np.asarray(arr[row:stop]) for k, arr in src.arrays.items()}
             ep.append(transform(slab) if transform is not None else slab)
         ep.provenance.pop("n_steps", None)  # recounted at the commit
+        rate_hz = float((src.attrs.get("ingest_config") or {}).get("rate_hz") or 10.0)
+        copy_raw(src, index, writer, ep, sl if rows is not None else None, 1.0 / rate_hz)  # raw-rate wrench, if kept

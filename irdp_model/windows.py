@@ -75,6 +75,10 @@ class WindowConfig:
     crop_hw: tuple[int, int] = (64, 64)  # random crop at training, centre crop at inference
     color_jitter: float = 0.2  # brightness / contrast / saturation strength; 0 disables
     val_fraction: float = 0.1  # share of episodes held out for validation
+    # >0: samples also hold "wrench_raw" (h_a, K, 6), the K newest raw-rate wrench samples (TCP
+    # frame, `--keep-raw-wrench`) stamped at or before each fast row's time, and "wrench_raw_dt_s"
+    # (h_a, K), their age [s] relative to that time (padded by repeating the episode's first sample).
+    raw_wrench_samples: int = 0
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or not 1 <= self.n_obs_steps <= self.horizon:
@@ -255,9 +259,12 @@ class WindowDataset(torch.utils.data.Dataset):
         self.wrench_rows = np.clip(self.chunk_rows - cfg.fast_lag_steps, start, last)
         n = ds.n_steps
         self._low = {k: np.asarray(ds.arrays[k][:n], dtype=np.float64) for k in _LOWDIM_KEYS}
+        self._timestamps = np.asarray(ds.arrays["timestamp"][:n], dtype=np.float64)
         self._ds = ds if cfg.use_images else None
         self._pid = os.getpid()
         self.proprio, self.wrench, self.action = self._lowdim(np.arange(len(self.t_rows)))
+        if cfg.raw_wrench_samples > 0:
+            self._raw_t, self._raw_w, self._raw_end, self._raw_first = _raw_index(ds, self.episodes, n, self.path)
 
     def _lowdim(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cfg, low = self.cfg, self._low
@@ -294,7 +301,20 @@ class WindowDataset(torch.utils.data.Dataset):
         }
         if self.cfg.use_images:
             sample["images"] = self._images(window, rng)
+        if self.cfg.raw_wrench_samples > 0:
+            sample.update(self._raw(window))
         return sample
+
+    def _raw(self, window: int) -> dict[str, torch.Tensor]:
+        rows = self.wrench_rows[window]
+        k = self.cfg.raw_wrench_samples
+        idx = self._raw_end[rows][:, None] - k + np.arange(k)[None]  # the k newest at or before each row
+        idx = np.maximum(idx, self._raw_first[rows][:, None])
+        dt = self._raw_t[idx] - self._t_rows_s(rows)[:, None]
+        return {"wrench_raw": torch.from_numpy(self._raw_w[idx]), "wrench_raw_dt_s": torch.from_numpy(dt.astype(np.float32))}
+
+    def _t_rows_s(self, rows: np.ndarray) -> np.ndarray:
+        return self._timestamps[rows]
 
     def lowdim_stats(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """(min, max) over all windows, the normaliser's fit: per dimension for proprio and wrench,
@@ -307,6 +327,29 @@ class WindowDataset(torch.utils.data.Dataset):
 
 def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
+
+
+def _raw_index(ds: object, episodes: list[int], n_rows: int, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Raw samples of the episodes, concatenated, and per dataset row: one past the newest sample
+    stamped at or before the row's time, and the episode's first sample."""
+    from irdp_data.raw_wrench import episode_raw_wrench
+
+    stamps = np.asarray(ds.arrays["timestamp"][:n_rows])
+    end = np.zeros(n_rows, np.int64)
+    first = np.zeros(n_rows, np.int64)
+    ts, ws, offset = [], [], 0
+    for e in episodes:
+        got = episode_raw_wrench(ds, e)
+        if got is None or len(got[0]) == 0:
+            raise DatasetError(f"{path}: episode {e} has no raw-rate wrench (ingest with --keep-raw-wrench), needed by window.raw_wrench_samples")
+        t, w = got
+        sl = ds.episode_slice(e)
+        end[sl] = offset + np.maximum(np.searchsorted(t, stamps[sl], side="right"), 1)
+        first[sl] = offset
+        ts.append(t)
+        ws.append(w.astype(np.float32))
+        offset += len(t)
+    return np.concatenate(ts), np.concatenate(ws), end, first
 
 
 class WindowBatchSampler(torch.utils.data.Sampler):

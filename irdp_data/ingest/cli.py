@@ -71,6 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="-1 for sensors that report the force the robot applies (stored: force on the TCP)")  # fmt: skip
     g.add_argument("--wrench-frame", choices=("tcp", "world"),
                    help="frame the sensor reports in (default: tcp, world for FrankaState)")  # fmt: skip
+    g.add_argument("--keep-raw-wrench", action="store_true", default=None,
+                   help="also keep the wrench at its recorded rate (TCP frame, sign applied) in raw/wrench_tcp "
+                        "with its stamps in raw/wrench_t, for a fast loop faster than the grid")  # fmt: skip
     g.add_argument("--f-min", dest="f_min_n", type=float, help="adaptive stiffness: force [N] below which k = k_max (0.5)")
     g.add_argument("--f-max", dest="f_max_n", type=float, help="force [N] above which k = k_min (5)")
     g.add_argument("--k-min", dest="k_min_n_per_m", type=float, help="lowest stiffness [N/m] (200)")

@@ -86,6 +86,10 @@ def ingest_file(
                 streams.feed(rec, ep, bar, window_ns)
                 report = streams.check_and_report(cfg, notes)
                 _note_resize(streams, size_wh, cfg, notes)
+                if cfg.keep_raw_wrench:
+                    from irdp_data.raw_wrench import keep_raw_from_sync
+
+                    keep_raw_from_sync(writer, ep, streams.sync, cfg.wrench_sign, streams.rows.wrench_frame, file)
                 ep.provenance.update(
                     sha256=digest.result()[0],
                     sync_report=report,
@@ -151,7 +155,11 @@ class _FileStreams:
             from irdp_data.messages import wrench_frame_is_base
 
             wrench_frame = "world" if wrench_frame_is_base(choice.msgtypes["wrench"]) else "tcp"
-        sync = GridSync(cfg.rate_hz, camera=camera, wrench_mean_ns=round(cfg.wrench_mean_s * 1e9))
+        if cfg.keep_raw_wrench:
+            from irdp_data.raw_wrench import RawWrenchTap as Grid  # the grid, keeping the raw wrench too
+        else:
+            Grid = GridSync
+        sync = Grid(cfg.rate_hz, camera=camera, wrench_mean_ns=round(cfg.wrench_mean_s * 1e9))
         feeder = Feeder(choice, cfg, file, sync, TfChain.for_recording(rec, choice, cfg))
         readers = rec.readers(list(feeder.kinds))
         handlers = feeder.bind(readers)
