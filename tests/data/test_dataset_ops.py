@@ -162,7 +162,7 @@ def _run_child(op: str, at: str, paths: list[Path], fallback: bool = False) -> s
         ("remove", "marked", False, "old"),  # new complete, not swapped in yet: recovery finishes it
         pytest.param("remove", "swapped", False, "new", marks=pytest.mark.slow),  # old copy not deleted yet
         ("remove", "half-swapped", True, "none"),  # two-rename fallback, between its renames
-        ("recompute", "copied 2", False, "old"),
+        pytest.param("recompute", "copied 2", False, "old", marks=pytest.mark.slow),
         pytest.param("recompute", "marked", True, "old", marks=pytest.mark.slow),
         ("recompute", "swapped", False, "new"),
     ],
