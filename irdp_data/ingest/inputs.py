@@ -35,6 +35,12 @@ def looks_like_recording(path: Path) -> bool:
     return any(head.startswith(m) for m in _MAGICS) and (not head.startswith(b"SQLite") or path.suffix == ".db3")
 
 
+def _is_sidecar(path: Path) -> bool:
+    """`run.<name>.json` beside `run.bag` (irdp_data/readers/sidecars.py)."""
+    stem = path.name.split(".", 1)[0]
+    return path.suffix == ".json" and path.name.count(".") >= 2 and (path.parent / f"{stem}.bag").is_file()
+
+
 def _walk(folder: Path, notes: list[str]) -> list[Path]:
     found: list[Path] = []
     for entry in sorted(folder.iterdir()):
@@ -42,6 +48,8 @@ def _walk(folder: Path, notes: list[str]) -> list[Path]:
             continue  # hidden: editors' and the toolkit's own temporary folders
         if looks_like_recording(entry):
             found.append(entry)
+        elif _is_sidecar(entry):
+            continue  # a ROS 1 bag's metadata record (run.irdp_sim.json): read with the bag
         elif entry.is_dir():
             found += _walk(entry, notes)
         else:

@@ -20,10 +20,12 @@ def test_folder_recursive_sorted_and_notes(tmp_path: Path, capsys) -> None:
     write_recording(demos / "a.bag", "ros1", duration_s=1.2, camera=None)
     write_recording(demos / "day2" / "c_ros2", "ros2", duration_s=1.4, camera=None)
     (demos / "summary.json").write_text(json.dumps({"episodes": 3}))
+    (demos / "a.irdp_sim.json").write_text(json.dumps({"task": "wipe"}))  # a.bag's sidecar: silently its
     (demos / "day2" / "notes.txt").write_text("k low")
     found, notes = expand_inputs([str(demos)])
     assert [Path(p).name for p in found] == ["a.bag", "b.mcap", "c_ros2"]  # sorted, bag dir not entered
     assert any("summary.json: not a recording" in n for n in notes) and any("notes.txt" in n for n in notes)
+    assert not any("irdp_sim" in n for n in notes)
     out = tmp_path / "ds.zarr"
     assert main(["ingest", str(demos), "--out", str(out), "--no-camera", "--no-progress"]) == 0
     captured = capsys.readouterr()
