@@ -17,6 +17,7 @@ window:
   - 84
   color_jitter: 0.2
   val_fraction: 0.1
+  raw_wrench_samples: 0
 model:
   denoiser: transformer
   force_input: fast
@@ -53,4 +54,8 @@ train:
   seed: 0
   device: auto
   threads: 0
+  episodes: null
+  task: null
+  success_only: false
+  any_task: false
 variant: implicitrdp

@@ -232,9 +232,12 @@ def _new_output(out: Path, build: Callable[[Path, str], OpResult], hook: Hook) -
     tmp = _edit_dir(out, token)
     try:
         result = build(tmp, token)
-        if out.exists():
-            out.rmdir()  # an empty folder the user made
-        os.rename(tmp, out)
+        try:
+            if out.exists():
+                out.rmdir()  # an empty folder the user made
+            os.rename(tmp, out)
+        except OSError as err:  # another command wrote `out` meanwhile
+            raise DatasetError(f"{out}: cannot put the new dataset in place: {err.strerror}") from None
         _fsync_dir(out.parent)
     finally:
         _remove_tree(tmp)

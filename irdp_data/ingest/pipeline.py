@@ -70,8 +70,7 @@ def ingest_file(
         skipped.seconds = time.perf_counter() - t_start
         return skipped
     check_dataset_config(writer, cfg)
-    stored_wh = writer.image_size("camera0_rgb")  # frames of another size are resized to it
-    size_wh = cfg.image_size or image_size_wh or stored_wh
+    size_wh = cfg.image_size or image_size_wh or writer.image_size("camera0_rgb")  # others are resized to it
     with _open(path) as rec:
         for line in rec.warnings:  # the reader's own lines name the file already
             notes.reader_warning(line)
@@ -85,11 +84,7 @@ def ingest_file(
             with writer.episode(provenance) as ep:
                 streams.feed(rec, ep, bar, window_ns)
                 report = streams.check_and_report(cfg, notes)
-                _note_resize(streams, size_wh, cfg, notes)
-                if cfg.keep_raw_wrench:
-                    from irdp_data.raw_wrench import keep_raw_from_sync
-
-                    keep_raw_from_sync(writer, ep, streams.sync, cfg.wrench_sign, streams.rows.wrench_frame, file)
+                streams.extras(writer, ep, cfg, size_wh, notes)
                 ep.provenance.update(
                     sha256=digest.result()[0],
                     sync_report=report,
@@ -198,6 +193,15 @@ class _FileStreams:
         for kind, st in report["streams"].items():
             announce_repairs(notes.warn, self.choice.topics[kind], st)
         return report
+
+    def extras(self, writer: DatasetWriter, ep: EpisodeWriter, cfg: IngestConfig, size_wh: tuple[int, int] | None,
+               notes: _Notes) -> None:  # fmt: skip
+        """Before the commit: say whether frames were resized; keep the raw-rate wrench if asked."""
+        _note_resize(self, size_wh, cfg, notes)
+        if cfg.keep_raw_wrench:
+            from irdp_data.raw_wrench import keep_raw_from_sync
+
+            keep_raw_from_sync(writer, ep, self.sync, cfg.wrench_sign, self.rows.wrench_frame, self.file)
 
     def close(self) -> None:
         if self.rows.decoder is not None:

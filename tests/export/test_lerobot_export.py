@@ -27,6 +27,8 @@ def labelled(sim_dataset, tmp_path_factory):
             prov = {k: v for k, v in src.episode_info(i).items() if k != "n_steps"}
             if i == 0:
                 prov["task"] = "insert the peg"
+            else:
+                prov.pop("task", None)  # the sim's own label (docs/dataset.md, "Labels") taken away
             with w.episode(prov) as ep:
                 ep.append(src.episode(i))
     return path
