@@ -99,6 +99,9 @@ def _fmt_labels(ep: dict[str, Any]) -> str:
         parts.append("tags " + ",".join(ep["tags"]))
     if ep["salvaged"]:
         parts.append("SALVAGED")
+    if ep.get("segment"):
+        seg = ep["segment"]
+        parts.append(f"segment {seg['index'] + 1}/{seg['of']}" + (f" ({seg['by']})" if seg.get("by") else ""))
     return "  ".join(parts)
 
 

@@ -196,7 +196,7 @@ def _uncrashed(base: Path, tmp_path: Path, op: str) -> dict:
     return content(ref)
 
 
-@pytest.mark.parametrize("at,exists", [("copied 1", False), pytest.param("built", False, marks=pytest.mark.slow), ("renamed", True)])
+@pytest.mark.parametrize("at,exists", [("copied 1", False), pytest.param("built", False, marks=pytest.mark.slow), pytest.param("renamed", True, marks=pytest.mark.slow)])
 def test_crash_in_merge(base: Path, tmp_path: Path, at: str, exists: bool) -> None:
     other = tmp_path / "b.zarr"
     assert main(["filter", str(base), "--out", str(other), "--task", "flip"]) == 0

@@ -80,6 +80,8 @@ def test_split_on_gap_and_reingest(tmp_path: Path, capsys) -> None:
         assert np.all(np.diff(t) < 0.11)
     assert all(e["task"] == "wipe" for e in eps)
     capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    assert "segment 3/3 (gap 1 s in /tcp_pose)" in capsys.readouterr().out
     assert main(args) == 0  # idempotent
     assert "0 ingested (0 steps), 3 skipped" in capsys.readouterr().out
     assert open_dataset(out).n_episodes == 3
