@@ -108,6 +108,15 @@ def test_remove_needs_yes_without_terminal(base: Path, tmp_path: Path) -> None:
     res = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "pass --yes" in res.stderr and res.stderr.count("\n") == 1
     assert content(ds) == before
+    # at a terminal it asks; "n" changes nothing, "y" removes
+    for answer, rc, n_left in (("n", 1, 4), ("y", 0, 3)):
+        master, slave = os.openpty()
+        os.write(master, f"{answer}\n".encode())
+        res = subprocess.run(cmd, stdin=slave, capture_output=True, text=True, timeout=120)
+        os.close(slave)
+        os.close(master)
+        assert res.returncode == rc and "remove 1 of" in res.stdout, res.stdout + res.stderr
+        assert open_dataset(ds).n_episodes == n_left
 
 
 def test_merge_refuses_other_stiffness_and_resizes_frames(base: Path, tmp_path: Path, capsys) -> None:
