@@ -1,4 +1,4 @@
-"""`irdp-data`: inspect, ingest, info, viz, export, and the dataset operations (filter, merge, remove, recompute).
+"""`irdp-data`: inspect, ingest, info, replay, viz, export, and the dataset operations (filter, merge, remove, recompute).
 
 Each subcommand lives in its own module exposing HELP, add_arguments(parser) and run(args) -> int.
 Errors a user can hit (IrdpError) print as one line without a traceback and exit 2.
@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "inspect": "irdp_data.inspect",
     "ingest": "irdp_data.ingest.cli",
     "info": "irdp_data.info",
+    "replay": "irdp_data.replay",
     "viz": "viewer.cli",
     "export": "irdp_data.export.cli",
     "import-lerobot": "irdp_data.export.lerobot_import",
@@ -53,9 +54,27 @@ def guarded(body: Callable[[], int | None]) -> int:
     except IrdpError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `irdp-data inspect ... | head`: the reader left, nothing to say
+        _silence_stdout()
+        return 141
+    except OSError as err:  # the file system refused (disk full, permissions): the OS's one line
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"error: {where}{err.strerror or err}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush does not raise again."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:

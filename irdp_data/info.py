@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["HELP", "add_arguments", "run", "describe_dataset", "format_summary", "episode_salvaged", "task_counts"]
+__all__ = ["HELP", "add_arguments", "run", "describe_dataset", "format_summary", "task_counts"]
 
 HELP = "summary of a dataset: episodes, lengths, rates, value ranges, provenance"
 
@@ -57,9 +57,10 @@ def describe_dataset(path: str | Path) -> dict[str, Any]:
                 "task": prov.get("task"),
                 "success": prov.get("success"),
                 "tags": prov.get("tags", []),
-                "salvaged": episode_salvaged(prov),
                 "segment": prov.get("segment"),
                 "warnings": prov.get("warnings", []),
+                "salvaged": bool(prov.get("salvaged", False)),
+                "lost": prov.get("lost", []),
                 "sync_report": prov.get("sync_report", {}),
             }
         )
@@ -76,11 +77,6 @@ def describe_dataset(path: str | Path) -> dict[str, Any]:
         "keys": keys,
         "episodes": episodes,
     }
-
-
-def episode_salvaged(prov: dict[str, Any]) -> bool:
-    """Kept from a partial recording: the provenance says so, or a reader's warning did."""
-    return bool(prov.get("salvaged")) or any("salvaged" in str(w) for w in prov.get("warnings", []))
 
 
 def task_counts(episodes: list[dict[str, Any]]) -> dict[str, int]:
@@ -139,6 +135,8 @@ def format_summary(d: dict[str, Any]) -> str:
         lines.append(f"         {_fmt_labels(ep)}")
         for kind, topic in ep["topics"].items():
             lines.append(f"         {kind}: {topic}")
+        for lost in ep["lost"] if ep["salvaged"] else []:
+            lines.append(f"         salvaged: {lost}")
     return "\n".join(lines)
 
 

@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--success-only", action="store_true", help="leave out episodes labelled success=false or unlabelled")
     p.add_argument("--any-task", action="store_true", help="allow several tasks in one (unconditioned) policy instead of refusing")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last (bit for bit on CPU)")
+    p.add_argument("--save-every-min", type=float, default=10.0, metavar="MIN",
+                   help="also save OUT/last every MIN minutes of wall time (default 10; 0: only at validations and "
+                        "the end); Ctrl-C always saves it before stopping")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs still go to metrics.jsonl)")
     p.add_argument("--wandb", default=None, metavar="PROJECT",
                    help="also log the scalars to this Weights & Biases project (needs `pip install wandb`; its run files go to OUT)")
@@ -179,6 +182,7 @@ class _Run:
     val_set: Any
     step: int = 0
     logger: Any = None  # irdp_model.metrics_log.MetricsLogger, set by train()
+    ingest_config: dict[str, Any] | None = None  # the dataset's, stored in each checkpoint's config.json
 
 
 def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
@@ -199,7 +203,8 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
     chosen = training_episodes(data, Selection(tc.episodes, tc.task, tc.success_only), tc.any_task)
     train_idx, val_idx = split_episodes(len(chosen), cfg.window.val_fraction, tc.seed)
     train_eps, val_eps = [chosen[i] for i in train_idx], [chosen[i] for i in val_idx]
-    n_total = open_dataset(data).n_episodes
+    ds = open_dataset(data)
+    n_total = ds.n_episodes
     if rank == 0 and len(chosen) < n_total:
         print(f"{data}: training on {len(chosen)} of {n_total} episodes", flush=True)
     train_set = WindowDataset(data, cfg.window, train_eps, augment=True)
@@ -220,7 +225,7 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     noise_gen = torch.Generator(device="cpu").manual_seed(tc.seed * 7919 + rank)
     return _Run(cfg, Path(out), rank, world, device, model, net, ema, optimizer, normalizer,
-                NoiseSchedule(cfg.diffusion), noise_gen, train_set, val_set)
+                NoiseSchedule(cfg.diffusion), noise_gen, train_set, val_set, ingest_config=ds.attrs.get("ingest_config"))
 
 
 def _rng_state(run: _Run) -> dict[str, Any]:
@@ -237,7 +242,9 @@ def _save(run: _Run, name: str) -> None:
         return
     policy = Policy(run.cfg, run.ema, run.normalizer, run.device, step=run.step)
     meta = {"step": run.step, "world_size": run.world, "normalizer": run.normalizer.to_json()}
-    write_checkpoint(run.out / name, policy.save, run.model, run.ema, run.optimizer, _rng_state(run), meta)
+    # the dataset's ingest configuration travels with the policy: irdp_data.live builds the same rows from it
+    extra = {"ingest_config": run.ingest_config} if run.ingest_config is not None else None
+    write_checkpoint(run.out / name, lambda path: policy.save(path, extra), run.model, run.ema, run.optimizer, _rng_state(run), meta)
 
 
 def _resume(run: _Run) -> None:
@@ -329,19 +336,22 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     from tqdm import tqdm
 
     from irdp_data.config import save_config
+    from irdp_model.metrics_log import MetricsLogger, require_wandb
 
+    require_wandb(getattr(args, "wandb", None))  # before the dataset and model are built
     run = _build(args.data, args.out, cfg)
     tc = cfg.train
     if args.resume:
         _resume(run)
+        if run.step >= tc.max_steps:  # nothing to continue: write nothing
+            print(f"{run.out}: the run is finished (step {run.step} of max_steps {tc.max_steps}); nothing to do")
+            return run.out / "last"
     elif (run.out / "last").exists():
         raise ConfigError(f"{run.out}: already holds a run; pass --resume to continue it or choose another --out")
     if run.rank == 0:
         run.out.mkdir(parents=True, exist_ok=True)
         save_config(cfg, run.out / "config.yaml")
     from dataclasses import asdict
-
-    from irdp_model.metrics_log import MetricsLogger
 
     run.logger = MetricsLogger(run.out, enabled=run.rank == 0, wandb_project=getattr(args, "wandb", None),
                                config=asdict(cfg), resume_step=run.step if args.resume else None)  # fmt: skip
@@ -350,6 +360,28 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     loader = iter(_train_loader(run))
     bar = tqdm(total=tc.max_steps, initial=run.step, disable=args.no_progress or run.rank != 0, dynamic_ncols=True)
     t0, steps0 = time.perf_counter(), run.step
+    save_every_s = getattr(args, "save_every_min", 0.0) * 60.0
+    saved_at = time.monotonic()
+    try:
+        _loop(run, args, loader, bar, t0, steps0, save_every_s, saved_at)
+    except KeyboardInterrupt:  # Ctrl-C: keep what was trained, for --resume
+        bar.close()
+        if run.step > steps0:
+            _save(run, "last")
+            if run.rank == 0:
+                print(f"interrupted at step {run.step}: saved {run.out / 'last'}; --resume continues from it", file=sys.stderr)
+        run.logger.close()
+        raise
+    bar.close()
+    if run.rank == 0:
+        _log(run, validate(run))
+    _save(run, "last")
+    run.logger.close()
+    return run.out / "last"
+
+
+def _loop(run: _Run, args: argparse.Namespace, loader: Any, bar: Any, t0: float, steps0: int, save_every_s: float, saved_at: float) -> None:
+    tc = run.cfg.train
     while run.step < tc.max_steps:
         loss, grad_norm = _train_step(run, next(loader))
         rate = (run.step - steps0) / max(1e-9, time.perf_counter() - t0)
@@ -364,12 +396,9 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
             _save(run, "last")
         if tc.ckpt_every and run.step % tc.ckpt_every == 0:
             _save(run, f"step_{run.step:07d}")
-    bar.close()
-    if run.rank == 0:
-        _log(run, validate(run))
-    _save(run, "last")
-    run.logger.close()
-    return run.out / "last"
+        if save_every_s > 0 and time.monotonic() - saved_at >= save_every_s and run.step < tc.max_steps:
+            _save(run, "last")  # wall-clock insurance; DDP ranks may disagree on time, but only rank 0 writes
+            saved_at = time.monotonic()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,15 +6,15 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
+import sys
 import time
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from irdp_data.config import config_to_dict, load_config
 from irdp_data.errors import IrdpError
-from irdp_data.ingest.pipeline import check_dataset_config, ingest_file
+from irdp_data.ingest.pipeline import check_dataset_config, ingest_file, source_changed
 from irdp_data.ingest.report import IngestReport
 from irdp_data.ingest.streams import source_digest
 from irdp_data.ingest_config import IngestConfig
@@ -90,23 +90,28 @@ def _ingest_in_workers(
 ) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed  # here: only --jobs > 1 needs processes
 
-    with ProcessPoolExecutor(max_workers=cfg.jobs, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)}
-        try:
-            for fut in as_completed(futures):
-                result, stage = fut.result()
-                if stage is not None:
-                    try:
-                        result = _commit_stage(Path(stage), out, root, result)
-                    except IrdpError as err:
-                        result = err
-                    finally:
-                        _remove_stage(Path(stage))
-                done(result, futures[fut])
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+    from irdp_data.store import remove_stages
+
+    try:
+        with ProcessPoolExecutor(max_workers=cfg.jobs, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
+            futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)}
+            try:
+                for fut in as_completed(futures):
+                    result, stage = fut.result()
+                    if stage is not None:
+                        try:
+                            result = _commit_stage(Path(stage), out, root, result)
+                        except IrdpError as err:
+                            result = err
+                        finally:
+                            _remove_stage(Path(stage))
+                    done(result, futures[fut])
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                raise
+    finally:  # stages of inputs that were running when the batch stopped (an error, Ctrl-C)
+        remove_stages(Path(out), os.getpid())
 
 
 def _exit_with_parent(parent_pid: int) -> None:
@@ -130,9 +135,9 @@ def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> t
 
     Returns (report, stage folder) or (the error, None); IrdpErrors pickle as their one line.
     """
-    from irdp_data.store import DatasetWriter, open_dataset
+    from irdp_data.store import DatasetWriter, open_dataset, stage_name
 
-    stage = Path(target).parent / f".{Path(target).name}.stage-{uuid.uuid4().hex[:8]}"
+    stage = stage_name(Path(target), os.getppid())  # owned by the ingest process, not this worker
     try:
         size_wh = None  # frames are resized to what the target stores (ingest_file's rule)
         if (Path(target) / "zarr.json").is_file():
@@ -189,6 +194,10 @@ def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: In
         if writer.has_source(src.episode_info(0)["sha256"]):  # another ingest committed it meanwhile
             return dataclasses.replace(report, status="skipped", message=f"skipped {report.source}: already in {out}")
         check_dataset_config(writer, load_config(IngestConfig, None, root["ingest_config"]))
+        info = src.episode_info(0)
+        changed = source_changed(writer.attrs["episodes"], info["source"], info["sha256"])
+        if changed is not None:  # the worker's private dataset could not know
+            print(f"warning: {report.source}: {changed}", file=sys.stderr, flush=True)
         copy_episode(src, 0, writer, transform=_fit_frames(src, writer, report))
         episode = int(writer.attrs["n_episodes"]) - 1
     message = report.message.replace(f"episode {report.episode}", f"episode {episode}", 1)

@@ -33,7 +33,7 @@ if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is inges
     from irdp_data.readers.base import ConnReader, Recording
     from irdp_data.store import DatasetWriter, EpisodeWriter
 
-__all__ = ["check_dataset_config", "ingest_file"]
+__all__ = ["check_dataset_config", "ingest_file", "source_changed"]
 
 
 def ingest_file(
@@ -44,17 +44,14 @@ def ingest_file(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
     progress_position: int = 0,
-    image_size_wh: tuple[int, int] | None = None,
-    window_ns: tuple[int, int] | None = None,
+    image_size_wh: tuple[int, int] | None = None, window_ns: tuple[int, int] | None = None,
 ) -> IngestReport:
     """Ingest one recording as one new episode of `writer` (a DatasetWriter held open).
 
     Returns an IngestReport ("ingested" or "skipped" when the same sha256 is already stored);
-    raises an IrdpError for bad input, after the store has rolled the episode back. Camera frames
-    are stored at cfg.image_size, else `image_size_wh` (a staging worker's target), else the size
-    the dataset already holds (frames of another size are resized, said once), else as recorded.
-    `window_ns` (log times, inclusive) ingests only that stretch of the recording (a segment).
-    """
+    raises an IrdpError for bad input, after the store has rolled the episode back. Frames are
+    stored at cfg.image_size, `image_size_wh` (a stage's target) or the dataset's size if any;
+    `window_ns` (log times, inclusive) ingests only that stretch of the recording (a segment)."""
     from tqdm import tqdm
 
     t_start = time.perf_counter()
@@ -70,23 +67,27 @@ def ingest_file(
         skipped.seconds = time.perf_counter() - t_start
         return skipped
     check_dataset_config(writer, cfg)
-    size_wh = cfg.image_size or image_size_wh or writer.image_size("camera0_rgb")  # others are resized to it
-    with _open(path) as rec:
+    with _open(path, cfg.salvage) as rec:
         for line in rec.warnings:  # the reader's own lines name the file already
             notes.reader_warning(line)
         choice = select_streams(rec, cfg)
         for note in choice.notes:
             notes.say(f"{file}: {note}")
-        streams = _FileStreams.wire(rec, file, choice, cfg, size_wh)
+        streams = _FileStreams.wire(rec, file, choice, cfg, cfg.image_size or image_size_wh or writer.image_size("camera0_rgb"))
         provenance = _provenance(path, size, rec, choice, cfg, streams.rows.wrench_frame)
         bar = _progress_bar(rec, path, progress, progress_position)
         try:
             with writer.episode(provenance) as ep:
+                n_warned = len(rec.warnings)
                 streams.feed(rec, ep, bar, window_ns)
+                for line in rec.warnings[n_warned:]:  # losses found while reading (salvage only)
+                    notes.reader_warning(line)
                 report = streams.check_and_report(cfg, notes)
-                streams.extras(writer, ep, cfg, size_wh, notes)
+                streams.extras(writer, ep, cfg, notes, rec)
+                sha256 = digest.result()[0]
+                _warn_if_source_changed(writer, provenance["source"], sha256, notes)
                 ep.provenance.update(
-                    sha256=digest.result()[0],
+                    sha256=sha256,
                     sync_report=report,
                     rates_hz={k: s["rate_hz"] for k, s in report["streams"].items()},
                     warnings=list(notes.lines),
@@ -139,6 +140,7 @@ class _FileStreams:
     readers: list[ConnReader]
     handlers: dict[Any, Handler]
     rows: RowWriter
+    size_wh: tuple[int, int] | None  # the stored frame size (None: as recorded)
 
     @classmethod
     def wire(
@@ -160,7 +162,7 @@ class _FileStreams:
         handlers = feeder.bind(readers)
         topic = choice.topics.get("camera", "")
         decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic) if camera else None
-        return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame))
+        return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame), size_wh)
 
     def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm, window_ns: tuple[int, int] | None = None) -> None:
         """Every message of the chosen connections through the grid into `ep`; a stamp sequence
@@ -194,10 +196,12 @@ class _FileStreams:
             announce_repairs(notes.warn, self.choice.topics[kind], st)
         return report
 
-    def extras(self, writer: DatasetWriter, ep: EpisodeWriter, cfg: IngestConfig, size_wh: tuple[int, int] | None,
-               notes: _Notes) -> None:  # fmt: skip
-        """Before the commit: say whether frames were resized; keep the raw-rate wrench if asked."""
-        _note_resize(self, size_wh, cfg, notes)
+    def extras(self, writer: DatasetWriter, ep: EpisodeWriter, cfg: IngestConfig, notes: _Notes, rec: Recording) -> None:
+        """Before the commit: a salvaged recording's losses; whether frames were resized (to the
+        dataset's size); the raw-rate wrench if asked."""
+        if rec.losses:
+            ep.provenance.update(salvaged=True, lost=list(rec.losses))
+        _note_resize(self, self.size_wh, cfg, notes)
         if cfg.keep_raw_wrench:
             from irdp_data.raw_wrench import keep_raw_from_sync
 
@@ -255,12 +259,30 @@ def _already_stored(
     return None
 
 
-def _open(path: Path) -> Recording:
+def _warn_if_source_changed(writer: DatasetWriter, source: str, sha256: str, notes: _Notes) -> None:
+    """A path ingested before with other content was edited in place: say so (it becomes a new episode)."""
+    text = source_changed(writer.attrs["episodes"], source, sha256)
+    if text is not None:
+        notes.warn(text)
+
+
+def source_changed(episodes: list[dict[str, Any]], source: str, sha256: str) -> str | None:
+    """The warning for a source path stored before with another sha256, else None."""
+    for index, ep in enumerate(episodes):
+        if ep.get("source") == source and ep.get("sha256") not in (None, sha256):
+            return (
+                f"the source changed since episode {index} was ingested from it (sha256 {ep['sha256'][:12]} then, "
+                f"{sha256[:12]} now): stored as a new episode"
+            )
+    return None
+
+
+def _open(path: Path, salvage: bool) -> Recording:
     from irdp_data.readers import RecordingWarning, open_recording
 
     with warnings_module.catch_warnings():
         warnings_module.simplefilter("ignore", RecordingWarning)  # announced by the caller, once
-        return open_recording(path)
+        return open_recording(path, salvage=salvage)
 
 
 def _provenance(

@@ -18,8 +18,8 @@ identify it, so re-ingesting the same file with the same options is a no-op.
 
 from __future__ import annotations
 
+import os
 import shutil
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -86,7 +86,7 @@ def _windows(path: Path, cfg: IngestConfig) -> tuple[list[tuple[int, int] | None
 
     if cfg.split_on_gap_s is None and cfg.split_topic is None:
         return [None], None
-    with _open(path) as rec:
+    with _open(path, cfg.salvage) as rec:
         if cfg.split_topic is not None:
             topics = {t.name: t for t in rec.topics}
             if cfg.split_topic not in topics:
@@ -106,7 +106,7 @@ def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progre
     """Ingest one recording as one episode per segment (trimmed if asked) into `writer`."""
     from irdp_data.ingest.pipeline import check_dataset_config, ingest_file
     from irdp_data.ingest.streams import source_digest
-    from irdp_data.store import DatasetWriter, copy_episode, open_dataset
+    from irdp_data.store import DatasetWriter, copy_episode, open_dataset, stage_name
 
     path = Path(path)
     if not path.exists():
@@ -127,7 +127,7 @@ def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progre
             msg = f"skipped {path} segment {k}: already in {writer.target} as episode {stored[0]}"
             reports.append(IngestReport(str(path), "skipped", msg, episode=stored[0]))
             continue
-        stage = writer.target.parent / f".{writer.target.name}.stage-{uuid.uuid4().hex[:8]}"
+        stage = stage_name(writer.target, os.getpid())  # removed by the next writer if this process dies
         try:
             with DatasetWriter(stage) as sw:
                 report = ingest_file(path, sw, cfg, progress=progress, window_ns=window,

@@ -71,7 +71,7 @@ def frame_index(rgb: np.ndarray) -> int:
     return int(round((r - 16) / 8)) + 28 * int(round((g - 16) / 8))
 
 
-StampFault = Literal["repeat", "shuffle", "backwards", "jump"]
+StampFault = Literal["repeat", "shuffle", "backwards", "jump", "outlier"]
 CameraKind = Literal["jpeg", "png", "rgb8", "bgr8", "mono8"]
 
 
@@ -96,22 +96,27 @@ def write_recording(
     bad_image_at_s: float | None = None,
     latency_s: dict[str, float] | None = None,
     wrench_in_world: bool = False,
+    stamp_jitter_s: float = 0.0,
 ) -> Truth:
     """Write a recording; returns the ground truth (camera stamps included).
 
     Header stamps are the true sample instants; log times are later by a per-stream latency,
-    so log order and stamp order differ across streams as in real recorders.
+    so log order and stamp order differ across streams as in real recorders. `stamp_jitter_s`
+    moves every header stamp by a seeded uniform offset in [-jitter, +jitter] (a clock that
+    samples unevenly; keep it under half the fastest period so each stream stays in order).
     """
     truth = Truth()
     lat = {"camera": 0.015, "wrench": 0.001, "pose": 0.002, **(latency_s or {})}
     events: list[tuple[int, int, str, object]] = []  # (log_t_ns, order, kind, payload)
+    jitter_rng = np.random.default_rng(7)
 
     def add(kind: str, stamp_ns: int, payload: object = None) -> None:
         events.append((stamp_ns + round(lat[kind.split(":")[0]] * SEC), len(events), kind, (stamp_ns, payload)))
 
     def stamps(rate_hz: float, start_s: float = 0.0) -> np.ndarray:
         n = int(np.floor((duration_s - start_s) * rate_hz + 1e-9)) + 1
-        return T0_NS + np.round((start_s + np.arange(n) / rate_hz) * SEC).astype(np.int64)
+        jitter = jitter_rng.uniform(-stamp_jitter_s, stamp_jitter_s, n) if stamp_jitter_s else np.zeros(n)
+        return T0_NS + np.round((start_s + np.arange(n) / rate_hz + jitter) * SEC).astype(np.int64)
 
     if camera is not None:
         truth.camera_stamps_ns = stamps(camera_hz, camera_start_s)
@@ -135,6 +140,8 @@ def write_recording(
             if kind == "camera":
                 _write_frame(w, camera, int(payload), stamp, log_t, image_wh, bad_image_at_s)  # type: ignore[arg-type]
             elif kind.startswith("wrench"):
+                if isinstance(payload, tuple) and payload[0] == "value_at":  # a corrupt stamp on a real sample
+                    t_s = np.array([(payload[1] - T0_NS) / SEC])
                 wr = (Truth.wrench_world if wrench_in_world else Truth.wrench_tcp)(t_s)[0]
                 if nan_wrench_at_s is not None and abs(t_s[0] - nan_wrench_at_s) < 0.5 / wrench_hz:
                     wr[2] = np.nan
@@ -187,6 +194,9 @@ def _apply_wrench_fault(events: list, fault: StampFault | None) -> list:
     elif fault == "backwards":  # one stamp 1 s in the past
         log_t, order, kind, (stamp, payload) = out[mid]
         out[mid] = (log_t, order, kind, (stamp - SEC, payload))
+    elif fault == "outlier":  # one stamp 2 s in the future (its log time and value kept)
+        log_t, order, kind, (stamp, payload) = out[mid]
+        out[mid] = (log_t, order, kind, (stamp + 2 * SEC, ("value_at", stamp)))
     elif fault == "jump":  # the wrench clock jumps 2 s ahead half-way
         out = [
             (lt, o, k, (s + 2 * SEC, p)) if k == "wrench" and i >= mid else (lt, o, k, (s, p))

@@ -113,7 +113,9 @@ def test_cleaner_refuses_stamps_far_in_the_past_and_jumps():
     assert err.value.t_ns == T0 + 900 * MS
 
 
-def _collect(sync: GridSync):
+def _collect(sync: GridSync, finish: bool = False):
+    if finish:
+        sync.finish()
     batches = []
     while (b := sync.pop_ready()) is not None:
         batches.append(b)
@@ -139,7 +141,7 @@ def test_grid_sync_streams_rows_and_picks_the_newest_frame():
             sync.add_wrench(t, (s, 0, 0, 0, 0, -s))
         if k % 7 == 0:
             batches += _collect(sync)
-    batches += _collect(sync)
+    batches += _collect(sync, finish=True)
     t_grid = np.concatenate([b.t_ns for b in batches])
     assert t_grid[0] == T0 + 50 * MS  # the first instant all streams have data
     last_cam = T0 + 10 * MS + 59 * 33_333_333
@@ -175,7 +177,7 @@ def test_grid_sync_slow_camera_repeats_frames_and_waits_for_late_streams():
         sync.add_wrench(T0 + k * MS, (0.0,) * 6)
     for k in range(0, 2001, 20):
         sync.add_pose(T0 + 100 * MS + k * MS, (0, 0, 0), (0, 0, 0, 1))
-    batches = _collect(sync)
+    batches = _collect(sync, finish=True)
     ids = np.concatenate([b.frame_ids for b in batches])
     frames = {fid: h for b in batches for fid, h in b.new_frames.items()}
     t_grid = np.concatenate([b.t_ns for b in batches])
@@ -192,9 +194,25 @@ def test_grid_sync_without_camera_and_with_a_wrench_mean():
         sync.add_wrench(t, (k * 1e-3,) * 6)
         if k % 4 == 0:
             sync.add_pose(t, (0, 0, 0), (0, 0, 0, 1))
-    b = _collect(sync)
+    b = _collect(sync, finish=True)
     t_grid = np.concatenate([x.t_ns for x in b])
     w = np.concatenate([x.wrench for x in b])
     assert len(t_grid) == 21 and all(x.frame_ids is None for x in b)
     s = (t_grid - T0) * 1e-9
     np.testing.assert_allclose(w[1:, 0], s[1:] - 0.010, atol=1e-12)  # lags by half the window
+
+
+def test_cleaner_drops_a_lone_stamp_far_ahead_but_refuses_a_real_jump():
+    c = StampCleaner(reorder_window_ns=10 * MS, max_gap_ns=200 * MS)
+    out = []
+    for t in (0, 10, 20, 2020, 30, 40, 50, 2030):  # 2020: a corrupt stamp; 2030 the last one, a jump
+        out += c.push(T0 + t * MS, t)
+    assert c.stats.outliers_dropped == 1 and c.stats.first_outlier_ns == T0 + 2020 * MS
+    assert [item for _, item in out] == [0, 10, 20, 30, 40]
+    assert c.stats.reordered == 0
+    with pytest.raises(StampRefusal, match="jump"):
+        c.finish()  # a jump at the very end has nothing after it to judge it: refused
+    c = StampCleaner(reorder_window_ns=10 * MS, max_gap_ns=200 * MS)
+    with pytest.raises(StampRefusal, match="jump"):
+        for t in (0, 10, 20, 2020, 2030, 2040):  # the clock really jumped: the stream carries on from there
+            c.push(T0 + t * MS, t)
