@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from irdp_data.config import config_to_dict, load_config
-from irdp_data.errors import IrdpError
+from irdp_data.errors import ConfigError, IrdpError
 from irdp_data.ingest.pipeline import check_dataset_config, ingest_file, source_changed
 from irdp_data.ingest.report import IngestReport
 from irdp_data.ingest.streams import source_digest
@@ -25,20 +25,29 @@ _Result = IngestReport | IrdpError  # what one input came to; an error pickles a
 
 
 def ingest_files(
-    paths: list[str | Path], out: str | Path, cfg: IngestConfig, *, progress: bool = True
+    paths: list[str | Path], out: str | Path, cfg: IngestConfig, *, progress: bool = True, ray: str | None = None
 ) -> list[IngestReport]:
     """Ingest several recordings into `out`, one episode each, `cfg.jobs` at a time.
 
     With jobs > 1 each file is ingested by a worker process into a private dataset, which is then
     copied into `out` under its lock (the only serialised part). A bad file raises its IrdpError
     (episodes committed before it stay) unless cfg.skip_bad: then it is reported as "failed"
-    and the batch carries on.
+    and the batch carries on. With `ray` ("local" or a cluster address) the files are Ray tasks
+    instead (ray_batch.py), committed here in input order.
     """
     resolved = config_to_dict(cfg)
     root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
     reports: list[IngestReport] = []
     done = _Tally(cfg.skip_bad, reports).add
-    if cfg.jobs == 1:
+    if ray is not None:
+        from irdp_data.ingest.ray_batch import ingest_on_ray  # here: ray is an optional extra
+        from irdp_data.ingest.segments import segmenting
+
+        if segmenting(cfg):
+            raise ConfigError("--ray: expected no --split-on-gap / --split-topic / --trim-static (they run in one process)")
+
+        ingest_on_ray(paths, out, cfg, root, done, ray)
+    elif cfg.jobs == 1:
         _ingest_in_process(paths, out, cfg, root, progress, done)
     else:
         _ingest_in_workers(paths, out, cfg, root, done)
@@ -130,14 +139,19 @@ def _exit_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, daemon=True, name="irdp-parent-watch").start()
 
 
-def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> tuple[_Result, str | None]:
+def _stage_worker(
+    path: str, target: str, cfg: IngestConfig, position: int, progress: bool = True, owner_pid: int | None = None
+) -> tuple[_Result, str | None]:
     """In a worker process: ingest one file into a private dataset beside the target.
 
-    Returns (report, stage folder) or (the error, None); IrdpErrors pickle as their one line.
+    The stage is named after the ingest process that owns it (`owner_pid`; by default this
+    worker's parent, the `--jobs` ingest), not the worker, so the next writer can tell a live
+    batch's stages from a killed one's. Returns (report, stage folder) or (the error, None);
+    IrdpErrors pickle as their one line.
     """
     from irdp_data.store import DatasetWriter, open_dataset, stage_name
 
-    stage = stage_name(Path(target), os.getppid())  # owned by the ingest process, not this worker
+    stage = stage_name(Path(target), owner_pid if owner_pid is not None else os.getppid())
     try:
         size_wh = None  # frames are resized to what the target stores (ingest_file's rule)
         if (Path(target) / "zarr.json").is_file():
@@ -151,7 +165,7 @@ def _stage_worker(path: str, target: str, cfg: IngestConfig, position: int) -> t
                 msg = f"skipped {path}: already in {target} as episode {known.index(sha256)} (sha256 {sha256[:12]})"
                 return IngestReport(path, "skipped", msg, episode=known.index(sha256)), None
         with DatasetWriter(stage) as w:
-            report = ingest_file(path, w, cfg, progress_position=position, image_size_wh=size_wh)
+            report = ingest_file(path, w, cfg, progress=progress, progress_position=position, image_size_wh=size_wh)
         return report, str(stage)
     except IrdpError as err:
         _remove_stage(stage)
