@@ -79,6 +79,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--k-min", dest="k_min_n_per_m", type=float, help="lowest stiffness [N/m] (200)")
     g.add_argument("--k-max", dest="k_max_n_per_m", type=float, help="highest stiffness [N/m] (10000)")
     g.add_argument("--k-high", dest="k_high_n_per_m", type=float, help="stiffness across the force [N/m] (10000)")
+    _add_labels_and_segments(p)
+    g = p.add_argument_group("batch")
+    g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
+    g.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="files as tasks on a Ray cluster: alone, start one on this machine (all its CPUs); "
+                   "with ADDRESS (host:6379, auto) join that cluster, whose nodes must share the inputs' and "
+                   "--out's filesystem at the same path. Overrides --jobs. Needs pip install 'irdp[cluster]'")  # fmt: skip
+    g.add_argument("--decode-threads", type=int, help="image decoding threads per file (default 2)")
+    g.add_argument("--skip-bad", action="store_true", default=None, help="carry on past bad files, report them at the end")
+    g.add_argument("--salvage", action="store_true", default=None,
+                   help="keep what can be read of a truncated or damaged recording (default: refuse it); the "
+                        "episode is marked salvaged, with what was lost, in its provenance (irdp-data info)")  # fmt: skip
+    g.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _add_labels_and_segments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("labels (default: from the recording's metadata, e.g. the sim's irdp_sim record)")
     g.add_argument("--task", help="task label of every episode of this ingest, e.g. box_flip (overrides the recording's)")
     g.add_argument("--success", choices=("true", "false"), help="success label (overrides the recording's)")
@@ -94,18 +110,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "--trim-speed and the force is below --trim-force")  # fmt: skip
     g.add_argument("--trim-speed", dest="trim_speed_m_s", type=float, metavar="M_S", help="still below this TCP speed [m/s] (default 0.01)")
     g.add_argument("--trim-force", dest="trim_force_n", type=float, metavar="N", help="untouched below this |force| [N] (default 1.0)")
-    g = p.add_argument_group("batch")
-    g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
-    g.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
-                   help="files as tasks on a Ray cluster: alone, start one on this machine (all its CPUs); "
-                   "with ADDRESS (host:6379, auto) join that cluster, whose nodes must share the inputs' and "
-                   "--out's filesystem at the same path. Overrides --jobs. Needs pip install 'irdp[cluster]'")  # fmt: skip
-    g.add_argument("--decode-threads", type=int, help="image decoding threads per file (default 2)")
-    g.add_argument("--skip-bad", action="store_true", default=None, help="carry on past bad files, report them at the end")
-    g.add_argument("--salvage", action="store_true", default=None,
-                   help="keep what can be read of a truncated or damaged recording (default: refuse it); the "
-                        "episode is marked salvaged, with what was lost, in its provenance (irdp-data info)")  # fmt: skip
-    g.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def resolve_config(args: argparse.Namespace) -> IngestConfig:

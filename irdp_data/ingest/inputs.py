@@ -58,7 +58,7 @@ def _walk(folder: Path, notes: list[str]) -> list[Path]:
 
 
 def expand_inputs(names: list[str]) -> tuple[list[str], list[str]]:
-    """(recordings, notes) for the inputs as given, duplicates dropped, order kept."""
+    """(recordings, notes) for the inputs as given, in order."""
     out: list[str] = []
     notes: list[str] = []
     for name in names:
@@ -83,7 +83,5 @@ def expand_inputs(names: list[str]) -> tuple[list[str], list[str]]:
                 notes.append(f"{path}: no recordings inside")
         else:
             items = [path]  # named explicitly: tried, and refused loudly if bad
-        for item in items:
-            if str(item) not in out:
-                out.append(str(item))
+        out += [str(item) for item in items]  # a repeat is the ingest's to skip (same sha256), and to say so
     return out, notes
