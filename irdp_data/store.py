@@ -37,7 +37,7 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -400,6 +400,14 @@ class DatasetWriter:
     def attrs(self) -> dict[str, Any]:
         return dict(self.group.attrs)
 
+    def image_size(self, key: str) -> tuple[int, int] | None:
+        """(width, height) of the image array `key` as stored, None when there is none yet."""
+        data = self.group["data"] if "data" in self.group else None
+        if data is None or key not in data or data[key].ndim != 4:
+            return None
+        height, width = data[key].shape[1:3]
+        return int(width), int(height)
+
     def has_source(self, sha256: str) -> bool:
         return any(ep.get("sha256") == sha256 for ep in self.attrs["episodes"])
 
@@ -512,15 +520,35 @@ class DatasetWriter:
         self.group.attrs.put({**self.attrs, **values})
 
 
-def copy_episode(src: Dataset, index: int, writer: DatasetWriter, slab_rows: int = 256) -> None:
+def copy_episode(
+    src: Dataset,
+    index: int,
+    writer: DatasetWriter,
+    slab_rows: int = 256,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    transform: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None,
+    rows: slice | None = None,
+) -> None:
     """Append episode `index` of `src` to `writer` as one new episode, in slabs (memory stays flat).
 
     Used by parallel ingests: each worker builds its episode in a private dataset, and the copy
-    into the shared one is the only part that holds the lock.
+    into the shared one is the only part that holds the lock; and by the dataset operations
+    (irdp_data/dataset_ops.py), which may give the new episode's `provenance` (default: the
+    source's) and a row-wise `transform` of each slab (key -> rows, e.g. recomputed stiffness);
+    `rows` (a slice within the episode) copies only part of it (a trimmed segment).
     """
+    from irdp_data.raw_wrench import copy_raw
+
     sl = src.episode_slice(index)
-    with writer.episode(src.episode_info(index), flush_rows=slab_rows) as ep:
+    if rows is not None:
+        start, stop, _ = rows.indices(sl.stop - sl.start)
+        sl = slice(sl.start + start, sl.start + stop)
+    with writer.episode(provenance if provenance is not None else src.episode_info(index), flush_rows=slab_rows) as ep:
         for row in range(sl.start, sl.stop, slab_rows):
             stop = min(row + slab_rows, sl.stop)
-            ep.append({k: np.asarray(arr[row:stop]) for k, arr in src.arrays.items()})
+            slab = {k: np.asarray(arr[row:stop]) for k, arr in src.arrays.items()}
+            ep.append(transform(slab) if transform is not None else slab)
         ep.provenance.pop("n_steps", None)  # recounted at the commit
+        rate_hz = float((src.attrs.get("ingest_config") or {}).get("rate_hz") or 10.0)
+        copy_raw(src, index, writer, ep, sl if rows is not None else None, 1.0 / rate_hz)  # raw-rate wrench, if kept

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from irdp_data.config import config_to_dict, load_config
-from irdp_data.errors import IrdpError
+from irdp_data.errors import ConfigError, IrdpError
 from irdp_data.ingest.pipeline import check_dataset_config, ingest_file, source_changed
 from irdp_data.ingest.report import IngestReport
 from irdp_data.ingest.streams import source_digest
@@ -41,6 +41,10 @@ def ingest_files(
     done = _Tally(cfg.skip_bad, reports).add
     if ray is not None:
         from irdp_data.ingest.ray_batch import ingest_on_ray  # here: ray is an optional extra
+        from irdp_data.ingest.segments import segmenting
+
+        if segmenting(cfg):
+            raise ConfigError("--ray: expected no --split-on-gap / --split-topic / --trim-static (they run in one process)")
 
         ingest_on_ray(paths, out, cfg, root, done, ray)
     elif cfg.jobs == 1:
@@ -74,11 +78,16 @@ def _ingest_in_process(
     progress: bool,
     done: Callable[[_Result, str], None],
 ) -> None:
+    from irdp_data.ingest.segments import ingest_segmented, segmenting
     from irdp_data.store import DatasetWriter
 
     with DatasetWriter(out, root_attrs=root) as writer:
         for p in paths:
             try:
+                if segmenting(cfg):  # several episodes from one recording
+                    for report in ingest_segmented(p, writer, cfg, progress=progress):
+                        done(report, str(p))
+                    continue
                 result: _Result = ingest_file(p, writer, cfg, progress=progress)
             except IrdpError as err:
                 result = err
@@ -144,14 +153,19 @@ def _stage_worker(
 
     stage = stage_name(Path(target), owner_pid if owner_pid is not None else os.getppid())
     try:
+        size_wh = None  # frames are resized to what the target stores (ingest_file's rule)
         if (Path(target) / "zarr.json").is_file():
             sha256, _ = source_digest(path)
-            known = [ep.get("sha256") for ep in open_dataset(target).attrs.get("episodes", [])]
+            existing = open_dataset(target)
+            known = [ep.get("sha256") for ep in existing.attrs.get("episodes", [])]
+            if "camera0_rgb" in existing.arrays and cfg.image_size is None:
+                height, width = existing.arrays["camera0_rgb"].shape[1:3]
+                size_wh = (int(width), int(height))
             if sha256 in known:
                 msg = f"skipped {path}: already in {target} as episode {known.index(sha256)} (sha256 {sha256[:12]})"
                 return IngestReport(path, "skipped", msg, episode=known.index(sha256)), None
         with DatasetWriter(stage) as w:
-            report = ingest_file(path, w, cfg, progress=progress, progress_position=position)
+            report = ingest_file(path, w, cfg, progress=progress, progress_position=position, image_size_wh=size_wh)
         return report, str(stage)
     except IrdpError as err:
         _remove_stage(stage)
@@ -161,6 +175,28 @@ def _stage_worker(
 def _remove_stage(stage: Path) -> None:
     shutil.rmtree(stage, ignore_errors=True)
     stage.with_name(f".{stage.name}.lock").unlink(missing_ok=True)
+
+
+def _fit_frames(src: Any, writer: Any, report: IngestReport) -> Callable[[dict[str, Any]], dict[str, Any]] | None:
+    """A worker that started before the target held frames stored them at their own size: resize
+    them to the target's on the copy (what an in-process ingest does while decoding), said once."""
+    from irdp_data.images import resize_rgb
+
+    want, have = writer.image_size("camera0_rgb"), None
+    if "camera0_rgb" in src.arrays:
+        height, width = src.arrays["camera0_rgb"].shape[1:3]
+        have = (int(width), int(height))
+    if want is None or have is None or want == have:
+        return None
+    print(f"warning: {report.source}: camera frames are {have[0]}x{have[1]}, resized to the dataset's {want[0]}x{want[1]}")
+
+    def fit(slab: dict[str, Any]) -> dict[str, Any]:
+        import numpy as np
+
+        slab["camera0_rgb"] = np.stack([resize_rgb(f, want) for f in slab["camera0_rgb"]])
+        return slab
+
+    return fit
 
 
 def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: IngestReport) -> IngestReport:
@@ -176,7 +212,7 @@ def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: In
         changed = source_changed(writer.attrs["episodes"], info["source"], info["sha256"])
         if changed is not None:  # the worker's private dataset could not know
             print(f"warning: {report.source}: {changed}", file=sys.stderr, flush=True)
-        copy_episode(src, 0, writer)
+        copy_episode(src, 0, writer, transform=_fit_frames(src, writer, report))
         episode = int(writer.attrs["n_episodes"]) - 1
     message = report.message.replace(f"episode {report.episode}", f"episode {episode}", 1)
     return dataclasses.replace(report, episode=episode, message=message)

@@ -1,19 +1,22 @@
 """Recordings to a synchronized Zarr dataset, one episode per input.
 
   irdp-data ingest demos/*.mcap bags/run3/ old/run1.bag --out flip.zarr
+  irdp-data ingest demos/ --task box_flip --tag day3 --out flip.zarr
   irdp-data ingest forces.bag --no-camera --wrench-topic /netft_data --out push.zarr
   irdp-data ingest run.mcap --config ingest.yaml --rate 20 --out run.zarr
 
 Inputs are bare .mcap files, ROS 2 bag directories (sqlite3 or mcap storage) and ROS 1 .bag
-files. With one topic of each kind (camera, wrench, pose) the topics are found by message type;
-among several pose topics, names that say "cmd", "command", "desired", "target" or "goal" are
+files; a folder stands for every recording inside it (recursively, sorted; other files such as
+the recorder's summary.json are passed over with a note). With one topic of each kind (camera,
+wrench, pose) the topics are found by message type; among several pose topics, names that say "cmd", "command", "desired", "target" or "goal" are
 commands, not measurements, and are passed over. Otherwise choose with the topic flags.
 
 Synchronization uses header stamps only: a grid at --rate from the first instant all streams
 have data to the last; pose linear + slerp, wrench linear (or a causal mean, --wrench-mean),
 camera the newest frame at or before the grid time. The wrench is rotated into the world frame
 with the TCP orientation at the same instant, then the adaptive stiffness and virtual target are
-computed (paper Sec. III-C). Each episode is committed whole or not at all; a source already in
+computed (paper Sec. III-C). Frames of another size than the dataset's are resized to it (said
+once per recording). Each episode is committed whole or not at all; a source already in
 the dataset (same sha256) is skipped. Every option can live in a YAML/TOML --config file; flags
 override it; the resolved configuration is stored in the dataset.
 """
@@ -26,8 +29,11 @@ import sys
 import time
 
 from irdp_data.config import load_config, read_config_file
+from irdp_data.errors import MissingStreamError
 from irdp_data.ingest.batch import ingest_files
+from irdp_data.ingest.inputs import expand_inputs
 from irdp_data.ingest_config import IngestConfig, parse_image_size
+from irdp_data.labels import parse_success
 
 __all__ = ["HELP", "add_arguments", "resolve_config", "run"]
 
@@ -37,7 +43,8 @@ _STIFFNESS_FLAGS = ("f_min_n", "f_max_n", "k_min_n_per_m", "k_max_n_per_m", "k_h
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("inputs", nargs="+", metavar="RECORDING", help=".mcap file, ROS 2 bag directory or ROS 1 .bag")
+    p.add_argument("inputs", nargs="+", metavar="RECORDING",
+                   help=".mcap file, ROS 2 bag directory, ROS 1 .bag, a folder of them (recursive, sorted) or a quoted glob")  # fmt: skip
     p.add_argument("--out", "-o", required=True, metavar="DATASET", help="Zarr dataset to create or append to")
     p.add_argument("--config", metavar="FILE", help="YAML/TOML file with any of the options below (flags override it)")
     g = p.add_argument_group("streams")
@@ -64,11 +71,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="-1 for sensors that report the force the robot applies (stored: force on the TCP)")  # fmt: skip
     g.add_argument("--wrench-frame", choices=("tcp", "world"),
                    help="frame the sensor reports in (default: tcp, world for FrankaState)")  # fmt: skip
+    g.add_argument("--keep-raw-wrench", action="store_true", default=None,
+                   help="also keep the wrench at its recorded rate (TCP frame, sign applied) in raw/wrench_tcp "
+                        "with its stamps in raw/wrench_t, for a fast loop faster than the grid")  # fmt: skip
     g.add_argument("--f-min", dest="f_min_n", type=float, help="adaptive stiffness: force [N] below which k = k_max (0.5)")
     g.add_argument("--f-max", dest="f_max_n", type=float, help="force [N] above which k = k_min (5)")
     g.add_argument("--k-min", dest="k_min_n_per_m", type=float, help="lowest stiffness [N/m] (200)")
     g.add_argument("--k-max", dest="k_max_n_per_m", type=float, help="highest stiffness [N/m] (10000)")
     g.add_argument("--k-high", dest="k_high_n_per_m", type=float, help="stiffness across the force [N/m] (10000)")
+    _add_labels_and_segments(p)
     g = p.add_argument_group("batch")
     g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
     g.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
@@ -83,14 +94,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
+def _add_labels_and_segments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("labels (default: from the recording's metadata, e.g. the sim's irdp_sim record)")
+    g.add_argument("--task", help="task label of every episode of this ingest, e.g. box_flip (overrides the recording's)")
+    g.add_argument("--success", choices=("true", "false"), help="success label (overrides the recording's)")
+    g.add_argument("--tag", dest="tags", action="append", metavar="TAG",
+                   help="free tag added to every episode (repeatable), e.g. --tag k_low --tag day3")  # fmt: skip
+    g = p.add_argument_group("segments (several demos in one recording; each becomes an episode)")
+    g.add_argument("--split-on-gap", dest="split_on_gap_s", type=float, metavar="S",
+                   help="cut the recording where the pose stream pauses for more than S seconds")  # fmt: skip
+    g.add_argument("--split-topic", metavar="TOPIC",
+                   help="std_msgs/Bool or sensor_msgs/Joy topic: an episode from each press (True) to its release")  # fmt: skip
+    g.add_argument("--trim-static", action="store_true", default=None,
+                   help="drop the still start and end of each episode: rows where the TCP moves slower than "
+                        "--trim-speed and the force is below --trim-force")  # fmt: skip
+    g.add_argument("--trim-speed", dest="trim_speed_m_s", type=float, metavar="M_S", help="still below this TCP speed [m/s] (default 0.01)")
+    g.add_argument("--trim-force", dest="trim_force_n", type=float, metavar="N", help="untouched below this |force| [N] (default 1.0)")
+
+
 def resolve_config(args: argparse.Namespace) -> IngestConfig:
     """The config file's values, then the flags the user gave (stiffness keys merged)."""
     data = read_config_file(args.config) if args.config else {}
     fields = {f.name for f in dataclasses.fields(IngestConfig)}
-    for name in fields - {"stiffness", "image_size"}:
+    for name in fields - {"stiffness", "image_size", "success", "tags"}:
         value = getattr(args, name, None)
         if value is not None:
             data[name] = value
+    if getattr(args, "success", None) is not None:
+        data["success"] = parse_success(args.success)
+    if getattr(args, "tags", None):
+        data["tags"] = [*data.get("tags", []), *args.tags]
     if args.image_size is not None:
         data["image_size"] = parse_image_size(args.image_size)
     elif isinstance(data.get("image_size"), str):
@@ -104,9 +137,12 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
 def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     t0 = time.perf_counter()
-    reports = ingest_files(
-        args.inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty(), ray=args.ray
-    )
+    inputs, notes = expand_inputs(args.inputs)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    if not inputs:
+        raise MissingStreamError("no recordings found", file=" ".join(args.inputs))
+    reports = ingest_files(inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty(), ray=args.ray)
     counts = {s: sum(r.status == s for r in reports) for s in ("ingested", "skipped", "failed")}
     steps = sum(r.n_steps for r in reports)
     print(

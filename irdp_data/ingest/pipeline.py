@@ -44,12 +44,14 @@ def ingest_file(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
     progress_position: int = 0,
+    image_size_wh: tuple[int, int] | None = None, window_ns: tuple[int, int] | None = None,
 ) -> IngestReport:
     """Ingest one recording as one new episode of `writer` (a DatasetWriter held open).
 
     Returns an IngestReport ("ingested" or "skipped" when the same sha256 is already stored);
-    raises an IrdpError for bad input, after the store has rolled the episode back.
-    """
+    raises an IrdpError for bad input, after the store has rolled the episode back. Frames are
+    stored at cfg.image_size, `image_size_wh` (a stage's target) or the dataset's size if any;
+    `window_ns` (log times, inclusive) ingests only that stretch of the recording (a segment)."""
     from tqdm import tqdm
 
     t_start = time.perf_counter()
@@ -60,7 +62,7 @@ def ingest_file(
         raise MissingStreamError("no such file or directory", file=file)
     size = source_size(path)
     digest = _hash_in_background(path)
-    skipped = _already_stored(writer, file, size, digest)
+    skipped = _already_stored(writer, file, size, digest) if window_ns is None else None
     if skipped is not None:
         skipped.seconds = time.perf_counter() - t_start
         return skipped
@@ -71,20 +73,19 @@ def ingest_file(
         choice = select_streams(rec, cfg)
         for note in choice.notes:
             notes.say(f"{file}: {note}")
-        streams = _FileStreams.wire(rec, file, choice, cfg)
+        streams = _FileStreams.wire(rec, file, choice, cfg, cfg.image_size or image_size_wh or writer.image_size("camera0_rgb"))
         provenance = _provenance(path, size, rec, choice, cfg, streams.rows.wrench_frame)
         bar = _progress_bar(rec, path, progress, progress_position)
         try:
             with writer.episode(provenance) as ep:
                 n_warned = len(rec.warnings)
-                streams.feed(rec, ep, bar)
+                streams.feed(rec, ep, bar, window_ns)
                 for line in rec.warnings[n_warned:]:  # losses found while reading (salvage only)
                     notes.reader_warning(line)
                 report = streams.check_and_report(cfg, notes)
+                streams.extras(writer, ep, cfg, notes, rec)
                 sha256 = digest.result()[0]
                 _warn_if_source_changed(writer, provenance["source"], sha256, notes)
-                if rec.losses:
-                    ep.provenance.update(salvaged=True, lost=list(rec.losses))
                 ep.provenance.update(
                     sha256=sha256,
                     sync_report=report,
@@ -139,31 +140,44 @@ class _FileStreams:
     readers: list[ConnReader]
     handlers: dict[Any, Handler]
     rows: RowWriter
+    size_wh: tuple[int, int] | None  # the stored frame size (None: as recorded)
 
     @classmethod
-    def wire(cls, rec: Recording, file: str, choice: StreamChoice, cfg: IngestConfig) -> _FileStreams:
+    def wire(
+        cls, rec: Recording, file: str, choice: StreamChoice, cfg: IngestConfig, size_wh: tuple[int, int] | None
+    ) -> _FileStreams:
         camera = "camera" in choice.topics
         wrench_frame = cfg.wrench_frame
         if wrench_frame is None:
             from irdp_data.messages import wrench_frame_is_base
 
             wrench_frame = "world" if wrench_frame_is_base(choice.msgtypes["wrench"]) else "tcp"
-        sync = GridSync(cfg.rate_hz, camera=camera, wrench_mean_ns=round(cfg.wrench_mean_s * 1e9))
+        if cfg.keep_raw_wrench:
+            from irdp_data.raw_wrench import RawWrenchTap as Grid  # the grid, keeping the raw wrench too
+        else:
+            Grid = GridSync
+        sync = Grid(cfg.rate_hz, camera=camera, wrench_mean_ns=round(cfg.wrench_mean_s * 1e9))
         feeder = Feeder(choice, cfg, file, sync, TfChain.for_recording(rec, choice, cfg))
         readers = rec.readers(list(feeder.kinds))
         handlers = feeder.bind(readers)
         topic = choice.topics.get("camera", "")
-        decoder = FrameDecoder(cfg.decode_threads, cfg.image_size, file, topic) if camera else None
-        return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame))
+        decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic) if camera else None
+        return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame), size_wh)
 
-    def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm) -> None:
+    def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm, window_ns: tuple[int, int] | None = None) -> None:
         """Every message of the chosen connections through the grid into `ep`; a stamp sequence
-        the cleaners cannot repair is a TimestampError naming the topic it was on."""
+        the cleaners cannot repair is a TimestampError naming the topic it was on. With
+        `window_ns`, the streams' messages logged outside it are left out (static TF is kept)."""
         topic_of = {r.key: r.topic for r in self.readers}
         handlers, feeder = self.handlers, self.feeder
+        streams = {r.key for r in self.readers if r.topic in self.choice.topics.values()}
         start_ns = rec.start_ns  # a property that costs rosbags a scan of its index
         try:
             for batch in rec.raw_batches_by_conn(self.readers):  # an MCAP chunk, or 2048 messages
+                if window_ns is not None:  # a segment: before the bulk path, which bypasses the handlers
+                    batch = _in_window(batch, streams, window_ns)
+                    if not batch:
+                        continue
                 feeder.take_batch(batch, handlers)  # on a stamp error, failed_key names the connection
                 self.rows.drain(ep)
                 bar.update(round((batch[-1][1] - start_ns) * 1e-9, 1) - bar.n)
@@ -183,9 +197,34 @@ class _FileStreams:
             announce_repairs(notes.warn, self.choice.topics[kind], st)
         return report
 
+    def extras(self, writer: DatasetWriter, ep: EpisodeWriter, cfg: IngestConfig, notes: _Notes, rec: Recording) -> None:
+        """Before the commit: a salvaged recording's losses; whether frames were resized (to the
+        dataset's size); the raw-rate wrench if asked."""
+        if rec.losses:
+            ep.provenance.update(salvaged=True, lost=list(rec.losses))
+        _note_resize(self, self.size_wh, cfg, notes)
+        if cfg.keep_raw_wrench:
+            from irdp_data.raw_wrench import keep_raw_from_sync
+
+            keep_raw_from_sync(writer, ep, self.sync, cfg.wrench_sign, self.rows.wrench_frame, self.file)
+
     def close(self) -> None:
         if self.rows.decoder is not None:
             self.rows.decoder.close()
+
+
+def _in_window(batch: list[Any], streams: set[Any], window_ns: tuple[int, int]) -> list[Any]:
+    """The batch without the streams' messages logged outside `window_ns` (a segment)."""
+    lo, hi = window_ns
+    return [rec for rec in batch if rec[0] not in streams or lo <= rec[1] <= hi]
+
+
+def _note_resize(streams: _FileStreams, size_wh: tuple[int, int] | None, cfg: IngestConfig, notes: _Notes) -> None:
+    """Say once when a recording's frames were resized to the size the dataset already stores."""
+    decoder = streams.rows.decoder
+    first = decoder.first_wh if decoder is not None else None
+    if cfg.image_size is None and size_wh is not None and first is not None and first != tuple(size_wh):
+        notes.warn(f"camera frames are {first[0]}x{first[1]}, resized to the dataset's {size_wh[0]}x{size_wh[1]}")
 
 
 def _hash_in_background(path: Path) -> Future[tuple[str, int]]:
@@ -242,6 +281,8 @@ def _open(path: Path, salvage: bool) -> Recording:
 def _provenance(
     path: Path, size: int, rec: Recording, choice: StreamChoice, cfg: IngestConfig, wrench_frame: str
 ) -> dict[str, Any]:
+    from irdp_data.labels import episode_labels
+
     return {
         "source": str(path.resolve()),
         "sha256": None,  # filled in before the commit
@@ -253,6 +294,7 @@ def _provenance(
         "wrench_frame_in_source": wrench_frame,
         "ingest_config": config_to_dict(cfg),
         "ingested_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **episode_labels(rec.metadata, cfg.task, cfg.success, cfg.tags),  # task, success, tags
     }
 
 
