@@ -38,6 +38,11 @@ class RawWrenchTap(GridSync):
         self.raw_wrench.append(wrench6)
         super().add_wrench(t_ns, wrench6)
 
+    def add_wrenches(self, t_ns: list[int], wrench6: list[Any]) -> None:  # the ingest's bulk path
+        self.raw_t_ns.extend(int(t) for t in t_ns)
+        self.raw_wrench.extend(wrench6)
+        super().add_wrenches(t_ns, wrench6)
+
 
 def raw_slice(provenance: dict[str, Any]) -> slice | None:
     info = provenance.get("raw_wrench")
