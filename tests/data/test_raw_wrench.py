@@ -80,3 +80,16 @@ def test_failed_ingest_leaves_no_raw_rows_visible(tmp_path: Path) -> None:
     assert ds.n_episodes == 2
     _check_raw(ds, 0)
     _check_raw(ds, 1)  # the refused episode left nothing that shifts the next one
+
+
+def test_raw_wrench_is_the_same_with_and_without_the_bulk_path(tmp_path: Path, monkeypatch) -> None:
+    rec = tmp_path / "r.mcap"
+    write_recording(rec, duration_s=1.0, camera=None)
+    raw = []
+    for bulk in ("1", "0"):
+        monkeypatch.setenv("IRDP_BULK_PARSE", bulk)
+        out = tmp_path / f"ds{bulk}.zarr"
+        assert main(["ingest", str(rec), "--out", str(out), "--no-camera", "--no-progress", "--keep-raw-wrench"]) == 0
+        raw.append(_check_raw(open_dataset(out), 0))
+    np.testing.assert_array_equal(raw[0][0], raw[1][0])
+    np.testing.assert_array_equal(raw[0][1], raw[1][1])
