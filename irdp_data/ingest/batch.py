@@ -106,15 +106,7 @@ def _ingest_in_workers(
             futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)}
             try:
                 for fut in as_completed(futures):
-                    result, stage = fut.result()
-                    if stage is not None:
-                        try:
-                            result = _commit_stage(Path(stage), out, root, result)
-                        except IrdpError as err:
-                            result = err
-                        finally:
-                            _remove_stage(Path(stage))
-                    done(result, futures[fut])
+                    done(_commit_staged(*fut.result(), out, root), futures[fut])
             except BaseException:
                 for fut in futures:
                     fut.cancel()
@@ -197,6 +189,19 @@ def _fit_frames(src: Any, writer: Any, report: IngestReport) -> Callable[[dict[s
         return slab
 
     return fit
+
+
+def _commit_staged(result: _Result, stage: str | None, out: str | Path, root: dict[str, Any]) -> _Result:
+    """What a worker returned, (report, stage folder) or (error, None), committed into `out`; the
+    stage is removed either way. A commit that fails is reported like a bad file."""
+    if stage is None:
+        return result
+    try:
+        return _commit_stage(Path(stage), out, root, result)
+    except IrdpError as err:
+        return err
+    finally:
+        _remove_stage(Path(stage))
 
 
 def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: IngestReport) -> IngestReport:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from irdp_data.errors import IrdpError
-from irdp_data.ingest.batch import _commit_stage, _remove_stage, _stage_worker
+from irdp_data.ingest.batch import _commit_staged, _remove_stage, _stage_worker
 from irdp_data.ingest_config import IngestConfig
 
 __all__ = ["LOCAL", "ClusterError", "commit_in_order", "ingest_on_ray"]
@@ -99,17 +99,10 @@ def commit_in_order(
     try:
         while pending:
             path, handle = pending[0]
-            res, stage = result(handle, path)
+            staged = result(handle, path)
             pending.popleft()
             refill()
-            if stage is not None:
-                try:
-                    res = _commit_stage(Path(stage), out, root, res)
-                except IrdpError as err:
-                    res = err
-                finally:
-                    _remove_stage(Path(stage))
-            done(res, path)
+            done(_commit_staged(*staged, out, root), path)
     except IrdpError:
         for path, handle in pending:
             _, stage = result(handle, path)

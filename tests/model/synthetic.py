@@ -7,6 +7,7 @@ the force, so vision and force both carry the signal the actions depend on.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -60,3 +61,12 @@ def write_synthetic_dataset(path: str | Path, n_episodes: int = 4, n_steps: int 
             with ds.episode({"source": f"synthetic-{seed}-{e}", "sha256": f"{seed:08d}{e:08d}"}) as ep:
                 ep.append(synthetic_episode(n_steps + (e % 3), seed * 1000 + e, image_hw))
     return path
+
+
+def train_argv(data: Path, out: Path, tiny: dict, *extra: str) -> list[str]:
+    """irdp-train's arguments for a test run: the data, the run folder and `tiny`'s overrides as --set."""
+    args = ["--data", str(data), "--out", str(out), "--no-progress"]
+    for section, values in tiny.items():
+        for key, value in values.items():
+            args += ["--set", f"{section}.{key}={json.dumps(value)}"]
+    return args + list(extra)

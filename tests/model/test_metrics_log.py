@@ -4,6 +4,7 @@ import importlib.util
 import json
 
 import pytest
+from synthetic import train_argv
 
 from irdp_model.metrics_log import MetricsLogger
 from irdp_model.train import main
@@ -11,12 +12,6 @@ from irdp_model.train import main
 pytest.importorskip("tensorboard")  # the `test` extra installs it
 
 
-def _args(data, out, tiny, *extra):
-    args = ["--data", str(data), "--out", str(out), "--no-progress"]
-    for section, values in tiny.items():
-        for key, value in values.items():
-            args += ["--set", f"{section}.{key}={json.dumps(value)}"]
-    return args + list(extra)
 
 
 def _events(run):
@@ -30,7 +25,7 @@ def _events(run):
 def test_tensorboard_scalars_equal_metrics_jsonl(tiny_dataset, tiny_overrides, tmp_path, capsys):
     tiny_overrides["train"]["val_every"] = 3
     run = tmp_path / "run"
-    assert main(_args(tiny_dataset, run, tiny_overrides, "--max-steps", "6")) == 0
+    assert main(train_argv(tiny_dataset, run, tiny_overrides, "--max-steps", "6")) == 0
     assert f"TensorBoard: tensorboard --logdir {run}" in capsys.readouterr().out
     assert list(run.glob("events.out.tfevents.*"))
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
@@ -55,7 +50,7 @@ def test_resume_purges_events_after_the_checkpoint(tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec("wandb") is not None, reason="wandb installed: no network in tests")
 def test_wandb_without_the_package_is_one_line(tiny_dataset, tiny_overrides, tmp_path, capsys):
-    assert main(_args(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "2", "--wandb", "irdp")) == 2
+    assert main(train_argv(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "2", "--wandb", "irdp")) == 2
     err = capsys.readouterr().err.strip()
     assert err == "error: --wandb irdp: the wandb package is not installed (pip install wandb)"
     assert not (tmp_path / "run").exists()  # stopped before anything was built or written

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
+from synthetic import train_argv
 
 from irdp_data.errors import ConfigError
 from irdp_model.normalizer import Normalizer
@@ -22,11 +23,7 @@ from irdp_model.windows import WindowDataset, split_episodes
 
 
 def _args(data: Path, out: Path, tiny: dict, *extra: str) -> list[str]:
-    args = ["--data", str(data), "--out", str(out), "--no-progress", "--variant", "rdp"]
-    for section, values in tiny.items():
-        for key, value in values.items():
-            args += ["--set", f"{section}.{key}={json.dumps(value)}"]
-    return args + list(extra)
+    return train_argv(data, out, tiny, "--variant", "rdp", *extra)
 
 
 def _rows(run: Path) -> list[dict]:

@@ -3,11 +3,10 @@ refusal of a mixed-task dataset without a selection."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
-from synthetic import synthetic_episode
+from synthetic import synthetic_episode, train_argv
 
 from irdp_data.errors import ConfigError
 from irdp_data.selection import Selection, parse_episode_spec, select_episodes
@@ -52,20 +51,14 @@ def test_select_and_refuse(mixed: Path) -> None:
         training_episodes(mixed, Selection(episodes="0-2"))
 
 
-def _args(data: Path, out: Path, tiny: dict, *extra: str) -> list[str]:
-    args = ["--data", str(data), "--out", str(out), "--no-progress"]
-    for section, values in tiny.items():
-        for key, value in values.items():
-            args += ["--set", f"{section}.{key}={json.dumps(value)}"]
-    return args + list(extra)
 
 
 def test_train_cli_selection(mixed: Path, tiny_overrides, tmp_path: Path, capsys) -> None:
-    assert main(_args(mixed, tmp_path / "r0", tiny_overrides, "--max-steps", "1")) == 2
+    assert main(train_argv(mixed, tmp_path / "r0", tiny_overrides, "--max-steps", "1")) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "box_flip (4 episodes), wipe (2 episodes)" in err and "--task" in err
     run = tmp_path / "r1"
-    assert main(_args(mixed, run, tiny_overrides, "--max-steps", "1", "--task", "box_flip", "--success-only")) == 0
+    assert main(train_argv(mixed, run, tiny_overrides, "--max-steps", "1", "--task", "box_flip", "--success-only")) == 0
     assert "training on 3 of 6 episodes" in capsys.readouterr().out
     saved = (run / "config.yaml").read_text()
     assert "task: box_flip" in saved and "success_only: true" in saved

@@ -7,19 +7,12 @@ import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
+from synthetic import train_argv
 
 from irdp_data.config import read_config_file
 from irdp_model.config import PRESETS, VARIANTS, RunConfig, resolve_config
 from irdp_model.policy import Policy, build_model
 from irdp_model.train import lr_factor, main
-
-
-def _args(data: Path, out: Path, tiny: dict, *extra: str) -> list[str]:
-    args = ["--data", str(data), "--out", str(out), "--no-progress"]
-    for section, values in tiny.items():
-        for key, value in values.items():
-            args += ["--set", f"{section}.{key}={json.dumps(value)}"]
-    return args + list(extra)
 
 
 def _losses(run: Path) -> list[float]:
@@ -28,7 +21,7 @@ def _losses(run: Path) -> list[float]:
 
 def test_loss_falls_on_a_tiny_dataset(tiny_dataset, tiny_overrides, tmp_path) -> None:
     tiny_overrides["train"].update({"batch_size": 16, "lr": 2e-3, "warmup_steps": 5})
-    assert main(_args(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "60")) == 0
+    assert main(train_argv(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "60")) == 0
     losses = _losses(tmp_path / "run")
     assert len(losses) == 60
     assert np.mean(losses[-15:]) < 0.6 * np.mean(losses[:5])
@@ -38,10 +31,10 @@ def test_resume_continues_bit_for_bit(tiny_dataset, tiny_overrides, tmp_path) ->
     tiny_overrides["train"]["ckpt_every"] = 3
     tiny_overrides["model"]["dropout"] = 0.1  # dropout draws from the global RNG: resume must restore it
     a, b = tmp_path / "a", tmp_path / "b"
-    assert main(_args(tiny_dataset, a, tiny_overrides, "--max-steps", "6")) == 0
+    assert main(train_argv(tiny_dataset, a, tiny_overrides, "--max-steps", "6")) == 0
     b.mkdir()
     shutil.copytree(a / "step_0000003", b / "last")  # as if the run had stopped after step 3
-    assert main(_args(tiny_dataset, b, tiny_overrides, "--max-steps", "6", "--resume")) == 0
+    assert main(train_argv(tiny_dataset, b, tiny_overrides, "--max-steps", "6", "--resume")) == 0
     sa, sb = load_file(str(a / "last" / "train_state.safetensors")), load_file(str(b / "last" / "train_state.safetensors"))
     assert sa.keys() == sb.keys()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
@@ -52,7 +45,7 @@ def test_resume_continues_bit_for_bit(tiny_dataset, tiny_overrides, tmp_path) ->
 
 def test_smoke_train_load_predict(tiny_dataset, tiny_overrides, tmp_path) -> None:
     tiny_overrides["train"]["val_every"] = 2
-    assert main(_args(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "3")) == 0
+    assert main(train_argv(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "3")) == 0
     rows = [json.loads(r) for r in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert any("val_pos_err_mm" in r for r in rows)
     assert read_config_file(tmp_path / "run" / "config.yaml")["train"]["max_steps"] == 3
@@ -70,12 +63,12 @@ def test_smoke_train_load_predict(tiny_dataset, tiny_overrides, tmp_path) -> Non
 
 
 def test_cli_errors_are_one_line(tiny_dataset, tiny_overrides, tmp_path, capsys) -> None:
-    assert main(_args(tiny_dataset, tmp_path / "r", tiny_overrides, "--set", "model.depth=3")) == 2
+    assert main(train_argv(tiny_dataset, tmp_path / "r", tiny_overrides, "--set", "model.depth=3")) == 2
     err = capsys.readouterr().err
     assert "unknown keys ['depth']" in err and len(err.strip().splitlines()) == 1
-    assert main(_args(tiny_dataset, tmp_path / "r", tiny_overrides, "--resume")) == 2
+    assert main(train_argv(tiny_dataset, tmp_path / "r", tiny_overrides, "--resume")) == 2
     assert "no checkpoint to resume from" in capsys.readouterr().err
-    assert main(_args(tmp_path / "missing.zarr", tmp_path / "r", tiny_overrides)) == 2
+    assert main(train_argv(tmp_path / "missing.zarr", tmp_path / "r", tiny_overrides)) == 2
     assert "not an irdp dataset" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--help"])
