@@ -41,6 +41,55 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "eval"))
 
 TARGET_P99_MS = 30.0
 TARGET_SPEEDUP = 3.0
+TARGET_FAST_GAIN = 4.0  # issue #17: the fast path >= 4x faster than the cached fp32 step, same run
+
+
+def _angle_rad(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Rotation angle between unit quaternions (n, 4) xyzw (the chord form: arccos loses small angles)."""
+    sign = np.where(np.sum(q1 * q2, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    return 4.0 * np.arcsin((np.linalg.norm(q1 - sign * q2, axis=-1) / 2.0).clip(0.0, 1.0))
+
+
+def accuracy(checkpoint: Path, data: Path, fast_paths: list[str], max_episodes: int) -> None:
+    """Executed targets of fp32 vs each fast path, the checkpoint's held-out episodes replayed row by row."""
+    from irdp_data.store import open_dataset
+    from irdp_model.deploy_rows import obs_row
+    from irdp_model.inference import InferenceConfig, make_runner
+    from irdp_model.policy import Policy
+    from irdp_model.windows import split_episodes
+
+    policy = Policy.load(checkpoint)
+    cfg, w = policy.config, policy.config.window
+    ds = open_dataset(data)
+    _, val = split_episodes(ds.n_episodes, w.val_fraction, cfg.train.seed)  # training's own split
+    val = val[:max_episodes] if max_episodes > 0 else val
+    keys = [k for k in ("camera0_rgb", "tcp_pos", "tcp_quat", w.wrench_key) if k in ds.keys]
+    runners = {k: make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0, fast_path=k)) for k in ["none", *fast_paths]}
+    pos: dict[str, list[np.ndarray]] = {k: [] for k in runners}
+    quat: dict[str, list[np.ndarray]] = {k: [] for k in runners}
+    with torch.no_grad():
+        for e in val:
+            ep = ds.episode(e, keys)
+            for r in runners.values():
+                r.reset(e)
+            for j in range(len(ep["tcp_pos"])):
+                obs = obs_row({k: v[j] for k, v in ep.items()}, w.wrench_key, w.use_images)
+                for k, r in runners.items():
+                    t = r.act(obs)
+                    pos[k].append(t.pos_m)
+                    quat[k].append(t.quat_xyzw)
+    ref_p, ref_q = np.array(pos["none"]), np.array(quat["none"])
+    spread_q = _angle_rad(ref_q, np.repeat(ref_q[:1], len(ref_q), axis=0)).max()
+    print(f"executed targets vs fp32: {checkpoint}, held-out episodes {val} of {data} ({len(ref_p)} control steps, every step replayed); "
+          f"fp32 targets span {1000 * np.ptp(ref_p, axis=0).max():.1f} mm and {spread_q:.3f} rad")  # fmt: skip
+    print()
+    print("| fast path | position diff p50 / p99 / max [mm] | rotation diff p50 / p99 / max [mrad] |")
+    print("| --- | --- | --- |")
+    for k in fast_paths:
+        dp = 1000 * np.linalg.norm(np.array(pos[k]) - ref_p, axis=1)
+        dq = 1000 * _angle_rad(np.array(quat[k]), ref_q)
+        print(f"| {k} | {np.median(dp):.3f} / {np.percentile(dp, 99):.3f} / {dp.max():.3f} "
+              f"| {np.median(dq):.3f} / {np.percentile(dq, 99):.3f} / {dq.max():.3f} |")  # fmt: skip
 
 
 def _policy(preset: str):
@@ -59,22 +108,25 @@ def _policy(preset: str):
 
 
 def _timed(fn) -> tuple[float, float]:
+    """(wall ms, CPU ms of the whole process, every torch thread included)."""
     t0, c0 = time.perf_counter(), time.process_time()
     fn()
     return 1000 * (time.perf_counter() - t0), 1000 * (time.process_time() - c0)
 
 
-def measure(preset: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def measure(preset: str, steps: int, fast_paths: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     from tiny_policies import random_rows
 
-    from irdp_model.inference import ConsistentRunner, InferenceConfig, chunk_wrench_rows
+    from irdp_model.inference import ConsistentRunner, InferenceConfig, chunk_wrench_rows, make_runner
     from irdp_model.model import SlowContext
 
     policy = _policy(preset)
     h, w = policy.config.window.image_hw
     runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
+    fast = {k: make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0, fast_path=k)) for k in fast_paths}
     rows = random_rows(steps + 1, seed=0, image_hw=(h, w))
-    out: dict[str, list[tuple[float, float]]] = {"cached": [], "slow-cache": [], "uncached": [], "refresh": []}
+    out: dict[str, list[tuple[float, float]]] = {"cached": [], **{f"cached {k}": [] for k in fast_paths}, "slow-cache": [], "uncached": [],
+                                                 "refresh": []}  # fmt: skip
     h_o, lat = runner.h_o, runner.cfg.latency_steps
 
     def fast_inputs() -> tuple[int, torch.Tensor]:
@@ -91,10 +143,19 @@ def measure(preset: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]
         policy.sample(SlowContext(tokens=slow.tokens, kv=[]), fast, runner.noise[:, :length])
 
     with torch.no_grad():
-        runner.act(rows[0])  # warm-up (allocations, first-call overheads)
-        for row in rows[1:]:
+        for r in (runner, *fast.values()):
+            r.act(rows[0])  # warm-up (allocations, first-call overheads)
+        for n, row in enumerate(rows[1:]):
             refresh = runner.step_index + 1 - runner.chunk_start >= runner.cfg.exec_horizon
-            out["refresh" if refresh else "cached"].append(_timed(lambda row=row: runner.act(row)))
+            # fp32 and the fast paths on the same step, interleaved, in an order that rotates (the load drifts)
+            order = [("cached", runner), *((f"cached {k}", r) for k, r in fast.items())]
+            order = order[n % len(order):] + order[: n % len(order)]
+            for name, r in order:
+                t = _timed(lambda r=r, row=row: r.act(row))
+                if not refresh:
+                    out[name].append(t)
+                elif r is runner:
+                    out["refresh"].append(t)
             if not refresh:  # the same step, the same inputs, the other two ways
                 out["slow-cache"].append(_timed(slow_cache_step))
                 out["uncached"].append(_timed(naive_step))
@@ -106,18 +167,33 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--presets", default="default,paper", help="comma-separated irdp-train presets")
     p.add_argument("--steps", type=int, default=120, help="control steps per preset (default 120)")
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads (default 2)")
+    p.add_argument("--fast-paths", default="int8,fp16", help="InferenceConfig.fast_path kinds timed beside fp32 (default int8,fp16; '' for none)")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="trained checkpoint folder: also print the fast paths' executed-target difference against fp32 "
+                        "on its held-out episodes (needs --data); read only")
+    p.add_argument("--data", type=Path, default=None, help="the checkpoint's training dataset (Zarr, read only) for --checkpoint")
+    p.add_argument("--episodes", type=int, default=0, help="held-out episodes replayed for --checkpoint (default 0: all)")
+    p.add_argument("--skip-latency", action="store_true", help="only the accuracy table (with --checkpoint)")
     args = p.parse_args(argv)
+    fast_paths = [k for k in args.fast_paths.split(",") if k]
     torch.set_num_threads(args.threads)
     load = os.getloadavg()[0]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, load average {load:.2f} at start")
     print()
+    if args.checkpoint is not None:
+        if args.data is None:
+            p.error("--checkpoint needs --data (the held-out episodes)")
+        accuracy(args.checkpoint, args.data, fast_paths, args.episodes)
+        print()
+        if args.skip_latency:
+            return 0
     print("| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) | / cached (CPU p50) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     verdicts = []
     for preset in args.presets.split(","):
-        res = measure(preset, args.steps)
+        res = measure(preset, args.steps, fast_paths)
         base, base_cpu = float(np.median(res["cached"][0])), float(np.median(res["cached"][1]))
-        for name in ("cached", "slow-cache", "uncached", "refresh"):
+        for name in res:
             wall, cpu = res[name]
             ratio, ratio_cpu = np.median(wall) / base, np.median(cpu) / base_cpu
             print(f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} "
@@ -127,6 +203,13 @@ def main(argv: list[str] | None = None) -> int:
         verdicts.append(f"{preset} cached p99 {p99:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99 <= TARGET_P99_MS else 'NOT met'}")
         verdicts.append(f"{preset} uncached / cached {speedup:.2f}x (target >= {TARGET_SPEEDUP:g}x): "
                         f"{'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}")  # fmt: skip
+        for k in fast_paths:
+            wall, cpu = res[f"cached {k}"]
+            p99_k = float(np.percentile(wall, 99))
+            gain, gain_cpu = base / float(np.median(wall)), base_cpu / float(np.median(cpu))
+            verdicts.append(f"{preset} {k}: p99 {p99_k:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99_k <= TARGET_P99_MS else 'NOT met'}; "
+                            f"fp32 cached / {k} {gain:.2f}x wall p50, {gain_cpu:.2f}x CPU p50 (target >= {TARGET_FAST_GAIN:g}x): "
+                            f"{'met' if min(gain, gain_cpu) >= TARGET_FAST_GAIN else 'NOT met'}")  # fmt: skip
     print()
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
     for v in verdicts:

@@ -37,6 +37,10 @@ per step, one with the defaults, instead of the padded horizon). The result equa
 full-prefix `model.denoise` (and the one-shot GRU) to float rounding (the matmul shapes differ,
 so not bit for bit; tested to 1e-5).
 
+The fast path (`InferenceConfig.fast_path`, `irdp-eval --fast-path`): `make_runner` gives the
+runner a copy of the policy whose denoiser's linear layers are int8 or fp16 (irdp_model/fast_path.py;
+measured trade-off in docs/evaluation.md). Off by default.
+
 RecedingHorizonRunner (DP baseline, variants without SSL; any model with mode="receding"):
 one chunk per refresh from the same slow observation schedule, then rows h_o - 1 + l .. of it
 executed open loop for h_e steps.
@@ -56,6 +60,7 @@ import torch
 
 from irdp_data.errors import ConfigError
 from irdp_model.diffusion import ddim_sample
+from irdp_model.fast_path import FAST_PATHS, convert_policy
 from irdp_model.model import CausalTransformerDenoiser, SlowContext
 from irdp_model.policy import ActionChunk, Policy, chunk_wrench_rows
 
@@ -82,6 +87,7 @@ class InferenceConfig:
     seed: int = 0  # seeds the initial-noise generator at every reset (same seed, same rollout)
     record_attention: bool = False  # keep first-layer attention to visual vs force tokens per step
     incremental: bool = True  # run the denoiser only on prefix rows whose inputs changed (transformer; see above)
+    fast_path: str = "none"  # int8 / fp16: the denoiser's linear layers on a converted copy (irdp_model/fast_path.py); none: fp32
 
     def __post_init__(self) -> None:
         if self.mode not in ("auto", "closed_loop", "receding"):
@@ -90,6 +96,8 @@ class InferenceConfig:
             raise ConfigError(f"inference.exec_horizon: expected >= 1, got {self.exec_horizon}")
         if self.latency_steps < 0:
             raise ConfigError(f"inference.latency_steps: expected >= 0, got {self.latency_steps}")
+        if self.fast_path not in FAST_PATHS:
+            raise ConfigError(f"inference.fast_path: expected one of {', '.join(FAST_PATHS)}, got {self.fast_path!r}")
 
     def check(self, horizon: int, n_obs_steps: int) -> None:
         """The last row used, h_o - 1 + (h_e - 1) + l, must lie inside the chunk."""
@@ -328,5 +336,6 @@ class RecedingHorizonRunner(Runner):
 def make_runner(policy: Policy, cfg: InferenceConfig | None = None) -> Runner:
     """ConsistentRunner for SSL models (mode auto / closed_loop), RecedingHorizonRunner otherwise."""
     cfg = cfg or InferenceConfig()
+    policy = convert_policy(policy, cfg.fast_path)  # a copy with packed denoiser weights, or the policy itself
     closed = cfg.mode == "closed_loop" or (cfg.mode == "auto" and policy.model.uses_fast)
     return ConsistentRunner(policy, cfg) if closed else RecedingHorizonRunner(policy, cfg)

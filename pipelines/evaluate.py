@@ -71,6 +71,7 @@ class EvalConfig:
     mode: str = "auto"  # auto (Alg. 1 for SSL models, else receding horizon), closed_loop or receding
     exec_horizon: int = 6  # h_e: steps per chunk (paper: 0.6 s)
     latency_steps: int = 1  # l in Alg. 1
+    fast_path: str = "none"  # int8 / fp16 denoiser weights (irdp_model/fast_path.py); none: fp32
     camera_size: tuple[int, int] | None = None  # rendered (width, height); None: the dataset's recording, else 128x128
     image_size: tuple[int, int] | None = None  # stored (width, height) the policy was trained on; None: from the dataset
     jpeg_quality: int = RECORDER_JPEG_QUALITY  # 0 skips the JPEG round trip
@@ -392,6 +393,8 @@ def _policy_facts(checkpoint: str | Path | None, cfg: EvalConfig, server: str | 
     if server is not None:
         from irdp_model.client import PolicyClient
 
+        if cfg.fast_path != "none":
+            raise ConfigError("--fast-path: not with --server (the server's runner runs the policy)")
         runner = ServedRunner(PolicyClient(server, timeout_s=30.0))
         info = runner.info
         inf = info["inference"]
@@ -410,7 +413,7 @@ def _policy_facts(checkpoint: str | Path | None, cfg: EvalConfig, server: str | 
     policy = Policy.load(checkpoint, device)
     has_attention = bool(policy.model.attention_modules())
     inf = InferenceConfig(mode=cfg.mode, exec_horizon=cfg.exec_horizon, latency_steps=cfg.latency_steps,  # type: ignore[arg-type]
-                          record_attention=cfg.plots and has_attention)  # fmt: skip
+                          record_attention=cfg.plots and has_attention, fast_path=cfg.fast_path)  # fmt: skip
     runner = make_runner(policy, inf)
     mode = "closed_loop" if type(runner).__name__ == "ConsistentRunner" else "receding"
     return runner, {"wrench_key": policy.config.window.wrench_key, "variant": policy.config.variant, "step": policy.step,
@@ -474,7 +477,7 @@ def evaluate(checkpoint: str | Path | None, cfg: EvalConfig, out: str | Path, da
     summary = {
         "method": method, "task": cfg.task, "checkpoint": facts["checkpoint"], "checkpoint_step": facts["step"],
         "variant": facts["variant"], "server": facts["server"], "mode": mode, "exec_horizon": cfg.exec_horizon, "latency_steps": cfg.latency_steps,
-        "n_trials": len(trials), "n_success": sum(t.success for t in trials),
+        "fast_path": cfg.fast_path, "n_trials": len(trials), "n_success": sum(t.success for t in trials),
         "n_failure_force": sum(t.failure and "force" in t.reason for t in trials),
         "n_timeout": sum(t.failure and "time limit" in t.reason for t in trials),
         "seeds": cfg.seeds, "camera_size": list(camera), "image_size": list(image_size) if image_size else None,
@@ -519,6 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto: consistent inference for SSL models, receding horizon otherwise")  # fmt: skip
     p.add_argument("--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)")
     p.add_argument("--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1)")
+    p.add_argument("--fast-path", choices=("none", "int8", "fp16"), default="none",
+                   help="denoiser linear layers for inference: int8 (1/4 the weight bytes) or fp16 (1/2), CPU only; "
+                        "none: fp32 (default). Trade-off measured in docs/evaluation.md")
     p.add_argument("--camera-size", default=None, help="rendered WIDTHxHEIGHT (default: the dataset's, else 128x128)")
     p.add_argument("--image-size", default=None, help="policy image WIDTHxHEIGHT as stored by the ingest (default: the dataset's)")
     p.add_argument("--wrench-mean", type=float, default=0.0, help="ingest --wrench-mean window in s (read from --data when given)")
@@ -546,7 +552,7 @@ def main(argv: list[str] | None = None) -> int:
 
             torch.set_num_threads(args.threads)
         cfg = EvalConfig(task=args.task, trials=args.trials, seed_base=args.seed_base, method=args.method, mode=args.mode,
-                         exec_horizon=args.exec_horizon, latency_steps=args.latency, camera_size=_size(args.camera_size),
+                         exec_horizon=args.exec_horizon, latency_steps=args.latency, fast_path=args.fast_path, camera_size=_size(args.camera_size),
                          image_size=_size(args.image_size), wrench_mean_s=args.wrench_mean, plots=not args.no_plots,
                          rerun=args.rerun, max_seconds=args.max_seconds)  # fmt: skip
         s = evaluate(args.checkpoint, cfg, args.out, data=args.data, progress=not args.no_progress, server=args.server)

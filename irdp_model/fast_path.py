@@ -1,0 +1,112 @@
+"""Cheaper denoiser weights for inference only: int8 or fp16 linear layers (`InferenceConfig.fast_path`).
+
+    policy_fast = convert_policy(policy, "int8")   # a copy; `policy` keeps its fp32 weights
+
+Why: the paper-size fast step (1 row, 8 DDIM steps, 7 layers) reads ~1.9 GB of fp32 linear
+weights per step and is memory-bandwidth bound on a CPU, so fewer weight bytes is what makes it
+faster. Kinds:
+  int8  per-output-channel symmetric int8 weights, the activation quantised per call per tensor
+        (fbgemm/x86 `quantized.linear_dynamic`): a quarter of the bytes
+  fp16  fp16 weights, fp32 activations (fbgemm `linear_dynamic_fp16`): half the bytes, rounding
+        ~1e-4 relative
+bf16 is not offered: this CPU (AVX2, no avx512_bf16/AMX) runs a bf16 1-row matmul ~2x slower
+than fp32 (measured, docs/evaluation.md).
+
+How: every `nn.Linear` of the denoiser gets a `PackedWeight` in place of its weight, a tensor
+that holds the packed kernel weights (the bias packed with them) and turns `F.linear(x, weight,
+bias)` into the packed kernel. The denoiser's hot layers call `F.linear` on `_parameters[...]`
+directly (irdp_model/model.py), so swapping the weight object is the one change that reaches
+them, and the model code stays one code path for fp32 and the fast path. Any other op on a
+`PackedWeight` raises. The GRU and the vision encoder stay fp32: the GRU reads ~14 MB per fast
+step (paper size, <1% of the denoiser) and the ResNet runs once per chunk.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from irdp_data.errors import ConfigError
+
+__all__ = ["FAST_PATHS", "FastPath", "PackedWeight", "convert_policy", "convert_module"]
+
+FastPath = Literal["none", "int8", "fp16"]
+FAST_PATHS = ("none", "int8", "fp16")
+
+
+class PackedWeight(torch.Tensor):
+    """An nn.Linear weight packed for a CPU kernel; `F.linear(x, w, bias)` with the packed bias only."""
+
+    packed: object
+    kind: str
+    bias_ref: torch.Tensor | None
+    out_features: int
+
+    @staticmethod
+    def __new__(cls, weight: torch.Tensor, bias: torch.Tensor | None, kind: str) -> PackedWeight:
+        self = torch.Tensor._make_subclass(cls, torch.empty(0, dtype=weight.dtype), False)  # holds no fp32 data
+        w, b = weight.detach().float().contiguous(), None if bias is None else bias.detach().float().contiguous()
+        if kind == "int8":
+            scale = (w.abs().amax(dim=1) / 127.0).clamp_min(1e-12).double()  # symmetric, per output channel
+            with warnings.catch_warnings():  # torch 2.13 marks the quantized tensor type deprecated; the fbgemm kernel still takes it
+                warnings.simplefilter("ignore", UserWarning)
+                q = torch.quantize_per_channel(w, scale, torch.zeros(w.shape[0], dtype=torch.long), 0, torch.qint8)
+            self.packed = torch.ops.quantized.linear_prepack(q, b)
+        elif kind == "fp16":
+            self.packed = torch.ops.quantized.linear_prepack_fp16(w, b)
+        else:
+            raise ConfigError(f"inference.fast_path: expected one of {FAST_PATHS[1:]} to pack, got {kind!r}")
+        self.kind, self.bias_ref, self.out_features = kind, bias, w.shape[0]
+        return self
+
+    @classmethod
+    def __torch_function__(cls, func, types, args=(), kwargs=None):
+        if func is F.linear or func is torch._C._nn.linear:
+            x, w = args[0], args[1]
+            bias = args[2] if len(args) > 2 else (kwargs or {}).get("bias")
+            if bias is not w.bias_ref:  # the bias is packed with the weight: only that one may come with it
+                raise ValueError("PackedWeight: F.linear called with a bias other than the packed one")
+            shape = x.shape
+            x2 = x.reshape(-1, shape[-1]).float()  # 2-D, fp32: what the kernels take
+            if w.kind == "int8":
+                y = torch.ops.quantized.linear_dynamic(x2, w.packed, True)  # reduce_range: fbgemm's AVX2 int16 accumulation
+            else:
+                y = torch.ops.quantized.linear_dynamic_fp16(x2, w.packed)
+            return y.view(*shape[:-1], w.out_features)
+        raise TypeError(f"PackedWeight supports only F.linear (inference fast path), got {getattr(func, '__name__', func)}")
+
+    def __repr__(self) -> str:
+        return f"PackedWeight({self.kind}, out_features={self.out_features})"
+
+
+def convert_module(module: nn.Module, kind: str) -> int:
+    """Packs the weight of every nn.Linear under `module` in place; returns how many."""
+    n = 0
+    for m in module.modules():
+        if isinstance(m, nn.Linear) and not isinstance(m.weight, PackedWeight):
+            # a plain dict entry, not a Parameter: an inference-only module (no grads, no state_dict round trip)
+            m._parameters["weight"] = PackedWeight(m.weight, m.bias, kind)
+            n += 1
+    return n
+
+
+def convert_policy(policy, kind: str):
+    """A copy of `policy` whose denoiser runs `kind` linear layers ('none': the policy itself)."""
+    if kind not in FAST_PATHS:
+        raise ConfigError(f"inference.fast_path: expected one of {', '.join(FAST_PATHS)}, got {kind!r}")
+    if kind == "none":
+        return policy
+    if policy.device.type != "cpu":
+        raise ConfigError(f"inference.fast_path: {kind} is a CPU path, got a policy on {policy.device}")
+    model = copy.copy(policy.model)  # shallow: shares the encoders; the denoiser is a converted deep copy
+    model._modules = dict(model._modules)
+    model._modules["denoiser"] = copy.deepcopy(policy.model.denoiser)
+    convert_module(model._modules["denoiser"], kind)
+    fast = copy.copy(policy)  # not Policy(...): its model.to(device) would try to move the packed weights
+    fast.model = model
+    return fast
