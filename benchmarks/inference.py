@@ -2,6 +2,7 @@
 
     python benchmarks/inference.py                         # default and paper presets, 2 torch threads
     python benchmarks/inference.py --presets default --steps 200 --threads 1
+    python benchmarks/inference.py --skip-latency --checkpoint runs/flip/last --data flip.zarr   # fast-path accuracy
 
 Per preset (random weights: latency does not depend on the values), in one run on the same
 inputs and the same chunk:
@@ -15,12 +16,18 @@ inputs and the same chunk:
               full padded prefix is denoised at every step (`incremental=False`)
   uncached    the same step as a naive loop does it: the ResNet re-encodes the h_o images, the slow
               keys/values are recomputed at every denoiser call, then GRU + 8 full DDIM steps
+  cached KIND the cached step with `InferenceConfig.fast_path=KIND` (int8 / fp16 denoiser weights,
+              irdp_model/fast_path.py): its own runner fed the same rows, timed interleaved with
+              the fp32 cached step (the order rotates each step), so load drifts hit both alike
   refresh     the slow-loop step of the runner (once every h_e steps): slow encoding + a fast step
 Wall-clock p50 / p99 and the process-CPU p50 (robust on a shared machine) are printed, with the
 ratios to the cached step (wall p50 and CPU p50). Targets: cached p99 <= 30 ms on this CPU and
 >= 3x faster than uncached (wall p50), checked for every preset (the paper: < 30 ms per fast
 step on an RTX 4090; the paper-size network reads ~2 GB of weights per fast step here, so its
-p99 target is out of reach on this CPU: memory bandwidth, not overhead). Threads: 2 by default;
+p99 target is out of reach on this CPU: memory bandwidth, not overhead). Fast-path target (issue #17): >= 4x the fp32 cached step (wall and CPU p50) and p99 <= 30 ms.
+With --checkpoint/--data: the fast paths' executed targets against fp32 (mm, rad) on the
+checkpoint's held-out episodes (training's own split), every recorded row replayed through
+each runner with the same seed. Threads: 2 by default;
 the cached step's matmuls have 1-2 rows, too small for torch to split, so the thread count
 barely changes it (measured); it is the ResNet of the other steps that uses the second core.
 """
@@ -81,15 +88,15 @@ def accuracy(checkpoint: Path, data: Path, fast_paths: list[str], max_episodes: 
     ref_p, ref_q = np.array(pos["none"]), np.array(quat["none"])
     spread_q = _angle_rad(ref_q, np.repeat(ref_q[:1], len(ref_q), axis=0)).max()
     print(f"executed targets vs fp32: {checkpoint}, held-out episodes {val} of {data} ({len(ref_p)} control steps, every step replayed); "
-          f"fp32 targets span {1000 * np.ptp(ref_p, axis=0).max():.1f} mm and {spread_q:.3f} rad")  # fmt: skip
+          f"fp32 targets span {1000 * np.ptp(ref_p, axis=0).max():.1f} mm and {spread_q:.2e} rad")  # fmt: skip
     print()
-    print("| fast path | position diff p50 / p99 / max [mm] | rotation diff p50 / p99 / max [mrad] |")
+    print("| fast path | position diff p50 / p99 / max [mm] | rotation diff p50 / p99 / max [rad] |")
     print("| --- | --- | --- |")
     for k in fast_paths:
         dp = 1000 * np.linalg.norm(np.array(pos[k]) - ref_p, axis=1)
-        dq = 1000 * _angle_rad(np.array(quat[k]), ref_q)
+        dq = _angle_rad(np.array(quat[k]), ref_q)
         print(f"| {k} | {np.median(dp):.3f} / {np.percentile(dp, 99):.3f} / {dp.max():.3f} "
-              f"| {np.median(dq):.3f} / {np.percentile(dq, 99):.3f} / {dq.max():.3f} |")  # fmt: skip
+              f"| {np.median(dq):.2e} / {np.percentile(dq, 99):.2e} / {dq.max():.2e} |")  # fmt: skip
 
 
 def _policy(preset: str):

@@ -39,6 +39,13 @@ FastPath = Literal["none", "int8", "fp16"]
 FAST_PATHS = ("none", "int8", "fp16")
 
 
+_LINEAR = torch._C._nn.linear  # what F.linear is
+
+
+def _int8_kernel(x: torch.Tensor, packed: object) -> torch.Tensor:
+    return torch.ops.quantized.linear_dynamic(x, packed, True)  # reduce_range: fbgemm's AVX2 int16 accumulation
+
+
 class PackedWeight(torch.Tensor):
     """An nn.Linear weight packed for a CPU kernel; `F.linear(x, w, bias)` with the packed bias only."""
 
@@ -62,22 +69,20 @@ class PackedWeight(torch.Tensor):
         else:
             raise ConfigError(f"inference.fast_path: expected one of {FAST_PATHS[1:]} to pack, got {kind!r}")
         self.kind, self.bias_ref, self.out_features = kind, bias, w.shape[0]
+        self.kernel = _int8_kernel if kind == "int8" else torch.ops.quantized.linear_dynamic_fp16
         return self
 
     @classmethod
     def __torch_function__(cls, func, types, args=(), kwargs=None):
-        if func is F.linear or func is torch._C._nn.linear:
+        # the hot path (~400 calls per paper-size fast step): kept to the kernel call and one check
+        if func is _LINEAR:
             x, w = args[0], args[1]
-            bias = args[2] if len(args) > 2 else (kwargs or {}).get("bias")
-            if bias is not w.bias_ref:  # the bias is packed with the weight: only that one may come with it
-                raise ValueError("PackedWeight: F.linear called with a bias other than the packed one")
-            shape = x.shape
-            x2 = x.reshape(-1, shape[-1]).float()  # 2-D, fp32: what the kernels take
-            if w.kind == "int8":
-                y = torch.ops.quantized.linear_dynamic(x2, w.packed, True)  # reduce_range: fbgemm's AVX2 int16 accumulation
-            else:
-                y = torch.ops.quantized.linear_dynamic_fp16(x2, w.packed)
-            return y.view(*shape[:-1], w.out_features)
+            if (args[2] if len(args) > 2 else (kwargs or {}).get("bias")) is not w.bias_ref:
+                raise ValueError("PackedWeight: F.linear called with a bias other than the packed one")  # it is packed with the weight
+            if x.dim() == 2 and x.dtype is torch.float32:
+                return w.kernel(x, w.packed)
+            shape = x.shape  # the kernels take 2-D fp32
+            return w.kernel(x.reshape(-1, shape[-1]).float(), w.packed).view(*shape[:-1], w.out_features)
         raise TypeError(f"PackedWeight supports only F.linear (inference fast path), got {getattr(func, '__name__', func)}")
 
     def __repr__(self) -> str:
