@@ -28,7 +28,6 @@ import warnings
 from typing import Literal
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from irdp_data.errors import ConfigError
