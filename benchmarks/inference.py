@@ -57,6 +57,32 @@ def _angle_rad(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return 4.0 * np.arcsin((np.linalg.norm(q1 - sign * q2, axis=-1) / 2.0).clip(0.0, 1.0))
 
 
+def kernels(repeats: int = 200) -> None:
+    """1-row linear kernels on the paper preset's shapes, thread CPU time: why bf16 is not a fast path here."""
+    import torch.nn.functional as F
+
+    from irdp_model.fast_path import PackedWeight
+
+    def cost_us(*args: torch.Tensor) -> float:
+        for _ in range(10):
+            F.linear(*args)
+        c0 = time.thread_time()
+        for _ in range(repeats):
+            F.linear(*args)
+        return 1e6 * (time.thread_time() - c0) / repeats
+
+    print("| out x in | fp32 [us] | int8 [us] | fp16 [us] | bf16 weights and input [us] |")
+    print("| --- | --- | --- | --- | --- |")
+    torch.manual_seed(0)
+    for n_out, n_in in ((768, 768), (3072, 768), (768, 3072)):
+        lin, x = torch.nn.Linear(n_in, n_out), torch.randn(1, n_in)
+        w8, w16 = PackedWeight(lin.weight, lin.bias, "int8"), PackedWeight(lin.weight, lin.bias, "fp16")
+        wb, bb, xb = lin.weight.detach().bfloat16(), lin.bias.detach().bfloat16(), x.bfloat16()
+        with torch.inference_mode():
+            t = [cost_us(x, lin.weight, lin.bias), cost_us(x, w8, lin.bias), cost_us(x, w16, lin.bias), cost_us(xb, wb, bb)]
+        print(f"| {n_out} x {n_in} | " + " | ".join(f"{v:.0f}" for v in t) + " |")
+
+
 def accuracy(checkpoint: Path, data: Path, fast_paths: list[str], max_episodes: int) -> None:
     """Executed targets of fp32 vs each fast path, the checkpoint's held-out episodes replayed row by row."""
     from irdp_data.store import open_dataset
@@ -180,20 +206,24 @@ def main(argv: list[str] | None = None) -> int:
                         "on its held-out episodes (needs --data); read only")
     p.add_argument("--data", type=Path, default=None, help="the checkpoint's training dataset (Zarr, read only) for --checkpoint")
     p.add_argument("--episodes", type=int, default=0, help="held-out episodes replayed for --checkpoint (default 0: all)")
-    p.add_argument("--skip-latency", action="store_true", help="only the accuracy table (with --checkpoint)")
+    p.add_argument("--skip-latency", action="store_true", help="skip the per-preset step table (e.g. only the accuracy table)")
+    p.add_argument("--kernels", action="store_true", help="also time the 1-row linear kernels (fp32, int8, fp16, bf16) on paper shapes")
     args = p.parse_args(argv)
     fast_paths = [k for k in args.fast_paths.split(",") if k]
     torch.set_num_threads(args.threads)
     load = os.getloadavg()[0]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, load average {load:.2f} at start")
     print()
+    if args.kernels:
+        kernels()
+        print()
     if args.checkpoint is not None:
         if args.data is None:
             p.error("--checkpoint needs --data (the held-out episodes)")
         accuracy(args.checkpoint, args.data, fast_paths, args.episodes)
         print()
-        if args.skip_latency:
-            return 0
+    if args.skip_latency:
+        return 0
     print("| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) | / cached (CPU p50) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     verdicts = []
