@@ -83,7 +83,12 @@ def kernels(repeats: int = 200) -> None:
         w8, w16 = PackedWeight(lin.weight, lin.bias, "int8"), PackedWeight(lin.weight, lin.bias, "fp16")
         wb, bb, xb = lin.weight.detach().bfloat16(), lin.bias.detach().bfloat16(), x.bfloat16()
         with torch.inference_mode():
-            t = [cost_us(x, lin.weight, lin.bias), cost_us(x, w8, lin.bias), cost_us(x, w16, lin.bias), cost_us(xb, wb, bb)]
+            t = [
+                cost_us(x, lin.weight, lin.bias),
+                cost_us(x, w8, lin.bias),
+                cost_us(x, w16, lin.bias),
+                cost_us(xb, wb, bb),
+            ]
         print(f"| {n_out} x {n_in} | " + " | ".join(f"{v:.0f}" for v in t) + " |")
 
 
@@ -101,7 +106,10 @@ def accuracy(checkpoint: Path, data: Path, fast_paths: list[str], max_episodes: 
     _, val = split_episodes(ds.n_episodes, w.val_fraction, cfg.train.seed)  # training's own split
     val = val[:max_episodes] if max_episodes > 0 else val
     keys = [k for k in ("camera0_rgb", "tcp_pos", "tcp_quat", w.wrench_key) if k in ds.keys]
-    runners = {k: make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0, fast_path=k)) for k in ["none", *fast_paths]}
+    runners = {
+        k: make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0, fast_path=k))
+        for k in ["none", *fast_paths]
+    }
     pos: dict[str, list[np.ndarray]] = {k: [] for k in runners}
     quat: dict[str, list[np.ndarray]] = {k: [] for k in runners}
     with torch.no_grad():
@@ -117,16 +125,20 @@ def accuracy(checkpoint: Path, data: Path, fast_paths: list[str], max_episodes: 
                     quat[k].append(t.quat_xyzw)
     ref_p, ref_q = np.array(pos["none"]), np.array(quat["none"])
     spread_q = _angle_rad(ref_q, np.repeat(ref_q[:1], len(ref_q), axis=0)).max()
-    print(f"executed targets vs fp32: {checkpoint}, held-out episodes {val} of {data} ({len(ref_p)} control steps, every step replayed); "
-          f"fp32 targets span {1000 * np.ptp(ref_p, axis=0).max():.1f} mm and {spread_q:.2e} rad")  # fmt: skip
+    print(
+        f"executed targets vs fp32: {checkpoint}, held-out episodes {val} of {data} ({len(ref_p)} control steps, every step replayed); "
+        f"fp32 targets span {1000 * np.ptp(ref_p, axis=0).max():.1f} mm and {spread_q:.2e} rad"
+    )
     print()
     print("| fast path | position diff p50 / p99 / max [mm] | rotation diff p50 / p99 / max [rad] |")
     print("| --- | --- | --- |")
     for k in fast_paths:
         dp = 1000 * np.linalg.norm(np.array(pos[k]) - ref_p, axis=1)
         dq = _angle_rad(np.array(quat[k]), ref_q)
-        print(f"| {k} | {np.median(dp):.3f} / {np.percentile(dp, 99):.3f} / {dp.max():.3f} "
-              f"| {np.median(dq):.2e} / {np.percentile(dq, 99):.2e} / {dq.max():.2e} |")  # fmt: skip
+        print(
+            f"| {k} | {np.median(dp):.3f} / {np.percentile(dp, 99):.3f} / {dp.max():.3f} "
+            f"| {np.median(dq):.2e} / {np.percentile(dq, 99):.2e} / {dq.max():.2e} |"
+        )
 
 
 def _policy(preset: str, variant: str | None = None):
@@ -140,11 +152,16 @@ def _policy(preset: str, variant: str | None = None):
     torch.manual_seed(0)
     w = cfg.window
     p, a = proprio_dim(w), action_dim(w)
-    stats = {"proprio": (np.full(p, -0.3), np.full(p, 0.3)), "wrench": (np.full(6, -5.0), np.full(6, 5.0)),
-             "action": (np.full((w.horizon, a), -0.05), np.full((w.horizon, a), 0.05))}  # per chunk row, as training fits it  # fmt: skip
+    stats = {
+        "proprio": (np.full(p, -0.3), np.full(p, 0.3)),
+        "wrench": (np.full(6, -5.0), np.full(6, 5.0)),
+        "action": (np.full((w.horizon, a), -0.05), np.full((w.horizon, a), 0.05)),
+    }  # per chunk row, as training fits it
     if cfg.architecture == "rdp":
         shape = (cfg.rdp.latent_steps, cfg.rdp.latent_dim)
-        return RDPPolicy(cfg, build_model(cfg), Normalizer({**stats, "latent": (np.full(shape, -2.0), np.full(shape, 2.0))}))
+        return RDPPolicy(
+            cfg, build_model(cfg), Normalizer({**stats, "latent": (np.full(shape, -2.0), np.full(shape, 2.0))})
+        )
     return Policy(cfg, build_model(cfg), Normalizer(stats))
 
 
@@ -164,10 +181,20 @@ def measure(preset: str, steps: int, fast_paths: list[str]) -> dict[str, tuple[n
     policy = _policy(preset)
     h, w = policy.config.window.image_hw
     runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
-    fast = {k: make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0, fast_path=k)) for k in fast_paths}
+    fast = {
+        k: make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0, fast_path=k))
+        for k in fast_paths
+    }
     rows = random_rows(steps + 1, seed=0, image_hw=(h, w))
-    out: dict[str, list[tuple[float, float]]] = {"cached": [], **{f"cached {k}": [] for k in fast_paths}, "slow-cache": [], "uncached": [],
-                                                 "refresh": [], "rdp fast": [], "rdp refresh": []}  # fmt: skip
+    out: dict[str, list[tuple[float, float]]] = {
+        "cached": [],
+        **{f"cached {k}": [] for k in fast_paths},
+        "slow-cache": [],
+        "uncached": [],
+        "refresh": [],
+        "rdp fast": [],
+        "rdp refresh": [],
+    }
     h_o, lat = runner.h_o, runner.cfg.latency_steps
 
     def fast_inputs() -> tuple[int, torch.Tensor]:
@@ -190,7 +217,7 @@ def measure(preset: str, steps: int, fast_paths: list[str]) -> dict[str, tuple[n
             refresh = runner.step_index + 1 - runner.chunk_start >= runner.cfg.exec_horizon
             # fp32 and the fast paths on the same step, interleaved, in an order that rotates (the load drifts)
             order = [("cached", runner), *((f"cached {k}", r) for k, r in fast.items())]
-            order = order[n % len(order):] + order[: n % len(order)]
+            order = order[n % len(order) :] + order[: n % len(order)]
             for name, r in order:
                 t = _timed(lambda r=r, row=row: r.act(row))
                 if not refresh:
@@ -213,19 +240,39 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--presets", default="default,paper", help="comma-separated irdp-train presets")
     p.add_argument("--steps", type=int, default=120, help="control steps per preset (default 120)")
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads (default 2)")
-    p.add_argument("--fast-paths", default="int8,fp16", help="InferenceConfig.fast_path kinds timed beside fp32 (default int8,fp16; '' for none)")
-    p.add_argument("--checkpoint", type=Path, default=None,
-                   help="trained checkpoint folder: also print the fast paths' executed-target difference against fp32 "
-                        "on its held-out episodes (needs --data); read only")
-    p.add_argument("--data", type=Path, default=None, help="the checkpoint's training dataset (Zarr, read only) for --checkpoint")
-    p.add_argument("--episodes", type=int, default=0, help="held-out episodes replayed for --checkpoint (default 0: all)")
-    p.add_argument("--skip-latency", action="store_true", help="skip the per-preset step table (e.g. only the accuracy table)")
-    p.add_argument("--kernels", action="store_true", help="also time the 1-row linear kernels (fp32, int8, fp16, bf16) on paper shapes")
+    p.add_argument(
+        "--fast-paths",
+        default="int8,fp16",
+        help="InferenceConfig.fast_path kinds timed beside fp32 (default int8,fp16; '' for none)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="trained checkpoint folder: also print the fast paths' executed-target difference against fp32 "
+        "on its held-out episodes (needs --data); read only",
+    )
+    p.add_argument(
+        "--data", type=Path, default=None, help="the checkpoint's training dataset (Zarr, read only) for --checkpoint"
+    )
+    p.add_argument(
+        "--episodes", type=int, default=0, help="held-out episodes replayed for --checkpoint (default 0: all)"
+    )
+    p.add_argument(
+        "--skip-latency", action="store_true", help="skip the per-preset step table (e.g. only the accuracy table)"
+    )
+    p.add_argument(
+        "--kernels",
+        action="store_true",
+        help="also time the 1-row linear kernels (fp32, int8, fp16, bf16) on paper shapes",
+    )
     args = p.parse_args(argv)
     fast_paths = [k for k in args.fast_paths.split(",") if k]
     torch.set_num_threads(args.threads)
     load = os.getloadavg()[0]
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, load average {load:.2f} at start")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, load average {load:.2f} at start"
+    )
     print()
     if args.kernels:
         kernels()
@@ -237,7 +284,9 @@ def main(argv: list[str] | None = None) -> int:
         print()
     if args.skip_latency:
         return 0
-    print("| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) | / cached (CPU p50) |")
+    print(
+        "| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) | / cached (CPU p50) |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     verdicts = []
     for preset in args.presets.split(","):
@@ -246,20 +295,28 @@ def main(argv: list[str] | None = None) -> int:
         for name in res:
             wall, cpu = res[name]
             ratio, ratio_cpu = np.median(wall) / base, np.median(cpu) / base_cpu
-            print(f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} "
-                  f"| {ratio:.2f}x | {ratio_cpu:.2f}x |")  # fmt: skip
+            print(
+                f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} "
+                f"| {ratio:.2f}x | {ratio_cpu:.2f}x |"
+            )
         p99 = float(np.percentile(res["cached"][0], 99))
         speedup = float(np.median(res["uncached"][0]) / base)
-        verdicts.append(f"{preset} cached p99 {p99:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99 <= TARGET_P99_MS else 'NOT met'}")
-        verdicts.append(f"{preset} uncached / cached {speedup:.2f}x (target >= {TARGET_SPEEDUP:g}x): "
-                        f"{'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}")  # fmt: skip
+        verdicts.append(
+            f"{preset} cached p99 {p99:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99 <= TARGET_P99_MS else 'NOT met'}"
+        )
+        verdicts.append(
+            f"{preset} uncached / cached {speedup:.2f}x (target >= {TARGET_SPEEDUP:g}x): "
+            f"{'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}"
+        )
         for k in fast_paths:
             wall, cpu = res[f"cached {k}"]
             p99_k = float(np.percentile(wall, 99))
             gain, gain_cpu = base / float(np.median(wall)), base_cpu / float(np.median(cpu))
-            verdicts.append(f"{preset} {k}: p99 {p99_k:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99_k <= TARGET_P99_MS else 'NOT met'}; "
-                            f"fp32 cached / {k} {gain:.2f}x wall p50, {gain_cpu:.2f}x CPU p50 (target >= {TARGET_FAST_GAIN:g}x): "
-                            f"{'met' if min(gain, gain_cpu) >= TARGET_FAST_GAIN else 'NOT met'}")  # fmt: skip
+            verdicts.append(
+                f"{preset} {k}: p99 {p99_k:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99_k <= TARGET_P99_MS else 'NOT met'}; "
+                f"fp32 cached / {k} {gain:.2f}x wall p50, {gain_cpu:.2f}x CPU p50 (target >= {TARGET_FAST_GAIN:g}x): "
+                f"{'met' if min(gain, gain_cpu) >= TARGET_FAST_GAIN else 'NOT met'}"
+            )
     print()
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
     for v in verdicts:

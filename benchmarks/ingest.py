@@ -80,7 +80,9 @@ def make_recording(path: Path, minutes: float) -> dict:
     with RecordingWriter(path, "mcap", overwrite=True) as w:
         for log_t, kind, i in events:
             if kind == 0:
-                w.write_compressed_image("/camera/color/image_raw/compressed", int(cam[i]), log_t, jpegs[i % len(jpegs)])
+                w.write_compressed_image(
+                    "/camera/color/image_raw/compressed", int(cam[i]), log_t, jpegs[i % len(jpegs)]
+                )
             elif kind == 1:
                 w.write_wrench("/ft_sensor/wrench", int(wrench[i]), log_t, w6[i])
             else:
@@ -120,7 +122,9 @@ def floor_seconds(path: Path, needed: list[int], threads: int) -> tuple[float, f
     return time.perf_counter() - t0, time.process_time() - cpu0
 
 
-def ingest_run(path: Path, workdir: Path, image_size: str | None = "320x240", bulk: bool = True) -> tuple[float, float, float]:
+def ingest_run(
+    path: Path, workdir: Path, image_size: str | None = "320x240", bulk: bool = True
+) -> tuple[float, float, float]:
     """(wall seconds, peak RSS MiB, CPU seconds) of `irdp-data ingest [--image-size ...]` as a subprocess."""
     out = workdir / f"{path.stem}.zarr"
     shutil.rmtree(out, ignore_errors=True)
@@ -164,8 +168,10 @@ def main() -> int:
         f"\ningest benchmark, {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
         f"(at the start: {load_before[0]:.2f})"
     )
-    print("| recording | size | grid frames | floor 1 thread [s] | floor 2 threads [s] | ingest 320x240 [s] | real time "
-          "| ingest, per message [s] | real time | ingest full size [s] | full / floor | full / floor2 | peak RSS [MiB] |")  # fmt: skip
+    print(
+        "| recording | size | grid frames | floor 1 thread [s] | floor 2 threads [s] | ingest 320x240 [s] | real time "
+        "| ingest, per message [s] | real time | ingest full size [s] | full / floor | full / floor2 | peak RSS [MiB] |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for minutes, meta, floor1, floor2, _, small, per_msg, full in rows:
         dur = meta["duration_s"]
@@ -175,10 +181,14 @@ def main() -> int:
             f"{full[0]:.2f} | {full[0] / floor1:.2f}x | {full[0] / floor2:.2f}x | {small[1]:.0f} / {full[1]:.0f} |"
         )
     if len(rows) > 1:
-        print(f"\npeak RSS (320x240) {rows[-1][0]:g} min / {rows[0][0]:g} min: {rows[-1][5][1] / rows[0][5][1]:.2f}x (target <= 1.2x)")
+        print(
+            f"\npeak RSS (320x240) {rows[-1][0]:g} min / {rows[0][0]:g} min: {rows[-1][5][1] / rows[0][5][1]:.2f}x (target <= 1.2x)"
+        )
     # CPU seconds (user + sys, all threads / the subprocess) depend less on other jobs than wall time does.
-    print("\n| recording | floor 1 thread CPU [s] | ingest 320x240 CPU [s] | real time per CPU s | per message CPU [s] "
-          "| full size CPU [s] | full / floor CPU |")  # fmt: skip
+    print(
+        "\n| recording | floor 1 thread CPU [s] | ingest 320x240 CPU [s] | real time per CPU s | per message CPU [s] "
+        "| full size CPU [s] | full / floor CPU |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for minutes, meta, _, _, floor_cpu, small, per_msg, full in rows:
         print(
@@ -187,7 +197,9 @@ def main() -> int:
         )
     worst = max(r[7][0] / r[2] for r in rows)
     slowest = min(r[1]["duration_s"] / r[5][0] for r in rows)
-    print(f"full size / floor (worst): {worst:.2f}x (target <= 1.3x); 320x240 real time (slowest): {slowest:.1f}x (target >= 40x)")
+    print(
+        f"full size / floor (worst): {worst:.2f}x (target <= 1.3x); 320x240 real time (slowest): {slowest:.1f}x (target >= 40x)"
+    )
     return 0
 
 

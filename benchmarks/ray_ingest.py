@@ -91,8 +91,19 @@ def main() -> int:
             finally:
                 ray.shutdown()
             same = "yes" if _same(base, out) else "NO"
-            rows.append((f"ray {w}", str(w), f"{t_start:.1f}", f"{t:.1f}", f"{rec_s / t:.1f}", f"{rec_s / t / w:.1f}",
-                         f"{t_base / t:.2f}", same, load0))  # fmt: skip
+            rows.append(
+                (
+                    f"ray {w}",
+                    str(w),
+                    f"{t_start:.1f}",
+                    f"{t:.1f}",
+                    f"{rec_s / t:.1f}",
+                    f"{rec_s / t / w:.1f}",
+                    f"{t_base / t:.2f}",
+                    same,
+                    load0,
+                )
+            )
         # The committer alone: stage every file first, then time only the commits.
         resolved = config_to_dict(cfg)
         root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
@@ -116,8 +127,10 @@ def main() -> int:
     for r in rows:
         print("  ".join(f"{c:>10}" for c in r))
     per_file = t_base / args.files
-    print(f"commit: {t_commit * 1e3:.0f} ms per episode ({steps:.0f} steps, {mb:.1f} MB stored), load {load0}; "
-          f"ingest {per_file:.2f} s per file in jobs1: one committer keeps up with ~{per_file / t_commit:.0f} workers")  # fmt: skip
+    print(
+        f"commit: {t_commit * 1e3:.0f} ms per episode ({steps:.0f} steps, {mb:.1f} MB stored), load {load0}; "
+        f"ingest {per_file:.2f} s per file in jobs1: one committer keeps up with ~{per_file / t_commit:.0f} workers"
+    )
     return 0
 
 

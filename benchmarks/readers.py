@@ -63,7 +63,9 @@ def bench_paths(path: Path) -> None:
 
     def mcap_ros2(topics: list[str]):
         with open(path, "rb") as f:
-            yield from make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=topics, log_time_order=True)
+            yield from make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=topics, log_time_order=True
+            )
 
     def toolkit(topics: list[str]):
         with open_recording(path) as rec:
@@ -77,8 +79,10 @@ def bench_paths(path: Path) -> None:
         t_tk, n_tk = _time(toolkit, topics)
         assert n_tk == n, (n_tk, n)
         us = lambda t, n=n: t / n * 1e6  # noqa: E731
-        print(f"{'+'.join(topics):<16} {n:>7} {us(t_floor):>10.1f} {us(t_m2):>8.1f} ({t_m2 / t_floor:4.2f}x) "
-              f"{us(t_tk):>8.1f} ({t_tk / t_floor:4.2f}x)")  # fmt: skip
+        print(
+            f"{'+'.join(topics):<16} {n:>7} {us(t_floor):>10.1f} {us(t_m2):>8.1f} ({t_m2 / t_floor:4.2f}x) "
+            f"{us(t_tk):>8.1f} ({t_tk / t_floor:4.2f}x)"
+        )
 
 
 def _peak_rss_mb(path: Path) -> float:
@@ -101,13 +105,17 @@ def main() -> int:
         t = time.perf_counter()
         make_recording(short, args.seconds)
         t_write = time.perf_counter() - t
-        print(f"RecordingWriter: {args.seconds} s recording written in {t_write:.2f} s "
-              f"({args.seconds / t_write:.0f}x real time, JPEGs pre-encoded)")  # fmt: skip
+        print(
+            f"RecordingWriter: {args.seconds} s recording written in {t_write:.2f} s "
+            f"({args.seconds / t_write:.0f}x real time, JPEGs pre-encoded)"
+        )
         bench_paths(short)
         make_recording(long, 4 * args.seconds)
         rss_short, rss_long = _peak_rss_mb(short), _peak_rss_mb(long)
-        print(f"\npeak RSS reading every message: {args.seconds} s {rss_short:.0f} MB, {4 * args.seconds} s "
-              f"{rss_long:.0f} MB, ratio {rss_long / rss_short:.2f} (flat: about 1)")  # fmt: skip
+        print(
+            f"\npeak RSS reading every message: {args.seconds} s {rss_short:.0f} MB, {4 * args.seconds} s "
+            f"{rss_long:.0f} MB, ratio {rss_long / rss_short:.2f} (flat: about 1)"
+        )
     print(f"load average {os.getloadavg()[0]:.2f}")
     return 0
 

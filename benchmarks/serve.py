@@ -62,8 +62,21 @@ def _measure(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], tuple[int
         ckpt = Path(tmp) / "ckpt"
         ckpt.mkdir()
         policy.save(ckpt)
-        cmd = [sys.executable, "-m", "irdp_model.serve", "--checkpoint", str(ckpt), "--port", "0",
-               "--threads", str(args.threads), "--force-limit", "0", "--max-step", "0"]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "irdp_model.serve",
+            "--checkpoint",
+            str(ckpt),
+            "--port",
+            "0",
+            "--threads",
+            str(args.threads),
+            "--force-limit",
+            "0",
+            "--max-step",
+            "0",
+        ]
         server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         try:
             line = server.stdout.readline()  # type: ignore[union-attr]
@@ -103,7 +116,9 @@ def _measure(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], tuple[int
 
 def _report(t: dict[str, np.ndarray]) -> bool:
     """Print the table; True when the target is met."""
-    print(f"{'steps':<10} {'n':>4} {'in-process p50':>15} {'p99':>8} {'served p50':>11} {'p99':>8} {'added p50':>10} {'added p99':>10}")
+    print(
+        f"{'steps':<10} {'n':>4} {'in-process p50':>15} {'p99':>8} {'served p50':>11} {'p99':>8} {'added p50':>10} {'added p99':>10}"
+    )
     diff_ok = False
     for name, sel in (("fast", ~t["refreshed"]), ("refresh", t["refreshed"])):
         if not sel.any():
@@ -111,23 +126,33 @@ def _report(t: dict[str, np.ndarray]) -> bool:
         a, b = t["local"][sel], t["served"][sel]
         d50 = np.percentile(b, 50) - np.percentile(a, 50)
         d99 = np.percentile(b, 99) - np.percentile(a, 99)
-        print(f"{name:<10} {sel.sum():>4} {np.percentile(a, 50):>12.2f} ms {np.percentile(a, 99):>5.2f} ms "
-              f"{np.percentile(b, 50):>8.2f} ms {np.percentile(b, 99):>5.2f} ms {d50:>7.2f} ms {d99:>7.2f} ms")  # fmt: skip
+        print(
+            f"{name:<10} {sel.sum():>4} {np.percentile(a, 50):>12.2f} ms {np.percentile(a, 99):>5.2f} ms "
+            f"{np.percentile(b, 50):>8.2f} ms {np.percentile(b, 99):>5.2f} ms {d50:>7.2f} ms {d99:>7.2f} ms"
+        )
         if name == "fast":
             diff_ok = d99 <= TARGET_ADDED_MS
     pg = t["ping"]
-    print(f"{'ping':<10} {len(pg):>4} {'':>15} {'':>8} {np.percentile(pg, 50):>8.2f} ms {np.percentile(pg, 99):>5.2f} ms"
-          f"   (transport only: encode, round trip, decode)")  # fmt: skip
+    print(
+        f"{'ping':<10} {len(pg):>4} {'':>15} {'':>8} {np.percentile(pg, 50):>8.2f} ms {np.percentile(pg, 99):>5.2f} ms"
+        f"   (transport only: encode, round trip, decode)"
+    )
     fast = ~t["refreshed"]
     cpu_local, cpu_served = t["local_cpu"][fast].mean(), t["served_cpu"][fast].mean()
-    print(f"{'CPU mean':<10} {fast.sum():>4} {cpu_local:>12.2f} ms {'':>8} {cpu_served:>8.2f} ms {'':>8} "
-          f"{cpu_served - cpu_local:>7.2f} ms   (fast steps, CPU time of client + server processes)")  # fmt: skip
+    print(
+        f"{'CPU mean':<10} {fast.sum():>4} {cpu_local:>12.2f} ms {'':>8} {cpu_served:>8.2f} ms {'':>8} "
+        f"{cpu_served - cpu_local:>7.2f} ms   (fast steps, CPU time of client + server processes)"
+    )
     load = os.getloadavg()[0]
-    print(f"target: the transport adds <= {TARGET_ADDED_MS:g} ms to a fast step at p99 (served - in-process): "
-          f"{'met' if diff_ok else 'NOT met'}")
+    print(
+        f"target: the transport adds <= {TARGET_ADDED_MS:g} ms to a fast step at p99 (served - in-process): "
+        f"{'met' if diff_ok else 'NOT met'}"
+    )
     if load > (os.cpu_count() or 1):
-        print(f"warning: load average {load:.1f} on {os.cpu_count()} cores: wall-clock tails here are the scheduler's, "
-              "not the transport's; the ping and CPU rows are the robust figures")
+        print(
+            f"warning: load average {load:.1f} on {os.cpu_count()} cores: wall-clock tails here are the scheduler's, "
+            "not the transport's; the ping and CPU rows are the robust figures"
+        )
     return diff_ok
 
 
@@ -136,12 +161,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", default="default", help="irdp-train preset of the random policy (default: default)")
     p.add_argument("--steps", type=int, default=200, help="control steps timed on each path (default 200)")
     p.add_argument("--threads", type=int, default=1, help="torch threads in each process (default 1)")
-    p.add_argument("--image-format", choices=("png", "jpeg"), default="png", help="how the client sends images (default png)")
+    p.add_argument(
+        "--image-format", choices=("png", "jpeg"), default="png", help="how the client sends images (default png)"
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     times, hw = _measure(args)
-    print(f"preset {args.preset}, {args.steps} steps, images {hw[1]}x{hw[0]} as {args.image_format}, "
-          f"{args.threads} torch thread(s) per process, server in a child process on loopback")  # fmt: skip
+    print(
+        f"preset {args.preset}, {args.steps} steps, images {hw[1]}x{hw[0]} as {args.image_format}, "
+        f"{args.threads} torch thread(s) per process, server in a child process on loopback"
+    )
     return 0 if _report(times) else 1
 
 

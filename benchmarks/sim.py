@@ -45,8 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--strict", action="store_true", help="exit 1 when the target is not met")
     args = ap.parse_args(argv)
     size = parse_image_size(args.image_size)
-    print(f"load average {os.getloadavg()[0]:.2f} (2-core machine); image {size[0]}x{size[1]}, {args.episodes} episodes/task")
-    print(f"{'task':15s} {'sim s':>7s} {'baseline RT':>12s} {'record RT':>10s} {'record/baseline':>16s} {'MB/sim s':>9s}")
+    print(
+        f"load average {os.getloadavg()[0]:.2f} (2-core machine); image {size[0]}x{size[1]}, {args.episodes} episodes/task"
+    )
+    print(
+        f"{'task':15s} {'sim s':>7s} {'baseline RT':>12s} {'record RT':>10s} {'record/baseline':>16s} {'MB/sim s':>9s}"
+    )
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
         for task in TASK_NAMES:
@@ -65,8 +69,10 @@ def main(argv: list[str] | None = None) -> int:
             wall_rec = time.perf_counter() - t0
             rt_base, rt_rec = sim_base / wall_base, sim_rec / wall_rec
             ok &= rt_rec >= TARGET_RT
-            print(f"{task:15s} {sim_rec:7.1f} {rt_base:11.1f}x {rt_rec:9.1f}x {rt_rec / rt_base:16.2f} "
-                  f"{size_b / 1e6 / sim_rec:9.2f}")  # fmt: skip
+            print(
+                f"{task:15s} {sim_rec:7.1f} {rt_base:11.1f}x {rt_rec:9.1f}x {rt_rec / rt_base:16.2f} "
+                f"{size_b / 1e6 / sim_rec:9.2f}"
+            )
             env10.close()
             env30.close()
     print(f"target: record RT >= {TARGET_RT:g}x -> {'met' if ok else 'NOT met'} (RT depends on the machine's load)")

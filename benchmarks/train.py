@@ -44,8 +44,11 @@ def _train_rate(cfg, batch: dict, steps: int) -> tuple[float, float]:
     torch.manual_seed(0)
     model = build_model(cfg).train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
-    stats = {k: (v.reshape(-1, v.shape[-1]).min(0).values.numpy(), v.reshape(-1, v.shape[-1]).max(0).values.numpy())
-             for k, v in batch.items() if k in ("proprio", "wrench", "action")}
+    stats = {
+        k: (v.reshape(-1, v.shape[-1]).min(0).values.numpy(), v.reshape(-1, v.shape[-1]).max(0).values.numpy())
+        for k, v in batch.items()
+        if k in ("proprio", "wrench", "action")
+    }
     norm, sched = Normalizer(stats), NoiseSchedule(cfg.diffusion)
     times, cpu = [], []
     for _ in range(steps + 1):
@@ -67,8 +70,13 @@ def _loader_rate(cfg, data: Path, workers: int, n_batches: int) -> float:
     from irdp_model.windows import WindowBatchSampler, WindowDataset, collate
 
     ds = WindowDataset(data, cfg.window)
-    loader = torch.utils.data.DataLoader(ds, batch_sampler=WindowBatchSampler(len(ds), cfg.train.batch_size, 0),
-                                         num_workers=workers, collate_fn=collate, prefetch_factor=4 if workers else None)
+    loader = torch.utils.data.DataLoader(
+        ds,
+        batch_sampler=WindowBatchSampler(len(ds), cfg.train.batch_size, 0),
+        num_workers=workers,
+        collate_fn=collate,
+        prefetch_factor=4 if workers else None,
+    )
     it = iter(loader)
     next(it)  # worker start-up is not throughput
     t0 = time.perf_counter()
@@ -94,7 +102,9 @@ def main() -> int:
     from irdp_model.config import resolve_config
     from irdp_model.windows import WindowBatchSampler, WindowDataset, collate
 
-    print(f"torch {torch.__version__}, OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {os.getloadavg()[0]:.2f}")
+    print(
+        f"torch {torch.__version__}, OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {os.getloadavg()[0]:.2f}"
+    )
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         data = _dataset(args.data, Path(tmp))
@@ -108,13 +118,23 @@ def main() -> int:
             loader0 = _loader_rate(cfg, data, 0, max(2, args.loader_batches // 3))
             rows.append((preset, cfg.train.batch_size, 1 / step_s, cpu_s, consumed, loader0, loader, loader / consumed))
     print(f"load average after: {os.getloadavg()[0]:.2f}")
-    head = ("preset", "batch", "steps/s", "CPU s/step", "train samples/s", "loader samples/s (0 workers)",
-            f"loader samples/s ({args.workers} workers)", "loader / train")
+    head = (
+        "preset",
+        "batch",
+        "steps/s",
+        "CPU s/step",
+        "train samples/s",
+        "loader samples/s (0 workers)",
+        f"loader samples/s ({args.workers} workers)",
+        "loader / train",
+    )
     print(f"training step with {torch.get_num_threads()} threads")
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.2f} | {r[4]:.1f} | {r[5]:.0f} | {r[6]:.0f} | {r[7]:.1f}x {'ok' if r[7] >= 2 else 'BELOW 2x'} |")
+        print(
+            f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.2f} | {r[4]:.1f} | {r[5]:.0f} | {r[6]:.0f} | {r[7]:.1f}x {'ok' if r[7] >= 2 else 'BELOW 2x'} |"
+        )
     return 0 if all(r[7] >= 2 for r in rows) else 1
 
 

@@ -49,11 +49,19 @@ def _log_rowwise(rec, episode: dict[str, np.ndarray], params: StiffnessParams) -
         rec.log(ent.FORCE_ARROW, rr.Arrows3D(origins=[pos[i]], vectors=[force[i] * opts.force_scale_m_per_n]))
         rec.log(ent.VIRTUAL_TARGET, rr.Points3D([episode["virtual_target"][i]], colors=[colors[i]]))
         rec.log(ent.TCP_TO_TARGET, rr.LineStrips3D([[pos[i], episode["virtual_target"][i]]], colors=[colors[i]]))
-        rec.log(ent.STIFFNESS_ELLIPSOID, rr.Ellipsoids3D(centers=[pos[i]], half_sizes=[half_sizes[i]], quaternions=[quats[i]]))
-        for entity, value in ((ent.FORCE_TCP, episode["wrench_tcp"][i, :3]), (ent.TORQUE_TCP, episode["wrench_tcp"][i, 3:]),
-                              (ent.FORCE_WORLD, episode["wrench_world"][i, :3]), (ent.TORQUE_WORLD, episode["wrench_world"][i, 3:]),
-                              (ent.FORCE_NORM_SERIES, norm[i]), (ent.STIFFNESS, episode["stiffness"][i]),
-                              (ent.TCP_TO_TARGET_DISTANCE, dist_mm[i])):  # fmt: skip
+        rec.log(
+            ent.STIFFNESS_ELLIPSOID,
+            rr.Ellipsoids3D(centers=[pos[i]], half_sizes=[half_sizes[i]], quaternions=[quats[i]]),
+        )
+        for entity, value in (
+            (ent.FORCE_TCP, episode["wrench_tcp"][i, :3]),
+            (ent.TORQUE_TCP, episode["wrench_tcp"][i, 3:]),
+            (ent.FORCE_WORLD, episode["wrench_world"][i, :3]),
+            (ent.TORQUE_WORLD, episode["wrench_world"][i, 3:]),
+            (ent.FORCE_NORM_SERIES, norm[i]),
+            (ent.STIFFNESS, episode["stiffness"][i]),
+            (ent.TCP_TO_TARGET_DISTANCE, dist_mm[i]),
+        ):
             rec.log(entity, rr.Scalars(value))
 
 
@@ -80,12 +88,16 @@ def _dataset_table(minutes: float, image_hw: tuple[int, int], tmp: Path) -> None
     _time_it(lambda rec: log_dataset_episode(rec, short, params), tmp / "warm.rrd")
     _time_it(lambda rec: _log_rowwise(rec, short, params), tmp / "warm.rrd")
     rows = []
-    for name, fn in (("columnar, raw frames (--jpeg-quality 0)", lambda rec: log_dataset_episode(rec, episode, params, raw)),
-                     ("per-row rr.log loop, raw (baseline)", lambda rec: _log_rowwise(rec, episode, params)),
-                     ("columnar, JPEG q90 (the default)", lambda rec: log_dataset_episode(rec, episode, params))):  # fmt: skip
+    for name, fn in (
+        ("columnar, raw frames (--jpeg-quality 0)", lambda rec: log_dataset_episode(rec, episode, params, raw)),
+        ("per-row rr.log loop, raw (baseline)", lambda rec: _log_rowwise(rec, episode, params)),
+        ("columnar, JPEG q90 (the default)", lambda rec: log_dataset_episode(rec, episode, params)),
+    ):
         seconds = _time_it(fn, tmp / "bench.rrd")
         rows.append((name, seconds, seconds / minutes, (tmp / "bench.rrd").stat().st_size / 1e6))
-    print(f"\ndataset episode: {minutes:g} min at 10 Hz ({n} steps), camera {image_hw[1]}x{image_hw[0]}, written to an .rrd")
+    print(
+        f"\ndataset episode: {minutes:g} min at 10 Hz ({n} steps), camera {image_hw[1]}x{image_hw[0]}, written to an .rrd"
+    )
     print(f"{'logger':<40} {'total [s]':>10} {'s per min of data':>18} {'file [MB]':>10}")
     for name, seconds, per_min, mb in rows:
         print(f"{name:<40} {seconds:>10.3f} {per_min:>18.3f} {mb:>10.1f}")
@@ -134,7 +146,9 @@ def _raw_table(seconds_of_data: float, tmp: Path) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--minutes", type=float, default=3.0, help="dataset episode length in minutes of data (default 3)")
+    parser.add_argument(
+        "--minutes", type=float, default=3.0, help="dataset episode length in minutes of data (default 3)"
+    )
     parser.add_argument("--image", default="96x96", help="camera size WxH (default 96x96, the simulator's)")
     parser.add_argument("--raw-seconds", type=float, default=20.0, help="raw recording length (default 20 s)")
     args = parser.parse_args()

@@ -33,9 +33,7 @@ class StiffnessParams:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.f_min_n < self.f_max_n:
-            raise ConfigError(
-                f"stiffness: expected 0 <= f_min < f_max, got f_min={self.f_min_n}, f_max={self.f_max_n}"
-            )
+            raise ConfigError(f"stiffness: expected 0 <= f_min < f_max, got f_min={self.f_min_n}, f_max={self.f_max_n}")
         if not 0.0 < self.k_min_n_per_m <= self.k_max_n_per_m:
             raise ConfigError(
                 f"stiffness: expected 0 < k_min <= k_max, got k_min={self.k_min_n_per_m}, k_max={self.k_max_n_per_m}"
@@ -50,9 +48,7 @@ def adaptive_stiffness(force_world_n: np.ndarray, params: StiffnessParams = Stif
     return np.clip(k, params.k_min_n_per_m, params.k_max_n_per_m)
 
 
-def virtual_target(
-    tcp_pos_m: np.ndarray, force_world_n: np.ndarray, stiffness_n_per_m: np.ndarray
-) -> np.ndarray:
+def virtual_target(tcp_pos_m: np.ndarray, force_world_n: np.ndarray, stiffness_n_per_m: np.ndarray) -> np.ndarray:
     """x_vt = x_tcp - f / k (..., 3); the minus makes the target lie inside the pushed surface."""
     k = np.asarray(stiffness_n_per_m, dtype=np.float64)[..., None]
     return np.asarray(tcp_pos_m, dtype=np.float64) - np.asarray(force_world_n, dtype=np.float64) / k

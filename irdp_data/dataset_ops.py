@@ -273,8 +273,9 @@ def filter_dataset(src_path: str | Path, out: str | Path, selection: Selection, 
 
     def build(tmp: Path, token: str) -> OpResult:
         root = {**_root(src.attrs)}
-        root["history"] = _history(src.attrs, "filter", token, source=str(src_path.resolve()), episodes=chosen,
-                                   selection=selection.describe())  # fmt: skip
+        root["history"] = _history(
+            src.attrs, "filter", token, source=str(src_path.resolve()), episodes=chosen, selection=selection.describe()
+        )
         _build(tmp, [(src, i, episodes[i]) for i in chosen], root, hook, progress=_progress())
         lines = [f"{out}: {len(chosen)} of {src.n_episodes} episodes of {src_path} ({selection.describe()})"]
         lines += [f"  new {n} <- {_describe(i, episodes[i])}" for n, i in enumerate(chosen)]
@@ -352,10 +353,19 @@ def remove_episodes(path: str | Path, spec: str, hook: Hook = _no_hook) -> OpRes
         gone = parse_episode_spec(spec, ds.n_episodes)
         keep = [i for i in range(ds.n_episodes) if i not in set(gone)]
         if not keep:
-            raise DatasetError(f"{path}: removing episodes {spec} would leave none; delete the folder itself if that is meant")
+            raise DatasetError(
+                f"{path}: removing episodes {spec} would leave none; delete the folder itself if that is meant"
+            )
         root = _root(ds.attrs)
-        removed = [{"index": i, "source": episodes[i].get("source"), "sha256": episodes[i].get("sha256"),
-                    "segment": episodes[i].get("segment")} for i in gone]  # fmt: skip
+        removed = [
+            {
+                "index": i,
+                "source": episodes[i].get("source"),
+                "sha256": episodes[i].get("sha256"),
+                "segment": episodes[i].get("segment"),
+            }
+            for i in gone
+        ]
         root["history"] = _history(ds.attrs, "remove", token, removed=removed)
         _build(new, [(ds, i, episodes[i]) for i in keep], root, hook, progress=_progress())
         lines = [f"{path}: removed {len(gone)} of {ds.n_episodes} episodes, {len(keep)} left"]
@@ -398,7 +408,9 @@ def recompute_stiffness(path: str | Path, changes: dict[str, float], hook: Hook 
         root["stiffness_params"] = new_params
         if isinstance(root.get("ingest_config"), dict):
             root["ingest_config"] = {**root["ingest_config"], "stiffness": new_params}
-        root["history"] = _history(ds.attrs, "recompute", token, stiffness_before=asdict(old), stiffness_after=new_params)
+        root["history"] = _history(
+            ds.attrs, "recompute", token, stiffness_before=asdict(old), stiffness_after=new_params
+        )
         sources = []
         for i, prov in enumerate(_episodes(ds)):
             if isinstance(prov.get("ingest_config"), dict):

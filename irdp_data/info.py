@@ -142,7 +142,11 @@ def format_summary(d: dict[str, Any]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET", help="a Zarr dataset written by `irdp-data ingest`")
-    p.add_argument("--json", action="store_true", help="print everything as JSON: per episode source, sha256, task, success, tags, steps, salvaged, sync report")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print everything as JSON: per episode source, sha256, task, success, tags, steps, salvaged, sync report",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

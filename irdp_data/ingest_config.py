@@ -23,7 +23,9 @@ class IngestConfig:
     rate_hz: float = 10.0  # grid rate of the stored dataset
     camera_topic: str | None = None  # None: the only image topic of the recording
     wrench_topic: str | None = None  # None: the only WrenchStamped topic
-    pose_topic: str | None = None  # None: the only measured PoseStamped / TransformStamped (or /tf with pose_child_frame)
+    pose_topic: str | None = (
+        None  # None: the only measured PoseStamped / TransformStamped (or /tf with pose_child_frame)
+    )
     pose_child_frame: str | None = None  # with a tf2_msgs/TFMessage pose topic: the TCP's child_frame_id
     pose_parent_frame: str | None = None  # with /tf: the world/base frame; None: the root of the TF tree
     no_camera: bool = False  # force-only recordings: no camera0_rgb array
@@ -31,8 +33,12 @@ class IngestConfig:
     wrench_offset_s: float = 0.0  # added to wrench header stamps
     pose_offset_s: float = 0.0  # added to pose header stamps
     image_size: tuple[int, int] | None = None  # stored (width, height); None keeps the camera's size
-    wrench_sign: Literal[1, -1] = 1  # -1 for sensors reporting the force the robot applies (stored: the force on the TCP)
-    wrench_frame: Literal["tcp", "world"] | None = None  # frame the sensor reports in; None: tcp (world for FrankaState)
+    wrench_sign: Literal[1, -1] = (
+        1  # -1 for sensors reporting the force the robot applies (stored: the force on the TCP)
+    )
+    wrench_frame: Literal["tcp", "world"] | None = (
+        None  # frame the sensor reports in; None: tcp (world for FrankaState)
+    )
     wrench_mean_s: float = 0.0  # causal mean window over the wrench before sampling; 0: plain interpolation
     stiffness: StiffnessParams = field(default_factory=StiffnessParams)  # adaptive stiffness (paper defaults)
     max_gap_s: float = 0.5  # a step between consecutive stamps longer than this is refused
@@ -51,7 +57,9 @@ class IngestConfig:
     trim_speed_m_s: float = 0.01  # "still": TCP speed below this [m/s] ...
     trim_force_n: float = 1.0  # ... and |force| below this [N]
     keep_raw_wrench: bool = False  # also store the wrench at its recorded rate (raw/wrench_tcp, raw/wrench_t)
-    salvage: bool = False  # keep what can be read of a truncated / damaged recording (marked salvaged) instead of refusing it
+    salvage: bool = (
+        False  # keep what can be read of a truncated / damaged recording (marked salvaged) instead of refusing it
+    )
 
     def __post_init__(self) -> None:
         if not 0.0 < self.rate_hz <= 1000.0:
@@ -75,7 +83,9 @@ class IngestConfig:
         if self.jobs > 1 and (self.split_on_gap_s is not None or self.split_topic is not None or self.trim_static):
             raise ConfigError(f"jobs: expected 1 with --split-on-gap / --split-topic / --trim-static, got {self.jobs}")
         if self.trim_speed_m_s < 0 or self.trim_force_n < 0:
-            raise ConfigError(f"trim_speed_m_s, trim_force_n: expected >= 0, got {self.trim_speed_m_s}, {self.trim_force_n}")
+            raise ConfigError(
+                f"trim_speed_m_s, trim_force_n: expected >= 0, got {self.trim_speed_m_s}, {self.trim_force_n}"
+            )
         if self.no_camera and self.camera_topic:
             raise ConfigError(f"no_camera: expected no camera_topic with no_camera, got {self.camera_topic!r}")
 

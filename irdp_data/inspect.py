@@ -37,12 +37,22 @@ _FEW = 10  # candidates with fewer messages are flagged as too short
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("paths", nargs="+", metavar="PATH", help="recordings: .mcap files, ROS 2 bag directories, ROS 1 .bag files")
+    parser.add_argument(
+        "paths", nargs="+", metavar="PATH", help="recordings: .mcap files, ROS 2 bag directories, ROS 1 .bag files"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document (a list, one object per file)")
-    parser.add_argument("--gap-factor", type=float, default=5.0, metavar="K",
-                        help="report a gap where consecutive stamps are more than K x the median period apart (default 5)")  # fmt: skip
-    parser.add_argument("--no-stamps", action="store_true",
-                        help="skip reading the messages: no rates or stamp problems, only what the index says")  # fmt: skip
+    parser.add_argument(
+        "--gap-factor",
+        type=float,
+        default=5.0,
+        metavar="K",
+        help="report a gap where consecutive stamps are more than K x the median period apart (default 5)",
+    )
+    parser.add_argument(
+        "--no-stamps",
+        action="store_true",
+        help="skip reading the messages: no rates or stamp problems, only what the index says",
+    )
 
 
 def stamp_stats(stamps_ns: np.ndarray, gap_factor: float = 5.0) -> dict[str, Any]:
@@ -52,8 +62,17 @@ def stamp_stats(stamps_ns: np.ndarray, gap_factor: float = 5.0) -> dict[str, Any
     (n-1) / span.
     """
     n = int(stamps_ns.size)
-    out: dict[str, Any] = {"first_s": None, "last_s": None, "rate_hz": None, "mean_rate_hz": None,
-                           "repeated": 0, "backwards": 0, "gaps": 0, "max_gap_s": None, "jitter_ms": None}  # fmt: skip
+    out: dict[str, Any] = {
+        "first_s": None,
+        "last_s": None,
+        "rate_hz": None,
+        "mean_rate_hz": None,
+        "repeated": 0,
+        "backwards": 0,
+        "gaps": 0,
+        "max_gap_s": None,
+        "jitter_ms": None,
+    }
     if n == 0:
         return out
     out["first_s"] = float(stamps_ns[0]) / 1e9
@@ -204,8 +223,11 @@ def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True
                 entry.update(stamp_stats(stamps, gap_factor))
                 if use_header and len(s.header_ns) == len(s.log_ns):
                     offset_ms = (np.frombuffer(s.log_ns, dtype=np.int64) - stamps) / 1e6
-                    entry["log_minus_stamp_ms"] = {"median": float(np.median(offset_ms)), "min": float(offset_ms.min()),
-                                                   "max": float(offset_ms.max())}  # fmt: skip
+                    entry["log_minus_stamp_ms"] = {
+                        "median": float(np.median(offset_ms)),
+                        "min": float(offset_ms.min()),
+                        "max": float(offset_ms.max()),
+                    }
                 entry["frame_ids"] = list(s.frame_ids)
                 if s.tf_pairs:
                     entry["tf"] = list(s.tf_pairs)
@@ -292,7 +314,9 @@ def format_description(desc: dict[str, Any], gap_factor: float = 5.0) -> str:
         return f"{name} (only {counts[name]} messages)" if counts[name] < _FEW else name
 
     cand = desc["streams"]["candidates"]
-    lines.append("  candidates: " + "; ".join(f"{k} {', '.join(map(_cand, v)) if v else 'none'}" for k, v in cand.items()))
+    lines.append(
+        "  candidates: " + "; ".join(f"{k} {', '.join(map(_cand, v)) if v else 'none'}" for k, v in cand.items())
+    )
     for label, verdict in desc["streams"]["ingest"].items():
         if verdict["ok"]:
             chosen = ", ".join(f"{k} {v}" for k, v in verdict["topics"].items())

@@ -251,7 +251,9 @@ class LiveObservations:
         try:
             self.feeder.finish()
         except StampRefusal as err:
-            raise TimestampError(err.reason, file=self.source, topic=self.topics.get(err.kind or ""), t_ns=err.t_ns) from None
+            raise TimestampError(
+                err.reason, file=self.source, topic=self.topics.get(err.kind or ""), t_ns=err.t_ns
+            ) from None
         self._drain()
 
     # -- rows ----------------------------------------------------------------------------------
@@ -311,7 +313,9 @@ class LiveObservations:
             if newest is None:
                 late[kind] = "no message yet"
             elif newest + (kind == "camera") <= t_ns + round(self.cfg.reorder_window_s * 1e9):  # camera: at t is enough
-                late[kind] = f"newest stamp {(newest - t_ns) * 1e-6:+.1f} ms from t (needs one past t + the reorder window)"
+                late[kind] = (
+                    f"newest stamp {(newest - t_ns) * 1e-6:+.1f} ms from t (needs one past t + the reorder window)"
+                )
         if not late:
             late["grid"] = "rows are written once every stream passed t; none has yet"
         return late
@@ -323,7 +327,9 @@ class LiveObservations:
     @staticmethod
     def _stamp_given(t_ns: int | None, value: Any, name: str) -> None:
         if t_ns is None or value is None:
-            raise ConfigError(f"expected a message, or t_ns= and {name}=, got t_ns={t_ns!r} and {name}={type(value).__name__}")
+            raise ConfigError(
+                f"expected a message, or t_ns= and {name}=, got t_ns={t_ns!r} and {name}={type(value).__name__}"
+            )
 
     def _note(self, kind: str, msg: Any, t_ns: int | None) -> None:
         from irdp_data.messages import has_header, stamp_ns

@@ -113,7 +113,8 @@ def tf_lookup(msg: Any, child_frame_id: str, frame_id: str | None = None) -> Any
     child = child_frame_id.lstrip("/")
     parent = None if frame_id is None else frame_id.lstrip("/")
     for t in msg.transforms:
-        if str(t.child_frame_id).lstrip("/") == child and (parent is None or str(t.header.frame_id).lstrip("/") == parent):
+        if str(t.child_frame_id).lstrip("/") == child and (
+            parent is None or str(t.header.frame_id).lstrip("/") == parent
+        ):
             return t
     return None
-

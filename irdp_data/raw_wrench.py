@@ -70,11 +70,19 @@ def append_raw(writer: Any, ep: Any, t_s: np.ndarray, wrench_tcp: np.ndarray, ra
     raw = group.require_group("raw")
     start = _next_start(writer)
     n = len(t_s)
-    for key, value, trailing in (("wrench_t", np.asarray(t_s, np.float64), ()), ("wrench_tcp", np.asarray(wrench_tcp, np.float32), (6,))):
+    for key, value, trailing in (
+        ("wrench_t", np.asarray(t_s, np.float64), ()),
+        ("wrench_tcp", np.asarray(wrench_tcp, np.float32), (6,)),
+    ):
         if key not in raw:
-            raw.create_array(key, shape=(0, *trailing), dtype=value.dtype, chunks=(_CHUNK_ROWS, *trailing),
-                             compressors=BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"),
-                             chunk_key_encoding={"name": "default", "separator": "."})  # fmt: skip
+            raw.create_array(
+                key,
+                shape=(0, *trailing),
+                dtype=value.dtype,
+                chunks=(_CHUNK_ROWS, *trailing),
+                compressors=BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"),
+                chunk_key_encoding={"name": "default", "separator": "."},
+            )
         arr = raw[key]
         arr.resize((start + n, *trailing))
         if n:
@@ -85,7 +93,9 @@ def append_raw(writer: Any, ep: Any, t_s: np.ndarray, wrench_tcp: np.ndarray, ra
 def keep_raw_from_sync(writer: Any, ep: Any, sync: RawWrenchTap, sign: int, wrench_frame: str, file: str) -> None:
     """At the end of an ingest: the episode's raw samples (its grid span) into the dataset."""
     if wrench_frame != "tcp":
-        raise ConfigError(f"{file}: --keep-raw-wrench: the sensor reports in the {wrench_frame} frame; only TCP-frame sensors are kept raw")
+        raise ConfigError(
+            f"{file}: --keep-raw-wrench: the sensor reports in the {wrench_frame} frame; only TCP-frame sensors are kept raw"
+        )
     t = np.asarray(sync.raw_t_ns, np.int64)
     w = sign * np.asarray(sync.raw_wrench, np.float64).reshape(len(t), 6)
     t_end = sync.t0_ns + (sync.rows_emitted - 1) * sync.period_ns

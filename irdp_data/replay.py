@@ -42,8 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--dataset", metavar="DATASET", help="take the ingest configuration stored in this dataset")
     src.add_argument("--config", metavar="FILE", help="an ingest YAML/TOML config (default: the ingest's defaults)")
-    p.add_argument("--checkpoint", metavar="CK",
-                   help="checkpoint folder: its stored ingest configuration (unless --dataset/--config), and the policy for --actions-out")  # fmt: skip
+    p.add_argument(
+        "--checkpoint",
+        metavar="CK",
+        help="checkpoint folder: its stored ingest configuration (unless --dataset/--config), and the policy for --actions-out",
+    )
     p.add_argument("--actions-out", metavar="A.npz", help="with --checkpoint: write the runner's targets, one per row")
     p.add_argument("--seed", type=int, default=0, help="runner noise seed for --actions-out (default 0)")
     p.add_argument("--exec-horizon", type=int, default=6, help="h_e: steps per chunk for --actions-out (default 6)")
@@ -87,8 +90,14 @@ def replay_recording(path: str | Path, cfg: Any, progress: Any = None) -> dict[s
         choice = select_streams(rec, cfg)
         wrench_frame = cfg.wrench_frame or ("world" if wrench_frame_is_base(choice.msgtypes["wrench"]) else "tcp")
         tf = TfChain.for_recording(rec, choice, cfg)
-        live = LiveObservations(cfg, wrench_frame=wrench_frame, camera="camera" in choice.topics,
-                                topics=dict(choice.topics), tf_chain=tf, source=str(path))  # fmt: skip
+        live = LiveObservations(
+            cfg,
+            wrench_frame=wrench_frame,
+            camera="camera" in choice.topics,
+            topics=dict(choice.topics),
+            tf_chain=tf,
+            source=str(path),
+        )
         kinds_of: dict[str, list[str]] = {}
         for kind, topic in choice.topics.items():
             kinds_of.setdefault(topic, []).append(kind)
@@ -126,12 +135,15 @@ def run(args: argparse.Namespace) -> int:
     np.savez(args.rows_out, **rows)
     n = len(rows["timestamp"])
     lag_ms = (rows["ready_log_ns"] - rows["t_ns"]) * 1e-6
-    print(f"{args.rows_out}: {n} rows from {args.recording} in {time.perf_counter() - t0:.1f} s; "
-          f"row ready after its grid time: median {np.median(lag_ms):.1f} ms, max {np.max(lag_ms):.1f} ms (log time)")  # fmt: skip
+    print(
+        f"{args.rows_out}: {n} rows from {args.recording} in {time.perf_counter() - t0:.1f} s; "
+        f"row ready after its grid time: median {np.median(lag_ms):.1f} ms, max {np.max(lag_ms):.1f} ms (log time)"
+    )
     if args.actions_out:
         deploy_rows = importlib.import_module("irdp_model.deploy_rows")  # the torch side, only here
-        targets = deploy_rows.run_rows(args.checkpoint, rows, seed=args.seed, exec_horizon=args.exec_horizon,
-                                       latency_steps=args.latency)  # fmt: skip
+        targets = deploy_rows.run_rows(
+            args.checkpoint, rows, seed=args.seed, exec_horizon=args.exec_horizon, latency_steps=args.latency
+        )
         np.savez(args.actions_out, **targets)
         print(f"{args.actions_out}: {len(targets['pos_m'])} targets from {args.checkpoint}", file=sys.stdout)
     return 0

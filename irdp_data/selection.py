@@ -54,7 +54,9 @@ def parse_episode_spec(spec: str, n_episodes: int) -> list[int]:
             raise ConfigError(f"--episodes: expected indices and ranges such as 0-9,12, got {spec!r}") from None
         for i in items:
             if not -n_episodes <= i < n_episodes:
-                raise ConfigError(f"--episodes: episode {i} out of range, the dataset has {n_episodes} (0-{n_episodes - 1})")
+                raise ConfigError(
+                    f"--episodes: episode {i} out of range, the dataset has {n_episodes} (0-{n_episodes - 1})"
+                )
             chosen.add(i % n_episodes)
     if not chosen:
         raise ConfigError(f"--episodes: expected indices and ranges such as 0-9,12, got {spec!r}")
@@ -71,7 +73,9 @@ def select_episodes(episodes: Sequence[dict[str, Any]], selection: Selection) ->
         present = tasks_of(episodes)
         unknown = sorted(wanted - set(present))
         if unknown:
-            raise ConfigError(f"--task: no episode has task {', '.join(unknown)}; the dataset has {_fmt_tasks(present)}")
+            raise ConfigError(
+                f"--task: no episode has task {', '.join(unknown)}; the dataset has {_fmt_tasks(present)}"
+            )
         chosen = [i for i in chosen if episodes[i].get("task") in wanted]
     if selection.success_only:
         chosen = [i for i in chosen if episodes[i].get("success") is True]

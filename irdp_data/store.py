@@ -81,7 +81,10 @@ _IMAGE_CODEC = BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle")
 _LOWDIM_CODEC = BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")
 
 
-_FRAME_CODECS = (BytesCodec(endian=None), BloscCodec(typesize=1, cname="lz4", clevel=5, shuffle="noshuffle", blocksize=0))
+_FRAME_CODECS = (
+    BytesCodec(endian=None),
+    BloscCodec(typesize=1, cname="lz4", clevel=5, shuffle="noshuffle", blocksize=0),
+)
 
 
 def _frames_writable(arr: Any, root: Path) -> bool:
@@ -467,7 +470,9 @@ class DatasetWriter:
             if arr is None:
                 arr = self._create_array(key, value)
             if arr.shape[1:] != value.shape[1:]:
-                raise DatasetError(f"{self.target}: {key} rows have shape {value.shape[1:]}, dataset has {arr.shape[1:]}")
+                raise DatasetError(
+                    f"{self.target}: {key} rows have shape {value.shape[1:]}, dataset has {arr.shape[1:]}"
+                )
             arr.resize((r0 + n,) + arr.shape[1:])
             value = value.astype(arr.dtype, copy=False)
             if _frames_writable(arr, self.path):

@@ -383,7 +383,9 @@ class _Series:
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         if self._t_new:
             self.t_ns = np.concatenate([self.t_ns, np.asarray(self._t_new, np.int64)])
-            self.values = np.concatenate([self.values, np.asarray(self._v_new, np.float64).reshape(len(self._t_new), -1)])
+            self.values = np.concatenate(
+                [self.values, np.asarray(self._v_new, np.float64).reshape(len(self._t_new), -1)]
+            )
             self._t_new, self._v_new = [], []
         return self.t_ns, self.values
 

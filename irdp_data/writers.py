@@ -58,9 +58,16 @@ def _qos(depth: int, latched: bool = False) -> Qos:
     zero = QosTime(0, 0)
     durability = QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE
     return Qos(
-        QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability,
-        zero, zero, QosLiveliness.AUTOMATIC, zero, False,
-    )  # fmt: skip
+        QosHistory.KEEP_LAST,
+        depth,
+        QosReliability.RELIABLE,
+        durability,
+        zero,
+        zero,
+        QosLiveliness.AUTOMATIC,
+        zero,
+        False,
+    )
 
 
 _CDR_LE_HEADER = b"\x00\x01\x00\x00"  # CDR encapsulation: plain CDR, little-endian
@@ -166,14 +173,27 @@ class RecordingWriter:
             self._bag = Ros1Writer(self._tmp_path)
             self._bag.open()
         # Message classes of the writer's typestore, looked up once (hot path).
-        self._t = {k: self.typestore.types[k] for k in (
-            "builtin_interfaces/msg/Time", "std_msgs/msg/Header", "geometry_msgs/msg/Vector3",
-            "geometry_msgs/msg/Wrench", "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Point",
-            "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/Pose", "geometry_msgs/msg/PoseStamped",
-            "geometry_msgs/msg/Transform", "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage",
-            "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo",
-            "sensor_msgs/msg/RegionOfInterest",
-        )}  # fmt: skip
+        self._t = {
+            k: self.typestore.types[k]
+            for k in (
+                "builtin_interfaces/msg/Time",
+                "std_msgs/msg/Header",
+                "geometry_msgs/msg/Vector3",
+                "geometry_msgs/msg/Wrench",
+                "geometry_msgs/msg/WrenchStamped",
+                "geometry_msgs/msg/Point",
+                "geometry_msgs/msg/Quaternion",
+                "geometry_msgs/msg/Pose",
+                "geometry_msgs/msg/PoseStamped",
+                "geometry_msgs/msg/Transform",
+                "geometry_msgs/msg/TransformStamped",
+                "tf2_msgs/msg/TFMessage",
+                "sensor_msgs/msg/Image",
+                "sensor_msgs/msg/CompressedImage",
+                "sensor_msgs/msg/CameraInfo",
+                "sensor_msgs/msg/RegionOfInterest",
+            )
+        }
 
     # ----------------------------------------------------------------- custom types, raw writes
     def register_types(self, msgdef: str, msgtype: str) -> None:
@@ -210,7 +230,9 @@ class RecordingWriter:
         seq = self._seq[key]
         self._seq[key] = seq + 1
         if self._mcap is not None:
-            self._mcap.add_message(conn, log_time=int(log_t_ns), publish_time=int(log_t_ns), data=bytes(data), sequence=seq)
+            self._mcap.add_message(
+                conn, log_time=int(log_t_ns), publish_time=int(log_t_ns), data=bytes(data), sequence=seq
+            )
         else:
             assert self._bag is not None
             self._bag.write(conn, int(log_t_ns), data)
@@ -304,8 +326,10 @@ class RecordingWriter:
         channels = _IMAGE_CHANNELS[encoding]
         want_ndim = 2 if channels == 1 else 3
         if img.dtype != np.uint8 or img.ndim != want_ndim or (channels == 3 and img.shape[2] != 3):
-            raise ValueError(f"{encoding} image: expected uint8 {'(H,W)' if channels == 1 else '(H,W,3)'}, "
-                             f"got {img.dtype} {img.shape}")  # fmt: skip
+            raise ValueError(
+                f"{encoding} image: expected uint8 {'(H,W)' if channels == 1 else '(H,W,3)'}, "
+                f"got {img.dtype} {img.shape}"
+            )
         if encoding == "bgr8":
             img = img[:, :, ::-1]
         h, w = img.shape[:2]
@@ -314,7 +338,9 @@ class RecordingWriter:
         msg = self._t[mt](self._hdr(topic, mt, stamp_ns, frame_id), h, w, encoding, 0, w * channels, data)
         self.write_raw(topic, mt, log_t_ns, msg)
 
-    def write_wrench(self, topic: str, stamp_ns: int, log_t_ns: int, wrench6: Sequence[float], frame_id: str = "tcp") -> None:
+    def write_wrench(
+        self, topic: str, stamp_ns: int, log_t_ns: int, wrench6: Sequence[float], frame_id: str = "tcp"
+    ) -> None:
         """geometry_msgs/WrenchStamped: Fx,Fy,Fz [N], Tx,Ty,Tz [N m]."""
         mt = "geometry_msgs/msg/WrenchStamped"
         payload = self._pack_fixed(topic, mt, stamp_ns, (frame_id,), _floats(wrench6, 6))
@@ -348,8 +374,15 @@ class RecordingWriter:
         pose = t["geometry_msgs/msg/Pose"](t["geometry_msgs/msg/Point"](*p), t["geometry_msgs/msg/Quaternion"](*q))
         self.write_raw(topic, mt, log_t_ns, t[mt](self._hdr(topic, mt, stamp_ns, frame_id), pose))
 
-    def _transform_stamped(self, stamp_ns: int, pos3: Sequence[float], quat_xyzw: Sequence[float],
-                           frame_id: str, child_frame_id: str, seq: int) -> Any:  # fmt: skip
+    def _transform_stamped(
+        self,
+        stamp_ns: int,
+        pos3: Sequence[float],
+        quat_xyzw: Sequence[float],
+        frame_id: str,
+        child_frame_id: str,
+        seq: int,
+    ) -> Any:
         t = self._t
         tf = t["geometry_msgs/msg/Transform"](
             t["geometry_msgs/msg/Vector3"](*[float(v) for v in pos3]),
@@ -374,7 +407,9 @@ class RecordingWriter:
             self.write_serialized(topic, mt, log_t_ns, payload)
             return
         seq = self._seq.get((topic, mt, ""), 0)
-        self.write_raw(topic, mt, log_t_ns, self._transform_stamped(stamp_ns, pos3, quat_xyzw, frame_id, child_frame_id, seq))
+        self.write_raw(
+            topic, mt, log_t_ns, self._transform_stamped(stamp_ns, pos3, quat_xyzw, frame_id, child_frame_id, seq)
+        )
 
     def write_tf(
         self,
@@ -409,8 +444,19 @@ class RecordingWriter:
         w, h = int(size_wh[0]), int(size_wh[1])
         roi = self._t["sensor_msgs/msg/RegionOfInterest"](0, 0, 0, 0, False)
         d = np.asarray(distortion, np.float64)
-        msg = self._t[mt](self._hdr(topic, mt, stamp_ns, frame_id), h, w, distortion_model, d, k.reshape(-1),
-                          np.eye(3).reshape(-1), p, 0, 0, roi)  # fmt: skip
+        msg = self._t[mt](
+            self._hdr(topic, mt, stamp_ns, frame_id),
+            h,
+            w,
+            distortion_model,
+            d,
+            k.reshape(-1),
+            np.eye(3).reshape(-1),
+            p,
+            0,
+            0,
+            roi,
+        )
         self.write_raw(topic, mt, log_t_ns, msg)
 
     def write_metadata(self, name: str, values: dict[str, str]) -> None:

@@ -40,8 +40,23 @@ __all__ = [
 ]
 
 _MAX_HEADER_BYTES = 100 * 2**20  # safetensors' own limit
-_DTYPE_BYTES = {"BOOL": 1, "U8": 1, "I8": 1, "F8_E4M3": 1, "F8_E5M2": 1, "I16": 2, "U16": 2, "F16": 2, "BF16": 2,
-                "I32": 4, "U32": 4, "F32": 4, "I64": 8, "U64": 8, "F64": 8}  # fmt: skip
+_DTYPE_BYTES = {
+    "BOOL": 1,
+    "U8": 1,
+    "I8": 1,
+    "F8_E4M3": 1,
+    "F8_E5M2": 1,
+    "I16": 2,
+    "U16": 2,
+    "F16": 2,
+    "BF16": 2,
+    "I32": 4,
+    "U32": 4,
+    "F32": 4,
+    "I64": 8,
+    "U64": 8,
+    "F64": 8,
+}
 
 
 def read_json(path: Path) -> Any:
@@ -85,7 +100,9 @@ def safetensors_header(path: Path) -> dict[str, tuple[str, tuple[int, ...]]]:
         except (KeyError, TypeError, ValueError):
             raise CheckpointError(f"{path}: corrupt safetensors header (entry {name!r})") from None
         if min(shape, default=0) < 0 or not 0 <= lo <= hi or hi - lo != nbytes:
-            raise CheckpointError(f"{path}: corrupt safetensors header ({name}: shape {shape} {dtype}, bytes {lo}..{hi})")
+            raise CheckpointError(
+                f"{path}: corrupt safetensors header ({name}: shape {shape} {dtype}, bytes {lo}..{hi})"
+            )
         spans.append((lo, hi))
         out[name] = (dtype, shape)
     spans.sort()
@@ -95,7 +112,9 @@ def safetensors_header(path: Path) -> dict[str, tuple[str, tuple[int, ...]]]:
             raise CheckpointError(f"{path}: corrupt safetensors header (overlapping tensors)")
         end = hi
     if 8 + n + end != size:
-        raise CheckpointError(f"{path}: truncated or corrupt safetensors file ({size} bytes, the header needs {8 + n + end})")
+        raise CheckpointError(
+            f"{path}: truncated or corrupt safetensors file ({size} bytes, the header needs {8 + n + end})"
+        )
     return out
 
 
@@ -134,7 +153,11 @@ def check_against_weights(path: Path, cfg: Any, build: Any, header: dict[str, tu
     if missing or extra or wrong:
         what = [f"{len(missing)} missing (e.g. {missing[0]})"] if missing else []
         what += [f"{len(extra)} unexpected (e.g. {extra[0]})"] if extra else []
-        what += [f"{len(wrong)} of other shapes (e.g. {wrong[0]}: config {want[wrong[0]]}, weights {have[wrong[0]]})"] if wrong else []
+        what += (
+            [f"{len(wrong)} of other shapes (e.g. {wrong[0]}: config {want[wrong[0]]}, weights {have[wrong[0]]})"]
+            if wrong
+            else []
+        )
         raise CheckpointError(f"{path}: config does not match the weights: " + ", ".join(what))
 
 
@@ -151,7 +174,9 @@ def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tens
     tensors = {}
     for idx, state in sd["state"].items():
         for key, value in state.items():
-            tensors[f"optim/{idx}/{key}"] = value.detach().cpu().contiguous() if torch.is_tensor(value) else torch.tensor(value)
+            tensors[f"optim/{idx}/{key}"] = (
+                value.detach().cpu().contiguous() if torch.is_tensor(value) else torch.tensor(value)
+            )
     return tensors, {"param_groups": sd["param_groups"]}
 
 
@@ -214,7 +239,9 @@ def load_train_state(
     want = {f"model/{k}": tuple(v.shape) for k, v in model.state_dict().items()}
     wrong = sorted(k for k, shape in want.items() if k not in header or header[k][1] != shape)
     if wrong:
-        raise CheckpointError(f"{weights}: does not match the run's model ({len(wrong)} weights missing or of other shapes, e.g. {wrong[0]})")
+        raise CheckpointError(
+            f"{weights}: does not match the run's model ({len(wrong)} weights missing or of other shapes, e.g. {wrong[0]})"
+        )
     tensors = load_weights(weights)
     meta = read_json(found / "train_state.json")
     try:

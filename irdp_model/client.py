@@ -99,7 +99,11 @@ def unpack(data: bytes) -> dict[str, Any]:
 
 def encode_array(a: Any) -> dict[str, Any]:
     a = np.ascontiguousarray(a)
-    return {"dtype": a.dtype.newbyteorder("<").str, "shape": list(a.shape), "data": a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()}
+    return {
+        "dtype": a.dtype.newbyteorder("<").str,
+        "shape": list(a.shape),
+        "data": a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes(),
+    }
 
 
 def decode_array(d: dict[str, Any]) -> np.ndarray:
@@ -123,14 +127,21 @@ def encode_observation(obs: Any, image_format: str = "png", jpeg_quality: int = 
     A row carries wrench_tcp and wrench_world (the server picks the policy's); an ObsRow carries
     the policy's wrench already."""
     if isinstance(obs, dict):
-        out = {"tcp_pos_m": encode_array(obs["tcp_pos"]), "tcp_quat_xyzw": encode_array(obs["tcp_quat"]),
-               "wrench_tcp": encode_array(obs["wrench_tcp"]), "wrench_world": encode_array(obs["wrench_world"])}  # fmt: skip
+        out = {
+            "tcp_pos_m": encode_array(obs["tcp_pos"]),
+            "tcp_quat_xyzw": encode_array(obs["tcp_quat"]),
+            "wrench_tcp": encode_array(obs["wrench_tcp"]),
+            "wrench_world": encode_array(obs["wrench_world"]),
+        }
         image = obs.get("camera0_rgb")
         if "t_ns" in obs:
             out["t_ns"] = int(obs["t_ns"])
     else:
-        out = {"tcp_pos_m": encode_array(obs.tcp_pos_m), "tcp_quat_xyzw": encode_array(obs.tcp_quat_xyzw),
-               "wrench": encode_array(obs.wrench)}  # fmt: skip
+        out = {
+            "tcp_pos_m": encode_array(obs.tcp_pos_m),
+            "tcp_quat_xyzw": encode_array(obs.tcp_quat_xyzw),
+            "wrench": encode_array(obs.wrench),
+        }
         image = obs.image
     if image is not None:
         out["image"] = encode_image(image, image_format, jpeg_quality)
@@ -144,8 +155,13 @@ def encode_observation(obs: Any, image_format: str = "png", jpeg_quality: int = 
 class PolicyClient:
     """A 10 Hz loop's handle on `irdp-serve`: hello / reset / act, one request at a time."""
 
-    def __init__(self, endpoint: str = "tcp://127.0.0.1:5555", timeout_s: float = 2.0,
-                 image_format: str = "png", jpeg_quality: int = 90) -> None:  # fmt: skip
+    def __init__(
+        self,
+        endpoint: str = "tcp://127.0.0.1:5555",
+        timeout_s: float = 2.0,
+        image_format: str = "png",
+        jpeg_quality: int = 90,
+    ) -> None:
         """`timeout_s`: how long a reply may take before ServerUnavailable (the first act also
         warms the model up); `image_format`: png (lossless, default) or jpeg (smaller, lossy:
         the policy then sees other pixels than the dataset stored)."""
@@ -202,13 +218,23 @@ class PolicyClient:
         """One control step: the observation row in, the target to command out."""
         reply = self.request("act", obs=encode_observation(observation, self.image_format, self.jpeg_quality))
         t = reply["target"]
-        return ServedTarget(decode_array(t["pos_m"]).copy(), decode_array(t["quat_xyzw"]).copy(), int(t["chunk_row"]),
-                            int(t["fast_step"]), bool(t["refreshed"]), list(reply.get("limited", [])))  # fmt: skip
+        return ServedTarget(
+            decode_array(t["pos_m"]).copy(),
+            decode_array(t["quat_xyzw"]).copy(),
+            int(t["chunk_row"]),
+            int(t["fast_step"]),
+            bool(t["refreshed"]),
+            list(reply.get("limited", [])),
+        )
 
     def ping(self, observation: Any = None) -> None:
         """A round trip without a policy step (with an observation: encoded, sent and decoded as
         by act): is the server there, and what does the transport cost."""
-        fields = {} if observation is None else {"obs": encode_observation(observation, self.image_format, self.jpeg_quality)}
+        fields = (
+            {}
+            if observation is None
+            else {"obs": encode_observation(observation, self.image_format, self.jpeg_quality)}
+        )
         self.request("ping", **fields)
 
     def close(self) -> None:

@@ -36,7 +36,9 @@ class TrainConfig:
     grad_clip: float = 1.0  # max global gradient norm; 0 disables
     val_every: int = 500  # steps between validations (and periodic checkpoints); 0 disables
     val_batches: int = 4  # validation batches per validation
-    ckpt_every: int = 1000  # steps between kept periodic checkpoints `step_XXXXXXX/` ("last/" is updated at each validation)
+    ckpt_every: int = (
+        1000  # steps between kept periodic checkpoints `step_XXXXXXX/` ("last/" is updated at each validation)
+    )
     log_every: int = 10  # steps between JSONL metric rows
     workers: int = 2  # data-loader worker processes (0: load in the main process)
     seed: int = 0  # seeds the split, data order, augmentation, noise and init
@@ -101,11 +103,18 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "sample": {"diffusion": {"prediction": "sample"}},
     "rot6d": {"window": {"rotation": "6d"}},
     "absolute": {"window": {"relative_actions": False}},
-    "dp": {"model": {"denoiser": "unet", "force_input": "none"}, "window": {"aux_target": "none"},
-           "diffusion": {"prediction": "eps"}},
+    "dp": {
+        "model": {"denoiser": "unet", "force_input": "none"},
+        "window": {"aux_target": "none"},
+        "diffusion": {"prediction": "eps"},
+    },
     # RDP (Xue et al. 2025): an asymmetric tokenizer, then the DP network diffusing its latent (irdp_model/rdp.py)
-    "rdp": {"architecture": "rdp", "model": {"denoiser": "unet", "force_input": "none"}, "window": {"aux_target": "none"},
-            "diffusion": {"prediction": "eps"}},
+    "rdp": {
+        "architecture": "rdp",
+        "model": {"denoiser": "unet", "force_input": "none"},
+        "window": {"aux_target": "none"},
+        "diffusion": {"prediction": "eps"},
+    },
 }
 
 

@@ -24,12 +24,17 @@ def obs_row(row: dict[str, Any], wrench_key: str, use_images: bool) -> Any:
 
     if use_images and row.get("camera0_rgb") is None:
         raise ConfigError("observation: this policy reads images, the row has no camera0_rgb")
-    return ObsRow(row.get("camera0_rgb") if use_images else None, np.asarray(row["tcp_pos"]), np.asarray(row["tcp_quat"]),
-                  np.asarray(row[wrench_key]))  # fmt: skip
+    return ObsRow(
+        row.get("camera0_rgb") if use_images else None,
+        np.asarray(row["tcp_pos"]),
+        np.asarray(row["tcp_quat"]),
+        np.asarray(row[wrench_key]),
+    )
 
 
-def run_rows(checkpoint: str | Path, rows: dict[str, np.ndarray], *, seed: int = 0, exec_horizon: int = 6,
-             latency_steps: int = 1) -> dict[str, np.ndarray]:  # fmt: skip
+def run_rows(
+    checkpoint: str | Path, rows: dict[str, np.ndarray], *, seed: int = 0, exec_horizon: int = 6, latency_steps: int = 1
+) -> dict[str, np.ndarray]:
     """The runner's targets for each row in turn (one episode, reset with `seed`)."""
     from irdp_model.inference import InferenceConfig, make_runner
     from irdp_model.policy import Policy

@@ -43,6 +43,7 @@ class DiffusionConfig:
 
 def _squared_cosine_alphas_cumprod(n_steps: int, max_beta: float = 0.999) -> torch.Tensor:
     """Nichol & Dhariwal's cosine schedule ("squaredcos_cap_v2"), betas capped at max_beta."""
+
     def alpha_bar(t: float) -> float:
         return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
 
@@ -84,7 +85,9 @@ class NoiseSchedule:
         key = (batch, device)
         if key not in self._step_batches:
             with torch.inference_mode(False):  # ordinary tensors, whatever mode the first call ran in
-                self._step_batches[key] = [torch.full((batch,), k, dtype=torch.long, device=device) for k in self.timesteps()]
+                self._step_batches[key] = [
+                    torch.full((batch,), k, dtype=torch.long, device=device) for k in self.timesteps()
+                ]
         return self._step_batches[key]
 
     def ddim_step(self, out: torch.Tensor, k: int, k_prev: int, x: torch.Tensor) -> torch.Tensor:
@@ -95,7 +98,12 @@ class NoiseSchedule:
         if coefs is None:
             abar = self.alphas_cumprod[k].item()
             abar_prev = self.alphas_cumprod[k_prev].item() if k_prev >= 0 else 1.0
-            coefs = self._ddim_coefs[(k, k_prev)] = (math.sqrt(abar), math.sqrt(1.0 - abar), math.sqrt(abar_prev), math.sqrt(1.0 - abar_prev))
+            coefs = self._ddim_coefs[(k, k_prev)] = (
+                math.sqrt(abar),
+                math.sqrt(1.0 - abar),
+                math.sqrt(abar_prev),
+                math.sqrt(1.0 - abar_prev),
+            )
         a, s, a_prev, s_prev = coefs
         if self.cfg.prediction == "eps":
             x0, eps = (x - s * out) / a, out

@@ -59,7 +59,9 @@ class PackedWeight(torch.Tensor):
         w, b = weight.detach().float().contiguous(), None if bias is None else bias.detach().float().contiguous()
         if kind == "int8":
             scale = (w.abs().amax(dim=1) / 127.0).clamp_min(1e-12).double()  # symmetric, per output channel
-            with warnings.catch_warnings():  # torch 2.13 marks the quantized tensor type deprecated; the fbgemm kernel still takes it
+            with (
+                warnings.catch_warnings()
+            ):  # torch 2.13 marks the quantized tensor type deprecated; the fbgemm kernel still takes it
                 warnings.simplefilter("ignore", UserWarning)
                 q = torch.quantize_per_channel(w, scale, torch.zeros(w.shape[0], dtype=torch.long), 0, torch.qint8)
             self.packed = torch.ops.quantized.linear_prepack(q, b)
@@ -77,12 +79,16 @@ class PackedWeight(torch.Tensor):
         if func is _LINEAR:
             x, w = args[0], args[1]
             if (args[2] if len(args) > 2 else (kwargs or {}).get("bias")) is not w.bias_ref:
-                raise ValueError("PackedWeight: F.linear called with a bias other than the packed one")  # it is packed with the weight
+                raise ValueError(
+                    "PackedWeight: F.linear called with a bias other than the packed one"
+                )  # it is packed with the weight
             if x.dim() == 2 and x.dtype is torch.float32:
                 return w.kernel(x, w.packed)
             shape = x.shape  # the kernels take 2-D fp32
             return w.kernel(x.reshape(-1, shape[-1]).float(), w.packed).view(*shape[:-1], w.out_features)
-        raise TypeError(f"PackedWeight supports only F.linear (inference fast path), got {getattr(func, '__name__', func)}")
+        raise TypeError(
+            f"PackedWeight supports only F.linear (inference fast path), got {getattr(func, '__name__', func)}"
+        )
 
     def __repr__(self) -> str:
         return f"PackedWeight({self.kind}, out_features={self.out_features})"

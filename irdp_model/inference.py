@@ -87,7 +87,9 @@ class InferenceConfig:
     seed: int = 0  # seeds the initial-noise generator at every reset (same seed, same rollout)
     record_attention: bool = False  # keep first-layer attention to visual vs force tokens per step
     incremental: bool = True  # run the denoiser only on prefix rows whose inputs changed (transformer; see above)
-    fast_path: str = "none"  # int8 / fp16: the denoiser's linear layers on a converted copy (irdp_model/fast_path.py); none: fp32
+    fast_path: str = (
+        "none"  # int8 / fp16: the denoiser's linear layers on a converted copy (irdp_model/fast_path.py); none: fp32
+    )
 
     def __post_init__(self) -> None:
         if self.mode not in ("auto", "closed_loop", "receding"):
@@ -173,17 +175,25 @@ class _ChunkState:
                 fast = policy.encode_fast(wrench)
                 self.gru_rows = policy.config.window.horizon
             elif s0 < n:  # a row's fast token depends on the wrench rows up to it only
-                w_n = policy.normalizer.normalize("wrench", torch.as_tensor(np.asarray(wrench[s0:], np.float32), device=self.slow.tokens.device)[None])
+                w_n = policy.normalizer.normalize(
+                    "wrench", torch.as_tensor(np.asarray(wrench[s0:], np.float32), device=self.slow.tokens.device)[None]
+                )
                 fast = torch.cat([self.fast[:, :s0], model.encode_fast(w_n, state=self.fast[:, s0 - 1])], dim=1)
                 self.gru_rows = n - s0
             else:
                 fast, self.gru_rows = self.fast[:, :n], 0
-            start = min(s0, 0 if self.done is None else self.done.shape[1])  # rows before it: same noise, same fast tokens
+            start = min(
+                s0, 0 if self.done is None else self.done.shape[1]
+            )  # rows before it: same noise, same fast tokens
             self.last_rows = n - start
             out = self.done[:, :n] if self.done is not None else None
             if n > start:
                 fast_new, steps = fast[:, start:], iter(self.cache.steps)
-                x = ddim_sample(lambda z, k: model.denoise(z, k, self.slow, fast_new, next(steps), start), noise[:, start:n], policy.schedule)
+                x = ddim_sample(
+                    lambda z, k: model.denoise(z, k, self.slow, fast_new, next(steps), start),
+                    noise[:, start:n],
+                    policy.schedule,
+                )
                 out = x if start == 0 else torch.cat([self.done[:, :start], x], dim=1)
             self.wrench, self.fast, self.done = np.array(wrench, copy=True), fast, out
         return fast, out.clone()  # the prefix outside inference mode: an ordinary tensor for the caller
@@ -204,7 +214,9 @@ class Runner:
         if cfg.record_attention and not self._attn:
             raise ConfigError("inference.record_attention: this model has no attention layers (the U-Net baseline)")
         # attention figures need the weights of the full call, so recording turns the incremental path off
-        self._incremental = cfg.incremental and not cfg.record_attention and isinstance(self.model.denoiser, CausalTransformerDenoiser)
+        self._incremental = (
+            cfg.incremental and not cfg.record_attention and isinstance(self.model.denoiser, CausalTransformerDenoiser)
+        )
         self._cache: _ChunkState | None = None
         self.reset()
 
@@ -238,7 +250,9 @@ class Runner:
         idx = self._obs_window(t)
         images = np.stack([self.images[j] for j in idx]) if self.policy.config.window.use_images else None
         wrench = np.stack([self.wrench[j] for j in idx]) if self.model.slow_force_proj is not None else None
-        return self.policy.encode_slow(images, np.stack([self.pos[j] for j in idx]), np.stack([self.quat[j] for j in idx]), wrench)
+        return self.policy.encode_slow(
+            images, np.stack([self.pos[j] for j in idx]), np.stack([self.quat[j] for j in idx]), wrench
+        )
 
     def _refresh(self) -> None:
         """The slow loop: encode the newest slow observation, draw A^K, cache both."""
@@ -298,7 +312,9 @@ class ConsistentRunner(Runner):
 
     def __init__(self, policy: Policy, cfg: InferenceConfig) -> None:
         if not policy.model.uses_fast:
-            raise ConfigError(f"inference.mode: closed_loop needs a model with SSL (force_input 'fast'), got {policy.config.model.force_input!r}")
+            raise ConfigError(
+                f"inference.mode: closed_loop needs a model with SSL (force_input 'fast'), got {policy.config.model.force_input!r}"
+            )
         super().__init__(policy, cfg)
 
     def fast_step(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -330,7 +346,9 @@ class RecedingHorizonRunner(Runner):
             self._refresh()
             fast = None
             if self.model.uses_fast:  # an SSL model run open loop: the newest wrench held over the chunk
-                fast = self.policy.encode_fast(chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, self.horizon, self.lag))
+                fast = self.policy.encode_fast(
+                    chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, self.horizon, self.lag)
+                )
             t = self.chunk_start
             self._chunk = self.policy.decode(self._sample(fast, self.noise), self.pos[t], self.quat[t])
         i = self.step_index - self.chunk_start
@@ -342,7 +360,9 @@ def make_runner(policy: Policy, cfg: InferenceConfig | None = None) -> Runner:
     cfg = cfg or InferenceConfig()
     if policy.config.architecture == "rdp":  # RDP's slow-fast loop: latent per chunk, decoded with the newest force
         if cfg.fast_path != "none":
-            raise ConfigError(f"fast_path: packs the transformer denoiser's weights; an RDP policy has none, got {cfg.fast_path!r}")
+            raise ConfigError(
+                f"fast_path: packs the transformer denoiser's weights; an RDP policy has none, got {cfg.fast_path!r}"
+            )
         from irdp_model.rdp_runner import RDPRunner
 
         return RDPRunner(policy, cfg)

@@ -40,14 +40,25 @@ def require_wandb(project: str | None) -> Any:
 
 def _scalars(row: dict[str, Any]) -> dict[str, float]:
     """The row's finite numbers (bools and strings are left to the JSON file)."""
-    return {k: float(v) for k, v in row.items() if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)}
+    return {
+        k: float(v)
+        for k, v in row.items()
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    }
 
 
 class MetricsLogger:
     """Writes each metrics row to every enabled sink; `close()` ends them (also as a context manager)."""
 
-    def __init__(self, out: str | Path, *, enabled: bool = True, wandb_project: str | None = None,
-                 config: dict[str, Any] | None = None, resume_step: int | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        out: str | Path,
+        *,
+        enabled: bool = True,
+        wandb_project: str | None = None,
+        config: dict[str, Any] | None = None,
+        resume_step: int | None = None,
+    ) -> None:
         self.out = Path(out)
         self.enabled = enabled
         self.jsonl = self.out / "metrics.jsonl"

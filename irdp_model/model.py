@@ -51,7 +51,9 @@ class ModelConfig:
     """Network shape and variant switches (one code path for every variant)."""
 
     denoiser: Literal["transformer", "unet"] = "transformer"  # unet: the CNN Diffusion Policy baseline
-    force_input: Literal["fast", "slow", "none"] = "fast"  # fast: SSL; slow: force as slow obs (w/o SSL); none: vision only
+    force_input: Literal["fast", "slow", "none"] = (
+        "fast"  # fast: SSL; slow: force as slow obs (w/o SSL); none: vision only
+    )
     d_model: int = 192  # token width of the transformer (paper preset: 768)
     n_layers: int = 4  # decoder blocks (paper preset: 7)
     n_heads: int = 4  # attention heads (paper preset: 4)
@@ -68,7 +70,9 @@ class ModelConfig:
         if self.vision_width < 16 or self.vision_width % 16:
             raise ConfigError(f"model.vision_width: expected a multiple of 16, got {self.vision_width}")
         if self.denoiser == "unet" and self.force_input == "fast":
-            raise ConfigError("model.force_input: expected 'slow' or 'none' with the unet denoiser (it is not causal), got 'fast'")
+            raise ConfigError(
+                "model.force_input: expected 'slow' or 'none' with the unet denoiser (it is not causal), got 'fast'"
+            )
 
 
 # --------------------------------------------------------------------------------------------
@@ -103,7 +107,9 @@ class ResNet18GN(nn.Module):
 
     def __init__(self, width: int = 64) -> None:
         super().__init__()
-        self.stem = nn.Sequential(nn.Conv2d(3, width, 7, 2, 3, bias=False), _gn(width), nn.ReLU(), nn.MaxPool2d(3, 2, 1))
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, width, 7, 2, 3, bias=False), _gn(width), nn.ReLU(), nn.MaxPool2d(3, 2, 1)
+        )
         layers, c = [], width
         for i, c_out in enumerate((width, 2 * width, 4 * width, 8 * width)):
             layers += [_BasicBlock(c, c_out, 1 if i == 0 else 2), _BasicBlock(c_out, c_out, 1)]
@@ -210,8 +216,15 @@ class Attention(nn.Module):
         b = x.shape[0] if batch is None else batch
         return _linear(self._modules["kv"], x).view(b, -1, 2, self.h, self.dk).permute(2, 0, 3, 1, 4)
 
-    def forward(self, x: torch.Tensor, batch: int, mask: torch.Tensor | None, kv: torch.Tensor | None = None,
-                cache: KVCache | None = None, pos: int = 0) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        batch: int,
+        mask: torch.Tensor | None,
+        kv: torch.Tensor | None = None,
+        cache: KVCache | None = None,
+        pos: int = 0,
+    ) -> torch.Tensor:
         """x (B * Lq, D), the rows of `batch` = B sequences, attends where mask (Lq, Lk) is True (None:
         everywhere) to kv, (2, B, heads, Lk, dk) or a (keys, values) pair (cross-attention) or, when kv is None, to its own
         keys/values (self-attention); with a cache, x holds rows pos .. pos + Lq - 1 of each
@@ -233,7 +246,9 @@ class Attention(nn.Module):
             self.weights = w.detach()
             y = w @ v
         else:
-            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
+            y = F.scaled_dot_product_attention(
+                q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0
+            )
         p = self._modules["out"]._parameters
         return F.linear((y if n == 1 else y.transpose(1, 2)).reshape(x.shape), p["weight"], p["bias"])
 
@@ -247,25 +262,42 @@ class DecoderBlock(nn.Module):
         self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
         self.self_attn = Attention(d, cfg.n_heads, cfg.dropout)
         self.cross_attn = Attention(d, cfg.n_heads, cfg.dropout)
-        self.mlp = nn.Sequential(nn.Linear(d, cfg.mlp_ratio * d), nn.GELU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.mlp_ratio * d, d))
+        self.mlp = nn.Sequential(
+            nn.Linear(d, cfg.mlp_ratio * d), nn.GELU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.mlp_ratio * d, d)
+        )
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, x: torch.Tensor, batch: int, mem_kv: torch.Tensor, self_mask: torch.Tensor | None, cross_mask: torch.Tensor | None,
-                cache: KVCache | None = None, pos: int = 0) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        batch: int,
+        mem_kv: torch.Tensor,
+        self_mask: torch.Tensor | None,
+        cross_mask: torch.Tensor | None,
+        cache: KVCache | None = None,
+        pos: int = 0,
+    ) -> torch.Tensor:
         """x (B * L, D): rows pos .. pos + L - 1 of `batch` = B sequences (pos > 0 only with a cache
         of the earlier rows' self-attention K/V)."""
         m, train = self._modules, self.training
         n1, n2, n3 = m["norm1"], m["norm2"], m["norm3"]
         shape = n1.normalized_shape
         p = n1._parameters
-        y = m["self_attn"].forward(torch.layer_norm(x, shape, p["weight"], p["bias"], n1.eps), batch, self_mask, cache=cache, pos=pos)
+        y = m["self_attn"].forward(
+            torch.layer_norm(x, shape, p["weight"], p["bias"], n1.eps), batch, self_mask, cache=cache, pos=pos
+        )
         x = x + (m["drop"](y) if train else y)
         p = n2._parameters
-        y = m["cross_attn"].forward(torch.layer_norm(x, shape, p["weight"], p["bias"], n2.eps), batch, cross_mask, kv=mem_kv)
+        y = m["cross_attn"].forward(
+            torch.layer_norm(x, shape, p["weight"], p["bias"], n2.eps), batch, cross_mask, kv=mem_kv
+        )
         x = x + (m["drop"](y) if train else y)
         fc1, act, fc_drop, fc2 = m["mlp"]._modules.values()
         p, p1, p2 = n3._parameters, fc1._parameters, fc2._parameters
-        y = F.gelu(F.linear(torch.layer_norm(x, shape, p["weight"], p["bias"], n3.eps), p1["weight"], p1["bias"]), approximate=act.approximate)
+        y = F.gelu(
+            F.linear(torch.layer_norm(x, shape, p["weight"], p["bias"], n3.eps), p1["weight"], p1["bias"]),
+            approximate=act.approximate,
+        )
         y = F.linear(fc_drop(y) if train else y, p2["weight"], p2["bias"])
         return x + (m["drop"](y) if train else y)
 
@@ -306,8 +338,10 @@ class DenoiserCache:
             mem[:, :, :, :, :1] = blk.cross_attn.keys_values(time)[:, :, None]
             mem[:, :, :, :, 1 : self.n_mem] = kv_slow[:, None]
             self.memory.append(mem)
-        self.steps = [_StepCache(self, i, [KVCache(torch.empty(2, b, heads, h, dk, device=dev, dtype=dt)) for _ in den.blocks])
-                      for i in range(len(self.timesteps))]  # fmt: skip
+        self.steps = [
+            _StepCache(self, i, [KVCache(torch.empty(2, b, heads, h, dk, device=dev, dtype=dt)) for _ in den.blocks])
+            for i in range(len(self.timesteps))
+        ]
         self.fast_rows = 0  # memory rows of fast tokens that are valid
         # per fast step: the (fast tokens, pos, rows) of the call, each step's per-layer memory (K, V) and the masks
         self.src: tuple[torch.Tensor | None, int, int] | None = None
@@ -373,8 +407,15 @@ class CausalTransformerDenoiser(nn.Module):
         """Incremental state for one chunk denoised with DDIM steps `timesteps` from context `slow`."""
         return DenoiserCache(self, slow, timesteps)
 
-    def forward(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None,
-                cache: _StepCache | None = None, pos: int = 0) -> torch.Tensor:
+    def forward(
+        self,
+        noisy: torch.Tensor,
+        k: torch.Tensor,
+        slow: SlowContext,
+        fast: torch.Tensor | None,
+        cache: _StepCache | None = None,
+        pos: int = 0,
+    ) -> torch.Tensor:
         """noisy (B, L, A), fast (B, L, D) -> (B, L, A). Without a cache: rows 0 .. L - 1 (pos must be 0).
         With `cache` (a `DenoiserCache.steps` entry: its DDIM step's time token is in the cache, k
         is not read): rows pos .. pos + L - 1, given that the cache holds rows [0, pos) of this chunk."""
@@ -384,7 +425,9 @@ class CausalTransformerDenoiser(nn.Module):
         if pos + n > self.horizon:
             raise ValueError(f"denoise: expected rows up to the horizon {self.horizon}, got {pos} + {n}")
         if (fast is not None) != (self._parameters.get("fast_pos") is not None):
-            raise ValueError(f"denoise: fast tokens {'given to a model without SSL' if fast is not None else 'missing for an SSL model'}")
+            raise ValueError(
+                f"denoise: fast tokens {'given to a model without SSL' if fast is not None else 'missing for an SSL model'}"
+            )
         if cache is None:
             if pos:
                 raise ValueError("denoise: a position needs a cache of the rows before it")
@@ -396,7 +439,9 @@ class CausalTransformerDenoiser(nn.Module):
             mems, self_mask, cross_mask = self._cached_memory(cache, slow, fast, pos, n)
             kvs = cache.self_kv
         m, (b, rows) = self._modules, noisy.shape[:2]
-        action_pos = self._parameters["action_pos"] if cache is None else cache.chunk.action_pos  # the latter: rows pos .. pos + n - 1
+        action_pos = (
+            self._parameters["action_pos"] if cache is None else cache.chunk.action_pos
+        )  # the latter: rows pos .. pos + n - 1
         x = (_linear(m["action_in"], noisy) + action_pos).view(b * rows, -1)
         for blk, mem, kv in zip(m["blocks"], mems, kvs):
             x = blk.forward(x, b, mem, self_mask, cross_mask, kv, pos)
@@ -411,7 +456,9 @@ class CausalTransformerDenoiser(nn.Module):
             extra = torch.cat([extra, self.fast_tokens(F.pad(fast, (0, 0, 0, h - fast.shape[1])), 0)], dim=1)
         s = slow.tokens.shape[1]
         causal = torch.ones(h, h, dtype=torch.bool, device=dev).tril()
-        cross_mask = torch.cat([torch.ones(h, 1 + s, dtype=torch.bool, device=dev), causal[:, : h if fast is not None else 0]], dim=1)
+        cross_mask = torch.cat(
+            [torch.ones(h, 1 + s, dtype=torch.bool, device=dev), causal[:, : h if fast is not None else 0]], dim=1
+        )
         mems = []
         for blk, kv_slow in zip(self.blocks, slow.kv or self.slow_kv(slow.tokens)):
             kv_ex = blk.cross_attn.keys_values(extra)
@@ -477,29 +524,46 @@ class ConvUnetDenoiser(nn.Module):
         super().__init__()
         dims = (action_dim, *cfg.unet_dims)
         if horizon % (2 ** (len(cfg.unet_dims) - 1)):
-            raise ConfigError(f"window.horizon: expected a multiple of {2 ** (len(cfg.unet_dims) - 1)} for the U-Net, got {horizon}")
+            raise ConfigError(
+                f"window.horizon: expected a multiple of {2 ** (len(cfg.unet_dims) - 1)} for the U-Net, got {horizon}"
+            )
         self.time_dim = cfg.time_dim
-        self.time_mlp = nn.Sequential(nn.Linear(cfg.time_dim, 4 * cfg.time_dim), nn.Mish(), nn.Linear(4 * cfg.time_dim, cfg.time_dim))
+        self.time_mlp = nn.Sequential(
+            nn.Linear(cfg.time_dim, 4 * cfg.time_dim), nn.Mish(), nn.Linear(4 * cfg.time_dim, cfg.time_dim)
+        )
         cond = cfg.time_dim + n_slow_tokens * cfg.d_model
         kk = cfg.unet_kernel
         self.down = nn.ModuleList()
         for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
             last = i == len(dims) - 2
-            self.down.append(nn.ModuleList([
-                _FiLMResBlock(a, b, cond, kk), _FiLMResBlock(b, b, cond, kk),
-                nn.Conv1d(b, b, 3, 2, 1) if not last else nn.Identity(),
-            ]))
+            self.down.append(
+                nn.ModuleList(
+                    [
+                        _FiLMResBlock(a, b, cond, kk),
+                        _FiLMResBlock(b, b, cond, kk),
+                        nn.Conv1d(b, b, 3, 2, 1) if not last else nn.Identity(),
+                    ]
+                )
+            )
         mid = dims[-1]
         self.mid = nn.ModuleList([_FiLMResBlock(mid, mid, cond, kk), _FiLMResBlock(mid, mid, cond, kk)])
         self.up = nn.ModuleList()
         rev = list(reversed(dims[1:]))
         for a, b in zip(rev[:-1], rev[1:]):
-            self.up.append(nn.ModuleList([
-                _FiLMResBlock(2 * a, b, cond, kk), _FiLMResBlock(b, b, cond, kk), nn.ConvTranspose1d(b, b, 4, 2, 1),
-            ]))
+            self.up.append(
+                nn.ModuleList(
+                    [
+                        _FiLMResBlock(2 * a, b, cond, kk),
+                        _FiLMResBlock(b, b, cond, kk),
+                        nn.ConvTranspose1d(b, b, 4, 2, 1),
+                    ]
+                )
+            )
         self.final = nn.Sequential(_ConvBlock(dims[1], dims[1], kk), nn.Conv1d(dims[1], action_dim, 1))
 
-    def forward(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None) -> torch.Tensor:
+    def forward(
+        self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None
+    ) -> torch.Tensor:
         cond = torch.cat([self.time_mlp(sinusoidal_embedding(k, self.time_dim)), slow.tokens.flatten(1)], dim=-1)
         x = noisy.transpose(1, 2)
         skips = []
@@ -522,8 +586,17 @@ class ImplicitRDP(nn.Module):
     """Slow encoder (vision + proprioception [+ force when force_input == 'slow']), fast encoder
     (GRU, SSL only) and a denoiser. See the module docstring for the call sequence."""
 
-    def __init__(self, cfg: ModelConfig, *, action_dim: int, proprio_dim: int, horizon: int, n_obs_steps: int, use_images: bool = True,
-                 fast_lag_steps: int = 0) -> None:
+    def __init__(
+        self,
+        cfg: ModelConfig,
+        *,
+        action_dim: int,
+        proprio_dim: int,
+        horizon: int,
+        n_obs_steps: int,
+        use_images: bool = True,
+        fast_lag_steps: int = 0,
+    ) -> None:
         super().__init__()
         self.cfg, self.horizon, self.n_obs_steps = cfg, horizon, n_obs_steps
         self.fast_lag_steps = fast_lag_steps  # the window's wrench rows lag the chunk rows by this
@@ -545,7 +618,9 @@ class ImplicitRDP(nn.Module):
         """True for SSL models: the force enters as a fast sequence aligned with the chunk."""
         return self.force_encoder is not None
 
-    def encode_slow(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor | None = None) -> SlowContext:
+    def encode_slow(
+        self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor | None = None
+    ) -> SlowContext:
         """images (B, h_o, 3, H, W) in [0, 1] or None, proprio (B, h_o, P), wrench (B, h_o, 6) only for
         force_input == 'slow'. Token order: [image_1..h_o, proprio_1..h_o, force_1..h_o]."""
         tokens = []
@@ -569,8 +644,15 @@ class ImplicitRDP(nn.Module):
         `state` (B, D): continue from the token of the row before wrench[:, 0] (see ForceGRU)."""
         return self.force_encoder(wrench, state) if self.force_encoder is not None else None
 
-    def denoise(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: torch.Tensor | None,
-                cache: _StepCache | None = None, pos: int = 0) -> torch.Tensor:
+    def denoise(
+        self,
+        noisy: torch.Tensor,
+        k: torch.Tensor,
+        slow: SlowContext,
+        fast: torch.Tensor | None,
+        cache: _StepCache | None = None,
+        pos: int = 0,
+    ) -> torch.Tensor:
         """(B, L, A) noisy chunk prefix (L <= horizon), k (B,) diffusion steps -> (B, L, A) model output.
         With `cache` (an entry of `new_cache(...).steps`, transformer only): rows pos .. pos + L - 1."""
         if cache is None and not pos:
@@ -583,15 +665,26 @@ class ImplicitRDP(nn.Module):
             raise ValueError("new_cache: the U-Net denoiser has no incremental mode (it is not causal)")
         return self.denoiser.new_cache(slow, timesteps)
 
-    def encode_window(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor) -> tuple[SlowContext, torch.Tensor | None]:
+    def encode_window(
+        self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor
+    ) -> tuple[SlowContext, torch.Tensor | None]:
         """Both encoders on a dataset window: wrench (B, horizon, 6) one row per chunk row, lagging
         it by `fast_lag_steps`; rows lag .. lag + h_o - 1 are the observed steps that a model
         without SSL takes as slow input."""
         lag, h_o = self.fast_lag_steps, self.n_obs_steps
-        slow = self.encode_slow(images, proprio, wrench[:, lag : lag + h_o] if self.slow_force_proj is not None else None)
+        slow = self.encode_slow(
+            images, proprio, wrench[:, lag : lag + h_o] if self.slow_force_proj is not None else None
+        )
         return slow, self.encode_fast(wrench)
 
-    def forward(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor, noisy: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        images: torch.Tensor | None,
+        proprio: torch.Tensor,
+        wrench: torch.Tensor,
+        noisy: torch.Tensor,
+        k: torch.Tensor,
+    ) -> torch.Tensor:
         """Training call on whole chunks (what DDP wraps)."""
         return self.denoise(noisy, k, *self.encode_window(images, proprio, wrench))
 
@@ -606,7 +699,11 @@ class ImplicitRDP(nn.Module):
         (B, heads, horizon, 1 + S + [horizon]): time, image, proprio, force (slow or fast)."""
         h_o, at = self.n_obs_steps, 1
         layout = {"time": slice(0, 1)}
-        for name, present in (("image", self.vision is not None), ("proprio", True), ("force", self.slow_force_proj is not None)):
+        for name, present in (
+            ("image", self.vision is not None),
+            ("proprio", True),
+            ("force", self.slow_force_proj is not None),
+        ):
             if present:
                 layout[name] = slice(at, at + h_o)
                 at += h_o

@@ -62,8 +62,14 @@ class Normalizer:
         except (AttributeError, KeyError, TypeError, ValueError) as err:
             raise CheckpointError(f"{path}: broken normaliser ({type(err).__name__}: {err})") from None
         for name, (lo, hi) in norm.stats.items():
-            if lo.shape != hi.shape or lo.ndim not in (1, 2) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-                raise CheckpointError(f"{path}: broken normaliser ({name}: min/max of shapes {lo.shape}/{hi.shape}, or not finite)")
+            if (
+                lo.shape != hi.shape
+                or lo.ndim not in (1, 2)
+                or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
+            ):
+                raise CheckpointError(
+                    f"{path}: broken normaliser ({name}: min/max of shapes {lo.shape}/{hi.shape}, or not finite)"
+                )
         return norm
 
     @classmethod

@@ -44,7 +44,12 @@ def versions() -> dict[str, str]:
 
     from irdp_data import __version__
 
-    return {"irdp": __version__, "torch": torch.__version__, "numpy": np.__version__, "safetensors": safetensors.__version__}
+    return {
+        "irdp": __version__,
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "safetensors": safetensors.__version__,
+    }
 
 
 def build_model(cfg: RunConfig) -> ImplicitRDP:
@@ -52,11 +57,24 @@ def build_model(cfg: RunConfig) -> ImplicitRDP:
     if cfg.architecture == "rdp":  # the RDP baseline: tokenizer + latent diffusion
         from irdp_model.rdp import RDP
 
-        return RDP(cfg.rdp, cfg.model, action_dim=action_dim(w), proprio_dim=proprio_dim(w), horizon=w.horizon,  # type: ignore[return-value]
-                   n_obs_steps=w.n_obs_steps, use_images=w.use_images, fast_lag_steps=w.fast_lag_steps)  # fmt: skip
+        return RDP(
+            cfg.rdp,
+            cfg.model,
+            action_dim=action_dim(w),
+            proprio_dim=proprio_dim(w),
+            horizon=w.horizon,  # type: ignore[return-value]
+            n_obs_steps=w.n_obs_steps,
+            use_images=w.use_images,
+            fast_lag_steps=w.fast_lag_steps,
+        )
     return ImplicitRDP(
-        cfg.model, action_dim=action_dim(w), proprio_dim=proprio_dim(w), horizon=w.horizon,
-        n_obs_steps=w.n_obs_steps, use_images=w.use_images, fast_lag_steps=w.fast_lag_steps,
+        cfg.model,
+        action_dim=action_dim(w),
+        proprio_dim=proprio_dim(w),
+        horizon=w.horizon,
+        n_obs_steps=w.n_obs_steps,
+        use_images=w.use_images,
+        fast_lag_steps=w.fast_lag_steps,
     )
 
 
@@ -83,7 +101,14 @@ class ActionChunk:
 
 
 class Policy:
-    def __init__(self, config: RunConfig, model: ImplicitRDP, normalizer: Normalizer, device: str | torch.device = "cpu", step: int = 0) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        model: ImplicitRDP,
+        normalizer: Normalizer,
+        device: str | torch.device = "cpu",
+        step: int = 0,
+    ) -> None:
         self.config = config
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -103,7 +128,9 @@ class Policy:
 
         meta = read_json(path / "config.json")
         if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
-            raise CheckpointError(f"{path / 'config.json'}: expected an object with a 'config' object, got {str(meta)[:60]}")
+            raise CheckpointError(
+                f"{path / 'config.json'}: expected an object with a 'config' object, got {str(meta)[:60]}"
+            )
         # checkpoints written before window.fast_lag_steps existed paired each action with its own step's wrench
         window = meta["config"].get("window", {})
         if isinstance(window, dict):
@@ -125,8 +152,18 @@ class Policy:
         """Write the three files into `path` (an existing folder; the caller makes it atomic)."""
         path = Path(path)
         state = {k: v.detach().cpu().contiguous() for k, v in self.model.state_dict().items()}
-        save_file(state, str(path / "model.safetensors"), metadata={"format": "irdp-policy", "version": str(CHECKPOINT_FORMAT)})
-        meta = {"format": CHECKPOINT_FORMAT, "config": config_to_dict(self.config), "versions": versions(), "step": self.step, **(extra_meta or {})}
+        save_file(
+            state,
+            str(path / "model.safetensors"),
+            metadata={"format": "irdp-policy", "version": str(CHECKPOINT_FORMAT)},
+        )
+        meta = {
+            "format": CHECKPOINT_FORMAT,
+            "config": config_to_dict(self.config),
+            "versions": versions(),
+            "step": self.step,
+            **(extra_meta or {}),
+        }
         (path / "config.json").write_text(json.dumps(meta, indent=1))
         (path / "normalizer.json").write_text(json.dumps(self.normalizer.to_json(), indent=1))
 
@@ -135,13 +172,21 @@ class Policy:
         return torch.as_tensor(np.asarray(x, dtype=np.float32), device=self.device)
 
     @torch.no_grad()
-    def encode_slow(self, images_uint8: np.ndarray | None, tcp_pos_m: np.ndarray, tcp_quat_xyzw: np.ndarray, wrench: np.ndarray | None = None) -> SlowContext:
+    def encode_slow(
+        self,
+        images_uint8: np.ndarray | None,
+        tcp_pos_m: np.ndarray,
+        tcp_quat_xyzw: np.ndarray,
+        wrench: np.ndarray | None = None,
+    ) -> SlowContext:
         """Slow context from the last h_o raw observations: images (h_o, H, W, 3) uint8 RGB (or None
         for a model without images), TCP poses (h_o, 3) + (h_o, 4), and for force_input == 'slow'
         the observed wrench (h_o, 6). Batch size 1."""
         w = self.config.window
         h_o = w.n_obs_steps
-        proprio = make_proprio(np.asarray(tcp_pos_m, np.float64)[None, -h_o:], np.asarray(tcp_quat_xyzw, np.float64)[None, -h_o:], w)
+        proprio = make_proprio(
+            np.asarray(tcp_pos_m, np.float64)[None, -h_o:], np.asarray(tcp_quat_xyzw, np.float64)[None, -h_o:], w
+        )
         proprio_n = self.normalizer.normalize("proprio", self._tensor(proprio))
         imgs = None
         if w.use_images:

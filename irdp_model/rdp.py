@@ -47,7 +47,9 @@ class RDPConfig:
     latent_steps: int = 4  # latent rows per chunk (window.horizon must be a multiple of it)
     latent_dim: int = 4  # channels per latent row (latent_steps x latent_dim numbers per chunk)
     hidden: int = 128  # width of the tokenizer's convolutions, GRU and read-out
-    kl_weight: float = 1e-3  # weight of the KL term (mean over latent numbers) against the MSE (mean over action numbers)
+    kl_weight: float = (
+        1e-3  # weight of the KL term (mean over latent numbers) against the MSE (mean over action numbers)
+    )
     at_steps: int = 2000  # optimiser steps of stage 1 (the tokenizer)
     at_batch_size: int = 64  # windows per tokenizer step (low-dimensional only: cheap)
     at_lr: float = 1e-3  # AdamW learning rate of the tokenizer
@@ -66,9 +68,13 @@ class AsymmetricTokenizer(nn.Module):
     def __init__(self, cfg: RDPConfig, action_dim: int, horizon: int) -> None:
         super().__init__()
         if horizon % cfg.latent_steps:
-            raise ConfigError(f"rdp.latent_steps: expected a divisor of window.horizon {horizon}, got {cfg.latent_steps}")
+            raise ConfigError(
+                f"rdp.latent_steps: expected a divisor of window.horizon {horizon}, got {cfg.latent_steps}"
+            )
         h, self.horizon, self.latent_shape = cfg.hidden, horizon, (cfg.latent_steps, cfg.latent_dim)
-        self.enc = nn.Sequential(nn.Conv1d(action_dim + 6, h, 5, padding=2), nn.Mish(), nn.Conv1d(h, h, 5, padding=2), nn.Mish())
+        self.enc = nn.Sequential(
+            nn.Conv1d(action_dim + 6, h, 5, padding=2), nn.Mish(), nn.Conv1d(h, h, 5, padding=2), nn.Mish()
+        )
         self.enc_out = nn.Conv1d(h, 2 * cfg.latent_dim, 1)  # mean and log-variance per latent row
         self.z_in = nn.Linear(cfg.latent_steps * cfg.latent_dim, h)
         self.pos = nn.Parameter(torch.randn(1, horizon, h) * 0.02)
@@ -94,7 +100,9 @@ class AsymmetricTokenizer(nn.Module):
         return self.head(torch.cat([g, z], dim=-1))[:, :n]  # cut after the head (see the module docstring)
 
 
-def at_loss(at: AsymmetricTokenizer, action: torch.Tensor, wrench: torch.Tensor, eps: torch.Tensor, kl_weight: float) -> tuple[torch.Tensor, dict[str, float]]:
+def at_loss(
+    at: AsymmetricTokenizer, action: torch.Tensor, wrench: torch.Tensor, eps: torch.Tensor, kl_weight: float
+) -> tuple[torch.Tensor, dict[str, float]]:
     """VAE objective on normalised chunks: reconstruction MSE + kl_weight * KL(q || N(0, I)); eps (B, latent_steps, latent_dim)."""
     mean, logvar = at.encode(action, wrench)
     recon = at.decode(mean + eps * (0.5 * logvar).exp(), wrench)
@@ -108,16 +116,34 @@ class RDP(nn.Module):
 
     slow_force_proj = None  # the LDP's slow observation holds no force (images + proprioception)
 
-    def __init__(self, rdp: RDPConfig, model: ModelConfig, *, action_dim: int, proprio_dim: int, horizon: int, n_obs_steps: int,
-                 use_images: bool = True, fast_lag_steps: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        rdp: RDPConfig,
+        model: ModelConfig,
+        *,
+        action_dim: int,
+        proprio_dim: int,
+        horizon: int,
+        n_obs_steps: int,
+        use_images: bool = True,
+        fast_lag_steps: int = 0,
+    ) -> None:
         super().__init__()
         if model.denoiser != "unet" or model.force_input != "none":
-            raise ConfigError(f"model: RDP's latent diffusion is the DP U-Net on slow observations (denoiser 'unet', force_input 'none'), "
-                              f"got {model.denoiser!r}, {model.force_input!r}")  # fmt: skip
+            raise ConfigError(
+                f"model: RDP's latent diffusion is the DP U-Net on slow observations (denoiser 'unet', force_input 'none'), "
+                f"got {model.denoiser!r}, {model.force_input!r}"
+            )
         self.horizon, self.n_obs_steps, self.fast_lag_steps = horizon, n_obs_steps, fast_lag_steps
         self.at = AsymmetricTokenizer(rdp, action_dim, horizon)
-        self.ldp = ImplicitRDP(model, action_dim=rdp.latent_dim, proprio_dim=proprio_dim, horizon=rdp.latent_steps,
-                               n_obs_steps=n_obs_steps, use_images=use_images)  # fmt: skip
+        self.ldp = ImplicitRDP(
+            model,
+            action_dim=rdp.latent_dim,
+            proprio_dim=proprio_dim,
+            horizon=rdp.latent_steps,
+            n_obs_steps=n_obs_steps,
+            use_images=use_images,
+        )
 
     @property
     def uses_fast(self) -> bool:
@@ -131,7 +157,9 @@ class RDP(nn.Module):
     def vision(self) -> nn.Module | None:
         return self.ldp.vision
 
-    def encode_slow(self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor | None = None) -> SlowContext:
+    def encode_slow(
+        self, images: torch.Tensor | None, proprio: torch.Tensor, wrench: torch.Tensor | None = None
+    ) -> SlowContext:
         return self.ldp.encode_slow(images, proprio)
 
     def denoise(self, noisy: torch.Tensor, k: torch.Tensor, slow: SlowContext, fast: Any = None) -> torch.Tensor:

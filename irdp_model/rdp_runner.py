@@ -63,7 +63,9 @@ class RDPRunner(Runner):
 
     def __init__(self, policy: Policy, cfg: InferenceConfig) -> None:
         if not isinstance(policy, RDPPolicy):
-            raise TypeError(f"RDPRunner: expected an RDPPolicy (Policy.load of an RDP checkpoint), got {type(policy).__name__}")
+            raise TypeError(
+                f"RDPRunner: expected an RDPPolicy (Policy.load of an RDP checkpoint), got {type(policy).__name__}"
+            )
         self.latent: torch.Tensor | None = None
         super().__init__(policy, cfg)
 

@@ -62,7 +62,9 @@ def _pose_errors(pred_n: torch.Tensor, action_n: torch.Tensor, normalizer: Norma
 
 
 @torch.no_grad()
-def tokenizer_errors(at: torch.nn.Module, normalizer: Normalizer, dataset: WindowDataset, batch: int = 512) -> dict[str, float]:
+def tokenizer_errors(
+    at: torch.nn.Module, normalizer: Normalizer, dataset: WindowDataset, batch: int = 512
+) -> dict[str, float]:
     """Reconstruction error of the tokenizer on every window of `dataset`: posterior mean decoded
     with the recorded wrench; also decoded with the wrench held at its first row (how much the
     decoder uses the force)."""
@@ -77,26 +79,46 @@ def tokenizer_errors(at: torch.nn.Module, normalizer: Normalizer, dataset: Windo
         held.append(at.decode(mean, w[:, :1].expand_as(w)))
     rec = _pose_errors(torch.cat(recon), action, normalizer, pose)
     hld = _pose_errors(torch.cat(held), action, normalizer, pose)
-    return {"at_val_pos_err_mm": rec["pos_err_mm"], "at_val_rot_err": rec["rot_err"], "at_val_pos_err_held_wrench_mm": hld["pos_err_mm"]}
+    return {
+        "at_val_pos_err_mm": rec["pos_err_mm"],
+        "at_val_rot_err": rec["rot_err"],
+        "at_val_pos_err_held_wrench_mm": hld["pos_err_mm"],
+    }
 
 
 @torch.no_grad()
-def latent_stats(model: RDP, normalizer: Normalizer, dataset: WindowDataset, batch: int = 512) -> tuple[np.ndarray, np.ndarray]:
+def latent_stats(
+    model: RDP, normalizer: Normalizer, dataset: WindowDataset, batch: int = 512
+) -> tuple[np.ndarray, np.ndarray]:
     """(min, max) per latent row and channel of the posterior means of the training windows."""
     action = normalizer.normalize("action", torch.from_numpy(dataset.action))
     wrench = normalizer.normalize("wrench", torch.from_numpy(dataset.wrench))
-    means = torch.cat([model.at.encode(action[i : i + batch], wrench[i : i + batch])[0] for i in range(0, len(action), batch)])
+    means = torch.cat(
+        [model.at.encode(action[i : i + batch], wrench[i : i + batch])[0] for i in range(0, len(action), batch)]
+    )
     return means.amin(0).numpy(), means.amax(0).numpy()
 
 
 def _save_tokenizer(path: Path, at: torch.nn.Module, cfg: Any, normalizer: Normalizer, step: int) -> None:
-    save_file({k: v.detach().cpu().contiguous() for k, v in at.state_dict().items()}, str(path / "tokenizer.safetensors"))
-    (path / "config.json").write_text(json.dumps({"stage": "at", "config": config_to_dict(cfg), "step": step}, indent=1))
+    save_file(
+        {k: v.detach().cpu().contiguous() for k, v in at.state_dict().items()}, str(path / "tokenizer.safetensors")
+    )
+    (path / "config.json").write_text(
+        json.dumps({"stage": "at", "config": config_to_dict(cfg), "step": step}, indent=1)
+    )
     (path / "normalizer.json").write_text(json.dumps(normalizer.to_json(), indent=1))
 
 
-def _train_tokenizer(model: RDP, cfg: Any, out: Path, normalizer: Normalizer, train_set: WindowDataset,
-                     val_set: WindowDataset | None, resume: bool, progress: bool) -> None:  # fmt: skip
+def _train_tokenizer(
+    model: RDP,
+    cfg: Any,
+    out: Path,
+    normalizer: Normalizer,
+    train_set: WindowDataset,
+    val_set: WindowDataset | None,
+    resume: bool,
+    progress: bool,
+) -> None:
     """Stage 1; leaves the tokenizer's EMA weights in `model.at`."""
     r, tc = cfg.rdp, cfg.train
     at = model.at
@@ -134,7 +156,17 @@ def _train_tokenizer(model: RDP, cfg: Any, out: Path, normalizer: Normalizer, tr
         bar.update(1)
         rate = (step - steps0) / max(1e-9, time.perf_counter() - t0)
         if step % tc.log_every == 0:
-            _log(out, {"stage": "at", "step": step, "loss": float(loss.detach()), **parts, "grad_norm": float(grad_norm), "steps_per_s": rate})
+            _log(
+                out,
+                {
+                    "stage": "at",
+                    "step": step,
+                    "loss": float(loss.detach()),
+                    **parts,
+                    "grad_norm": float(grad_norm),
+                    "steps_per_s": rate,
+                },
+            )
         if tc.val_every and step % tc.val_every == 0 and step < r.at_steps:
             _log(out, {"stage": "at", "step": step, **validate()})
             save()
@@ -145,7 +177,9 @@ def _train_tokenizer(model: RDP, cfg: Any, out: Path, normalizer: Normalizer, tr
     at.load_state_dict(ema.state_dict())
 
 
-def _validate_ldp(model: RDP, normalizer: Normalizer, schedule: NoiseSchedule, val_set: WindowDataset | None, cfg: Any, device: Any) -> dict[str, float]:
+def _validate_ldp(
+    model: RDP, normalizer: Normalizer, schedule: NoiseSchedule, val_set: WindowDataset | None, cfg: Any, device: Any
+) -> dict[str, float]:
     """Held-out episodes: diffusion loss on the latent (fixed noise), and the action error of
     DDIM-sampled latents decoded with the recorded wrench."""
     if val_set is None:
@@ -166,10 +200,15 @@ def _validate_ldp(model: RDP, normalizer: Normalizer, schedule: NoiseSchedule, v
             losses.append(float(((out - schedule.target(latent, eps, k)) ** 2).mean()))
             slow = model.encode_slow(images, proprio)
             noise = torch.randn(latent.shape, generator=gen).to(device)
-            sampled = normalizer.unnormalize("latent", ddim_sample(lambda x, kk, slow=slow: model.denoise(x, kk, slow), noise, schedule))
+            sampled = normalizer.unnormalize(
+                "latent", ddim_sample(lambda x, kk, slow=slow: model.denoise(x, kk, slow), noise, schedule)
+            )
             errs.append(_pose_errors(model.at.decode(sampled, wrench), action, normalizer, pose))
-    return {"val_loss": float(np.mean(losses)), "val_pos_err_mm": float(np.mean([e["pos_err_mm"] for e in errs])),
-            "val_rot_err": float(np.mean([e["rot_err"] for e in errs]))}  # fmt: skip
+    return {
+        "val_loss": float(np.mean(losses)),
+        "val_pos_err_mm": float(np.mean([e["pos_err_mm"] for e in errs])),
+        "val_rot_err": float(np.mean([e["rot_err"] for e in errs])),
+    }
 
 
 def train_rdp(args: Any, cfg: Any) -> Path:
@@ -240,15 +279,27 @@ def train_rdp(args: Any, cfg: Any) -> Path:
         loss = ((pred - schedule.target(latent, eps, k)) ** 2).mean()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.ldp.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf"))
+        grad_norm = torch.nn.utils.clip_grad_norm_(
+            model.ldp.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf")
+        )
         optimizer.step()
         ema_update(ema.ldp, model.ldp, step, tc.ema_decay)
         step += 1
         bar.update(1)
         rate = (step - steps0) / max(1e-9, time.perf_counter() - t0)
         if step % tc.log_every == 0:
-            _log(out, {"stage": "ldp", "step": step, "loss": float(loss.detach()), "grad_norm": float(grad_norm),
-                       "lr": optimizer.param_groups[0]["lr"], "steps_per_s": rate, "samples_per_s": rate * tc.batch_size})  # fmt: skip
+            _log(
+                out,
+                {
+                    "stage": "ldp",
+                    "step": step,
+                    "loss": float(loss.detach()),
+                    "grad_norm": float(grad_norm),
+                    "lr": optimizer.param_groups[0]["lr"],
+                    "steps_per_s": rate,
+                    "samples_per_s": rate * tc.batch_size,
+                },
+            )
         if tc.val_every and step % tc.val_every == 0 and step < tc.max_steps:
             _log(out, {"stage": "ldp", "step": step, **_validate_ldp(ema, normalizer, schedule, val_set, cfg, device)})
             save("last")

@@ -69,8 +69,12 @@ class SafetyConfig:
             raise ConfigError(f"--max-turn: expected 0 < angle <= pi rad, got {self.max_turn_rad}")
         if (self.workspace_min_m is None) != (self.workspace_max_m is None):
             raise ConfigError("--workspace: expected both corners")
-        if self.workspace_min_m is not None and any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m or ())):
-            raise ConfigError(f"--workspace: expected min < max on each axis, got {self.workspace_min_m} .. {self.workspace_max_m}")
+        if self.workspace_min_m is not None and any(
+            lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m or ())
+        ):
+            raise ConfigError(
+                f"--workspace: expected min < max on each axis, got {self.workspace_min_m} .. {self.workspace_max_m}"
+            )
 
 
 class _BadRequest(Exception):
@@ -123,7 +127,9 @@ class PolicyServer:
         self.ready = threading.Event()
 
     @classmethod
-    def from_checkpoint(cls, checkpoint: str, inference: Any, safety: SafetyConfig, device: str = "cpu") -> PolicyServer:
+    def from_checkpoint(
+        cls, checkpoint: str, inference: Any, safety: SafetyConfig, device: str = "cpu"
+    ) -> PolicyServer:
         from irdp_model.inference import make_runner
         from irdp_model.policy import Policy
 
@@ -131,13 +137,22 @@ class PolicyServer:
         runner = make_runner(policy, inference)
         w = policy.config.window
         info = {
-            "server": "irdp-serve", "protocol": PROTOCOL_VERSION, "checkpoint": str(checkpoint),
-            "policy": {"variant": policy.config.variant, "step": policy.step, "use_images": w.use_images,
-                       "wrench_key": w.wrench_key, "image_hw": list(w.image_hw), "n_obs_steps": w.n_obs_steps,
-                       "horizon": w.horizon, "uses_attention": bool(policy.model.attention_modules())},
+            "server": "irdp-serve",
+            "protocol": PROTOCOL_VERSION,
+            "checkpoint": str(checkpoint),
+            "policy": {
+                "variant": policy.config.variant,
+                "step": policy.step,
+                "use_images": w.use_images,
+                "wrench_key": w.wrench_key,
+                "image_hw": list(w.image_hw),
+                "n_obs_steps": w.n_obs_steps,
+                "horizon": w.horizon,
+                "uses_attention": bool(policy.model.attention_modules()),
+            },
             "inference": {**asdict(inference), "runner": type(runner).__name__, "loop": runner.loop},
             "safety": asdict(safety),
-        }  # fmt: skip
+        }
         return cls(runner, safety, info)
 
     # -- one request -----------------------------------------------------------------------------
@@ -149,7 +164,9 @@ class PolicyServer:
             except Exception as err:  # msgpack raises several unrelated types for garbage
                 raise _BadRequest("bad_request", f"not a msgpack map ({type(err).__name__}: {err})") from None
             if req.get("v") != PROTOCOL_VERSION:
-                raise _BadRequest("version", f"protocol version {req.get('v')!r}, this server speaks {PROTOCOL_VERSION}")
+                raise _BadRequest(
+                    "version", f"protocol version {req.get('v')!r}, this server speaks {PROTOCOL_VERSION}"
+                )
             op = req.get("op")
             if op == "hello":
                 return pack({"ok": True, **self.info})
@@ -172,7 +189,13 @@ class PolicyServer:
         except IrdpError as err:
             return pack({"ok": False, "error": "bad_request", "message": str(err)})
         except Exception as err:  # a runner failure must not take the server down; say what it was
-            return pack({"ok": False, "error": "internal", "message": f"{type(err).__name__}: {err} (reset before acting again)"})
+            return pack(
+                {
+                    "ok": False,
+                    "error": "internal",
+                    "message": f"{type(err).__name__}: {err} (reset before acting again)",
+                }
+            )
 
     def _observation(self, obs: Any) -> tuple[Any, np.ndarray]:
         from irdp_model.inference import ObsRow
@@ -222,15 +245,28 @@ class PolicyServer:
                 quat = turned
                 limited.append("max_turn")
         reply = {
-            "ok": True, "limited": limited,
-            "target": {"pos_m": encode_array(pos), "quat_xyzw": encode_array(quat),
-                       "chunk_row": int(target.chunk_row), "fast_step": int(target.fast_step), "refreshed": bool(target.refreshed)},
-        }  # fmt: skip
+            "ok": True,
+            "limited": limited,
+            "target": {
+                "pos_m": encode_array(pos),
+                "quat_xyzw": encode_array(quat),
+                "chunk_row": int(target.chunk_row),
+                "fast_step": int(target.fast_step),
+                "refreshed": bool(target.refreshed),
+            },
+        }
         return pack(reply)
 
     def _stop_reply(self, row: Any, message: str) -> bytes:
-        return pack({"ok": False, "error": "safety_stop", "message": message,
-                     "hold_pos_m": encode_array(row.tcp_pos_m), "hold_quat_xyzw": encode_array(np.asarray(row.tcp_quat_xyzw))})  # fmt: skip
+        return pack(
+            {
+                "ok": False,
+                "error": "safety_stop",
+                "message": message,
+                "hold_pos_m": encode_array(row.tcp_pos_m),
+                "hold_quat_xyzw": encode_array(np.asarray(row.tcp_quat_xyzw)),
+            }
+        )
 
     # -- the loop --------------------------------------------------------------------------------
     def serve(self, host: str = "127.0.0.1", port: int = 5555, announce: bool = True) -> None:
@@ -284,19 +320,46 @@ def _workspace(text: str | None) -> tuple[Any, Any]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="irdp-serve", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="irdp-serve", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--checkpoint", required=True, help="checkpoint folder (e.g. runs/flip/last)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: loopback only)")
     p.add_argument("--port", type=int, default=5555, help="TCP port (default 5555; 0: a free port, printed at start)")
-    p.add_argument("--mode", choices=("auto", "closed_loop", "receding"), default="auto",
-                   help="auto: consistent inference for SSL models, receding horizon otherwise")  # fmt: skip
-    p.add_argument("--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)")
-    p.add_argument("--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1: the next control instant)")
+    p.add_argument(
+        "--mode",
+        choices=("auto", "closed_loop", "receding"),
+        default="auto",
+        help="auto: consistent inference for SSL models, receding horizon otherwise",
+    )
+    p.add_argument(
+        "--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)"
+    )
+    p.add_argument(
+        "--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1: the next control instant)"
+    )
     p.add_argument("--seed", type=int, default=0, help="noise seed used when a client resets without one (default 0)")
-    p.add_argument("--force-limit", type=float, default=50.0, help="stop the episode above this observed |F| in N (default 50; 0: off)")
-    p.add_argument("--workspace", default=None, help="clip targets into xmin,ymin,zmin,xmax,ymax,zmax in m (default: off)")
-    p.add_argument("--max-step", type=float, default=0.05, help="largest target distance from the observed TCP per step in m (default 0.05; 0: off)")
-    p.add_argument("--max-turn", type=float, default=0.0, help="largest target rotation from the observed TCP per step in rad (default 0: off)")
+    p.add_argument(
+        "--force-limit",
+        type=float,
+        default=50.0,
+        help="stop the episode above this observed |F| in N (default 50; 0: off)",
+    )
+    p.add_argument(
+        "--workspace", default=None, help="clip targets into xmin,ymin,zmin,xmax,ymax,zmax in m (default: off)"
+    )
+    p.add_argument(
+        "--max-step",
+        type=float,
+        default=0.05,
+        help="largest target distance from the observed TCP per step in m (default 0.05; 0: off)",
+    )
+    p.add_argument(
+        "--max-turn",
+        type=float,
+        default=0.0,
+        help="largest target rotation from the observed TCP per step in rad (default 0: off)",
+    )
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     return p
@@ -315,13 +378,17 @@ def main(argv: list[str] | None = None) -> int:
             torch.set_num_threads(args.threads)
         lo, hi = _workspace(args.workspace)
         safety = SafetyConfig(_optional(args.force_limit), lo, hi, _optional(args.max_step), _optional(args.max_turn))
-        inference = InferenceConfig(mode=args.mode, exec_horizon=args.exec_horizon, latency_steps=args.latency, seed=args.seed)
+        inference = InferenceConfig(
+            mode=args.mode, exec_horizon=args.exec_horizon, latency_steps=args.latency, seed=args.seed
+        )
         server = PolicyServer.from_checkpoint(args.checkpoint, inference, safety, args.device)
         t0 = time.perf_counter()
         try:
             server.serve(args.host, args.port)
         except KeyboardInterrupt:
-            print(f"irdp-serve: stopped after {server.served} steps in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+            print(
+                f"irdp-serve: stopped after {server.served} steps in {time.perf_counter() - t0:.0f} s", file=sys.stderr
+            )
         return 0
 
     return guarded(body)

@@ -33,36 +33,85 @@ import yaml
 from irdp_data.cli import guarded
 from irdp_data.errors import ConfigError
 
-__all__ = ["main", "train", "validate", "build_parser", "config_from_args", "model_inputs", "diffusion_loss", "lr_factor", "ema_update", "setup_distributed"]
+__all__ = [
+    "main",
+    "train",
+    "validate",
+    "build_parser",
+    "config_from_args",
+    "model_inputs",
+    "diffusion_loss",
+    "lr_factor",
+    "ema_update",
+    "setup_distributed",
+]
 
 HELP = "train ImplicitRDP / variants / the DP baseline on an irdp dataset"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="irdp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="irdp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--data", required=True, help="irdp Zarr dataset (made by irdp-data ingest)")
     p.add_argument("--out", required=True, help="run folder (config, metrics, checkpoints)")
-    p.add_argument("--preset", default="default", choices=["default", "paper"], help="base configuration (default: CPU-sized)")
-    p.add_argument("--variant", default=None, help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp, "
-                   "rdp (RDP: tokenizer then latent diffusion, in one run; see irdp_model/rdp_train.py)")
-    p.add_argument("--config", default=None, help="YAML/TOML file with sections window/model/diffusion/train over the preset")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one value (YAML syntax), repeatable: --set model.d_model=128")
+    p.add_argument(
+        "--preset", default="default", choices=["default", "paper"], help="base configuration (default: CPU-sized)"
+    )
+    p.add_argument(
+        "--variant",
+        default=None,
+        help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp, "
+        "rdp (RDP: tokenizer then latent diffusion, in one run; see irdp_model/rdp_train.py)",
+    )
+    p.add_argument(
+        "--config", default=None, help="YAML/TOML file with sections window/model/diffusion/train over the preset"
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one value (YAML syntax), repeatable: --set model.d_model=128",
+    )
     p.add_argument("--max-steps", type=int, default=None, help="optimiser steps in the whole run")
     p.add_argument("--batch-size", type=int, default=None, help="global batch size")
     p.add_argument("--seed", type=int, default=None, help="seed of split, data order, augmentation, noise and init")
     p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
     p.add_argument("--device", default=None, help="auto, cpu, cuda, cuda:N")
-    p.add_argument("--episodes", default=None, metavar="LIST", help="train on these dataset episodes only, e.g. 0-9,12 (default: all)")
-    p.add_argument("--task", default=None, help="train on episodes with this task label (irdp-data info lists them); needed when the dataset holds several")
-    p.add_argument("--success-only", action="store_true", help="leave out episodes labelled success=false or unlabelled")
-    p.add_argument("--any-task", action="store_true", help="allow several tasks in one (unconditioned) policy instead of refusing")
+    p.add_argument(
+        "--episodes",
+        default=None,
+        metavar="LIST",
+        help="train on these dataset episodes only, e.g. 0-9,12 (default: all)",
+    )
+    p.add_argument(
+        "--task",
+        default=None,
+        help="train on episodes with this task label (irdp-data info lists them); needed when the dataset holds several",
+    )
+    p.add_argument(
+        "--success-only", action="store_true", help="leave out episodes labelled success=false or unlabelled"
+    )
+    p.add_argument(
+        "--any-task", action="store_true", help="allow several tasks in one (unconditioned) policy instead of refusing"
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT/last (bit for bit on CPU)")
-    p.add_argument("--save-every-min", type=float, default=10.0, metavar="MIN",
-                   help="also save OUT/last every MIN minutes of wall time (default 10; 0: only at validations and "
-                        "the end); Ctrl-C always saves it before stopping")  # fmt: skip
+    p.add_argument(
+        "--save-every-min",
+        type=float,
+        default=10.0,
+        metavar="MIN",
+        help="also save OUT/last every MIN minutes of wall time (default 10; 0: only at validations and "
+        "the end); Ctrl-C always saves it before stopping",
+    )
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs still go to metrics.jsonl)")
-    p.add_argument("--wandb", default=None, metavar="PROJECT",
-                   help="also log the scalars to this Weights & Biases project (needs `pip install wandb`; its run files go to OUT)")
+    p.add_argument(
+        "--wandb",
+        default=None,
+        metavar="PROJECT",
+        help="also log the scalars to this Weights & Biases project (needs `pip install wandb`; its run files go to OUT)",
+    )
     return p
 
 
@@ -83,8 +132,17 @@ def _set_overrides(items: list[str]) -> dict[str, Any]:
 def config_from_args(args: argparse.Namespace) -> Any:
     from irdp_model.config import deep_merge, resolve_config
 
-    flags = {"max_steps": args.max_steps, "batch_size": args.batch_size, "seed": args.seed, "workers": args.workers, "device": args.device,
-             "episodes": args.episodes, "task": args.task, "success_only": args.success_only or None, "any_task": args.any_task or None}
+    flags = {
+        "max_steps": args.max_steps,
+        "batch_size": args.batch_size,
+        "seed": args.seed,
+        "workers": args.workers,
+        "device": args.device,
+        "episodes": args.episodes,
+        "task": args.task,
+        "success_only": args.success_only or None,
+        "any_task": args.any_task or None,
+    }
     overrides = deep_merge(_set_overrides(args.set), {"train": {k: v for k, v in flags.items() if v is not None}})
     return resolve_config(args.preset, args.config, overrides, args.variant)
 
@@ -225,8 +283,23 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
 
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     noise_gen = torch.Generator(device="cpu").manual_seed(tc.seed * 7919 + rank)
-    return _Run(cfg, Path(out), rank, world, device, model, net, ema, optimizer, normalizer,
-                NoiseSchedule(cfg.diffusion), noise_gen, train_set, val_set, ingest_config=ds.attrs.get("ingest_config"))
+    return _Run(
+        cfg,
+        Path(out),
+        rank,
+        world,
+        device,
+        model,
+        net,
+        ema,
+        optimizer,
+        normalizer,
+        NoiseSchedule(cfg.diffusion),
+        noise_gen,
+        train_set,
+        val_set,
+        ingest_config=ds.attrs.get("ingest_config"),
+    )
 
 
 def _rng_state(run: _Run) -> dict[str, Any]:
@@ -245,7 +318,9 @@ def _save(run: _Run, name: str) -> None:
     meta = {"step": run.step, "world_size": run.world, "normalizer": run.normalizer.to_json()}
     # the dataset's ingest configuration travels with the policy: irdp_data.live builds the same rows from it
     extra = {"ingest_config": run.ingest_config} if run.ingest_config is not None else None
-    write_checkpoint(run.out / name, lambda path: policy.save(path, extra), run.model, run.ema, run.optimizer, _rng_state(run), meta)
+    write_checkpoint(
+        run.out / name, lambda path: policy.save(path, extra), run.model, run.ema, run.optimizer, _rng_state(run), meta
+    )
 
 
 def _resume(run: _Run) -> None:
@@ -271,8 +346,12 @@ def _train_loader(run: _Run) -> Any:
     tc = run.cfg.train
     sampler = WindowBatchSampler(len(run.train_set), tc.batch_size, tc.seed, run.step, run.rank, run.world)
     return torch.utils.data.DataLoader(
-        run.train_set, batch_sampler=sampler, num_workers=tc.workers, collate_fn=collate,
-        persistent_workers=tc.workers > 0, prefetch_factor=4 if tc.workers > 0 else None,
+        run.train_set,
+        batch_sampler=sampler,
+        num_workers=tc.workers,
+        collate_fn=collate,
+        persistent_workers=tc.workers > 0,
+        prefetch_factor=4 if tc.workers > 0 else None,
         generator=torch.Generator(),  # keeps the loader from drawing on the global RNG (bit-exact resume)
     )
 
@@ -291,7 +370,9 @@ def _train_step(run: _Run, batch: dict[str, Any]) -> tuple[float, float]:
     loss = diffusion_loss(run.net, run.normalizer, run.schedule, batch, eps, k)
     run.optimizer.zero_grad(set_to_none=True)
     loss.backward()
-    grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf"))
+    grad_norm = torch.nn.utils.clip_grad_norm_(
+        run.model.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf")
+    )
     run.optimizer.step()
     ema_update(run.ema, run.model, run.step, tc.ema_decay)
     run.step += 1
@@ -321,11 +402,20 @@ def validate(run: _Run) -> dict[str, float]:
             images, proprio, wrench, _ = model_inputs(batch, run.normalizer)
             slow, fast = run.ema.encode_window(images, proprio, wrench)
             noise = torch.randn(batch["action"].shape, generator=gen).to(run.device)
-            pred = run.normalizer.unnormalize("action", ddim_sample(lambda x, kk, slow=slow, fast=fast: run.ema.denoise(x, kk, slow, fast), noise, run.schedule))
+            pred = run.normalizer.unnormalize(
+                "action",
+                ddim_sample(
+                    lambda x, kk, slow=slow, fast=fast: run.ema.denoise(x, kk, slow, fast), noise, run.schedule
+                ),
+            )
             err = (pred - batch["action"])[..., lay["pose"]]
             pos_err.append(float(err[..., :3].norm(dim=-1).mean()))
             rot_err.append(float(err[..., 3:].abs().mean()))
-    return {"val_loss": sum(losses) / len(losses), "val_pos_err_mm": 1000 * sum(pos_err) / len(pos_err), "val_rot_err": sum(rot_err) / len(rot_err)}
+    return {
+        "val_loss": sum(losses) / len(losses),
+        "val_pos_err_mm": 1000 * sum(pos_err) / len(pos_err),
+        "val_rot_err": sum(rot_err) / len(rot_err),
+    }
 
 
 def _log(run: _Run, row: dict[str, Any]) -> None:
@@ -359,8 +449,13 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
         save_config(cfg, run.out / "config.yaml")
     from dataclasses import asdict
 
-    run.logger = MetricsLogger(run.out, enabled=run.rank == 0, wandb_project=getattr(args, "wandb", None),
-                               config=asdict(cfg), resume_step=run.step if args.resume else None)  # fmt: skip
+    run.logger = MetricsLogger(
+        run.out,
+        enabled=run.rank == 0,
+        wandb_project=getattr(args, "wandb", None),
+        config=asdict(cfg),
+        resume_step=run.step if args.resume else None,
+    )
     if run.rank == 0:
         print(run.logger.where(), flush=True)
     loader = iter(_train_loader(run))
@@ -375,7 +470,10 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
         if run.step > steps0:
             _save(run, "last")
             if run.rank == 0:
-                print(f"interrupted at step {run.step}: saved {run.out / 'last'}; --resume continues from it", file=sys.stderr)
+                print(
+                    f"interrupted at step {run.step}: saved {run.out / 'last'}; --resume continues from it",
+                    file=sys.stderr,
+                )
         run.logger.close()
         raise
     bar.close()
@@ -386,7 +484,16 @@ def train(args: argparse.Namespace, cfg: Any) -> Path:
     return run.out / "last"
 
 
-def _loop(run: _Run, args: argparse.Namespace, loader: Any, bar: Any, t0: float, steps0: int, save_every_s: float, saved_at: float) -> None:
+def _loop(
+    run: _Run,
+    args: argparse.Namespace,
+    loader: Any,
+    bar: Any,
+    t0: float,
+    steps0: int,
+    save_every_s: float,
+    saved_at: float,
+) -> None:
     tc = run.cfg.train
     while run.step < tc.max_steps:
         loss, grad_norm = _train_step(run, next(loader))
@@ -394,8 +501,16 @@ def _loop(run: _Run, args: argparse.Namespace, loader: Any, bar: Any, t0: float,
         bar.update(1)
         bar.set_postfix(loss=f"{loss:.4f}", steps_s=f"{rate:.2f}")
         if run.step % tc.log_every == 0:
-            _log(run, {"loss": loss, "grad_norm": grad_norm, "lr": run.optimizer.param_groups[0]["lr"], "steps_per_s": rate,
-                       "samples_per_s": rate * tc.batch_size})
+            _log(
+                run,
+                {
+                    "loss": loss,
+                    "grad_norm": grad_norm,
+                    "lr": run.optimizer.param_groups[0]["lr"],
+                    "steps_per_s": rate,
+                    "samples_per_s": rate * tc.batch_size,
+                },
+            )
         if tc.val_every and run.step % tc.val_every == 0 and run.step < tc.max_steps:
             if run.rank == 0:
                 _log(run, validate(run))

@@ -86,7 +86,9 @@ class WindowConfig:
                 f"window: expected 1 <= n_obs_steps <= horizon, got n_obs_steps={self.n_obs_steps}, horizon={self.horizon}"
             )
         if any(c > i or c < 8 for c, i in zip(self.crop_hw, self.image_hw)):
-            raise ConfigError(f"window.crop_hw: expected 8 <= crop <= image_hw {list(self.image_hw)}, got {list(self.crop_hw)}")
+            raise ConfigError(
+                f"window.crop_hw: expected 8 <= crop <= image_hw {list(self.image_hw)}, got {list(self.crop_hw)}"
+            )
         if not 0 <= self.fast_lag_steps <= self.horizon - self.n_obs_steps:
             raise ConfigError(
                 f"window.fast_lag_steps: expected 0 <= x <= horizon - n_obs_steps = {self.horizon - self.n_obs_steps}, got {self.fast_lag_steps}"
@@ -158,7 +160,10 @@ def make_proprio(tcp_pos_m: np.ndarray, tcp_quat_xyzw: np.ndarray, cfg: WindowCo
     if not cfg.relative_actions:
         return pose_vector(tcp_pos_m.reshape(-1, 3), tcp_quat_xyzw.reshape(-1, 4), cfg.rotation).reshape(n, h_o, -1)
     rel = np.stack(
-        [to_relative(tcp_pos_m[i], tcp_quat_xyzw[i], tcp_pos_m[i, -1], tcp_quat_xyzw[i, -1], cfg.rotation) for i in range(n)]
+        [
+            to_relative(tcp_pos_m[i], tcp_quat_xyzw[i], tcp_pos_m[i, -1], tcp_quat_xyzw[i, -1], cfg.rotation)
+            for i in range(n)
+        ]
     )
     return np.concatenate([rel, tcp_pos_m], axis=-1)
 
@@ -183,7 +188,11 @@ def make_actions(
             pose = pose_vector(tcp_pos_m[i], tcp_quat_xyzw[i], cfg.rotation)
         row = [pose]
         if cfg.aux_target == "virtual_target":
-            vt = point_to_relative(virtual_target_m[i], ref_pos_m[i], ref_quat_xyzw[i]) if cfg.relative_actions else virtual_target_m[i]
+            vt = (
+                point_to_relative(virtual_target_m[i], ref_pos_m[i], ref_quat_xyzw[i])
+                if cfg.relative_actions
+                else virtual_target_m[i]
+            )
             row += [vt, stiffness_n_per_m[i].reshape(h_a, 1)]
         elif cfg.aux_target == "force":
             row.append(wrench[i])
@@ -231,7 +240,9 @@ class WindowDataset(torch.utils.data.Dataset):
     A plain index (or a seed of None) gives the deterministic view: centre crop, no jitter.
     """
 
-    def __init__(self, path: str | Path, cfg: WindowConfig, episodes: Sequence[int] | None = None, augment: bool = True) -> None:
+    def __init__(
+        self, path: str | Path, cfg: WindowConfig, episodes: Sequence[int] | None = None, augment: bool = True
+    ) -> None:
         self.path = Path(path)
         self.cfg = cfg
         self.augment = augment
@@ -274,8 +285,14 @@ class WindowDataset(torch.utils.data.Dataset):
         proprio = make_proprio(low["tcp_pos"][obs], low["tcp_quat"][obs], cfg)
         wrench = low[cfg.wrench_key][self.wrench_rows[windows]]
         action = make_actions(
-            low["tcp_pos"][rows], low["tcp_quat"][rows], low["virtual_target"][rows], low["stiffness"][rows],
-            low[cfg.wrench_key][rows], low["tcp_pos"][ref], low["tcp_quat"][ref], cfg,
+            low["tcp_pos"][rows],
+            low["tcp_quat"][rows],
+            low["virtual_target"][rows],
+            low["stiffness"][rows],
+            low[cfg.wrench_key][rows],
+            low["tcp_pos"][ref],
+            low["tcp_quat"][ref],
+            cfg,
         )
         return proprio.astype(np.float32), wrench.astype(np.float32), action.astype(np.float32)
 
@@ -311,7 +328,10 @@ class WindowDataset(torch.utils.data.Dataset):
         idx = self._raw_end[rows][:, None] - k + np.arange(k)[None]  # the k newest at or before each row
         idx = np.maximum(idx, self._raw_first[rows][:, None])
         dt = self._raw_t[idx] - self._t_rows_s(rows)[:, None]
-        return {"wrench_raw": torch.from_numpy(self._raw_w[idx]), "wrench_raw_dt_s": torch.from_numpy(dt.astype(np.float32))}
+        return {
+            "wrench_raw": torch.from_numpy(self._raw_w[idx]),
+            "wrench_raw_dt_s": torch.from_numpy(dt.astype(np.float32)),
+        }
 
     def _t_rows_s(self, rows: np.ndarray) -> np.ndarray:
         return self._timestamps[rows]
@@ -322,14 +342,19 @@ class WindowDataset(torch.utils.data.Dataset):
         into the future (the next row moves millimetres, the last one centimetres); one range for
         all rows would leave the rows a closed loop executes a sliver of [-1, 1]."""
         per_dim = {k: a.reshape(-1, a.shape[-1]) for k, a in (("proprio", self.proprio), ("wrench", self.wrench))}
-        return {**{k: (a.min(0), a.max(0)) for k, a in per_dim.items()}, "action": (self.action.min(0), self.action.max(0))}
+        return {
+            **{k: (a.min(0), a.max(0)) for k, a in per_dim.items()},
+            "action": (self.action.min(0), self.action.max(0)),
+        }
 
 
 def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
 
 
-def _raw_index(ds: object, episodes: list[int], n_rows: int, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _raw_index(
+    ds: object, episodes: list[int], n_rows: int, path: Path
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Raw samples of the episodes, concatenated, and per dataset row: one past the newest sample
     stamped at or before the row's time, and the episode's first sample."""
     from irdp_data.raw_wrench import episode_raw_wrench
@@ -341,7 +366,9 @@ def _raw_index(ds: object, episodes: list[int], n_rows: int, path: Path) -> tupl
     for e in episodes:
         got = episode_raw_wrench(ds, e)
         if got is None or len(got[0]) == 0:
-            raise DatasetError(f"{path}: episode {e} has no raw-rate wrench (ingest with --keep-raw-wrench), needed by window.raw_wrench_samples")
+            raise DatasetError(
+                f"{path}: episode {e} has no raw-rate wrench (ingest with --keep-raw-wrench), needed by window.raw_wrench_samples"
+            )
         t, w = got
         sl = ds.episode_slice(e)
         end[sl] = offset + np.maximum(np.searchsorted(t, stamps[sl], side="right"), 1)
@@ -360,9 +387,13 @@ class WindowBatchSampler(torch.utils.data.Sampler):
     rank takes its contiguous share of the global batch (DDP).
     """
 
-    def __init__(self, n_windows: int, global_batch: int, seed: int, start_step: int = 0, rank: int = 0, world_size: int = 1) -> None:
+    def __init__(
+        self, n_windows: int, global_batch: int, seed: int, start_step: int = 0, rank: int = 0, world_size: int = 1
+    ) -> None:
         if global_batch % world_size:
-            raise ConfigError(f"train.batch_size: expected a multiple of the world size {world_size}, got {global_batch}")
+            raise ConfigError(
+                f"train.batch_size: expected a multiple of the world size {world_size}, got {global_batch}"
+            )
         self.n, self.batch, self.seed = n_windows, global_batch, seed
         self.start_step, self.rank, self.world = start_step, rank, world_size
         self.steps_per_epoch = max(1, n_windows // global_batch)

@@ -69,22 +69,52 @@ def _run(args: argparse.Namespace) -> int:
     _stage(
         "viewer file (Rerun) and PNG plots of episode 0",
         irdp_data,
-        ["irdp-data", "viz", str(dataset), "--episode", "0", "--save", str(out / "episode0.rrd"),
-         "--png", str(out / "episode0.png")],
+        [
+            "irdp-data",
+            "viz",
+            str(dataset),
+            "--episode",
+            "0",
+            "--save",
+            str(out / "episode0.rrd"),
+            "--png",
+            str(out / "episode0.png"),
+        ],
     )
     run_dir = out / "runs" / args.task
     _stage(
         "short training run",
         irdp_train,
-        ["irdp-train", "--data", str(dataset), "--out", str(run_dir), "--max-steps", str(args.train_steps),
-         *(["--resume"] if (run_dir / "last").exists() else [])],  # a re-run continues (or finds it finished)
+        [
+            "irdp-train",
+            "--data",
+            str(dataset),
+            "--out",
+            str(run_dir),
+            "--max-steps",
+            str(args.train_steps),
+            *(["--resume"] if (run_dir / "last").exists() else []),
+        ],  # a re-run continues (or finds it finished)
     )
     # A 30-step policy does not solve the task; this stage shows the loop runs, not a success rate.
     _stage(
         "closed-loop rollouts of the checkpoint (short)",
         irdp_eval,
-        ["irdp-eval", "--checkpoint", str(run_dir / "last"), "--task", args.task, "--data", str(dataset),
-         "--trials", "2", "--max-seconds", "3", "--out", str(out / "eval")],
+        [
+            "irdp-eval",
+            "--checkpoint",
+            str(run_dir / "last"),
+            "--task",
+            args.task,
+            "--data",
+            str(dataset),
+            "--trials",
+            "2",
+            "--max-seconds",
+            "3",
+            "--out",
+            str(out / "eval"),
+        ],
     )
     print(
         f"\ndemo done. Outputs in {out}/:\n"

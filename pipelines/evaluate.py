@@ -51,9 +51,21 @@ from irdp_data.compliance import StiffnessParams
 from irdp_data.errors import ConfigError
 
 __all__ = [
-    "EvalConfig", "ObservationAdapter", "ServedRunner", "Trial", "run_trial", "dataset_rows", "evaluate", "results_markdown",
-    "plot_wrench", "plot_attention", "image_strip", "smooth", "build_parser", "main",
-]  # fmt: skip
+    "EvalConfig",
+    "ObservationAdapter",
+    "ServedRunner",
+    "Trial",
+    "run_trial",
+    "dataset_rows",
+    "evaluate",
+    "results_markdown",
+    "plot_wrench",
+    "plot_attention",
+    "image_strip",
+    "smooth",
+    "build_parser",
+    "main",
+]
 
 HELP = "evaluate a checkpoint closed loop in a MuJoCo task"
 DEFAULT_SEED_BASE = 1_000_000
@@ -73,7 +85,9 @@ class EvalConfig:
     latency_steps: int = 1  # l in Alg. 1
     fast_path: str = "none"  # int8 / fp16 denoiser weights (irdp_model/fast_path.py); none: fp32
     camera_size: tuple[int, int] | None = None  # rendered (width, height); None: the dataset's recording, else 128x128
-    image_size: tuple[int, int] | None = None  # stored (width, height) the policy was trained on; None: from the dataset
+    image_size: tuple[int, int] | None = (
+        None  # stored (width, height) the policy was trained on; None: from the dataset
+    )
     jpeg_quality: int = RECORDER_JPEG_QUALITY  # 0 skips the JPEG round trip
     wrench_mean_s: float = 0.0  # causal mean window of the ingest (read from --data when given)
     strip_trials: int = 3  # rollouts shown in strip.png (successes and failures first)
@@ -103,7 +117,9 @@ class EvalConfig:
 class ObservationAdapter:
     """Sim observations -> 10 Hz `ObsRow`s in the dataset's conventions (see the module docstring)."""
 
-    def __init__(self, wrench_key: str, image_size: tuple[int, int] | None, jpeg_quality: int, wrench_mean_s: float) -> None:
+    def __init__(
+        self, wrench_key: str, image_size: tuple[int, int] | None, jpeg_quality: int, wrench_mean_s: float
+    ) -> None:
         self.wrench_key, self.image_size = wrench_key, image_size
         self.jpeg_quality, self.window_ns = jpeg_quality, int(round(wrench_mean_s * 1e9))
         self._t = np.zeros(0, np.int64)
@@ -167,9 +183,17 @@ class Trial:
 
     def summary(self) -> dict[str, Any]:
         lat = np.asarray(self.latency_ms) if self.latency_ms else np.zeros(1)
-        return {"seed": self.seed, "success": self.success, "failure": self.failure, "reason": self.reason,
-                "steps": self.steps, "duration_s": round(self.duration_s, 3), "max_force_n": round(self.max_force_n, 3),
-                "latency_ms_mean": round(float(lat.mean()), 3), "latency_ms_p99": round(float(np.percentile(lat, 99)), 3)}  # fmt: skip
+        return {
+            "seed": self.seed,
+            "success": self.success,
+            "failure": self.failure,
+            "reason": self.reason,
+            "steps": self.steps,
+            "duration_s": round(self.duration_s, 3),
+            "max_force_n": round(self.max_force_n, 3),
+            "latency_ms_mean": round(float(lat.mean()), 3),
+            "latency_ms_p99": round(float(np.percentile(lat, 99)), 3),
+        }
 
 
 class ServedRunner:
@@ -222,11 +246,27 @@ def run_trial(env: Any, runner: Any, adapter: ObservationAdapter, seed: int, kee
         obs = res.obs
         if res.done:
             break
-    trial = Trial(seed, bool(res.success), bool(res.failure), res.reason, len(lat), obs.t_ns / 1e9, float(max(true_f)),
-                  latency_ms=lat, t_s=np.asarray(t_s), force_world=np.asarray(f_world), force_500hz_t_s=np.concatenate(f_t),
-                  force_500hz_n=np.concatenate(f_n), true_force_n=np.asarray(true_f), frames=frames,
-                  tcp_pos_m=np.asarray(pos), tcp_quat_xyzw=np.asarray(quat), wrench_tcp=np.asarray(w_tcp),
-                  attention=list(runner.attention), refreshed=refreshed)  # fmt: skip
+    trial = Trial(
+        seed,
+        bool(res.success),
+        bool(res.failure),
+        res.reason,
+        len(lat),
+        obs.t_ns / 1e9,
+        float(max(true_f)),
+        latency_ms=lat,
+        t_s=np.asarray(t_s),
+        force_world=np.asarray(f_world),
+        force_500hz_t_s=np.concatenate(f_t),
+        force_500hz_n=np.concatenate(f_n),
+        true_force_n=np.asarray(true_f),
+        frames=frames,
+        tcp_pos_m=np.asarray(pos),
+        tcp_quat_xyzw=np.asarray(quat),
+        wrench_tcp=np.asarray(w_tcp),
+        attention=list(runner.attention),
+        refreshed=refreshed,
+    )
     return trial
 
 
@@ -243,9 +283,16 @@ def dataset_rows(trial: Trial, stiffness: StiffnessParams | None = None) -> dict
     pos, quat = trial.tcp_pos_m, trial.tcp_quat_xyzw
     w_world = wrench_tcp_to_world(trial.wrench_tcp, quat)
     k = adaptive_stiffness(w_world[:, :3], stiffness or StiffnessParams())
-    return {"timestamp": trial.t_s, "camera0_rgb": np.stack(trial.frames), "tcp_pos": pos, "tcp_quat": quat,
-            "wrench_tcp": trial.wrench_tcp, "wrench_world": w_world, "stiffness": k,
-            "virtual_target": virtual_target(pos, w_world[:, :3], k)}  # fmt: skip
+    return {
+        "timestamp": trial.t_s,
+        "camera0_rgb": np.stack(trial.frames),
+        "tcp_pos": pos,
+        "tcp_quat": quat,
+        "wrench_tcp": trial.wrench_tcp,
+        "wrench_world": w_world,
+        "stiffness": k,
+        "virtual_target": virtual_target(pos, w_world[:, :3], k),
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -266,7 +313,14 @@ def plot_wrench(trial: Trial, limit_n: float | None, path: Path, title: str) -> 
     fig = _figure(7.5, 4.2)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     ax1.plot(trial.force_500hz_t_s, trial.force_500hz_n, lw=0.6, color="0.55", label="|F| sensor (500 Hz)")
-    ax1.step(trial.t_s + 0.1, trial.true_force_n, where="pre", lw=1.2, color="tab:purple", label="max |F| per step (noise-free)")
+    ax1.step(
+        trial.t_s + 0.1,
+        trial.true_force_n,
+        where="pre",
+        lw=1.2,
+        color="tab:purple",
+        label="max |F| per step (noise-free)",
+    )
     if limit_n is not None:
         ax1.axhline(limit_n, color="tab:red", ls="--", lw=1.0, label=f"failure limit {limit_n:g} N")
     ax1.set_ylabel("force [N]")
@@ -297,8 +351,16 @@ def image_strip(trials: list[Trial], path: Path, n_frames: int = 8) -> Path:
         band = np.empty((14, row.shape[1], 3), np.uint8)
         band[:] = (150, 230, 150) if tr.success else (235, 130, 130)  # green: success, red: failure
         rows.append(np.concatenate([band, row], axis=0))
-        cv2.putText(rows[-1], f"seed {tr.seed} {'success' if tr.success else 'failure'}: {tr.reason}"[:80], (3, 11),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+        cv2.putText(
+            rows[-1],
+            f"seed {tr.seed} {'success' if tr.success else 'failure'}: {tr.reason}"[:80],
+            (3, 11),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.35,
+            (0, 0, 0),
+            1,
+            cv2.LINE_AA,
+        )
     width = max(r.shape[1] for r in rows)
     img = np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows], axis=0)
     cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
@@ -340,7 +402,9 @@ def write_rerun(trial: Trial, path: Path, recording_id: str, stiffness: Stiffnes
 
     params = stiffness or StiffnessParams()
     rows = dataset_rows(trial, params)
-    return record_to_file(path, recording_id, dataset_blueprint(True), lambda rec: log_dataset_episode(rec, rows, params))
+    return record_to_file(
+        path, recording_id, dataset_blueprint(True), lambda rec: log_dataset_episode(rec, rows, params)
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -372,21 +436,29 @@ def results_markdown(summary: dict[str, Any]) -> str:
     """The results table of one evaluation (successes out of N) and the per-trial rows."""
     s = summary
     lines = [
-        f"# {s['method']} on {s['task']}", "",
+        f"# {s['method']} on {s['task']}",
+        "",
         "| Method | Task | Success | Force-limit failures | Time-outs | Mode | Policy step p99 [ms] (wall) |",
         "| --- | --- | --- | --- | --- | --- | --- |",
         f"| {s['method']} | {s['task']} | {s['n_success']}/{s['n_trials']} | {s['n_failure_force']} | {s['n_timeout']} | "
-        f"{s['mode']} | {s['p99_latency_ms']:.1f} |", "",
+        f"{s['mode']} | {s['p99_latency_ms']:.1f} |",
+        "",
         f"Checkpoint `{s['checkpoint']}` (step {s['checkpoint_step']}), seeds {s['seeds'][0]}..{s['seeds'][-1]}, "
-        f"h_e = {s['exec_horizon']}, l = {s['latency_steps']}.", "",
-        "| Seed | Outcome | Reason | Steps | Max force [N] |", "| --- | --- | --- | --- | --- |",
-    ]  # fmt: skip
+        f"h_e = {s['exec_horizon']}, l = {s['latency_steps']}.",
+        "",
+        "| Seed | Outcome | Reason | Steps | Max force [N] |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for t in s["trials"]:
-        lines.append(f"| {t['seed']} | {'success' if t['success'] else 'failure'} | {t['reason']} | {t['steps']} | {t['max_force_n']:.1f} |")
+        lines.append(
+            f"| {t['seed']} | {'success' if t['success'] else 'failure'} | {t['reason']} | {t['steps']} | {t['max_force_n']:.1f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
-def _policy_facts(checkpoint: str | Path | None, cfg: EvalConfig, server: str | None, device: str) -> tuple[Any, dict[str, Any]]:
+def _policy_facts(
+    checkpoint: str | Path | None, cfg: EvalConfig, server: str | None, device: str
+) -> tuple[Any, dict[str, Any]]:
     """(runner, what the evaluation needs to know of the policy), in-process or from the server."""
     from irdp_model.inference import InferenceConfig, make_runner
 
@@ -401,25 +473,51 @@ def _policy_facts(checkpoint: str | Path | None, cfg: EvalConfig, server: str | 
         mine = {"mode": cfg.mode, "exec_horizon": cfg.exec_horizon, "latency_steps": cfg.latency_steps}
         theirs = {k: inf[k] for k in mine}
         if mine != theirs:
-            raise ConfigError(f"--server: the server runs {theirs}, this evaluation asks for {mine}; restart irdp-serve with the same settings")
+            raise ConfigError(
+                f"--server: the server runs {theirs}, this evaluation asks for {mine}; restart irdp-serve with the same settings"
+            )
         p = info["policy"]
-        return runner, {"wrench_key": p["wrench_key"], "variant": p["variant"], "step": p["step"], "mode": inf["loop"],
-                        "checkpoint": info["checkpoint"], "server": server}  # fmt: skip
+        return runner, {
+            "wrench_key": p["wrench_key"],
+            "variant": p["variant"],
+            "step": p["step"],
+            "mode": inf["loop"],
+            "checkpoint": info["checkpoint"],
+            "server": server,
+        }
     from irdp_model.policy import Policy
 
     if checkpoint is None:
         raise ConfigError("irdp-eval: expected --checkpoint (or --server)")
     policy = Policy.load(checkpoint, device)
     has_attention = bool(policy.model.attention_modules())
-    inf = InferenceConfig(mode=cfg.mode, exec_horizon=cfg.exec_horizon, latency_steps=cfg.latency_steps,  # type: ignore[arg-type]
-                          record_attention=cfg.plots and has_attention, fast_path=cfg.fast_path)  # fmt: skip
+    inf = InferenceConfig(
+        mode=cfg.mode,
+        exec_horizon=cfg.exec_horizon,
+        latency_steps=cfg.latency_steps,  # type: ignore[arg-type]
+        record_attention=cfg.plots and has_attention,
+        fast_path=cfg.fast_path,
+    )
     runner = make_runner(policy, inf)
-    return runner, {"wrench_key": policy.config.window.wrench_key, "variant": policy.config.variant, "step": policy.step,
-                    "mode": runner.loop, "checkpoint": str(checkpoint), "server": None}  # fmt: skip
+    return runner, {
+        "wrench_key": policy.config.window.wrench_key,
+        "variant": policy.config.variant,
+        "step": policy.step,
+        "mode": runner.loop,
+        "checkpoint": str(checkpoint),
+        "server": None,
+    }
 
 
-def evaluate(checkpoint: str | Path | None, cfg: EvalConfig, out: str | Path, data: str | Path | None = None,
-             progress: bool = True, device: str = "cpu", server: str | None = None) -> dict[str, Any]:  # fmt: skip
+def evaluate(
+    checkpoint: str | Path | None,
+    cfg: EvalConfig,
+    out: str | Path,
+    data: str | Path | None = None,
+    progress: bool = True,
+    device: str = "cpu",
+    server: str | None = None,
+) -> dict[str, Any]:
     """Run `cfg.trials` trials of the checkpoint (or of the policy a running irdp-serve at `server`
     holds) in `cfg.task`; write OUT's files; return the summary."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -433,7 +531,9 @@ def evaluate(checkpoint: str | Path | None, cfg: EvalConfig, out: str | Path, da
     settings = _dataset_settings(Path(data)) if data is not None else {"seeds": set()}
     clash = settings["seeds"] & set(cfg.seeds)
     if clash:
-        raise ConfigError(f"--seed-base: evaluation seeds overlap the recorded seeds of {data} (e.g. {min(clash)}); choose another --seed-base")
+        raise ConfigError(
+            f"--seed-base: evaluation seeds overlap the recorded seeds of {data} (e.g. {min(clash)}); choose another --seed-base"
+        )
     camera = cfg.camera_size or settings.get("camera_size") or settings.get("image_size") or (128, 128)
     image_size = cfg.image_size or settings.get("image_size")
     wrench_mean_s = settings.get("wrench_mean_s", cfg.wrench_mean_s) if data is not None else cfg.wrench_mean_s
@@ -467,27 +567,43 @@ def evaluate(checkpoint: str | Path | None, cfg: EvalConfig, out: str | Path, da
         bar.close()
         env.close()
     if cfg.plots:
-        picked = [t for t in trials if t.success and t.frames][:1] + [t for t in trials if not t.success and t.frames][:1]
+        picked = [t for t in trials if t.success and t.frames][:1] + [t for t in trials if not t.success and t.frames][
+            :1
+        ]
         picked += [t for t in trials if t.frames and t not in picked][: max(0, cfg.strip_trials - len(picked))]
         if picked:
             image_strip(sorted(picked, key=lambda t: t.seed), out / "strip.png")
     lat = np.concatenate([np.asarray(t.latency_ms) for t in trials])
     summary = {
-        "method": method, "task": cfg.task, "checkpoint": facts["checkpoint"], "checkpoint_step": facts["step"],
-        "variant": facts["variant"], "server": facts["server"], "mode": mode, "exec_horizon": cfg.exec_horizon, "latency_steps": cfg.latency_steps,
-        "fast_path": cfg.fast_path, "n_trials": len(trials), "n_success": sum(t.success for t in trials),
+        "method": method,
+        "task": cfg.task,
+        "checkpoint": facts["checkpoint"],
+        "checkpoint_step": facts["step"],
+        "variant": facts["variant"],
+        "server": facts["server"],
+        "mode": mode,
+        "exec_horizon": cfg.exec_horizon,
+        "latency_steps": cfg.latency_steps,
+        "fast_path": cfg.fast_path,
+        "n_trials": len(trials),
+        "n_success": sum(t.success for t in trials),
         "n_failure_force": sum(t.failure and "force" in t.reason for t in trials),
         "n_timeout": sum(t.failure and "time limit" in t.reason for t in trials),
-        "seeds": cfg.seeds, "camera_size": list(camera), "image_size": list(image_size) if image_size else None,
-        "wrench_mean_s": wrench_mean_s, "mean_latency_ms": float(lat.mean()), "p99_latency_ms": float(np.percentile(lat, 99)),
-        "torch_threads": torch_threads, "config": {k: v for k, v in asdict(cfg).items()},
+        "seeds": cfg.seeds,
+        "camera_size": list(camera),
+        "image_size": list(image_size) if image_size else None,
+        "wrench_mean_s": wrench_mean_s,
+        "mean_latency_ms": float(lat.mean()),
+        "p99_latency_ms": float(np.percentile(lat, 99)),
+        "torch_threads": torch_threads,
+        "config": {k: v for k, v in asdict(cfg).items()},
         "trials": [t.summary() for t in trials],
         "attention_first_trial": {  # the attention figure's data (transformer models)
             "t_s": trials[0].t_s[: len(trials[0].attention)].round(3).tolist(),
             "visual": [round(a.visual, 5) for a in trials[0].attention],
             "force": [round(a.force, 5) for a in trials[0].attention],
         },
-    }  # fmt: skip
+    }
     (out / "results.json").write_text(json.dumps(summary, indent=1, default=list))
     (out / "results.md").write_text(results_markdown(summary))
     return summary
@@ -506,27 +622,53 @@ def _size(text: str | None) -> tuple[int, int] | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="irdp-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="irdp-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (e.g. runs/flip/last); not with --server")
-    p.add_argument("--server", default=None, metavar="ENDPOINT",
-                   help="run the policy of a running irdp-serve instead, e.g. tcp://127.0.0.1:5555")  # fmt: skip
+    p.add_argument(
+        "--server",
+        default=None,
+        metavar="ENDPOINT",
+        help="run the policy of a running irdp-serve instead, e.g. tcp://127.0.0.1:5555",
+    )
     p.add_argument("--task", required=True, help="box_flip, switch_toggle or hole_insert")
     p.add_argument("--trials", type=int, default=20, help="number of trials (default 20, as the paper)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--data", type=Path, default=None, help="the training dataset: camera/image size, wrench window, recorded seeds")
-    p.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE, help=f"first trial seed (default {DEFAULT_SEED_BASE})")
+    p.add_argument(
+        "--data", type=Path, default=None, help="the training dataset: camera/image size, wrench window, recorded seeds"
+    )
+    p.add_argument(
+        "--seed-base", type=int, default=DEFAULT_SEED_BASE, help=f"first trial seed (default {DEFAULT_SEED_BASE})"
+    )
     p.add_argument("--method", default="", help="label in the tables (default: the checkpoint's variant)")
-    p.add_argument("--mode", choices=("auto", "closed_loop", "receding"), default="auto",
-                   help="auto: consistent inference for SSL models, RDP's slow-fast loop for RDP, receding horizon otherwise")  # fmt: skip
-    p.add_argument("--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)")
+    p.add_argument(
+        "--mode",
+        choices=("auto", "closed_loop", "receding"),
+        default="auto",
+        help="auto: consistent inference for SSL models, RDP's slow-fast loop for RDP, receding horizon otherwise",
+    )
+    p.add_argument(
+        "--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)"
+    )
     p.add_argument("--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1)")
-    p.add_argument("--fast-path", choices=("none", "int8", "fp16"), default="none",
-                   help="denoiser linear layers for inference: int8 (1/4 the weight bytes) or fp16 (1/2), CPU only; "
-                        "none: fp32 (default). Trade-off measured in docs/evaluation.md")
+    p.add_argument(
+        "--fast-path",
+        choices=("none", "int8", "fp16"),
+        default="none",
+        help="denoiser linear layers for inference: int8 (1/4 the weight bytes) or fp16 (1/2), CPU only; "
+        "none: fp32 (default). Trade-off measured in docs/evaluation.md",
+    )
     p.add_argument("--camera-size", default=None, help="rendered WIDTHxHEIGHT (default: the dataset's, else 128x128)")
-    p.add_argument("--image-size", default=None, help="policy image WIDTHxHEIGHT as stored by the ingest (default: the dataset's)")
-    p.add_argument("--wrench-mean", type=float, default=0.0, help="ingest --wrench-mean window in s (read from --data when given)")
-    p.add_argument("--max-seconds", type=float, default=None, help="trial time limit if shorter than the task's (smoke runs)")
+    p.add_argument(
+        "--image-size", default=None, help="policy image WIDTHxHEIGHT as stored by the ingest (default: the dataset's)"
+    )
+    p.add_argument(
+        "--wrench-mean", type=float, default=0.0, help="ingest --wrench-mean window in s (read from --data when given)"
+    )
+    p.add_argument(
+        "--max-seconds", type=float, default=None, help="trial time limit if shorter than the task's (smoke runs)"
+    )
     p.add_argument("--no-plots", action="store_true", help="skip PNGs (wrench curves, strip, attention)")
     p.add_argument("--rerun", action="store_true", help="also write rollout.rrd of the first trial")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -549,13 +691,27 @@ def main(argv: list[str] | None = None) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        cfg = EvalConfig(task=args.task, trials=args.trials, seed_base=args.seed_base, method=args.method, mode=args.mode,
-                         exec_horizon=args.exec_horizon, latency_steps=args.latency, fast_path=args.fast_path, camera_size=_size(args.camera_size),
-                         image_size=_size(args.image_size), wrench_mean_s=args.wrench_mean, plots=not args.no_plots,
-                         rerun=args.rerun, max_seconds=args.max_seconds)  # fmt: skip
+        cfg = EvalConfig(
+            task=args.task,
+            trials=args.trials,
+            seed_base=args.seed_base,
+            method=args.method,
+            mode=args.mode,
+            exec_horizon=args.exec_horizon,
+            latency_steps=args.latency,
+            fast_path=args.fast_path,
+            camera_size=_size(args.camera_size),
+            image_size=_size(args.image_size),
+            wrench_mean_s=args.wrench_mean,
+            plots=not args.no_plots,
+            rerun=args.rerun,
+            max_seconds=args.max_seconds,
+        )
         s = evaluate(args.checkpoint, cfg, args.out, data=args.data, progress=not args.no_progress, server=args.server)
-        print(f"{s['method']} on {s['task']}: {s['n_success']}/{s['n_trials']} successes "
-              f"({s['n_failure_force']} force-limit failures, {s['n_timeout']} time-outs); {args.out / 'results.md'}")  # fmt: skip
+        print(
+            f"{s['method']} on {s['task']}: {s['n_success']}/{s['n_trials']} successes "
+            f"({s['n_failure_force']} force-limit failures, {s['n_timeout']} time-outs); {args.out / 'results.md'}"
+        )
         return 0
 
     return guarded(body)

@@ -60,21 +60,61 @@ class Table:
 
 
 TABLES: tuple[Table, ...] = (
-    Table("I", "Success Rate Compared with Baseline Methods", ("box_flip", "switch_toggle", "hole_insert"),
-          (("DP", "dp"), ("RDP", "rdp"), ("ImplicitRDP (Ours)", "implicitrdp")),
-          {"DP": ("0/20", "8/20", "0/20"), "RDP": ("16/20", "10/20", "5/20"), "ImplicitRDP (Ours)": ("18/20", "18/20", "8/20")}),
-    Table("II", "Comparison between Open-loop and Closed-loop Control", ("box_flip", "switch_toggle"),
-          (("ImplicitRDP w.o. SSL and VRR", "no_ssl_no_vrr"), ("ImplicitRDP w.o. SSL", "no_ssl"), ("ImplicitRDP (Ours)", "implicitrdp")),
-          {"ImplicitRDP w.o. SSL and VRR": ("6/20", "5/20"), "ImplicitRDP w.o. SSL": ("4/20", "15/20"), "ImplicitRDP (Ours)": ("18/20", "18/20")}),
-    Table("III", "Comparison of Different Auxiliary Tasks", ("box_flip", "switch_toggle"),
-          (("None", "aux_none"), ("Force Prediction", "aux_force"), ("Virtual Target Prediction (Ours)", "implicitrdp")),
-          {"None": ("6/20", "6/20"), "Force Prediction": ("8/20", "10/20"), "Virtual Target Prediction (Ours)": ("18/20", "18/20")}),
-    Table("IV", "Ablation Study on Learning Stability", ("box_flip", "switch_toggle"),
-          (("ImplicitRDP (ε-prediction)", "eps"), ("ImplicitRDP (sample-prediction)", "sample"),
-           ("ImplicitRDP (6D Rotation)", "rot6d"), ("ImplicitRDP (Ours)", "implicitrdp")),
-          {"ImplicitRDP (ε-prediction)": ("9/20", "18/20"), "ImplicitRDP (sample-prediction)": ("7/20", "14/20"),
-           "ImplicitRDP (6D Rotation)": ("16/20", "12/20"), "ImplicitRDP (Ours)": ("18/20", "18/20")}),
-)  # fmt: skip
+    Table(
+        "I",
+        "Success Rate Compared with Baseline Methods",
+        ("box_flip", "switch_toggle", "hole_insert"),
+        (("DP", "dp"), ("RDP", "rdp"), ("ImplicitRDP (Ours)", "implicitrdp")),
+        {
+            "DP": ("0/20", "8/20", "0/20"),
+            "RDP": ("16/20", "10/20", "5/20"),
+            "ImplicitRDP (Ours)": ("18/20", "18/20", "8/20"),
+        },
+    ),
+    Table(
+        "II",
+        "Comparison between Open-loop and Closed-loop Control",
+        ("box_flip", "switch_toggle"),
+        (
+            ("ImplicitRDP w.o. SSL and VRR", "no_ssl_no_vrr"),
+            ("ImplicitRDP w.o. SSL", "no_ssl"),
+            ("ImplicitRDP (Ours)", "implicitrdp"),
+        ),
+        {
+            "ImplicitRDP w.o. SSL and VRR": ("6/20", "5/20"),
+            "ImplicitRDP w.o. SSL": ("4/20", "15/20"),
+            "ImplicitRDP (Ours)": ("18/20", "18/20"),
+        },
+    ),
+    Table(
+        "III",
+        "Comparison of Different Auxiliary Tasks",
+        ("box_flip", "switch_toggle"),
+        (("None", "aux_none"), ("Force Prediction", "aux_force"), ("Virtual Target Prediction (Ours)", "implicitrdp")),
+        {
+            "None": ("6/20", "6/20"),
+            "Force Prediction": ("8/20", "10/20"),
+            "Virtual Target Prediction (Ours)": ("18/20", "18/20"),
+        },
+    ),
+    Table(
+        "IV",
+        "Ablation Study on Learning Stability",
+        ("box_flip", "switch_toggle"),
+        (
+            ("ImplicitRDP (ε-prediction)", "eps"),
+            ("ImplicitRDP (sample-prediction)", "sample"),
+            ("ImplicitRDP (6D Rotation)", "rot6d"),
+            ("ImplicitRDP (Ours)", "implicitrdp"),
+        ),
+        {
+            "ImplicitRDP (ε-prediction)": ("9/20", "18/20"),
+            "ImplicitRDP (sample-prediction)": ("7/20", "14/20"),
+            "ImplicitRDP (6D Rotation)": ("16/20", "12/20"),
+            "ImplicitRDP (Ours)": ("18/20", "18/20"),
+        },
+    ),
+)
 
 TASK_TITLES = {"box_flip": "Box Flipping", "switch_toggle": "Switch Toggling", "hole_insert": "Hole Inserting"}
 
@@ -94,13 +134,27 @@ class Schedule:
 
 SCHEDULES: dict[str, Schedule] = {
     "reduced": Schedule(
-        episodes=40, image_size="96x96", preset="default", max_steps=2000, batch_size=16, trials=20,
-        overrides=("window.image_hw=[48,48]", "window.crop_hw=[40,40]", "model.d_model=128", "model.n_layers=2",
-                   "model.vision_width=16", "train.warmup_steps=50", "train.val_every=400", "train.ckpt_every=0",
-                   "train.workers=0", "train.threads=1"),
+        episodes=40,
+        image_size="96x96",
+        preset="default",
+        max_steps=2000,
+        batch_size=16,
+        trials=20,
+        overrides=(
+            "window.image_hw=[48,48]",
+            "window.crop_hw=[40,40]",
+            "model.d_model=128",
+            "model.n_layers=2",
+            "model.vision_width=16",
+            "train.warmup_steps=50",
+            "train.val_every=400",
+            "train.ckpt_every=0",
+            "train.workers=0",
+            "train.threads=1",
+        ),
     ),
     "full": Schedule(episodes=40, image_size="128x128", preset="default", max_steps=None, batch_size=None, trials=20),
-}  # fmt: skip
+}
 
 
 def methods_for(task: str, only: list[str] | None = None) -> list[str]:
@@ -151,9 +205,28 @@ def _record(task: str, sched: Schedule, work: Path, jobs: int) -> Path:
     summary = demos / "summary.json"
     if summary.is_file() and len(json.loads(summary.read_text())) >= sched.episodes:
         return demos
-    _run([sys.executable, "-m", "pipelines.sim.cli", "record", "--task", task, "--episodes", str(sched.episodes),
-          "--out", str(demos), "--image-size", sched.image_size, "--jobs", str(jobs), "--overwrite"],
-         work / "logs" / f"record_{task}.log", work, f"record/{task}")  # fmt: skip
+    _run(
+        [
+            sys.executable,
+            "-m",
+            "pipelines.sim.cli",
+            "record",
+            "--task",
+            task,
+            "--episodes",
+            str(sched.episodes),
+            "--out",
+            str(demos),
+            "--image-size",
+            sched.image_size,
+            "--jobs",
+            str(jobs),
+            "--overwrite",
+        ],
+        work / "logs" / f"record_{task}.log",
+        work,
+        f"record/{task}",
+    )
     return demos
 
 
@@ -170,8 +243,12 @@ def _ingest(task: str, sched: Schedule, work: Path, demos: Path) -> Path:
             pass
     # ingest skips sources already stored (same sha256), so a partial dataset is completed
     files = sorted(str(p) for p in demos.glob(f"{task}_*.mcap"))[: sched.episodes]
-    _run([sys.executable, "-m", "irdp_data.cli", "ingest", *files, "--out", str(data), "--no-progress"],
-         work / "logs" / f"ingest_{task}.log", work, f"ingest/{task}")
+    _run(
+        [sys.executable, "-m", "irdp_data.cli", "ingest", *files, "--out", str(data), "--no-progress"],
+        work / "logs" / f"ingest_{task}.log",
+        work,
+        f"ingest/{task}",
+    )
     return data
 
 
@@ -188,8 +265,20 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
     run = work / "runs" / task / method
     if _train_done(run, sched.max_steps):
         return run / "last"
-    cmd = [sys.executable, "-m", "irdp_model.train", "--data", str(data), "--out", str(run), "--preset", preset,
-           "--variant", method, "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "irdp_model.train",
+        "--data",
+        str(data),
+        "--out",
+        str(run),
+        "--preset",
+        preset,
+        "--variant",
+        method,
+        "--no-progress",
+    ]
     if sched.max_steps is not None:
         cmd += ["--max-steps", str(sched.max_steps)]
     if sched.batch_size is not None:
@@ -202,7 +291,9 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
     return run / "last"
 
 
-def _evaluate(task: str, method: str, sched: Schedule, work: Path, ckpt: Path, data: Path, trials: int) -> dict[str, Any]:
+def _evaluate(
+    task: str, method: str, sched: Schedule, work: Path, ckpt: Path, data: Path, trials: int
+) -> dict[str, Any]:
     from pipelines.evaluate import EvalConfig, evaluate
 
     out = work / "eval" / task / method
@@ -247,7 +338,11 @@ def render_tables(results: dict[str, dict[str, Any]]) -> str:
         lines.append("| --- |" + " --- |" * len(t.tasks))
         for label, method in t.rows:
             lines.append(f"| {label} | " + " | ".join(_cell(results, task, method) for task in t.tasks) + " |")
-        lines += ["", "Paper (real robot, 20 trials): " + "; ".join(f"{k} " + " / ".join(v) for k, v in t.paper.items()), ""]
+        lines += [
+            "",
+            "Paper (real robot, 20 trials): " + "; ".join(f"{k} " + " / ".join(v) for k, v in t.paper.items()),
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -261,8 +356,11 @@ def _git_revision() -> str:
         return "unknown"
 
 
-ATTENTION_METHODS = (("implicitrdp", "virtual target (ours)", "tab:green"), ("aux_force", "force prediction", "tab:purple"),
-                     ("aux_none", "no auxiliary task", "tab:gray"))  # fmt: skip
+ATTENTION_METHODS = (
+    ("implicitrdp", "virtual target (ours)", "tab:green"),
+    ("aux_force", "force prediction", "tab:purple"),
+    ("aux_none", "no auxiliary task", "tab:gray"),
+)
 
 
 def plot_attention_comparison(task: str, results: dict[str, dict[str, Any]], path: Path) -> Path | None:
@@ -270,8 +368,11 @@ def plot_attention_comparison(task: str, results: dict[str, dict[str, Any]], pat
     and force (dashed) tokens over each method's first evaluation rollout, window 10."""
     from pipelines.evaluate import _figure, smooth
 
-    series = [(results[m]["attention_first_trial"], label, color) for m, label, color in ATTENTION_METHODS
-              if results.get(m, {}).get("attention_first_trial", {}).get("t_s")]  # fmt: skip
+    series = [
+        (results[m]["attention_first_trial"], label, color)
+        for m, label, color in ATTENTION_METHODS
+        if results.get(m, {}).get("attention_first_trial", {}).get("t_s")
+    ]
     if not series:
         return None
     fig = _figure(7.0, 3.2)
@@ -283,7 +384,9 @@ def plot_attention_comparison(task: str, results: dict[str, dict[str, Any]], pat
     ax.set_ylabel("summed attention weight")
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7, ncol=2)
-    ax.set_title(f"{TASK_TITLES[task]}: first-layer attention, mean over heads, queries, DDIM steps (window 10)", fontsize=8)
+    ax.set_title(
+        f"{TASK_TITLES[task]}: first-layer attention, mean over heads, queries, DDIM steps (window 10)", fontsize=8
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path
@@ -303,14 +406,19 @@ def _copy_figures(work: Path, out: Path, results: dict[str, dict[str, Any]]) -> 
             written.append(att.name)
         for method in (m for _, m in TABLES[0].rows if m in by_method):
             src = work / "eval" / task / method
-            for name, dst in (("strip.png", f"{task}_{method}_strip.png"), ("wrench/trial_000.png", f"{task}_{method}_wrench_trial0.png")):
+            for name, dst in (
+                ("strip.png", f"{task}_{method}_strip.png"),
+                ("wrench/trial_000.png", f"{task}_{method}_wrench_trial0.png"),
+            ):
                 if (src / name).is_file():
                     shutil.copyfile(src / name, fig_dir / dst)
                     written.append(dst)
     return written
 
 
-def _merge_previous(out: Path, results: dict[str, dict[str, Any]], meta: dict[str, Any], only: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+def _merge_previous(
+    out: Path, results: dict[str, dict[str, Any]], meta: dict[str, Any], only: list[str]
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """Cells of `only` from this run over OUT/results.json of an earlier run of the same schedule;
     the header keeps the earlier run's command and revision and lists this one's."""
     from irdp_data.errors import ConfigError
@@ -320,24 +428,51 @@ def _merge_previous(out: Path, results: dict[str, dict[str, Any]], meta: dict[st
         return results, meta
     prev = json.loads(prev_file.read_text())
     if prev.get("schedule_detail") != meta["schedule_detail"]:
-        raise ConfigError(f"{prev_file}: written with another schedule ({prev.get('schedule_detail')!r}); "
-                          f"its cells cannot share a table with this run's ({meta['schedule_detail']!r})")  # fmt: skip
+        raise ConfigError(
+            f"{prev_file}: written with another schedule ({prev.get('schedule_detail')!r}); "
+            f"its cells cannot share a table with this run's ({meta['schedule_detail']!r})"
+        )
     merged = {task: dict(by) for task, by in prev.get("results", {}).items()}
     for task, by in results.items():
         merged.setdefault(task, {}).update(by)
     this = {"methods": only, **{k: meta[k] for k in ("command", "git_revision", "finished_utc")}}
-    runs = [r for r in prev.get("merged_runs", []) if r["methods"] != only] + [this]  # a rerun of the same methods replaces its record
+    runs = [r for r in prev.get("merged_runs", []) if r["methods"] != only] + [
+        this
+    ]  # a rerun of the same methods replaces its record
     keep = {k: prev[k] for k in ("command", "git_revision", "finished_utc", "wall_s") if k in prev}
     timings = {**prev.get("stage_wall_s_by_key", {}), **meta["stage_wall_s_by_key"]}
-    return merged, {**meta, **keep, "merged_runs": runs, "stage_wall_s_by_key": timings, "stage_wall_s": sum(timings.values())}
+    return merged, {
+        **meta,
+        **keep,
+        "merged_runs": runs,
+        "stage_wall_s_by_key": timings,
+        "stage_wall_s": sum(timings.values()),
+    }
 
 
 def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str, Any], work: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     figures = _copy_figures(work, out, results)
-    summary = {task: {m: {k: r[k] for k in ("n_success", "n_trials", "n_failure_force", "n_timeout", "checkpoint_step",
-                                              "mean_latency_ms", "p99_latency_ms", "mode") if k in r}
-                      for m, r in by.items()} for task, by in results.items()}  # fmt: skip
+    summary = {
+        task: {
+            m: {
+                k: r[k]
+                for k in (
+                    "n_success",
+                    "n_trials",
+                    "n_failure_force",
+                    "n_timeout",
+                    "checkpoint_step",
+                    "mean_latency_ms",
+                    "p99_latency_ms",
+                    "mode",
+                )
+                if k in r
+            }
+            for m, r in by.items()
+        }
+        for task, by in results.items()
+    }
     (out / "results.json").write_text(json.dumps({**meta, "results": summary}, indent=1))
     head = [
         "# Reproduction of the paper's Tables I-IV in the MuJoCo tasks",
@@ -351,12 +486,20 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
         "",
     ]
     for run in meta.get("merged_runs", []):
-        head.insert(-2, f"- cells of {', '.join(run['methods'])} from `{run['command']}` at {run['git_revision']} "
-                        f"(finished {run['finished_utc']}), merged into the earlier run's")  # fmt: skip
+        head.insert(
+            -2,
+            f"- cells of {', '.join(run['methods'])} from `{run['command']}` at {run['git_revision']} "
+            f"(finished {run['finished_utc']}), merged into the earlier run's",
+        )
     if meta["schedule"] != "full":
-        head += ["**This is a reduced schedule** (small network, short training) so that it fits the shared 2-core",
-                 "CPU; its numbers are not comparable to the paper's real-robot results.", ""]  # fmt: skip
-    figures = sorted(set(figures) | {p.name for p in (out / "figures").glob("*.png")})  # with those of a merged earlier run
+        head += [
+            "**This is a reduced schedule** (small network, short training) so that it fits the shared 2-core",
+            "CPU; its numbers are not comparable to the paper's real-robot results.",
+            "",
+        ]
+    figures = sorted(
+        set(figures) | {p.name for p in (out / "figures").glob("*.png")}
+    )  # with those of a merged earlier run
     tail = ["### Figures", "", *[f"- `figures/{name}`" for name in figures], ""] if figures else []
     (out / "tables.md").write_text("\n".join(head) + render_tables(results) + "\n" + "\n".join(tail))
 
@@ -366,13 +509,20 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m pipelines.reproduce", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="python -m pipelines.reproduce", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--tasks", default="box_flip", help="comma-separated tasks (box_flip,switch_toggle,hole_insert)")
     p.add_argument("--out", type=Path, default=Path("results"), help="where tables.md and results.json go")
-    p.add_argument("--work", type=Path, default=Path("runs/reproduce"), help="demos, datasets, checkpoints, evaluations")
-    p.add_argument("--schedule", choices=sorted(SCHEDULES), default="reduced", help="reduced (CPU, default) or full (GPU)")
-    p.add_argument("--preset", default=None, help="irdp-train preset (default: the schedule's; 'paper' for the paper's network)")
+    p.add_argument(
+        "--work", type=Path, default=Path("runs/reproduce"), help="demos, datasets, checkpoints, evaluations"
+    )
+    p.add_argument(
+        "--schedule", choices=sorted(SCHEDULES), default="reduced", help="reduced (CPU, default) or full (GPU)"
+    )
+    p.add_argument(
+        "--preset", default=None, help="irdp-train preset (default: the schedule's; 'paper' for the paper's network)"
+    )
     p.add_argument("--methods", default=None, help="comma-separated subset of the tables' methods (default: all)")
     p.add_argument("--episodes", type=int, default=None, help="demonstrations per task (default: the schedule's)")
     p.add_argument("--max-steps", type=int, default=None, help="training steps per method (default: the schedule's)")
@@ -407,10 +557,18 @@ def main(argv: list[str] | None = None) -> int:
         only = args.methods.split(",") if args.methods else None
         all_methods = {m for t in TABLES for _, m in t.rows if m}
         if only and not set(only) <= all_methods:
-            raise ConfigError(f"--methods: expected names from {sorted(all_methods)}, got {sorted(set(only) - all_methods)}")
+            raise ConfigError(
+                f"--methods: expected names from {sorted(all_methods)}, got {sorted(set(only) - all_methods)}"
+            )
         sched = SCHEDULES[args.schedule]
-        sched = replace(sched, **{k: v for k, v in (("episodes", args.episodes), ("max_steps", args.max_steps),
-                                                    ("trials", args.trials)) if v is not None})  # fmt: skip
+        sched = replace(
+            sched,
+            **{
+                k: v
+                for k, v in (("episodes", args.episodes), ("max_steps", args.max_steps), ("trials", args.trials))
+                if v is not None
+            },
+        )
         preset = args.preset or sched.preset
         work: Path = args.work
         results: dict[str, dict[str, Any]] = {}
@@ -423,13 +581,17 @@ def main(argv: list[str] | None = None) -> int:
                 ckpt = _train(task, method, sched, work, data, preset) if "train" in stages else run / "last"
                 res_file = work / "eval" / task / method / "results.json"
                 if "eval" in stages and _train_done(run, sched.max_steps):  # never a checkpoint still training
-                    results.setdefault(task, {})[method] = _evaluate(task, method, sched, work, ckpt, data, sched.trials)
+                    results.setdefault(task, {})[method] = _evaluate(
+                        task, method, sched, work, ckpt, data, sched.trials
+                    )
                 elif res_file.is_file():
                     results.setdefault(task, {})[method] = json.loads(res_file.read_text())
         if "tables" in stages:
-            detail = (f"{sched.episodes} demos/task, preset {preset}, {sched.max_steps or 'preset'} training steps, "
-                      f"batch {sched.batch_size or 'preset'}, {sched.trials} trials/method"
-                      + (f", overrides {' '.join(sched.overrides)}" if sched.overrides else ""))  # fmt: skip
+            detail = (
+                f"{sched.episodes} demos/task, preset {preset}, {sched.max_steps or 'preset'} training steps, "
+                f"batch {sched.batch_size or 'preset'}, {sched.trials} trials/method"
+                + (f", overrides {' '.join(sched.overrides)}" if sched.overrides else "")
+            )
             t_file = work / "timings.json"
             timings = json.loads(t_file.read_text()) if t_file.is_file() else {}
             meta = {

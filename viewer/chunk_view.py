@@ -52,9 +52,13 @@ def world_chunks(
 
 
 def log_action_chunks(
-    rec: Any, dataset_path: str | Path, episode_index: int, episode: Mapping[str, np.ndarray], cfg: Any,
+    rec: Any,
+    dataset_path: str | Path,
+    episode_index: int,
+    episode: Mapping[str, np.ndarray],
+    cfg: Any,
     params: StiffnessParams = StiffnessParams(),
-) -> None:  # fmt: skip
+) -> None:
     """One strip of h_a points per step (the pose chunk) and h_a target points coloured by the chunk's k_adp."""
     import rerun as rr
 

@@ -35,24 +35,55 @@ HELP = "show a dataset episode or a raw recording in the Rerun viewer (or save .
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("source", type=Path, help="a dataset (.zarr folder) or a recording (.mcap, ROS 2 bag folder, .bag)")
-    parser.add_argument("--episode", type=int, default=0, help="dataset episode index, negative counts from the end (default 0)")
-    parser.add_argument("--save", type=Path, metavar="FILE.rrd", help="write a Rerun recording instead of spawning a viewer")
-    parser.add_argument("--png", type=Path, metavar="FILE.png", help="write the force / virtual-target plots of the episode (datasets)")
+    parser.add_argument(
+        "source", type=Path, help="a dataset (.zarr folder) or a recording (.mcap, ROS 2 bag folder, .bag)"
+    )
+    parser.add_argument(
+        "--episode", type=int, default=0, help="dataset episode index, negative counts from the end (default 0)"
+    )
+    parser.add_argument(
+        "--save", type=Path, metavar="FILE.rrd", help="write a Rerun recording instead of spawning a viewer"
+    )
+    parser.add_argument(
+        "--png", type=Path, metavar="FILE.png", help="write the force / virtual-target plots of the episode (datasets)"
+    )
     parser.add_argument("--serve", action="store_true", help="serve a web viewer on 127.0.0.1 until Ctrl-C")
-    parser.add_argument("--port", type=int, default=9876, help="--serve: gRPC port the web viewer reads from (default 9876)")
-    parser.add_argument("--web-port", type=int, default=9090, help="--serve: HTTP port of the web viewer (default 9090)")
-    parser.add_argument("--force-scale", type=float, default=None, metavar="M_PER_N",
-                        help="datasets: arrow length per newton of world force (default 0.01 m/N)")  # fmt: skip
-    parser.add_argument("--jpeg-quality", type=int, default=None, metavar="Q",
-                        help="datasets: camera frames logged as JPEG of quality Q, 1-100 (default 90: a small .rrd); "
-                             "0 logs the stored RGB arrays unchanged (exact values; files 4-15x larger, docs/viewer.md)")  # fmt: skip
-    parser.add_argument("--chunks", action="store_true",
-                        help="datasets: also draw the action chunks the training loader builds, mapped back to world (imports torch)")
-    parser.add_argument("--horizon", type=int, default=None, help="--chunks: steps per action chunk (default: the loader's, 16)")
+    parser.add_argument(
+        "--port", type=int, default=9876, help="--serve: gRPC port the web viewer reads from (default 9876)"
+    )
+    parser.add_argument(
+        "--web-port", type=int, default=9090, help="--serve: HTTP port of the web viewer (default 9090)"
+    )
+    parser.add_argument(
+        "--force-scale",
+        type=float,
+        default=None,
+        metavar="M_PER_N",
+        help="datasets: arrow length per newton of world force (default 0.01 m/N)",
+    )
+    parser.add_argument(
+        "--jpeg-quality",
+        type=int,
+        default=None,
+        metavar="Q",
+        help="datasets: camera frames logged as JPEG of quality Q, 1-100 (default 90: a small .rrd); "
+        "0 logs the stored RGB arrays unchanged (exact values; files 4-15x larger, docs/viewer.md)",
+    )
+    parser.add_argument(
+        "--chunks",
+        action="store_true",
+        help="datasets: also draw the action chunks the training loader builds, mapped back to world (imports torch)",
+    )
+    parser.add_argument(
+        "--horizon", type=int, default=None, help="--chunks: steps per action chunk (default: the loader's, 16)"
+    )
     parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="recordings: only these topics (default all)")
-    parser.add_argument("--gap-factor", type=float, default=None,
-                        help="recordings: a stamp interval above this many times the topic's median is a gap (default 2)")  # fmt: skip
+    parser.add_argument(
+        "--gap-factor",
+        type=float,
+        default=None,
+        help="recordings: a stamp interval above this many times the topic's median is a gap (default 2)",
+    )
 
 
 def _is_dataset(path: Path) -> bool:
@@ -68,7 +99,9 @@ def _dataset_job(args: argparse.Namespace) -> tuple[str, Any, Any, Any]:
     ds = open_dataset(args.source)
     missing = [k for k in REQUIRED_KEYS if k not in ds.arrays]
     if missing:
-        raise DatasetError(f"{args.source}: missing arrays {missing}; expected the dataset contract's {list(REQUIRED_KEYS)}")
+        raise DatasetError(
+            f"{args.source}: missing arrays {missing}; expected the dataset contract's {list(REQUIRED_KEYS)}"
+        )
     sl = ds.episode_slice(args.episode)
     index = args.episode % ds.n_episodes  # episode_slice has checked the range
     episode = ds.episode(index)
@@ -151,7 +184,9 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         record_to_file(target, recording_id, blueprint, log)
         if args.save is not None:
-            print(f"wrote {target} ({target.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - t0:.2f} s", flush=True)
+            print(
+                f"wrote {target} ({target.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - t0:.2f} s", flush=True
+            )
         if args.serve:
             return _serve(target, args.port, args.web_port)
     return 0

@@ -63,14 +63,23 @@ def render_episode_png(
     for i, axis in enumerate("xyz"):
         ax_p.plot(t_s, pos[:, i], color=_AXIS_COLORS[i], lw=1.4, label=f"tcp {axis}")
         ax_p.plot(t_s, target[:, i], color=_AXIS_COLORS[i], lw=1, ls="--", label=f"target {axis}")
-    ax_p.set(title="TCP (solid) and virtual target (dashed)", ylabel="position [m]", xlabel="time since episode start [s]")
+    ax_p.set(
+        title="TCP (solid) and virtual target (dashed)", ylabel="position [m]", xlabel="time since episode start [s]"
+    )
 
     norm = LogNorm(vmin=params.k_min_n_per_m, vmax=params.k_max_n_per_m)
     for ax, (a, b), label in ((ax_xy, (0, 1), "top view"), (ax_xz, (0, 2), "side view")):
         ax.plot(pos[:, a], pos[:, b], color="0.25", lw=1.0, label="tcp path", zorder=3)
         ax.plot(pos[0, a], pos[0, b], "o", color="0.25", ms=5, label="start", zorder=4)
-        scatter = ax.scatter(target[:, a], target[:, b], c=np.clip(k, norm.vmin, norm.vmax), cmap="plasma_r",
-                             norm=norm, s=9, label="virtual target")  # fmt: skip
+        scatter = ax.scatter(
+            target[:, a],
+            target[:, b],
+            c=np.clip(k, norm.vmin, norm.vmax),
+            cmap="plasma_r",
+            norm=norm,
+            s=9,
+            label="virtual target",
+        )
         ax.set(title=label, xlabel=f"{'xyz'[a]} [m]", ylabel=f"{'xyz'[b]} [m]", aspect="equal")
         ax.set_aspect("equal", adjustable="datalim")
     fig.colorbar(scatter, ax=[ax_xy, ax_xz], label="k_adp [N/m] (target colour)")

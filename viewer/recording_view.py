@@ -106,8 +106,11 @@ class RecordingPlan:
         for s in self.streams:
             plots = []
             if "wrench" in s.kinds:
-                plots += [(f"{s.root}/force_n", "force [N]"), (f"{s.root}/torque_nm", "torque [N m]"),
-                          (f"{s.root}/force_norm_n", "|f| with f_min / f_max [N]")]  # fmt: skip
+                plots += [
+                    (f"{s.root}/force_n", "force [N]"),
+                    (f"{s.root}/torque_nm", "torque [N m]"),
+                    (f"{s.root}/force_norm_n", "|f| with f_min / f_max [N]"),
+                ]
             if "pose" in s.kinds and s.msgtype != _TF:  # a TFMessage's child frames are streams of their own
                 plots.append((f"{s.root}/position_m", "position [m]"))
             plots.append((f"{s.root}/timing", "stamp interval [ms]"))
@@ -137,7 +140,9 @@ def plan_recording(path: str | Path, topics: Sequence[str] | None = None) -> Rec
     wanted = list(topics) if topics else sorted(infos)
     for topic in wanted:
         if topic not in infos:
-            raise MissingStreamError(f"no such topic (topics: {', '.join(sorted(infos)) or 'none'})", file=path, topic=topic)
+            raise MissingStreamError(
+                f"no such topic (topics: {', '.join(sorted(infos)) or 'none'})", file=path, topic=topic
+            )
     streams, skipped = [], []
     for topic in wanted:
         info = infos[topic]
@@ -252,13 +257,17 @@ def _flush(rec: Any, stream: _Stream) -> None:
         for shape in {im.shape for im in stream.rgb}:  # one format per set of equal-size frames
             rows = [i for i, im in enumerate(stream.rgb) if im.shape == shape]
             fmt = rr.components.ImageFormat(width=shape[1], height=shape[0], color_model="RGB", channel_datatype="U8")
-            columns = rr.Image.columns(buffer=blob_array(np.stack([stream.rgb[i] for i in rows])), format=[fmt] * len(rows))
+            columns = rr.Image.columns(
+                buffer=blob_array(np.stack([stream.rgb[i] for i in rows])), format=[fmt] * len(rows)
+            )
             rec.send_columns(stream.plan.camera_entity, indexes=time_indexes(t_ns[rows]), columns=columns)
     if stream.wrench:
         w, indexes = np.stack(stream.wrench), time_indexes(stream.wrench_t)
         send_series(rec, f"{root}/force_n", indexes, w[:, :3], [f"F{a} [N]" for a in "xyz"], AXIS_COLORS)
         send_series(rec, f"{root}/torque_nm", indexes, w[:, 3:], [f"T{a} [N m]" for a in "xyz"], AXIS_COLORS)
-        send_force_norm(rec, f"{root}/force_norm_n", np.asarray(stream.wrench_t), np.linalg.norm(w[:, :3], axis=1), None)
+        send_force_norm(
+            rec, f"{root}/force_norm_n", np.asarray(stream.wrench_t), np.linalg.norm(w[:, :3], axis=1), None
+        )
     if stream.pos:
         pos, quat, indexes = np.stack(stream.pos), np.stack(stream.quat), time_indexes(stream.pose_t)
         pose_entity = f"{ent.WORLD}/poses/{stream.plan.topic.strip('/')}"
@@ -268,7 +277,9 @@ def _flush(rec: Any, stream: _Stream) -> None:
     stream.wrench_t, stream.wrench, stream.pose_t, stream.pos, stream.quat = [], [], [], [], []
 
 
-def _finish(rec: Any, stream: _Stream, options: RecordingViewOptions, events: list[tuple[int, str, str]]) -> StreamSummary:
+def _finish(
+    rec: Any, stream: _Stream, options: RecordingViewOptions, events: list[tuple[int, str, str]]
+) -> StreamSummary:
     """Static parts, thresholds and the timing entities of one topic, once all its messages are in."""
     import rerun as rr
 
@@ -277,14 +288,22 @@ def _finish(rec: Any, stream: _Stream, options: RecordingViewOptions, events: li
     dt_ms, masks, median = flag_timing(np.asarray(stream.stamp_t, np.int64), options.gap_factor)
     masks["repeated frame"] = np.asarray(stream.repeated_frame, bool)
     if len(log_t):
-        send_series(rec, f"{root}/timing/interval_ms", time_indexes(log_t), dt_ms, ["stamp interval [ms]"], [(90, 90, 90)])
+        send_series(
+            rec, f"{root}/timing/interval_ms", time_indexes(log_t), dt_ms, ["stamp interval [ms]"], [(90, 90, 90)]
+        )
         flagged = np.flatnonzero(np.logical_or.reduce(list(masks.values())))
         if len(flagged):
-            rec.log(f"{root}/timing/flagged", rr.SeriesPoints(names=["gap / repeat"], colors=[(230, 40, 40)],
-                                                              markers=["cross"], marker_sizes=[6.0]), static=True)  # fmt: skip
+            rec.log(
+                f"{root}/timing/flagged",
+                rr.SeriesPoints(names=["gap / repeat"], colors=[(230, 40, 40)], markers=["cross"], marker_sizes=[6.0]),
+                static=True,
+            )
             values = np.nan_to_num(dt_ms[flagged], nan=0.0)
-            rec.send_columns(f"{root}/timing/flagged", indexes=time_indexes(log_t[flagged]),
-                             columns=rr.Scalars.columns(scalars=values))  # fmt: skip
+            rec.send_columns(
+                f"{root}/timing/flagged",
+                indexes=time_indexes(log_t[flagged]),
+                columns=rr.Scalars.columns(scalars=values),
+            )
         for what, mask in masks.items():
             for i in np.flatnonzero(mask):
                 detail = f" of {dt_ms[i]:.1f} ms (median {median:.1f} ms)" if what in ("gap", "stamp goes back") else ""
@@ -295,17 +314,28 @@ def _finish(rec: Any, stream: _Stream, options: RecordingViewOptions, events: li
         path = np.stack(stream.path_points)
         path = path[:: max(1, len(path) // _MAX_PATH_POINTS)]
         name = plan.topic.strip("/")
-        rec.log(f"{ent.WORLD}/paths/{name}", rr.LineStrips3D([path], colors=[(150, 150, 150)], radii=0.001), static=True)
+        rec.log(
+            f"{ent.WORLD}/paths/{name}", rr.LineStrips3D([path], colors=[(150, 150, 150)], radii=0.001), static=True
+        )
         rec.log(f"{ent.WORLD}/poses/{name}", rr.TransformAxes3D(0.05), static=True)
     return StreamSummary(
-        topic=plan.topic, n_messages=len(log_t), n_gaps=int(masks["gap"].sum()),
-        n_repeated_stamps=int(masks["repeated stamp"].sum()), n_backwards=int(masks["stamp goes back"].sum()),
-        n_repeated_frames=int(masks["repeated frame"].sum()), median_interval_ms=median,
-    )  # fmt: skip
+        topic=plan.topic,
+        n_messages=len(log_t),
+        n_gaps=int(masks["gap"].sum()),
+        n_repeated_stamps=int(masks["repeated stamp"].sum()),
+        n_backwards=int(masks["stamp goes back"].sum()),
+        n_repeated_frames=int(masks["repeated frame"].sum()),
+        median_interval_ms=median,
+    )
 
 
-def log_recording(rec: Any, recording: Any, plan: RecordingPlan, options: RecordingViewOptions = RecordingViewOptions(),
-                  progress: bool = True) -> list[StreamSummary]:  # fmt: skip
+def log_recording(
+    rec: Any,
+    recording: Any,
+    plan: RecordingPlan,
+    options: RecordingViewOptions = RecordingViewOptions(),
+    progress: bool = True,
+) -> list[StreamSummary]:
     """Stream the planned topics of an open recording into `rec`; returns a timing summary per topic."""
     import rerun as rr
     from tqdm import tqdm
@@ -325,7 +355,9 @@ def log_recording(rec: Any, recording: Any, plan: RecordingPlan, options: Record
             if i % 1024 == 0:  # the bar per message would cost as much as the logging
                 bar.update(1024)
         bar.update(bar.total - bar.n)
-    events: list[tuple[int, str, str]] = [(recording.start_ns, f"{topic}: not shown ({why})", "INFO") for topic, why in plan.skipped]
+    events: list[tuple[int, str, str]] = [
+        (recording.start_ns, f"{topic}: not shown ({why})", "INFO") for topic, why in plan.skipped
+    ]
     summaries = []
     for stream in [*streams.values(), *tf_streams.values()]:
         _flush(rec, stream)
@@ -351,18 +383,27 @@ def _add_tf(tf_streams: dict[tuple[str, str], _Stream], m: Any, recording_path: 
     return touched
 
 
-def log_recording_file(rec: Any, plan: RecordingPlan, options: RecordingViewOptions = RecordingViewOptions()) -> list[StreamSummary]:
+def log_recording_file(
+    rec: Any, plan: RecordingPlan, options: RecordingViewOptions = RecordingViewOptions()
+) -> list[StreamSummary]:
     """Open the planned recording, log it, print one line per topic with gaps or repeats."""
     from irdp_data.readers import open_recording
 
     with open_recording(plan.path) as recording:
         summaries = log_recording(rec, recording, plan, options)
     for s in summaries:
-        flags = {"gaps": s.n_gaps, "repeated stamps": s.n_repeated_stamps, "backward stamps": s.n_backwards,
-                 "repeated frames": s.n_repeated_frames}  # fmt: skip
+        flags = {
+            "gaps": s.n_gaps,
+            "repeated stamps": s.n_repeated_stamps,
+            "backward stamps": s.n_backwards,
+            "repeated frames": s.n_repeated_frames,
+        }
         noted = ", ".join(f"{n} {what}" for what, n in flags.items() if n)
-        print(f"  {s.topic}: {s.n_messages} messages, median interval {s.median_interval_ms:.2f} ms"
-              + (f", {noted}" if noted else ""), flush=True)  # fmt: skip
+        print(
+            f"  {s.topic}: {s.n_messages} messages, median interval {s.median_interval_ms:.2f} ms"
+            + (f", {noted}" if noted else ""),
+            flush=True,
+        )
     for topic, why in plan.skipped:
         print(f"  {topic}: not shown ({why})", flush=True)
     return summaries

@@ -68,9 +68,13 @@ def send_series(
 
 
 def send_force_norm(
-    rec: Any, entity: str, t_ns: np.ndarray, force_norm_n: np.ndarray, params: StiffnessParams | None,
+    rec: Any,
+    entity: str,
+    t_ns: np.ndarray,
+    force_norm_n: np.ndarray,
+    params: StiffnessParams | None,
     step: np.ndarray | None = None,
-) -> None:  # fmt: skip
+) -> None:
     """|f| [N] under `entity`/norm; with `params`, also f_min and f_max spanning the same time range."""
     send_series(rec, f"{entity}/norm", time_indexes(t_ns, step), force_norm_n, ["|f| [N]"], [(30, 30, 30)])
     if params is not None:

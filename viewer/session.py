@@ -93,9 +93,16 @@ def _die_with_parent() -> None:
 def serve_file(rrd_path: str | Path, grpc_port: int, web_port: int) -> subprocess.Popen[bytes]:
     """Start `rerun --serve-web` on loopback for one file; the caller waits on and ends the process."""
     cmd = [
-        rerun_cli_path(), "--serve-web", "--bind", LOOPBACK, "--port", str(grpc_port),
-        "--web-viewer-port", str(web_port), str(rrd_path),
-    ]  # fmt: skip
+        rerun_cli_path(),
+        "--serve-web",
+        "--bind",
+        LOOPBACK,
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        str(rrd_path),
+    ]
     try:
         on_linux = sys.platform.startswith("linux")
         return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent if on_linux else None)

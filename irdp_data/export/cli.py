@@ -24,17 +24,28 @@ HELP = "export a dataset as a diffusion_policy Zarr (format 2) or a LeRobot v3.0
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET", help="a Zarr dataset written by `irdp-data ingest`")
-    p.add_argument("--format", required=True, choices=("dp", "lerobot"),
-                   help="dp: diffusion_policy ReplayBuffer Zarr v2; lerobot: LeRobotDataset v3.0 folder")  # fmt: skip
-    p.add_argument("--out", "-o", required=True, metavar="PATH", help="output Zarr (dp) or folder (lerobot); must not exist")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out (only once the export succeeded)")
+    p.add_argument(
+        "--format",
+        required=True,
+        choices=("dp", "lerobot"),
+        help="dp: diffusion_policy ReplayBuffer Zarr v2; lerobot: LeRobotDataset v3.0 folder",
+    )
+    p.add_argument(
+        "--out", "-o", required=True, metavar="PATH", help="output Zarr (dp) or folder (lerobot); must not exist"
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an existing --out (only once the export succeeded)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("lerobot")
     g.add_argument("--repo-id", help="dataset name recorded in meta/irdp.json (default: local/<dataset name>)")
-    g.add_argument("--fps", type=int, help="frame rate [Hz]; must equal the dataset's grid rate (default: that rate, 10)")
+    g.add_argument(
+        "--fps", type=int, help="frame rate [Hz]; must equal the dataset's grid rate (default: that rate, 10)"
+    )
     g.add_argument("--task", help="task string for episodes whose provenance has no task label (default: dataset name)")
-    g.add_argument("--vcodec", default="h264",
-                   help="FFmpeg video encoder (default h264; libsvtav1 is LeRobot's own default)")  # fmt: skip
+    g.add_argument(
+        "--vcodec", default="h264", help="FFmpeg video encoder (default h264; libsvtav1 is LeRobot's own default)"
+    )
     g.add_argument("--crf", type=int, default=18, help="encoder quality, lower is closer to the source (default 18)")
     g.add_argument("--robot-type", help="robot_type written to meta/info.json (default: none)")
 
@@ -52,8 +63,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         from irdp_data.export.lerobot import LerobotExportConfig, export_lerobot
 
-        cfg = LerobotExportConfig(repo_id=args.repo_id, fps=args.fps, task=args.task, vcodec=args.vcodec, crf=args.crf,
-                                  robot_type=args.robot_type)  # fmt: skip
+        cfg = LerobotExportConfig(
+            repo_id=args.repo_id,
+            fps=args.fps,
+            task=args.task,
+            vcodec=args.vcodec,
+            crf=args.crf,
+            robot_type=args.robot_type,
+        )
         out = export_lerobot(args.dataset, args.out, cfg, overwrite=args.overwrite, progress=progress)
     print(f"{args.dataset}: exported as {args.format} to {out}")
     return 0

@@ -56,8 +56,13 @@ def export_dp(dataset: str | Path, out: str | Path, overwrite: bool = False, pro
             }
         )
         _create(data, "action", action.shape, action.dtype)[:] = action
-        ends = meta.create_array("episode_ends", shape=(ds.n_episodes,), dtype="int64", chunks=(max(ds.n_episodes, 1),),
-                                 compressors=DP_COMPRESSOR)  # fmt: skip
+        ends = meta.create_array(
+            "episode_ends",
+            shape=(ds.n_episodes,),
+            dtype="int64",
+            chunks=(max(ds.n_episodes, 1),),
+            compressors=DP_COMPRESSOR,
+        )
         ends[:] = ds.episode_ends
         targets = {k: _create(data, k, (n, *a.shape[1:]), a.dtype) for k, a in ds.arrays.items()}
         quiet = not progress or None  # None: tqdm's own "only on a terminal"

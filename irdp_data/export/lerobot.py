@@ -135,8 +135,12 @@ def _image_stats(histogram: np.ndarray) -> dict[str, np.ndarray]:
 def _features(image_hw: tuple[int, int] | None, video: dict[str, Any] | None) -> dict[str, Any]:
     feats: dict[str, Any] = {}
     if image_hw is not None:
-        feats[CAMERA_KEY] = {"dtype": "video", "shape": [*image_hw, 3], "names": ["height", "width", "channels"],
-                             "info": video}  # fmt: skip
+        feats[CAMERA_KEY] = {
+            "dtype": "video",
+            "shape": [*image_hw, 3],
+            "names": ["height", "width", "channels"],
+            "info": video,
+        }
     for key, (_, names) in FEATURE_MAP.items():
         feats[key] = {"dtype": "float32", "shape": [len(names)], "names": names}
     for key, dtype in _INDEX_FEATURES.items():
@@ -156,10 +160,23 @@ def _tasks_table(tasks: list[str]) -> Any:
     table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "task": pa.array(tasks, pa.string())})
     pandas_meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                            "metadata": {"encoding": "UTF-8"}}],  # fmt: skip
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
             {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
         ],
         "creator": {"library": "pyarrow", "version": pa.__version__},
@@ -195,8 +212,13 @@ def _json_safe(stats: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, A
     return {f: {s: np.asarray(v).tolist() for s, v in d.items()} for f, d in stats.items()}
 
 
-def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfig = LerobotExportConfig(),
-                   overwrite: bool = False, progress: bool = True) -> Path:  # fmt: skip
+def export_lerobot(
+    dataset: str | Path,
+    out: str | Path,
+    cfg: LerobotExportConfig = LerobotExportConfig(),
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
     """Write `dataset` as a LeRobotDataset v3.0 directory at `out`; returns `out`."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -227,7 +249,9 @@ def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfi
         data_at, video_at = (0, 0), (0, 0)
         data_writer = video_writer = None
         data_path = stage / DATA_PATH.format(chunk_index=0, file_index=0)
-        bar = tqdm(total=n, unit="step", desc="export lerobot", disable=not progress or None, file=sys.stderr, leave=False)
+        bar = tqdm(
+            total=n, unit="step", desc="export lerobot", disable=not progress or None, file=sys.stderr, leave=False
+        )
         try:
             for e in range(ds.n_episodes):
                 sl = ds.episode_slice(e)
@@ -272,25 +296,31 @@ def export_lerobot(dataset: str | Path, out: str | Path, cfg: LerobotExportConfi
                         video_writer.close()
                         video_writer, video_at = None, _next_index(*video_at, cfg.chunks_size)
                     if video_writer is None:
-                        path = stage / VIDEO_PATH.format(video_key=CAMERA_KEY, chunk_index=video_at[0], file_index=video_at[1])
+                        path = stage / VIDEO_PATH.format(
+                            video_key=CAMERA_KEY, chunk_index=video_at[0], file_index=video_at[1]
+                        )
                         video_writer = Mp4Writer(path, fps, image_hw[1], image_hw[0], cfg.vcodec, cfg.crf)
                         video = video_info(video_writer)
                     start = video_writer.n_frames
                     picks = np.unique(np.linspace(0, length - 1, min(length, _STATS_FRAMES)).round().astype(int))
                     histogram = np.zeros((3, 256), np.int64)
                     for r0 in range(0, length, _SLAB_ROWS):  # memory stays flat on long episodes
-                        frames = np.asarray(ds.arrays["camera0_rgb"][sl.start + r0 : sl.start + min(r0 + _SLAB_ROWS, length)])
+                        frames = np.asarray(
+                            ds.arrays["camera0_rgb"][sl.start + r0 : sl.start + min(r0 + _SLAB_ROWS, length)]
+                        )
                         video_writer.write(frames)
                         histogram += _image_histogram(frames[picks[(picks >= r0) & (picks < r0 + len(frames))] - r0])
                     n_sampled += len(picks)
                     image_histogram = histogram if image_histogram is None else image_histogram + histogram
                     ep_stats[CAMERA_KEY] = {**_image_stats(histogram), "count": np.array([len(picks)])}
-                    row.update({
-                        f"videos/{CAMERA_KEY}/chunk_index": video_at[0],
-                        f"videos/{CAMERA_KEY}/file_index": video_at[1],
-                        f"videos/{CAMERA_KEY}/from_timestamp": start / fps,
-                        f"videos/{CAMERA_KEY}/to_timestamp": (start + length) / fps,
-                    })  # fmt: skip
+                    row.update(
+                        {
+                            f"videos/{CAMERA_KEY}/chunk_index": video_at[0],
+                            f"videos/{CAMERA_KEY}/file_index": video_at[1],
+                            f"videos/{CAMERA_KEY}/from_timestamp": start / fps,
+                            f"videos/{CAMERA_KEY}/to_timestamp": (start + length) / fps,
+                        }
+                    )
                 row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
                 for feat, st in ep_stats.items():
                     for name, value in st.items():

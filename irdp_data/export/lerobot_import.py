@@ -90,11 +90,15 @@ def _check_features(root: Path, info: dict[str, Any], cfg: LerobotImportConfig) 
             raise DatasetError(f"{root}/meta/info.json: no feature {key!r}; features are {sorted(feats)}")
         shape = feats[key].get("shape", [])
         if len(shape) != 1 or shape[0] < width:
-            raise DatasetError(f"{root}/meta/info.json: feature {key!r} has shape {shape}, expected ({width},) or wider")
+            raise DatasetError(
+                f"{root}/meta/info.json: feature {key!r} has shape {shape}, expected ({width},) or wider"
+            )
     if cfg.camera_key is not None:
         ft = feats.get(cfg.camera_key)
         if ft is None:
-            raise DatasetError(f"{root}/meta/info.json: no feature {cfg.camera_key!r} (pass --camera-key, or --no-camera)")
+            raise DatasetError(
+                f"{root}/meta/info.json: no feature {cfg.camera_key!r} (pass --camera-key, or --no-camera)"
+            )
         if ft.get("dtype") != "video":
             raise DatasetError(
                 f"{root}/meta/info.json: {cfg.camera_key!r} is {ft.get('dtype')!r}; only video features are imported"
@@ -140,8 +144,9 @@ def _physics(pos: np.ndarray, quat: np.ndarray, wrench: np.ndarray, cfg: Lerobot
     }
 
 
-def _episode_lowdim(root: Path, info: dict[str, Any], ep: dict[str, Any], cfg: LerobotImportConfig,
-                    tables: dict[Path, Any]) -> dict[str, np.ndarray]:  # fmt: skip
+def _episode_lowdim(
+    root: Path, info: dict[str, Any], ep: dict[str, Any], cfg: LerobotImportConfig, tables: dict[Path, Any]
+) -> dict[str, np.ndarray]:
     path = root / info["data_path"].format(chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"])
     if path not in tables:
         tables.clear()  # one data file in memory at a time
@@ -171,8 +176,10 @@ def _episode_lowdim(root: Path, info: dict[str, Any], ep: dict[str, Any], cfg: L
     norms = np.linalg.norm(quat, axis=1)
     if (np.abs(norms - 1.0) > 1e-3).any():
         i = int(np.argmax(np.abs(norms - 1.0)))
-        raise BadValueError(f"{cfg.state_key}: quaternion norm {norms[i]:.4g} at frame {i} (check --pos-start / --quat-order)",
-                            file=f"{path} episode {e}")  # fmt: skip
+        raise BadValueError(
+            f"{cfg.state_key}: quaternion norm {norms[i]:.4g} at frame {i} (check --pos-start / --quat-order)",
+            file=f"{path} episode {e}",
+        )
     start = float(ep.get("irdp/start_time_s") or 0.0)
     rows = _physics(pos, quat / norms[:, None], wrench, cfg)
     rows["timestamp"] = start + t_s
@@ -199,12 +206,20 @@ def _dataset_config(cfg: LerobotImportConfig, fps: float) -> dict[str, Any]:
     from irdp_data.config import config_to_dict
     from irdp_data.ingest_config import IngestConfig
 
-    return config_to_dict(IngestConfig(rate_hz=fps, no_camera=cfg.camera_key is None, wrench_sign=cfg.wrench_sign,
-                                       wrench_frame=cfg.wrench_frame, stiffness=cfg.stiffness))  # fmt: skip
+    return config_to_dict(
+        IngestConfig(
+            rate_hz=fps,
+            no_camera=cfg.camera_key is None,
+            wrench_sign=cfg.wrench_sign,
+            wrench_frame=cfg.wrench_frame,
+            stiffness=cfg.stiffness,
+        )
+    )
 
 
-def import_lerobot(src: str | Path, out: str | Path, cfg: LerobotImportConfig = LerobotImportConfig(),
-                   progress: bool = True) -> tuple[int, int]:  # fmt: skip
+def import_lerobot(
+    src: str | Path, out: str | Path, cfg: LerobotImportConfig = LerobotImportConfig(), progress: bool = True
+) -> tuple[int, int]:
     """Append every episode of the LeRobot v3.0 dataset at `src` to the irdp dataset `out`.
     Returns (episodes imported, episodes skipped as already present)."""
     from tqdm import tqdm
@@ -216,8 +231,10 @@ def import_lerobot(src: str | Path, out: str | Path, cfg: LerobotImportConfig = 
         raise DatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
     info = _read_json(root / "meta" / "info.json")
     if info.get("codebase_version") != "v3.0":
-        raise DatasetError(f"{root}/meta/info.json: codebase_version {info.get('codebase_version')!r}, expected 'v3.0'"
-                           " (convert older datasets with lerobot's converter first)")  # fmt: skip
+        raise DatasetError(
+            f"{root}/meta/info.json: codebase_version {info.get('codebase_version')!r}, expected 'v3.0'"
+            " (convert older datasets with lerobot's converter first)"
+        )
     _check_features(root, info, cfg)
     episodes = _episodes(root)
     fps = float(info["fps"])
@@ -225,12 +242,18 @@ def import_lerobot(src: str | Path, out: str | Path, cfg: LerobotImportConfig = 
     imported = skipped = 0
     tables: dict[Path, Any] = {}
     digests: dict[Path, str] = {}
-    with DatasetWriter(out, root_attrs={"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}) as writer:
+    with DatasetWriter(
+        out, root_attrs={"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
+    ) as writer:
         stored = writer.attrs.get("ingest_config") or {}
         for key in ("rate_hz", "no_camera", "stiffness"):  # the store itself checks the frame size
             if key in stored and stored[key] != resolved[key]:
-                raise DatasetError(f"{writer.target}: dataset was built with {key}={stored[key]}, got {key}={resolved[key]}")
-        bar = tqdm(episodes, unit="episode", desc="import lerobot", disable=not progress or None, file=sys.stderr, leave=False)
+                raise DatasetError(
+                    f"{writer.target}: dataset was built with {key}={stored[key]}, got {key}={resolved[key]}"
+                )
+        bar = tqdm(
+            episodes, unit="episode", desc="import lerobot", disable=not progress or None, file=sys.stderr, leave=False
+        )
         for ep in bar:
             rows = _episode_lowdim(root, info, ep, cfg, tables)
             sha = hashlib.sha256()
@@ -248,7 +271,11 @@ def import_lerobot(src: str | Path, out: str | Path, cfg: LerobotImportConfig = 
                 "source": f"{root}#episode={e}",
                 "sha256": digest,
                 "format": "lerobot-v3.0",
-                "topics": {"pose": cfg.state_key, "wrench": cfg.wrench_key, **({"camera": cfg.camera_key} if video else {})},
+                "topics": {
+                    "pose": cfg.state_key,
+                    "wrench": cfg.wrench_key,
+                    **({"camera": cfg.camera_key} if video else {}),
+                },
                 "rates_hz": {"pose": fps, "wrench": fps, **({"camera": fps} if video else {})},
                 "task": (ep.get("tasks") or [None])[0],
             }
@@ -258,7 +285,9 @@ def import_lerobot(src: str | Path, out: str | Path, cfg: LerobotImportConfig = 
                     if frames is not None:
                         images = [f for _, f in zip(range(len(slab["timestamp"])), frames, strict=False)]
                         if len(images) != len(slab["timestamp"]):
-                            raise DecodeError(f"episode {e}: video has {r0 + len(images)} frames, episode {n}", file=video)
+                            raise DecodeError(
+                                f"episode {e}: video has {r0 + len(images)} frames, episode {n}", file=video
+                            )
                         slab["camera0_rgb"] = np.stack(images)
                     ew.append(slab)
             imported += 1
@@ -266,21 +295,45 @@ def import_lerobot(src: str | Path, out: str | Path, cfg: LerobotImportConfig = 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("source", metavar="LEROBOT_DIR", help="a LeRobot v3.0 dataset folder (meta/info.json, data/, videos/)")
+    p.add_argument(
+        "source", metavar="LEROBOT_DIR", help="a LeRobot v3.0 dataset folder (meta/info.json, data/, videos/)"
+    )
     p.add_argument("--out", "-o", required=True, metavar="DATASET", help="irdp Zarr dataset to create or append to")
     g = p.add_argument_group("streams")
-    g.add_argument("--state-key", default="observation.state",
-                   help="feature holding the TCP pose in the world/base frame (default observation.state)")  # fmt: skip
-    g.add_argument("--pos-start", type=int, default=0,
-                   help="column of the state where the position [m] starts; the quaternion follows (default 0)")  # fmt: skip
-    g.add_argument("--quat-order", choices=("xyzw", "wxyz"), default="xyzw", help="quaternion order in the state (default xyzw)")
-    g.add_argument("--wrench-key", default="observation.wrench",
-                   help="feature with Fx,Fy,Fz [N], Tx,Ty,Tz [N m] (default observation.wrench)")  # fmt: skip
-    g.add_argument("--wrench-frame", choices=("tcp", "world"), default="tcp", help="frame the wrench is in (default tcp)")
-    g.add_argument("--wrench-sign", type=int, choices=(1, -1), default=1,
-                   help="-1 for sensors that report the force the robot applies (stored: force on the TCP)")  # fmt: skip
-    g.add_argument("--camera-key", default="observation.images.camera0",
-                   help="video feature stored as camera0_rgb (default observation.images.camera0)")  # fmt: skip
+    g.add_argument(
+        "--state-key",
+        default="observation.state",
+        help="feature holding the TCP pose in the world/base frame (default observation.state)",
+    )
+    g.add_argument(
+        "--pos-start",
+        type=int,
+        default=0,
+        help="column of the state where the position [m] starts; the quaternion follows (default 0)",
+    )
+    g.add_argument(
+        "--quat-order", choices=("xyzw", "wxyz"), default="xyzw", help="quaternion order in the state (default xyzw)"
+    )
+    g.add_argument(
+        "--wrench-key",
+        default="observation.wrench",
+        help="feature with Fx,Fy,Fz [N], Tx,Ty,Tz [N m] (default observation.wrench)",
+    )
+    g.add_argument(
+        "--wrench-frame", choices=("tcp", "world"), default="tcp", help="frame the wrench is in (default tcp)"
+    )
+    g.add_argument(
+        "--wrench-sign",
+        type=int,
+        choices=(1, -1),
+        default=1,
+        help="-1 for sensors that report the force the robot applies (stored: force on the TCP)",
+    )
+    g.add_argument(
+        "--camera-key",
+        default="observation.images.camera0",
+        help="video feature stored as camera0_rgb (default observation.images.camera0)",
+    )
     g.add_argument("--no-camera", action="store_true", help="import force and pose only: store no images")
     g = p.add_argument_group("adaptive stiffness (recomputed from the world force)")
     d = StiffnessParams()
@@ -291,15 +344,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ("--k-max", "k_max_n_per_m", "highest stiffness [N/m]"),
         ("--k-high", "k_high_n_per_m", "stiffness across the force [N/m]"),
     ):
-        g.add_argument(flag, dest=name, type=float, default=getattr(d, name), help=f"{text} (default {getattr(d, name):g})")
+        g.add_argument(
+            flag, dest=name, type=float, default=getattr(d, name), help=f"{text} (default {getattr(d, name):g})"
+        )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
     stiffness = StiffnessParams(**{f.name: getattr(args, f.name) for f in dataclasses.fields(StiffnessParams)})
-    cfg = LerobotImportConfig(state_key=args.state_key, pos_start=args.pos_start, quat_order=args.quat_order,
-                              wrench_key=args.wrench_key, wrench_frame=args.wrench_frame, wrench_sign=args.wrench_sign,
-                              camera_key=None if args.no_camera else args.camera_key, stiffness=stiffness)  # fmt: skip
-    imported, skipped = import_lerobot(args.source, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty())
+    cfg = LerobotImportConfig(
+        state_key=args.state_key,
+        pos_start=args.pos_start,
+        quat_order=args.quat_order,
+        wrench_key=args.wrench_key,
+        wrench_frame=args.wrench_frame,
+        wrench_sign=args.wrench_sign,
+        camera_key=None if args.no_camera else args.camera_key,
+        stiffness=stiffness,
+    )
+    imported, skipped = import_lerobot(
+        args.source, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty()
+    )
     print(f"{args.out}: {imported} episode(s) imported from {args.source}, {skipped} already present")
     return 0

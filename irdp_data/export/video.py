@@ -23,13 +23,23 @@ __all__ = ["Mp4Writer", "read_frames", "video_info"]
 class Mp4Writer:
     """Append RGB frames (H, W, 3) uint8 to one MP4 file at `fps`; `n_frames` counts them."""
 
-    def __init__(self, path: str | Path, fps: int, width: int, height: int, codec: str = "h264", crf: int = 18,
-                 pix_fmt: str = "yuv420p") -> None:  # fmt: skip
+    def __init__(
+        self,
+        path: str | Path,
+        fps: int,
+        width: int,
+        height: int,
+        codec: str = "h264",
+        crf: int = 18,
+        pix_fmt: str = "yuv420p",
+    ) -> None:
         import av
 
         if pix_fmt == "yuv420p" and (width % 2 or height % 2):
-            raise DatasetError(f"{path}: {pix_fmt} video needs even frame sizes, frames are {width}x{height}"
-                               " (re-ingest with an even --image-size)")  # fmt: skip
+            raise DatasetError(
+                f"{path}: {pix_fmt} video needs even frame sizes, frames are {width}x{height}"
+                " (re-ingest with an even --image-size)"
+            )
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.fps = int(fps)
@@ -71,7 +81,9 @@ class Mp4Writer:
             self._container = None
 
 
-def read_frames(path: str | Path, from_s: float = 0.0, to_s: float = float("inf")) -> Iterator[tuple[float, np.ndarray]]:
+def read_frames(
+    path: str | Path, from_s: float = 0.0, to_s: float = float("inf")
+) -> Iterator[tuple[float, np.ndarray]]:
     """(time in seconds, RGB (H, W, 3) uint8) for each frame of `path` with from_s <= t < to_s
     (half a frame of slack at each end: stamps are rational, frame times floats)."""
     import av

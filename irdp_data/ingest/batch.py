@@ -44,7 +44,9 @@ def ingest_files(
         from irdp_data.ingest.segments import segmenting
 
         if segmenting(cfg):
-            raise ConfigError("--ray: expected no --split-on-gap / --split-topic / --trim-static (they run in one process)")
+            raise ConfigError(
+                "--ray: expected no --split-on-gap / --split-topic / --trim-static (they run in one process)"
+            )
 
         ingest_on_ray(paths, out, cfg, root, done, ray)
     elif cfg.jobs == 1:
@@ -95,7 +97,11 @@ def _ingest_in_process(
 
 
 def _ingest_in_workers(
-    paths: list[str | Path], out: str | Path, cfg: IngestConfig, root: dict[str, Any], done: Callable[[_Result, str], None]
+    paths: list[str | Path],
+    out: str | Path,
+    cfg: IngestConfig,
+    root: dict[str, Any],
+    done: Callable[[_Result, str], None],
 ) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed  # here: only --jobs > 1 needs processes
 
@@ -103,7 +109,9 @@ def _ingest_in_workers(
 
     try:
         with ProcessPoolExecutor(max_workers=cfg.jobs, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-            futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)}
+            futures = {
+                pool.submit(_stage_worker, str(p), str(out), cfg, i % cfg.jobs): str(p) for i, p in enumerate(paths)
+            }
             try:
                 for fut in as_completed(futures):
                     done(_commit_staged(*fut.result(), out, root), futures[fut])
@@ -180,7 +188,9 @@ def _fit_frames(src: Any, writer: Any, report: IngestReport) -> Callable[[dict[s
         have = (int(width), int(height))
     if want is None or have is None or want == have:
         return None
-    print(f"warning: {report.source}: camera frames are {have[0]}x{have[1]}, resized to the dataset's {want[0]}x{want[1]}")
+    print(
+        f"warning: {report.source}: camera frames are {have[0]}x{have[1]}, resized to the dataset's {want[0]}x{want[1]}"
+    )
 
     def fit(slab: dict[str, Any]) -> dict[str, Any]:
         import numpy as np

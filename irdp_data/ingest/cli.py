@@ -43,8 +43,12 @@ _STIFFNESS_FLAGS = ("f_min_n", "f_max_n", "k_min_n_per_m", "k_max_n_per_m", "k_h
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("inputs", nargs="+", metavar="RECORDING",
-                   help=".mcap file, ROS 2 bag directory, ROS 1 .bag, a folder of them (recursive, sorted) or a quoted glob")  # fmt: skip
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="RECORDING",
+        help=".mcap file, ROS 2 bag directory, ROS 1 .bag, a folder of them (recursive, sorted) or a quoted glob",
+    )
     p.add_argument("--out", "-o", required=True, metavar="DATASET", help="Zarr dataset to create or append to")
     p.add_argument("--config", metavar="FILE", help="YAML/TOML file with any of the options below (flags override it)")
     g = p.add_argument_group("streams")
@@ -56,25 +60,57 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-camera", action="store_true", default=None, help="force-only recording: store no images")
     g = p.add_argument_group("synchronization")
     g.add_argument("--rate", dest="rate_hz", type=float, help="grid rate in Hz (default 10)")
-    g.add_argument("--camera-offset", dest="camera_offset_s", type=float, metavar="S", help="seconds added to camera stamps")
-    g.add_argument("--wrench-offset", dest="wrench_offset_s", type=float, metavar="S", help="seconds added to wrench stamps")
+    g.add_argument(
+        "--camera-offset", dest="camera_offset_s", type=float, metavar="S", help="seconds added to camera stamps"
+    )
+    g.add_argument(
+        "--wrench-offset", dest="wrench_offset_s", type=float, metavar="S", help="seconds added to wrench stamps"
+    )
     g.add_argument("--pose-offset", dest="pose_offset_s", type=float, metavar="S", help="seconds added to pose stamps")
-    g.add_argument("--wrench-mean", dest="wrench_mean_s", type=float, metavar="S",
-                   help="causal mean window over the wrench (default 0: plain interpolation)")  # fmt: skip
-    g.add_argument("--max-gap", dest="max_gap_s", type=float, metavar="S",
-                   help="refuse a stream whose stamps jump by more than this (default 0.5)")  # fmt: skip
-    g.add_argument("--reorder-window", dest="reorder_window_s", type=float, metavar="S",
-                   help="put stamps arriving up to this late back in order (default 0.1)")  # fmt: skip
+    g.add_argument(
+        "--wrench-mean",
+        dest="wrench_mean_s",
+        type=float,
+        metavar="S",
+        help="causal mean window over the wrench (default 0: plain interpolation)",
+    )
+    g.add_argument(
+        "--max-gap",
+        dest="max_gap_s",
+        type=float,
+        metavar="S",
+        help="refuse a stream whose stamps jump by more than this (default 0.5)",
+    )
+    g.add_argument(
+        "--reorder-window",
+        dest="reorder_window_s",
+        type=float,
+        metavar="S",
+        help="put stamps arriving up to this late back in order (default 0.1)",
+    )
     g = p.add_argument_group("values")
     g.add_argument("--image-size", metavar="WxH", help="resize stored images, e.g. 320x240 (default: as recorded)")
-    g.add_argument("--wrench-sign", type=int, choices=(1, -1),
-                   help="-1 for sensors that report the force the robot applies (stored: force on the TCP)")  # fmt: skip
-    g.add_argument("--wrench-frame", choices=("tcp", "world"),
-                   help="frame the sensor reports in (default: tcp, world for FrankaState)")  # fmt: skip
-    g.add_argument("--keep-raw-wrench", action="store_true", default=None,
-                   help="also keep the wrench at its recorded rate (TCP frame, sign applied) in raw/wrench_tcp "
-                        "with its stamps in raw/wrench_t, for a fast loop faster than the grid")  # fmt: skip
-    g.add_argument("--f-min", dest="f_min_n", type=float, help="adaptive stiffness: force [N] below which k = k_max (0.5)")
+    g.add_argument(
+        "--wrench-sign",
+        type=int,
+        choices=(1, -1),
+        help="-1 for sensors that report the force the robot applies (stored: force on the TCP)",
+    )
+    g.add_argument(
+        "--wrench-frame",
+        choices=("tcp", "world"),
+        help="frame the sensor reports in (default: tcp, world for FrankaState)",
+    )
+    g.add_argument(
+        "--keep-raw-wrench",
+        action="store_true",
+        default=None,
+        help="also keep the wrench at its recorded rate (TCP frame, sign applied) in raw/wrench_tcp "
+        "with its stamps in raw/wrench_t, for a fast loop faster than the grid",
+    )
+    g.add_argument(
+        "--f-min", dest="f_min_n", type=float, help="adaptive stiffness: force [N] below which k = k_max (0.5)"
+    )
     g.add_argument("--f-max", dest="f_max_n", type=float, help="force [N] above which k = k_min (5)")
     g.add_argument("--k-min", dest="k_min_n_per_m", type=float, help="lowest stiffness [N/m] (200)")
     g.add_argument("--k-max", dest="k_max_n_per_m", type=float, help="highest stiffness [N/m] (10000)")
@@ -82,34 +118,76 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _add_labels_and_segments(p)
     g = p.add_argument_group("batch")
     g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
-    g.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
-                   help="files as tasks on a Ray cluster: alone, start one on this machine (all its CPUs); "
-                   "with ADDRESS (host:6379, auto) join that cluster, whose nodes must share the inputs' and "
-                   "--out's filesystem at the same path. Overrides --jobs. Needs pip install 'irdp[cluster]'")  # fmt: skip
+    g.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="files as tasks on a Ray cluster: alone, start one on this machine (all its CPUs); "
+        "with ADDRESS (host:6379, auto) join that cluster, whose nodes must share the inputs' and "
+        "--out's filesystem at the same path. Overrides --jobs. Needs pip install 'irdp[cluster]'",
+    )
     g.add_argument("--decode-threads", type=int, help="image decoding threads per file (default 2)")
-    g.add_argument("--skip-bad", action="store_true", default=None, help="carry on past bad files, report them at the end")
-    g.add_argument("--salvage", action="store_true", default=None,
-                   help="keep what can be read of a truncated or damaged recording (default: refuse it); the "
-                        "episode is marked salvaged, with what was lost, in its provenance (irdp-data info)")  # fmt: skip
+    g.add_argument(
+        "--skip-bad", action="store_true", default=None, help="carry on past bad files, report them at the end"
+    )
+    g.add_argument(
+        "--salvage",
+        action="store_true",
+        default=None,
+        help="keep what can be read of a truncated or damaged recording (default: refuse it); the "
+        "episode is marked salvaged, with what was lost, in its provenance (irdp-data info)",
+    )
     g.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def _add_labels_and_segments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("labels (default: from the recording's metadata, e.g. the sim's irdp_sim record)")
-    g.add_argument("--task", help="task label of every episode of this ingest, e.g. box_flip (overrides the recording's)")
+    g.add_argument(
+        "--task", help="task label of every episode of this ingest, e.g. box_flip (overrides the recording's)"
+    )
     g.add_argument("--success", choices=("true", "false"), help="success label (overrides the recording's)")
-    g.add_argument("--tag", dest="tags", action="append", metavar="TAG",
-                   help="free tag added to every episode (repeatable), e.g. --tag k_low --tag day3")  # fmt: skip
+    g.add_argument(
+        "--tag",
+        dest="tags",
+        action="append",
+        metavar="TAG",
+        help="free tag added to every episode (repeatable), e.g. --tag k_low --tag day3",
+    )
     g = p.add_argument_group("segments (several demos in one recording; each becomes an episode)")
-    g.add_argument("--split-on-gap", dest="split_on_gap_s", type=float, metavar="S",
-                   help="cut the recording where the pose stream pauses for more than S seconds")  # fmt: skip
-    g.add_argument("--split-topic", metavar="TOPIC",
-                   help="std_msgs/Bool or sensor_msgs/Joy topic: an episode from each press (True) to its release")  # fmt: skip
-    g.add_argument("--trim-static", action="store_true", default=None,
-                   help="drop the still start and end of each episode: rows where the TCP moves slower than "
-                        "--trim-speed and the force is below --trim-force")  # fmt: skip
-    g.add_argument("--trim-speed", dest="trim_speed_m_s", type=float, metavar="M_S", help="still below this TCP speed [m/s] (default 0.01)")
-    g.add_argument("--trim-force", dest="trim_force_n", type=float, metavar="N", help="untouched below this |force| [N] (default 1.0)")
+    g.add_argument(
+        "--split-on-gap",
+        dest="split_on_gap_s",
+        type=float,
+        metavar="S",
+        help="cut the recording where the pose stream pauses for more than S seconds",
+    )
+    g.add_argument(
+        "--split-topic",
+        metavar="TOPIC",
+        help="std_msgs/Bool or sensor_msgs/Joy topic: an episode from each press (True) to its release",
+    )
+    g.add_argument(
+        "--trim-static",
+        action="store_true",
+        default=None,
+        help="drop the still start and end of each episode: rows where the TCP moves slower than "
+        "--trim-speed and the force is below --trim-force",
+    )
+    g.add_argument(
+        "--trim-speed",
+        dest="trim_speed_m_s",
+        type=float,
+        metavar="M_S",
+        help="still below this TCP speed [m/s] (default 0.01)",
+    )
+    g.add_argument(
+        "--trim-force",
+        dest="trim_force_n",
+        type=float,
+        metavar="N",
+        help="untouched below this |force| [N] (default 1.0)",
+    )
 
 
 def resolve_config(args: argparse.Namespace) -> IngestConfig:

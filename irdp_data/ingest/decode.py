@@ -28,7 +28,9 @@ def decode_frame(handle: Any, size_wh: tuple[int, int] | None, file: str, topic:
 
     if isinstance(handle, np.ndarray):
         if handle.dtype != np.uint8 or handle.ndim != 3 or handle.shape[2] != 3:
-            raise DecodeError(f"expected an (H, W, 3) uint8 RGB image, got {handle.dtype} {handle.shape}", file=file, topic=topic)
+            raise DecodeError(
+                f"expected an (H, W, 3) uint8 RGB image, got {handle.dtype} {handle.shape}", file=file, topic=topic
+            )
         return resize_rgb(handle, size_wh) if size_wh else handle
     if isinstance(handle, Compressed):
         return decode_compressed(handle.fmt, handle.data, size_wh, file=file, topic=topic, t_ns=handle.t_ns)

@@ -85,7 +85,12 @@ class Feeder:
         for r in readers:
             kinds = self.kinds[r.topic]
             fast_kind = STANDARD_KIND.get(r.msgtype) if r.fast is not None else None
-            if len(kinds) == 1 and fast_kind is not None and fast_kind == self._FAST_KIND.get(kinds[0]) and not (kinds[0] == "pose" and self.tf):
+            if (
+                len(kinds) == 1
+                and fast_kind is not None
+                and fast_kind == self._FAST_KIND.get(kinds[0])
+                and not (kinds[0] == "pose" and self.tf)
+            ):
                 handlers[r.key] = getattr(self, f"_fast_{kinds[0]}")(r)
                 # one connection per stream: its cleaner sees its messages alone, in their order
                 if self._bulk_on and kinds[0] in BULK_WIDTH and n_conns[r.topic] == 1:
@@ -214,9 +219,19 @@ class Feeder:
     def wrench(self, stamp_ns: int, w: Sequence[float], topic: str) -> None:
         t = stamp_ns + self._offset["wrench"]
         # NaN fails every comparison, so one test refuses NaN, inf and absurd values alike
-        if not (abs(w[0]) <= MAX_FORCE_N and abs(w[1]) <= MAX_FORCE_N and abs(w[2]) <= MAX_FORCE_N
-                and abs(w[3]) <= MAX_TORQUE_NM and abs(w[4]) <= MAX_TORQUE_NM and abs(w[5]) <= MAX_TORQUE_NM):  # fmt: skip
-            what = "non-finite" if not math.isfinite(sum(w)) else f"absurd (beyond {MAX_FORCE_N:g} N / {MAX_TORQUE_NM:g} N m)"
+        if not (
+            abs(w[0]) <= MAX_FORCE_N
+            and abs(w[1]) <= MAX_FORCE_N
+            and abs(w[2]) <= MAX_FORCE_N
+            and abs(w[3]) <= MAX_TORQUE_NM
+            and abs(w[4]) <= MAX_TORQUE_NM
+            and abs(w[5]) <= MAX_TORQUE_NM
+        ):
+            what = (
+                "non-finite"
+                if not math.isfinite(sum(w))
+                else f"absurd (beyond {MAX_FORCE_N:g} N / {MAX_TORQUE_NM:g} N m)"
+            )
             raise BadValueError(f"{what} wrench {list(w)}", file=self.file, topic=topic, t_ns=t)
         for t_ns, value in self.cleaners["wrench"].push(t, w):
             self.sync.add_wrench(t_ns, value)
@@ -235,8 +250,13 @@ class Feeder:
         t = stamp_ns + self._offset["pose"]
         qx, qy, qz, qw = quat
         norm = math.hypot(qx, qy, qz, qw)
-        if not (abs(pos[0]) <= MAX_POSITION_M and abs(pos[1]) <= MAX_POSITION_M and abs(pos[2]) <= MAX_POSITION_M
-                and math.isfinite(norm) and norm > 1e-6):  # fmt: skip
+        if not (
+            abs(pos[0]) <= MAX_POSITION_M
+            and abs(pos[1]) <= MAX_POSITION_M
+            and abs(pos[2]) <= MAX_POSITION_M
+            and math.isfinite(norm)
+            and norm > 1e-6
+        ):
             why = "" if math.isfinite(sum(pos)) else " (non-finite)"
             if math.isfinite(sum(pos)) and max(map(abs, pos)) > MAX_POSITION_M:
                 why = f" (position beyond {MAX_POSITION_M:g} m)"

@@ -44,7 +44,8 @@ def ingest_file(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
     progress_position: int = 0,
-    image_size_wh: tuple[int, int] | None = None, window_ns: tuple[int, int] | None = None,
+    image_size_wh: tuple[int, int] | None = None,
+    window_ns: tuple[int, int] | None = None,
 ) -> IngestReport:
     """Ingest one recording as one new episode of `writer` (a DatasetWriter held open).
 
@@ -73,7 +74,9 @@ def ingest_file(
         choice = select_streams(rec, cfg)
         for note in choice.notes:
             notes.say(f"{file}: {note}")
-        streams = _FileStreams.wire(rec, file, choice, cfg, cfg.image_size or image_size_wh or writer.image_size("camera0_rgb"))
+        streams = _FileStreams.wire(
+            rec, file, choice, cfg, cfg.image_size or image_size_wh or writer.image_size("camera0_rgb")
+        )
         provenance = _provenance(path, size, rec, choice, cfg, streams.rows.wrench_frame)
         bar = _progress_bar(rec, path, progress, progress_position)
         try:
@@ -197,7 +200,9 @@ class _FileStreams:
             announce_repairs(notes.warn, self.choice.topics[kind], st)
         return report
 
-    def extras(self, writer: DatasetWriter, ep: EpisodeWriter, cfg: IngestConfig, notes: _Notes, rec: Recording) -> None:
+    def extras(
+        self, writer: DatasetWriter, ep: EpisodeWriter, cfg: IngestConfig, notes: _Notes, rec: Recording
+    ) -> None:
         """Before the commit: a salvaged recording's losses; whether frames were resized (to the
         dataset's size); the raw-rate wrench if asked."""
         if rec.losses:
@@ -304,9 +309,14 @@ def _progress_bar(rec: Recording, path: Path, progress: bool, position: int) -> 
 
     duration_s = max((rec.end_ns - rec.start_ns) * 1e-9, 0.0)
     return tqdm(
-        total=round(duration_s, 1), unit="s", desc=path.name[:30], disable=not progress,
-        leave=False, position=position, bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s",
-    )  # fmt: skip
+        total=round(duration_s, 1),
+        unit="s",
+        desc=path.name[:30],
+        disable=not progress,
+        leave=False,
+        position=position,
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s",
+    )
 
 
 def _ingested(

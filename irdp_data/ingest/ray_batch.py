@@ -120,8 +120,10 @@ def _stage_in_cwd(
     try:
         os.chdir(cwd)
     except OSError as err:
-        return ClusterError(f"{path}: this node has no {cwd} ({err.strerror}); inputs and --out must be on a "
-                            "filesystem mounted at the same path on every node"), None  # fmt: skip
+        return ClusterError(
+            f"{path}: this node has no {cwd} ({err.strerror}); inputs and --out must be on a "
+            "filesystem mounted at the same path on every node"
+        ), None
     # No progress bars: Ray would interleave every worker's in the driver's output; the driver
     # prints a line per committed file instead.
     return _stage_worker(path, target, cfg, position, progress=False, owner_pid=owner_pid)

@@ -61,7 +61,10 @@ class RowWriter:
             self.waiting.append(batch)
         # Write in order; wait for decodes only when too many frames are in flight.
         while self.waiting and (
-            final or decoder is None or decoder.pending > decoder.max_pending or decoder.ready(self.waiting[0].frame_ids)
+            final
+            or decoder is None
+            or decoder.pending > decoder.max_pending
+            or decoder.ready(self.waiting[0].frame_ids)
         ):
             batch = self.waiting.popleft()
             rows = contract_rows(batch, self.cfg, self.wrench_frame)

@@ -120,9 +120,18 @@ def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progre
         raise MissingStreamError(f"no segment found ({how})", file=path)
     reports = []
     for k, window in enumerate(windows):
-        segment = {"by": how, "index": k, "of": len(windows), "log_window_ns": list(window) if window else None,
-                   "trim_static": cfg.trim_static}  # fmt: skip
-        stored = [i for i, ep in enumerate(writer.attrs["episodes"]) if ep.get("sha256") == sha256 and ep.get("segment") == segment]
+        segment = {
+            "by": how,
+            "index": k,
+            "of": len(windows),
+            "log_window_ns": list(window) if window else None,
+            "trim_static": cfg.trim_static,
+        }
+        stored = [
+            i
+            for i, ep in enumerate(writer.attrs["episodes"])
+            if ep.get("sha256") == sha256 and ep.get("segment") == segment
+        ]
         if stored:
             msg = f"skipped {path} segment {k}: already in {writer.target} as episode {stored[0]}"
             reports.append(IngestReport(str(path), "skipped", msg, episode=stored[0]))
@@ -130,13 +139,16 @@ def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progre
         stage = stage_name(writer.target, os.getpid())  # removed by the next writer if this process dies
         try:
             with DatasetWriter(stage) as sw:
-                report = ingest_file(path, sw, cfg, progress=progress, window_ns=window,
-                                     image_size_wh=writer.image_size("camera0_rgb"))  # fmt: skip
+                report = ingest_file(
+                    path, sw, cfg, progress=progress, window_ns=window, image_size_wh=writer.image_size("camera0_rgb")
+                )
             src = open_dataset(stage)
             rows = slice(0, src.n_steps)
             if cfg.trim_static:
                 ep = src.episode(0, ["timestamp", "tcp_pos", "wrench_world"])
-                rows = static_trim(ep["timestamp"], ep["tcp_pos"], ep["wrench_world"][:, :3], cfg.trim_speed_m_s, cfg.trim_force_n)
+                rows = static_trim(
+                    ep["timestamp"], ep["tcp_pos"], ep["wrench_world"][:, :3], cfg.trim_speed_m_s, cfg.trim_force_n
+                )
             t = np.asarray(src.arrays["timestamp"][rows])
             prov = {**src.episode_info(0), "segment": segment, "time_range_s": [float(t[0]), float(t[-1])]}
             if cfg.trim_static:
@@ -148,7 +160,9 @@ def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progre
         episode = int(writer.attrs["n_episodes"]) - 1
         n = rows.stop - rows.start
         trim = f", trimmed {rows.start} + {src.n_steps - rows.stop} still rows" if cfg.trim_static else ""
-        msg = (f"ingested {path} segment {k + 1}/{len(windows)}: episode {episode}, {n} steps, "
-               f"t {t[0]:.2f}..{t[-1]:.2f} s{trim}")  # fmt: skip
+        msg = (
+            f"ingested {path} segment {k + 1}/{len(windows)}: episode {episode}, {n} steps, "
+            f"t {t[0]:.2f}..{t[-1]:.2f} s{trim}"
+        )
         reports.append(IngestReport(str(path), "ingested", msg, n, episode, report.seconds, report.warnings, prov))
     return reports

@@ -95,13 +95,16 @@ def select_streams(recording: Recording, cfg: IngestConfig) -> StreamChoice:
             )
         chosen[kind] = candidates[0]
     _check_chosen(chosen, topics, cfg, file)
-    return StreamChoice(
-        topics=chosen, msgtypes={k: topics[n].msgtype for k, n in chosen.items()}, notes=tuple(notes)
-    )
+    return StreamChoice(topics=chosen, msgtypes={k: topics[n].msgtype for k, n in chosen.items()}, notes=tuple(notes))
 
 
 def _check_explicit(
-    kind: str, explicit: str, topics: dict[str, TopicInfo], kinds: Mapping[str, Sequence[str]], of_kind: list[str], file: str
+    kind: str,
+    explicit: str,
+    topics: dict[str, TopicInfo],
+    kinds: Mapping[str, Sequence[str]],
+    of_kind: list[str],
+    file: str,
 ) -> str:
     """The topic a --KIND-topic flag names, refused when absent or of another kind."""
     if explicit not in topics:
@@ -112,7 +115,9 @@ def _check_explicit(
         )
     if kind not in kinds[explicit]:
         raise MissingStreamError(
-            f"--{kind}-topic {explicit} has type {topics[explicit].msgtype}, not a {kind} type", file=file, topic=explicit
+            f"--{kind}-topic {explicit} has type {topics[explicit].msgtype}, not a {kind} type",
+            file=file,
+            topic=explicit,
         )
     return explicit
 

@@ -18,16 +18,28 @@ from irdp_data.ops_cli._common import say
 
 HELP = "recompute stiffness and virtual targets in place with new --f-min/--f-max/--k-min/--k-max"
 
-_FLAGS = {"f_min": "f_min_n", "f_max": "f_max_n", "k_min": "k_min_n_per_m", "k_max": "k_max_n_per_m", "k_high": "k_high_n_per_m"}
+_FLAGS = {
+    "f_min": "f_min_n",
+    "f_max": "f_max_n",
+    "k_min": "k_min_n_per_m",
+    "k_max": "k_max_n_per_m",
+    "k_high": "k_high_n_per_m",
+}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET", help="dataset to edit")
-    p.add_argument("--f-min", type=float, help="force [N] below which k = k_max (default: the dataset's; the paper's 0.5)")
-    p.add_argument("--f-max", type=float, help="force [N] above which k = k_min (default: the dataset's; the paper's 5)")
+    p.add_argument(
+        "--f-min", type=float, help="force [N] below which k = k_max (default: the dataset's; the paper's 0.5)"
+    )
+    p.add_argument(
+        "--f-max", type=float, help="force [N] above which k = k_min (default: the dataset's; the paper's 5)"
+    )
     p.add_argument("--k-min", type=float, help="lowest stiffness [N/m] (default: the dataset's; the paper's 200)")
     p.add_argument("--k-max", type=float, help="highest stiffness [N/m] (default: the dataset's; the paper's 10000)")
-    p.add_argument("--k-high", type=float, help="stiffness across the force [N/m] (default: the dataset's; the paper's 10000)")
+    p.add_argument(
+        "--k-high", type=float, help="stiffness across the force [N/m] (default: the dataset's; the paper's 10000)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -34,7 +34,9 @@ def run(args: argparse.Namespace) -> int:
         ds = open_dataset(args.dataset)
         gone = parse_episode_spec(args.episodes, ds.n_episodes)
         if not sys.stdin.isatty():
-            raise ConfigError(f"remove: would remove episodes {gone} of {args.dataset}; pass --yes to confirm (no terminal to ask)")
+            raise ConfigError(
+                f"remove: would remove episodes {gone} of {args.dataset}; pass --yes to confirm (no terminal to ask)"
+            )
         answer = input(f"remove {len(gone)} of {ds.n_episodes} episodes ({args.episodes}) from {args.dataset}? [y/N] ")
         if answer.strip().lower() not in ("y", "yes"):
             print("nothing removed")

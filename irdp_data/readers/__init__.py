@@ -43,7 +43,9 @@ def open_recording(path: str | Path, salvage: bool = False) -> Recording:
     except IrdpError:
         raise
     except Exception as err:  # noqa: BLE001  (a reader library failing on damaged bytes, whatever it raises)
-        raise CorruptRecordingError(f"damaged recording: cannot open it ({type(err).__name__}: {err})", file=path) from None
+        raise CorruptRecordingError(
+            f"damaged recording: cannot open it ({type(err).__name__}: {err})", file=path
+        ) from None
 
 
 def _open(path: Path, salvage: bool) -> Recording:
@@ -81,7 +83,9 @@ def _open(path: Path, salvage: bool) -> Recording:
     if head.startswith(_ROS1_MAGIC):
         return RosbagsRecording(path, "ros1", salvage)
     if head.startswith(b"#ROSBAG V"):
-        raise UnsupportedFormatError(f"unsupported ROS bag version {head[9:12].decode(errors='replace')} (expected 2.0)", file=path)
+        raise UnsupportedFormatError(
+            f"unsupported ROS bag version {head[9:12].decode(errors='replace')} (expected 2.0)", file=path
+        )
     if head.startswith(_SQLITE_MAGIC) and path.suffix == ".db3":
         return RosbagsRecording(path, "ros2", salvage)
     raise UnsupportedFormatError(f"not an MCAP file, ROS 2 bag or ROS 1 bag (starts with {head[:8]!r})", file=path)

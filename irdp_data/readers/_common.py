@@ -113,7 +113,9 @@ class RecordingBase:
         for topic in wanted:
             if topic not in have:
                 known = ", ".join(sorted(have)) or "none"
-                raise MissingStreamError(f"no such topic in the recording (topics: {known})", file=self.path, topic=topic)
+                raise MissingStreamError(
+                    f"no such topic in the recording (topics: {known})", file=self.path, topic=topic
+                )
         chosen = [c for c in self._conns if c.topic in set(wanted)]
         for c in chosen:
             if ros_only and c.encoding not in ("cdr", "ros1"):
@@ -178,8 +180,12 @@ class RecordingBase:
         if last is not None:
             reason += f" after the message at log time {last[1] / 1e9:.6f}s (t)"
         if not self.salvage:
-            raise CorruptRecordingError(f"{reason}; --salvage keeps what can be read", file=self.path,
-                                        topic=topic, t_ns=None if last is None else last[1]) from None  # fmt: skip
+            raise CorruptRecordingError(
+                f"{reason}; --salvage keeps what can be read",
+                file=self.path,
+                topic=topic,
+                t_ns=None if last is None else last[1],
+            ) from None
         self._lose(reason)
 
     def _check_counts(self, conns: list[Conn], counts: dict[Any, int], end_ns: int | None) -> None:
@@ -191,10 +197,14 @@ class RecordingBase:
         short = {t: gp for t, gp in by_topic.items() if gp[0] != gp[1]}
         if not short:
             return
-        what = "; ".join(f"topic {t}: the index lists {p} messages, {g} could be read" for t, (g, p) in sorted(short.items()))
+        what = "; ".join(
+            f"topic {t}: the index lists {p} messages, {g} could be read" for t, (g, p) in sorted(short.items())
+        )
         end = "no message" if end_ns is None else f"the data read ends at log time {end_ns / 1e9:.6f}s"
         if not self.salvage:
-            raise PartialRecordingError(f"partial recording: {what}, {end}; --salvage keeps what can be read", file=self.path)
+            raise PartialRecordingError(
+                f"partial recording: {what}, {end}; --salvage keeps what can be read", file=self.path
+            )
         self._lose(f"{what}, {end}")
 
     def _lose(self, what: str) -> None:
@@ -222,7 +232,9 @@ class RecordingBase:
 
     def _decode_error(self, topic: str, msgtype: str, log_t_ns: int, err: BaseException) -> DecodeError:
         reason = str(err) or type(err).__name__
-        return DecodeError(f"cannot decode {msgtype} (t is the log time): {reason}", file=self.path, topic=topic, t_ns=log_t_ns)
+        return DecodeError(
+            f"cannot decode {msgtype} (t is the log time): {reason}", file=self.path, topic=topic, t_ns=log_t_ns
+        )
 
     def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
         conns = self._select(topics)
@@ -271,7 +283,9 @@ class RecordingBase:
 
     def _refuse(self, c: Conn) -> None:
         if c.encoding not in ("cdr", "ros1"):
-            raise UnsupportedFormatError(f"unsupported message encoding {c.encoding} on topic {c.topic}", file=self.path, topic=c.topic)
+            raise UnsupportedFormatError(
+                f"unsupported message encoding {c.encoding} on topic {c.topic}", file=self.path, topic=c.topic
+            )
         why = self._why_not.get(c.key, "no decoder")
         raise DecodeError(f"cannot decode {c.msgtype}: {why}", file=self.path, topic=c.topic)
 

@@ -47,7 +47,10 @@ _STANDARD: dict[str, tuple[tuple[str, str], ...]] = {
     "geometry_msgs/msg/WrenchStamped": (("header", "std_msgs/msg/Header"), ("wrench", "geometry_msgs/msg/Wrench")),
     "geometry_msgs/msg/Point": (("x", _F64), ("y", _F64), ("z", _F64)),
     "geometry_msgs/msg/Quaternion": (("x", _F64), ("y", _F64), ("z", _F64), ("w", _F64)),
-    "geometry_msgs/msg/Pose": (("position", "geometry_msgs/msg/Point"), ("orientation", "geometry_msgs/msg/Quaternion")),
+    "geometry_msgs/msg/Pose": (
+        ("position", "geometry_msgs/msg/Point"),
+        ("orientation", "geometry_msgs/msg/Quaternion"),
+    ),
     "geometry_msgs/msg/PoseStamped": (("header", "std_msgs/msg/Header"), ("pose", "geometry_msgs/msg/Pose")),
     "sensor_msgs/msg/CompressedImage": (("header", "std_msgs/msg/Header"), ("format", "string"), ("data", "uint8[]")),
 }
@@ -156,12 +159,14 @@ def bulk_floats(datas: Sequence[Any], count: int) -> tuple[np.ndarray, np.ndarra
     key = (size, values_at, count)
     dtype = _bulk_dtypes.get(key)
     if dtype is None:
-        dtype = _bulk_dtypes[key] = np.dtype({
-            "names": ["head", "sec", "nsec", "n", "values"],
-            "formats": ["<u2", "<i4", "<u4", "<u4", ("<f8", (count,))],
-            "offsets": [0, 4, 8, 12, values_at],
-            "itemsize": size,
-        })  # fmt: skip
+        dtype = _bulk_dtypes[key] = np.dtype(
+            {
+                "names": ["head", "sec", "nsec", "n", "values"],
+                "formats": ["<u2", "<i4", "<u4", "<u4", ("<f8", (count,))],
+                "offsets": [0, 4, 8, 12, values_at],
+                "itemsize": size,
+            }
+        )
     raw = b"".join(datas)
     rec = np.frombuffer(raw, dtype)
     if not (np.all(rec["head"] == 0x0100) and np.all(rec["n"] == n)):  # b"\x00\x01": little-endian CDR

@@ -83,7 +83,9 @@ class McapRecording(RecordingBase):
         try:
             reader.get_header()
         except Exception as err:  # noqa: BLE001
-            raise UnsupportedFormatError(f"not a readable MCAP file ({err or type(err).__name__})", file=self.path) from None
+            raise UnsupportedFormatError(
+                f"not a readable MCAP file ({err or type(err).__name__})", file=self.path
+            ) from None
         try:
             summary = reader.get_summary()
             truncated = False
@@ -143,7 +145,9 @@ class McapRecording(RecordingBase):
                 f"in the first {good_offset} of {self.path.stat().st_size} bytes, {end}"
             )
             if not self.salvage:
-                raise PartialRecordingError(f"{what}; the rest is lost (--salvage keeps what can be read)", file=self.path)
+                raise PartialRecordingError(
+                    f"{what}; the rest is lost (--salvage keeps what can be read)", file=self.path
+                )
             self.losses.append(f"{what}; the rest is lost")
             self._warn(f"{what}: salvaged, the rest is lost")
         return counts

@@ -57,7 +57,9 @@ class RosbagsRecording(RecordingBase):
         self._rosbags_conn: dict[Any, Any] = {}
         for c in self._reader.connections:
             encoding = "ros1" if ros1 else str(getattr(c.ext, "serialization_format", "cdr"))
-            self._conns.append(Conn(key=c.id, topic=c.topic, msgtype=c.msgtype, count=int(c.msgcount), encoding=encoding))
+            self._conns.append(
+                Conn(key=c.id, topic=c.topic, msgtype=c.msgtype, count=int(c.msgcount), encoding=encoding)
+            )
             self._rosbags_conn[c.id] = c
             if encoding in ("cdr", "ros1"):
                 types.add(c.id, c.msgtype, c.msgdef.format, c.msgdef.data)

@@ -187,17 +187,20 @@ class SimEnv:
         self.data.mocap_pos[self.tcp_mocap] = pos
         self.data.mocap_quat[self.tcp_mocap] = np.roll(quat, 1)
         mujoco.mj_forward(self.model, self.data)
-        self._bias = np.concatenate([
-            sensor_rng.uniform(-FORCE_BIAS_MAX_N, FORCE_BIAS_MAX_N, 3),
-            sensor_rng.uniform(-TORQUE_BIAS_MAX_NM, TORQUE_BIAS_MAX_NM, 3),
-        ])  # fmt: skip
+        self._bias = np.concatenate(
+            [
+                sensor_rng.uniform(-FORCE_BIAS_MAX_N, FORCE_BIAS_MAX_N, 3),
+                sensor_rng.uniform(-TORQUE_BIAS_MAX_NM, TORQUE_BIAS_MAX_NM, 3),
+            ]
+        )
         self.task.on_reset(self)
         self.t_ns = 0
         self.done = False
         self.cmd_pos, self.cmd_quat = pos.copy(), np.asarray(quat, float).copy()
         wrench = self._sensor_tcp(self.true_wrench_world(), self._noise(1)[0])
-        self.last_obs = Observation(0, self._render(), pos.copy(), np.asarray(quat, float).copy(),
-                                    np.zeros(1, np.int64), wrench[None, :])  # fmt: skip
+        self.last_obs = Observation(
+            0, self._render(), pos.copy(), np.asarray(quat, float).copy(), np.zeros(1, np.int64), wrench[None, :]
+        )
         return self.last_obs
 
     def _limit_target(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, Rotation]:
@@ -259,8 +262,20 @@ class SimEnv:
         self.done = success or failure
         obs = Observation(self.t_ns, frames[-1][1], pos_path[-1].copy(), quat_path[-1].copy(), t_wrench, wrench)
         self.last_obs = obs
-        return StepResult(obs, success, failure, self.done, reason, t_wrench.copy(), pos_path, quat_path,
-                          frames, target_pos.copy(), quat_path[-1].copy(), max_force)  # fmt: skip
+        return StepResult(
+            obs,
+            success,
+            failure,
+            self.done,
+            reason,
+            t_wrench.copy(),
+            pos_path,
+            quat_path,
+            frames,
+            target_pos.copy(),
+            quat_path[-1].copy(),
+            max_force,
+        )
 
     def close(self) -> None:
         self.renderer.close()

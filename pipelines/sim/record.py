@@ -59,8 +59,15 @@ TOPICS = {
 }
 FRAMES = {"base": "base", "flange": "flange", "tcp": "tcp", "ft": "ft_sensor", "camera": "wrist_camera_optical"}
 # How much later than the header stamp each stream reaches the recorder (transport, encoding).
-LOG_DELAY_NS = {"image": 8_000_000, "camera_info": 8_000_000, "wrench": 2_000_000, "pose": 1_000_000,
-                "tf": 1_000_000, "tf_static": 1_000_000, "cmd": 500_000}  # fmt: skip
+LOG_DELAY_NS = {
+    "image": 8_000_000,
+    "camera_info": 8_000_000,
+    "wrench": 2_000_000,
+    "pose": 1_000_000,
+    "tf": 1_000_000,
+    "tf_static": 1_000_000,
+    "cmd": 500_000,
+}
 _HALF_TURN_X_XYZW = (1.0, 0.0, 0.0, 0.0)  # MuJoCo camera frame -> ROS optical frame
 CAMERA_RATE_HZ = 30.0
 JPEG_QUALITY = 90
@@ -89,7 +96,11 @@ def static_transforms(model: Any) -> list[tuple[np.ndarray, np.ndarray, str, str
     """(pos [m], quat xyzw, parent, child) of the fixed frames of the tool, read from the MuJoCo model."""
     tcp = model.body("tcp").id
     flange, sensor, cam = model.geom("flange"), model.geom("sensor"), model.camera("wrist")
-    for what, body in (("flange geom", flange.bodyid[0]), ("sensor geom", sensor.bodyid[0]), ("wrist camera", cam.bodyid[0])):
+    for what, body in (
+        ("flange geom", flange.bodyid[0]),
+        ("sensor geom", sensor.bodyid[0]),
+        ("wrist camera", cam.bodyid[0]),
+    ):
         if body != tcp:
             raise ValueError(f"{what}: expected on the tcp body, got body {body}")
     axes = np.array([0.0, 0.0, 0.0, 1.0])
@@ -113,7 +124,12 @@ def _versions() -> dict[str, str]:
         irdp_version = version("irdp")
     except PackageNotFoundError:
         irdp_version = "unknown"
-    return {"irdp": irdp_version, "mujoco": mujoco.__version__, "numpy": np.__version__, "python": platform.python_version()}
+    return {
+        "irdp": irdp_version,
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
 
 
 def _inverse(pos: np.ndarray, quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +172,9 @@ class _Stream:
         del self.items[:n]
 
 
-def record_episode(env: Any, seed: int, path: str | Path, fmt: RecordingFormat = "mcap", overwrite: bool = False) -> EpisodeSummary:
+def record_episode(
+    env: Any, seed: int, path: str | Path, fmt: RecordingFormat = "mcap", overwrite: bool = False
+) -> EpisodeSummary:
     """Run the task's scripted teacher for one episode of `env` (camera at 30 Hz) and write it to `path`."""
     from pipelines.sim.env import SimEnv
 
@@ -204,19 +222,23 @@ def record_episode(env: Any, seed: int, path: str | Path, fmt: RecordingFormat =
         out.flush()
         duration_s = env.t_ns / 1e9
         w, h = env.image_size
-        writer.write_metadata("irdp_sim", {
-            "task": env.task.name,
-            "seed": str(seed),
-            "success": "true" if res.success else "false",
-            "reason": res.reason,
-            "duration_s": f"{duration_s:.3f}",
-            "max_force_n": f"{max_force:.3f}",
-            "params": json.dumps(env.params, sort_keys=True),
-            "image_size": f"{w}x{h}",
-            "rates_hz": json.dumps({"camera": CAMERA_RATE_HZ, "wrench": 500.0, "pose": 500.0, "cmd": 10.0}),
-            "epoch_ns": str(epoch_ns),
-            "wrench_convention": "force the environment applies to the fingertip, TCP frame, torque about the TCP",
-            "versions": json.dumps(_versions(), sort_keys=True),
-        })  # fmt: skip
-    return EpisodeSummary(str(path), env.task.name, int(seed), bool(res.success), res.reason, duration_s, max_force,
-                          dict(env.params))  # fmt: skip
+        writer.write_metadata(
+            "irdp_sim",
+            {
+                "task": env.task.name,
+                "seed": str(seed),
+                "success": "true" if res.success else "false",
+                "reason": res.reason,
+                "duration_s": f"{duration_s:.3f}",
+                "max_force_n": f"{max_force:.3f}",
+                "params": json.dumps(env.params, sort_keys=True),
+                "image_size": f"{w}x{h}",
+                "rates_hz": json.dumps({"camera": CAMERA_RATE_HZ, "wrench": 500.0, "pose": 500.0, "cmd": 10.0}),
+                "epoch_ns": str(epoch_ns),
+                "wrench_convention": "force the environment applies to the fingertip, TCP frame, torque about the TCP",
+                "versions": json.dumps(_versions(), sort_keys=True),
+            },
+        )
+    return EpisodeSummary(
+        str(path), env.task.name, int(seed), bool(res.success), res.reason, duration_s, max_force, dict(env.params)
+    )

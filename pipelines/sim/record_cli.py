@@ -38,25 +38,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, help="box_flip, switch_toggle or hole_insert (see `irdp-sim tasks`)")
     parser.add_argument("--episodes", type=int, default=40, help="number of episodes (default 40)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
-    parser.add_argument("--format", choices=("mcap", "ros2", "ros1"), default="mcap",
-                        help="mcap: one .mcap per episode (default); ros2: a bag directory; ros1: a .bag")  # fmt: skip
+    parser.add_argument(
+        "--format",
+        choices=("mcap", "ros2", "ros1"),
+        default="mcap",
+        help="mcap: one .mcap per episode (default); ros2: a bag directory; ros1: a .bag",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
     parser.add_argument("--image-size", default="128x128", help="camera WIDTHxHEIGHT (default 128x128)")
     parser.add_argument("--jobs", type=int, default=1, help="episodes recorded in parallel processes (default 1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing episode files")
-    parser.add_argument("--perturb", type=float, default=0.0, metavar="PROB",
-                        help="chance (0-1) per episode that each of the task's injected errors happens: the teacher "
-                             "is pushed off its motion and recovers (docs/sim.md lists them and their sizes); "
-                             "what was injected is in summary.json (default 0: the nominal teacher)")
-    parser.add_argument("--perturb-scale", type=float, default=1.0, metavar="S",
-                        help="multiplies the size in mm of every injected error (default 1, at most 3)")
-    parser.add_argument("--perturb-kinds", default="", metavar="K1,K2",
-                        help="inject only these kinds of error, e.g. on_top,low_follow (default: all of the task's; "
-                             "docs/sim.md lists them)")  # fmt: skip
+    parser.add_argument(
+        "--perturb",
+        type=float,
+        default=0.0,
+        metavar="PROB",
+        help="chance (0-1) per episode that each of the task's injected errors happens: the teacher "
+        "is pushed off its motion and recovers (docs/sim.md lists them and their sizes); "
+        "what was injected is in summary.json (default 0: the nominal teacher)",
+    )
+    parser.add_argument(
+        "--perturb-scale",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="multiplies the size in mm of every injected error (default 1, at most 3)",
+    )
+    parser.add_argument(
+        "--perturb-kinds",
+        default="",
+        metavar="K1,K2",
+        help="inject only these kinds of error, e.g. on_top,low_follow (default: all of the task's; "
+        "docs/sim.md lists them)",
+    )
 
 
-def _record_one(task: str, seed: int, out: str, fmt: str, image_size: tuple[int, int], overwrite: bool,
-                perturb: tuple[float, float, tuple[str, ...] | None] = (0.0, 1.0, None)) -> dict:  # fmt: skip
+def _record_one(
+    task: str,
+    seed: int,
+    out: str,
+    fmt: str,
+    image_size: tuple[int, int],
+    overwrite: bool,
+    perturb: tuple[float, float, tuple[str, ...] | None] = (0.0, 1.0, None),
+) -> dict:
     from dataclasses import asdict
 
     from pipelines.sim.env import make_env
@@ -92,8 +117,10 @@ def run(args: argparse.Namespace) -> int:
     kinds = tuple(k for k in args.perturb_kinds.split(",") if k) or None
     unknown = sorted(set(kinds or ()) - set(PERTURB_KINDS[args.task]))
     if unknown:
-        raise ConfigError(f"--perturb-kinds: {args.task} has no {', '.join(unknown)}; "
-                          f"expected some of {', '.join(PERTURB_KINDS[args.task])}")  # fmt: skip
+        raise ConfigError(
+            f"--perturb-kinds: {args.task} has no {', '.join(unknown)}; "
+            f"expected some of {', '.join(PERTURB_KINDS[args.task])}"
+        )
     seeds = [args.seed + i for i in range(args.episodes)]
     existing = [p for s in seeds if (p := episode_path(args.out, args.task, s, args.format)).exists()]
     if existing and not args.overwrite:
@@ -122,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
     results.sort(key=lambda r: r["seed"])
     (args.out / "summary.json").write_text(json.dumps(results, indent=1))
     n_ok = sum(r["success"] for r in results)
-    print(f"{len(results)} episodes of {args.task} in {args.out}: {n_ok} succeeded "
-          f"({sum(r['duration_s'] for r in results):.0f} s of demonstrations)")  # fmt: skip
+    print(
+        f"{len(results)} episodes of {args.task} in {args.out}: {n_ok} succeeded "
+        f"({sum(r['duration_s'] for r in results):.0f} s of demonstrations)"
+    )
     return 0

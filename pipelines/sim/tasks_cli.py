@@ -1,6 +1,6 @@
 """List the simulated tasks with their success and failure rules.
 
-    irdp-sim tasks
+irdp-sim tasks
 """
 
 from __future__ import annotations

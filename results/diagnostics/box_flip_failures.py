@@ -45,6 +45,14 @@ for seed in (int(s) for s in sys.argv[2:]):
     a = np.array(log)
     touch = a[a[:, 2] > 0.5, 0]
     high = a[a[:, 2] > 11.0]
-    first = f"first > 11 N at {high[0, 0]:.1f} s: tilt {high[0, 1]:.0f} deg, Fx {high[0, 3]:.1f} Fz {high[0, 4]:.1f} N" if len(high) else ""
-    print(seed, "success" if trial.success else "FAIL", f"| touch {touch[0] if len(touch) else -1:.1f} s, end {a[-1, 0]:.1f} s,"
-          f" max tilt {a[:, 1].max():.0f} deg | {first} | end: tilt {a[-1, 1]:.0f} deg, Fx {a[-1, 3]:.1f} Fz {a[-1, 4]:.1f} N")
+    first = (
+        f"first > 11 N at {high[0, 0]:.1f} s: tilt {high[0, 1]:.0f} deg, Fx {high[0, 3]:.1f} Fz {high[0, 4]:.1f} N"
+        if len(high)
+        else ""
+    )
+    print(
+        seed,
+        "success" if trial.success else "FAIL",
+        f"| touch {touch[0] if len(touch) else -1:.1f} s, end {a[-1, 0]:.1f} s,"
+        f" max tilt {a[:, 1].max():.0f} deg | {first} | end: tilt {a[-1, 1]:.0f} deg, Fx {a[-1, 3]:.1f} Fz {a[-1, 4]:.1f} N",
+    )

@@ -33,14 +33,20 @@ rec, pred, held, force = [], [], [], []
 with torch.no_grad():
     for i in range(len(windows)):
         s = windows[i]
-        slow = policy.model.encode_slow(s["images"][None], policy.normalizer.normalize("proprio", s["proprio"][None]), None)
+        slow = policy.model.encode_slow(
+            s["images"][None], policy.normalizer.normalize("proprio", s["proprio"][None]), None
+        )
         noise = policy.initial_noise(gen)
         out = []
         for hold in (False, True):
             wrench = s["wrench"][None].clone()
             if hold:
                 wrench[:, now + 1 :] = wrench[:, now : now + 1]
-            fast = policy.model.encode_fast(policy.normalizer.normalize("wrench", wrench)) if policy.model.uses_fast else None
+            fast = (
+                policy.model.encode_fast(policy.normalizer.normalize("wrench", wrench))
+                if policy.model.uses_fast
+                else None
+            )
             x = policy.sample(slow, fast, noise.clone())
             out.append(policy.normalizer.unnormalize("action", x[0]).numpy()[h_o, :3])
         rec.append(s["action"][h_o, :3].numpy())
@@ -51,6 +57,8 @@ rec, pred, held, force = map(np.asarray, (rec, pred, held, force))
 for name, m in (("free", force < 0.5), ("contact", force >= 0.5), ("all", np.ones_like(force, bool))):
     t = rec[m]
     slope = lambda p, t=t: float((p * t).sum() / (t * t).sum())  # noqa: E731
-    print(f"{name:8s} n={m.sum():4d} step {1e3 * np.linalg.norm(t, axis=1).mean():5.2f} mm | "
-          f"error {1e3 * np.linalg.norm(pred[m] - t, axis=1).mean():5.2f} mm, slope {slope(pred[m]):.2f} | "
-          f"held wrench: error {1e3 * np.linalg.norm(held[m] - t, axis=1).mean():5.2f} mm, slope {slope(held[m]):.2f}")
+    print(
+        f"{name:8s} n={m.sum():4d} step {1e3 * np.linalg.norm(t, axis=1).mean():5.2f} mm | "
+        f"error {1e3 * np.linalg.norm(pred[m] - t, axis=1).mean():5.2f} mm, slope {slope(pred[m]):.2f} | "
+        f"held wrench: error {1e3 * np.linalg.norm(held[m] - t, axis=1).mean():5.2f} mm, slope {slope(held[m]):.2f}"
+    )

@@ -31,6 +31,14 @@ for seed in range(int(sys.argv[2]), int(sys.argv[3])):
     press_xy = env.task.press_point(env)[:2].copy()  # before any contact: the trial resets to the same scene
     trial = run_trial(env, runner, adapter, seed)
     touched = np.flatnonzero(trial.true_force_n > 0.5)  # per control step; the pose after it is row i + 1
-    offset = None if touched.size == 0 else np.round(1000 * (trial.tcp_pos_m[min(touched[0] + 1, trial.steps - 1), :2] - press_xy), 1)
-    print(seed, "success" if trial.success else trial.reason, f"| threshold {env.params['threshold_n']:.1f} N | contact offset {offset} mm |",
-          f"{'snapped' if env.task.triggered else 'no snap'}, peak {trial.max_force_n:.1f} N")
+    offset = (
+        None
+        if touched.size == 0
+        else np.round(1000 * (trial.tcp_pos_m[min(touched[0] + 1, trial.steps - 1), :2] - press_xy), 1)
+    )
+    print(
+        seed,
+        "success" if trial.success else trial.reason,
+        f"| threshold {env.params['threshold_n']:.1f} N | contact offset {offset} mm |",
+        f"{'snapped' if env.task.triggered else 'no snap'}, peak {trial.max_force_n:.1f} N",
+    )

@@ -157,13 +157,24 @@ def write_recording(
                     w.write_transform("/tcp_transform", stamp, log_t, pos, quat, "base", "tool0")
                 else:  # base -> flange (the pose 5 cm above the TCP) -> tool0 (5 cm along flange z), plus a camera
                     flange = pos - Truth.rot(t_s).apply([0.0, 0.0, 0.05])[0]
-                    w.write_tf(stamp, log_t, [(flange, quat, "base", "flange"), ((1.0, 2.0, 3.0), (0, 0, 0, 1), "base", "camera")])
+                    w.write_tf(
+                        stamp,
+                        log_t,
+                        [(flange, quat, "base", "flange"), ((1.0, 2.0, 3.0), (0, 0, 0, 1), "base", "camera")],
+                    )
                     w.write_tf(stamp, log_t, [((0.0, 0.0, 0.05), (0, 0, 0, 1), "flange", "tool0")], topic="/tf_static")
     return truth
 
 
-def _write_frame(w: RecordingWriter, camera: CameraKind, k: int, stamp: int, log_t: int,
-                 image_wh: tuple[int, int], bad_image_at_s: float | None) -> None:  # fmt: skip
+def _write_frame(
+    w: RecordingWriter,
+    camera: CameraKind,
+    k: int,
+    stamp: int,
+    log_t: int,
+    image_wh: tuple[int, int],
+    bad_image_at_s: float | None,
+) -> None:
     width, height = image_wh
     rgb = np.empty((height, width, 3), np.uint8)
     rgb[...] = frame_colour(k)

@@ -73,6 +73,8 @@ def test_wrench_frames_round_trip_and_rotate_axes():
     np.testing.assert_allclose(wrench_tcp_to_world(w_tcp, q), w_world, atol=1e-12)
     # A tool pointing down (TCP z along world -z, a 180 deg turn about x): a world +z force reads -z in the TCP.
     down = Rotation.from_euler("x", np.pi).as_quat()[None]
-    np.testing.assert_allclose(wrench_world_to_tcp(np.array([[0, 0, 4.0, 0, 0, 1.0]]), down), [[0, 0, -4.0, 0, 0, -1.0]], atol=1e-12)
+    np.testing.assert_allclose(
+        wrench_world_to_tcp(np.array([[0, 0, 4.0, 0, 0, 1.0]]), down), [[0, 0, -4.0, 0, 0, -1.0]], atol=1e-12
+    )
     # Norms are frame independent.
     np.testing.assert_allclose(np.linalg.norm(w_tcp[:, :3], axis=1), np.linalg.norm(w_world[:, :3], axis=1))

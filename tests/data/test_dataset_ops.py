@@ -92,7 +92,9 @@ def test_filter_merge_remove_recompute(base: Path, tmp_path: Path, capsys) -> No
     k = adaptive_stiffness(ww[:, :3].astype(np.float64), params)
     np.testing.assert_allclose(r.arrays["stiffness"][:], k, rtol=1e-6)
     np.testing.assert_allclose(r.arrays["virtual_target"][:], virtual_target(pos, ww[:, :3], k), atol=1e-6)
-    assert r.attrs["stiffness_params"]["f_min_n"] == 1.5 and r.attrs["ingest_config"]["stiffness"]["k_min_n_per_m"] == 150
+    assert (
+        r.attrs["stiffness_params"]["f_min_n"] == 1.5 and r.attrs["ingest_config"]["stiffness"]["k_min_n_per_m"] == 150
+    )
     assert r.attrs["episodes"][0]["ingest_config"]["stiffness"]["f_min_n"] == 1.5
     assert [h["op"] for h in r.attrs["history"]] == ["merge", "remove", "recompute"]
     assert not _leftovers(tmp_path)
@@ -205,7 +207,14 @@ def _uncrashed(base: Path, tmp_path: Path, op: str) -> dict:
     return content(ref)
 
 
-@pytest.mark.parametrize("at,exists", [("copied 1", False), pytest.param("built", False, marks=pytest.mark.slow), pytest.param("renamed", True, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "at,exists",
+    [
+        ("copied 1", False),
+        pytest.param("built", False, marks=pytest.mark.slow),
+        pytest.param("renamed", True, marks=pytest.mark.slow),
+    ],
+)
 def test_crash_in_merge(base: Path, tmp_path: Path, at: str, exists: bool) -> None:
     other = tmp_path / "b.zarr"
     assert main(["filter", str(base), "--out", str(other), "--task", "flip"]) == 0

@@ -15,10 +15,44 @@ from irdp_data.store import open_dataset
 def test_operations_on_real_recordings(real_recordings: Path, tmp_path: Path, capsys) -> None:
     push, wipe = tmp_path / "push.zarr", tmp_path / "wipe.zarr"
     pnpush = [str(real_recordings / f"pnpush_{n}.bag") for n in ("St_block_Test_st_1", "Al_block_Test_metal_1")]
-    assert main(["ingest", *pnpush, "--out", str(push), "--no-camera", "--no-progress", "--wrench-topic", "/netft_data",
-                 "--pose-topic", "/tip_pose", "--task", "push", "--tag", "abb"]) == 0  # fmt: skip
-    assert main(["ingest", str(real_recordings / "tera_iiwa_forearm_r2.bag"), "--out", str(wipe), "--no-camera",
-                 "--no-progress", "--task", "wipe", "--success", "false"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "ingest",
+                *pnpush,
+                "--out",
+                str(push),
+                "--no-camera",
+                "--no-progress",
+                "--wrench-topic",
+                "/netft_data",
+                "--pose-topic",
+                "/tip_pose",
+                "--task",
+                "push",
+                "--tag",
+                "abb",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "ingest",
+                str(real_recordings / "tera_iiwa_forearm_r2.bag"),
+                "--out",
+                str(wipe),
+                "--no-camera",
+                "--no-progress",
+                "--task",
+                "wipe",
+                "--success",
+                "false",
+            ]
+        )
+        == 0
+    )
     lab = tmp_path / "lab.zarr"
     assert main(["merge", str(push), str(wipe), "--out", str(lab)]) == 0
     ds = open_dataset(lab)

@@ -96,9 +96,13 @@ def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Pat
     out = {}
     for fmt, storage, name in FORMATS:
         rec = root / name
-        write_recording(rec, fmt, storage, duration_s=1.2, camera_hz=10.0, wrench_hz=200.0, pose_hz=50.0, image_wh=(16, 12))
+        write_recording(
+            rec, fmt, storage, duration_s=1.2, camera_hz=10.0, wrench_hz=200.0, pose_hz=50.0, image_wh=(16, 12)
+        )
         other = root / f"other-{name}"
-        write_recording(other, fmt, storage, duration_s=0.8, camera_hz=10.0, wrench_hz=200.0, pose_hz=50.0, image_wh=(16, 12))
+        write_recording(
+            other, fmt, storage, duration_s=0.8, camera_hz=10.0, wrench_hz=200.0, pose_hz=50.0, image_wh=(16, 12)
+        )
         base, ref = root / f"base-{name}.zarr", root / f"ref-{name}.zarr"
         assert _cli("ingest", other, "--out", base, "--no-progress") == 0
         assert _cli("ingest", rec, "--out", ref, "--no-progress") == 0

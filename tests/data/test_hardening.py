@@ -93,7 +93,9 @@ def test_a_hole_in_a_ros2_bag_is_refused_or_salvaged_with_provenance(tmp_path, c
     capsys.readouterr()
     assert cli("ingest", bad, "--out", out, "--no-progress") == 2
     line = _error_line(capsys.readouterr().err)
-    assert "partial recording" in line and "the index lists" in line and "ends at log time" in line and "--salvage" in line
+    assert (
+        "partial recording" in line and "the index lists" in line and "ends at log time" in line and "--salvage" in line
+    )
     assert not out.exists()
     assert cli("ingest", bad, "--out", out, "--no-progress", "--salvage") == 0
     err = capsys.readouterr().err
@@ -134,7 +136,9 @@ def test_a_truncated_mcap_is_refused_by_default_and_salvaged_on_request(tmp_path
     assert 10 <= open_dataset(out).n_steps < 40  # what the complete chunks hold, not the 4 s recorded
 
 
-def _force_only(path: Path, wrench_at: dict[int, list[float]] | None = None, pos_at: dict[int, list[float]] | None = None) -> None:
+def _force_only(
+    path: Path, wrench_at: dict[int, list[float]] | None = None, pos_at: dict[int, list[float]] | None = None
+) -> None:
     """A force-only MCAP: 1 s of 100 Hz wrench and pose, with given values at given sample indices."""
     with RecordingWriter(path) as w:
         for i in range(100):
@@ -220,8 +224,13 @@ def test_leftovers_of_an_interrupted_parallel_ingest_are_removed(tmp_path):
     write_recording(rec, **_SMALL)
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     dead = int(gone.stdout)
-    leftovers = [f".d.zarr.stage-{dead}-0badf00d", f"..d.zarr.stage-{dead}-0badf00d.tmp-1234abcd", f"..d.zarr.stage-{dead}-0badf00d.lock",
-                 f"..d.zarr.stage-{dead}-feedbeef.tmp-5678abcd", ".d.zarr.tmp-99999999"]  # fmt: skip
+    leftovers = [
+        f".d.zarr.stage-{dead}-0badf00d",
+        f"..d.zarr.stage-{dead}-0badf00d.tmp-1234abcd",
+        f"..d.zarr.stage-{dead}-0badf00d.lock",
+        f"..d.zarr.stage-{dead}-feedbeef.tmp-5678abcd",
+        ".d.zarr.tmp-99999999",
+    ]
     running = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     live = f".d.zarr.stage-{running.pid}-c0ffee00"  # the stage of an ingest still running
     for name in [*leftovers, live]:

@@ -42,7 +42,9 @@ def check_against_truth(ep: dict[str, np.ndarray], truth: Truth, image_wh: tuple
     np.testing.assert_allclose(ep["wrench_tcp"], Truth.wrench_tcp(t_s), atol=2e-3)
     k = adaptive_stiffness(ep["wrench_world"][:, :3])
     np.testing.assert_allclose(ep["stiffness"], k, rtol=1e-5)
-    np.testing.assert_allclose(ep["virtual_target"], virtual_target(ep["tcp_pos"], ep["wrench_world"][:, :3], k), atol=1e-6)
+    np.testing.assert_allclose(
+        ep["virtual_target"], virtual_target(ep["tcp_pos"], ep["wrench_world"][:, :3], k), atol=1e-6
+    )
     if image_wh is None:
         assert "camera0_rgb" not in ep
         return
@@ -185,7 +187,11 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str, list[str]]]:
     bad["missing camera"] = (tmp_path / "nocam.mcap", "no camera stream (use --no-camera", [])
     # Frame 16 (0.533 s) is the newest at the 0.55 s grid row (frames the grid skips are never decoded).
     write_recording(tmp_path / "img.mcap", duration_s=1.0, bad_image_at_s=0.54)
-    bad["undecodable image"] = (tmp_path / "img.mcap", "topic /camera/image/compressed, t=1700000000.533333s: undecodable", [])
+    bad["undecodable image"] = (
+        tmp_path / "img.mcap",
+        "topic /camera/image/compressed, t=1700000000.533333s: undecodable",
+        [],
+    )
     write_recording(tmp_path / "nan.mcap", duration_s=1.0, nan_wrench_at_s=0.4)
     bad["nan wrench"] = (tmp_path / "nan.mcap", "topic /ft_sensor/wrench, t=1700000000.400000s: non-finite wrench", [])
     write_recording(tmp_path / "back.mcap", duration_s=1.0, wrench_fault="backwards")
@@ -370,7 +376,13 @@ def test_real_recordings_ingest_or_say_what_is_missing(tmp_path, real_recordings
     ok = {
         "tera_iiwa_forearm_r2.bag": ["--no-camera"],
         "pnpush_St_block_Test_st_1.bag": ["--no-camera", "--wrench-topic", "/netft_data", "--pose-topic", "/tip_pose"],
-        "pnpush_Al_block_Test_metal_1.bag": ["--no-camera", "--wrench-topic", "/forcetorque", "--pose-topic", "/tip_pose"],
+        "pnpush_Al_block_Test_metal_1.bag": [
+            "--no-camera",
+            "--wrench-topic",
+            "/forcetorque",
+            "--pose-topic",
+            "/tip_pose",
+        ],
         "dlo_fr3_calib_1309.bag": [],
         # Pose only through /tf: the chain map -> base_link -> link_1 ... -> link_ft is composed.
         "pnpush_ft_test.bag": ["--no-camera", "--pose-topic", "/tf", "--pose-child-frame", "link_ft"],

@@ -28,11 +28,17 @@ from irdp_data.readers._fastcdr import fast_parser
 from irdp_data.store import DatasetWriter, open_dataset
 
 STORE = get_typestore(Stores.ROS2_HUMBLE)
-WRENCH, POSE, IMAGE = "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/PoseStamped", "sensor_msgs/msg/CompressedImage"
+WRENCH, POSE, IMAGE = (
+    "geometry_msgs/msg/WrenchStamped",
+    "geometry_msgs/msg/PoseStamped",
+    "sensor_msgs/msg/CompressedImage",
+)
 
 
 def _header(frame_id: str, sec: int = 1_700_000_000, nsec: int = 123_456_789):
-    return STORE.types["std_msgs/msg/Header"](stamp=STORE.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=frame_id)
+    return STORE.types["std_msgs/msg/Header"](
+        stamp=STORE.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=frame_id
+    )
 
 
 def _wrench(frame_id: str, values: list[float]):
@@ -127,7 +133,7 @@ def test_ingest_with_fast_parsers_equals_generic(tmp_path: Path, monkeypatch: py
         assert all(c.fast is None for c in r.readers([t.name for t in r.topics]))
     b = ingest(tmp_path / "generic.zarr")
     # parsers that decline every message: the fast handlers hand each one to the generic path
-    monkeypatch.setattr(_types, "fast_parser", lambda *args: (lambda data: None))
+    monkeypatch.setattr(_types, "fast_parser", lambda *args: lambda data: None)
     c = ingest(tmp_path / "declined.zarr")
     assert a.keys() == b.keys() == c.keys()
     for key in a:
@@ -141,10 +147,15 @@ def test_wrench_rotation_equals_scipy_bit_for_bit() -> None:
     rng = np.random.default_rng(3)
     q = rng.normal(size=(5000, 4))
     w = rng.normal(size=(5000, 6)) * 7
-    for rot, got in ((Rotation.from_quat(q), wrench_tcp_to_world(w, q)), (Rotation.from_quat(q).inv(), wrench_world_to_tcp(w, q))):
+    for rot, got in (
+        (Rotation.from_quat(q), wrench_tcp_to_world(w, q)),
+        (Rotation.from_quat(q).inv(), wrench_world_to_tcp(w, q)),
+    ):
         assert np.array_equal(got, np.concatenate([rot.apply(w[:, :3]), rot.apply(w[:, 3:])], axis=1))
     one = Rotation.from_quat(q[0])  # one orientation for every row
-    np.testing.assert_allclose(wrench_tcp_to_world(w, q[0]), np.concatenate([one.apply(w[:, :3]), one.apply(w[:, 3:])], axis=1), atol=1e-12)
+    np.testing.assert_allclose(
+        wrench_tcp_to_world(w, q[0]), np.concatenate([one.apply(w[:, :3]), one.apply(w[:, 3:])], axis=1), atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("kind", ["jpeg", "png"])
@@ -177,10 +188,14 @@ def test_direct_frame_writes_are_zarrs_bytes(tmp_path: Path) -> None:
     ds = open_dataset(tmp_path / "ds.zarr")
     np.testing.assert_array_equal(ds.episode(0)["camera0_rgb"], frames)
     ref = zarr.create_array(
-        str(tmp_path / "ref.zarr"), shape=frames.shape, dtype="uint8", chunks=(1, 24, 32, 3),
-        compressors=_IMAGE_CODEC, chunk_key_encoding={"name": "default", "separator": "."},
+        str(tmp_path / "ref.zarr"),
+        shape=frames.shape,
+        dtype="uint8",
+        chunks=(1, 24, 32, 3),
+        compressors=_IMAGE_CODEC,
+        chunk_key_encoding={"name": "default", "separator": "."},
         config={"write_empty_chunks": True},
-    )  # fmt: skip
+    )
     ref[:] = frames
     for i in range(5):
         ours = (tmp_path / "ds.zarr/data/camera0_rgb" / f"c.{i}.0.0.0").read_bytes()

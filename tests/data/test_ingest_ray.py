@@ -80,10 +80,14 @@ def _ordered_commit(paths: list[Path], out: Path, cfg: IngestConfig, window: int
     reports: list = []
     with ProcessPoolExecutor(max_workers=2) as pool:
         commit_in_order(
-            [str(p) for p in paths], out, root, _Tally(cfg.skip_bad, reports).add,
+            [str(p) for p in paths],
+            out,
+            root,
+            _Tally(cfg.skip_bad, reports).add,
             submit=lambda i, p: pool.submit(_stage_worker, p, str(out), cfg, i, False),
-            result=lambda fut, p: fut.result(), window=window,
-        )  # fmt: skip
+            result=lambda fut, p: fut.result(),
+            window=window,
+        )
     return reports
 
 

@@ -62,7 +62,11 @@ def test_describe_reports_rates_and_defects(tmp_path: Path, fmt: str) -> None:
     assert pose["rate_hz"] == pytest.approx(500.0) and pose["gaps"] == 1 and pose["max_gap_s"] == pytest.approx(0.030)
     assert cam["backwards"] == 1 and cam["image"] == "jpeg 32x24"
     assert desc["duration_s"] == pytest.approx(0.999 + 0.005)
-    assert desc["streams"]["ingest"]["defaults"] == {"ok": True, "topics": {"camera": "/cam", "wrench": "/ft", "pose": "/tcp_pose"}, "notes": []}
+    assert desc["streams"]["ingest"]["defaults"] == {
+        "ok": True,
+        "topics": {"camera": "/cam", "wrench": "/ft", "pose": "/tcp_pose"},
+        "notes": [],
+    }
 
 
 def test_ambiguous_and_missing_streams_are_named(tmp_path: Path) -> None:
@@ -102,7 +106,9 @@ def test_cli_table_json_and_exit_status(tmp_path: Path, capsys: pytest.CaptureFi
     assert "rate Hz" in capsys.readouterr().out
 
 
-def test_json_encoded_topics_get_an_unsupported_encoding_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_json_encoded_topics_get_an_unsupported_encoding_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "json.mcap"
     with open(path, "wb") as f:
         w = McapWriter(f)

@@ -45,8 +45,27 @@ def test_ingest_stores_labels_from_metadata_and_flags(tmp_path: Path, fmt: str, 
     _write_short(plain, fmt, None, n=550)  # other bytes: a bag's sidecar is not part of its sha256
     out = tmp_path / "ds.zarr"
     assert main(["ingest", str(labelled), "--out", str(out), "--no-camera", "--no-progress"]) == 0
-    assert main(["ingest", str(plain), "--out", str(out), "--no-camera", "--no-progress",
-                 "--task", "wipe", "--success", "true", "--tag", "k_low", "--tag", "op_anna"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "ingest",
+                str(plain),
+                "--out",
+                str(out),
+                "--no-camera",
+                "--no-progress",
+                "--task",
+                "wipe",
+                "--success",
+                "true",
+                "--tag",
+                "k_low",
+                "--tag",
+                "op_anna",
+            ]
+        )
+        == 0
+    )
     eps = open_dataset(out).attrs["episodes"]
     assert (eps[0]["task"], eps[0]["success"], eps[0]["tags"]) == ("peg_in_hole", False, ["day2"])
     assert (eps[1]["task"], eps[1]["success"], eps[1]["tags"]) == ("wipe", True, ["k_low", "op_anna"])

@@ -46,7 +46,9 @@ def _ingest_and_replay(tmp_path: Path, rec: Path, flags: list[str]) -> tuple[dic
 def test_replay_rows_equal_ingested_rows_bit_for_bit(tmp_path: Path, fmt: str, storage: str, extra: dict) -> None:
     rec = tmp_path / ("rec.bag" if fmt == "ros1" else "rec" if fmt == "ros2" else "rec.mcap")
     write_recording(rec, fmt, storage, duration_s=2.0, **LAGGY, **extra)  # type: ignore[arg-type]
-    flags = INGEST_FLAGS + (["--pose-topic", "/tf", "--pose-child-frame", "tool0"] if extra.get("pose_as") == "tf" else [])
+    flags = INGEST_FLAGS + (
+        ["--pose-topic", "/tf", "--pose-child-frame", "tool0"] if extra.get("pose_as") == "tf" else []
+    )
     stored, replayed = _ingest_and_replay(tmp_path, rec, flags)
     assert len(stored["timestamp"]) >= 15
     for key, value in stored.items():
@@ -131,7 +133,9 @@ def test_live_is_configured_from_a_dataset(tmp_path: Path) -> None:
     rec = tmp_path / "r.mcap"
     write_recording(rec, duration_s=1.0)
     ds = tmp_path / "d.zarr"
-    assert main(["ingest", str(rec), "--out", str(ds), "--no-progress", "--image-size", "8x6", "--wrench-sign", "-1"]) == 0
+    assert (
+        main(["ingest", str(rec), "--out", str(ds), "--no-progress", "--image-size", "8x6", "--wrench-sign", "-1"]) == 0
+    )
     live = LiveObservations.from_dataset(ds, reorder_window_s=0.0)
     assert live.cfg.image_size == (8, 6) and live.cfg.wrench_sign == -1 and live.cfg.reorder_window_s == 0.0
 
@@ -140,11 +144,18 @@ def test_live_is_configured_from_a_dataset(tmp_path: Path) -> None:
     "name,flags",
     [
         ("dlo_fr3_calib_1309.bag", ["--image-size", "96x54"]),  # FrankaState (wrench + pose in one message), 1080p JPEG
-        ("pnpush_St_block_Test_st_1.bag", ["--no-camera", "--wrench-topic", "/netft_data", "--pose-topic", "/tip_pose"]),
-        pytest.param("tera_iiwa_forearm_r2.bag", ["--no-camera", "--wrench-mean", "0.02"], marks=pytest.mark.slow),  # 3367 reordered stamps
+        (
+            "pnpush_St_block_Test_st_1.bag",
+            ["--no-camera", "--wrench-topic", "/netft_data", "--pose-topic", "/tip_pose"],
+        ),
+        pytest.param(
+            "tera_iiwa_forearm_r2.bag", ["--no-camera", "--wrench-mean", "0.02"], marks=pytest.mark.slow
+        ),  # 3367 reordered stamps
     ],
 )
-def test_replay_equals_ingest_on_real_recordings(tmp_path: Path, real_recordings: Path, name: str, flags: list[str]) -> None:
+def test_replay_equals_ingest_on_real_recordings(
+    tmp_path: Path, real_recordings: Path, name: str, flags: list[str]
+) -> None:
     stored, replayed = _ingest_and_replay(tmp_path, real_recordings / name, flags)
     for key, value in stored.items():
         assert np.array_equal(replayed[key], value), key

@@ -31,9 +31,17 @@ def test_raw_wrench_ingest_and_operations(tmp_path: Path, capsys) -> None:
         recs.append(tmp_path / f"r{i}.mcap")
         write_recording(recs[-1], duration_s=1.2 + 0.3 * i, camera=None)
     out = tmp_path / "ds.zarr"
-    assert main(["ingest", *map(str, recs[:2]), "--out", str(out), "--no-camera", "--no-progress", "--keep-raw-wrench"]) == 0
+    assert (
+        main(["ingest", *map(str, recs[:2]), "--out", str(out), "--no-camera", "--no-progress", "--keep-raw-wrench"])
+        == 0
+    )
     # a worker-process ingest (-j) copies the raw samples along with its episode
-    assert main(["ingest", str(recs[2]), "--out", str(out), "--no-camera", "--no-progress", "--keep-raw-wrench", "-j", "2"]) == 0
+    assert (
+        main(
+            ["ingest", str(recs[2]), "--out", str(out), "--no-camera", "--no-progress", "--keep-raw-wrench", "-j", "2"]
+        )
+        == 0
+    )
     ds = open_dataset(out)
     raws = [_check_raw(ds, i) for i in range(3)]
     assert ds.attrs["episodes"][0]["raw_wrench"]["rate_hz"] == 500.0
@@ -56,8 +64,25 @@ def test_raw_wrench_of_a_trimmed_segment(tmp_path: Path) -> None:
     write_recording(rec, duration_s=2.0, camera=None)
     out = tmp_path / "ds.zarr"
     # the factory's TCP never stops; the force exceeds 4 N only for t in (0.26, 1.31) s
-    assert main(["ingest", str(rec), "--out", str(out), "--no-camera", "--no-progress", "--keep-raw-wrench",
-                 "--trim-static", "--trim-speed", "1.0", "--trim-force", "4.0"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "ingest",
+                str(rec),
+                "--out",
+                str(out),
+                "--no-camera",
+                "--no-progress",
+                "--keep-raw-wrench",
+                "--trim-static",
+                "--trim-speed",
+                "1.0",
+                "--trim-force",
+                "4.0",
+            ]
+        )
+        == 0
+    )
     ds = open_dataset(out)
     start, end = ds.attrs["episodes"][0]["trimmed_rows"]
     assert start >= 1 and end >= 5, (start, end)

@@ -52,7 +52,9 @@ def _write_custom(w: RecordingWriter, ros1: bool) -> None:
     w.register_types(CUSTOM_DEF_ROS1 if ros1 else CUSTOM_DEF, CUSTOM_TYPE)
     arm, grip = w.msg_class(CUSTOM_TYPE), w.msg_class("my_robot/msg/Gripper")
     for i in range(3):
-        msg = arm(w.header(T0 + i, "base", i), np.arange(7, dtype=np.float64) + i, grip(np.float32(0.25 * i), i == 2), f"m{i}")
+        msg = arm(
+            w.header(T0 + i, "base", i), np.arange(7, dtype=np.float64) + i, grip(np.float32(0.25 * i), i == 2), f"m{i}"
+        )
         w.write_raw("/arm", CUSTOM_TYPE, T0 + i, msg)
 
 
@@ -72,14 +74,21 @@ def test_custom_types_decoded_from_embedded_definitions(tmp_path: Path, recordin
     assert got[1].msg.mode == "m1"
 
 
-def test_several_connections_on_one_topic_merge_in_log_time_order(tmp_path: Path, recording_kind: tuple[str, str, str]) -> None:
+def test_several_connections_on_one_topic_merge_in_log_time_order(
+    tmp_path: Path, recording_kind: tuple[str, str, str]
+) -> None:
     fmt, storage, name = recording_kind
     path = tmp_path / name
     with RecordingWriter(path, fmt, storage) as w:
         for i in range(4):  # two publishers interleaved on one topic, even and odd log times
             w.write_wrench("/ft", T0 + 2 * i, T0 + 2 * i, [1, 0, 0, 0, 0, i], frame_id="a")
-            w.write_raw("/ft", "geometry_msgs/msg/WrenchStamped", T0 + 2 * i + 1, _wrench_msg(w, T0 + 2 * i + 1, "b", i),
-                        publisher="/other_node")  # fmt: skip
+            w.write_raw(
+                "/ft",
+                "geometry_msgs/msg/WrenchStamped",
+                T0 + 2 * i + 1,
+                _wrench_msg(w, T0 + 2 * i + 1, "b", i),
+                publisher="/other_node",
+            )
     with open_recording(path) as rec:
         (topic,) = rec.topics
         assert (topic.count, topic.connections) == (8, 2)
@@ -90,7 +99,9 @@ def test_several_connections_on_one_topic_merge_in_log_time_order(tmp_path: Path
 
 def _wrench_msg(w: RecordingWriter, stamp_ns: int, frame: str, i: int) -> object:
     v3, wr = w.msg_class("geometry_msgs/msg/Vector3"), w.msg_class("geometry_msgs/msg/Wrench")
-    return w.msg_class("geometry_msgs/msg/WrenchStamped")(w.header(stamp_ns, frame), wr(v3(2.0, 0, 0), v3(0, 0, float(i))))
+    return w.msg_class("geometry_msgs/msg/WrenchStamped")(
+        w.header(stamp_ns, frame), wr(v3(2.0, 0, 0), v3(0, 0, float(i)))
+    )
 
 
 def test_out_of_order_log_times_come_back_sorted(tmp_path: Path, recording_kind: tuple[str, str, str]) -> None:
@@ -159,7 +170,9 @@ def _long_mcap(path: Path, n: int = 3000) -> None:
             w.write_wrench("/ft", T0 + i * 1_000_000, T0 + i * 1_000_000, [i, 0, 0, 0, 0, 0])
             if i % 10 == 0:
                 k = (i // 10) % 40
-                w.write_compressed_image("/cam", T0 + i * 1_000_000, T0 + i * 1_000_000, noise[k * 8192 : (k + 1) * 8192])
+                w.write_compressed_image(
+                    "/cam", T0 + i * 1_000_000, T0 + i * 1_000_000, noise[k * 8192 : (k + 1) * 8192]
+                )
 
 
 def test_truncated_mcap_is_refused_or_salvaged_with_a_warning(tmp_path: Path) -> None:
@@ -222,7 +235,13 @@ def test_json_encoded_mcap_is_listed_but_not_decoded(tmp_path: Path) -> None:
         w.finish()
     with open_recording(path) as rec:
         (topic,) = rec.topics
-        assert (topic.name, topic.msgtype, topic.count, topic.encoding, topic.decodable) == ("/pose", "Pose", 3, "json", False)
+        assert (topic.name, topic.msgtype, topic.count, topic.encoding, topic.decodable) == (
+            "/pose",
+            "Pose",
+            3,
+            "json",
+            False,
+        )
         with pytest.raises(UnsupportedFormatError) as err:
             list(rec.messages(["/pose"]))
     assert str(err.value) == f"{path}, topic /pose: unsupported message encoding json on topic /pose"
@@ -248,7 +267,10 @@ def test_unknown_topic(tmp_path: Path) -> None:
     path = tmp_path / "a.mcap"
     with RecordingWriter(path) as w:
         w.write_wrench("/ft", T0, T0, [0] * 6)
-    with open_recording(path) as rec, pytest.raises(MissingStreamError, match=r"topic /wrench: no such topic .*\(topics: /ft\)"):
+    with (
+        open_recording(path) as rec,
+        pytest.raises(MissingStreamError, match=r"topic /wrench: no such topic .*\(topics: /ft\)"),
+    ):
         list(rec.messages(["/wrench"]))
 
 
@@ -309,9 +331,13 @@ def test_raw_image_with_row_padding_and_unsupported_encodings() -> None:
     msg = SimpleNamespace(header=_hdr(T0), height=2, width=3, encoding="rgb8", step=12, data=padded.reshape(-1))
     np.testing.assert_array_equal(decode_image(msg), rgb)
     with pytest.raises(DecodeError, match="unsupported Image encoding '16UC1'"):
-        decode_image(SimpleNamespace(header=_hdr(T0), height=2, width=3, encoding="16UC1", step=6, data=np.zeros(12, np.uint8)))
+        decode_image(
+            SimpleNamespace(header=_hdr(T0), height=2, width=3, encoding="16UC1", step=6, data=np.zeros(12, np.uint8))
+        )
     with pytest.raises(DecodeError, match="does not fit its 9 data bytes"):
-        decode_image(SimpleNamespace(header=_hdr(T0), height=2, width=3, encoding="rgb8", step=9, data=np.zeros(9, np.uint8)))
+        decode_image(
+            SimpleNamespace(header=_hdr(T0), height=2, width=3, encoding="rgb8", step=9, data=np.zeros(9, np.uint8))
+        )
 
 
 def test_resize_rgb_area_average() -> None:

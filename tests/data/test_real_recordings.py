@@ -58,7 +58,10 @@ def test_tera_forearm_pose_as_transform_with_out_of_order_stamps(described: dict
     }
     for t in desc["topics"]:
         assert t["stamps"] == "header" and t["backwards"] == 2563  # the README's ~2,500 non-increasing stamps
-    assert desc["streams"]["ingest"]["--no-camera"]["topics"] == {"wrench": "/cartesian_wrench_tool", "pose": "/tool_link_ee_pose"}
+    assert desc["streams"]["ingest"]["--no-camera"]["topics"] == {
+        "wrench": "/cartesian_wrench_tool",
+        "pose": "/tool_link_ee_pose",
+    }
 
 
 def test_tiago_stamps_lag_log_time(described: dict[str, dict]) -> None:

@@ -16,8 +16,9 @@ from irdp_data.writers import RecordingWriter
 SEC = 1_000_000_000
 
 
-def _write(path: Path, spans_s: list[tuple[float, float]], still_s: float = 0.0, button: bool = False,
-           fmt: str = "mcap") -> None:  # fmt: skip
+def _write(
+    path: Path, spans_s: list[tuple[float, float]], still_s: float = 0.0, button: bool = False, fmt: str = "mcap"
+) -> None:
     """Pose (100 Hz) and wrench (200 Hz) during each span [a, b) s, nothing between; the first and
     last `still_s` of each span hold the TCP still with no force. With `button`, a Bool topic is
     True during each span (published at 20 Hz through the whole recording)."""
@@ -35,7 +36,9 @@ def _write(path: Path, spans_s: list[tuple[float, float]], still_s: float = 0.0,
             stamp = T0_NS + round(t * SEC)
             span = next(((a, b) for a, b in spans_s if a <= t < b), None)
             if kind == "button":
-                w.write_raw("/record_button", "std_msgs/msg/Bool", stamp, w.msg_class("std_msgs/msg/Bool")(span is not None))
+                w.write_raw(
+                    "/record_button", "std_msgs/msg/Bool", stamp, w.msg_class("std_msgs/msg/Bool")(span is not None)
+                )
                 continue
             a, b = span
             u = np.clip(t, a + still_s, b - still_s) - a  # still at both ends
@@ -65,7 +68,18 @@ def test_split_on_gap_and_reingest(tmp_path: Path, capsys) -> None:
     rec = tmp_path / "three.mcap"
     _write(rec, [(0.0, 1.5), (4.0, 5.5), (8.0, 10.0)])
     out = tmp_path / "ds.zarr"
-    args = ["ingest", str(rec), "--out", str(out), "--no-camera", "--no-progress", "--split-on-gap", "1.0", "--task", "wipe"]
+    args = [
+        "ingest",
+        str(rec),
+        "--out",
+        str(out),
+        "--no-camera",
+        "--no-progress",
+        "--split-on-gap",
+        "1.0",
+        "--task",
+        "wipe",
+    ]
     assert main(args) == 0
     ds = open_dataset(out)
     assert ds.n_episodes == 3
@@ -93,8 +107,22 @@ def test_split_topic_and_trim(tmp_path: Path) -> None:
     rec = tmp_path / "button.bag"
     _write(rec, [(0.5, 3.0), (4.0, 6.5)], still_s=0.8, button=True, fmt="ros1")
     out = tmp_path / "ds.zarr"
-    assert main(["ingest", str(rec), "--out", str(out), "--no-camera", "--no-progress",
-                 "--split-topic", "/record_button", "--trim-static"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "ingest",
+                str(rec),
+                "--out",
+                str(out),
+                "--no-camera",
+                "--no-progress",
+                "--split-topic",
+                "/record_button",
+                "--trim-static",
+            ]
+        )
+        == 0
+    )
     ds = open_dataset(out)
     assert ds.n_episodes == 2
     for i, (a, b) in enumerate([(0.5, 3.0), (4.0, 6.5)]):
@@ -107,7 +135,9 @@ def test_split_topic_and_trim(tmp_path: Path) -> None:
 
 
 def test_segment_flags_refused_with_jobs(tmp_path: Path, capsys) -> None:
-    assert main(["ingest", str(tmp_path / "a.mcap"), "--out", str(tmp_path / "d.zarr"), "-j", "2", "--trim-static"]) == 2
+    assert (
+        main(["ingest", str(tmp_path / "a.mcap"), "--out", str(tmp_path / "d.zarr"), "-j", "2", "--trim-static"]) == 2
+    )
     assert "expected 1 with --split-on-gap" in capsys.readouterr().err
 
 

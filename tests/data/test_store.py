@@ -157,7 +157,9 @@ _WRITER_SCRIPT = textwrap.dedent(
 def _writer(tmp_path: Path, path: Path, source: str, n: int, mode: str) -> subprocess.Popen:
     script = tmp_path / "writer.py"
     script.write_text(_WRITER_SCRIPT.format(tests=str(Path(__file__).parent)))
-    return subprocess.Popen([sys.executable, str(script), str(path), source, str(n), mode], stdout=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, str(script), str(path), source, str(n), mode], stdout=subprocess.PIPE, text=True
+    )
 
 
 def test_kill_9_mid_episode_is_rolled_back_by_the_next_writer(tmp_path):

@@ -65,7 +65,9 @@ def _install_crash_at(k: int) -> None:
     shutil.rmtree = wrap(shutil.rmtree)
     real_open = builtins.open
     wrapped_open = wrap(real_open)
-    builtins.open = lambda file, mode="r", *a, **kw: (wrapped_open if any(c in mode for c in "wax+") else real_open)(file, mode, *a, **kw)
+    builtins.open = lambda file, mode="r", *a, **kw: (wrapped_open if any(c in mode for c in "wax+") else real_open)(
+        file, mode, *a, **kw
+    )
     import io
 
     io.open = builtins.open
@@ -168,7 +170,9 @@ def small_disk(tmp_path):
     mnt = tmp_path / "mnt"
     mnt.mkdir()
     if shutil.which("mount") and os.geteuid() == 0:
-        done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m,nr_inodes=4096", "tmpfs", str(mnt)], capture_output=True)
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=2m,nr_inodes=4096", "tmpfs", str(mnt)], capture_output=True
+        )
         if done.returncode == 0:
             yield mnt
             subprocess.run(["umount", str(mnt)], check=False)
@@ -207,7 +211,9 @@ def test_disk_full_during_an_ingest_is_one_line_and_the_dataset_unchanged(tmp_pa
             resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
     code = _FILL.format(tests=str(Path(__file__).parent), path=str(path))
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, preexec_fn=preexec, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, preexec_fn=preexec, timeout=120
+    )
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in done.stderr, done.stderr

@@ -21,12 +21,36 @@ T0 = 1_700_000_000_123_456_789  # ns; not a round number, so sec/nanosec splitti
 def _write_known(w: RecordingWriter) -> None:
     """10 wrench, 5 pose, 5 transform, 2 tf, 4 camera messages with values derived from the index."""
     for i in range(10):
-        w.write_wrench("/ft", T0 + i * 1_000_000, T0 + i * 1_000_000 + 300, [i, -i, 0.5 * i, 1e-3 * i, 2.0, -3.5], frame_id="sensor")
+        w.write_wrench(
+            "/ft",
+            T0 + i * 1_000_000,
+            T0 + i * 1_000_000 + 300,
+            [i, -i, 0.5 * i, 1e-3 * i, 2.0, -3.5],
+            frame_id="sensor",
+        )
     for i in range(5):
-        w.write_pose("/pose", T0 + i * 2_000_000, T0 + i * 2_000_000 + 400, [0.1 * i, 0.2, -0.3], [0.0, 0.0, np.sin(0.1 * i), np.cos(0.1 * i)])
-        w.write_transform("/tcp", T0 + i * 2_000_000, T0 + i * 2_000_000 + 500, [1.0, 2.0, 3.0 + i], [0.0, 0.0, 0.0, 1.0], "base", "tcp")
+        w.write_pose(
+            "/pose",
+            T0 + i * 2_000_000,
+            T0 + i * 2_000_000 + 400,
+            [0.1 * i, 0.2, -0.3],
+            [0.0, 0.0, np.sin(0.1 * i), np.cos(0.1 * i)],
+        )
+        w.write_transform(
+            "/tcp",
+            T0 + i * 2_000_000,
+            T0 + i * 2_000_000 + 500,
+            [1.0, 2.0, 3.0 + i],
+            [0.0, 0.0, 0.0, 1.0],
+            "base",
+            "tcp",
+        )
     for i in range(2):
-        w.write_tf(T0 + i, T0 + i + 600, [([1.0, 0, 0], [0, 0, 0, 1.0], "world", "base"), ([0, 0, float(i)], [0, 0, 0, 1.0], "base", "tool")])
+        w.write_tf(
+            T0 + i,
+            T0 + i + 600,
+            [([1.0, 0, 0], [0, 0, 0, 1.0], "world", "base"), ([0, 0, float(i)], [0, 0, 0, 1.0], "base", "tool")],
+        )
 
 
 def _image(h: int = 6, w: int = 8) -> np.ndarray:

@@ -30,8 +30,7 @@ MSGTYPES = {
     "image": "sensor_msgs/msg/CompressedImage",
 }
 # Every byte length mod 8 (0..9), multi-byte UTF-8 (byte length != character count).
-FRAME_IDS = ["", "a", "ab", "abc", "base", "tcp_1", "camera", "wrist_c", "sensor_8", "ft_link_9",
-             "kämera", "工具坐标"]  # fmt: skip
+FRAME_IDS = ["", "a", "ab", "abc", "base", "tcp_1", "camera", "wrist_c", "sensor_8", "ft_link_9", "kämera", "工具坐标"]
 SPECIAL = [0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324, 1.7976931348623157e308, -1e-310]
 
 

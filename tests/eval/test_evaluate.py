@@ -23,8 +23,12 @@ def test_policy_inputs_equal_what_the_ingest_stored(tmp_path: Path, wrench_key: 
     env = make_env("switch_toggle", seed=4, image_size=(40, 32), camera_rate_hz=CAMERA_RATE_HZ)
     record_episode(env, 4, tmp_path / "switch_toggle_00004.mcap")
     data = tmp_path / "d.zarr"
-    ingest_files([tmp_path / "switch_toggle_00004.mcap"], data,
-                 IngestConfig(image_size=(20, 16), wrench_mean_s=wrench_mean_s), progress=False)  # fmt: skip
+    ingest_files(
+        [tmp_path / "switch_toggle_00004.mcap"],
+        data,
+        IngestConfig(image_size=(20, 16), wrench_mean_s=wrench_mean_s),
+        progress=False,
+    )
     ep = open_dataset(data).episode(0)
     adapter = ObservationAdapter(wrench_key, (20, 16), 90, wrench_mean_s)
     obs = env.reset(4)
@@ -45,7 +49,9 @@ def test_policy_inputs_equal_what_the_ingest_stored(tmp_path: Path, wrench_key: 
 
 
 def test_eval_loop_runs_a_checkpoint_and_writes_its_results(tmp_path: Path, tiny_checkpoint: Path) -> None:
-    cfg = EvalConfig(task="box_flip", trials=2, seed_base=500, camera_size=(32, 32), max_seconds=0.8, strip_trials=2, rerun=True)
+    cfg = EvalConfig(
+        task="box_flip", trials=2, seed_base=500, camera_size=(32, 32), max_seconds=0.8, strip_trials=2, rerun=True
+    )
     out = tmp_path / "eval"
     summary = evaluate(tiny_checkpoint, cfg, out, progress=False)
     res = json.loads((out / "results.json").read_text())
@@ -61,17 +67,39 @@ def test_eval_loop_runs_a_checkpoint_and_writes_its_results(tmp_path: Path, tiny
     entities = read_rrd(out / "rollout.rrd")  # the first rollout, read back from the Rerun file
     assert {"camera/rgb", "world/tcp", "plots/force_world_n"} <= set(entities)
     # the same seeds give the same rollouts (seeded noise, deterministic physics)
-    again = evaluate(tiny_checkpoint, EvalConfig(**{**cfg.__dict__, "plots": False, "rerun": False}), tmp_path / "again", progress=False)
+    again = evaluate(
+        tiny_checkpoint,
+        EvalConfig(**{**cfg.__dict__, "plots": False, "rerun": False}),
+        tmp_path / "again",
+        progress=False,
+    )
     assert [t["max_force_n"] for t in again["trials"]] == [t["max_force_n"] for t in res["trials"]]
 
 
-def test_cli_refuses_seeds_that_were_recorded_and_bad_checkpoints(tmp_path: Path, tiny_checkpoint: Path, capsys) -> None:
+def test_cli_refuses_seeds_that_were_recorded_and_bad_checkpoints(
+    tmp_path: Path, tiny_checkpoint: Path, capsys
+) -> None:
     env = make_env("box_flip", seed=7, image_size=(32, 32), camera_rate_hz=CAMERA_RATE_HZ)
     env.task.max_duration_s = 0.3
     record_episode(env, 7, tmp_path / "box_flip_00007.mcap")
     ingest_files([tmp_path / "box_flip_00007.mcap"], tmp_path / "d.zarr", IngestConfig(), progress=False)
-    rc = main(["--checkpoint", str(tiny_checkpoint), "--task", "box_flip", "--trials", "2", "--seed-base", "6",
-               "--data", str(tmp_path / "d.zarr"), "--out", str(tmp_path / "e"), "--no-progress"])  # fmt: skip
+    rc = main(
+        [
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--task",
+            "box_flip",
+            "--trials",
+            "2",
+            "--seed-base",
+            "6",
+            "--data",
+            str(tmp_path / "d.zarr"),
+            "--out",
+            str(tmp_path / "e"),
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and "overlap the recorded seeds" in err and "Traceback" not in err
     assert not (tmp_path / "e" / "results.json").exists()
@@ -87,8 +115,12 @@ def test_rollout_recording_uses_the_datasets_stiffness_parameters(tmp_path: Path
     env.task.max_duration_s = 0.3
     record_episode(env, 7, tmp_path / "box_flip_00007.mcap")
     params = StiffnessParams(f_min_n=0.2, f_max_n=2.0, k_min_n_per_m=300.0, k_max_n_per_m=8000.0, k_high_n_per_m=9000.0)
-    ingest_files([tmp_path / "box_flip_00007.mcap"], tmp_path / "d.zarr", IngestConfig(stiffness=params), progress=False)
-    cfg = EvalConfig(task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.5, plots=False, rerun=True)
+    ingest_files(
+        [tmp_path / "box_flip_00007.mcap"], tmp_path / "d.zarr", IngestConfig(stiffness=params), progress=False
+    )
+    cfg = EvalConfig(
+        task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.5, plots=False, rerun=True
+    )
     evaluate(tiny_checkpoint, cfg, tmp_path / "eval", data=tmp_path / "d.zarr", progress=False)
     entities = read_rrd(tmp_path / "eval" / "rollout.rrd")
 

@@ -49,8 +49,12 @@ def test_with_zero_latency_every_executed_action_matches_the_chunk_denoised_at_i
     h_o = policy.config.window.n_obs_steps
     runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=5, latency_steps=0, seed=5))
     targets = [runner.act(r) for r in random_rows(5, seed=2)]
-    observed = chunk_wrench_rows(runner.wrench, 0, h_o, h_o + 4, runner.lag)  # every row of the chunk was observed by now
-    full = _one_shot(policy, runner, np.concatenate([observed, np.zeros((policy.config.window.horizon - len(observed), 6))]))
+    observed = chunk_wrench_rows(
+        runner.wrench, 0, h_o, h_o + 4, runner.lag
+    )  # every row of the chunk was observed by now
+    full = _one_shot(
+        policy, runner, np.concatenate([observed, np.zeros((policy.config.window.horizon - len(observed), 6))])
+    )
     chunk = policy.decode(full, runner.pos[0], runner.quat[0])
     for i, t in enumerate(targets):
         np.testing.assert_allclose(t.pos_m, chunk.pos_m[h_o - 1 + i], atol=1e-6)
@@ -199,7 +203,9 @@ def test_chunk_cache_memory_keys_values_match_the_modules_at_every_ddim_step() -
         for s, k in enumerate(policy.schedule.timesteps()):
             t = den.mem_norm(den.time_mlp(sinusoidal_embedding(torch.tensor([k]), den.time_dim))[:, None])
             for blk, kv_slow, mem in zip(den.blocks, runner.slow.kv, cache.memory):
-                expected = torch.cat([blk.cross_attn.keys_values(t), kv_slow, blk.cross_attn.keys_values(extra_fast)], dim=3)
+                expected = torch.cat(
+                    [blk.cross_attn.keys_values(t), kv_slow, blk.cross_attn.keys_values(extra_fast)], dim=3
+                )
                 torch.testing.assert_close(mem[:, s, :, :, : cache.n_mem + n], expected, atol=1e-6, rtol=0)
 
 
@@ -215,7 +221,9 @@ def test_incremental_fast_tokens_continue_the_gru_and_match_the_one_shot_encodin
         cache = runner._cache
         length = h_o + i + 2
         lag = policy.config.window.fast_lag_steps
-        assert cache.gru_rows == (policy.config.window.horizon if i == 0 else 3 - lag)  # padded first call, then l - lag + 1 rows
+        assert cache.gru_rows == (
+            policy.config.window.horizon if i == 0 else 3 - lag
+        )  # padded first call, then l - lag + 1 rows
         fast = cache.fast
         assert fast.shape[1] == length
         expected = policy.encode_fast(chunk_wrench_rows(runner.wrench, runner.chunk_start, h_o, length, runner.lag))

@@ -56,15 +56,25 @@ def test_served_targets_equal_the_in_process_runner(serve, tiny_checkpoint: Path
         for row in rows:
             remote, mine = client.act(row), local.act(row)
             assert np.array_equal(remote.pos_m, mine.pos_m) and np.array_equal(remote.quat_xyzw, mine.quat_xyzw)
-            assert (remote.chunk_row, remote.fast_step, remote.refreshed) == (mine.chunk_row, mine.fast_step, mine.refreshed)
+            assert (remote.chunk_row, remote.fast_step, remote.refreshed) == (
+                mine.chunk_row,
+                mine.fast_step,
+                mine.refreshed,
+            )
         assert remote.limited == []
 
 
 def test_a_live_row_is_served_with_the_policys_wrench(serve, tiny_checkpoint: Path) -> None:
     server = serve()
     obs = random_rows(1, seed=1)[0]
-    row = {"camera0_rgb": obs.image, "tcp_pos": obs.tcp_pos_m.astype(np.float32), "tcp_quat": obs.tcp_quat_xyzw.astype(np.float32),
-           "wrench_tcp": obs.wrench.astype(np.float32), "wrench_world": np.zeros(6, np.float32), "t_ns": np.int64(5)}  # fmt: skip
+    row = {
+        "camera0_rgb": obs.image,
+        "tcp_pos": obs.tcp_pos_m.astype(np.float32),
+        "tcp_quat": obs.tcp_quat_xyzw.astype(np.float32),
+        "wrench_tcp": obs.wrench.astype(np.float32),
+        "wrench_world": np.zeros(6, np.float32),
+        "t_ns": np.int64(5),
+    }
     local = make_runner(Policy.load(tiny_checkpoint), InferenceConfig(seed=0))
     from irdp_model.deploy_rows import obs_row
 
@@ -140,7 +150,17 @@ def test_workspace_and_step_limits_bound_the_target(serve) -> None:
 
 
 def test_a_killed_server_gives_the_client_a_clear_error(tiny_checkpoint: Path) -> None:
-    cmd = [sys.executable, "-m", "irdp_model.serve", "--checkpoint", str(tiny_checkpoint), "--port", "0", "--threads", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "irdp_model.serve",
+        "--checkpoint",
+        str(tiny_checkpoint),
+        "--port",
+        "0",
+        "--threads",
+        "1",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         line = proc.stdout.readline()  # type: ignore[union-attr]
@@ -169,7 +189,9 @@ def test_serve_cli_refuses_bad_limits(tiny_checkpoint: Path, capsys) -> None:
     assert "--workspace: expected xmin,ymin,zmin,xmax,ymax,zmax" in capsys.readouterr().err
 
 
-def test_evaluation_through_the_server_equals_in_process_evaluation(serve, tmp_path: Path, tiny_checkpoint: Path) -> None:
+def test_evaluation_through_the_server_equals_in_process_evaluation(
+    serve, tmp_path: Path, tiny_checkpoint: Path
+) -> None:
     from pipelines.evaluate import EvalConfig, evaluate
 
     cfg = EvalConfig(task="box_flip", trials=2, seed_base=500, camera_size=(32, 32), max_seconds=0.8, plots=False)
@@ -184,16 +206,37 @@ def test_evaluation_through_the_server_equals_in_process_evaluation(serve, tmp_p
     assert server.served == sum(t["steps"] for t in local["trials"])
     # an evaluation asking for other inference settings than the server runs is refused, not run
     with pytest.raises(ConfigError, match="the server runs"):
-        evaluate(None, EvalConfig(**{**cfg.__dict__, "exec_horizon": 4}), tmp_path / "x", progress=False, server=server.endpoint)
+        evaluate(
+            None,
+            EvalConfig(**{**cfg.__dict__, "exec_horizon": 4}),
+            tmp_path / "x",
+            progress=False,
+            server=server.endpoint,
+        )
 
 
 def test_eval_cli_takes_a_server_or_a_checkpoint(serve, tmp_path: Path, tiny_checkpoint: Path, capsys) -> None:
     from pipelines.evaluate import main
 
     server = serve()
-    common = ["--task", "box_flip", "--trials", "1", "--seed-base", "700", "--max-seconds", "0.3", "--camera-size", "32x32",
-              "--no-plots", "--no-progress"]  # fmt: skip
-    assert main(["--server", server.endpoint, "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "a"), *common]) == 2
+    common = [
+        "--task",
+        "box_flip",
+        "--trials",
+        "1",
+        "--seed-base",
+        "700",
+        "--max-seconds",
+        "0.3",
+        "--camera-size",
+        "32x32",
+        "--no-plots",
+        "--no-progress",
+    ]
+    assert (
+        main(["--server", server.endpoint, "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "a"), *common])
+        == 2
+    )
     assert "exactly one of --checkpoint and --server" in capsys.readouterr().err
     assert main(["--server", server.endpoint, "--out", str(tmp_path / "b"), *common]) == 0
     assert "implicitrdp on box_flip: 0/1 successes" in capsys.readouterr().out

@@ -28,7 +28,9 @@ def test_streaming_decode_equals_one_shot_decode_with_the_same_force(latency: in
         future = rng.normal(0.0, 3.0, (horizon - length, 6))  # whatever comes later must not change the prefix
         full = policy.decode_latent(runner.latent, np.concatenate([used, future]))
         torch.testing.assert_close(streamed, full[:, :length], atol=0, rtol=0)
-        np.testing.assert_allclose(target.pos_m, policy.decode(full[:, :length], runner.pos[0], runner.quat[0]).pos_m[-1], atol=1e-12)
+        np.testing.assert_allclose(
+            target.pos_m, policy.decode(full[:, :length], runner.pos[0], runner.quat[0]).pos_m[-1], atol=1e-12
+        )
 
 
 def test_the_fast_loop_decodes_the_newest_force_and_the_slow_loop_runs_once_per_chunk() -> None:
@@ -75,8 +77,12 @@ def test_rdp_checkpoint_round_trips(tmp_path) -> None:
     assert all(torch.equal(sd[k], ld[k]) for k in sd)
     np.testing.assert_array_equal(loaded.normalizer.stats["latent"][1], policy.normalizer.stats["latent"][1])
     rows = random_rows(4, seed=9)
-    obs = {"images": np.stack([r.image for r in rows]), "tcp_pos": np.stack([r.tcp_pos_m for r in rows]),
-           "tcp_quat": np.stack([r.tcp_quat_xyzw for r in rows]), "wrench": np.stack([r.wrench for r in rows])}  # fmt: skip
+    obs = {
+        "images": np.stack([r.image for r in rows]),
+        "tcp_pos": np.stack([r.tcp_pos_m for r in rows]),
+        "tcp_quat": np.stack([r.tcp_quat_xyzw for r in rows]),
+        "wrench": np.stack([r.wrench for r in rows]),
+    }
     a = policy.predict_chunk(obs, torch.Generator().manual_seed(0))
     b = loaded.predict_chunk(obs, torch.Generator().manual_seed(0))
     assert a.pos_m.shape == (16, 3)

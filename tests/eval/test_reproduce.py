@@ -11,7 +11,18 @@ from pipelines.reproduce import TABLES, main, methods_for, render_tables
 
 
 def test_methods_follow_the_tables_and_hole_insert_needs_only_table_one() -> None:
-    assert methods_for("box_flip") == ["dp", "rdp", "implicitrdp", "no_ssl_no_vrr", "no_ssl", "aux_none", "aux_force", "eps", "sample", "rot6d"]
+    assert methods_for("box_flip") == [
+        "dp",
+        "rdp",
+        "implicitrdp",
+        "no_ssl_no_vrr",
+        "no_ssl",
+        "aux_none",
+        "aux_force",
+        "eps",
+        "sample",
+        "rot6d",
+    ]
     assert methods_for("hole_insert") == ["dp", "rdp", "implicitrdp"]
     assert methods_for("switch_toggle", only=["rot6d", "dp"]) == ["dp", "rot6d"]
 
@@ -40,8 +51,22 @@ def test_bad_arguments_fail_with_one_line(capsys: pytest.CaptureFixture[str], tm
 @pytest.mark.slow
 def test_reduced_pipeline_end_to_end_and_resumes(tmp_path: Path) -> None:
     """Two demos, two training steps, one trial per method: every stage runs, a rerun skips all."""
-    args = ["--tasks", "box_flip", "--methods", "dp,implicitrdp", "--episodes", "2", "--max-steps", "2", "--trials", "1",
-            "--work", str(tmp_path / "work"), "--out", str(tmp_path / "results")]  # fmt: skip
+    args = [
+        "--tasks",
+        "box_flip",
+        "--methods",
+        "dp,implicitrdp",
+        "--episodes",
+        "2",
+        "--max-steps",
+        "2",
+        "--trials",
+        "1",
+        "--work",
+        str(tmp_path / "work"),
+        "--out",
+        str(tmp_path / "results"),
+    ]
     assert main(args) == 0
     res = json.loads((tmp_path / "results" / "results.json").read_text())
     assert set(res["results"]["box_flip"]) == {"dp", "implicitrdp"}
@@ -60,9 +85,14 @@ def test_attention_comparison_figure_uses_table_three_methods(tmp_path: Path) ->
     from pipelines.reproduce import plot_attention_comparison
 
     att = {"t_s": [0.1 * i for i in range(30)], "visual": [0.3] * 30, "force": [0.5] * 30}
-    assert plot_attention_comparison("box_flip", {"dp": {}}, tmp_path / "none.png") is None  # the U-Net has no attention
-    path = plot_attention_comparison("box_flip", {"implicitrdp": {"attention_first_trial": att}, "aux_none": {"attention_first_trial": att}},
-                                     tmp_path / "att.png")  # fmt: skip
+    assert (
+        plot_attention_comparison("box_flip", {"dp": {}}, tmp_path / "none.png") is None
+    )  # the U-Net has no attention
+    path = plot_attention_comparison(
+        "box_flip",
+        {"implicitrdp": {"attention_first_trial": att}, "aux_none": {"attention_first_trial": att}},
+        tmp_path / "att.png",
+    )
     assert path is not None and path.read_bytes()[:4] == b"\x89PNG"
 
 
@@ -73,7 +103,9 @@ def test_methods_run_later_merge_into_the_earlier_tables(tmp_path: Path) -> None
     def evaluated(task: str, method: str, n: int) -> None:
         path = work / "eval" / task / method / "results.json"
         path.parent.mkdir(parents=True)
-        path.write_text(json.dumps({"n_success": n, "n_trials": 20, "n_failure_force": 1, "n_timeout": 20 - n - 1, "mode": "x"}))
+        path.write_text(
+            json.dumps({"n_success": n, "n_trials": 20, "n_failure_force": 1, "n_timeout": 20 - n - 1, "mode": "x"})
+        )
 
     evaluated("box_flip", "dp", 2)
     evaluated("box_flip", "implicitrdp", 12)
@@ -81,13 +113,19 @@ def test_methods_run_later_merge_into_the_earlier_tables(tmp_path: Path) -> None
     assert main([*base, "--methods", "dp,implicitrdp"]) == 0
     first = json.loads((out / "results.json").read_text())
     evaluated("box_flip", "rdp", 7)
-    (work / "eval" / "box_flip" / "dp" / "results.json").unlink()  # not in this run's work dir: kept from the earlier run
+    (
+        work / "eval" / "box_flip" / "dp" / "results.json"
+    ).unlink()  # not in this run's work dir: kept from the earlier run
     assert main([*base, "--methods", "rdp"]) == 0
     res = json.loads((out / "results.json").read_text())
     assert {m: r["n_success"] for m, r in res["results"]["box_flip"].items()} == {"dp": 2, "implicitrdp": 12, "rdp": 7}
     assert res["command"] == first["command"] and [r["methods"] for r in res["merged_runs"]] == [["rdp"]]
     tables = (out / "tables.md").read_text()
-    assert "| DP | 2/20 | — | — |" in tables and "| RDP | 7/20 | — | — |" in tables and "| ImplicitRDP (Ours) | 12/20 | — | — |" in tables
+    assert (
+        "| DP | 2/20 | — | — |" in tables
+        and "| RDP | 7/20 | — | — |" in tables
+        and "| ImplicitRDP (Ours) | 12/20 | — | — |" in tables
+    )
     assert "- cells of rdp from `python -m pipelines.reproduce" in tables
     assert main([*base, "--methods", "rdp", "--max-steps", "10"]) == 2  # another schedule: refused, nothing written
     assert json.loads((out / "results.json").read_text()) == res

@@ -12,7 +12,15 @@ torch.set_num_threads(1)  # shared 2-core machine: no OpenMP oversubscription
 
 TINY = {
     "window": {"image_hw": [24, 24], "crop_hw": [20, 20], "horizon": 16, "n_obs_steps": 2},
-    "model": {"d_model": 32, "n_layers": 2, "n_heads": 4, "vision_width": 16, "dropout": 0.0, "unet_dims": [32, 64], "time_dim": 32},
+    "model": {
+        "d_model": 32,
+        "n_layers": 2,
+        "n_heads": 4,
+        "vision_width": 16,
+        "dropout": 0.0,
+        "unet_dims": [32, 64],
+        "time_dim": 32,
+    },
     "diffusion": {"inference_steps": 4},
     "train": {"device": "cpu"},
 }
@@ -34,7 +42,10 @@ def tiny_policy(variant: str = "implicitrdp", seed: int = 0, **window: object):
         "proprio": (np.full(p, -0.3), np.full(p, 0.3)),
         "wrench": (np.array([-5, -5, -5, -0.2, -0.2, -0.2]), np.array([5, 5, 5, 0.2, 0.2, 0.2])),
         # per chunk row, as training fits it: later rows spread wider
-        "action": (np.outer(-0.01 * np.arange(1, w.horizon + 1), np.ones(a)), np.outer(0.01 * np.arange(1, w.horizon + 1), np.ones(a))),
+        "action": (
+            np.outer(-0.01 * np.arange(1, w.horizon + 1), np.ones(a)),
+            np.outer(0.01 * np.arange(1, w.horizon + 1), np.ones(a)),
+        ),
     }
     if w.aux_target == "virtual_target":
         lo, hi = stats["action"]
@@ -56,11 +67,15 @@ def random_rows(n: int, seed: int, image_hw: tuple[int, int] = (24, 24)):
     rng = np.random.default_rng(seed)
     rows = []
     for k in range(n):
-        quat = (Rotation.from_euler("xyz", [np.pi, 0.05 * k, 0.0]) * Rotation.from_rotvec(0.02 * rng.standard_normal(3))).as_quat()
-        rows.append(ObsRow(
-            image=rng.integers(0, 255, (*image_hw, 3), dtype=np.uint8),
-            tcp_pos_m=np.array([0.01 * k, 0.0, 0.1]) + 0.002 * rng.standard_normal(3),
-            tcp_quat_xyzw=quat,
-            wrench=np.concatenate([3.0 * rng.standard_normal(3), 0.1 * rng.standard_normal(3)]),
-        ))  # fmt: skip
+        quat = (
+            Rotation.from_euler("xyz", [np.pi, 0.05 * k, 0.0]) * Rotation.from_rotvec(0.02 * rng.standard_normal(3))
+        ).as_quat()
+        rows.append(
+            ObsRow(
+                image=rng.integers(0, 255, (*image_hw, 3), dtype=np.uint8),
+                tcp_pos_m=np.array([0.01 * k, 0.0, 0.1]) + 0.002 * rng.standard_normal(3),
+                tcp_quat_xyzw=quat,
+                wrench=np.concatenate([3.0 * rng.standard_normal(3), 0.1 * rng.standard_normal(3)]),
+            )
+        )
     return rows

@@ -37,14 +37,30 @@ def labelled(sim_dataset, tmp_path_factory):
 @pytest.fixture(scope="module")
 def exported(labelled, tmp_path_factory):
     out = tmp_path_factory.mktemp("lerobot") / "lr"
-    argv = ["export", str(labelled), "--format", "lerobot", "--out", str(out), "--task", "fallback task", "--no-progress"]
+    argv = [
+        "export",
+        str(labelled),
+        "--format",
+        "lerobot",
+        "--out",
+        str(out),
+        "--task",
+        "fallback task",
+        "--no-progress",
+    ]
     assert main(argv) == 0
     return out
 
 
 def test_layout_and_info(exported):
-    for rel in ["meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet",
-                "data/chunk-000/file-000.parquet", f"videos/{KEY}/chunk-000/file-000.mp4"]:  # fmt: skip
+    for rel in [
+        "meta/info.json",
+        "meta/stats.json",
+        "meta/tasks.parquet",
+        "meta/episodes/chunk-000/file-000.parquet",
+        "data/chunk-000/file-000.parquet",
+        f"videos/{KEY}/chunk-000/file-000.mp4",
+    ]:
         assert (exported / rel).is_file(), rel
     meta = info(exported)
     assert meta["codebase_version"] == "v3.0" and meta["fps"] == 10
@@ -55,8 +71,14 @@ def test_layout_and_info(exported):
     feats = meta["features"]
     assert feats[KEY]["dtype"] == "video" and feats[KEY]["shape"] == [48, 48, 3]
     assert feats[KEY]["info"]["video.codec"] == "h264" and feats[KEY]["info"]["video.fps"] == 10
-    expected = {"observation.state": 7, "observation.wrench": 6, "observation.wrench_world": 6,
-                "observation.stiffness": 1, "observation.virtual_target": 3, "action": 7}  # fmt: skip
+    expected = {
+        "observation.state": 7,
+        "observation.wrench": 6,
+        "observation.wrench_world": 6,
+        "observation.stiffness": 1,
+        "observation.virtual_target": 3,
+        "action": 7,
+    }
     for key, width in expected.items():
         assert feats[key]["dtype"] == "float32" and feats[key]["shape"] == [width] and len(feats[key]["names"]) == width
     for key in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
@@ -128,7 +150,9 @@ def test_stats(exported):
         np.testing.assert_allclose(stats[key]["min"], d[key].min(axis=0), rtol=1e-6)
         np.testing.assert_allclose(stats[key]["max"], d[key].max(axis=0), rtol=1e-6)
         np.testing.assert_allclose(stats[key]["mean"], d[key].astype(np.float64).mean(axis=0), rtol=1e-6, atol=1e-9)
-        np.testing.assert_allclose(stats[key]["q50"], np.median(d[key].astype(np.float64), axis=0), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(
+            stats[key]["q50"], np.median(d[key].astype(np.float64), axis=0), rtol=1e-6, atol=1e-9
+        )
         assert stats[key]["count"] == [112]
     image = np.array(stats[KEY]["mean"])
     assert image.shape == (3, 1, 1) and 0.0 < image.min() and image.max() < 1.0
@@ -136,7 +160,9 @@ def test_stats(exported):
 
 def test_fps_must_match_the_grid(labelled, tmp_path, capsys):
     out = tmp_path / "lr"
-    assert main(["export", str(labelled), "--format", "lerobot", "--out", str(out), "--fps", "30", "--no-progress"]) == 2
+    assert (
+        main(["export", str(labelled), "--format", "lerobot", "--out", str(out), "--fps", "30", "--no-progress"]) == 2
+    )
     err = capsys.readouterr().err
     assert "--fps" in err and "10 Hz" in err and err.count("\n") == 1
     assert not out.exists() and not list(tmp_path.glob(".lr.*"))
@@ -218,7 +244,9 @@ def test_image_stats_from_histograms_equal_numpy():
 def test_force_only_dataset_round_trips_without_video(sim_dataset, tmp_path):
     src = open_dataset(sim_dataset)
     force_only = tmp_path / "force.zarr"
-    with DatasetWriter(force_only, root_attrs={"ingest_config": {**src.attrs["ingest_config"], "no_camera": True}}) as w:
+    with DatasetWriter(
+        force_only, root_attrs={"ingest_config": {**src.attrs["ingest_config"], "no_camera": True}}
+    ) as w:
         for i in range(src.n_episodes):
             with w.episode({"source": f"ep{i}", "sha256": f"{i:064x}"}) as ep:
                 ep.append(src.episode(i, keys=[k for k in src.keys if k != "camera0_rgb"]))
@@ -239,11 +267,15 @@ def test_odd_frame_size_is_refused_in_one_line(tmp_path, capsys):
     path = tmp_path / "odd.zarr"
     n = 4
     rows = {
-        "timestamp": 1.7e9 + np.arange(n) / 10, "tcp_pos": np.zeros((n, 3), np.float32),
-        "tcp_quat": np.tile(np.float32([0, 0, 0, 1]), (n, 1)), "wrench_tcp": np.zeros((n, 6), np.float32),
-        "wrench_world": np.zeros((n, 6), np.float32), "stiffness": np.full(n, 1e4, np.float32),
-        "virtual_target": np.zeros((n, 3), np.float32), "camera0_rgb": np.zeros((n, 5, 7, 3), np.uint8),
-    }  # fmt: skip
+        "timestamp": 1.7e9 + np.arange(n) / 10,
+        "tcp_pos": np.zeros((n, 3), np.float32),
+        "tcp_quat": np.tile(np.float32([0, 0, 0, 1]), (n, 1)),
+        "wrench_tcp": np.zeros((n, 6), np.float32),
+        "wrench_world": np.zeros((n, 6), np.float32),
+        "stiffness": np.full(n, 1e4, np.float32),
+        "virtual_target": np.zeros((n, 3), np.float32),
+        "camera0_rgb": np.zeros((n, 5, 7, 3), np.uint8),
+    }
     with DatasetWriter(path) as w, w.episode({"source": "odd", "sha256": "0" * 64}) as ep:
         ep.append(rows)
     out = tmp_path / "lr"

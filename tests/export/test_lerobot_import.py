@@ -52,7 +52,9 @@ def test_round_trip(sim_dataset, rolled_export, tmp_path, capsys):
     errors = frame_errors(b["camera0_rgb"], a["camera0_rgb"])
     assert errors.max() < VIDEO_MEAN_ABS_TOLERANCE, errors.max()
     prov = back.episode_info(1)
-    assert prov["format"] == "lerobot-v3.0" and prov["source"].endswith("#episode=1") and prov["task"] == "hole_insert"  # the sim's label, carried through
+    assert (
+        prov["format"] == "lerobot-v3.0" and prov["source"].endswith("#episode=1") and prov["task"] == "hole_insert"
+    )  # the sim's label, carried through
     assert back.attrs["ingest_config"]["rate_hz"] == 10.0 and back.attrs["stiffness_params"]["k_min_n_per_m"] == 200.0
 
     # importing again is a no-op; the dataset is unchanged

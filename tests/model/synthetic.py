@@ -54,7 +54,9 @@ def synthetic_episode(n_steps: int, seed: int, image_hw: tuple[int, int] = (96, 
     }
 
 
-def write_synthetic_dataset(path: str | Path, n_episodes: int = 4, n_steps: int = 40, image_hw: tuple[int, int] = (96, 96), seed: int = 0) -> Path:
+def write_synthetic_dataset(
+    path: str | Path, n_episodes: int = 4, n_steps: int = 40, image_hw: tuple[int, int] = (96, 96), seed: int = 0
+) -> Path:
     path = Path(path)
     with DatasetWriter(path) as ds:
         for e in range(n_episodes):

@@ -44,7 +44,9 @@ def test_relative_is_expressed_in_the_reference_frame() -> None:
     rel = to_relative(np.array([[1.0, 2.0, 3.0]]), ref_quat[None], np.array([0.0, 2.0, 3.0]), ref_quat, "euler")
     np.testing.assert_allclose(rel[0], [0.0, -1.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
     pts = np.random.default_rng(0).normal(size=(5, 3))
-    np.testing.assert_allclose(point_to_absolute(point_to_relative(pts, [1, 2, 3], ref_quat), [1, 2, 3], ref_quat), pts, atol=1e-12)
+    np.testing.assert_allclose(
+        point_to_absolute(point_to_relative(pts, [1, 2, 3], ref_quat), [1, 2, 3], ref_quat), pts, atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("rep", ["euler", "6d"])

@@ -103,7 +103,12 @@ def test_truncated_or_corrupt_safetensors(ckpt, tmp_path):
 
 def test_broken_normaliser(ckpt, tmp_path):
     bad = _copy(ckpt, tmp_path / "bad")
-    for text in ('{"proprio": {"min": [0, 1]}}', '{"proprio": {"min": [0, 1], "max": [0]}}', "[1, 2]", '{"wrench": {"min": ["a"], "max": [1]}}'):
+    for text in (
+        '{"proprio": {"min": [0, 1]}}',
+        '{"proprio": {"min": [0, 1], "max": [0]}}',
+        "[1, 2]",
+        '{"wrench": {"min": ["a"], "max": [1]}}',
+    ):
         (bad / "normalizer.json").write_text(text)
         _refused(bad, "normalizer.json: broken normaliser")
 
@@ -143,8 +148,13 @@ def _wait_for(cond, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
 def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tiny_dataset, tiny_overrides, tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd()), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen(_train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", "100000", "--save-every-min", "0"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+    proc = subprocess.Popen(
+        _train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", "100000", "--save-every-min", "0"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     _wait_for(lambda: len(_steps(run)) >= 2, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
@@ -154,8 +164,13 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tiny_dataset, tiny_overri
     assert step >= 2
     # --resume with a smaller max-steps than done: finished, and nothing is written
     before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
-    done = subprocess.run(_train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", str(step), "--resume"),
-                          capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
+    done = subprocess.run(
+        _train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", str(step), "--resume"),
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert done.returncode == 0 and "the run is finished" in done.stdout, done.stderr
     assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
 
@@ -164,8 +179,12 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tiny_dataset, tiny_overri
 def test_periodic_save_survives_kill_9(tiny_dataset, tiny_overrides, tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd()), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen(_train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", "100000", "--save-every-min", "0.001"),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)  # fmt: skip
+    proc = subprocess.Popen(
+        _train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", "100000", "--save-every-min", "0.001"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
     try:
         _wait_for(lambda: (run / "last" / "config.json").is_file(), proc)
     finally:

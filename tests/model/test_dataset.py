@@ -87,8 +87,13 @@ def test_action_stats_are_per_chunk_row(tiny_dataset) -> None:
 
 @pytest.mark.parametrize(
     "kw, a_dim, p_dim",
-    [({}, 10, 9), ({"aux_target": "none"}, 6, 9), ({"aux_target": "force"}, 12, 9), ({"rotation": "6d"}, 13, 12),
-     ({"relative_actions": False}, 10, 6)],
+    [
+        ({}, 10, 9),
+        ({"aux_target": "none"}, 6, 9),
+        ({"aux_target": "force"}, 12, 9),
+        ({"rotation": "6d"}, 13, 12),
+        ({"relative_actions": False}, 10, 6),
+    ],
 )
 def test_variant_dimensions(tiny_dataset, kw, a_dim, p_dim) -> None:
     cfg = _cfg(**kw)
@@ -138,7 +143,9 @@ def test_batches_do_not_depend_on_worker_count(tiny_dataset) -> None:
     ds = WindowDataset(tiny_dataset, _cfg(), episodes=[0, 1])
     batches = []
     for workers in (0, 2):
-        loader = torch.utils.data.DataLoader(ds, batch_sampler=WindowBatchSampler(len(ds), 4, seed=0), num_workers=workers, collate_fn=collate)
+        loader = torch.utils.data.DataLoader(
+            ds, batch_sampler=WindowBatchSampler(len(ds), 4, seed=0), num_workers=workers, collate_fn=collate
+        )
         it = iter(loader)
         batches.append([next(it) for _ in range(3)])
         del it

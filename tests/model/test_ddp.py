@@ -11,14 +11,26 @@ from safetensors.torch import load_file
 
 
 @pytest.mark.parametrize(
-    "variant", ["implicitrdp", pytest.param("no_ssl", marks=pytest.mark.slow), pytest.param("dp", marks=pytest.mark.slow)]
+    "variant",
+    ["implicitrdp", pytest.param("no_ssl", marks=pytest.mark.slow), pytest.param("dp", marks=pytest.mark.slow)],
 )
 def test_two_process_gloo_gradients_equal_single_process(tiny_dataset, tiny_overrides, tmp_path, variant) -> None:
     tiny_overrides["train"]["batch_size"] = 8
     worker = Path(__file__).with_name("ddp_worker.py")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).parents[2])}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
-           str(worker), str(tiny_dataset), str(tmp_path), json.dumps(tiny_overrides), variant]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc-per-node",
+        "2",
+        str(worker),
+        str(tiny_dataset),
+        str(tmp_path),
+        json.dumps(tiny_overrides),
+        variant,
+    ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     g0, g1 = load_file(str(tmp_path / "grads_rank0.safetensors")), load_file(str(tmp_path / "grads_rank1.safetensors"))
@@ -38,7 +50,17 @@ def test_torchrun_irdp_train_two_processes(tiny_dataset, tiny_overrides, tmp_pat
     for section, values in tiny_overrides.items():
         args += [x for key, value in values.items() for x in ("--set", f"{section}.{key}={json.dumps(value)}")]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m", "irdp_model.train", *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc-per-node",
+        "2",
+        "-m",
+        "irdp_model.train",
+        *args,
+    ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [json.loads(r) for r in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]

@@ -54,7 +54,9 @@ def test_normalizer_round_trip_and_range() -> None:
     norm = Normalizer({"action": (data.min(0), data.max(0))})
     x = torch.from_numpy(data)
     y = norm.normalize("action", x)
-    assert float(y[:, :3].min()) == pytest.approx(-1.0, abs=1e-6) and float(y[:, :3].max()) == pytest.approx(1.0, abs=1e-6)
+    assert float(y[:, :3].min()) == pytest.approx(-1.0, abs=1e-6) and float(y[:, :3].max()) == pytest.approx(
+        1.0, abs=1e-6
+    )
     assert float(y[:, 3].abs().max()) == 0.0
     torch.testing.assert_close(norm.unnormalize("action", y), x, rtol=1e-5, atol=1e-4)
     again = Normalizer.from_json(norm.to_json())
@@ -63,12 +65,16 @@ def test_normalizer_round_trip_and_range() -> None:
 
 def test_per_row_normalizer_slices_prefixes_and_decodes_constant_rows_to_their_value() -> None:
     rng = np.random.default_rng(1)
-    chunks = rng.normal(size=(300, 5, 2)).astype(np.float32) * np.arange(5, dtype=np.float32)[None, :, None]  # row j spreads j
+    chunks = (
+        rng.normal(size=(300, 5, 2)).astype(np.float32) * np.arange(5, dtype=np.float32)[None, :, None]
+    )  # row j spreads j
     chunks[:, 0] = 0.25  # a row that is always the same (the relative pose at "now")
     norm = Normalizer({"action": (chunks.min(0), chunks.max(0))})
     x = torch.from_numpy(chunks)
     y = norm.normalize("action", x)
-    assert float(y[:, 1:].amin()) == pytest.approx(-1.0, abs=1e-6) and float(y[:, 1:].amax()) == pytest.approx(1.0, abs=1e-6)
+    assert float(y[:, 1:].amin()) == pytest.approx(-1.0, abs=1e-6) and float(y[:, 1:].amax()) == pytest.approx(
+        1.0, abs=1e-6
+    )
     for j in range(1, 5):  # every row fills [-1, 1] by itself, however narrow its own spread
         assert float(y[:, j].amax() - y[:, j].amin()) == pytest.approx(2.0, abs=1e-5)
     torch.testing.assert_close(norm.normalize("action", x[:, :3]), y[:, :3])  # a prefix uses the first rows' stats

@@ -33,8 +33,12 @@ def test_ingest_train_load_predict(tmp_path, tiny_overrides) -> None:
     policy = Policy.load(tmp_path / "run" / "last")
     ep = ds.episode(1)
     t = 12
-    obs = {"images": ep["camera0_rgb"][t - 1 : t + 1], "tcp_pos": ep["tcp_pos"][t - 1 : t + 1],
-           "tcp_quat": ep["tcp_quat"][t - 1 : t + 1], "wrench": ep["wrench_tcp"][t - 1 : t + 1]}
+    obs = {
+        "images": ep["camera0_rgb"][t - 1 : t + 1],
+        "tcp_pos": ep["tcp_pos"][t - 1 : t + 1],
+        "tcp_quat": ep["tcp_quat"][t - 1 : t + 1],
+        "wrench": ep["wrench_tcp"][t - 1 : t + 1],
+    }
     chunk = policy.predict_chunk(obs, torch.Generator().manual_seed(0))
     assert chunk.pos_m.shape == (16, 3) and np.isfinite(chunk.pos_m).all()
     assert chunk.stiffness_n_per_m.shape == (16,)

@@ -12,8 +12,6 @@ from irdp_model.train import main
 pytest.importorskip("tensorboard")  # the `test` extra installs it
 
 
-
-
 def _events(run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -45,7 +43,14 @@ def test_resume_purges_events_after_the_checkpoint(tmp_path):
     with MetricsLogger(tmp_path, resume_step=3) as log:  # a run resumed from its step-3 checkpoint
         for step in range(4, 7):
             log.log(step, {"loss": 10.0 * step, "note": "text stays in the JSON only"})
-    assert [(e.step, e.value) for e in _events(tmp_path).Scalars("loss")] == [(1, 1), (2, 2), (3, 3), (4, 40), (5, 50), (6, 60)]
+    assert [(e.step, e.value) for e in _events(tmp_path).Scalars("loss")] == [
+        (1, 1),
+        (2, 2),
+        (3, 3),
+        (4, 40),
+        (5, 50),
+        (6, 60),
+    ]
 
 
 @pytest.mark.skipif(importlib.util.find_spec("wandb") is not None, reason="wandb installed: no network in tests")

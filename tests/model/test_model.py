@@ -10,14 +10,21 @@ H, HO, A, P = 16, 2, 10, 9
 
 def _model(**kw) -> ImplicitRDP:
     torch.manual_seed(0)
-    cfg = ModelConfig(d_model=32, n_layers=2, n_heads=4, vision_width=16, dropout=0.0, unet_dims=(32, 64), time_dim=32, **kw)
+    cfg = ModelConfig(
+        d_model=32, n_layers=2, n_heads=4, vision_width=16, dropout=0.0, unet_dims=(32, 64), time_dim=32, **kw
+    )
     return ImplicitRDP(cfg, action_dim=A, proprio_dim=P, horizon=H, n_obs_steps=HO).eval()
 
 
 def _inputs(b: int = 3, seed: int = 1):
     g = torch.Generator().manual_seed(seed)
-    return (torch.rand((b, HO, 3, 24, 24), generator=g), torch.randn((b, HO, P), generator=g),
-            torch.randn((b, H, 6), generator=g), torch.randn((b, H, A), generator=g), torch.tensor([3, 40, 99][:b]))
+    return (
+        torch.rand((b, HO, 3, 24, 24), generator=g),
+        torch.randn((b, HO, P), generator=g),
+        torch.randn((b, H, 6), generator=g),
+        torch.randn((b, H, A), generator=g),
+        torch.tensor([3, 40, 99][:b]),
+    )
 
 
 @torch.no_grad()
@@ -88,8 +95,16 @@ def test_slow_cache_is_what_denoise_would_compute() -> None:
 
 
 @torch.no_grad()
-@pytest.mark.parametrize("kw", [{}, {"force_input": "slow"}, {"force_input": "none"},
-                                {"denoiser": "unet", "force_input": "none"}, {"denoiser": "unet", "force_input": "slow"}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {},
+        {"force_input": "slow"},
+        {"force_input": "none"},
+        {"denoiser": "unet", "force_input": "none"},
+        {"denoiser": "unet", "force_input": "slow"},
+    ],
+)
 def test_variant_shapes_and_force_use(kw) -> None:
     m = _model(**kw)
     img, pr, w, x, k = _inputs()

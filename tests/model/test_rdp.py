@@ -73,7 +73,12 @@ def test_rdp_trains_both_stages_reports_the_tokenizer_error_and_loads(tiny_datas
     weights = load_file(str(run / "last" / "model.safetensors"))
     assert all(torch.equal(weights[f"at.{k}"], v) for k, v in tok.items())
     ep = __import__("irdp_data.store", fromlist=["open_dataset"]).open_dataset(tiny_dataset).episode(0)
-    obs = {"images": ep["camera0_rgb"][8:10], "tcp_pos": ep["tcp_pos"][8:10], "tcp_quat": ep["tcp_quat"][8:10], "wrench": ep["wrench_tcp"][8:10]}
+    obs = {
+        "images": ep["camera0_rgb"][8:10],
+        "tcp_pos": ep["tcp_pos"][8:10],
+        "tcp_quat": ep["tcp_quat"][8:10],
+        "wrench": ep["wrench_tcp"][8:10],
+    }
     chunk = policy.predict_chunk(obs, torch.Generator().manual_seed(0))
     assert chunk.pos_m.shape == (16, 3) and np.abs(chunk.pos_m - ep["tcp_pos"][9]).max() < 0.2
     # a second run into the same folder needs --resume; the latent must fit the horizon
@@ -91,11 +96,18 @@ def test_rdp_resume_continues_bit_for_bit(tiny_dataset, tiny_overrides, tmp_path
     shutil.copytree(a / "at", b / "at")
     shutil.copytree(a / "step_0000002", b / "last")  # as if stage 2 had stopped after step 2
     assert main(_args(tiny_dataset, b, tiny_overrides, "--max-steps", "4", "--resume")) == 0
-    sa, sb = load_file(str(a / "last" / "train_state.safetensors")), load_file(str(b / "last" / "train_state.safetensors"))
+    sa, sb = (
+        load_file(str(a / "last" / "train_state.safetensors")),
+        load_file(str(b / "last" / "train_state.safetensors")),
+    )
     assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
     def ldp(run: Path) -> list[float]:
         return [r["loss"] for r in _rows(run) if r["stage"] == "ldp" and "loss" in r]
 
     assert ldp(a)[2:] == ldp(b)
     assert not any(r["stage"] == "at" and "loss" in r for r in _rows(b))  # the finished tokenizer was not retrained
-    assert Normalizer.from_json(json.loads((b / "last" / "normalizer.json").read_text())).stats.keys() >= {"latent", "action"}
+    assert Normalizer.from_json(json.loads((b / "last" / "normalizer.json").read_text())).stats.keys() >= {
+        "latent",
+        "action",
+    }

@@ -14,7 +14,14 @@ from irdp_data.store import DatasetWriter
 from irdp_model.train import main
 from irdp_model.windows import training_episodes
 
-LABELS = [("box_flip", True), ("box_flip", False), ("wipe", True), ("box_flip", True), ("wipe", None), ("box_flip", True)]
+LABELS = [
+    ("box_flip", True),
+    ("box_flip", False),
+    ("wipe", True),
+    ("box_flip", True),
+    ("wipe", None),
+    ("box_flip", True),
+]
 
 
 @pytest.fixture(scope="module")
@@ -49,8 +56,6 @@ def test_select_and_refuse(mixed: Path) -> None:
         training_episodes(mixed, Selection())
     with pytest.raises(ConfigError, match="several tasks"):
         training_episodes(mixed, Selection(episodes="0-2"))
-
-
 
 
 def test_train_cli_selection(mixed: Path, tiny_overrides, tmp_path: Path, capsys) -> None:

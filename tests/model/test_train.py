@@ -35,7 +35,10 @@ def test_resume_continues_bit_for_bit(tiny_dataset, tiny_overrides, tmp_path) ->
     b.mkdir()
     shutil.copytree(a / "step_0000003", b / "last")  # as if the run had stopped after step 3
     assert main(train_argv(tiny_dataset, b, tiny_overrides, "--max-steps", "6", "--resume")) == 0
-    sa, sb = load_file(str(a / "last" / "train_state.safetensors")), load_file(str(b / "last" / "train_state.safetensors"))
+    sa, sb = (
+        load_file(str(a / "last" / "train_state.safetensors")),
+        load_file(str(b / "last" / "train_state.safetensors")),
+    )
     assert sa.keys() == sb.keys()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert _losses(a)[3:] == _losses(b)
@@ -52,7 +55,12 @@ def test_smoke_train_load_predict(tiny_dataset, tiny_overrides, tmp_path) -> Non
     policy = Policy.load(tmp_path / "run" / "last")
     assert policy.step == 3 and policy.config.model.d_model == 32
     ep = __import__("irdp_data.store", fromlist=["open_dataset"]).open_dataset(tiny_dataset).episode(0)
-    obs = {"images": ep["camera0_rgb"][8:10], "tcp_pos": ep["tcp_pos"][8:10], "tcp_quat": ep["tcp_quat"][8:10], "wrench": ep["wrench_tcp"][8:10]}
+    obs = {
+        "images": ep["camera0_rgb"][8:10],
+        "tcp_pos": ep["tcp_pos"][8:10],
+        "tcp_quat": ep["tcp_quat"][8:10],
+        "wrench": ep["wrench_tcp"][8:10],
+    }
     chunk = policy.predict_chunk(obs, torch.Generator().manual_seed(0))
     assert chunk.pos_m.shape == (16, 3) and chunk.quat_xyzw.shape == (16, 4) and chunk.virtual_target_m.shape == (16, 3)
     np.testing.assert_allclose(np.linalg.norm(chunk.quat_xyzw, axis=1), 1.0, atol=1e-9)
@@ -81,7 +89,9 @@ def test_presets_variants_and_paper_yaml() -> None:
     assert (paper.window.horizon, paper.window.n_obs_steps, paper.diffusion.train_steps) == (16, 2, 100)
     yaml_path = Path(__file__).parents[2] / "configs" / "paper.yaml"
     assert resolve_config("default", yaml_path) == paper
-    assert resolve_config("default", Path(__file__).parents[2] / "configs" / "default.yaml") == resolve_config("default")
+    assert resolve_config("default", Path(__file__).parents[2] / "configs" / "default.yaml") == resolve_config(
+        "default"
+    )
     for name in ("default.yaml", "paper.yaml"):  # "written out whole": every field of every section is there
         written = read_config_file(Path(__file__).parents[2] / "configs" / name)
         for section in fields(RunConfig):

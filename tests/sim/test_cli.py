@@ -16,7 +16,21 @@ def test_tasks_lists_every_task_with_rules(capsys):
 
 def test_record_writes_files_and_summary(tmp_path, capsys):
     out = tmp_path / "demos"
-    rc = main(["record", "--task", "hole_insert", "--episodes", "2", "--out", str(out), "--image-size", "32x32", "--seed", "5"])
+    rc = main(
+        [
+            "record",
+            "--task",
+            "hole_insert",
+            "--episodes",
+            "2",
+            "--out",
+            str(out),
+            "--image-size",
+            "32x32",
+            "--seed",
+            "5",
+        ]
+    )
     assert rc == 0
     assert sorted(p.name for p in out.glob("*.mcap")) == ["hole_insert_00005.mcap", "hole_insert_00006.mcap"]
     summary = json.loads((out / "summary.json").read_text())

@@ -69,12 +69,20 @@ def test_same_seed_same_messages(tmp_path, envs):
     def messages(path):
         with open(path, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            return [(ch.topic, msg.log_time, (ros.header if hasattr(ros, "header") else ros.transforms[0].header).stamp.nanosec)
-                    for _, ch, msg, ros in reader.iter_decoded_messages()]  # fmt: skip
+            return [
+                (
+                    ch.topic,
+                    msg.log_time,
+                    (ros.header if hasattr(ros, "header") else ros.transforms[0].header).stamp.nanosec,
+                )
+                for _, ch, msg, ros in reader.iter_decoded_messages()
+            ]
 
     def raw(path):
         with open(path, "rb") as f:
-            return [(ch.topic, msg.log_time, msg.data) for _, ch, msg in make_reader(f).iter_messages(log_time_order=False)]
+            return [
+                (ch.topic, msg.log_time, msg.data) for _, ch, msg in make_reader(f).iter_messages(log_time_order=False)
+            ]
 
     assert raw(a) == raw(b)
     assert raw(a) != raw(c)
@@ -185,7 +193,11 @@ def test_camera_info_projects_like_mujoco_renders(tmp_path):
     path = episode_path(tmp_path, "hole_insert", 3, "mcap")
     record_episode(env, 3, path)
     got = _read(path, "mcap", [TOPICS["tf"], TOPICS["tf_static"], TOPICS["camera_info"], TOPICS["pose"]])
-    (_, info), (_, first_tf), (_, first_pose) = got[TOPICS["camera_info"]][0], got[TOPICS["tf"]][0], got[TOPICS["pose"]][0]
+    (_, info), (_, first_tf), (_, first_pose) = (
+        got[TOPICS["camera_info"]][0],
+        got[TOPICS["tf"]][0],
+        got[TOPICS["pose"]][0],
+    )
     k = np.reshape(info.k, (3, 3))
     tree = {**_tf_tree(got[TOPICS["tf_static"]]), **_tf_tree([(None, first_tf)])}
     cam_pos, cam_quat = _in_base(tree, "wrist_camera_optical")
@@ -228,7 +240,10 @@ def test_ingest_defaults_and_pose_from_tf_agree(tmp_path, envs):
     record_episode(envs["box_flip"], 5, path, fmt="ros2")
     with open_recording(path) as rec:
         assert select_streams(rec, IngestConfig()).topics == {
-            "camera": TOPICS["image"], "wrench": TOPICS["wrench"], "pose": TOPICS["pose"]}  # fmt: skip
+            "camera": TOPICS["image"],
+            "wrench": TOPICS["wrench"],
+            "pose": TOPICS["pose"],
+        }
     episodes = []
     for name, cfg in (("topic", IngestConfig()), ("tf", IngestConfig(pose_topic="/tf", pose_child_frame="tcp"))):
         with DatasetWriter(tmp_path / f"{name}.zarr") as w:

@@ -126,8 +126,22 @@ def test_recorded_poses_hold_the_drift(tmp_path):
     from pipelines.sim.record import TOPICS
 
     def poses(out, extra):
-        rc = main(["record", "--task", "box_flip", "--episodes", "1", "--seed", "8", "--out", str(out),
-                   "--image-size", "16x16", *extra])  # fmt: skip
+        rc = main(
+            [
+                "record",
+                "--task",
+                "box_flip",
+                "--episodes",
+                "1",
+                "--seed",
+                "8",
+                "--out",
+                str(out),
+                "--image-size",
+                "16x16",
+                *extra,
+            ]
+        )
         assert rc == 0
         with open_recording(out / "box_flip_00008.mcap") as rec:
             msgs = list(rec.messages([TOPICS["pose"]]))

@@ -70,7 +70,9 @@ def test_values_equal_the_dataset(saved: tuple[dict, dict]) -> None:
     norm = np.linalg.norm(ep["wrench_world"][:, :3].astype(np.float64), axis=1)
     np.testing.assert_allclose(_column(data, ent.FORCE_NORM_SERIES, "Scalars:scalars")[:, 0], norm, rtol=1e-6)
     distance_mm = 1000 * np.linalg.norm(ep["virtual_target"].astype(np.float64) - ep["tcp_pos"], axis=1)
-    np.testing.assert_allclose(_column(data, ent.TCP_TO_TARGET_DISTANCE, "Scalars:scalars")[:, 0], distance_mm, rtol=1e-6)
+    np.testing.assert_allclose(
+        _column(data, ent.TCP_TO_TARGET_DISTANCE, "Scalars:scalars")[:, 0], distance_mm, rtol=1e-6
+    )
     arrows = _column(data, ent.FORCE_ARROW, "Arrows3D:vectors")[:, 0]
     np.testing.assert_allclose(arrows, 0.01 * ep["wrench_world"][:, :3], rtol=1e-6, atol=1e-9)
 
@@ -124,8 +126,11 @@ def test_stiffness_parameters_are_read_from_the_attributes() -> None:
 
 
 def test_recorded_thresholds_are_drawn(tmp_path: Path) -> None:
-    path = write_dataset(tmp_path / "custom.zarr", [helix_episode(12, image_hw=None)],
-                         root_attrs={"stiffness": {"f_min_n": 1.5, "f_max_n": 4.0}})  # fmt: skip
+    path = write_dataset(
+        tmp_path / "custom.zarr",
+        [helix_episode(12, image_hw=None)],
+        root_attrs={"stiffness": {"f_min_n": 1.5, "f_max_n": 4.0}},
+    )
     out = tmp_path / "custom.rrd"
     assert viz(str(path), "--save", str(out)) == 0
     data = read_rrd(out)
@@ -134,7 +139,9 @@ def test_recorded_thresholds_are_drawn(tmp_path: Path) -> None:
     assert f"{ent.CAMERA}/rgb" not in data  # no camera array: no camera entity
 
 
-def test_bad_input_is_one_line_and_nonzero(helix_dataset: tuple[Path, list], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_input_is_one_line_and_nonzero(
+    helix_dataset: tuple[Path, list], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert viz(str(helix_dataset[0]), "--episode", "7", "--save", str(tmp_path / "x.rrd")) == 2
     err = capsys.readouterr().err.strip()
     assert "episode 7 out of range" in err and "\n" not in err and "Traceback" not in err
@@ -143,8 +150,9 @@ def test_bad_input_is_one_line_and_nonzero(helix_dataset: tuple[Path, list], tmp
     assert "no such dataset or recording" in capsys.readouterr().err
 
 
-def test_without_a_display_the_viewer_is_not_spawned(helix_dataset: tuple[Path, list], monkeypatch: pytest.MonkeyPatch,
-                                                     capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_without_a_display_the_viewer_is_not_spawned(
+    helix_dataset: tuple[Path, list], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert viz(str(helix_dataset[0])) == 2
@@ -152,8 +160,9 @@ def test_without_a_display_the_viewer_is_not_spawned(helix_dataset: tuple[Path, 
     assert "no display" in err and "--save" in err and "--serve" in err
 
 
-def test_bad_option_values_are_config_errors(helix_dataset: tuple[Path, list], tmp_path: Path,
-                                             capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_bad_option_values_are_config_errors(
+    helix_dataset: tuple[Path, list], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert viz(str(helix_dataset[0]), "--force-scale", "0", "--save", str(tmp_path / "x.rrd")) == 2
     assert "force_scale_m_per_n: expected > 0, got 0.0" in capsys.readouterr().err
     assert viz(str(helix_dataset[0]), "--jpeg-quality", "101", "--save", str(tmp_path / "x.rrd")) == 2

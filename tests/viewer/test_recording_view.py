@@ -30,7 +30,11 @@ def _write(path: Path, fmt: str) -> dict[str, list]:
         for i in range(60):
             if i in GAP_FRAMES:
                 continue
-            blob = truth["cam_blobs"][-1] if i == REPEATED_FRAME else encode_image(rng.integers(0, 256, (24, 32, 3), np.uint8))
+            blob = (
+                truth["cam_blobs"][-1]
+                if i == REPEATED_FRAME
+                else encode_image(rng.integers(0, 256, (24, 32, 3), np.uint8))
+            )
             stamp = T0_NS + i * 33_333_333
             w.write_compressed_image(CAM, stamp, stamp + 4_000_000, blob)
             truth["cam_blobs"].append(blob)
@@ -114,7 +118,9 @@ def test_flag_timing_masks() -> None:
     np.testing.assert_array_equal(np.flatnonzero(masks["stamp goes back"]), [6])
 
 
-def test_unknown_topic_is_one_line_error(raw: tuple[Path, dict, dict], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_unknown_topic_is_one_line_error(
+    raw: tuple[Path, dict, dict], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = raw[0]
     assert viz(str(path), "--topics", "/nope", "--save", str(tmp_path / "x.rrd")) == 2
     err = capsys.readouterr().err.strip()
@@ -144,9 +150,12 @@ def test_small_blocks_give_the_same_rows(raw: tuple[Path, dict, dict], tmp_path:
             log_recording(rec, recording, plan, options, progress=False)
 
     blocked = read_rrd(record_to_file(tmp_path / "blocked.rrd", "blocked", plan.blueprint(), log))
-    for entity, component in (("streams/ft/force_n", "Scalars:scalars"), ("world/poses/tcp_pose", "Transform3D:translation"),
-                              (f"{ent.CAMERA}/cam/image/compressed", "EncodedImage:blob"),
-                              (f"{ent.CAMERA}/cam2/image_raw", "Image:buffer")):  # fmt: skip
+    for entity, component in (
+        ("streams/ft/force_n", "Scalars:scalars"),
+        ("world/poses/tcp_pose", "Transform3D:translation"),
+        (f"{ent.CAMERA}/cam/image/compressed", "EncodedImage:blob"),
+        (f"{ent.CAMERA}/cam2/image_raw", "Image:buffer"),
+    ):
         a, b = whole[entity].temporal[component], blocked[entity].temporal[component]
         np.testing.assert_array_equal(a.times[ent.TIME], b.times[ent.TIME], err_msg=entity)
         assert all(np.array_equal(x, y) for x, y in zip(a.values, b.values, strict=True)), entity
@@ -157,7 +166,11 @@ def test_tf_child_frames_become_pose_streams(tmp_path: Path) -> None:
     with RecordingWriter(path, "mcap") as w:
         for i in range(15):
             t = T0_NS + i * 50_000_000
-            w.write_tf(t, t, [([0.0, 0.0, 0.01 * i], [0, 0, 0, 1], "base", "tool"), ([0.1, 0.0, 0.0], [0, 0, 0, 1], "base", "cam")])
+            w.write_tf(
+                t,
+                t,
+                [([0.0, 0.0, 0.01 * i], [0, 0, 0, 1], "base", "tool"), ([0.1, 0.0, 0.0], [0, 0, 0, 1], "base", "cam")],
+            )
     out = tmp_path / "tf.rrd"
     assert viz(str(path), "--save", str(out)) == 0
     data = read_rrd(out)
@@ -188,6 +201,8 @@ def test_sim_recording_camera_is_its_jpeg_bytes(tmp_path: Path) -> None:
     assert got == jpegs and len(got) == counts[TOPICS["image"]]
     assert decode_jpeg_or_png(got[-1]).shape == (40, 48, 3)
     for topic in (TOPICS["camera_info"], TOPICS["tf"], TOPICS["tf_static"]):
-        assert data[f"{ent.raw_stream_path(topic)}/timing/interval_ms"].temporal["Scalars:scalars"].n_rows == counts[topic]
+        assert (
+            data[f"{ent.raw_stream_path(topic)}/timing/interval_ms"].temporal["Scalars:scalars"].n_rows == counts[topic]
+        )
     flange = data["world/poses/tf/flange"].temporal["Transform3D:translation"].stacked()[:, 0]
     np.testing.assert_allclose(flange[:, 2], flange_z, atol=1e-6)

@@ -22,7 +22,9 @@ def _listening(proc: psutil.Process) -> list[tuple[str, int]]:
     found = []
     for p in [proc, *proc.children(recursive=True)]:
         try:
-            found += [(c.laddr.ip, c.laddr.port) for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+            found += [
+                (c.laddr.ip, c.laddr.port) for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN
+            ]
         except psutil.NoSuchProcess:
             continue
     return found
@@ -31,7 +33,18 @@ def _listening(proc: psutil.Process) -> list[tuple[str, int]]:
 def test_serve_binds_loopback_only_and_stops_cleanly(helix_dataset: tuple[Path, list]) -> None:
     grpc_port, web_port = _free_port(), _free_port()
     code = "import sys; from irdp_data.cli import run_cli; sys.exit(run_cli('irdp-data', '', {'viz': 'viewer.cli'}, sys.argv[1:]))"
-    cmd = [sys.executable, "-c", code, "viz", str(helix_dataset[0]), "--serve", "--port", str(grpc_port), "--web-port", str(web_port)]
+    cmd = [
+        sys.executable,
+        "-c",
+        code,
+        "viz",
+        str(helix_dataset[0]),
+        "--serve",
+        "--port",
+        str(grpc_port),
+        "--web-port",
+        str(web_port),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     ps = psutil.Process(proc.pid)
     try:
@@ -59,7 +72,18 @@ def test_serve_binds_loopback_only_and_stops_cleanly(helix_dataset: tuple[Path, 
 def test_a_killed_command_leaves_no_server_behind(helix_dataset: tuple[Path, list]) -> None:
     grpc_port, web_port = _free_port(), _free_port()
     code = "import sys; from irdp_data.cli import run_cli; sys.exit(run_cli('irdp-data', '', {'viz': 'viewer.cli'}, sys.argv[1:]))"
-    cmd = [sys.executable, "-c", code, "viz", str(helix_dataset[0]), "--serve", "--port", str(grpc_port), "--web-port", str(web_port)]
+    cmd = [
+        sys.executable,
+        "-c",
+        code,
+        "viz",
+        str(helix_dataset[0]),
+        "--serve",
+        "--port",
+        str(grpc_port),
+        "--web-port",
+        str(web_port),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ps = psutil.Process(proc.pid)
     children: list[psutil.Process] = []

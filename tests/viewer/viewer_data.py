@@ -14,7 +14,9 @@ from irdp_data.store import DatasetWriter
 T0_S = 1_767_000_000.0  # an epoch-scale start: stamps must survive float64 seconds -> int64 ns
 
 
-def helix_episode(n_steps: int, rate_hz: float = 10.0, image_hw: tuple[int, int] | None = (24, 32), seed: int = 0) -> dict[str, np.ndarray]:
+def helix_episode(
+    n_steps: int, rate_hz: float = 10.0, image_hw: tuple[int, int] | None = (24, 32), seed: int = 0
+) -> dict[str, np.ndarray]:
     """A helix descending 5 cm while the world force ramps 0 -> 8 N along -z+x (through f_min and f_max)."""
     rng = np.random.default_rng(seed)
     t = np.arange(n_steps) / rate_hz

@@ -155,20 +155,44 @@ class BoxFlipTeacher:
         on = rng.random(2) < cfg.prob
         yz = rng.normal(size=2)
         self.drifts: dict[str, Drift] = {}
-        off = Drift("contact_off", np.array([0.0, yz[0], yz[1]]), cfg.scale * rng.uniform(0.003, 0.006),
-                    grow_s=self.approach_s, see_s=rng.uniform(0.3, 0.7), back_s=rng.uniform(0.3, 0.5))
-        low = Drift("low_follow", np.array([0.0, 0.0, -1.0]), cfg.scale * rng.uniform(0.006, 0.012),
-                    grow_s=rng.uniform(0.3, 0.6), see_s=rng.uniform(0.4, 0.8), back_s=rng.uniform(0.3, 0.5),
-                    feel_n=self.force_n + rng.uniform(1.5, 2.5))  # fmt: skip
+        off = Drift(
+            "contact_off",
+            np.array([0.0, yz[0], yz[1]]),
+            cfg.scale * rng.uniform(0.003, 0.006),
+            grow_s=self.approach_s,
+            see_s=rng.uniform(0.3, 0.7),
+            back_s=rng.uniform(0.3, 0.5),
+        )
+        low = Drift(
+            "low_follow",
+            np.array([0.0, 0.0, -1.0]),
+            cfg.scale * rng.uniform(0.006, 0.012),
+            grow_s=rng.uniform(0.3, 0.6),
+            see_s=rng.uniform(0.4, 0.8),
+            back_s=rng.uniform(0.3, 0.5),
+            feel_n=self.force_n + rng.uniform(1.5, 2.5),
+        )
         self.low_tilt = np.deg2rad(rng.uniform(3.0, 12.0))
         on = np.concatenate([on, rng.random(2) < cfg.prob])  # drawn after the first two kinds' draws
-        top = Drift("on_top", np.array([1.0, 0.0, 0.0]), cfg.scale * rng.uniform(0.025, 0.035),
-                    grow_s=0.6 * self.approach_s, see_s=np.inf, back_s=rng.uniform(0.6, 0.9),
-                    feel_n=rng.uniform(2.0, 3.5))  # fmt: skip
+        top = Drift(
+            "on_top",
+            np.array([1.0, 0.0, 0.0]),
+            cfg.scale * rng.uniform(0.025, 0.035),
+            grow_s=0.6 * self.approach_s,
+            see_s=np.inf,
+            back_s=rng.uniform(0.6, 0.9),
+            feel_n=rng.uniform(2.0, 3.5),
+        )
         self.top_lift_m = rng.uniform(0.012, 0.018)
-        push = Drift("overpush", np.array([1.0, 0.0, 0.0]), cfg.scale * rng.uniform(0.004, 0.008),
-                     grow_s=rng.uniform(0.3, 0.5), see_s=0.3, back_s=rng.uniform(0.3, 0.5),
-                     feel_n=self.force_n + rng.uniform(2.0, 3.0))
+        push = Drift(
+            "overpush",
+            np.array([1.0, 0.0, 0.0]),
+            cfg.scale * rng.uniform(0.004, 0.008),
+            grow_s=rng.uniform(0.3, 0.5),
+            see_s=0.3,
+            back_s=rng.uniform(0.3, 0.5),
+            feel_n=self.force_n + rng.uniform(2.0, 3.0),
+        )
         self.push_after_s = rng.uniform(0.0, 0.3)  # this long after the force first reaches 60 % of its target
         self.push_armed_s = None
         for d, flag in zip((off, low, top, push), on, strict=True):

@@ -138,8 +138,15 @@ class HoleTeacher:
         cfg, rng = env.teacher_perturb, env.perturb_rng
         on = rng.random(1) < cfg.prob
         grow_s = 0.5
-        press = Drift("press_on", np.array([0.0, 0.0, -1.0]), cfg.scale * self.descend_m_s * grow_s, grow_s=grow_s,
-                      see_s=0.0, back_s=0.3, feel_n=rng.uniform(2.5, 3.5))  # fmt: skip
+        press = Drift(
+            "press_on",
+            np.array([0.0, 0.0, -1.0]),
+            cfg.scale * self.descend_m_s * grow_s,
+            grow_s=grow_s,
+            see_s=0.0,
+            back_s=0.3,
+            feel_n=rng.uniform(2.5, 3.5),
+        )
         self.press_touch = int(rng.integers(1, 3))
         self.drifts = {press.kind: press} if on[0] and cfg.wants(press.kind) else {}
         self._drift_logs = env.injected
@@ -189,7 +196,9 @@ class HoleTeacher:
             if self.phase == "press_on" and press.state != "growing":
                 self.phase, touched = "descend", True  # felt it pressing too hard: back off, then as after any touch
             if touched:
-                f_xy = np.array([force_along(obs, np.array([1.0, 0.0, 0.0])), force_along(obs, np.array([0.0, 1.0, 0.0]))])
+                f_xy = np.array(
+                    [force_along(obs, np.array([1.0, 0.0, 0.0])), force_along(obs, np.array([0.0, 1.0, 0.0]))]
+                )
                 self.z_touch, self.next_xy = self.z_cmd, self._next_touch(f_xy)
                 self.phase, self.t_phase = "lift", 0.0
         elif self.phase == "lift":

@@ -52,8 +52,16 @@ class Drift:
     "felt" (the measured force passed `feel_n`), "seen" (`see_s` after it fully grew) or "".
     """
 
-    def __init__(self, kind: str, direction: np.ndarray, size_m: float, grow_s: float, see_s: float,
-                 back_s: float, feel_n: float = np.inf) -> None:  # fmt: skip
+    def __init__(
+        self,
+        kind: str,
+        direction: np.ndarray,
+        size_m: float,
+        grow_s: float,
+        see_s: float,
+        back_s: float,
+        feel_n: float = np.inf,
+    ) -> None:
         d = np.asarray(direction, float)
         self.kind, self.direction, self.size_m = kind, d / np.linalg.norm(d), float(size_m)
         self.grow_s, self.see_s, self.back_s, self.feel_n = grow_s, see_s, back_s, feel_n
@@ -104,7 +112,7 @@ class Drift:
             "reached_mm": round(1000 * self.size_m * self.peak_frac, 2),
             "peak_force_n": round(self.peak_force_n, 2),
             "feel_n": None if not np.isfinite(self.feel_n) else round(self.feel_n, 2),
-        }  # fmt: skip
+        }
 
 
 def drift_dir(rng: np.random.Generator, dims: int = 2) -> np.ndarray:

@@ -141,11 +141,25 @@ class SwitchTeacher:
         """
         cfg, rng = env.teacher_perturb, env.perturb_rng
         on = rng.random(2) < cfg.prob
-        off = Drift("misplaced", drift_dir(rng), cfg.scale * rng.uniform(0.005, 0.010), grow_s=self.approach_s,
-                    see_s=rng.uniform(0.4, 0.8), back_s=0.5, feel_n=rng.uniform(10.5, 12.5))
+        off = Drift(
+            "misplaced",
+            drift_dir(rng),
+            cfg.scale * rng.uniform(0.005, 0.010),
+            grow_s=self.approach_s,
+            see_s=rng.uniform(0.4, 0.8),
+            back_s=0.5,
+            feel_n=rng.uniform(10.5, 12.5),
+        )
         over_s = 1.0
-        over = Drift("overpress", np.array([0.0, 0.0, -1.0]), cfg.scale * self.press_rate_m_s * over_s, grow_s=over_s,
-                     see_s=0.0, back_s=0.4, feel_n=rng.uniform(9.0, 12.0))  # fmt: skip
+        over = Drift(
+            "overpress",
+            np.array([0.0, 0.0, -1.0]),
+            cfg.scale * self.press_rate_m_s * over_s,
+            grow_s=over_s,
+            see_s=0.0,
+            back_s=0.4,
+            feel_n=rng.uniform(9.0, 12.0),
+        )
         self.drifts = {d.kind: d for d, flag in zip((off, over), on, strict=True) if flag and cfg.wants(d.kind)}
         self._drift_logs = env.injected
         self._drift_logs += [d.log() for d in self.drifts.values()]
