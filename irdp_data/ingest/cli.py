@@ -51,6 +51,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", "-o", required=True, metavar="DATASET", help="Zarr dataset to create or append to")
     p.add_argument("--config", metavar="FILE", help="YAML/TOML file with any of the options below (flags override it)")
+    _add_streams_and_sync(p)
+    _add_values(p)
+    _add_labels_and_segments(p)
+    _add_batch(p)
+
+
+def _add_streams_and_sync(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("streams")
     g.add_argument("--camera-topic", help="camera topic (CompressedImage or Image) when there are several")
     g.add_argument("--wrench-topic", help="WrenchStamped topic when there are several")
@@ -88,6 +95,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="put stamps arriving up to this late back in order (default 0.1)",
     )
+
+
+def _add_values(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("values")
     g.add_argument("--image-size", metavar="WxH", help="resize stored images, e.g. 320x240 (default: as recorded)")
     g.add_argument(
@@ -115,7 +125,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--k-min", dest="k_min_n_per_m", type=float, help="lowest stiffness [N/m] (200)")
     g.add_argument("--k-max", dest="k_max_n_per_m", type=float, help="highest stiffness [N/m] (10000)")
     g.add_argument("--k-high", dest="k_high_n_per_m", type=float, help="stiffness across the force [N/m] (10000)")
-    _add_labels_and_segments(p)
+
+
+def _add_batch(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("batch")
     g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
     g.add_argument(

@@ -81,24 +81,40 @@ def ingest_file(
         bar = _progress_bar(rec, path, progress, progress_position)
         try:
             with writer.episode(provenance) as ep:
-                n_warned = len(rec.warnings)
-                streams.feed(rec, ep, bar, window_ns)
-                for line in rec.warnings[n_warned:]:  # losses found while reading (salvage only)
-                    notes.reader_warning(line)
-                report = streams.check_and_report(cfg, notes)
-                streams.extras(writer, ep, cfg, notes, rec)
-                sha256 = digest.result()[0]
-                _warn_if_source_changed(writer, provenance["source"], sha256, notes)
-                ep.provenance.update(
-                    sha256=sha256,
-                    sync_report=report,
-                    rates_hz={k: s["rate_hz"] for k, s in report["streams"].items()},
-                    warnings=list(notes.lines),
-                )
+                report = _fill_episode(rec, streams, writer, ep, cfg, notes, bar, digest.result, window_ns)
         finally:
             bar.close()
             streams.close()
     return _ingested(file, writer, cfg, choice, streams.sync.rows_emitted, report, notes.lines, t_start)
+
+
+def _fill_episode(
+    rec: Recording,
+    streams: _FileStreams,
+    writer: DatasetWriter,
+    ep: EpisodeWriter,
+    cfg: IngestConfig,
+    notes: _Notes,
+    bar: tqdm,
+    digest: Callable[[], tuple[str, int]],
+    window_ns: tuple[int, int] | None,
+) -> dict[str, Any]:
+    """The recording's rows into the open episode, its checks and its provenance; the sync report."""
+    n_warned = len(rec.warnings)
+    streams.feed(rec, ep, bar, window_ns)
+    for line in rec.warnings[n_warned:]:  # losses found while reading (salvage only)
+        notes.reader_warning(line)
+    report = streams.check_and_report(cfg, notes)
+    streams.extras(writer, ep, cfg, notes, rec)
+    sha256 = digest()[0]
+    _warn_if_source_changed(writer, ep.provenance["source"], sha256, notes)
+    ep.provenance.update(
+        sha256=sha256,
+        sync_report=report,
+        rates_hz={k: s["rate_hz"] for k, s in report["streams"].items()},
+        warnings=list(notes.lines),
+    )
+    return report
 
 
 def check_dataset_config(writer: DatasetWriter, cfg: IngestConfig) -> None:

@@ -19,7 +19,6 @@ identify it, so re-ingesting the same file with the same options is a no-op.
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -104,9 +103,8 @@ def _windows(path: Path, cfg: IngestConfig) -> tuple[list[tuple[int, int] | None
 
 def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progress: bool = True) -> list[IngestReport]:
     """Ingest one recording as one episode per segment (trimmed if asked) into `writer`."""
-    from irdp_data.ingest.pipeline import check_dataset_config, ingest_file
+    from irdp_data.ingest.pipeline import check_dataset_config
     from irdp_data.ingest.streams import source_digest
-    from irdp_data.store import DatasetWriter, copy_episode, open_dataset, stage_name
 
     path = Path(path)
     if not path.exists():
@@ -136,33 +134,43 @@ def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progre
             msg = f"skipped {path} segment {k}: already in {writer.target} as episode {stored[0]}"
             reports.append(IngestReport(str(path), "skipped", msg, episode=stored[0]))
             continue
-        stage = stage_name(writer.target, os.getpid())  # removed by the next writer if this process dies
-        try:
-            with DatasetWriter(stage) as sw:
-                report = ingest_file(
-                    path, sw, cfg, progress=progress, window_ns=window, image_size_wh=writer.image_size("camera0_rgb")
-                )
-            src = open_dataset(stage)
-            rows = slice(0, src.n_steps)
-            if cfg.trim_static:
-                ep = src.episode(0, ["timestamp", "tcp_pos", "wrench_world"])
-                rows = static_trim(
-                    ep["timestamp"], ep["tcp_pos"], ep["wrench_world"][:, :3], cfg.trim_speed_m_s, cfg.trim_force_n
-                )
-            t = np.asarray(src.arrays["timestamp"][rows])
-            prov = {**src.episode_info(0), "segment": segment, "time_range_s": [float(t[0]), float(t[-1])]}
-            if cfg.trim_static:
-                prov["trimmed_rows"] = [rows.start, src.n_steps - rows.stop]
-            copy_episode(src, 0, writer, provenance=prov, rows=rows)
-        finally:
-            shutil.rmtree(stage, ignore_errors=True)
-            stage.with_name(f".{stage.name}.lock").unlink(missing_ok=True)
-        episode = int(writer.attrs["n_episodes"]) - 1
-        n = rows.stop - rows.start
-        trim = f", trimmed {rows.start} + {src.n_steps - rows.stop} still rows" if cfg.trim_static else ""
-        msg = (
-            f"ingested {path} segment {k + 1}/{len(windows)}: episode {episode}, {n} steps, "
-            f"t {t[0]:.2f}..{t[-1]:.2f} s{trim}"
-        )
-        reports.append(IngestReport(str(path), "ingested", msg, n, episode, report.seconds, report.warnings, prov))
+        reports.append(_ingest_segment(path, writer, cfg, segment, window, progress))
     return reports
+
+
+def _ingest_segment(
+    path: Path, writer: Any, cfg: IngestConfig, segment: dict[str, Any], window: Any, progress: bool
+) -> IngestReport:
+    """One segment through the whole pipeline into a private stage, then its kept rows into `writer`."""
+    from irdp_data.ingest.batch import _remove_stage
+    from irdp_data.ingest.pipeline import ingest_file
+    from irdp_data.store import DatasetWriter, copy_episode, open_dataset, stage_name
+
+    stage = stage_name(writer.target, os.getpid())  # removed by the next writer if this process dies
+    try:
+        with DatasetWriter(stage) as sw:
+            report = ingest_file(
+                path, sw, cfg, progress=progress, window_ns=window, image_size_wh=writer.image_size("camera0_rgb")
+            )
+        src = open_dataset(stage)
+        rows = slice(0, src.n_steps)
+        if cfg.trim_static:
+            ep = src.episode(0, ["timestamp", "tcp_pos", "wrench_world"])
+            rows = static_trim(
+                ep["timestamp"], ep["tcp_pos"], ep["wrench_world"][:, :3], cfg.trim_speed_m_s, cfg.trim_force_n
+            )
+        t = np.asarray(src.arrays["timestamp"][rows])
+        prov = {**src.episode_info(0), "segment": segment, "time_range_s": [float(t[0]), float(t[-1])]}
+        if cfg.trim_static:
+            prov["trimmed_rows"] = [rows.start, src.n_steps - rows.stop]
+        copy_episode(src, 0, writer, provenance=prov, rows=rows)
+    finally:
+        _remove_stage(stage)
+    episode = int(writer.attrs["n_episodes"]) - 1
+    n = rows.stop - rows.start
+    trim = f", trimmed {rows.start} + {src.n_steps - rows.stop} still rows" if cfg.trim_static else ""
+    msg = (
+        f"ingested {path} segment {segment['index'] + 1}/{segment['of']}: episode {episode}, {n} steps, "
+        f"t {t[0]:.2f}..{t[-1]:.2f} s{trim}"
+    )
+    return IngestReport(str(path), "ingested", msg, n, episode, report.seconds, report.warnings, prov)
