@@ -425,11 +425,18 @@ def _dataset_settings(data: Path) -> dict[str, Any]:
     ingest = ds.attrs.get("ingest_config", {})
     out["wrench_mean_s"] = float(ingest.get("wrench_mean_s", 0.0) or 0.0)
     out["camera_size"] = None if ingest.get("image_size") else out.get("image_size")
-    for ep in eps:
-        m = re.search(r"_(\d+)(\.mcap|\.bag)?$", str(ep.get("source", "")))
-        if m:
-            out["seeds"].add(int(m.group(1)))
+    out["seeds"] = {seed for seed in map(_recorded_seed, eps) if seed is not None}
     return out
+
+
+def _recorded_seed(episode: dict[str, Any]) -> int | None:
+    """The sim seed of a dataset episode, from its recording's `irdp_sim` metadata record. Datasets
+    ingested before the ingest kept metadata fall back to the recorder's `<task>_<seed>` file name."""
+    if "metadata" in episode:
+        seed = (episode["metadata"].get("irdp_sim") or {}).get("seed")
+        return int(seed) if seed not in (None, "") else None
+    m = re.search(r"_(\d+)(\.mcap|\.bag)?$", str(episode.get("source", "")))
+    return int(m.group(1)) if m else None
 
 
 def results_markdown(summary: dict[str, Any]) -> str:

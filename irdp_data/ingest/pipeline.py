@@ -316,6 +316,7 @@ def _provenance(
         "ingest_config": config_to_dict(cfg),
         "ingested_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         **episode_labels(rec.metadata, cfg.task, cfg.success, cfg.tags),  # task, success, tags
+        "metadata": {name: dict(record) for name, record in rec.metadata.items()},  # what the recording says of itself
     }
 
 

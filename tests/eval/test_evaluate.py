@@ -81,8 +81,9 @@ def test_cli_refuses_seeds_that_were_recorded_and_bad_checkpoints(
 ) -> None:
     env = make_env("box_flip", seed=7, image_size=(32, 32), camera_rate_hz=CAMERA_RATE_HZ)
     env.task.max_duration_s = 0.3
-    record_episode(env, 7, tmp_path / "box_flip_00007.mcap")
-    ingest_files([tmp_path / "box_flip_00007.mcap"], tmp_path / "d.zarr", IngestConfig(), progress=False)
+    # a file name that does not carry the seed: the recording's irdp_sim metadata record does
+    record_episode(env, 7, tmp_path / "take_a.mcap")
+    ingest_files([tmp_path / "take_a.mcap"], tmp_path / "d.zarr", IngestConfig(), progress=False)
     rc = main(
         [
             "--checkpoint",
