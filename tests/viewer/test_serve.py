@@ -30,21 +30,26 @@ def _listening(proc: psutil.Process) -> list[tuple[str, int]]:
     return found
 
 
-def test_serve_binds_loopback_only_and_stops_cleanly(helix_dataset: tuple[Path, list]) -> None:
-    grpc_port, web_port = _free_port(), _free_port()
+def _viz_serve_cmd(dataset: Path, grpc_port: int, web_port: int) -> list[str]:
+    """`irdp-data viz DATASET --serve` through the real dispatcher, in a process of its own."""
     code = "import sys; from irdp_data.cli import run_cli; sys.exit(run_cli('irdp-data', '', {'viz': 'viewer.cli'}, sys.argv[1:]))"
-    cmd = [
+    return [
         sys.executable,
         "-c",
         code,
         "viz",
-        str(helix_dataset[0]),
+        str(dataset),
         "--serve",
         "--port",
         str(grpc_port),
         "--web-port",
         str(web_port),
     ]
+
+
+def test_serve_binds_loopback_only_and_stops_cleanly(helix_dataset: tuple[Path, list]) -> None:
+    grpc_port, web_port = _free_port(), _free_port()
+    cmd = _viz_serve_cmd(helix_dataset[0], grpc_port, web_port)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     ps = psutil.Process(proc.pid)
     try:
@@ -71,19 +76,7 @@ def test_serve_binds_loopback_only_and_stops_cleanly(helix_dataset: tuple[Path, 
 
 def test_a_killed_command_leaves_no_server_behind(helix_dataset: tuple[Path, list]) -> None:
     grpc_port, web_port = _free_port(), _free_port()
-    code = "import sys; from irdp_data.cli import run_cli; sys.exit(run_cli('irdp-data', '', {'viz': 'viewer.cli'}, sys.argv[1:]))"
-    cmd = [
-        sys.executable,
-        "-c",
-        code,
-        "viz",
-        str(helix_dataset[0]),
-        "--serve",
-        "--port",
-        str(grpc_port),
-        "--web-port",
-        str(web_port),
-    ]
+    cmd = _viz_serve_cmd(helix_dataset[0], grpc_port, web_port)
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ps = psutil.Process(proc.pid)
     children: list[psutil.Process] = []
