@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from safetensors.torch import load_file
+from synthetic import train_argv
 
 from irdp_data.config import load_config
 from irdp_data.errors import CheckpointError, ConfigError
@@ -123,11 +124,7 @@ def test_safetensors_header_matches_the_tensors(ckpt):
 
 
 def _train_cmd(data: Path, out: Path, tiny: dict, *extra: str) -> list[str]:
-    args = [sys.executable, "-m", "irdp_model.train", "--data", str(data), "--out", str(out), "--no-progress"]
-    for section, values in tiny.items():
-        for key, value in values.items():
-            args += ["--set", f"{section}.{key}={json.dumps(value)}"]
-    return args + list(extra)
+    return [sys.executable, "-m", "irdp_model.train", *train_argv(data, out, tiny, *extra)]
 
 
 def _steps(run: Path) -> list[int]:

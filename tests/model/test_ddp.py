@@ -8,6 +8,7 @@ import pytest
 import torch
 from ddp_worker import grads_for_global_batch
 from safetensors.torch import load_file
+from synthetic import train_argv
 
 
 @pytest.mark.parametrize(
@@ -46,9 +47,7 @@ def test_two_process_gloo_gradients_equal_single_process(tiny_dataset, tiny_over
 def test_torchrun_irdp_train_two_processes(tiny_dataset, tiny_overrides, tmp_path) -> None:
     """The whole loop under torchrun: both ranks step, rank 0 validates and writes checkpoints."""
     tiny_overrides["train"].update({"val_every": 2, "workers": 1})
-    args = ["--data", str(tiny_dataset), "--out", str(tmp_path / "run"), "--max-steps", "4", "--no-progress"]
-    for section, values in tiny_overrides.items():
-        args += [x for key, value in values.items() for x in ("--set", f"{section}.{key}={json.dumps(value)}")]
+    args = train_argv(tiny_dataset, tmp_path / "run", tiny_overrides, "--max-steps", "4")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [
         sys.executable,

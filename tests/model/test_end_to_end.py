@@ -1,6 +1,5 @@
 """Recording (MCAP, real writer) -> irdp-data ingest -> irdp-train -> Policy.load -> predict_chunk."""
 
-import json
 import sys
 from pathlib import Path
 
@@ -9,6 +8,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "data"))
 from recording_factory import write_recording  # noqa: E402
+from synthetic import train_argv  # noqa: E402
 
 from irdp_data.cli import main as data_main
 from irdp_data.store import open_dataset
@@ -26,9 +26,7 @@ def test_ingest_train_load_predict(tmp_path, tiny_overrides) -> None:
     ds = open_dataset(data)
     assert ds.n_episodes == 2
     tiny_overrides["window"].update({"image_hw": [24, 32], "crop_hw": [20, 28], "val_fraction": 0.5})
-    args = ["--data", str(data), "--out", str(tmp_path / "run"), "--max-steps", "3", "--no-progress"]
-    for section, values in tiny_overrides.items():
-        args += [x for key, value in values.items() for x in ("--set", f"{section}.{key}={json.dumps(value)}")]
+    args = train_argv(data, tmp_path / "run", tiny_overrides, "--max-steps", "3")
     assert train_main(args) == 0
     policy = Policy.load(tmp_path / "run" / "last")
     ep = ds.episode(1)

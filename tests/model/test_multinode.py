@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 from safetensors.torch import load_file
+from synthetic import train_argv
 
 # Two optimiser steps, each compared. From the third step on this tiny model amplifies float32
 # rounding: one process taking the same batch as two accumulated halves (no DDP at all) departs
@@ -79,9 +80,7 @@ def _single_process_reference(data: Path, out: Path, overrides: dict, world: int
 def test_two_node_torchrun_trains_as_one_process_with_the_doubled_batch(tiny_dataset, tiny_overrides, tmp_path) -> None:
     tiny_overrides["train"].update({"batch_size": 8, "max_steps": STEPS, "ckpt_every": 1})
     run_dir = tmp_path / "run"
-    args = ["--data", str(tiny_dataset), "--out", str(run_dir), "--max-steps", str(STEPS), "--no-progress"]
-    for section, values in tiny_overrides.items():
-        args += [x for key, value in values.items() for x in ("--set", f"{section}.{key}={json.dumps(value)}")]
+    args = train_argv(tiny_dataset, run_dir, tiny_overrides, "--max-steps", str(STEPS))
     endpoint, rdzv_id = f"127.0.0.1:{_free_port()}", f"irdp-test-{uuid.uuid4().hex[:8]}"
     env = {
         **os.environ,
