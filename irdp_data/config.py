@@ -19,7 +19,7 @@ import yaml
 
 from irdp_data.errors import ConfigError
 
-__all__ = ["load_config", "config_to_dict", "read_config_file", "save_config"]
+__all__ = ["load_config", "config_to_dict", "config_yaml", "read_config_file", "save_config"]
 
 T = TypeVar("T")
 
@@ -103,5 +103,10 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
 
 
+def config_yaml(cfg: Any) -> str:
+    """The whole (nested) dataclass config as YAML, fields in declaration order: a valid config file."""
+    return yaml.safe_dump(config_to_dict(cfg), sort_keys=False)
+
+
 def save_config(cfg: Any, path: str | Path) -> None:
-    Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+    Path(path).write_text(config_yaml(cfg))

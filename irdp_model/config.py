@@ -1,6 +1,7 @@
-"""The one configuration of a training run (window, model, diffusion, optimisation) and its presets.
+"""The one configuration of a training run (window, model, diffusion, optimisation).
 
-Resolution order: preset -> config file (YAML/TOML) -> `--set section.key=value` flags -> the
+The dataclass defaults are the `default` preset; the other presets are YAML files of what differs
+(irdp_model/presets/). Resolution order: preset -> config file (YAML/TOML) -> `--set section.key=value` flags -> the
 dedicated flags (`--max-steps`, `--seed`, ...). Validated by `irdp_data.config.load_config`, and
 saved resolved beside every checkpoint (`config.json`) and in the run folder (`config.yaml`).
 """
@@ -16,10 +17,11 @@ from irdp_data.config import load_config, read_config_file
 from irdp_data.errors import ConfigError
 from irdp_model.diffusion import DiffusionConfig
 from irdp_model.model import ModelConfig
+from irdp_model.presets import read_preset
 from irdp_model.rdp import RDPConfig
 from irdp_model.windows import WindowConfig
 
-__all__ = ["TrainConfig", "RunConfig", "PRESETS", "VARIANTS", "resolve_config", "deep_merge"]
+__all__ = ["TrainConfig", "RunConfig", "VARIANTS", "resolve_config", "deep_merge"]
 
 
 @dataclass
@@ -71,27 +73,6 @@ class RunConfig:
     rdp: RDPConfig = field(default_factory=RDPConfig)  # the RDP tokenizer (used when architecture == "rdp")
 
 
-# Presets. `default` is sized for this 2-core CPU (docs/training.md, benchmark table): the
-# sim's 96x96 frames resized to 72x72 and cropped to 64x64, a half-width ResNet-18 and a 4-layer
-# 192-wide transformer (a closed-loop step, GRU + 8 DDIM denoiser calls on the full horizon, cost
-# ~24 ms of one core, 256 wide ~40 ms; the incremental cache of irdp_model/inference.py now makes
-# it ~10 ms, benchmarks/inference.py). `paper` is the paper's model size (7 layers, 4 heads, 768 wide, full-width
-# ResNet-18) on the same image size; set window.image_hw / crop_hw for real camera data.
-PRESETS: dict[str, dict[str, Any]] = {
-    "default": {
-        "window": {"horizon": 16, "n_obs_steps": 2, "image_hw": [72, 72], "crop_hw": [64, 64]},
-        "model": {"d_model": 192, "n_layers": 4, "n_heads": 4, "vision_width": 32},
-        "diffusion": {"prediction": "v", "train_steps": 100, "inference_steps": 8},
-        "train": {"batch_size": 32, "max_steps": 3000, "lr": 3e-4},
-    },
-    "paper": {
-        "window": {"horizon": 16, "n_obs_steps": 2, "image_hw": [96, 96], "crop_hw": [84, 84]},
-        "model": {"d_model": 768, "n_layers": 7, "n_heads": 4, "vision_width": 64, "dropout": 0.1},
-        "diffusion": {"prediction": "v", "train_steps": 100, "inference_steps": 8},
-        "train": {"batch_size": 64, "max_steps": 60000, "lr": 1e-4, "warmup_steps": 1000},
-    },
-}
-
 # Variants of the paper's tables, as overrides on top of a preset (`--variant NAME`).
 VARIANTS: dict[str, dict[str, Any]] = {
     "implicitrdp": {},
@@ -129,15 +110,13 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def resolve_config(
-    preset: Literal["default", "paper"] | str = "default",
+    preset: str = "default",
     path: str | Path | None = None,
     overrides: dict[str, Any] | None = None,
     variant: str | None = None,
 ) -> RunConfig:
     """Preset, then the variant's overrides, then the file, then `overrides` (nested dicts)."""
-    if preset not in PRESETS:
-        raise ConfigError(f"--preset: expected one of {sorted(PRESETS)}, got {preset!r}")
-    data = copy.deepcopy(PRESETS[preset])
+    data = read_preset(preset)
     if variant is not None:
         if variant not in VARIANTS:
             raise ConfigError(f"--variant: expected one of {sorted(VARIANTS)}, got {variant!r}")

@@ -2,7 +2,8 @@
 
   irdp-train --data flip.zarr --out runs/flip                    # CPU-sized default preset
   irdp-train --preset paper --data flip.zarr --out runs/paper    # the paper's model size
-  irdp-train --config configs/paper.yaml --data flip.zarr --out runs/paper
+  irdp-train --preset paper --print-config > paper.yaml        # the whole resolved configuration
+  irdp-train --config paper.yaml --data flip.zarr --out runs/paper   # the same run, from the file
   irdp-train --data flip.zarr --out runs/flip --resume           # continues exactly where it stopped
   irdp-train --data flip.zarr --out /tmp/smoke --max-steps 20    # a quick smoke run
   irdp-train --variant dp --data flip.zarr --out runs/flip_dp    # the vision-only DP baseline
@@ -53,10 +54,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="irdp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--data", required=True, help="irdp Zarr dataset (made by irdp-data ingest)")
-    p.add_argument("--out", required=True, help="run folder (config, metrics, checkpoints)")
+    from irdp_model.presets import preset_names
+
+    p.add_argument("--data", default=None, help="irdp Zarr dataset (made by irdp-data ingest); required")
+    p.add_argument("--out", default=None, help="run folder (config, metrics, checkpoints); required")
     p.add_argument(
-        "--preset", default="default", choices=["default", "paper"], help="base configuration (default: CPU-sized)"
+        "--preset",
+        default="default",
+        choices=preset_names(),
+        help="base configuration, a file of irdp_model/presets/ (default: the dataclass defaults, CPU-sized)",
     )
     p.add_argument(
         "--variant",
@@ -106,6 +112,12 @@ def build_parser() -> argparse.ArgumentParser:
         "the end); Ctrl-C always saves it before stopping",
     )
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs still go to metrics.jsonl)")
+    p.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the resolved configuration (every field, YAML, a valid --config FILE) and exit; "
+        "needs no --data/--out",
+    )
     p.add_argument(
         "--wandb",
         default=None,
@@ -527,10 +539,19 @@ def main(argv: list[str] | None = None) -> int:
     # workers, other jobs): measured 10x slower steps on a loaded 2-core machine. Only effective
     # when torch is not imported yet (the console script, torchrun -m).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.print_config and (args.data is None or args.out is None):
+        parser.error("the following arguments are required: --data, --out")
 
     def body() -> int:
-        out = train(args, config_from_args(args))
+        cfg = config_from_args(args)
+        if args.print_config:
+            from irdp_data.config import config_yaml
+
+            print(config_yaml(cfg), end="")
+            return 0
+        out = train(args, cfg)
         if int(os.environ.get("RANK", "0")) == 0:
             print(f"checkpoint: {out}")
         return 0

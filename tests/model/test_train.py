@@ -9,9 +9,11 @@ import torch
 from safetensors.torch import load_file
 from synthetic import train_argv
 
-from irdp_data.config import read_config_file
-from irdp_model.config import PRESETS, VARIANTS, RunConfig, resolve_config
+from irdp_data.config import config_to_dict, read_config_file
+from irdp_data.errors import ConfigError
+from irdp_model.config import VARIANTS, RunConfig, resolve_config
 from irdp_model.policy import Policy, build_model
+from irdp_model.presets import PRESET_DIR, preset_names, read_preset
 from irdp_model.train import lr_factor, main
 
 
@@ -83,28 +85,47 @@ def test_cli_errors_are_one_line(tiny_dataset, tiny_overrides, tmp_path, capsys)
     assert "--resume" in capsys.readouterr().out
 
 
-def test_presets_variants_and_paper_yaml() -> None:
+def test_presets_variants_and_print_config(tmp_path, capsys) -> None:
     paper = resolve_config("paper")
     assert (paper.model.n_layers, paper.model.n_heads, paper.model.d_model) == (7, 4, 768)
     assert (paper.window.horizon, paper.window.n_obs_steps, paper.diffusion.train_steps) == (16, 2, 100)
-    yaml_path = Path(__file__).parents[2] / "configs" / "paper.yaml"
-    assert resolve_config("default", yaml_path) == paper
-    assert resolve_config("default", Path(__file__).parents[2] / "configs" / "default.yaml") == resolve_config(
-        "default"
-    )
-    for name in ("default.yaml", "paper.yaml"):  # "written out whole": every field of every section is there
-        written = read_config_file(Path(__file__).parents[2] / "configs" / name)
-        for section in fields(RunConfig):
-            value = getattr(RunConfig(), section.name)
-            if hasattr(value, "__dataclass_fields__"):
-                assert set(written[section.name]) == {f.name for f in fields(value)}, (name, section.name)
+    assert resolve_config("default") == RunConfig()  # the dataclass defaults are the default preset
+    assert preset_names() == ["default", "paper"]
+    # a preset file holds only what differs from the dataclass defaults: no default is written twice
+    defaults = config_to_dict(RunConfig())
+    for name in preset_names():
+        for section, values in read_preset(name).items():
+            for key, value in values.items():
+                assert value != defaults[section][key], (name, section, key)
+    # --print-config writes the whole configuration; as --config FILE it gives the same run as --preset
+    assert main(["--preset", "paper", "--print-config"]) == 0
+    printed = tmp_path / "paper.yaml"
+    printed.write_text(capsys.readouterr().out)
+    written = read_config_file(printed)
+    for section in fields(RunConfig):
+        value = getattr(RunConfig(), section.name)
+        if hasattr(value, "__dataclass_fields__"):
+            assert set(written[section.name]) == {f.name for f in fields(value)}, section.name
+    assert resolve_config("default", printed) == paper != RunConfig()
+    with pytest.raises(ConfigError, match="--preset: expected one of"):
+        resolve_config("tiny")
     tiny = {"model": {"d_model": 32, "n_layers": 1, "vision_width": 16, "unet_dims": [32, 64]}}
     for name in VARIANTS:
         cfg = resolve_config("default", None, tiny, variant=name)
         assert cfg.variant == name
         build_model(cfg)
-    assert set(PRESETS) == {"default", "paper"}
-    assert resolve_config("default") == RunConfig()  # the dataclass defaults are the default preset
+
+
+def test_presets_ship_as_package_data() -> None:
+    """An installed irdp-train --preset NAME reads the YAML files, so the wheel must carry them."""
+    import fnmatch
+    import tomllib
+
+    pyproject = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())
+    globs = pyproject["tool"]["setuptools"]["package-data"]["irdp_model.presets"]
+    assert (PRESET_DIR / "__init__.py").is_file()  # a package, so packages.find includes it
+    for path in PRESET_DIR.glob("*.yaml"):
+        assert any(fnmatch.fnmatch(path.name, g) for g in globs), path.name
 
 
 def test_lr_schedule() -> None:
