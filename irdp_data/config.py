@@ -3,15 +3,35 @@
 One way for every tool: `load_config(Cls, path, overrides)` where overrides are the flags the
 user actually gave (None means "not given"). Unknown keys and wrong types are a ConfigError that
 says what was expected and what was given.
+
+The command line of a tool is written from its dataclasses, so no default is written twice:
+
+    p = argparse.ArgumentParser(...)
+    add_config_options(p)                                   # --config FILE, --set KEY=VALUE
+    add_config_flags(p, EvalConfig, ["task", "trials"])     # a flag per field, help from its comment
+    add_config_flags(p, InferenceConfig, ["mode"], section="inference")
+    cfg = config_from_args(EvalConfig, p.parse_args())      # file -> --set -> the flags given
+
+A field's flag is `--name-with-dashes` (a bool defaulting to True: `--no-name`), its help the
+field's trailing comment (or `metadata["help"]`) followed by its default; `metadata` may also
+name the `flag`, a `parse` function for types argparse cannot read (a size "WxH") and a `metavar`.
+Flags not given leave the file's values alone (argparse.SUPPRESS).
 """
 
 from __future__ import annotations
 
+import argparse
+import copy
 import dataclasses
+import functools
+import inspect
+import io
 import json
+import tokenize
 import tomllib
 import types
 import typing
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -19,7 +39,20 @@ import yaml
 
 from irdp_data.errors import ConfigError
 
-__all__ = ["load_config", "config_to_dict", "config_yaml", "read_config_file", "save_config"]
+__all__ = [
+    "load_config",
+    "config_to_dict",
+    "config_yaml",
+    "read_config_file",
+    "save_config",
+    "deep_merge",
+    "set_overrides",
+    "add_config_options",
+    "add_config_flags",
+    "flag_overrides",
+    "config_from_args",
+    "field_comments",
+]
 
 T = TypeVar("T")
 
@@ -110,3 +143,170 @@ def config_yaml(cfg: Any) -> str:
 
 def save_config(cfg: Any, path: str | Path) -> None:
     Path(path).write_text(config_yaml(cfg))
+
+
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`over` on top of `base`, section by section (nested dicts merge, everything else replaces)."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def set_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """`--set` items "section.key=value" (or "key=value"; values in YAML syntax) -> nested dict."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key or "" in key.split("."):
+            raise ConfigError(f"--set: expected SECTION.KEY=VALUE or KEY=VALUE, got {item!r}")
+        node = out
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set: {key!r} sets a key inside a value given by another --set")
+        try:
+            node[leaf] = yaml.safe_load(value)
+        except yaml.YAMLError as err:
+            raise ConfigError(f"--set {item!r}: cannot parse the value: {' '.join(str(err).split())}") from None
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The command line written from the dataclasses
+
+
+def add_config_options(parser: argparse.ArgumentParser, sections: str = "") -> None:
+    """--config FILE and --set KEY=VALUE, the same on every tool."""
+    where = f" ({sections})" if sections else ""
+    parser.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help=f"YAML/TOML file of settings{where}; the flags and --set override it",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting (YAML syntax; section.key inside a section), repeatable",
+    )
+
+
+@functools.cache
+def field_comments(cls: type) -> dict[str, str]:
+    """The trailing `# comment` of each field of a dataclass, from its source (empty if unavailable)."""
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    out: dict[str, str] = {}
+    line: list[tokenize.TokenInfo] = []
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type in (tokenize.NEWLINE, tokenize.ENDMARKER):  # the end of a logical line
+            words = [t for t in line if t.type not in (tokenize.COMMENT, tokenize.NL)]
+            comments = [t.string.lstrip("#").strip() for t in line if t.type == tokenize.COMMENT]
+            if len(words) > 1 and words[0].string in names and words[1].string == ":" and comments:
+                out[words[0].string] = " ".join(comments)
+            line = []
+        elif tok.type not in (tokenize.INDENT, tokenize.DEDENT):
+            line.append(tok)
+    return out
+
+
+_DEST = "config:"  # marks the argparse destinations of config fields among a tool's other flags
+
+
+def _dest(section: str | None, name: str) -> str:
+    return f"{_DEST}{section}.{name}" if section else f"{_DEST}{name}"
+
+
+def _show_default(value: Any) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, (list, tuple)):
+        return ",".join(map(str, value))
+    return str(value) if value != "" else "''"
+
+
+def add_config_flags(
+    parser: argparse.ArgumentParser | Any, cls: type, names: Sequence[str] | None = None, section: str | None = None
+) -> None:
+    """A flag for each field of `cls` in `names` (default: every field), into `section` of the config."""
+    hints = typing.get_type_hints(cls)
+    comments = field_comments(cls)
+    by_name = {f.name: f for f in dataclasses.fields(cls)}
+    for name in names if names is not None else list(by_name):
+        f = by_name[name]
+        meta, tp = f.metadata, hints[name]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        text = meta.get("help") or comments.get(name, "")
+        kwargs: dict[str, Any] = {"dest": _dest(section, name), "default": argparse.SUPPRESS}
+        if tp is bool:
+            flag = meta.get("flag") or ("--no-" if default else "--") + name.replace("_", "-")
+            kwargs.update(action="store_const", const=not default)
+            kwargs["help"] = text
+        else:
+            flag = meta.get("flag") or "--" + name.replace("_", "-")
+            metavar = meta.get("metavar") or flag.lstrip("-").upper().replace("-", "_")
+            kwargs.update(type=meta.get("parse") or _scalar_type(cls, name, tp), metavar=metavar)
+            choices = _choices(tp)
+            if choices:
+                kwargs.update(choices=choices, metavar=meta.get("metavar") or "{" + ",".join(map(str, choices)) + "}")
+            shown = "required" if meta.get("required") else f"default: {_show_default(default)}"
+            kwargs["help"] = f"{text} ({shown})"
+        parser.add_argument(flag, **kwargs)
+
+
+def _choices(tp: Any) -> list[Any] | None:
+    if typing.get_origin(tp) is typing.Literal:
+        return list(typing.get_args(tp))
+    return None
+
+
+def _scalar_type(cls: type, name: str, tp: Any) -> Callable[[str], Any]:
+    """The argparse type of a field: int / float / str, or the one non-None member of an Optional."""
+    if typing.get_origin(tp) is typing.Literal:
+        return type(typing.get_args(tp)[0])
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(members) == 1:
+            return _scalar_type(cls, name, members[0])
+    if tp in (int, float, str):
+        return tp
+    raise TypeError(f"{cls.__name__}.{name}: a {tp} field needs metadata['parse'] to be a flag")
+
+
+def flag_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The flags of `add_config_flags` the user gave, as a nested dict ({section: {name: value}})."""
+    out: dict[str, Any] = {}
+    for dest, value in vars(args).items():
+        if not dest.startswith(_DEST):
+            continue
+        *parents, leaf = dest.removeprefix(_DEST).split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return out
+
+
+def config_from_args(cls: type[T], args: argparse.Namespace, extra: dict[str, Any] | None = None) -> T:
+    """--config FILE, then --set, then `extra` (hand-made overrides), then the flags given; validated."""
+    data = read_config_file(args.config) if getattr(args, "config", None) else {}
+    data = deep_merge(data, set_overrides(getattr(args, "set", [])))
+    data = deep_merge(data, extra or {})
+    data = deep_merge(data, flag_overrides(args))
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if f.metadata.get("required") and f.name not in data:
+            flag = f.metadata.get("flag") or "--" + f.name.replace("_", "-")
+            raise ConfigError(f"{flag}: required (or `{f.name}:` in --config)")
+    return _from_dict(cls, data)

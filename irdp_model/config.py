@@ -8,12 +8,11 @@ saved resolved beside every checkpoint (`config.json`) and in the run folder (`c
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from irdp_data.config import load_config, read_config_file
+from irdp_data.config import deep_merge, load_config, read_config_file
 from irdp_data.errors import ConfigError
 from irdp_model.diffusion import DiffusionConfig
 from irdp_model.model import ModelConfig
@@ -97,16 +96,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "diffusion": {"prediction": "eps"},
     },
 }
-
-
-def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = deep_merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
 
 
 def resolve_config(

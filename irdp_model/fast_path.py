@@ -25,17 +25,14 @@ from __future__ import annotations
 
 import copy
 import warnings
-from typing import Literal
 
 import torch
 from torch import nn
 
 from irdp_data.errors import ConfigError
+from irdp_model.inference_config import FAST_PATHS, FastPath
 
 __all__ = ["FAST_PATHS", "FastPath", "PackedWeight", "convert_policy", "convert_module"]
-
-FastPath = Literal["none", "int8", "fp16"]
-FAST_PATHS = ("none", "int8", "fp16")
 
 
 _LINEAR = torch._C._nn.linear  # what F.linear is

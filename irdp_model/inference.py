@@ -53,14 +53,14 @@ steps): the paper's attention figure (`Runner.attention`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import torch
 
 from irdp_data.errors import ConfigError
 from irdp_model.diffusion import ddim_sample
-from irdp_model.fast_path import FAST_PATHS, convert_policy
+from irdp_model.fast_path import convert_policy
+from irdp_model.inference_config import InferenceConfig
 from irdp_model.model import CausalTransformerDenoiser, SlowContext
 from irdp_model.policy import ActionChunk, Policy, chunk_wrench_rows
 
@@ -75,40 +75,6 @@ __all__ = [
     "make_runner",
     "chunk_wrench_rows",
 ]
-
-
-@dataclass
-class InferenceConfig:
-    """How a policy is executed in closed loop."""
-
-    mode: Literal["auto", "closed_loop", "receding"] = "auto"  # auto: Alg. 1 for SSL models, receding horizon otherwise
-    exec_horizon: int = 6  # h_e: control steps per chunk before the slow loop refreshes (paper: 0.6 s at 10 Hz)
-    latency_steps: int = 1  # l: executed row = h_o - 1 + i + l (1: the target for the next control instant)
-    seed: int = 0  # seeds the initial-noise generator at every reset (same seed, same rollout)
-    record_attention: bool = False  # keep first-layer attention to visual vs force tokens per step
-    incremental: bool = True  # run the denoiser only on prefix rows whose inputs changed (transformer; see above)
-    fast_path: str = (
-        "none"  # int8 / fp16: the denoiser's linear layers on a converted copy (irdp_model/fast_path.py); none: fp32
-    )
-
-    def __post_init__(self) -> None:
-        if self.mode not in ("auto", "closed_loop", "receding"):
-            raise ConfigError(f"inference.mode: expected auto, closed_loop or receding, got {self.mode!r}")
-        if self.exec_horizon < 1:
-            raise ConfigError(f"inference.exec_horizon: expected >= 1, got {self.exec_horizon}")
-        if self.latency_steps < 0:
-            raise ConfigError(f"inference.latency_steps: expected >= 0, got {self.latency_steps}")
-        if self.fast_path not in FAST_PATHS:
-            raise ConfigError(f"inference.fast_path: expected one of {', '.join(FAST_PATHS)}, got {self.fast_path!r}")
-
-    def check(self, horizon: int, n_obs_steps: int) -> None:
-        """The last row used, h_o - 1 + (h_e - 1) + l, must lie inside the chunk."""
-        last = n_obs_steps + self.exec_horizon - 2 + self.latency_steps
-        if last >= horizon:
-            raise ConfigError(
-                f"inference: expected h_o + h_e + l - 1 <= horizon {horizon}, got h_o={n_obs_steps}, "
-                f"h_e={self.exec_horizon}, l={self.latency_steps}"
-            )
 
 
 @dataclass

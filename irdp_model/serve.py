@@ -3,23 +3,24 @@
     irdp-serve --checkpoint runs/flip/last                       # tcp://127.0.0.1:5555
     irdp-serve --checkpoint runs/flip/last --port 0 --force-limit 25 --max-step 0.02 \\
                --workspace 0.2,-0.4,0.0,0.8,0.4,0.5
+    irdp-serve --config serve.yaml --set inference.exec_horizon=4   # settings from a file (ServeConfig)
 
 The server owns the runner (consistent inference for SSL models, its caches and its seeded noise),
 so a robot loop only sends observation rows and receives targets (`irdp_model.client`; the wire
 format and the choice of transport are described there). One request is served at a time: a
 second client would interleave with the first's episode, so run one robot per server.
 
-Safety the server enforces on every step (each can be switched off with 0 / "none"):
+Safety the server enforces on every step (SafetyConfig; each can be switched off with 0 / "none",
+the defaults are in --help):
   --force-limit N   the observed force |F| [N] above which the episode stops: the reply is a
                     safety_stop carrying the observed pose to hold, and every act after it is
-                    refused until the client resets (default 50 N)
+                    refused until the client resets
   --workspace B     target positions are clipped into the box xmin,ymin,zmin,xmax,ymax,zmax [m]
-                    in the world/base frame (default: none)
+                    in the world/base frame
   --max-step M      a target further than M [m] from the observed TCP position is pulled back
                     along the same direction to M: the largest move commanded per 10 Hz period
-                    (default 0.05 m)
   --max-turn R      a target orientation more than R [rad] from the observed one is turned back
-                    (slerp) to R (default: off)
+                    (slerp) to R
 A reply says which limits changed the target (`limited`). A request that cannot be read (not
 msgpack, a wrong protocol version, a missing field) gets an error reply naming what was wrong,
 and the server keeps serving.
@@ -36,7 +37,7 @@ import os
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -44,21 +45,34 @@ import numpy as np
 from irdp_data.cli import guarded
 from irdp_data.errors import ConfigError, IrdpError
 from irdp_model.client import PROTOCOL_VERSION, decode_array, encode_array, pack, unpack
+from irdp_model.inference_config import InferenceConfig
 
-__all__ = ["SafetyConfig", "PolicyServer", "build_parser", "main"]
+__all__ = ["SafetyConfig", "ServeConfig", "PolicyServer", "build_parser", "run", "main"]
 
 HELP = "serve a checkpoint's runner to a robot-side client (ZeroMQ, loopback by default)"
+
+
+def _off_if_zero(text: str) -> float | None:
+    """A limit flag's value: 0 switches the limit off."""
+    value = float(text)
+    return None if value == 0 else value
 
 
 @dataclass(frozen=True)
 class SafetyConfig:
     """Limits the server applies to every step; None switches one off."""
 
-    force_limit_n: float | None = 50.0  # |F| of the observed wrench above which the episode stops
+    force_limit_n: float | None = field(
+        default=50.0, metadata={"flag": "--force-limit", "parse": _off_if_zero}
+    )  # stop the episode above this observed |F| in N (0: off)
     workspace_min_m: tuple[float, float, float] | None = None  # target positions are clipped into [min, max]
     workspace_max_m: tuple[float, float, float] | None = None
-    max_step_m: float | None = 0.05  # largest distance from the observed TCP position to the target
-    max_turn_rad: float | None = None  # largest rotation from the observed TCP orientation to the target
+    max_step_m: float | None = field(
+        default=0.05, metadata={"flag": "--max-step", "parse": _off_if_zero}
+    )  # largest target distance from the observed TCP position per step in m (0: off)
+    max_turn_rad: float | None = field(
+        default=None, metadata={"flag": "--max-turn", "parse": _off_if_zero}
+    )  # largest target rotation from the observed TCP orientation per step in rad (0: off)
 
     def __post_init__(self) -> None:
         if self.force_limit_n is not None and not self.force_limit_n > 0:
@@ -303,66 +317,68 @@ class PolicyServer:
 # CLI
 
 
-def _optional(value: float) -> float | None:
-    return None if value == 0 else value
+@dataclass
+class ServeConfig:
+    """One server: what it holds, where it listens, how it runs the policy and the limits it enforces."""
+
+    checkpoint: str = field(default="", metadata={"required": True})  # checkpoint folder (e.g. runs/flip/last)
+    host: str = "127.0.0.1"  # address to listen on (127.0.0.1: loopback only)
+    port: int = 5555  # TCP port (0: a free port, printed at start)
+    device: str = "cpu"  # torch device
+    threads: int = 0  # torch threads (0: torch's default)
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
-def _workspace(text: str | None) -> tuple[Any, Any]:
-    if text is None or text.lower() == "none":
-        return None, None
+SERVE_INFERENCE_FLAGS = ("mode", "exec_horizon", "latency_steps", "seed", "fast_path")
+
+
+def _workspace(text: str | None) -> dict[str, Any]:
+    """--workspace xmin,ymin,zmin,xmax,ymax,zmax (or none) -> the two SafetyConfig corners."""
+    if text is None:
+        return {}
+    if text.lower() == "none":
+        return {"workspace_min_m": None, "workspace_max_m": None}
     try:
         v = [float(x) for x in text.split(",")]
     except ValueError:
         v = []
     if len(v) != 6 or not all(math.isfinite(x) for x in v):
         raise ConfigError(f"--workspace: expected xmin,ymin,zmin,xmax,ymax,zmax in metres, got {text!r}")
-    return tuple(v[:3]), tuple(v[3:])
+    return {"workspace_min_m": v[:3], "workspace_max_m": v[3:]}
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from irdp_data.config import add_config_flags, add_config_options
+
     p = argparse.ArgumentParser(
         prog="irdp-serve", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--checkpoint", required=True, help="checkpoint folder (e.g. runs/flip/last)")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: loopback only)")
-    p.add_argument("--port", type=int, default=5555, help="TCP port (default 5555; 0: a free port, printed at start)")
+    add_config_options(p, "ServeConfig's fields, sections `inference:` and `safety:`")
+    add_config_flags(p, ServeConfig, ["checkpoint", "host", "port"])
+    add_config_flags(p, InferenceConfig, SERVE_INFERENCE_FLAGS, section="inference")
+    add_config_flags(p, SafetyConfig, ["force_limit_n"], section="safety")
     p.add_argument(
-        "--mode",
-        choices=("auto", "closed_loop", "receding"),
-        default="auto",
-        help="auto: consistent inference for SSL models, receding horizon otherwise",
+        "--workspace", default=None, help="clip targets into xmin,ymin,zmin,xmax,ymax,zmax in m (default: none, off)"
     )
-    p.add_argument(
-        "--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)"
-    )
-    p.add_argument(
-        "--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1: the next control instant)"
-    )
-    p.add_argument("--seed", type=int, default=0, help="noise seed used when a client resets without one (default 0)")
-    p.add_argument(
-        "--force-limit",
-        type=float,
-        default=50.0,
-        help="stop the episode above this observed |F| in N (default 50; 0: off)",
-    )
-    p.add_argument(
-        "--workspace", default=None, help="clip targets into xmin,ymin,zmin,xmax,ymax,zmax in m (default: off)"
-    )
-    p.add_argument(
-        "--max-step",
-        type=float,
-        default=0.05,
-        help="largest target distance from the observed TCP per step in m (default 0.05; 0: off)",
-    )
-    p.add_argument(
-        "--max-turn",
-        type=float,
-        default=0.0,
-        help="largest target rotation from the observed TCP per step in rad (default 0: off)",
-    )
-    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    add_config_flags(p, SafetyConfig, ["max_step_m", "max_turn_rad"], section="safety")
+    add_config_flags(p, ServeConfig, ["device", "threads"])
     return p
+
+
+def run(cfg: ServeConfig) -> int:
+    """Load the checkpoint and serve until Ctrl-C."""
+    if cfg.threads > 0:
+        import torch
+
+        torch.set_num_threads(cfg.threads)
+    server = PolicyServer.from_checkpoint(cfg.checkpoint, cfg.inference, cfg.safety, cfg.device)
+    t0 = time.perf_counter()
+    try:
+        server.serve(cfg.host, cfg.port)
+    except KeyboardInterrupt:
+        print(f"irdp-serve: stopped after {server.served} steps in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -370,26 +386,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
-        from irdp_model.inference import InferenceConfig
+        from irdp_data.config import config_from_args
 
-        if args.threads > 0:
-            import torch
-
-            torch.set_num_threads(args.threads)
-        lo, hi = _workspace(args.workspace)
-        safety = SafetyConfig(_optional(args.force_limit), lo, hi, _optional(args.max_step), _optional(args.max_turn))
-        inference = InferenceConfig(
-            mode=args.mode, exec_horizon=args.exec_horizon, latency_steps=args.latency, seed=args.seed
-        )
-        server = PolicyServer.from_checkpoint(args.checkpoint, inference, safety, args.device)
-        t0 = time.perf_counter()
-        try:
-            server.serve(args.host, args.port)
-        except KeyboardInterrupt:
-            print(
-                f"irdp-serve: stopped after {server.served} steps in {time.perf_counter() - t0:.0f} s", file=sys.stderr
-            )
-        return 0
+        return run(config_from_args(ServeConfig, args, {"safety": _workspace(args.workspace)}))
 
     return guarded(body)
 

@@ -29,8 +29,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from irdp_data.cli import guarded
 from irdp_data.errors import ConfigError
 
@@ -54,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="irdp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    from irdp_data.config import add_config_options
     from irdp_model.presets import preset_names
 
     p.add_argument("--data", default=None, help="irdp Zarr dataset (made by irdp-data ingest); required")
@@ -70,16 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp, "
         "rdp (RDP: tokenizer then latent diffusion, in one run; see irdp_model/rdp_train.py)",
     )
-    p.add_argument(
-        "--config", default=None, help="YAML/TOML file with sections window/model/diffusion/train over the preset"
-    )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override one value (YAML syntax), repeatable: --set model.d_model=128",
-    )
+    add_config_options(p, "sections window, model, diffusion, train, rdp over the preset; e.g. --set model.d_model=128")
     p.add_argument("--max-steps", type=int, default=None, help="optimiser steps in the whole run")
     p.add_argument("--batch-size", type=int, default=None, help="global batch size")
     p.add_argument("--seed", type=int, default=None, help="seed of split, data order, augmentation, noise and init")
@@ -127,22 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _set_overrides(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or "." not in key:
-            raise ConfigError(f"--set: expected SECTION.KEY=VALUE, got {item!r}")
-        node = out
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = yaml.safe_load(value)
-    return out
-
-
 def config_from_args(args: argparse.Namespace) -> Any:
-    from irdp_model.config import deep_merge, resolve_config
+    from irdp_data.config import deep_merge, set_overrides
+    from irdp_model.config import resolve_config
 
     flags = {
         "max_steps": args.max_steps,
@@ -155,7 +132,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         "success_only": args.success_only or None,
         "any_task": args.any_task or None,
     }
-    overrides = deep_merge(_set_overrides(args.set), {"train": {k: v for k, v in flags.items() if v is not None}})
+    overrides = deep_merge(set_overrides(args.set), {"train": {k: v for k, v in flags.items() if v is not None}})
     return resolve_config(args.preset, args.config, overrides, args.variant)
 
 

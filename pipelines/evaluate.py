@@ -40,7 +40,7 @@ import os
 import re
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,7 @@ import numpy as np
 from irdp_data.cli import guarded
 from irdp_data.compliance import StiffnessParams
 from irdp_data.errors import ConfigError
+from irdp_model.inference_config import InferenceConfig
 
 __all__ = [
     "EvalConfig",
@@ -72,28 +73,39 @@ DEFAULT_SEED_BASE = 1_000_000
 RECORDER_JPEG_QUALITY = 90  # pipelines.sim.record.JPEG_QUALITY (kept here so --help stays light)
 
 
+def _size(text: str) -> tuple[int, int]:
+    from pipelines.sim.record_cli import parse_image_size
+
+    return parse_image_size(text)
+
+
 @dataclass
 class EvalConfig:
-    """One evaluation: task, trials and how the policy is executed."""
+    """One evaluation: task, trials and how the policy is executed (the flags of irdp-eval are these fields)."""
 
-    task: str = "box_flip"  # box_flip, switch_toggle or hole_insert
-    trials: int = 20  # trials from seeds seed_base .. seed_base + trials - 1
-    seed_base: int = DEFAULT_SEED_BASE  # first evaluation seed (must not be a recorded seed)
-    method: str = ""  # label in the tables (default: the checkpoint's variant)
-    mode: str = "auto"  # auto (Alg. 1 for SSL models, else receding horizon), closed_loop or receding
-    exec_horizon: int = 6  # h_e: steps per chunk (paper: 0.6 s)
-    latency_steps: int = 1  # l in Alg. 1
-    fast_path: str = "none"  # int8 / fp16 denoiser weights (irdp_model/fast_path.py); none: fp32
-    camera_size: tuple[int, int] | None = None  # rendered (width, height); None: the dataset's recording, else 128x128
-    image_size: tuple[int, int] | None = (
-        None  # stored (width, height) the policy was trained on; None: from the dataset
-    )
+    task: str = field(default="box_flip", metadata={"required": True})  # box_flip, switch_toggle or hole_insert
+    trials: int = 20  # number of trials, seeds seed_base .. seed_base + trials - 1 (the paper runs 20)
+    seed_base: int = DEFAULT_SEED_BASE  # first trial seed (must not be a recorded seed; irdp-sim record uses 0, 1, ...)
+    method: str = ""  # label in the tables ('': the checkpoint's variant)
+    inference: InferenceConfig = field(
+        default_factory=InferenceConfig
+    )  # mode, h_e, l, fast path (irdp_model/inference_config.py)
+    camera_size: tuple[int, int] | None = field(
+        default=None, metadata={"parse": _size, "metavar": "WxH"}
+    )  # rendered WIDTHxHEIGHT (none: the dataset's recording, else 128x128)
+    image_size: tuple[int, int] | None = field(
+        default=None, metadata={"parse": _size, "metavar": "WxH"}
+    )  # policy image WIDTHxHEIGHT as stored by the ingest (none: the dataset's)
     jpeg_quality: int = RECORDER_JPEG_QUALITY  # 0 skips the JPEG round trip
-    wrench_mean_s: float = 0.0  # causal mean window of the ingest (read from --data when given)
+    wrench_mean_s: float = field(
+        default=0.0, metadata={"flag": "--wrench-mean"}
+    )  # ingest --wrench-mean window in s (read from --data when given)
     strip_trials: int = 3  # rollouts shown in strip.png (successes and failures first)
-    plots: bool = True  # write the per-trial wrench PNGs, the strip and the attention figure
-    rerun: bool = False  # write rollout.rrd of the first trial
-    max_seconds: float | None = None  # shorter time limit than the task's (smoke runs); None: the task's
+    plots: bool = field(
+        default=True, metadata={"help": "skip PNGs (wrench curves, strip, attention)"}
+    )  # write the per-trial wrench PNGs, the strip and the attention figure
+    rerun: bool = False  # also write rollout.rrd of the first trial
+    max_seconds: float | None = None  # trial time limit in s if shorter than the task's (smoke runs; none: the task's)
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -467,17 +479,17 @@ def _policy_facts(
     checkpoint: str | Path | None, cfg: EvalConfig, server: str | None, device: str
 ) -> tuple[Any, dict[str, Any]]:
     """(runner, what the evaluation needs to know of the policy), in-process or from the server."""
-    from irdp_model.inference import InferenceConfig, make_runner
+    from irdp_model.inference import make_runner
 
     if server is not None:
         from irdp_model.client import PolicyClient
 
-        if cfg.fast_path != "none":
+        if cfg.inference.fast_path != "none":
             raise ConfigError("--fast-path: not with --server (the server's runner runs the policy)")
         runner = ServedRunner(PolicyClient(server, timeout_s=30.0))
         info = runner.info
         inf = info["inference"]
-        mine = {"mode": cfg.mode, "exec_horizon": cfg.exec_horizon, "latency_steps": cfg.latency_steps}
+        mine = {k: getattr(cfg.inference, k) for k in ("mode", "exec_horizon", "latency_steps")}
         theirs = {k: inf[k] for k in mine}
         if mine != theirs:
             raise ConfigError(
@@ -498,14 +510,7 @@ def _policy_facts(
         raise ConfigError("irdp-eval: expected --checkpoint (or --server)")
     policy = Policy.load(checkpoint, device)
     has_attention = bool(policy.model.attention_modules())
-    inf = InferenceConfig(
-        mode=cfg.mode,
-        exec_horizon=cfg.exec_horizon,
-        latency_steps=cfg.latency_steps,  # type: ignore[arg-type]
-        record_attention=cfg.plots and has_attention,
-        fast_path=cfg.fast_path,
-    )
-    runner = make_runner(policy, inf)
+    runner = make_runner(policy, replace(cfg.inference, record_attention=cfg.plots and has_attention))
     return runner, {
         "wrench_key": policy.config.window.wrench_key,
         "variant": policy.config.variant,
@@ -589,9 +594,9 @@ def evaluate(
         "variant": facts["variant"],
         "server": facts["server"],
         "mode": mode,
-        "exec_horizon": cfg.exec_horizon,
-        "latency_steps": cfg.latency_steps,
-        "fast_path": cfg.fast_path,
+        "exec_horizon": cfg.inference.exec_horizon,
+        "latency_steps": cfg.inference.latency_steps,
+        "fast_path": cfg.inference.fast_path,
         "n_trials": len(trials),
         "n_success": sum(t.success for t in trials),
         "n_failure_force": sum(t.failure and "force" in t.reason for t in trials),
@@ -620,15 +625,24 @@ def evaluate(
 # CLI
 
 
-def _size(text: str | None) -> tuple[int, int] | None:
-    if text is None:
-        return None
-    from pipelines.sim.record_cli import parse_image_size
-
-    return parse_image_size(text)
+_EVAL_FLAGS = (
+    "task",
+    "trials",
+    "seed_base",
+    "method",
+    "camera_size",
+    "image_size",
+    "wrench_mean_s",
+    "max_seconds",
+    "plots",
+    "rerun",
+)
+INFERENCE_FLAGS = ("mode", "exec_horizon", "latency_steps", "fast_path")  # the InferenceConfig fields given as flags
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from irdp_data.config import add_config_flags, add_config_options
+
     p = argparse.ArgumentParser(
         prog="irdp-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -639,46 +653,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ENDPOINT",
         help="run the policy of a running irdp-serve instead, e.g. tcp://127.0.0.1:5555",
     )
-    p.add_argument("--task", required=True, help="box_flip, switch_toggle or hole_insert")
-    p.add_argument("--trials", type=int, default=20, help="number of trials (default 20, as the paper)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument(
         "--data", type=Path, default=None, help="the training dataset: camera/image size, wrench window, recorded seeds"
     )
-    p.add_argument(
-        "--seed-base", type=int, default=DEFAULT_SEED_BASE, help=f"first trial seed (default {DEFAULT_SEED_BASE})"
-    )
-    p.add_argument("--method", default="", help="label in the tables (default: the checkpoint's variant)")
-    p.add_argument(
-        "--mode",
-        choices=("auto", "closed_loop", "receding"),
-        default="auto",
-        help="auto: consistent inference for SSL models, RDP's slow-fast loop for RDP, receding horizon otherwise",
-    )
-    p.add_argument(
-        "--exec-horizon", type=int, default=6, help="h_e: steps per chunk before the slow loop refreshes (default 6)"
-    )
-    p.add_argument("--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1)")
-    p.add_argument(
-        "--fast-path",
-        choices=("none", "int8", "fp16"),
-        default="none",
-        help="denoiser linear layers for inference: int8 (1/4 the weight bytes) or fp16 (1/2), CPU only; "
-        "none: fp32 (default). Trade-off measured in docs/evaluation.md",
-    )
-    p.add_argument("--camera-size", default=None, help="rendered WIDTHxHEIGHT (default: the dataset's, else 128x128)")
-    p.add_argument(
-        "--image-size", default=None, help="policy image WIDTHxHEIGHT as stored by the ingest (default: the dataset's)"
-    )
-    p.add_argument(
-        "--wrench-mean", type=float, default=0.0, help="ingest --wrench-mean window in s (read from --data when given)"
-    )
-    p.add_argument(
-        "--max-seconds", type=float, default=None, help="trial time limit if shorter than the task's (smoke runs)"
-    )
-    p.add_argument("--no-plots", action="store_true", help="skip PNGs (wrench curves, strip, attention)")
-    p.add_argument("--rerun", action="store_true", help="also write rollout.rrd of the first trial")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    add_config_options(p, "EvalConfig's fields, the inference ones in a section `inference:`")
+    add_config_flags(p, EvalConfig, _EVAL_FLAGS)
+    add_config_flags(p, InferenceConfig, INFERENCE_FLAGS, section="inference")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (default 0: torch's default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -689,31 +671,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from irdp_data.config import config_from_args
         from pipelines.sim.tasks import get_task
 
-        get_task(args.task)
+        cfg = config_from_args(EvalConfig, args)
+        get_task(cfg.task)
         if (args.checkpoint is None) == (args.server is None):
             raise ConfigError("irdp-eval: expected exactly one of --checkpoint and --server")
         if args.threads > 0:
             import torch
 
             torch.set_num_threads(args.threads)
-        cfg = EvalConfig(
-            task=args.task,
-            trials=args.trials,
-            seed_base=args.seed_base,
-            method=args.method,
-            mode=args.mode,
-            exec_horizon=args.exec_horizon,
-            latency_steps=args.latency,
-            fast_path=args.fast_path,
-            camera_size=_size(args.camera_size),
-            image_size=_size(args.image_size),
-            wrench_mean_s=args.wrench_mean,
-            plots=not args.no_plots,
-            rerun=args.rerun,
-            max_seconds=args.max_seconds,
-        )
         s = evaluate(args.checkpoint, cfg, args.out, data=args.data, progress=not args.no_progress, server=args.server)
         print(
             f"{s['method']} on {s['task']}: {s['n_success']}/{s['n_trials']} successes "

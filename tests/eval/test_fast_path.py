@@ -57,7 +57,13 @@ def test_packed_weight_is_linear_only_and_bad_kinds_are_refused() -> None:
 
 def test_irdp_eval_fast_path_flag(tmp_path: Path, tiny_checkpoint: Path, capsys) -> None:
     cfg = EvalConfig(
-        task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.3, plots=False, fast_path="int8"
+        task="box_flip",
+        trials=1,
+        seed_base=500,
+        camera_size=(32, 32),
+        max_seconds=0.3,
+        plots=False,
+        inference=InferenceConfig(fast_path="int8"),
     )
     evaluate(tiny_checkpoint, cfg, tmp_path / "e", progress=False)
     assert json.loads((tmp_path / "e" / "results.json").read_text())["fast_path"] == "int8"

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -208,7 +209,7 @@ def test_evaluation_through_the_server_equals_in_process_evaluation(
     with pytest.raises(ConfigError, match="the server runs"):
         evaluate(
             None,
-            EvalConfig(**{**cfg.__dict__, "exec_horizon": 4}),
+            replace(cfg, inference=InferenceConfig(exec_horizon=4)),
             tmp_path / "x",
             progress=False,
             server=server.endpoint,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -96,5 +98,7 @@ def test_irdp_eval_runs_an_rdp_checkpoint_with_its_slow_fast_loop(tmp_path) -> N
     cfg = EvalConfig(task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.5, plots=False)
     res = evaluate(tmp_path, cfg, tmp_path / "eval", progress=False)
     assert res["mode"] == "slow_fast" and res["method"] == "rdp" and res["trials"][0]["steps"] == 5
-    res = evaluate(tmp_path, EvalConfig(**{**cfg.__dict__, "mode": "receding"}), tmp_path / "eval_rec", progress=False)
+    res = evaluate(
+        tmp_path, replace(cfg, inference=InferenceConfig(mode="receding")), tmp_path / "eval_rec", progress=False
+    )
     assert res["mode"] == "receding"
