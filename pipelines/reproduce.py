@@ -11,6 +11,12 @@ it stopped; training resumes from its last checkpoint):
   eval     `irdp-eval` on held-out seeds (1000000 + i)             WORK/eval/<task>/<method>/
   tables   Tables I-IV in the paper's layout                        OUT/tables.md, OUT/results.json
 
+Every stage runs in this process through the tool's own entry point (`main(argv)` of irdp-sim,
+irdp-data, irdp-train; `pipelines.evaluate.evaluate`), with the argv a user would type written at
+the top of its log WORK/logs/<stage>_<task>[_<method>].log, which also receives the stage's output;
+each stage starts from torch's default thread count (train.threads / the evaluation's one thread
+do not carry over) and its wall time is added to WORK/timings.json.
+
 Methods are the training variants of `irdp_model.config.VARIANTS` that the tables use (DP is the
 CNN U-Net baseline, RDP the tokenizer + latent diffusion baseline of irdp_model/rdp.py). With
 `--methods`, the tables stage merges the new cells into OUT/results.json of an earlier run of the
@@ -31,11 +37,14 @@ only the tables, the per-method results and the exact command with the git revis
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import json
 import os
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -187,17 +196,77 @@ def _add_time(work: Path, key: str, seconds: float) -> None:
         os.replace(tmp, path)
 
 
-def _run(cmd: list[str], log: Path, work: Path, key: str) -> None:
-    """Run one toolkit command, its output appended to `log`; a failure stops the pipeline."""
+# The stages call the tools' own entry points in this process (no subprocess): `main(argv)` of
+# irdp-sim, irdp-data and irdp-train, the same argv a user would type (written to the log).
+_TOOLS = {
+    "irdp-sim": "pipelines.sim.cli",
+    "irdp-data": "irdp_data.cli",
+    "irdp-train": "irdp_model.train",
+}
+
+
+@contextlib.contextmanager
+def _output_to(f: Any) -> Iterator[None]:
+    """Send this process's stdout and stderr, Python's and the file descriptors' (C libraries,
+    tqdm), to the open log `f` for the duration of a stage."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    try:
+        os.dup2(f.fileno(), 1)
+        os.dup2(f.fileno(), 2)
+        with contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+            yield
+    finally:
+        f.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+
+
+@functools.cache
+def _default_threads() -> int:
+    """torch's thread count before any stage set one (the first stage asks, before it runs)."""
+    import torch
+
+    return torch.get_num_threads()
+
+
+@contextlib.contextmanager
+def _stage_threads() -> Iterator[None]:
+    """Each stage starts with torch's default thread count, as a fresh process would, and a stage
+    that sets its own (train.threads, the evaluation's one thread) does not leak into the next."""
+    import torch
+
+    torch.set_num_threads(_default_threads())
+    try:
+        yield
+    finally:
+        torch.set_num_threads(_default_threads())
+
+
+def _run(tool: str, argv: list[str], log: Path, work: Path, key: str) -> None:
+    """Run one toolkit command in this process, its output appended to `log`; a failure stops the pipeline."""
+    import gc
+    import importlib
+    import shlex
+
+    main = importlib.import_module(_TOOLS[tool]).main
     log.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with open(log, "a") as f:
-        f.write(f"$ {' '.join(cmd)}\n")
+        f.write(f"$ {tool} {shlex.join(argv)}\n")
         f.flush()
-        rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT)
+        with _output_to(f), _stage_threads():
+            try:
+                rc = main(argv)
+            except SystemExit as exc:  # argparse refusing the argv
+                rc = exc.code if isinstance(exc.code, int) else 2
+    gc.collect()  # the stage's datasets, models and environments go before the next stage builds its own
     _add_time(work, key, time.perf_counter() - t0)
     if rc != 0:
-        raise StageError(f"command failed with exit {rc} (log: {log}): {' '.join(cmd)}")
+        raise StageError(f"{tool} failed with exit {rc} (log: {log}): {tool} {shlex.join(argv)}")
 
 
 def _record(task: str, sched: Schedule, work: Path, jobs: int) -> Path:
@@ -206,10 +275,8 @@ def _record(task: str, sched: Schedule, work: Path, jobs: int) -> Path:
     if summary.is_file() and len(json.loads(summary.read_text())) >= sched.episodes:
         return demos
     _run(
+        "irdp-sim",
         [
-            sys.executable,
-            "-m",
-            "pipelines.sim.cli",
             "record",
             "--task",
             task,
@@ -244,7 +311,8 @@ def _ingest(task: str, sched: Schedule, work: Path, demos: Path) -> Path:
     # ingest skips sources already stored (same sha256), so a partial dataset is completed
     files = sorted(str(p) for p in demos.glob(f"{task}_*.mcap"))[: sched.episodes]
     _run(
-        [sys.executable, "-m", "irdp_data.cli", "ingest", *files, "--out", str(data), "--no-progress"],
+        "irdp-data",
+        ["ingest", *files, "--out", str(data), "--no-progress"],
         work / "logs" / f"ingest_{task}.log",
         work,
         f"ingest/{task}",
@@ -266,9 +334,6 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
     if _train_done(run, sched.max_steps):
         return run / "last"
     cmd = [
-        sys.executable,
-        "-m",
-        "irdp_model.train",
         "--data",
         str(data),
         "--out",
@@ -287,7 +352,7 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
         cmd += ["--set", item]
     if (run / "last").exists() or (run / "at" / "last").exists():  # at/: RDP's first stage
         cmd.append("--resume")
-    _run(cmd, work / "logs" / f"train_{task}_{method}.log", work, f"train/{task}/{method}")
+    _run("irdp-train", cmd, work / "logs" / f"train_{task}_{method}.log", work, f"train/{task}/{method}")
     return run / "last"
 
 
@@ -304,10 +369,11 @@ def _evaluate(
             return res
     import torch
 
-    torch.set_num_threads(1)  # the evaluation shares the CPU with training: one thread, no oversubscription
     cfg = EvalConfig(task=task, trials=trials, seed_base=EVAL_SEED_BASE, method=method)
     t0 = time.perf_counter()
-    res = evaluate(ckpt, cfg, out, data=data, progress=True)
+    with _stage_threads():
+        torch.set_num_threads(1)  # the evaluation shares the CPU with training: one thread, no oversubscription
+        res = evaluate(ckpt, cfg, out, data=data, progress=True)
     _add_time(work, f"eval/{task}/{method}", time.perf_counter() - t0)
     return res
 

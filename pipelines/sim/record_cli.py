@@ -17,12 +17,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from irdp_data import ingest_config
+from irdp_data.config import add_config_flags, add_config_options, config_from_args
 from irdp_data.errors import ConfigError
 
-__all__ = ["HELP", "add_arguments", "run", "parse_image_size"]
+__all__ = ["HELP", "RecordConfig", "add_arguments", "run", "record", "parse_image_size"]
 
 HELP = "record scripted demonstrations (MCAP, ROS 2 bag, ROS 1 bag)"
 
@@ -34,43 +37,40 @@ def parse_image_size(text: str) -> tuple[int, int]:
     return ingest_config.parse_image_size(text, min_side=16, max_side=1024)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", required=True, help="box_flip, switch_toggle or hole_insert (see `irdp-sim tasks`)")
-    parser.add_argument("--episodes", type=int, default=40, help="number of episodes (default 40)")
-    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
-    parser.add_argument(
-        "--format",
-        choices=("mcap", "ros2", "ros1"),
-        default="mcap",
-        help="mcap: one .mcap per episode (default); ros2: a bag directory; ros1: a .bag",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
-    parser.add_argument("--image-size", default="128x128", help="camera WIDTHxHEIGHT (default 128x128)")
-    parser.add_argument("--jobs", type=int, default=1, help="episodes recorded in parallel processes (default 1)")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing episode files")
-    parser.add_argument(
-        "--perturb",
-        type=float,
+@dataclass
+class RecordConfig:
+    """One recording session (the flags of `irdp-sim record` are these fields)."""
+
+    task: str = field(
+        default="", metadata={"required": True}
+    )  # box_flip, switch_toggle or hole_insert (see `irdp-sim tasks`)
+    episodes: int = 40  # number of episodes
+    out: str = field(default="", metadata={"required": True})  # output folder (created)
+    format: Literal["mcap", "ros2", "ros1"] = "mcap"  # mcap: one .mcap per episode; ros2: a bag directory; ros1: a .bag
+    seed: int = 0  # seed of the first episode
+    image_size: str = field(default="128x128", metadata={"metavar": "WxH"})  # camera WIDTHxHEIGHT
+    jobs: int = 1  # episodes recorded in parallel processes
+    overwrite: bool = False  # replace existing episode files
+    perturb: float = field(
         default=0.0,
-        metavar="PROB",
-        help="chance (0-1) per episode that each of the task's injected errors happens: the teacher "
-        "is pushed off its motion and recovers (docs/sim.md lists them and their sizes); "
-        "what was injected is in summary.json (default 0: the nominal teacher)",
+        metadata={
+            "metavar": "PROB",
+            "help": "chance (0-1) per episode that each of the task's injected errors happens: the teacher "
+            "is pushed off its motion and recovers (docs/sim.md lists them and their sizes); "
+            "what was injected is in summary.json (0: the nominal teacher)",
+        },
     )
-    parser.add_argument(
-        "--perturb-scale",
-        type=float,
-        default=1.0,
-        metavar="S",
-        help="multiplies the size in mm of every injected error (default 1, at most 3)",
-    )
-    parser.add_argument(
-        "--perturb-kinds",
-        default="",
-        metavar="K1,K2",
-        help="inject only these kinds of error, e.g. on_top,low_follow (default: all of the task's; "
-        "docs/sim.md lists them)",
-    )
+    perturb_scale: float = field(
+        default=1.0, metadata={"metavar": "S"}
+    )  # multiplies the size in mm of every injected error (at most 3)
+    perturb_kinds: str = field(
+        default="", metadata={"metavar": "K1,K2"}
+    )  # inject only these kinds of error, e.g. on_top,low_follow ('': all of the task's; docs/sim.md lists them)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_options(parser, "RecordConfig's fields")
+    add_config_flags(parser, RecordConfig)
 
 
 def _record_one(
@@ -96,61 +96,78 @@ def _record_one(
     return {**asdict(summary), "perturbations": list(_WORKER_ENV.injected)}
 
 
+def _close_worker_env() -> None:
+    global _WORKER_ENV
+    if _WORKER_ENV is not None:
+        _WORKER_ENV.close()
+        _WORKER_ENV = None
+
+
 def run(args: argparse.Namespace) -> int:
+    """The command line (irdp_data.cli.run_cli's contract): --config FILE -> --set -> flags, then record."""
+    return record(config_from_args(RecordConfig, args))
+
+
+def record(cfg: RecordConfig) -> int:
+    """Record cfg.episodes demonstrations into cfg.out (summary.json beside them)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    out = Path(cfg.out)
     from tqdm import tqdm
 
     from pipelines.sim.record import episode_path
     from pipelines.sim.tasks import get_task
     from pipelines.sim.tasks.perturb import PERTURB_KINDS
 
-    get_task(args.task)  # an unknown name fails here, before anything is written
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes: expected >= 1, got {args.episodes}")
-    if args.jobs < 1:
-        raise ConfigError(f"--jobs: expected >= 1, got {args.jobs}")
-    size = parse_image_size(args.image_size)
-    if not 0.0 <= args.perturb <= 1.0:
-        raise ConfigError(f"--perturb: expected a probability 0..1, got {args.perturb}")
-    if not 0.0 < args.perturb_scale <= 3.0:
-        raise ConfigError(f"--perturb-scale: expected (0, 3], got {args.perturb_scale}")
-    kinds = tuple(k for k in args.perturb_kinds.split(",") if k) or None
-    unknown = sorted(set(kinds or ()) - set(PERTURB_KINDS[args.task]))
+    get_task(cfg.task)  # an unknown name fails here, before anything is written
+    if cfg.episodes < 1:
+        raise ConfigError(f"--episodes: expected >= 1, got {cfg.episodes}")
+    if cfg.jobs < 1:
+        raise ConfigError(f"--jobs: expected >= 1, got {cfg.jobs}")
+    size = parse_image_size(cfg.image_size)
+    if not 0.0 <= cfg.perturb <= 1.0:
+        raise ConfigError(f"--perturb: expected a probability 0..1, got {cfg.perturb}")
+    if not 0.0 < cfg.perturb_scale <= 3.0:
+        raise ConfigError(f"--perturb-scale: expected (0, 3], got {cfg.perturb_scale}")
+    kinds = tuple(k for k in cfg.perturb_kinds.split(",") if k) or None
+    unknown = sorted(set(kinds or ()) - set(PERTURB_KINDS[cfg.task]))
     if unknown:
         raise ConfigError(
-            f"--perturb-kinds: {args.task} has no {', '.join(unknown)}; "
-            f"expected some of {', '.join(PERTURB_KINDS[args.task])}"
+            f"--perturb-kinds: {cfg.task} has no {', '.join(unknown)}; "
+            f"expected some of {', '.join(PERTURB_KINDS[cfg.task])}"
         )
-    seeds = [args.seed + i for i in range(args.episodes)]
-    existing = [p for s in seeds if (p := episode_path(args.out, args.task, s, args.format)).exists()]
-    if existing and not args.overwrite:
+    seeds = [cfg.seed + i for i in range(cfg.episodes)]
+    existing = [p for s in seeds if (p := episode_path(out, cfg.task, s, cfg.format)).exists()]
+    if existing and not cfg.overwrite:
         raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
-    args.out.mkdir(parents=True, exist_ok=True)
-    job = (args.task, str(args.out), args.format, size, args.overwrite, (args.perturb, args.perturb_scale, kinds))
+    out.mkdir(parents=True, exist_ok=True)
+    job = (cfg.task, str(out), cfg.format, size, cfg.overwrite, (cfg.perturb, cfg.perturb_scale, kinds))
     results: list[dict] = []
-    bar = tqdm(total=len(seeds), unit="episode", desc=f"record {args.task}")
-    if args.jobs == 1:
-        for s in seeds:
-            results.append(_record_one(args.task, s, *job[1:]))
-            bar.update(1)
-            bar.set_postfix(success=f"{sum(r['success'] for r in results)}/{len(results)}")
+    bar = tqdm(total=len(seeds), unit="episode", desc=f"record {cfg.task}")
+    if cfg.jobs == 1:
+        try:
+            for s in seeds:
+                results.append(_record_one(cfg.task, s, *job[1:]))
+                bar.update(1)
+                bar.set_postfix(success=f"{sum(r['success'] for r in results)}/{len(results)}")
+        finally:
+            _close_worker_env()  # in this process (pipelines.reproduce runs it in-process): free its renderer
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         ctx = multiprocessing.get_context("spawn")  # a fresh GL context per worker
-        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as pool:
-            futures = [pool.submit(_record_one, args.task, s, *job[1:]) for s in seeds]
+        with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=ctx) as pool:
+            futures = [pool.submit(_record_one, cfg.task, s, *job[1:]) for s in seeds]
             for fut in as_completed(futures):
                 results.append(fut.result())
                 bar.update(1)
                 bar.set_postfix(success=f"{sum(r['success'] for r in results)}/{len(results)}")
     bar.close()
     results.sort(key=lambda r: r["seed"])
-    (args.out / "summary.json").write_text(json.dumps(results, indent=1))
+    (out / "summary.json").write_text(json.dumps(results, indent=1))
     n_ok = sum(r["success"] for r in results)
     print(
-        f"{len(results)} episodes of {args.task} in {args.out}: {n_ok} succeeded "
+        f"{len(results)} episodes of {cfg.task} in {out}: {n_ok} succeeded "
         f"({sum(r['duration_s'] for r in results):.0f} s of demonstrations)"
     )
     return 0

@@ -129,3 +129,29 @@ def test_methods_run_later_merge_into_the_earlier_tables(tmp_path: Path) -> None
     assert "- cells of rdp from `python -m pipelines.reproduce" in tables
     assert main([*base, "--methods", "rdp", "--max-steps", "10"]) == 2  # another schedule: refused, nothing written
     assert json.loads((out / "results.json").read_text()) == res
+
+
+def test_a_stage_runs_in_process_with_its_output_in_its_log(tmp_path: Path) -> None:
+    """_run calls the tool's main(argv) here: Python and file-descriptor output go to the stage's
+    log (not to the terminal), the time is recorded, a failing tool is a StageError naming the log."""
+
+    import torch
+
+    from irdp_data.errors import StageError
+    from pipelines.reproduce import _run, _stage_threads
+
+    log = tmp_path / "logs" / "tasks.log"
+    _run("irdp-sim", ["tasks"], log, tmp_path, "tasks")
+    text = log.read_text()
+    assert text.startswith("$ irdp-sim tasks\n") and "box_flip" in text and "hole_insert" in text
+    assert json.loads((tmp_path / "timings.json").read_text())["tasks"] >= 0
+    with pytest.raises(StageError, match=r"irdp-data failed with exit 2 \(log: .*info\.log\)"):
+        _run("irdp-data", ["info", str(tmp_path / "missing.zarr")], tmp_path / "info.log", tmp_path, "info")
+    assert "error: " in (tmp_path / "info.log").read_text()
+    with pytest.raises(StageError, match="exit 2"):  # argparse's refusal is an exit code too
+        _run("irdp-train", ["--no-such-flag"], tmp_path / "train.log", tmp_path, "train")
+    assert "unrecognized arguments: --no-such-flag" in (tmp_path / "train.log").read_text()
+    before = torch.get_num_threads()
+    with _stage_threads():
+        torch.set_num_threads(1)  # as the evaluation stage does
+    assert torch.get_num_threads() == before  # the next stage starts from the default again

@@ -46,3 +46,16 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
     assert err.count("\n") == 1 and "unknown task 'nope'" in err
     assert main(["record", "--task", "box_flip", "--out", str(tmp_path), "--image-size", "big"]) == 2
     assert "expected WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_record_takes_a_config_file_and_set_overrides(tmp_path, capsys):
+    cfg = tmp_path / "record.yaml"
+    cfg.write_text(f"task: hole_insert\nepisodes: 1\nout: {tmp_path / 'demos'}\nimage_size: 32x32\nseed: 3\n")
+    assert main(["record", "--config", str(cfg), "--set", "seed=7"]) == 0
+    assert [p.name for p in (tmp_path / "demos").glob("*.mcap")] == ["hole_insert_00007.mcap"]
+    capsys.readouterr()
+    assert main(["record", "--task", "box_flip"]) == 2  # the output folder is required, from a flag or the file
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out: required" in err
+    assert main(["record", "--config", str(cfg), "--set", "episode=2"]) == 2
+    assert "RecordConfig: unknown keys ['episode']" in capsys.readouterr().err
