@@ -51,7 +51,7 @@ from typing import Any
 
 from irdp_data.errors import StageError
 
-__all__ = ["TABLES", "SCHEDULES", "Schedule", "Table", "methods_for", "render_tables", "main"]
+__all__ = ["TABLES", "SCHEDULES", "Schedule", "Table", "ReproduceConfig", "methods_for", "render_tables", "main"]
 
 NOT_YET_RUN = "not yet run"
 EVAL_SEED_BASE = 1_000_000  # evaluation seeds; recordings use 0 .. episodes-1
@@ -574,27 +574,31 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
 # CLI
 
 
+@dataclass
+class ReproduceConfig:
+    """One reproduction run (the flags of `python -m pipelines.reproduce` are these fields)."""
+
+    tasks: str = "box_flip"  # comma-separated tasks (box_flip,switch_toggle,hole_insert)
+    out: str = "results"  # where tables.md and results.json go
+    work: str = "runs/reproduce"  # demos, datasets, checkpoints, evaluations
+    schedule: str = "reduced"  # a name of SCHEDULES: reduced (CPU) or full (GPU)
+    preset: str | None = None  # irdp-train preset (none: the schedule's; 'paper' for the paper's network)
+    methods: str | None = None  # comma-separated subset of the tables' methods (none: all)
+    episodes: int | None = None  # demonstrations per task (none: the schedule's)
+    max_steps: int | None = None  # training steps per method (none: the schedule's)
+    trials: int | None = None  # evaluation trials per method (none: the schedule's)
+    stages: str = "record,ingest,train,eval,tables"  # comma-separated stages to run
+    jobs: int = 1  # parallel recording processes
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from irdp_data.config import add_config_flags, add_config_options
+
     p = argparse.ArgumentParser(
         prog="python -m pipelines.reproduce", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--tasks", default="box_flip", help="comma-separated tasks (box_flip,switch_toggle,hole_insert)")
-    p.add_argument("--out", type=Path, default=Path("results"), help="where tables.md and results.json go")
-    p.add_argument(
-        "--work", type=Path, default=Path("runs/reproduce"), help="demos, datasets, checkpoints, evaluations"
-    )
-    p.add_argument(
-        "--schedule", choices=sorted(SCHEDULES), default="reduced", help="reduced (CPU, default) or full (GPU)"
-    )
-    p.add_argument(
-        "--preset", default=None, help="irdp-train preset (default: the schedule's; 'paper' for the paper's network)"
-    )
-    p.add_argument("--methods", default=None, help="comma-separated subset of the tables' methods (default: all)")
-    p.add_argument("--episodes", type=int, default=None, help="demonstrations per task (default: the schedule's)")
-    p.add_argument("--max-steps", type=int, default=None, help="training steps per method (default: the schedule's)")
-    p.add_argument("--trials", type=int, default=None, help="evaluation trials per method (default: the schedule's)")
-    p.add_argument("--stages", default="record,ingest,train,eval,tables", help="comma-separated stages to run")
-    p.add_argument("--jobs", type=int, default=1, help="parallel recording processes")
+    add_config_options(p, "ReproduceConfig's fields")
+    add_config_flags(p, ReproduceConfig)
     return p
 
 
@@ -608,10 +612,13 @@ def main(argv: list[str] | None = None) -> int:
     from irdp_data.errors import ConfigError
     from pipelines.sim.tasks import TASK_NAMES
 
-    args = build_parser().parse_args(argv)
+    parsed = build_parser().parse_args(argv)
     t0 = time.perf_counter()
 
     def body() -> int:
+        from irdp_data.config import config_from_args
+
+        args = config_from_args(ReproduceConfig, parsed)
         tasks = [t for t in args.tasks.split(",") if t]
         bad = [t for t in tasks if t not in TASK_NAMES]
         if bad or not tasks:
@@ -626,6 +633,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(
                 f"--methods: expected names from {sorted(all_methods)}, got {sorted(set(only) - all_methods)}"
             )
+        if args.schedule not in SCHEDULES:
+            raise ConfigError(f"--schedule: expected one of {', '.join(sorted(SCHEDULES))}, got {args.schedule!r}")
         sched = SCHEDULES[args.schedule]
         sched = replace(
             sched,
@@ -636,7 +645,7 @@ def main(argv: list[str] | None = None) -> int:
             },
         )
         preset = args.preset or sched.preset
-        work: Path = args.work
+        work = Path(args.work)
         results: dict[str, dict[str, Any]] = {}
         for task in tasks:
             demos = _record(task, sched, work, args.jobs) if "record" in stages else work / "demos" / task
@@ -673,9 +682,9 @@ def main(argv: list[str] | None = None) -> int:
                 "eval_seed_base": EVAL_SEED_BASE,
             }
             if only:
-                results, meta = _merge_previous(args.out, results, meta, only)
-            _write_outputs(args.out, results, meta, work)
-            print(f"tables: {args.out / 'tables.md'}")
+                results, meta = _merge_previous(Path(args.out), results, meta, only)
+            _write_outputs(Path(args.out), results, meta, work)
+            print(f"tables: {Path(args.out) / 'tables.md'}")
         return 0
 
     return guarded(body)

@@ -155,3 +155,18 @@ def test_a_stage_runs_in_process_with_its_output_in_its_log(tmp_path: Path) -> N
     with _stage_threads():
         torch.set_num_threads(1)  # as the evaluation stage does
     assert torch.get_num_threads() == before  # the next stage starts from the default again
+
+
+def test_settings_come_from_a_config_file_set_and_flags(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--config, --set and the flags resolve into ReproduceConfig; a bad value stops before any stage."""
+    from irdp_data.config import config_from_args
+    from pipelines.reproduce import ReproduceConfig, build_parser
+
+    f = tmp_path / "reproduce.yaml"
+    f.write_text("tasks: switch_toggle\nmethods: dp\nepisodes: 3\nstages: record\n")
+    args = build_parser().parse_args(["--config", str(f), "--set", "trials=2", "--episodes", "4"])
+    cfg = config_from_args(ReproduceConfig, args)
+    assert (cfg.tasks, cfg.methods, cfg.episodes, cfg.trials, cfg.max_steps) == ("switch_toggle", "dp", 4, 2, None)
+    assert main(["--config", str(f), "--schedule", "huge", "--work", str(tmp_path / "w")]) == 2
+    assert "--schedule: expected one of full, reduced, got 'huge'" in capsys.readouterr().err
+    assert not (tmp_path / "w").exists()
