@@ -215,6 +215,8 @@ def field_comments(cls: type) -> dict[str, str]:
             if len(words) > 1 and words[0].string in names and words[1].string == ":" and comments:
                 out[words[0].string] = " ".join(comments)
             line = []
+        elif tok.type == tokenize.NL and all(t.type == tokenize.COMMENT for t in line):
+            line = []  # a comment on a line of its own belongs to no field
         elif tok.type not in (tokenize.INDENT, tokenize.DEDENT):
             line.append(tok)
     return out
@@ -238,9 +240,14 @@ def _show_default(value: Any) -> str:
 
 
 def add_config_flags(
-    parser: argparse.ArgumentParser | Any, cls: type, names: Sequence[str] | None = None, section: str | None = None
+    parser: argparse.ArgumentParser | Any,
+    cls: type,
+    names: Sequence[str] | None = None,
+    section: str | None = None,
+    default_note: str | None = None,
 ) -> None:
-    """A flag for each field of `cls` in `names` (default: every field), into `section` of the config."""
+    """A flag for each field of `cls` in `names` (default: every field), into `section` of the config.
+    `default_note` replaces the shown default where a layer below the flags decides it (a preset)."""
     hints = typing.get_type_hints(cls)
     comments = field_comments(cls)
     by_name = {f.name: f for f in dataclasses.fields(cls)}
@@ -261,7 +268,7 @@ def add_config_flags(
             choices = _choices(tp)
             if choices:
                 kwargs.update(choices=choices, metavar=meta.get("metavar") or "{" + ",".join(map(str, choices)) + "}")
-            shown = "required" if meta.get("required") else f"default: {_show_default(default)}"
+            shown = "required" if meta.get("required") else f"default: {default_note or _show_default(default)}"
             kwargs["help"] = f"{text} ({shown})"
         parser.add_argument(flag, **kwargs)
 

@@ -46,14 +46,17 @@ __all__ = [
 ]
 
 HELP = "train ImplicitRDP / variants / the DP baseline on an irdp dataset"
+# the TrainConfig fields with a flag of their own (any field: --set train.NAME=VALUE)
+TRAIN_FLAGS = ("max_steps", "batch_size", "seed", "workers", "device", "episodes", "task", "success_only", "any_task")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="irdp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    from irdp_data.config import add_config_options
+    from irdp_data.config import add_config_flags, add_config_options
     from irdp_model.presets import preset_names
+    from irdp_model.train_config import TrainConfig
 
     p.add_argument("--data", default=None, help="irdp Zarr dataset (made by irdp-data ingest); required")
     p.add_argument("--out", default=None, help="run folder (config, metrics, checkpoints); required")
@@ -70,28 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
         "rdp (RDP: tokenizer then latent diffusion, in one run; see irdp_model/rdp_train.py)",
     )
     add_config_options(p, "sections window, model, diffusion, train, rdp over the preset; e.g. --set model.d_model=128")
-    p.add_argument("--max-steps", type=int, default=None, help="optimiser steps in the whole run")
-    p.add_argument("--batch-size", type=int, default=None, help="global batch size")
-    p.add_argument("--seed", type=int, default=None, help="seed of split, data order, augmentation, noise and init")
-    p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
-    p.add_argument("--device", default=None, help="auto, cpu, cuda, cuda:N")
-    p.add_argument(
-        "--episodes",
-        default=None,
-        metavar="LIST",
-        help="train on these dataset episodes only, e.g. 0-9,12 (default: all)",
-    )
-    p.add_argument(
-        "--task",
-        default=None,
-        help="train on episodes with this task label (irdp-data info lists them); needed when the dataset holds several",
-    )
-    p.add_argument(
-        "--success-only", action="store_true", help="leave out episodes labelled success=false or unlabelled"
-    )
-    p.add_argument(
-        "--any-task", action="store_true", help="allow several tasks in one (unconditioned) policy instead of refusing"
-    )
+    add_config_flags(p, TrainConfig, TRAIN_FLAGS, section="train", default_note="the preset's")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last (bit for bit on CPU)")
     p.add_argument(
         "--save-every-min",
@@ -118,21 +100,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
-    from irdp_data.config import deep_merge, set_overrides
+    """preset -> --variant -> --config -> --set -> the TrainConfig flags given."""
+    from irdp_data.config import deep_merge, flag_overrides, set_overrides
     from irdp_model.config import resolve_config
 
-    flags = {
-        "max_steps": args.max_steps,
-        "batch_size": args.batch_size,
-        "seed": args.seed,
-        "workers": args.workers,
-        "device": args.device,
-        "episodes": args.episodes,
-        "task": args.task,
-        "success_only": args.success_only or None,
-        "any_task": args.any_task or None,
-    }
-    overrides = deep_merge(set_overrides(args.set), {"train": {k: v for k, v in flags.items() if v is not None}})
+    overrides = deep_merge(set_overrides(args.set), flag_overrides(args))
     return resolve_config(args.preset, args.config, overrides, args.variant)
 
 

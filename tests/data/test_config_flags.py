@@ -26,6 +26,7 @@ class Inner:
 @dataclass
 class Outer:
     name: str = field(default="", metadata={"required": True})  # what to call it
+    # a comment on its own line
     count: int = 3  # how many
     size: tuple[int, int] | None = field(
         default=None,
@@ -55,6 +56,7 @@ def test_help_is_the_field_comment_with_its_default() -> None:
     assert "--name NAME what to call it (required)" in text
     assert "--no-plots skip the plots" in text and "--verbose say more" in text
     assert field_comments(Outer)["size"] == "a comment inside the call the size WIDTHxHEIGHT"
+    assert field_comments(Outer)["count"] == "how many" and "inner" not in field_comments(Outer)
 
 
 def test_file_then_set_then_flags(tmp_path) -> None:

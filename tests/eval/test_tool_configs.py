@@ -54,6 +54,11 @@ def test_inference_config_and_the_tools_help_load_no_torch() -> None:
             and "--fast-path {none,int8,fp16}" in text
         )
         assert "--config FILE" in text and "--set KEY=VALUE" in text
+    found = _run("from irdp_model.train import main; main(['--help'])")
+    assert [m for m in found["loaded"] if m.split(".")[0] == "torch"] == []
+    assert "--max-steps MAX_STEPS optimiser steps in the whole run (default: the preset's)" in " ".join(
+        found["help"].split()
+    )
     assert _run("import irdp_model.inference; print(1)")["loaded"].count("torch") == 1  # the check sees torch
 
 
