@@ -27,6 +27,7 @@ model:
   mlp_ratio: 4
   dropout: 0.1
   vision_width: 64
+  vision_keypoints: 0
   unet_dims:
   - 128
   - 256

@@ -60,6 +60,9 @@ class ModelConfig:
     mlp_ratio: int = 4  # MLP hidden width = mlp_ratio * d_model
     dropout: float = 0.1  # attention / MLP dropout
     vision_width: int = 32  # ResNet-18 base width (64 is the standard network, paper preset; 32 is ~4x cheaper)
+    vision_keypoints: int = (
+        0  # K > 0: add K spatial-softmax keypoints (x, y) to the pooled features (where, not only what)
+    )
     unet_dims: tuple[int, ...] = (128, 256)  # U-Net channel widths per level (DP baseline)
     unet_kernel: int = 5  # U-Net temporal kernel size
     time_dim: int = 128  # sinusoidal diffusion-step embedding width
@@ -69,6 +72,8 @@ class ModelConfig:
             raise ConfigError(f"model.d_model: expected a multiple of n_heads={self.n_heads}, got {self.d_model}")
         if self.vision_width < 16 or self.vision_width % 16:
             raise ConfigError(f"model.vision_width: expected a multiple of 16, got {self.vision_width}")
+        if self.vision_keypoints < 0:
+            raise ConfigError(f"model.vision_keypoints: expected >= 0, got {self.vision_keypoints}")
         if self.denoiser == "unet" and self.force_input == "fast":
             raise ConfigError(
                 "model.force_input: expected 'slow' or 'none' with the unet denoiser (it is not causal), got 'fast'"
@@ -102,10 +107,31 @@ class _BasicBlock(nn.Module):
         return F.relu(self.norm2(self.conv2(y)) + self.skip(x))
 
 
-class ResNet18GN(nn.Module):
-    """ResNet-18 topology (2-2-2-2 basic blocks), GroupNorm, global average pool; random init."""
+class SpatialSoftmax(nn.Module):
+    """K keypoints of a feature map: per learned 1x1-conv channel, the softmax-weighted mean image
+    position (x, y) in [-1, 1] (Levine et al. 2016; the robomimic / diffusion_policy image encoder).
+    A global average pool keeps what is seen and loses where; the keypoints keep where."""
 
-    def __init__(self, width: int = 64) -> None:
+    def __init__(self, channels: int, keypoints: int) -> None:
+        super().__init__()
+        self.logits = nn.Conv2d(channels, keypoints, 1)
+
+    def forward(self, fmap: torch.Tensor) -> torch.Tensor:
+        """(N, C, H, W) -> (N, 2K): the x of every keypoint, then the y."""
+        h, w = fmap.shape[-2:]
+        p = self.logits(fmap).flatten(2).softmax(-1)  # (N, K, H*W)
+        ys, xs = torch.meshgrid(
+            torch.linspace(-1.0, 1.0, h, device=fmap.device),
+            torch.linspace(-1.0, 1.0, w, device=fmap.device),
+            indexing="ij",
+        )
+        return torch.cat([(p * xs.reshape(-1)).sum(-1), (p * ys.reshape(-1)).sum(-1)], dim=-1)
+
+
+class ResNet18GN(nn.Module):
+    """ResNet-18 topology (2-2-2-2 basic blocks), GroupNorm, global average pool [+ spatial-softmax keypoints]; random init."""
+
+    def __init__(self, width: int = 64, keypoints: int = 0) -> None:
         super().__init__()
         self.stem = nn.Sequential(
             nn.Conv2d(3, width, 7, 2, 3, bias=False), _gn(width), nn.ReLU(), nn.MaxPool2d(3, 2, 1)
@@ -115,11 +141,14 @@ class ResNet18GN(nn.Module):
             layers += [_BasicBlock(c, c_out, 1 if i == 0 else 2), _BasicBlock(c_out, c_out, 1)]
             c = c_out
         self.layers = nn.Sequential(*layers)
-        self.out_dim = c
+        self.keypoints = SpatialSoftmax(c, keypoints) if keypoints else None
+        self.out_dim = c + 2 * keypoints
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """(N, 3, H, W) in [0, 1] -> (N, 8 * width)."""
-        return self.layers(self.stem(images * 2.0 - 1.0)).mean(dim=(2, 3))
+        """(N, 3, H, W) in [0, 1] -> (N, 8 * width + 2 * keypoints)."""
+        fmap = self.layers(self.stem(images * 2.0 - 1.0))
+        pooled = fmap.mean(dim=(2, 3))
+        return pooled if self.keypoints is None else torch.cat([pooled, self.keypoints(fmap)], dim=-1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -601,7 +630,7 @@ class ImplicitRDP(nn.Module):
         self.cfg, self.horizon, self.n_obs_steps = cfg, horizon, n_obs_steps
         self.fast_lag_steps = fast_lag_steps  # the window's wrench rows lag the chunk rows by this
         d = cfg.d_model
-        self.vision = ResNet18GN(cfg.vision_width) if use_images else None
+        self.vision = ResNet18GN(cfg.vision_width, cfg.vision_keypoints) if use_images else None
         self.vision_proj = nn.Linear(self.vision.out_dim, d) if self.vision is not None else None
         self.proprio_proj = nn.Linear(proprio_dim, d)
         self.slow_force_proj = nn.Linear(6, d) if cfg.force_input == "slow" else None

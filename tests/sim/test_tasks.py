@@ -114,6 +114,9 @@ def test_perturbed_teacher_recovers_and_logs_what_it_injected(task):
             if d["t_start_s"] is None:  # its moment never came (the tip dropped in before that touch)
                 continue
             happened += 1
+            if "sigma_mm" in d:  # a wobble: it ran through the push
+                assert d["rms_mm"] > 0.2 * d["sigma_mm"] > 0.2, d
+                continue
             assert d["noticed"] in ("felt", "seen"), d  # the teacher corrected it
             assert d["reached_mm"] > 0.3 * d["size_mm"] > 0.3
     assert happened >= 2

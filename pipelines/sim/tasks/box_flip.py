@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from pipelines.sim.scene import TIP_RADIUS_M
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, scale_body_mass, tool_quat
-from pipelines.sim.tasks.perturb import Drift
+from pipelines.sim.tasks.perturb import Drift, Wobble
 
 if TYPE_CHECKING:
     from pipelines.sim.env import Observation, SimEnv
@@ -150,6 +150,10 @@ class BoxFlipTeacher:
           < 5 deg), the teacher's attention lapses: its force
           loop stops and the push goes 4-8 mm deeper over 0.3-0.5 s; it feels the force pass its
           target + 2-3 N (or sees it 0.3 s later) and eases off over 0.3-0.5 s.
+        - push_wobble: while pushing, the aim wanders along the push direction (an
+          Ornstein-Uhlenbeck offset, std 1-2.5 mm, correlation time 0.3-0.6 s) that the teacher
+          does not see; its force loop takes it back, so force changes and force-driven
+          corrections appear together in the recording.
         """
         cfg, rng = env.teacher_perturb, env.perturb_rng
         on = rng.random(2) < cfg.prob
@@ -195,7 +199,15 @@ class BoxFlipTeacher:
         )
         self.push_after_s = rng.uniform(0.0, 0.3)  # this long after the force first reaches 60 % of its target
         self.push_armed_s = None
-        for d, flag in zip((off, low, top, push), on, strict=True):
+        on = np.concatenate([on, rng.random(1) < cfg.prob])  # drawn after the other kinds' draws
+        wobble = Wobble(
+            "push_wobble",
+            np.array([1.0, 0.0, 0.0]),
+            cfg.scale * rng.uniform(0.001, 0.0025),
+            rng.uniform(0.3, 0.6),
+            seed=int(rng.integers(2**31)),
+        )
+        for d, flag in zip((off, low, top, push, wobble), on, strict=True):
             if flag and cfg.wants(d.kind):
                 self.drifts[d.kind] = d
                 env.injected.append(d.log())  # replaced by the final log when the episode ends
@@ -231,6 +243,9 @@ class BoxFlipTeacher:
                 push.trigger(t_s)
             push.update(t_s, 0.1, f_n)
             out += push.offset()
+        wobble = self.drifts.get("push_wobble")
+        if wobble is not None and self.phase == "push":
+            out += wobble.update(t_s, 0.1, f_n)
         for i, d in enumerate(self.drifts.values()):
             self._drift_logs[i] = d.log()
         return out

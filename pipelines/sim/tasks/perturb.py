@@ -19,11 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PERTURB_KINDS", "Drift", "PerturbConfig", "drift_dir"]
+__all__ = ["PERTURB_KINDS", "Drift", "Wobble", "PerturbConfig", "drift_dir"]
 
 # The drift kinds each teacher knows (docs/sim.md describes them).
 PERTURB_KINDS = {
-    "box_flip": ("contact_off", "low_follow", "on_top", "overpush"),
+    "box_flip": ("contact_off", "low_follow", "on_top", "overpush", "push_wobble"),
     "switch_toggle": ("misplaced", "overpress"),
     "hole_insert": ("press_on",),
 }
@@ -112,6 +112,49 @@ class Drift:
             "reached_mm": round(1000 * self.size_m * self.peak_frac, 2),
             "peak_force_n": round(self.peak_force_n, 2),
             "feel_n": None if not np.isfinite(self.feel_n) else round(self.feel_n, 2),
+        }
+
+
+class Wobble:
+    """A continuous aiming error [m, world] along `direction`: an Ornstein-Uhlenbeck offset.
+
+    A person's hand does not hold a pushing fingertip still: the aim wanders by millimetres, the
+    force follows it, and the person's feel of the force takes it back. The offset has standard
+    deviation `sigma_m` and correlation time `tau_s`; the teacher does not see it, only the force
+    it causes, so the recording pairs force changes with the teacher's force-driven corrections.
+    Its steps come from a generator of its own (seeded once), so the draws of other drifts do not
+    depend on how long it ran.
+    """
+
+    def __init__(self, kind: str, direction: np.ndarray, sigma_m: float, tau_s: float, seed: int) -> None:
+        d = np.asarray(direction, float)
+        self.kind, self.direction = kind, d / np.linalg.norm(d)
+        self.sigma_m, self.tau_s = float(sigma_m), float(tau_s)
+        self._rng = np.random.default_rng(seed)
+        self.value_m, self.peak_m, self.sum_sq, self.n = 0.0, 0.0, 0.0, 0
+        self.peak_force_n, self.t_start_s = 0.0, None
+
+    def update(self, t_s: float, dt: float, force_n: float) -> np.ndarray:
+        """Advance one control period (exact OU discretisation); returns the offset to add."""
+        if self.t_start_s is None:
+            self.t_start_s = round(t_s, 3)
+        a = np.exp(-dt / self.tau_s)
+        self.value_m = a * self.value_m + self.sigma_m * np.sqrt(1.0 - a * a) * float(self._rng.normal())
+        self.peak_m, self.peak_force_n = max(self.peak_m, abs(self.value_m)), max(self.peak_force_n, force_n)
+        self.sum_sq, self.n = self.sum_sq + self.value_m**2, self.n + 1
+        return self.direction * self.value_m
+
+    def log(self) -> dict:
+        """What was injected, for the recording's summary."""
+        return {
+            "kind": self.kind,
+            "sigma_mm": round(1000 * self.sigma_m, 2),
+            "tau_s": round(self.tau_s, 3),
+            "direction": [round(float(v), 3) for v in self.direction],
+            "t_start_s": self.t_start_s,
+            "rms_mm": round(1000 * np.sqrt(self.sum_sq / max(self.n, 1)), 2),
+            "peak_mm": round(1000 * self.peak_m, 2),
+            "peak_force_n": round(self.peak_force_n, 2),
         }
 
 
