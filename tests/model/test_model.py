@@ -3,7 +3,7 @@ import torch
 
 from irdp_data.errors import ConfigError
 from irdp_model.diffusion import DiffusionConfig, NoiseSchedule, ddim_sample
-from irdp_model.model import ImplicitRDP, ModelConfig, ResNet18GN
+from irdp_model.model import ImplicitRDP, ModelConfig, ResNet18GN, SpatialSoftmax
 
 H, HO, A, P = 16, 2, 10, 9
 
@@ -125,6 +125,23 @@ def test_resnet18_groupnorm_structure() -> None:
     assert len(convs) == 17  # stem + 8 basic blocks x 2 (plus the 1x1 projections) = ResNet-18
     assert not any(isinstance(mod, torch.nn.BatchNorm2d) for mod in net.modules())
     assert net(torch.rand(2, 3, 32, 32)).shape == (2, 128)
+
+
+@torch.no_grad()
+def test_keypoints_are_where_the_feature_is() -> None:
+    """A keypoint channel that copies one feature lands on that feature's cell: x then y, in [-1, 1]."""
+    kp = SpatialSoftmax(channels=2, keypoints=1)
+    kp.logits.weight.zero_()
+    kp.logits.weight[0, 1] = 50.0  # sharp: the softmax picks the hottest cell of channel 1
+    kp.logits.bias.zero_()
+    fmap = torch.zeros(2, 2, 3, 4)
+    fmap[0, 1, 0, 3] = 1.0  # top right
+    fmap[1, 1, 2, 0] = 1.0  # bottom left
+    assert torch.allclose(kp(fmap), torch.tensor([[1.0, -1.0], [-1.0, 1.0]]), atol=1e-4)
+    net = ResNet18GN(16, keypoints=8)
+    assert net.out_dim == 128 + 16 and net(torch.rand(2, 3, 40, 40)).shape == (2, 144)
+    m = _model(vision_keypoints=8)
+    assert m.vision_proj.in_features == 144
 
 
 def test_attention_weights_can_be_recorded() -> None:
