@@ -1,20 +1,29 @@
 """Ingest speed and memory against the floor, on long recordings (not a test).
 
-  python benchmarks/ingest.py            # 1-minute and 5-minute recordings, cached under /tmp
-  python benchmarks/ingest.py --minutes 1 3 --cache /tmp/irdp-bench-ingest
+  python benchmarks/ingest.py                       # 1-minute and 5-minute recordings, cached under /tmp
+  python benchmarks/ingest.py --minutes 1 --repeat 5 --baseline /tmp/irdp-main
+  python benchmarks/ingest.py --minutes 1 3 --cache /tmp/irdp-bench-ingest --per-message
 
 Recordings: 30 Hz 640x480 JPEG camera (camera-like detail), 1 kHz wrench, 500 Hz pose, written
-with RecordingWriter as bare MCAP. For each one, in the same run:
+with RecordingWriter as bare MCAP. For each one, `--repeat` rounds, each round running in turn:
   floor       read every message of the file (the project's reader) and decode, at full size and
-              on one thread, exactly the JPEG frames the 10 Hz grid needs; nothing else;
+              on one thread, exactly the JPEG frames the 10 Hz grid needs; nothing else (in this
+              process, which has its imports done);
   floor2      the same with the decodes on two threads (what both cores can give);
-  ingest      `irdp-data ingest REC --image-size 320x240` as a subprocess (wall, CPU, peak RSS);
-  ingest/msg  the same with the bulk parsing off (IRDP_BULK_PARSE=0: one call per message);
-  full        `irdp-data ingest REC` at the recorded size (what the floor decodes);
-and prints the ratios, the real-time factor (recording seconds per wall second), CPU seconds
-(user + sys, which depend less on other jobs than wall time) and the load average, and the
-peak RSS of the longest run against the shortest. Targets: 320x240 ingest >= 40x real time;
-full-size ingest <= 1.3x floor; peak RSS of the 5-minute run within 1.2x of the 1-minute run.
+  base 320    with --baseline SRC: `python -m irdp_data.cli ingest REC --image-size 320x240` of
+              the source tree SRC (e.g. `git worktree add /tmp/irdp-main main`), the same way;
+  ingest 320  `irdp-data ingest REC --image-size 320x240` of this tree as a subprocess (wall,
+              CPU = user + sys of the process and its threads, peak RSS);
+  base full / full   the same at the recorded size (what the floor decodes);
+  per msg     with --per-message: ingest 320 with the bulk parsing off (IRDP_BULK_PARSE=0).
+Interleaving the variants round by round spreads other jobs' load evenly over them; the tables
+give the median of the rounds. CPU seconds depend much less on other jobs than wall seconds, so
+both are printed, with the load average (1 min) before and after each recording.
+
+Targets, judged on the medians and printed as met / not met: 320x240 ingest >= 40x real time
+(wall); full-size ingest <= 1.3x the floor (wall); peak RSS of the longest recording within
+1.2x of the shortest. Wall-time targets are only judgeable on an otherwise idle machine: with a
+load average above 1 the verdict says the load it was taken at.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -122,19 +132,22 @@ def floor_seconds(path: Path, needed: list[int], threads: int) -> tuple[float, f
     return time.perf_counter() - t0, time.process_time() - cpu0
 
 
+REPO = Path(__file__).resolve().parents[1]
+
+
 def ingest_run(
-    path: Path, workdir: Path, image_size: str | None = "320x240", bulk: bool = True
+    path: Path, workdir: Path, image_size: str | None = "320x240", bulk: bool = True, src: Path = REPO
 ) -> tuple[float, float, float]:
-    """(wall seconds, peak RSS MiB, CPU seconds) of `irdp-data ingest [--image-size ...]` as a subprocess."""
+    """(wall seconds, peak RSS MiB, CPU seconds) of `irdp-data ingest [--image-size ...]` of the
+    source tree `src` as a subprocess."""
     out = workdir / f"{path.stem}.zarr"
     shutil.rmtree(out, ignore_errors=True)
-    exe = Path(sys.executable).with_name("irdp-data")
-    cmd = [str(exe), "ingest", str(path), "--out", str(out), "--no-progress"]
+    cmd = [sys.executable, "-m", "irdp_data.cli", "ingest", str(path), "--out", str(out), "--no-progress"]
     if image_size is not None:
         cmd += ["--image-size", image_size]
-    env = {**os.environ, "IRDP_BULK_PARSE": "1" if bulk else "0"}
+    env = {**os.environ, "IRDP_BULK_PARSE": "1" if bulk else "0", "PYTHONPATH": str(src)}
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env=env, cwd=src)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -144,63 +157,114 @@ def ingest_run(
     return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime  # Linux reports KiB
 
 
+def bench_recording(rec: Path, meta: dict, args: argparse.Namespace) -> dict:
+    """Every variant `args.repeat` times, interleaved round by round; name -> list of
+    (wall s, peak RSS MiB, CPU s)."""
+    variants: list[tuple[str, dict]] = [("ingest 320", {})]
+    if args.baseline is not None:
+        variants.insert(0, ("base 320", {"src": args.baseline}))
+    if args.per_message:
+        variants.append(("per msg", {"bulk": False}))
+    variants.append(("full", {"image_size": None}))
+    if args.baseline is not None:
+        variants.insert(-1, ("base full", {"src": args.baseline, "image_size": None}))
+    runs: dict[str, list[tuple[float, float, float]]] = {"floor": [], "floor2": []}
+    runs.update({name: [] for name, _ in variants})
+    with tempfile.TemporaryDirectory(dir=args.cache) as work:
+        floor_seconds(rec, meta["needed_frames"][:50], 1)  # warm the page cache
+        for _ in range(args.repeat):
+            wall, cpu = floor_seconds(rec, meta["needed_frames"], 1)
+            runs["floor"].append((wall, 0.0, cpu))
+            wall, cpu = floor_seconds(rec, meta["needed_frames"], 2)
+            runs["floor2"].append((wall, 0.0, cpu))
+            for name, kw in variants:
+                runs[name].append(ingest_run(rec, Path(work), **kw))
+    return runs
+
+
+def _median(runs: list[tuple[float, float, float]], i: int) -> float:
+    return statistics.median(r[i] for r in runs)
+
+
+def _verdict(ok: bool, load: float, wall_target: bool = True) -> str:
+    text = "met" if ok else "not met"
+    if wall_target and load > 1.0:
+        text += f" (load average {load:.1f} on {os.cpu_count()} cores: wall times measure the other jobs too)"
+    return text
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, nargs="+", default=[1.0, 5.0], help="recording lengths (default 1 5)")
     p.add_argument("--cache", type=Path, default=Path("/tmp/irdp-bench-ingest"), help="where the recordings are kept")
+    p.add_argument("--repeat", type=int, default=3, help="rounds of every variant, interleaved (default 3)")
+    p.add_argument(
+        "--baseline",
+        type=Path,
+        metavar="SRC",
+        help="a source tree of the code to compare with (its irdp_data is run the same way), e.g. a "
+        "`git worktree` of main (default: none)",
+    )
+    p.add_argument("--per-message", action="store_true", help="also run with the bulk parsing off (IRDP_BULK_PARSE=0)")
     args = p.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
-    rows = []
-    load_before = os.getloadavg()
+    if args.baseline is not None:
+        args.baseline = args.baseline.resolve()
+    results = []
     for minutes in args.minutes:
         rec = args.cache / f"long_{minutes:g}min.mcap"
         meta = make_recording(rec, minutes)
-        with tempfile.TemporaryDirectory(dir=args.cache) as work:
-            floor_seconds(rec, meta["needed_frames"][:50], 1)  # warm the page cache
-            floor1, floor1_cpu = floor_seconds(rec, meta["needed_frames"], 1)
-            floor2, _ = floor_seconds(rec, meta["needed_frames"], 2)
-            small = ingest_run(rec, Path(work))
-            per_msg = ingest_run(rec, Path(work), bulk=False)
-            full = ingest_run(rec, Path(work), image_size=None)
-        rows.append((minutes, meta, floor1, floor2, floor1_cpu, small, per_msg, full))
-    load = os.getloadavg()
-    print(
-        f"\ningest benchmark, {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
-        f"(at the start: {load_before[0]:.2f})"
-    )
-    print(
-        "| recording | size | grid frames | floor 1 thread [s] | floor 2 threads [s] | ingest 320x240 [s] | real time "
-        "| ingest, per message [s] | real time | ingest full size [s] | full / floor | full / floor2 | peak RSS [MiB] |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for minutes, meta, floor1, floor2, _, small, per_msg, full in rows:
-        dur = meta["duration_s"]
-        print(
-            f"| {minutes:g} min | {meta['bytes'] / 2**20:.0f} MiB | {len(meta['needed_frames'])} | {floor1:.2f} | "
-            f"{floor2:.2f} | {small[0]:.2f} | {dur / small[0]:.1f}x | {per_msg[0]:.2f} | {dur / per_msg[0]:.1f}x | "
-            f"{full[0]:.2f} | {full[0] / floor1:.2f}x | {full[0] / floor2:.2f}x | {small[1]:.0f} / {full[1]:.0f} |"
-        )
-    if len(rows) > 1:
-        print(
-            f"\npeak RSS (320x240) {rows[-1][0]:g} min / {rows[0][0]:g} min: {rows[-1][5][1] / rows[0][5][1]:.2f}x (target <= 1.2x)"
-        )
-    # CPU seconds (user + sys, all threads / the subprocess) depend less on other jobs than wall time does.
-    print(
-        "\n| recording | floor 1 thread CPU [s] | ingest 320x240 CPU [s] | real time per CPU s | per message CPU [s] "
-        "| full size CPU [s] | full / floor CPU |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for minutes, meta, _, _, floor_cpu, small, per_msg, full in rows:
-        print(
-            f"| {minutes:g} min | {floor_cpu:.2f} | {small[2]:.2f} | {meta['duration_s'] / small[2]:.1f}x | "
-            f"{per_msg[2]:.2f} | {full[2]:.2f} | {full[2] / floor_cpu:.2f}x |"
-        )
-    worst = max(r[7][0] / r[2] for r in rows)
-    slowest = min(r[1]["duration_s"] / r[5][0] for r in rows)
-    print(
-        f"full size / floor (worst): {worst:.2f}x (target <= 1.3x); 320x240 real time (slowest): {slowest:.1f}x (target >= 40x)"
-    )
+        load_before = os.getloadavg()[0]
+        runs = bench_recording(rec, meta, args)
+        results.append((minutes, meta, runs, load_before, os.getloadavg()[0]))
+    _print_tables(results, args)
     return 0
+
+
+def _print_tables(results: list, args: argparse.Namespace) -> None:
+    print(f"\ningest benchmark, {os.cpu_count()} cores, median of {args.repeat} interleaved rounds")
+    names = [n for n in results[0][2] if n not in ("floor", "floor2")]
+    print(
+        "| recording | size | grid frames | load avg (before, after) | floor 1 thread [s] | floor 2 threads [s] | "
+        + " | ".join(f"{n} [s] / CPU [s]" for n in names)
+        + " | 320 real time | full / floor |"
+    )
+    print("| --- " * (8 + len(names)) + "|")
+    for minutes, meta, runs, load0, load1 in results:
+        dur = meta["duration_s"]
+        cells = " | ".join(f"{_median(runs[n], 0):.2f} / {_median(runs[n], 2):.2f}" for n in names)
+        print(
+            f"| {minutes:g} min | {meta['bytes'] / 2**20:.0f} MiB | {len(meta['needed_frames'])} | {load0:.1f}, {load1:.1f} | "
+            f"{_median(runs['floor'], 0):.2f} (CPU {_median(runs['floor'], 2):.2f}) | {_median(runs['floor2'], 0):.2f} | "
+            f"{cells} | {dur / _median(runs['ingest 320'], 0):.1f}x | "
+            f"{_median(runs['full'], 0) / _median(runs['floor'], 0):.2f}x |"
+        )
+    if args.baseline is not None:
+        print(f"\nthis tree against the baseline {args.baseline} (median CPU s, median wall s):")
+        for minutes, _, runs, _, _ in results:
+            for size in ("320", "full"):
+                base, new = runs[f"base {size}"], runs["ingest 320" if size == "320" else "full"]
+                print(
+                    f"  {minutes:g} min {size:>4}: CPU {_median(base, 2):.2f} -> {_median(new, 2):.2f} s "
+                    f"({_median(new, 2) / _median(base, 2) - 1:+.0%}), wall {_median(base, 0):.2f} -> "
+                    f"{_median(new, 0):.2f} s ({_median(new, 0) / _median(base, 0) - 1:+.0%})"
+                )
+    load = max(max(r[3], r[4]) for r in results)
+    slowest = min(r[1]["duration_s"] / _median(r[2]["ingest 320"], 0) for r in results)
+    worst = max(_median(r[2]["full"], 0) / _median(r[2]["floor"], 0) for r in results)
+    worst_cpu = max(_median(r[2]["full"], 2) / _median(r[2]["floor"], 2) for r in results)
+    print("\ntargets:")
+    print(f"  320x240 ingest >= 40x real time: slowest {slowest:.1f}x: {_verdict(slowest >= 40, load)}")
+    print(
+        f"  full-size ingest <= 1.3x the floor: worst {worst:.2f}x (CPU {worst_cpu:.2f}x): "
+        f"{_verdict(worst <= 1.3, load)}"
+    )
+    if len(results) > 1:
+        rss = _median(results[-1][2]["ingest 320"], 1) / _median(results[0][2]["ingest 320"], 1)
+        print(
+            f"  peak RSS (320x240) {results[-1][0]:g} min / {results[0][0]:g} min <= 1.2x: {rss:.2f}x: "
+            f"{_verdict(rss <= 1.2, load, wall_target=False)}"
+        )
 
 
 if __name__ == "__main__":

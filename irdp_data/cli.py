@@ -35,6 +35,11 @@ def run_cli(prog: str, description: str, subcommands: dict[str, str], argv: list
     parser = argparse.ArgumentParser(prog=prog, description=description)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     modules = {}
+    args_in = sys.argv[1:] if argv is None else argv
+    # A command named first needs only its own module: the others' imports (~30 ms) are not
+    # paid for a one-minute ingest. `--help`, a typo or no command list them all.
+    if args_in and args_in[0] in subcommands:
+        subcommands = {args_in[0]: subcommands[args_in[0]]}
     for name, module_name in subcommands.items():
         module = importlib.import_module(module_name)
         modules[name] = module

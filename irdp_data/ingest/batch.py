@@ -14,7 +14,7 @@ from typing import Any
 
 from irdp_data.config import config_to_dict, load_config
 from irdp_data.errors import ConfigError, IrdpError
-from irdp_data.ingest.pipeline import check_dataset_config, ingest_file, source_changed
+from irdp_data.ingest.pipeline import check_dataset_config, ingest_file, prefetch_digest, source_changed
 from irdp_data.ingest.report import IngestReport
 from irdp_data.ingest.streams import source_digest
 from irdp_data.ingest_config import IngestConfig
@@ -81,6 +81,9 @@ def _ingest_in_process(
     done: Callable[[_Result, str], None],
 ) -> None:
     from irdp_data.ingest.segments import ingest_segmented, segmenting
+
+    if paths and not segmenting(cfg):
+        prefetch_digest(paths[0])  # hashed while zarr loads
     from irdp_data.store import DatasetWriter
 
     with DatasetWriter(out, root_attrs=root) as writer:

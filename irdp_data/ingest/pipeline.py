@@ -33,7 +33,7 @@ if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is inges
     from irdp_data.readers.base import ConnReader, Recording
     from irdp_data.store import DatasetWriter, EpisodeWriter
 
-__all__ = ["check_dataset_config", "ingest_file", "source_changed"]
+__all__ = ["check_dataset_config", "ingest_file", "prefetch_digest", "source_changed"]
 
 
 def ingest_file(
@@ -62,7 +62,7 @@ def ingest_file(
     if not path.exists():
         raise MissingStreamError("no such file or directory", file=file)
     size = source_size(path)
-    digest = _hash_in_background(path)
+    digest = _prefetched.pop(path, None) or _hash_in_background(path)
     skipped = _already_stored(writer, file, size, digest) if window_ns is None else None
     if skipped is not None:
         skipped.seconds = time.perf_counter() - t_start
@@ -246,6 +246,18 @@ def _note_resize(streams: _FileStreams, size_wh: tuple[int, int] | None, cfg: In
     first = decoder.first_wh if decoder is not None else None
     if cfg.image_size is None and size_wh is not None and first is not None and first != tuple(size_wh):
         notes.warn(f"camera frames are {first[0]}x{first[1]}, resized to the dataset's {size_wh[0]}x{size_wh[1]}")
+
+
+_prefetched: dict[Path, Future[tuple[str, int]]] = {}  # path -> its sha256 started by prefetch_digest
+
+
+def prefetch_digest(path: str | Path) -> None:
+    """Start the sha256 of a recording the next `ingest_file(path)` reads, now: called before
+    the store's modules load (zarr, ~0.2 s of one core), the hash of the first input runs on
+    the other core meanwhile instead of later beside the decoding."""
+    path = Path(path)
+    if path.exists() and path not in _prefetched:
+        _prefetched[path] = _hash_in_background(path)
 
 
 def _hash_in_background(path: Path) -> Future[tuple[str, int]]:

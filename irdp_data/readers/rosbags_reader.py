@@ -7,14 +7,13 @@ decoder (`benchmarks/readers.py`). It streams chunk by chunk, so memory stays fl
 
 from __future__ import annotations
 
+import contextlib
 import operator
 import struct
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from rosbags.rosbag1 import Reader as Ros1Reader
-from rosbags.rosbag1 import ReaderError as Ros1ReaderError
 from rosbags.rosbag2 import Reader as Ros2Reader
 from rosbags.rosbag2 import ReaderError as Ros2ReaderError
 from rosbags.rosbag2.storage_mcap import McapReader as McapStorage
@@ -24,6 +23,9 @@ from irdp_data.errors import UnsupportedFormatError
 from irdp_data.readers._common import Conn, RecordingBase
 from irdp_data.readers._types import TypeRegistry
 from irdp_data.readers.sidecars import read_sidecars
+
+if TYPE_CHECKING:  # ROS 1's reader is imported when a .bag is opened, not for every MCAP
+    from rosbags.rosbag1 import Reader as Ros1Reader
 
 __all__ = ["RosbagsRecording"]
 
@@ -47,10 +49,18 @@ class RosbagsRecording(RecordingBase):
     def __init__(self, path: Path, kind: Literal["ros1", "ros2"], salvage: bool = False) -> None:
         super().__init__(path, "ros1" if kind == "ros1" else _ros2_format(path), salvage)
         ros1 = kind == "ros1"
-        self._reader: Ros1Reader | Ros2Reader = Ros1Reader(path) if ros1 else Ros2Reader(path)
+        refused: tuple[type[Exception], ...] = (Ros2ReaderError, KeyError, ValueError)
+        if ros1:
+            from rosbags.rosbag1 import Reader as Ros1Reader
+            from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+
+            self._reader: Ros1Reader | Ros2Reader = Ros1Reader(path)
+            refused += (Ros1ReaderError,)
+        else:
+            self._reader = Ros2Reader(path)
         try:
             self._reader.open()
-        except (Ros1ReaderError, Ros2ReaderError, KeyError, ValueError) as err:
+        except refused as err:
             what = "ROS 1 bag" if ros1 else "ROS 2 recording"
             raise UnsupportedFormatError(f"unreadable {what}: {err}", file=path) from None
         types = TypeRegistry(ros1=ros1)
@@ -112,18 +122,16 @@ class RosbagsRecording(RecordingBase):
         """rosbags' McapReader.messages for plain chunks, without its per-message BytesIO, heap
         merge and generator layers (~2x faster on 1.5 kHz of small messages). The same checks:
         chunk CRC and size (rosbags' decompress), record bounds; stable log-time sort per chunk.
-        One list per chunk, in log-time order."""
-        bio = self._reader.storage.bio
-        for chunk in chunks:
-            if not any(chunk.channel_count.get(k, 0) for k in keys):
-                continue
-            bio.seek(chunk.chunk_start_offset + 9 + 24)
-            (crc,) = _U32.unpack(bio.read(4))
-            bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
-            compressed = bio.read(chunk.compressed_size)
-            if len(compressed) != chunk.compressed_size:
-                raise Ros2ReaderError("unexpected end of file in a chunk")
-            raw = mcap_decompress(compressed, chunk.compression, chunk.uncompressed_size, crc)
+        One list per chunk, in log-time order. The chunks are read and inflated ahead on a
+        thread (`_inflated`), the records split here."""
+        wanted = [c for c in chunks if any(c.channel_count.get(k, 0) for k in keys)]
+        with contextlib.closing(_inflated(self.path, wanted)) as inflated:  # closed: its thread stops
+            yield from self._split_chunks(zip(wanted, inflated), keys)
+
+    @staticmethod
+    def _split_chunks(inflated: Iterator[tuple[Any, bytes]], keys: set[int]) -> Iterator[list[tuple[int, int, bytes]]]:
+        """Each (chunk, its records) -> the chunk's messages of `keys`, in log-time order."""
+        for chunk, raw in inflated:
             out: list[tuple[int, int, bytes]] = []
             t_first, t_last = chunk.message_start_time, chunk.message_end_time  # rosbags drops stamps outside
             pos, end = 0, len(raw)
@@ -150,3 +158,41 @@ class RosbagsRecording(RecordingBase):
 
     def close(self) -> None:
         self._reader.close()
+
+
+_READ_AHEAD_CHUNKS = 2  # chunks inflated ahead of the caller: bounded memory (an MCAP chunk is ~1-4 MB)
+
+
+def _inflated(path: Path, chunks: list[Any]) -> Iterator[bytes]:
+    """Each chunk's uncompressed records, in order, read and inflated (CRC and size checked) on
+    one side thread, `_READ_AHEAD_CHUNKS` ahead of the caller. File reads, zstd/lz4 and crc32
+    release the GIL, so this ~60% of reading overlaps the record splitting and everything after
+    it on the caller's thread. A chunk's error is raised when the caller reaches that chunk."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    if not chunks:
+        return
+    with open(path, "rb") as f:  # a handle of its own: the side thread is its only user
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="irdp-read")
+        try:
+            ahead = deque(pool.submit(_inflate, f, c) for c in chunks[:_READ_AHEAD_CHUNKS])
+            for chunk in chunks[_READ_AHEAD_CHUNKS:]:
+                raw = ahead.popleft().result()
+                ahead.append(pool.submit(_inflate, f, chunk))
+                yield raw
+            while ahead:
+                yield ahead.popleft().result()
+        finally:  # also when the caller stops early: nothing more is read
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _inflate(f: Any, chunk: Any) -> bytes:
+    """One chunk record's records, uncompressed; rosbags' checks (size, CRC) and errors."""
+    f.seek(chunk.chunk_start_offset + 9 + 24)
+    (crc,) = _U32.unpack(f.read(4))
+    f.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+    compressed = f.read(chunk.compressed_size)
+    if len(compressed) != chunk.compressed_size:
+        raise Ros2ReaderError("unexpected end of file in a chunk")
+    return mcap_decompress(compressed, chunk.compression, chunk.uncompressed_size, crc)
