@@ -14,7 +14,16 @@ import numpy as np
 
 from irdp_data.errors import DecodeError
 
-__all__ = ["decode_compressed", "decode_image", "decode_jpeg_or_png", "encode_image", "resize_rgb", "RAW_ENCODINGS"]
+__all__ = [
+    "decode_compressed",
+    "decode_image",
+    "decode_jpeg_or_png",
+    "encode_image",
+    "jpeg_size_wh",
+    "jpeg_scale",
+    "resize_rgb",
+    "RAW_ENCODINGS",
+]
 
 # Raw sensor_msgs/Image encodings we read: channels and the channel order relative to RGB.
 RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
@@ -29,6 +38,46 @@ RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
 
 
 _IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", 0)  # OpenCV >= 4.10 decodes straight to RGB
+
+
+# libjpeg's DCT scaling: decode at 1/2, 1/4 or 1/8 of the size (OpenCV's IMREAD_REDUCED_*),
+# straight to RGB where OpenCV can, like _IMREAD_RGB.
+_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+_REDUCED_RGB = {s: (f & ~cv2.IMREAD_COLOR) | _IMREAD_RGB if _IMREAD_RGB else f for s, f in _REDUCED.items()}
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}  # start-of-frame markers
+
+
+def jpeg_size_wh(data: Any) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's frame header, without decoding; None if it is not a JPEG
+    or the header is not found in the first markers."""
+    buf = memoryview(_as_u8(data))
+    if len(buf) < 4 or buf[0] != 0xFF or buf[1] != 0xD8:
+        return None
+    pos = 2
+    while pos + 9 <= len(buf):
+        if buf[pos] != 0xFF:
+            return None
+        marker = buf[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in _SOF:
+            height = buf[pos + 5] << 8 | buf[pos + 6]
+            width = buf[pos + 7] << 8 | buf[pos + 8]
+            return (width, height) if width and height else None
+        if marker == 0xD9 or marker == 0xDA:  # end of image, start of scan: no frame header before
+            return None
+        pos += 2 + (buf[pos + 2] << 8 | buf[pos + 3])
+    return None
+
+
+def jpeg_scale(source_wh: tuple[int, int], size_wh: tuple[int, int]) -> int:
+    """The largest DCT scale (8, 4, 2, else 1) at which a `source_wh` JPEG still decodes to at
+    least `size_wh` in both directions (libjpeg rounds a scaled side up)."""
+    for scale in (8, 4, 2):
+        if -(-source_wh[0] // scale) >= size_wh[0] and -(-source_wh[1] // scale) >= size_wh[1]:
+            return scale
+    return 1
 
 
 def _stamp_ns(msg: Any) -> int | None:
@@ -63,6 +112,7 @@ def decode_compressed(
     file: str | Path | None = None,
     topic: str | None = None,
     t_ns: int | None = None,
+    scaled: bool = False,
 ) -> np.ndarray:
     """(H,W,3) uint8 RGB from a CompressedImage's `format` and `data`, resized to `size_wh` if given.
 
@@ -70,12 +120,24 @@ def decode_compressed(
     itself where OpenCV can (4.10+), else the area resize, which works per channel, runs on the
     BGR output and the channel swap on the smaller image. Each OpenCV call is a GIL round trip
     for a decoding thread, so fewer calls matter as much as fewer cycles.
+
+    `scaled` (opt-in, `irdp-data ingest --jpeg-scaled-decode`): a JPEG at least twice `size_wh`
+    is decoded by libjpeg at 1/2, 1/4 or 1/8 of its size (`jpeg_scale`: the largest that still
+    covers `size_wh`), then area-resized the rest of the way. Deterministic, and 1.3-2x cheaper,
+    but not the default's pixels: its DCT-domain downscale differs from decoding in full and
+    averaging (docs/ingest.md has the measured differences).
     """
     where = {"file": file, "topic": topic, "t_ns": t_ns}
     if "compresseddepth" in str(fmt).lower():
         raise DecodeError(f"unsupported CompressedImage format {fmt!r} (depth)", **where)
     buf = _as_u8(data)
-    img = cv2.imdecode(buf, _IMREAD_RGB or cv2.IMREAD_COLOR) if buf.size else None
+    flag = _IMREAD_RGB or cv2.IMREAD_COLOR
+    if scaled and size_wh is not None:
+        source_wh = jpeg_size_wh(buf)
+        scale = jpeg_scale(source_wh, size_wh) if source_wh is not None else 1
+        if scale > 1:
+            flag = _REDUCED_RGB[scale]
+    img = cv2.imdecode(buf, flag) if buf.size else None
     if img is None:
         raise DecodeError(f"undecodable {fmt or 'compressed'} image ({len(data)} bytes)", **where)
     if size_wh is not None:

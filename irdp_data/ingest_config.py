@@ -33,6 +33,9 @@ class IngestConfig:
     wrench_offset_s: float = 0.0  # added to wrench header stamps
     pose_offset_s: float = 0.0  # added to pose header stamps
     image_size: tuple[int, int] | None = None  # stored (width, height); None keeps the camera's size
+    # Opt-in: JPEGs at least twice image_size decoded at 1/2, 1/4 or 1/8 size by libjpeg, then
+    # area-resized (faster; pixels differ slightly from the default full decode + area resize).
+    jpeg_scaled_decode: bool = False
     wrench_sign: Literal[1, -1] = (
         1  # -1 for sensors reporting the force the robot applies (stored: the force on the TCP)
     )
@@ -91,7 +94,7 @@ class IngestConfig:
 
 
 # Keys that change what is stored: every episode of a dataset must agree on them.
-DATA_FIELDS = ("rate_hz", "no_camera", "image_size", "stiffness")
+DATA_FIELDS = ("rate_hz", "no_camera", "image_size", "stiffness", "jpeg_scaled_decode")
 
 
 def parse_image_size(text: str, min_side: int = 1, max_side: int | None = None) -> tuple[int, int]:

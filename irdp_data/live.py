@@ -356,7 +356,9 @@ class LiveObservations:
             if self.camera:
                 topic = self.topics["camera"]
                 for fid, handle in batch.new_frames.items():
-                    self._images[fid] = decode_frame(handle, self.cfg.image_size, self.source, topic)
+                    self._images[fid] = decode_frame(
+                        handle, self.cfg.image_size, self.source, topic, self.cfg.jpeg_scaled_decode
+                    )
                 ids = batch.frame_ids
                 rows["camera0_rgb"] = np.stack([self._images[int(i)] for i in ids])
                 for fid in [f for f in self._images if f < int(ids[-1])]:

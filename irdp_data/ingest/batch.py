@@ -3,6 +3,7 @@ private one-episode dataset which is then committed into the target under its lo
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import shutil
@@ -14,7 +15,7 @@ from typing import Any
 
 from irdp_data.config import config_to_dict, load_config
 from irdp_data.errors import ConfigError, IrdpError
-from irdp_data.ingest.pipeline import check_dataset_config, ingest_file, prefetch_digest, source_changed
+from irdp_data.ingest.pipeline import check_dataset_config, digest_started, ingest_file, source_changed
 from irdp_data.ingest.report import IngestReport
 from irdp_data.ingest.streams import source_digest
 from irdp_data.ingest_config import IngestConfig
@@ -82,21 +83,21 @@ def _ingest_in_process(
 ) -> None:
     from irdp_data.ingest.segments import ingest_segmented, segmenting
 
-    if paths and not segmenting(cfg):
-        prefetch_digest(paths[0])  # hashed while zarr loads
-    from irdp_data.store import DatasetWriter
+    early = digest_started(paths[0]) if paths and not segmenting(cfg) else contextlib.nullcontext()
+    with early:  # the first input is hashed while zarr loads
+        from irdp_data.store import DatasetWriter
 
-    with DatasetWriter(out, root_attrs=root) as writer:
-        for p in paths:
-            try:
-                if segmenting(cfg):  # several episodes from one recording
-                    for report in ingest_segmented(p, writer, cfg, progress=progress):
-                        done(report, str(p))
-                    continue
-                result: _Result = ingest_file(p, writer, cfg, progress=progress)
-            except IrdpError as err:
-                result = err
-            done(result, str(p))
+        with DatasetWriter(out, root_attrs=root) as writer:
+            for p in paths:
+                try:
+                    if segmenting(cfg):  # several episodes from one recording
+                        for report in ingest_segmented(p, writer, cfg, progress=progress):
+                            done(report, str(p))
+                        continue
+                    result: _Result = ingest_file(p, writer, cfg, progress=progress)
+                except IrdpError as err:
+                    result = err
+                done(result, str(p))
 
 
 def _ingest_in_workers(

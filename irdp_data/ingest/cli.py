@@ -101,6 +101,14 @@ def _add_values(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("values")
     g.add_argument("--image-size", metavar="WxH", help="resize stored images, e.g. 320x240 (default: as recorded)")
     g.add_argument(
+        "--jpeg-scaled-decode",
+        action="store_true",
+        default=None,
+        help="with --image-size at most half the camera's: decode JPEGs at 1/2, 1/4 or 1/8 size in "
+        "the decoder, then area-resize (1.3-2x faster decoding; pixels differ from the default by a "
+        "few grey levels, docs/ingest.md); every episode of a dataset must agree (default: off)",
+    )
+    g.add_argument(
         "--wrench-sign",
         type=int,
         choices=(1, -1),

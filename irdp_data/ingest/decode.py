@@ -18,10 +18,13 @@ class Compressed(NamedTuple):
     t_ns: int  # header stamp, for error messages
 
 
-def decode_frame(handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str) -> np.ndarray:
+def decode_frame(
+    handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str, scaled: bool = False
+) -> np.ndarray:
     """One camera frame (a Compressed, a message object, or an (H, W, 3) uint8 RGB array a live
     driver hands over) -> RGB uint8, resized; run on the ingest's decoding threads and by
-    `irdp_data.live`."""
+    `irdp_data.live`. `scaled`: JPEGs decoded at a reduced size when `size_wh` allows
+    (`images.decode_compressed`, the config's jpeg_scaled_decode)."""
     from irdp_data.errors import DecodeError
     from irdp_data.images import decode_compressed, decode_image, resize_rgb
     from irdp_data.messages import has_header, stamp_ns
@@ -33,10 +36,12 @@ def decode_frame(handle: Any, size_wh: tuple[int, int] | None, file: str, topic:
             )
         return resize_rgb(handle, size_wh) if size_wh else handle
     if isinstance(handle, Compressed):
-        return decode_compressed(handle.fmt, handle.data, size_wh, file=file, topic=topic, t_ns=handle.t_ns)
+        return decode_compressed(
+            handle.fmt, handle.data, size_wh, file=file, topic=topic, t_ns=handle.t_ns, scaled=scaled
+        )
     if hasattr(handle, "format"):
         t_ns = stamp_ns(handle) if has_header(handle) else None
-        return decode_compressed(handle.format, handle.data, size_wh, file=file, topic=topic, t_ns=t_ns)
+        return decode_compressed(handle.format, handle.data, size_wh, file=file, topic=topic, t_ns=t_ns, scaled=scaled)
     rgb = decode_image(handle, file=file, topic=topic)
     return resize_rgb(rgb, size_wh) if size_wh else rgb
 
@@ -50,9 +55,12 @@ class FrameDecoder:
     flight or waiting to be written.
     """
 
-    def __init__(self, workers: int, size_wh: tuple[int, int] | None, file: str, topic: str) -> None:
+    def __init__(
+        self, workers: int, size_wh: tuple[int, int] | None, file: str, topic: str, scaled: bool = False
+    ) -> None:
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="irdp-decode")
         self._size = size_wh
+        self._scaled = scaled
         self._file, self._topic = file, topic
         self._futures: dict[int, Future] = {}
         self.max_pending = 4 * workers + 4
@@ -62,12 +70,20 @@ class FrameDecoder:
 
     def submit(self, frame_id: int, handle: Any) -> None:
         fn, self._probe = (self._first_frame, False) if self._probe else (decode_frame, False)
-        self._futures[frame_id] = self._pool.submit(fn, handle, self._size, self._file, self._topic)
+        self._futures[frame_id] = self._pool.submit(fn, handle, self._size, self._file, self._topic, self._scaled)
 
-    def _first_frame(self, handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str) -> np.ndarray:
-        """Decoded at its own size, noted, then resized like every other frame."""
-        from irdp_data.images import resize_rgb
+    def _first_frame(
+        self, handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str, scaled: bool
+    ) -> np.ndarray:
+        """Decoded at its own size, noted, then resized like every other frame (with `scaled`, a
+        JPEG's size is read from its header and the frame decoded like the others)."""
+        from irdp_data.images import jpeg_size_wh, resize_rgb
 
+        compressed = hasattr(handle, "data") and not isinstance(handle, np.ndarray)
+        wh = jpeg_size_wh(handle.data) if scaled and size_wh and compressed else None
+        if wh is not None:
+            self.first_wh = wh
+            return decode_frame(handle, size_wh, file, topic, scaled)
         rgb = decode_frame(handle, None, file, topic)
         self.first_wh = (int(rgb.shape[1]), int(rgb.shape[0]))
         return resize_rgb(rgb, size_wh) if size_wh else rgb

@@ -7,10 +7,11 @@ A source whose sha256 is already in the dataset is skipped.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 import warnings as warnings_module
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is inges
     from irdp_data.readers.base import ConnReader, Recording
     from irdp_data.store import DatasetWriter, EpisodeWriter
 
-__all__ = ["check_dataset_config", "ingest_file", "prefetch_digest", "source_changed"]
+__all__ = ["check_dataset_config", "ingest_file", "digest_started", "source_changed"]
 
 
 def ingest_file(
@@ -124,11 +125,11 @@ def check_dataset_config(writer: DatasetWriter, cfg: IngestConfig) -> None:
     if stored is None:
         writer.set_root_attrs(ingest_config=resolved, stiffness_params=resolved["stiffness"])
         return
+    defaults = config_to_dict(IngestConfig())  # a key the dataset lacks predates it: it had the default
     for key in DATA_FIELDS:
-        if key in stored and stored[key] != resolved[key]:
-            raise DatasetError(
-                f"{writer.target}: dataset was ingested with {key}={stored[key]}, got {key}={resolved[key]}"
-            )
+        was = stored.get(key, defaults[key])
+        if was != resolved[key]:
+            raise DatasetError(f"{writer.target}: dataset was ingested with {key}={was}, got {key}={resolved[key]}")
 
 
 class _Notes:
@@ -180,7 +181,7 @@ class _FileStreams:
         readers = rec.readers(list(feeder.kinds))
         handlers = feeder.bind(readers)
         topic = choice.topics.get("camera", "")
-        decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic) if camera else None
+        decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic, cfg.jpeg_scaled_decode) if camera else None
         return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame), size_wh)
 
     def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm, window_ns: tuple[int, int] | None = None) -> None:
@@ -248,16 +249,22 @@ def _note_resize(streams: _FileStreams, size_wh: tuple[int, int] | None, cfg: In
         notes.warn(f"camera frames are {first[0]}x{first[1]}, resized to the dataset's {size_wh[0]}x{size_wh[1]}")
 
 
-_prefetched: dict[Path, Future[tuple[str, int]]] = {}  # path -> its sha256 started by prefetch_digest
+_prefetched: dict[Path, Future[tuple[str, int]]] = {}  # path -> its sha256, started by digest_started
 
 
-def prefetch_digest(path: str | Path) -> None:
-    """Start the sha256 of a recording the next `ingest_file(path)` reads, now: called before
-    the store's modules load (zarr, ~0.2 s of one core), the hash of the first input runs on
-    the other core meanwhile instead of later beside the decoding."""
+@contextlib.contextmanager
+def digest_started(path: str | Path) -> Iterator[None]:
+    """Within: the sha256 of a recording `ingest_file(path)` reads is started now. Entered before
+    the store's modules load (zarr, ~0.2 s of one core), the first input's hash runs on the other
+    core meanwhile instead of later beside the decoding. Forgotten on exit, used or not, so a
+    file edited before a later ingest is hashed again."""
     path = Path(path)
-    if path.exists() and path not in _prefetched:
+    if path.exists():
         _prefetched[path] = _hash_in_background(path)
+    try:
+        yield
+    finally:
+        _prefetched.pop(path, None)
 
 
 def _hash_in_background(path: Path) -> Future[tuple[str, int]]:
