@@ -14,6 +14,8 @@ with RecordingWriter as bare MCAP. For each one, `--repeat` rounds, each round r
               the source tree SRC (e.g. `git worktree add /tmp/irdp-main main`), the same way;
   ingest 320  `irdp-data ingest REC --image-size 320x240` of this tree as a subprocess (wall,
               CPU = user + sys of the process and its threads, peak RSS);
+  scaled 320  ingest 320 with the opt-in --jpeg-scaled-decode (JPEGs decoded at 1/2 size by
+              libjpeg: other pixels, see docs/ingest.md);
   base full / full   the same at the recorded size (what the floor decodes);
   per msg     with --per-message: ingest 320 with the bulk parsing off (IRDP_BULK_PARSE=0).
 Interleaving the variants round by round spreads other jobs' load evenly over them; the tables
@@ -136,7 +138,12 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def ingest_run(
-    path: Path, workdir: Path, image_size: str | None = "320x240", bulk: bool = True, src: Path = REPO
+    path: Path,
+    workdir: Path,
+    image_size: str | None = "320x240",
+    bulk: bool = True,
+    src: Path = REPO,
+    flags: tuple[str, ...] = (),
 ) -> tuple[float, float, float]:
     """(wall seconds, peak RSS MiB, CPU seconds) of `irdp-data ingest [--image-size ...]` of the
     source tree `src` as a subprocess."""
@@ -145,6 +152,7 @@ def ingest_run(
     cmd = [sys.executable, "-m", "irdp_data.cli", "ingest", str(path), "--out", str(out), "--no-progress"]
     if image_size is not None:
         cmd += ["--image-size", image_size]
+    cmd += flags
     env = {**os.environ, "IRDP_BULK_PARSE": "1" if bulk else "0", "PYTHONPATH": str(src)}
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env=env, cwd=src)
@@ -163,6 +171,7 @@ def bench_recording(rec: Path, meta: dict, args: argparse.Namespace) -> dict:
     variants: list[tuple[str, dict]] = [("ingest 320", {})]
     if args.baseline is not None:
         variants.insert(0, ("base 320", {"src": args.baseline}))
+    variants.append(("scaled 320", {"flags": ("--jpeg-scaled-decode",)}))
     if args.per_message:
         variants.append(("per msg", {"bulk": False}))
     variants.append(("full", {"image_size": None}))
@@ -255,6 +264,8 @@ def _print_tables(results: list, args: argparse.Namespace) -> None:
     worst_cpu = max(_median(r[2]["full"], 2) / _median(r[2]["floor"], 2) for r in results)
     print("\ntargets:")
     print(f"  320x240 ingest >= 40x real time: slowest {slowest:.1f}x: {_verdict(slowest >= 40, load)}")
+    scaled = min(r[1]["duration_s"] / _median(r[2]["scaled 320"], 0) for r in results)
+    print(f"    (opt-in --jpeg-scaled-decode: slowest {scaled:.1f}x: {_verdict(scaled >= 40, load)})")
     print(
         f"  full-size ingest <= 1.3x the floor: worst {worst:.2f}x (CPU {worst_cpu:.2f}x): "
         f"{_verdict(worst <= 1.3, load)}"
