@@ -123,7 +123,7 @@ def decode_compressed(
 
     `scaled` (opt-in, `irdp-data ingest --jpeg-scaled-decode`): a JPEG at least twice `size_wh`
     is decoded by libjpeg at 1/2, 1/4 or 1/8 of its size (`jpeg_scale`: the largest that still
-    covers `size_wh`), then area-resized the rest of the way. Deterministic, and 1.3-2x cheaper,
+    covers `size_wh`), then area-resized the rest of the way. Deterministic, and 1.3-3.5x cheaper,
     but not the default's pixels: its DCT-domain downscale differs from decoding in full and
     averaging (docs/ingest.md has the measured differences).
     """

@@ -104,9 +104,10 @@ def _add_values(p: argparse.ArgumentParser) -> None:
         "--jpeg-scaled-decode",
         action="store_true",
         default=None,
-        help="with --image-size at most half the camera's: decode JPEGs at 1/2, 1/4 or 1/8 size in "
-        "the decoder, then area-resize (1.3-2x faster decoding; pixels differ from the default by a "
-        "few grey levels, docs/ingest.md); every episode of a dataset must agree (default: off)",
+        help="when the stored size (--image-size, or the dataset's) is at most half the camera's: "
+        "decode JPEGs at 1/2, 1/4 or 1/8 size in the decoder, then area-resize (1.3-3.5x cheaper "
+        "decoding; pixels differ from the default by under a grey level on average, docs/ingest.md); "
+        "every episode of a dataset must agree (default: off)",
     )
     g.add_argument(
         "--wrench-sign",
