@@ -134,9 +134,13 @@ def test_ingest_imports_only_its_own_subcommand(tmp_path: Path) -> None:
     assert all(name in listing for name in ("inspect", "ingest", "merge", "viz", "import-lerobot"))
 
 
-def test_the_early_sha256_is_the_one_stored(textured_mcap: Path, tmp_path: Path) -> None:
+def test_the_early_sha256_is_the_one_stored(textured_mcap: Path, tmp_path: Path, monkeypatch) -> None:
+    started: list[Path] = []
+    real = pipeline._hash_in_background
+    monkeypatch.setattr(pipeline, "_hash_in_background", lambda p: started.append(p) or real(p))
     ds = tmp_path / "ds.zarr"
     assert main(["ingest", str(textured_mcap), "--out", str(ds), "--no-progress"]) == 0
+    assert started == [textured_mcap]  # hashed once: before the store loaded, and that hash was used
     assert pipeline._prefetched == {}  # taken by the ingest, not left behind
     assert open_dataset(ds).attrs["episodes"][0]["sha256"] == source_digest(textured_mcap)[0]
     not_a_dataset = tmp_path / "file.zarr"
