@@ -101,6 +101,15 @@ def _add_values(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("values")
     g.add_argument("--image-size", metavar="WxH", help="resize stored images, e.g. 320x240 (default: as recorded)")
     g.add_argument(
+        "--jpeg-scaled-decode",
+        action="store_true",
+        default=None,
+        help="when the stored size (--image-size, or the dataset's) is at most half the camera's: "
+        "decode JPEGs at 1/2, 1/4 or 1/8 size in the decoder, then area-resize (1.3-3.5x cheaper "
+        "decoding; pixels differ from the default by under a grey level on average, docs/ingest.md); "
+        "every episode of a dataset must agree (default: off)",
+    )
+    g.add_argument(
         "--wrench-sign",
         type=int,
         choices=(1, -1),
