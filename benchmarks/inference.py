@@ -16,8 +16,8 @@ inputs and the same chunk:
               full padded prefix is denoised at every step (`incremental=False`)
   uncached    the same step as a naive loop does it: the ResNet re-encodes the h_o images, the slow
               keys/values are recomputed at every denoiser call, then GRU + 8 full DDIM steps
-  cached KIND the cached step with `InferenceConfig.fast_path=KIND` (int8 / fp16 denoiser weights,
-              irdp_model/fast_path.py): its own runner fed the same rows, timed interleaved with
+  cached KIND the cached step with `InferenceConfig.fast_path=KIND` (int8 / fp16 / int4 denoiser
+              weights, irdp_model/fast_path.py): its own runner fed the same rows, timed interleaved with
               the fp32 cached step (the order rotates each step), so load drifts hit both alike
   refresh     the slow-loop step of the runner (once every h_e steps): slow encoding + a fast step
   rdp fast    the RDP baseline's fast step (`RDPRunner.act` between refreshes): its tokenizer's
@@ -29,6 +29,7 @@ ratios to the cached step (wall p50 and CPU p50). Targets: cached p99 <= 30 ms o
 >= 3x faster than uncached (wall p50), checked for every preset (the paper: < 30 ms per fast
 step on an RTX 4090; the paper-size network reads ~2 GB of weights per fast step here, so its
 p99 target is out of reach on this CPU: memory bandwidth, not overhead). Fast-path target (issue #17): >= 4x the fp32 cached step (wall and CPU p50) and p99 <= 30 ms.
+With --kernels: the candidate 1-row kernels over the paper step's 392 linear calls (thread CPU).
 With --checkpoint/--data: the fast paths' executed targets against fp32 (mm, rad) on the
 checkpoint's held-out episodes (training's own split), every recorded row replayed through
 each runner with the same seed. Threads: 2 by default;
@@ -61,35 +62,84 @@ def _angle_rad(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return 4.0 * np.arcsin((np.linalg.norm(q1 - sign * q2, axis=-1) / 2.0).clip(0.0, 1.0))
 
 
-def kernels(repeats: int = 200) -> None:
-    """1-row linear kernels on the paper preset's shapes, thread CPU time: why bf16 is not a fast path here."""
+def kernels(repeats: int = 12) -> None:
+    """The paper preset's linear layers as one fast step calls them (7 layers x 7 matmuls of 1 row, 8 passes,
+    every weight cold in cache as in the step), thread CPU time per step: which 1-row kernels pay on this CPU."""
     import torch.nn.functional as F
 
-    from irdp_model.fast_path import PackedWeight
+    from irdp_model.fast_path import INT4_GROUP, PackedWeight
+    from irdp_model.int4_kernel import Int4Weight
 
-    def cost_us(*args: torch.Tensor) -> float:
-        for _ in range(10):
-            F.linear(*args)
-        c0 = time.thread_time()
-        for _ in range(repeats):
-            F.linear(*args)
-        return 1e6 * (time.thread_time() - c0) / repeats
-
-    print("| out x in | fp32 [us] | int8 [us] | fp16 [us] | bf16 weights and input [us] |")
-    print("| --- | --- | --- | --- | --- |")
+    d, layers = 768, 7
+    shapes = [(d, d), (2 * d, d), (d, d), (d, d), (d, d), (4 * d, d), (d, 4 * d)]  # q, kv, out, q, out, fc1, fc2
     torch.manual_seed(0)
-    for n_out, n_in in ((768, 768), (3072, 768), (768, 3072)):
-        lin, x = torch.nn.Linear(n_in, n_out), torch.randn(1, n_in)
-        w8, w16 = PackedWeight(lin.weight, lin.bias, "int8"), PackedWeight(lin.weight, lin.bias, "fp16")
-        wb, bb, xb = lin.weight.detach().bfloat16(), lin.bias.detach().bfloat16(), x.bfloat16()
-        with torch.inference_mode():
-            t = [
-                cost_us(x, lin.weight, lin.bias),
-                cost_us(x, w8, lin.bias),
-                cost_us(x, w16, lin.bias),
-                cost_us(xb, wb, bb),
-            ]
-        print(f"| {n_out} x {n_in} | " + " | ".join(f"{v:.0f}" for v in t) + " |")
+    lins = [[torch.nn.Linear(k, n) for n, k in shapes] for _ in range(layers)]
+    xs = {k: torch.randn(1, k) for k in (d, 4 * d)}
+
+    def int8w(lin, act):  # torch's weight-only int8 op: per-output-channel symmetric weights, activations as given
+        w = lin.weight.detach()
+        scale = (w.abs().amax(1) / 127).clamp_min(1e-12)
+        q = torch.round(w / scale[:, None]).clamp(-127, 127).to(torch.int8)
+        x, b = xs[w.shape[1]].to(act), lin.bias.detach().to(act)
+        return lambda: torch.ops.aten._weight_int8pack_mm(x, q, scale.to(act)) + b
+
+    def int4_torch(lin, act, group):  # torch's CPU int4 op: groupwise asymmetric, codes in [0, 15]
+        w = lin.weight.detach()
+        n, k = w.shape
+        wg = w.reshape(n, k // group, group)
+        low, high = wg.amin(-1), wg.amax(-1)
+        scale = ((high - low) / 15).clamp_min(1e-12)
+        q = torch.round((wg - low[..., None]) / scale[..., None]).clamp(0, 15).to(torch.int32).reshape(n, k)
+        packed = torch.ops.aten._convert_weight_to_int4pack_for_cpu(q, 1)
+        sz = torch.stack([scale, low + 8 * scale], -1).transpose(0, 1).contiguous().to(act)  # w = (q - 8) s + zero
+        x, b = xs[k].to(act), lin.bias.detach().to(act)
+        return lambda: torch.ops.aten._weight_int4pack_mm_for_cpu(x, packed, group, sz) + b
+
+    def packed(lin, kind):
+        w = PackedWeight(lin.weight, lin.bias, kind)
+        x = xs[lin.in_features]
+        return lambda: F.linear(x, w, lin.bias)
+
+    def ours(lin):
+        w = Int4Weight(lin.weight, lin.bias, INT4_GROUP)
+        x = xs[lin.in_features]
+        return lambda: w(x)
+
+    def bf16(lin):
+        w, b, x = lin.weight.detach().bfloat16(), lin.bias.detach().bfloat16(), xs[lin.in_features].bfloat16()
+        return lambda: F.linear(x, w, b)
+
+    kinds = {
+        "fp32 (today's step)": lambda lin: lambda x=xs[lin.in_features]: F.linear(x, lin.weight, lin.bias),
+        "int8: fbgemm dynamic (weights and activation int8)": lambda lin: packed(lin, "int8"),
+        "fp16: fbgemm fp16 weights": lambda lin: packed(lin, "fp16"),
+        "bf16 weights and activations": bf16,
+        "aten._weight_int8pack_mm, fp32 activations": lambda lin: int8w(lin, torch.float32),
+        "aten._weight_int8pack_mm, bf16 activations": lambda lin: int8w(lin, torch.bfloat16),
+        "aten._weight_int4pack_mm_for_cpu g32, fp32 activations": lambda lin: int4_torch(lin, torch.float32, 32),
+        "aten._weight_int4pack_mm_for_cpu g32, bf16 activations": lambda lin: int4_torch(lin, torch.bfloat16, 32),
+        "aten._weight_int4pack_mm_for_cpu g128, bf16 activations": lambda lin: int4_torch(lin, torch.bfloat16, 128),
+        f"int4: irdp_model/int4_kernel.py g{INT4_GROUP}, int8 activations": ours,
+    }
+    print("| 1-row kernel, the paper step's 392 linear calls | CPU per step [ms] | fp32 / kernel |")
+    print("| --- | --- | --- |")
+    base = None
+    with torch.inference_mode():
+        for name, make in kinds.items():
+            calls = [make(lin) for layer in lins for lin in layer]
+            for c in calls:
+                c()  # warm-up
+            slow = name.endswith("fp32 activations")  # ~0.5-1 s a step: fewer repeats
+            times = []
+            for _ in range(3 if slow else repeats):
+                c0 = time.thread_time()
+                for _ in range(8):  # DDIM steps
+                    for c in calls:
+                        c()
+                times.append(1000 * (time.thread_time() - c0))
+            t = float(np.median(times))
+            base = base or t
+            print(f"| {name} | {t:.1f} | {base / t:.2f}x |")
 
 
 def accuracy(checkpoint: Path, data: Path, fast_paths: list[str], max_episodes: int) -> None:
@@ -242,8 +292,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads (default 2)")
     p.add_argument(
         "--fast-paths",
-        default="int8,fp16",
-        help="InferenceConfig.fast_path kinds timed beside fp32 (default int8,fp16; '' for none)",
+        default="int8,fp16,int4",
+        help="InferenceConfig.fast_path kinds timed beside fp32 (default int8,fp16,int4; '' for none)",
     )
     p.add_argument(
         "--checkpoint",
@@ -264,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--kernels",
         action="store_true",
-        help="also time the 1-row linear kernels (fp32, int8, fp16, bf16) on paper shapes",
+        help="also time the candidate 1-row linear kernels (fp32, fbgemm int8/fp16, bf16, torch's int8/int4 "
+        "weight-only ops, the int4 kernel) over the paper step's weights",
     )
     args = p.parse_args(argv)
     fast_paths = [k for k in args.fast_paths.split(",") if k]

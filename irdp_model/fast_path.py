@@ -1,16 +1,21 @@
-"""Cheaper denoiser weights for inference only: int8 or fp16 linear layers (`InferenceConfig.fast_path`).
+"""Cheaper denoiser weights for inference only: int8, fp16 or int4 linear layers (`InferenceConfig.fast_path`).
 
-    policy_fast = convert_policy(policy, "int8")   # a copy; `policy` keeps its fp32 weights
+    policy_fast = convert_policy(policy, "int4")   # a copy; `policy` keeps its fp32 weights
 
 Why: the paper-size fast step (1 row, 8 DDIM steps, 7 layers) reads ~1.9 GB of fp32 linear
 weights per step and is memory-bandwidth bound on a CPU, so fewer weight bytes is what makes it
-faster. Kinds:
+faster. Kinds (speed and accuracy measured in docs/evaluation.md):
   int8  per-output-channel symmetric int8 weights, the activation quantised per call per tensor
         (fbgemm/x86 `quantized.linear_dynamic`): a quarter of the bytes
   fp16  fp16 weights, fp32 activations (fbgemm `linear_dynamic_fp16`): half the bytes, rounding
         ~1e-4 relative
-bf16 is not offered: this CPU (AVX2, no avx512_bf16/AMX) runs a bf16 1-row matmul ~2x slower
-than fp32 (measured, docs/evaluation.md).
+  int4  4-bit weights in groups of INT4_GROUP inputs (scale and offset each), activations int8
+        per group, through irdp_model/int4_kernel.py (an AVX2 kernel compiled on first use): an
+        eighth of the bytes plus 1/16 for the scales; the fastest, and the least accurate. Layers
+        whose in_features the group does not divide (the action input) stay fp32.
+Not offered, measured slower or no faster (`benchmarks/inference.py --kernels`): bf16 (this CPU
+has no avx512_bf16/AMX), torch's weight-only `_weight_int8pack_mm` and CPU int4
+`_weight_int4pack_mm_for_cpu` (slower than fbgemm int8 for one row on AVX2).
 
 How: every `nn.Linear` of the denoiser gets a `PackedWeight` in place of its weight, a tensor
 that holds the packed kernel weights (the bias packed with them) and turns `F.linear(x, weight,
@@ -31,11 +36,14 @@ import torch
 from torch import nn
 
 from irdp_data.errors import ConfigError
+from irdp_model.int4_kernel import Int4Weight
 
 __all__ = ["FAST_PATHS", "FastPath", "PackedWeight", "convert_policy", "convert_module"]
 
-FastPath = Literal["none", "int8", "fp16"]
-FAST_PATHS = ("none", "int8", "fp16")
+FastPath = Literal["none", "int8", "fp16", "int4"]
+FAST_PATHS = ("none", "int8", "fp16", "int4")
+# inputs per int4 scale/offset (64: ~10% slower in the kernel chain, no gain on the box_flip checkpoint)
+INT4_GROUP = 128
 
 
 _LINEAR = torch._C._nn.linear  # what F.linear is
@@ -43,6 +51,15 @@ _LINEAR = torch._C._nn.linear  # what F.linear is
 
 def _int8_kernel(x: torch.Tensor, packed: object) -> torch.Tensor:
     return torch.ops.quantized.linear_dynamic(x, packed, True)  # reduce_range: fbgemm's AVX2 int16 accumulation
+
+
+def _int4_kernel(x: torch.Tensor, packed: Int4Weight) -> torch.Tensor:
+    return packed(x)  # the bias is packed in
+
+
+def packable(linear: nn.Linear, kind: str) -> bool:
+    """int4 packs layers whose in_features is a multiple of its group (the others, e.g. the 10-wide action input, stay fp32)."""
+    return kind != "int4" or linear.in_features % INT4_GROUP == 0
 
 
 class PackedWeight(torch.Tensor):
@@ -67,10 +84,13 @@ class PackedWeight(torch.Tensor):
             self.packed = torch.ops.quantized.linear_prepack(q, b)
         elif kind == "fp16":
             self.packed = torch.ops.quantized.linear_prepack_fp16(w, b)
+        elif kind == "int4":
+            self.packed = Int4Weight(w, b, INT4_GROUP)
         else:
             raise ConfigError(f"inference.fast_path: expected one of {FAST_PATHS[1:]} to pack, got {kind!r}")
         self.kind, self.bias_ref, self.out_features = kind, bias, w.shape[0]
-        self.kernel = _int8_kernel if kind == "int8" else torch.ops.quantized.linear_dynamic_fp16
+        kernels = {"int8": _int8_kernel, "fp16": torch.ops.quantized.linear_dynamic_fp16, "int4": _int4_kernel}
+        self.kernel = kernels[kind]
         return self
 
     @classmethod
@@ -98,7 +118,7 @@ def convert_module(module: nn.Module, kind: str) -> int:
     """Packs the weight of every nn.Linear under `module` in place; returns how many."""
     n = 0
     for m in module.modules():
-        if isinstance(m, nn.Linear) and not isinstance(m.weight, PackedWeight):
+        if isinstance(m, nn.Linear) and not isinstance(m.weight, PackedWeight) and packable(m, kind):
             # a plain dict entry, not a Parameter: an inference-only module (no grads, no state_dict round trip)
             m._parameters["weight"] = PackedWeight(m.weight, m.bias, kind)
             n += 1

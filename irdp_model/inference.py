@@ -38,7 +38,7 @@ full-prefix `model.denoise` (and the one-shot GRU) to float rounding (the matmul
 so not bit for bit; tested to 1e-5).
 
 The fast path (`InferenceConfig.fast_path`, `irdp-eval --fast-path`): `make_runner` gives the
-runner a copy of the policy whose denoiser's linear layers are int8 or fp16 (irdp_model/fast_path.py;
+runner a copy of the policy whose denoiser's linear layers are int8, fp16 or int4 (irdp_model/fast_path.py;
 measured trade-off in docs/evaluation.md). Off by default.
 
 RecedingHorizonRunner (DP baseline, variants without SSL; any model with mode="receding"):

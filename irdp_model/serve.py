@@ -362,6 +362,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument(
+        "--fast-path",
+        default="none",
+        help="denoiser linear layers: int8, fp16 or int4 (CPU only; checked by InferenceConfig; trade-off in "
+        "docs/evaluation.md); none: fp32 (default)",
+    )
     return p
 
 
@@ -379,7 +385,11 @@ def main(argv: list[str] | None = None) -> int:
         lo, hi = _workspace(args.workspace)
         safety = SafetyConfig(_optional(args.force_limit), lo, hi, _optional(args.max_step), _optional(args.max_turn))
         inference = InferenceConfig(
-            mode=args.mode, exec_horizon=args.exec_horizon, latency_steps=args.latency, seed=args.seed
+            mode=args.mode,
+            exec_horizon=args.exec_horizon,
+            latency_steps=args.latency,
+            seed=args.seed,
+            fast_path=args.fast_path,
         )
         server = PolicyServer.from_checkpoint(args.checkpoint, inference, safety, args.device)
         t0 = time.perf_counter()

@@ -83,7 +83,7 @@ class EvalConfig:
     mode: str = "auto"  # auto (Alg. 1 for SSL models, else receding horizon), closed_loop or receding
     exec_horizon: int = 6  # h_e: steps per chunk (paper: 0.6 s)
     latency_steps: int = 1  # l in Alg. 1
-    fast_path: str = "none"  # int8 / fp16 denoiser weights (irdp_model/fast_path.py); none: fp32
+    fast_path: str = "none"  # int8 / fp16 / int4 denoiser weights (irdp_model/fast_path.py); none: fp32
     camera_size: tuple[int, int] | None = None  # rendered (width, height); None: the dataset's recording, else 128x128
     image_size: tuple[int, int] | None = (
         None  # stored (width, height) the policy was trained on; None: from the dataset
@@ -661,10 +661,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency", type=int, default=1, help="latency steps l of Alg. 1 (default 1)")
     p.add_argument(
         "--fast-path",
-        choices=("none", "int8", "fp16"),
         default="none",
-        help="denoiser linear layers for inference: int8 (1/4 the weight bytes) or fp16 (1/2), CPU only; "
-        "none: fp32 (default). Trade-off measured in docs/evaluation.md",
+        help="denoiser linear layers for inference (checked by InferenceConfig): int8 (1/4 the weight bytes), fp16 (1/2) or int4 (1/8, "
+        "a compiled AVX2 kernel: needs a C compiler), CPU only; none: fp32 (default). Speed and accuracy "
+        "measured in docs/evaluation.md",
     )
     p.add_argument("--camera-size", default=None, help="rendered WIDTHxHEIGHT (default: the dataset's, else 128x128)")
     p.add_argument(

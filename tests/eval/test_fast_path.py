@@ -52,7 +52,7 @@ def test_packed_weight_is_linear_only_and_bad_kinds_are_refused() -> None:
     with pytest.raises(ConfigError, match="inference.fast_path"):
         InferenceConfig(fast_path="bf16")
     with pytest.raises(ConfigError, match="inference.fast_path"):
-        convert_policy(tiny_policy("implicitrdp"), "int4")
+        convert_policy(tiny_policy("implicitrdp"), "int2")
 
 
 def test_irdp_eval_fast_path_flag(tmp_path: Path, tiny_checkpoint: Path, capsys) -> None:

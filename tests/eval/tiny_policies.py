@@ -26,14 +26,14 @@ TINY = {
 }
 
 
-def tiny_policy(variant: str = "implicitrdp", seed: int = 0, **window: object):
-    """A random-weight policy of `variant` with a normaliser covering plausible sim ranges."""
+def tiny_policy(variant: str = "implicitrdp", seed: int = 0, model: dict | None = None, **window: object):
+    """A random-weight policy of `variant` with a normaliser covering plausible sim ranges (`model`: ModelConfig overrides)."""
     from irdp_model.config import deep_merge, resolve_config
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import Policy, build_model
     from irdp_model.windows import action_dim, proprio_dim
 
-    cfg = resolve_config("default", None, deep_merge(TINY, {"window": dict(window)}), variant)
+    cfg = resolve_config("default", None, deep_merge(TINY, {"window": dict(window), "model": model or {}}), variant)
     torch.manual_seed(seed)
     model = build_model(cfg)
     w = cfg.window

@@ -1,0 +1,227 @@
+"""A 4-bit weight x 8-bit activation linear kernel for the CPU fast path (`fast_path="int4"`).
+
+    w = Int4Weight(linear.weight, linear.bias, group=128)   # packs once
+    y = w(x)                                                  # x (m, k) fp32 -> (m, n) fp32
+
+Why a kernel of our own: the paper-size fast step is 8 sequential passes of 1-row matmuls over
+the denoiser's weights, bound by the bytes read. 4-bit weights are an eighth of fp32's, but
+torch 2.13's CPU int4 op (`_weight_int4pack_mm_for_cpu`) and its int8 weight-only op
+(`_weight_int8pack_mm`) are 2-10x slower than fp32 on this AVX2 CPU for one row (measured,
+`python benchmarks/inference.py --kernels`), so neither pays.
+
+The math: per output row and group of `group` consecutive inputs, w = scale * q + low with
+codes q in [0, 15] (asymmetric min/max rounding). Each input row is quantised per group to int8
+(absmax / 127), so a group's dot product is exact integer arithmetic (AVX2 u8 x s8 multiply-add):
+y = sum_groups scale * x_scale * (q . x_q) + low * sum(x) + bias (sum(x) in fp32, exact).
+The C source below is compiled once per machine with the system C compiler (`CC`, default
+`cc`) into the user cache (`$XDG_CACHE_HOME/irdp`, default ~/.cache/irdp), keyed by its hash,
+and called through ctypes (the call releases the GIL, ~4 us of Python per call).
+Needs an x86-64 CPU with AVX2 and FMA.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+
+from irdp_data.errors import ConfigError
+
+__all__ = ["Int4Weight", "GROUPS", "load_library"]
+
+GROUPS = (64, 128, 256)  # a multiple of 64 (one 32-byte load holds 64 codes); <= 256 keeps the int16 sums exact
+
+_SOURCE = r"""
+#include <immintrin.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+
+static inline float hsum8(__m256 v) {
+    __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+    s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    return _mm_cvtss_f32(_mm_add_ss(s, _mm_movehdup_ps(s)));
+}
+
+/* 64 codes (32 bytes: byte j = q[j] | q[32 + j] << 4) times 64 int8 inputs, added to 16 int16 sums
+   (each sum takes 2 products <= 15 * 127 per 64 inputs: exact up to a group of 256) */
+static inline __m256i dot64(const uint8_t *w, const int8_t *x, __m256i acc) {
+    const __m256i nib = _mm256_set1_epi8(0x0F);
+    __m256i b = _mm256_loadu_si256((const __m256i *)w);
+    acc = _mm256_add_epi16(acc, _mm256_maddubs_epi16(_mm256_and_si256(b, nib), _mm256_load_si256((const __m256i *)x)));
+    return _mm256_add_epi16(acc, _mm256_maddubs_epi16(_mm256_and_si256(_mm256_srli_epi16(b, 4), nib),
+                                                      _mm256_load_si256((const __m256i *)(x + 32))));
+}
+
+/* y (m, n) = x (m, k) W^T + bias; W as codes (n, k / 2), scale and low (n, k / g); bias may be NULL */
+void irdp_int4_linear(const float *x, int64_t m, int64_t k, const uint8_t *w, const float *scale, const float *low,
+                      const float *bias, float *y, int64_t n, int64_t g) {
+    const int64_t ng = k / g, sub = g / 64, rb = k / 2;
+    const __m256i ones = _mm256_set1_epi16(1);
+    int8_t *xq = aligned_alloc(32, (size_t)k);
+    float *xs = malloc(sizeof(float) * 2 * (size_t)ng), *xsum = xs + ng;
+    for (int64_t i = 0; i < m; i++) {
+        const float *xi = x + i * k;
+        for (int64_t c = 0; c < ng; c++) {
+            const float *xc = xi + c * g;
+            __m256 vmax = _mm256_setzero_ps(), vsum = _mm256_setzero_ps();
+            const __m256 absm = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
+            for (int64_t j = 0; j < g; j += 8) {
+                __m256 v = _mm256_loadu_ps(xc + j);
+                vmax = _mm256_max_ps(vmax, _mm256_and_ps(v, absm));
+                vsum = _mm256_add_ps(vsum, v);
+            }
+            __m128 mx = _mm_max_ps(_mm256_castps256_ps128(vmax), _mm256_extractf128_ps(vmax, 1));
+            mx = _mm_max_ps(mx, _mm_movehl_ps(mx, mx));
+            mx = _mm_max_ss(mx, _mm_movehdup_ps(mx));
+            float amax = _mm_cvtss_f32(mx), sum = hsum8(vsum);
+            float s = amax / 127.f, inv = s > 0.f ? 1.f / s : 0.f;
+            const __m256 vinv = _mm256_set1_ps(inv);
+            for (int64_t j = 0; j < g; j += 32) {
+                __m256i a = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j), vinv));
+                __m256i b = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 8), vinv));
+                __m256i c2 = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 16), vinv));
+                __m256i d2 = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 24), vinv));
+                __m256i ab = _mm256_packs_epi32(a, b), cd = _mm256_packs_epi32(c2, d2);
+                __m256i p = _mm256_packs_epi16(ab, cd); /* the packs interleave 128-bit lanes */
+                p = _mm256_permutevar8x32_epi32(p, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+                _mm256_store_si256((__m256i *)(xq + c * g + j), p);
+            }
+            xs[c] = s;
+            xsum[c] = sum;
+        }
+        float *yi = y + i * n;
+        int64_t r = 0;
+        for (; r + 4 <= n; r += 4) { /* 4 output rows share each input load */
+            __m256 a[4] = {_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps()};
+            float z[4] = {0.f, 0.f, 0.f, 0.f};
+            const uint8_t *wr = w + r * rb;
+            const float *sr = scale + r * ng, *lr = low + r * ng;
+            for (int64_t c = 0; c < ng; c++) {
+                __m256i d[4] = {_mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256(),
+                                _mm256_setzero_si256()};
+                for (int64_t u = 0; u < sub; u++) {
+                    const int64_t blk = c * sub + u;
+                    for (int t = 0; t < 4; t++) {
+                        /* the hardware prefetcher alone runs ~1.5x slower on the cold weights (measured) */
+                        _mm_prefetch((const char *)(wr + t * rb + blk * 32 + 4096), _MM_HINT_T0);
+                        d[t] = dot64(wr + t * rb + blk * 32, xq + blk * 64, d[t]);
+                    }
+                }
+                for (int t = 0; t < 4; t++) {
+                    __m256 dots = _mm256_cvtepi32_ps(_mm256_madd_epi16(d[t], ones));
+                    a[t] = _mm256_fmadd_ps(dots, _mm256_set1_ps(sr[t * ng + c] * xs[c]), a[t]);
+                    z[t] += lr[t * ng + c] * xsum[c];
+                }
+            }
+            for (int t = 0; t < 4; t++) yi[r + t] = hsum8(a[t]) + z[t] + (bias ? bias[r + t] : 0.f);
+        }
+        for (; r < n; r++) {
+            __m256 a = _mm256_setzero_ps();
+            float z = 0.f;
+            for (int64_t c = 0; c < ng; c++) {
+                __m256i d = _mm256_setzero_si256();
+                for (int64_t u = 0; u < sub; u++) d = dot64(w + r * rb + (c * sub + u) * 32, xq + (c * sub + u) * 64, d);
+                a = _mm256_fmadd_ps(_mm256_cvtepi32_ps(_mm256_madd_epi16(d, ones)), _mm256_set1_ps(scale[r * ng + c] * xs[c]), a);
+                z += low[r * ng + c] * xsum[c];
+            }
+            yi[r] = hsum8(a) + z + (bias ? bias[r] : 0.f);
+        }
+    }
+    free(xq);
+    free(xs);
+}
+"""
+
+_FLAGS = ["-O3", "-mavx2", "-mfma", "-shared", "-fPIC"]
+_lib: ctypes.CDLL | None = None
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "irdp"
+
+
+def load_library() -> ctypes.CDLL:
+    """The compiled kernel (compiled on first use, then from the cache); ConfigError if it cannot be."""
+    global _lib
+    if _lib is not None:
+        return _lib
+    if torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512"):
+        raise ConfigError(
+            f"inference.fast_path int4: needs an x86-64 CPU with AVX2, this one has {torch.backends.cpu.get_cpu_capability()}"
+        )
+    cc = os.environ.get("CC", "cc")
+    tag = hashlib.sha256((_SOURCE + cc + " ".join(_FLAGS)).encode()).hexdigest()[:16]
+    lib_path = _cache_dir() / f"int4_linear_{tag}.so"
+    if not lib_path.exists():
+        lib_path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=lib_path.parent) as tmp:
+            src, out = Path(tmp) / "int4_linear.c", Path(tmp) / lib_path.name
+            src.write_text(_SOURCE)
+            try:
+                res = subprocess.run([cc, *_FLAGS, str(src), "-o", str(out)], capture_output=True, text=True)
+            except FileNotFoundError:
+                raise ConfigError(
+                    f"inference.fast_path int4: compiles its kernel with a C compiler; {cc!r} not found (set CC)"
+                ) from None
+            if res.returncode != 0:
+                last = (res.stderr.strip().splitlines() or ["no message"])[-1]
+                raise ConfigError(f"inference.fast_path int4: compiling the kernel with {cc} failed: {last}")
+            os.replace(out, lib_path)  # atomic: a concurrent process sees the old name or the whole file
+    lib = ctypes.CDLL(str(lib_path))
+    fn = lib.irdp_int4_linear
+    fn.restype = None
+    p, i64 = ctypes.c_void_p, ctypes.c_int64
+    fn.argtypes = [p, i64, i64, p, p, p, p, p, i64, i64]
+    _lib = lib
+    return lib
+
+
+class Int4Weight:
+    """A linear layer's weight (and bias) as 4-bit codes with per-group scale and offset; callable on (m, k) fp32."""
+
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor | None, group: int = 128) -> None:
+        n, k = weight.shape
+        if group not in GROUPS or k % group:
+            raise ConfigError(f"inference.fast_path int4: in_features {k} is not a multiple of the group {group}")
+        self._fn = load_library().irdp_int4_linear
+        w = weight.detach().float().reshape(n, k // group, group)
+        low, high = w.amin(-1), w.amax(-1)
+        scale = ((high - low) / 15.0).clamp_min(1e-12)  # a constant group: codes 0, w = low exactly
+        q = torch.round((w - low[..., None]) / scale[..., None]).clamp(0, 15).to(torch.uint8)
+        q = q.reshape(n, k // 64, 2, 32)  # byte j of a 64-block: code j low, code 32 + j high
+        self.codes = (q[:, :, 0] | (q[:, :, 1] << 4)).reshape(n, k // 2).contiguous()
+        self.scale, self.low = scale.contiguous(), low.contiguous()
+        self.bias = None if bias is None else bias.detach().float().contiguous()
+        self.out_features, self.in_features, self.group = n, k, group
+        self._ptrs = (
+            self.codes.data_ptr(),
+            self.scale.data_ptr(),
+            self.low.data_ptr(),
+            None if self.bias is None else self.bias.data_ptr(),
+        )
+
+    def dequantized(self) -> torch.Tensor:
+        """The fp32 weight the codes stand for, (n, k) (for tests and error estimates)."""
+        n, k, g = self.out_features, self.in_features, self.group
+        q = self.codes.reshape(n, k // 64, 1, 32)
+        q = torch.cat([q & 0x0F, q >> 4], dim=2).reshape(n, k // g, g).float()
+        return (q * self.scale[..., None] + self.low[..., None]).reshape(n, k)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype is not torch.float32 or not x.is_contiguous():
+            x = x.float().contiguous()
+        m = x.shape[0]
+        if x.dim() != 2 or x.shape[1] != self.in_features:
+            raise ValueError(f"Int4Weight: expected input (m, {self.in_features}), got {tuple(x.shape)}")
+        y = torch.empty(m, self.out_features)
+        codes, scale, low, bias = self._ptrs
+        self._fn(
+            x.data_ptr(), m, self.in_features, codes, scale, low, bias, y.data_ptr(), self.out_features, self.group
+        )
+        return y

@@ -1,0 +1,105 @@
+"""The int4 fast path: the compiled kernel against the exact math of its quantisation, and a converted
+policy through ConsistentRunner against fp32."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from irdp_data.errors import ConfigError
+from irdp_model.fast_path import INT4_GROUP, PackedWeight, convert_policy
+from irdp_model.inference import InferenceConfig, make_runner
+from irdp_model.int4_kernel import Int4Weight
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "eval"))
+from tiny_policies import random_rows, tiny_policy  # noqa: E402
+
+
+def _activation_bound(w: Int4Weight, x: torch.Tensor) -> torch.Tensor:
+    """|kernel - x @ dequantized^T| <= sum_k |w_deq - low| * x_scale / 2: the kernel rounds each input
+    to int8 per group (step x_scale = absmax / 127) and multiplies it by the codes' part (scale * q)
+    only; the offset term uses the exact fp32 sum of the inputs."""
+    n, k, g = w.out_features, w.in_features, w.group
+    coded = (w.dequantized().reshape(n, k // g, g) - w.low[..., None]).abs().sum(-1)  # (n, groups)
+    x_step = x.reshape(x.shape[0], k // g, g).abs().amax(-1) / 127  # (m, groups)
+    return 0.5 * x_step @ coded.T
+
+
+@pytest.mark.parametrize("group", [64, 128, 256])
+@pytest.mark.parametrize("m, n, k", [(1, 768, 768), (3, 13, 256), (2, 64, 512)])
+def test_int4_kernel_equals_its_quantisation(group: int, m: int, n: int, k: int) -> None:
+    if k % group:
+        pytest.skip("in_features not a multiple of the group")
+    torch.manual_seed(group + m + n)
+    weight, bias, x = torch.randn(n, k) * 0.05, torch.randn(n), torch.randn(m, k)
+    w = Int4Weight(weight, bias, group)
+    deq = w.dequantized()
+    # the codes: every weight within half a step of its group's grid (asymmetric min/max, 16 levels)
+    step = w.scale.repeat_interleave(group, dim=1)
+    assert (deq - weight).abs().le(0.5 * step + 1e-6).all()
+    assert w.codes.dtype is torch.uint8 and w.codes.shape == (n, k // 2)  # 4 bits a weight
+    ref = F.linear(x, deq, bias)
+    err = (w(x) - ref).abs()
+    assert (err <= _activation_bound(w, x) + 1e-4 * (1 + ref.abs())).all()
+    assert err.max() > 0  # the activations were rounded: not a disguised fp32 matmul
+    # no bias, 0 rows
+    assert torch.allclose(Int4Weight(weight, None, group)(x), w(x) - bias, atol=1e-4)
+    assert w(torch.randn(0, k)).shape == (0, n)
+
+
+def test_int4_refuses_widths_off_the_group_and_bad_inputs() -> None:
+    with pytest.raises(ConfigError, match="not a multiple of the group"):
+        Int4Weight(torch.randn(8, 96), None, 64)
+    with pytest.raises(ConfigError, match="not a multiple of the group"):
+        Int4Weight(torch.randn(8, 128), None, 96)
+    w = Int4Weight(torch.randn(8, 128), None, 64)
+    with pytest.raises(ValueError, match=r"expected input \(m, 128\)"):
+        w(torch.randn(2, 64))
+
+
+def test_int4_policy_runs_through_consistent_runner_near_fp32() -> None:
+    policy = tiny_policy("implicitrdp", model={"d_model": INT4_GROUP})  # widths the group divides
+    fast_policy = convert_policy(policy, "int4")
+    den = fast_policy.model.denoiser
+    assert all(isinstance(b.mlp[0].weight, PackedWeight) and b.mlp[0].weight.kind == "int4" for b in den.blocks)
+    assert all(isinstance(b.self_attn.kv.weight, PackedWeight) for b in den.blocks)
+    assert type(den.action_in.weight) is torch.nn.Parameter  # in_features = the action width: stays fp32
+    assert type(policy.model.denoiser.blocks[0].mlp[0].weight) is torch.nn.Parameter  # the caller keeps fp32
+
+    # one row through a packed layer: the layer's own quantisation bound, as above
+    lin = policy.model.denoiser.blocks[0].mlp[0]
+    x = torch.randn(1, lin.in_features)
+    packed = den.blocks[0].mlp[0]
+    y = F.linear(x, packed.weight, packed.bias)
+    p = packed.weight.packed
+    assert ((y - F.linear(x, p.dequantized(), lin.bias)).abs() <= _activation_bound(p, x) + 1e-4).all()
+
+    ref = make_runner(policy, InferenceConfig(seed=1))
+    fast = make_runner(policy, InferenceConfig(seed=1, fast_path="int4"))
+    diffs = []
+    for row in random_rows(12, seed=2):
+        a, b = ref.act(row), fast.act(row)
+        assert a.chunk_row == b.chunk_row and a.refreshed == b.refreshed
+        diffs.append(np.abs(a.pos_m - b.pos_m).max())
+    # measured here 0.8-6.8 mm a step over these 12 steps (the trained box_flip checkpoint: docs/evaluation.md);
+    # fp32 is bit-identical with the same seed, so > 0 says the int4 kernel ran
+    assert 0 < max(diffs) <= 10e-3
+
+
+def test_int4_without_a_compiler_is_a_one_line_config_error(tmp_path: Path, monkeypatch) -> None:
+    from irdp_model import int4_kernel
+
+    monkeypatch.setattr(int4_kernel, "_lib", None)  # not yet loaded in this process
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # an empty cache: it must compile
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    with pytest.raises(ConfigError, match="C compiler; .*no-such-cc.* not found"):
+        Int4Weight(torch.randn(4, 128), None, 128)
+    monkeypatch.setenv("CC", "false")  # a compiler that fails
+    with pytest.raises(ConfigError, match="compiling the kernel with false failed"):
+        int4_kernel.load_library()
+    assert not list((tmp_path / "irdp").glob("*.so"))  # nothing half-written left in the cache
