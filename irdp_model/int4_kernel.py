@@ -10,13 +10,13 @@ torch 2.13's CPU int4 op (`_weight_int4pack_mm_for_cpu`) and its int8 weight-onl
 `python benchmarks/inference.py --kernels`), so neither pays.
 
 The math: per output row and group of `group` consecutive inputs, w = scale * q + low with
-codes q in [0, 15] (asymmetric min/max rounding). Each input row is quantised per group to int8
+codes q in [0, 15] (asymmetric min/max rounding) and scale, low in fp16. Each input row is quantised per group to int8
 (absmax / 127), so a group's dot product is exact integer arithmetic (AVX2 u8 x s8 multiply-add):
 y = sum_groups scale * x_scale * (q . x_q) + low * sum(x) + bias (sum(x) in fp32, exact).
 The C source below is compiled once per machine with the system C compiler (`CC`, default
 `cc`) into the user cache (`$XDG_CACHE_HOME/irdp`, default ~/.cache/irdp), keyed by its hash,
 and called through ctypes (the call releases the GIL, ~4 us of Python per call).
-Needs an x86-64 CPU with AVX2 and FMA.
+Needs an x86-64 CPU with AVX2, FMA and F16C.
 """
 
 from __future__ import annotations
@@ -58,79 +58,102 @@ static inline __m256i dot64(const uint8_t *w, const int8_t *x, __m256i acc) {
                                                       _mm256_load_si256((const __m256i *)(x + 32))));
 }
 
-/* y (m, n) = x (m, k) W^T + bias; W as codes (n, k / 2), scale and low (n, k / g); bias may be NULL */
-void irdp_int4_linear(const float *x, int64_t m, int64_t k, const uint8_t *w, const float *scale, const float *low,
-                      const float *bias, float *y, int64_t n, int64_t g) {
+/* one input row per group to int8 (absmax / 127, round to nearest even): codes xq (k), step xs and sum xsum (k / g) */
+static void quantise_row(const float *xi, int64_t k, int64_t g, int8_t *xq, float *xs, float *xsum) {
+    const int64_t ng = k / g;
+    for (int64_t c = 0; c < ng; c++) {
+        const float *xc = xi + c * g;
+        __m256 vmax = _mm256_setzero_ps(), vsum = _mm256_setzero_ps();
+        const __m256 absm = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
+        for (int64_t j = 0; j < g; j += 8) {
+            __m256 v = _mm256_loadu_ps(xc + j);
+            vmax = _mm256_max_ps(vmax, _mm256_and_ps(v, absm));
+            vsum = _mm256_add_ps(vsum, v);
+        }
+        __m128 mx = _mm_max_ps(_mm256_castps256_ps128(vmax), _mm256_extractf128_ps(vmax, 1));
+        mx = _mm_max_ps(mx, _mm_movehl_ps(mx, mx));
+        mx = _mm_max_ss(mx, _mm_movehdup_ps(mx));
+        float amax = _mm_cvtss_f32(mx), sum = hsum8(vsum);
+        float s = amax / 127.f, inv = s > 0.f ? 1.f / s : 0.f;
+        const __m256 vinv = _mm256_set1_ps(inv);
+        for (int64_t j = 0; j < g; j += 32) {
+            __m256i a = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j), vinv));
+            __m256i b = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 8), vinv));
+            __m256i c2 = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 16), vinv));
+            __m256i d2 = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 24), vinv));
+            __m256i ab = _mm256_packs_epi32(a, b), cd = _mm256_packs_epi32(c2, d2);
+            __m256i p = _mm256_packs_epi16(ab, cd); /* the packs interleave 128-bit lanes */
+            p = _mm256_permutevar8x32_epi32(p, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+            _mm256_store_si256((__m256i *)(xq + c * g + j), p);
+        }
+        xs[c] = s;
+        xsum[c] = sum;
+    }
+}
+
+/* output rows r .. r + 3 of input row i (4 rows share each input load) */
+static inline void rows4(const int8_t *xq, const float *xs, const float *xsum, int64_t k, const uint8_t *w,
+                         const uint16_t *scale, const uint16_t *low, const float *bias, float *y, int64_t r, int64_t g) {
     const int64_t ng = k / g, sub = g / 64, rb = k / 2;
     const __m256i ones = _mm256_set1_epi16(1);
-    int8_t *xq = aligned_alloc(32, (size_t)k);
-    float *xs = malloc(sizeof(float) * 2 * (size_t)ng), *xsum = xs + ng;
-    for (int64_t i = 0; i < m; i++) {
-        const float *xi = x + i * k;
-        for (int64_t c = 0; c < ng; c++) {
-            const float *xc = xi + c * g;
-            __m256 vmax = _mm256_setzero_ps(), vsum = _mm256_setzero_ps();
-            const __m256 absm = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
-            for (int64_t j = 0; j < g; j += 8) {
-                __m256 v = _mm256_loadu_ps(xc + j);
-                vmax = _mm256_max_ps(vmax, _mm256_and_ps(v, absm));
-                vsum = _mm256_add_ps(vsum, v);
+    __m256 a[4] = {_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps()};
+    float z[4] = {0.f, 0.f, 0.f, 0.f};
+    const uint8_t *wr = w + r * rb;
+    const uint16_t *sr = scale + r * ng, *lr = low + r * ng;
+    for (int64_t c = 0; c < ng; c++) {
+        __m256i d[4] = {_mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256()};
+        for (int64_t u = 0; u < sub; u++) {
+            const int64_t blk = c * sub + u;
+            for (int t = 0; t < 4; t++) {
+                /* the hardware prefetcher alone runs ~1.5x slower on the cold weights (measured) */
+                _mm_prefetch((const char *)(wr + t * rb + blk * 32 + 4096), _MM_HINT_T0);
+                d[t] = dot64(wr + t * rb + blk * 32, xq + blk * 64, d[t]);
             }
-            __m128 mx = _mm_max_ps(_mm256_castps256_ps128(vmax), _mm256_extractf128_ps(vmax, 1));
-            mx = _mm_max_ps(mx, _mm_movehl_ps(mx, mx));
-            mx = _mm_max_ss(mx, _mm_movehdup_ps(mx));
-            float amax = _mm_cvtss_f32(mx), sum = hsum8(vsum);
-            float s = amax / 127.f, inv = s > 0.f ? 1.f / s : 0.f;
-            const __m256 vinv = _mm256_set1_ps(inv);
-            for (int64_t j = 0; j < g; j += 32) {
-                __m256i a = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j), vinv));
-                __m256i b = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 8), vinv));
-                __m256i c2 = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 16), vinv));
-                __m256i d2 = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(xc + j + 24), vinv));
-                __m256i ab = _mm256_packs_epi32(a, b), cd = _mm256_packs_epi32(c2, d2);
-                __m256i p = _mm256_packs_epi16(ab, cd); /* the packs interleave 128-bit lanes */
-                p = _mm256_permutevar8x32_epi32(p, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
-                _mm256_store_si256((__m256i *)(xq + c * g + j), p);
-            }
-            xs[c] = s;
-            xsum[c] = sum;
         }
-        float *yi = y + i * n;
-        int64_t r = 0;
-        for (; r + 4 <= n; r += 4) { /* 4 output rows share each input load */
-            __m256 a[4] = {_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps()};
-            float z[4] = {0.f, 0.f, 0.f, 0.f};
-            const uint8_t *wr = w + r * rb;
-            const float *sr = scale + r * ng, *lr = low + r * ng;
-            for (int64_t c = 0; c < ng; c++) {
-                __m256i d[4] = {_mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256(),
-                                _mm256_setzero_si256()};
-                for (int64_t u = 0; u < sub; u++) {
-                    const int64_t blk = c * sub + u;
-                    for (int t = 0; t < 4; t++) {
-                        /* the hardware prefetcher alone runs ~1.5x slower on the cold weights (measured) */
-                        _mm_prefetch((const char *)(wr + t * rb + blk * 32 + 4096), _MM_HINT_T0);
-                        d[t] = dot64(wr + t * rb + blk * 32, xq + blk * 64, d[t]);
-                    }
-                }
-                for (int t = 0; t < 4; t++) {
-                    __m256 dots = _mm256_cvtepi32_ps(_mm256_madd_epi16(d[t], ones));
-                    a[t] = _mm256_fmadd_ps(dots, _mm256_set1_ps(sr[t * ng + c] * xs[c]), a[t]);
-                    z[t] += lr[t * ng + c] * xsum[c];
-                }
-            }
-            for (int t = 0; t < 4; t++) yi[r + t] = hsum8(a[t]) + z[t] + (bias ? bias[r + t] : 0.f);
+        for (int t = 0; t < 4; t++) {
+            __m256 dots = _mm256_cvtepi32_ps(_mm256_madd_epi16(d[t], ones));
+            a[t] = _mm256_fmadd_ps(dots, _mm256_set1_ps(_cvtsh_ss(sr[t * ng + c]) * xs[c]), a[t]);
+            z[t] += _cvtsh_ss(lr[t * ng + c]) * xsum[c];
         }
-        for (; r < n; r++) {
-            __m256 a = _mm256_setzero_ps();
-            float z = 0.f;
-            for (int64_t c = 0; c < ng; c++) {
-                __m256i d = _mm256_setzero_si256();
-                for (int64_t u = 0; u < sub; u++) d = dot64(w + r * rb + (c * sub + u) * 32, xq + (c * sub + u) * 64, d);
-                a = _mm256_fmadd_ps(_mm256_cvtepi32_ps(_mm256_madd_epi16(d, ones)), _mm256_set1_ps(scale[r * ng + c] * xs[c]), a);
-                z += low[r * ng + c] * xsum[c];
+    }
+    for (int t = 0; t < 4; t++) y[r + t] = hsum8(a[t]) + z[t] + (bias ? bias[r + t] : 0.f);
+}
+
+/* output row r of input row i (the last n % 4 rows) */
+static inline void row1(const int8_t *xq, const float *xs, const float *xsum, int64_t k, const uint8_t *w,
+                        const uint16_t *scale, const uint16_t *low, const float *bias, float *y, int64_t r, int64_t g) {
+    const int64_t ng = k / g, sub = g / 64, rb = k / 2;
+    const __m256i ones = _mm256_set1_epi16(1);
+    __m256 a = _mm256_setzero_ps();
+    float z = 0.f;
+    for (int64_t c = 0; c < ng; c++) {
+        __m256i d = _mm256_setzero_si256();
+        for (int64_t u = 0; u < sub; u++) d = dot64(w + r * rb + (c * sub + u) * 32, xq + (c * sub + u) * 64, d);
+        a = _mm256_fmadd_ps(_mm256_cvtepi32_ps(_mm256_madd_epi16(d, ones)), _mm256_set1_ps(_cvtsh_ss(scale[r * ng + c]) * xs[c]), a);
+        z += _cvtsh_ss(low[r * ng + c]) * xsum[c];
+    }
+    y[r] = hsum8(a) + z + (bias ? bias[r] : 0.f);
+}
+
+/* y (m, n) = x (m, k) W^T + bias; W as codes (n, k / 2), scale and low (n, k / g) fp16; bias may be NULL.
+   One thread: splitting the output rows over 2 OpenMP threads (torch's pool) was slower on the shared
+   2-core machine (docs/evaluation.md). */
+void irdp_int4_linear(const float *x, int64_t m, int64_t k, const uint8_t *w, const uint16_t *scale, const uint16_t *low,
+                      const float *bias, float *y, int64_t n, int64_t g) {
+    const int64_t ng = k / g, blocks = (n + 3) / 4;
+    int8_t *xq = aligned_alloc(32, (size_t)(m * k + 32));
+    float *xs = malloc(sizeof(float) * 2 * (size_t)(m * ng + 1)), *xsum = xs + m * ng;
+    for (int64_t i = 0; i < m; i++) quantise_row(x + i * k, k, g, xq + i * k, xs + i * ng, xsum + i * ng);
+    for (int64_t b = 0; b < blocks; b++) {
+        const int64_t r = 4 * b;
+        for (int64_t i = 0; i < m; i++) {
+            const int8_t *xqi = xq + i * k;
+            const float *xsi = xs + i * ng, *xsumi = xsum + i * ng;
+            if (r + 4 <= n) {
+                rows4(xqi, xsi, xsumi, k, w, scale, low, bias, y + i * n, r, g);
+            } else {
+                for (int64_t rr = r; rr < n; rr++) row1(xqi, xsi, xsumi, k, w, scale, low, bias, y + i * n, rr, g);
             }
-            yi[r] = hsum8(a) + z + (bias ? bias[r] : 0.f);
         }
     }
     free(xq);
@@ -138,7 +161,7 @@ void irdp_int4_linear(const float *x, int64_t m, int64_t k, const uint8_t *w, co
 }
 """
 
-_FLAGS = ["-O3", "-mavx2", "-mfma", "-shared", "-fPIC"]
+_FLAGS = ["-O3", "-mavx2", "-mfma", "-mf16c", "-shared", "-fPIC"]
 _lib: ctypes.CDLL | None = None
 
 
@@ -182,6 +205,13 @@ def load_library() -> ctypes.CDLL:
     return lib
 
 
+def _fp16_toward(v: torch.Tensor, direction: float) -> torch.Tensor:
+    """v in fp16, rounded toward `direction` (-inf or inf) where the nearest fp16 lies the other way."""
+    h = v.half()
+    off = h.float() < v if direction > 0 else h.float() > v
+    return torch.where(off, torch.nextafter(h, torch.full_like(h, direction)), h)
+
+
 class Int4Weight:
     """A linear layer's weight (and bias) as 4-bit codes with per-group scale and offset; callable on (m, k) fp32."""
 
@@ -192,8 +222,11 @@ class Int4Weight:
         self._fn = load_library().irdp_int4_linear
         w = weight.detach().float().reshape(n, k // group, group)
         low, high = w.amin(-1), w.amax(-1)
-        scale = ((high - low) / 15.0).clamp_min(1e-12)  # a constant group: codes 0, w = low exactly
-        q = torch.round((w - low[..., None]) / scale[..., None]).clamp(0, 15).to(torch.uint8)
+        # scale and offset in fp16 (a tenth fewer bytes a step, ~10% faster, measured); the codes are rounded
+        # against the fp16 values, so the weight is exactly scale * q + low as the kernel reads them
+        low = _fp16_toward(low, -torch.inf)  # rounded down and the scale up: 16 levels still span the group
+        scale = _fp16_toward(((high - low.float()) / 15.0).clamp_min(2**-24), torch.inf)  # >= fp16's least step
+        q = torch.round((w - low.float()[..., None]) / scale.float()[..., None]).clamp(0, 15).to(torch.uint8)
         q = q.reshape(n, k // 64, 2, 32)  # byte j of a 64-block: code j low, code 32 + j high
         self.codes = (q[:, :, 0] | (q[:, :, 1] << 4)).reshape(n, k // 2).contiguous()
         self.scale, self.low = scale.contiguous(), low.contiguous()
@@ -211,7 +244,7 @@ class Int4Weight:
         n, k, g = self.out_features, self.in_features, self.group
         q = self.codes.reshape(n, k // 64, 1, 32)
         q = torch.cat([q & 0x0F, q >> 4], dim=2).reshape(n, k // g, g).float()
-        return (q * self.scale[..., None] + self.low[..., None]).reshape(n, k)
+        return (q * self.scale.float()[..., None] + self.low.float()[..., None]).reshape(n, k)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         if x.dtype is not torch.float32 or not x.is_contiguous():

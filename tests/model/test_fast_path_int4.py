@@ -25,7 +25,7 @@ def _activation_bound(w: Int4Weight, x: torch.Tensor) -> torch.Tensor:
     to int8 per group (step x_scale = absmax / 127) and multiplies it by the codes' part (scale * q)
     only; the offset term uses the exact fp32 sum of the inputs."""
     n, k, g = w.out_features, w.in_features, w.group
-    coded = (w.dequantized().reshape(n, k // g, g) - w.low[..., None]).abs().sum(-1)  # (n, groups)
+    coded = (w.dequantized().reshape(n, k // g, g) - w.low.float()[..., None]).abs().sum(-1)  # (n, groups)
     x_step = x.reshape(x.shape[0], k // g, g).abs().amax(-1) / 127  # (m, groups)
     return 0.5 * x_step @ coded.T
 
@@ -39,9 +39,10 @@ def test_int4_kernel_equals_its_quantisation(group: int, m: int, n: int, k: int)
     weight, bias, x = torch.randn(n, k) * 0.05, torch.randn(n), torch.randn(m, k)
     w = Int4Weight(weight, bias, group)
     deq = w.dequantized()
-    # the codes: every weight within half a step of its group's grid (asymmetric min/max, 16 levels)
-    step = w.scale.repeat_interleave(group, dim=1)
-    assert (deq - weight).abs().le(0.5 * step + 1e-6).all()
+    # the codes: every weight within half a step of its group's grid (asymmetric min/max, 16 levels, fp16 scales)
+    step = w.scale.float().repeat_interleave(group, dim=1)
+    assert (deq - weight).abs().le(0.5 * step * (1 + 1e-5) + 1e-7).all()
+    assert w.scale.dtype is torch.float16 and w.low.dtype is torch.float16
     assert w.codes.dtype is torch.uint8 and w.codes.shape == (n, k // 2)  # 4 bits a weight
     ref = F.linear(x, deq, bias)
     err = (w(x) - ref).abs()
