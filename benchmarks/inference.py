@@ -29,7 +29,7 @@ ratios to the cached step (wall p50 and CPU p50). Targets: cached p99 <= 30 ms o
 >= 3x faster than uncached (wall p50), checked for every preset (the paper: < 30 ms per fast
 step on an RTX 4090; the paper-size network reads ~2 GB of weights per fast step here, so its
 p99 target is out of reach on this CPU: memory bandwidth, not overhead). Fast-path target (issue #17): >= 4x the fp32 cached step (wall and CPU p50) and p99 <= 30 ms.
-With --kernels: the candidate 1-row kernels over the paper step's 392 linear calls (thread CPU).
+With --kernels: the candidate 1-row kernels over the paper step's 392 linear calls.
 With --checkpoint/--data: the fast paths' executed targets against fp32 (mm, rad) on the
 checkpoint's held-out episodes (training's own split), every recorded row replayed through
 each runner with the same seed. Threads: 2 by default;
@@ -64,7 +64,8 @@ def _angle_rad(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
 
 def kernels(repeats: int = 12) -> None:
     """The paper preset's linear layers as one fast step calls them (7 layers x 7 matmuls of 1 row, 8 passes,
-    every weight cold in cache as in the step), thread CPU time per step: which 1-row kernels pay on this CPU."""
+    every weight cold in cache as in the step), wall and process CPU time per step (all torch threads):
+    which 1-row kernels pay on this CPU."""
     import torch.nn.functional as F
 
     from irdp_model.fast_path import INT4_GROUP, PackedWeight
@@ -121,8 +122,11 @@ def kernels(repeats: int = 12) -> None:
         "aten._weight_int4pack_mm_for_cpu g128, bf16 activations": lambda lin: int4_torch(lin, torch.bfloat16, 128),
         f"int4: irdp_model/int4_kernel.py g{INT4_GROUP}, int8 activations": ours,
     }
-    print("| 1-row kernel, the paper step's 392 linear calls | CPU per step [ms] | fp32 / kernel |")
-    print("| --- | --- | --- |")
+    print(f"{torch.get_num_threads()} torch threads")
+    print(
+        "| 1-row kernel, the paper step's 392 linear calls | wall per step [ms] | CPU per step [ms] | fp32 / kernel (CPU) |"
+    )
+    print("| --- | --- | --- | --- |")
     base = None
     with torch.inference_mode():
         for name, make in kinds.items():
@@ -132,14 +136,16 @@ def kernels(repeats: int = 12) -> None:
             slow = name.endswith("fp32 activations")  # ~0.5-1 s a step: fewer repeats
             times = []
             for _ in range(3 if slow else repeats):
-                c0 = time.thread_time()
-                for _ in range(8):  # DDIM steps
-                    for c in calls:
-                        c()
-                times.append(1000 * (time.thread_time() - c0))
-            t = float(np.median(times))
+
+                def step(calls=calls) -> None:
+                    for _ in range(8):  # DDIM steps
+                        for c in calls:
+                            c()
+
+                times.append(_timed(step))
+            wall, t = (float(np.median([v[i] for v in times])) for i in (0, 1))
             base = base or t
-            print(f"| {name} | {t:.1f} | {base / t:.2f}x |")
+            print(f"| {name} | {wall:.1f} | {t:.1f} | {base / t:.2f}x |")
 
 
 def accuracy(checkpoint: Path, data: Path, fast_paths: list[str], max_episodes: int) -> None:
