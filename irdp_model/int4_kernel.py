@@ -6,12 +6,14 @@
 Why a kernel of our own: the paper-size fast step is 8 sequential passes of 1-row matmuls over
 the denoiser's weights, bound by the bytes read. 4-bit weights are an eighth of fp32's, but
 torch 2.13's CPU int4 op (`_weight_int4pack_mm_for_cpu`) and its int8 weight-only op
-(`_weight_int8pack_mm`) are 2-10x slower than fp32 on this AVX2 CPU for one row (measured,
+(`_weight_int8pack_mm`) on one row of this AVX2 CPU are 4-9x slower than fp32 with fp32
+activations and, with bf16 activations, slower than fbgemm's dynamic int8 (measured,
 `python benchmarks/inference.py --kernels`), so neither pays.
 
 The math: per output row and group of `group` consecutive inputs, w = scale * q + low with
-codes q in [0, 15] (asymmetric min/max rounding) and scale, low in fp16. Each input row is quantised per group to int8
-(absmax / 127), so a group's dot product is exact integer arithmetic (AVX2 u8 x s8 multiply-add):
+codes q in [0, 15] (asymmetric min/max rounding) and scale, low in fp16. Each input row is
+quantised per group to int8 (absmax / 127, round to nearest even), so a group's dot product is
+exact integer arithmetic (AVX2 u8 x s8 multiply-add):
 y = sum_groups scale * x_scale * (q . x_q) + low * sum(x) + bias (sum(x) in fp32, exact).
 The C source below is compiled once per machine with the system C compiler (`CC`, default
 `cc`) into the user cache (`$XDG_CACHE_HOME/irdp`, default ~/.cache/irdp), keyed by its hash,
@@ -222,7 +224,7 @@ class Int4Weight:
         self._fn = load_library().irdp_int4_linear
         w = weight.detach().float().reshape(n, k // group, group)
         low, high = w.amin(-1), w.amax(-1)
-        # scale and offset in fp16 (a tenth fewer bytes a step, ~10% faster, measured); the codes are rounded
+        # scale and offset in fp16 (~6% fewer bytes a step, ~10% faster kernels, measured); the codes are rounded
         # against the fp16 values, so the weight is exactly scale * q + low as the kernel reads them
         low = _fp16_toward(low, -torch.inf)  # rounded down and the scale up: 16 levels still span the group
         scale = _fp16_toward(((high - low.float()) / 15.0).clamp_min(2**-24), torch.inf)  # >= fp16's least step

@@ -1,4 +1,4 @@
-"""The inference fast path (int8 / fp16 denoiser weights): selected by the flag, close to fp32, leaves the policy alone."""
+"""The inference fast path (int8 / fp16 / int4 denoiser weights): selected by the flag, close to fp32, leaves the policy alone."""
 
 from __future__ import annotations
 
@@ -75,3 +75,13 @@ def test_irdp_eval_fast_path_flag(tmp_path: Path, tiny_checkpoint: Path, capsys)
         ]
     )
     assert rc == 2 and "--fast-path: not with --server" in capsys.readouterr().err
+
+
+def test_the_clis_check_the_kind_through_inference_config(tmp_path: Path, tiny_checkpoint: Path, capsys) -> None:
+    from irdp_model import serve
+
+    argv = ["--checkpoint", str(tiny_checkpoint), "--fast-path", "int3"]
+    assert serve.main([*argv, "--port", "0"]) == 2  # refused before the server binds
+    assert "inference.fast_path: expected one of none, int8, fp16, int4, got 'int3'" in capsys.readouterr().err
+    assert main([*argv, "--task", "box_flip", "--trials", "1", "--out", str(tmp_path / "e"), "--no-progress"]) == 2
+    assert "inference.fast_path: expected one of none, int8, fp16, int4, got 'int3'" in capsys.readouterr().err
