@@ -3,6 +3,8 @@ policy through ConsistentRunner against fp32."""
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -19,6 +21,12 @@ from irdp_model.int4_kernel import Int4Weight
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "eval"))
 from tiny_policies import random_rows, tiny_policy  # noqa: E402
 
+# the kernel needs AVX2 and a C compiler (x86-64 CI runners have both); elsewhere int4 is a ConfigError
+needs_kernel = pytest.mark.skipif(
+    torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512") or not shutil.which(os.environ.get("CC", "cc")),
+    reason="the int4 kernel needs an AVX2 CPU and a C compiler",
+)
+
 
 def _activation_bound(w: Int4Weight, x: torch.Tensor) -> torch.Tensor:
     """|kernel - x @ dequantized^T| <= sum_k |w_deq - low| * x_scale / 2: the kernel rounds each input
@@ -30,6 +38,7 @@ def _activation_bound(w: Int4Weight, x: torch.Tensor) -> torch.Tensor:
     return 0.5 * x_step @ coded.T
 
 
+@needs_kernel
 @pytest.mark.parametrize("group", [64, 128, 256])
 @pytest.mark.parametrize("m, n, k", [(1, 768, 768), (3, 13, 256), (2, 64, 512)])
 def test_int4_kernel_equals_its_quantisation(group: int, m: int, n: int, k: int) -> None:
@@ -53,6 +62,7 @@ def test_int4_kernel_equals_its_quantisation(group: int, m: int, n: int, k: int)
     assert w(torch.randn(0, k)).shape == (0, n)
 
 
+@needs_kernel
 def test_int4_refuses_widths_off_the_group_and_bad_inputs() -> None:
     with pytest.raises(ConfigError, match="not a multiple of the group"):
         Int4Weight(torch.randn(8, 96), None, 64)
@@ -63,6 +73,7 @@ def test_int4_refuses_widths_off_the_group_and_bad_inputs() -> None:
         w(torch.randn(2, 64))
 
 
+@needs_kernel
 def test_int4_policy_runs_through_consistent_runner_near_fp32() -> None:
     policy = tiny_policy("implicitrdp", model={"d_model": INT4_GROUP})  # widths the group divides
     fast_policy = convert_policy(policy, "int4")
@@ -92,6 +103,7 @@ def test_int4_policy_runs_through_consistent_runner_near_fp32() -> None:
     assert 0 < max(diffs) <= 10e-3
 
 
+@pytest.mark.skipif(torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512"), reason="needs an AVX2 CPU")
 def test_int4_without_a_compiler_is_a_one_line_config_error(tmp_path: Path, monkeypatch) -> None:
     from irdp_model import int4_kernel
 
