@@ -15,7 +15,7 @@ from irdp_data.errors import ConfigError
 __all__ = ["InferenceConfig", "LoopMode", "FastPath", "FAST_PATHS"]
 
 LoopMode = Literal["auto", "closed_loop", "receding"]
-FastPath = Literal["none", "int8", "fp16"]  # irdp_model/fast_path.py converts the denoiser to the last two
+FastPath = Literal["none", "int8", "fp16", "int4"]  # irdp_model/fast_path.py converts the denoiser to the last three
 FAST_PATHS: tuple[str, ...] = typing.get_args(FastPath)
 
 
@@ -36,8 +36,9 @@ class InferenceConfig:
     fast_path: FastPath = field(
         default="none",
         metadata={
-            "help": "denoiser linear layers for inference: int8 (1/4 the weight bytes) or fp16 (1/2), CPU only, "
-            "on a converted copy (irdp_model/fast_path.py); none: fp32. Trade-off measured in docs/evaluation.md"
+            "help": "denoiser linear layers for inference: int8 (1/4 the weight bytes), fp16 (1/2) or int4 (1/8, "
+            "AVX2 + a C compiler), CPU only, on a converted copy (irdp_model/fast_path.py); none: fp32. "
+            "Trade-off measured in docs/evaluation.md"
         },
     )
 

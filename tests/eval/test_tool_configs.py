@@ -51,7 +51,7 @@ def test_inference_config_and_the_tools_help_load_no_torch() -> None:
         assert (
             f"(default: {d.exec_horizon})" in text
             and "--latency LATENCY" in text
-            and "--fast-path {none,int8,fp16}" in text
+            and "--fast-path {none,int8,fp16,int4}" in text
         )
         assert "--config FILE" in text and "--set KEY=VALUE" in text
     found = _run("from irdp_model.train import main; main(['--help'])")
