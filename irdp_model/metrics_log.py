@@ -4,7 +4,8 @@ One `MetricsLogger.log(step, row)` per log step or validation writes the same nu
 - `OUT/metrics.jsonl`: one JSON row `{"step": ..., **row}` (no dependency; what the tests read);
 - TensorBoard event files in `OUT` itself (beside metrics.jsonl, so `tensorboard --logdir runs/`
   lists every run folder), when the optional `tensorboard` package is installed
-  (`pip install 'irdp[tensorboard]'`); tags are the row's keys (`loss`, `val_loss`, ...);
+  (`pip install 'irdp[tensorboard]'`); tags are the row's keys (`loss`, `val_loss`, ...), prefixed
+  with the stage in a multi-stage run (`at/loss`, `ldp/loss` for RDP);
 - a Weights & Biases run (`--wandb PROJECT`, `wandb.init(project=..., dir=OUT)`), only when asked;
   without the `wandb` package that is a one-line ConfigError. WANDB_MODE etc. are wandb's own.
 
@@ -90,18 +91,24 @@ class MetricsLogger:
             parts.append(f"wandb: {getattr(self._wandb, 'url', None) or self._wandb.dir}")
         return "; ".join(parts)
 
-    def log(self, step: int, row: dict[str, Any]) -> None:
+    def log(self, step: int, row: dict[str, Any], stage: str | None = None, step_offset: int = 0) -> None:
+        """One row at `step`. A multi-stage run (RDP) names the `stage`: its JSON row carries
+        `"stage"`, its TensorBoard / wandb tags are `STAGE/key` at step `step_offset + step` (one
+        increasing axis over the stages, as TensorBoard's resume purge and wandb need)."""
         if not self.enabled:
             return
+        head = {"step": step} if stage is None else {"stage": stage, "step": step}
         with open(self.jsonl, "a") as f:
-            f.write(json.dumps({"step": step, **row}) + "\n")
+            f.write(json.dumps({**head, **row}) + "\n")
         scalars = _scalars(row)
+        if stage is not None:
+            scalars = {f"{stage}/{key}": value for key, value in scalars.items()}
         if self._tb is not None:
             for key, value in scalars.items():
-                self._tb.add_scalar(key, value, global_step=step)
+                self._tb.add_scalar(key, value, global_step=step_offset + step)
             self._tb.flush()  # a crashed run keeps its curves (a log row every few steps: cheap)
         if self._wandb is not None:
-            self._wandb.log(scalars, step=step)
+            self._wandb.log(scalars, step=step_offset + step)
 
     def close(self) -> None:
         if self._tb is not None:

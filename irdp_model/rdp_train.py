@@ -23,36 +23,38 @@ Single process (no DDP): the RDP baseline is small.
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import os
-import time
+from collections.abc import Iterator
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import torch
 from safetensors.torch import save_file
-from tqdm import tqdm
 
-from irdp_data.config import config_to_dict, save_config
+from irdp_data.config import config_to_dict
 from irdp_data.errors import ConfigError
-from irdp_data.store import open_dataset
-from irdp_model.checkpoint import find_checkpoint, load_train_state, write_checkpoint
 from irdp_model.diffusion import NoiseSchedule, ddim_sample
 from irdp_model.normalizer import Normalizer
 from irdp_model.policy import build_model
 from irdp_model.rdp import RDP, at_loss
-from irdp_model.rdp_runner import RDPPolicy
-from irdp_model.train import _to, _train_loader, ema_update, lr_factor, model_inputs, setup_distributed
-from irdp_model.windows import WindowDataset, action_layout, collate, split_episodes
+from irdp_model.train import (
+    Stage,
+    _adamw,
+    _datasets,
+    _Run,
+    _to,
+    _train_loader,
+    _write_policy,
+    model_inputs,
+    run_stages,
+    setup_distributed,
+)
+from irdp_model.windows import WindowDataset, action_layout, collate
 
-__all__ = ["train_rdp", "latent_stats", "tokenizer_errors"]
-
-
-def _log(out: Path, row: dict[str, Any]) -> None:
-    with open(out / "metrics.jsonl", "a") as f:
-        f.write(json.dumps(row) + "\n")
+__all__ = ["train_rdp", "rdp_stages", "latent_stats", "tokenizer_errors"]
 
 
 def _pose_errors(pred_n: torch.Tensor, action_n: torch.Tensor, normalizer: Normalizer, pose: slice) -> dict[str, float]:
@@ -109,72 +111,66 @@ def _save_tokenizer(path: Path, at: torch.nn.Module, cfg: Any, normalizer: Norma
     (path / "normalizer.json").write_text(json.dumps(normalizer.to_json(), indent=1))
 
 
-def _train_tokenizer(
-    model: RDP,
-    cfg: Any,
-    out: Path,
-    normalizer: Normalizer,
-    train_set: WindowDataset,
-    val_set: WindowDataset | None,
-    resume: bool,
-    progress: bool,
-) -> None:
-    """Stage 1; leaves the tokenizer's EMA weights in `model.at`."""
-    r, tc = cfg.rdp, cfg.train
-    at = model.at
-    ema = copy.deepcopy(at).eval().requires_grad_(False)
-    opt = torch.optim.AdamW(at.parameters(), lr=r.at_lr, weight_decay=tc.weight_decay, betas=(0.95, 0.999))
-    folder, step = out / "at" / "last", 0
-    if resume and find_checkpoint(folder) is not None:
-        step = int(load_train_state(folder, at, ema, opt)[0]["step"])
-    action = normalizer.normalize("action", torch.from_numpy(train_set.action))
-    wrench = normalizer.normalize("wrench", torch.from_numpy(train_set.wrench))
-    warmup = min(tc.warmup_steps, r.at_steps)
-
-    def save() -> None:
-        meta = {"step": step, "stage": "at", "normalizer": normalizer.to_json()}
-        write_checkpoint(folder, lambda p: _save_tokenizer(p, ema, cfg, normalizer, step), at, ema, opt, {}, meta)
-
-    def validate() -> dict[str, float]:
-        return tokenizer_errors(ema, normalizer, val_set) if val_set is not None else {}
-
-    bar = tqdm(total=r.at_steps, initial=step, desc="rdp tokenizer", disable=not progress, dynamic_ncols=True)
-    t0, steps0 = time.perf_counter(), step
-    while step < r.at_steps:
-        gen = torch.Generator().manual_seed(tc.seed * 1_000_003 + step)  # (seed, step): resumable without RNG state
+def _tokenizer_batches(run: _Run) -> Iterator[dict[str, torch.Tensor]]:
+    """Stage 1's batches from run.step on: window indices and the VAE noise drawn from (seed, step),
+    so a resumed run draws what an uninterrupted one would without an RNG state."""
+    r, seed = run.cfg.rdp, run.cfg.train.seed
+    action = run.normalizer.normalize("action", torch.from_numpy(run.train_set.action))
+    wrench = run.normalizer.normalize("wrench", torch.from_numpy(run.train_set.wrench))
+    for step in itertools.count(run.step):
+        gen = torch.Generator().manual_seed(seed * 1_000_003 + step)
         idx = torch.randint(0, len(action), (r.at_batch_size,), generator=gen)
         eps = torch.randn((r.at_batch_size, r.latent_steps, r.latent_dim), generator=gen)
-        for group in opt.param_groups:
-            group["lr"] = r.at_lr * lr_factor(step, warmup, r.at_steps)
-        loss, parts = at_loss(at, action[idx], wrench[idx], eps, r.kl_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(at.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf"))
-        opt.step()
-        ema_update(ema, at, step, tc.ema_decay)
-        step += 1
-        bar.update(1)
-        rate = (step - steps0) / max(1e-9, time.perf_counter() - t0)
-        if step % tc.log_every == 0:
-            _log(
-                out,
-                {
-                    "stage": "at",
-                    "step": step,
-                    "loss": float(loss.detach()),
-                    **parts,
-                    "grad_norm": float(grad_norm),
-                    "steps_per_s": rate,
-                },
-            )
-        if tc.val_every and step % tc.val_every == 0 and step < r.at_steps:
-            _log(out, {"stage": "at", "step": step, **validate()})
-            save()
-    bar.close()
-    if steps0 < r.at_steps or not (folder / "config.json").is_file():
-        _log(out, {"stage": "at", "step": step, **validate()})
-        save()
-    at.load_state_dict(ema.state_dict())
+        yield {"action": action[idx], "wrench": wrench[idx], "eps": eps}
+
+
+def _tokenizer_stage(cfg: Any) -> Stage:
+    """Stage 1: the tokenizer as a VAE, on the CPU (low-dimensional, held in memory)."""
+    r = cfg.rdp
+    return Stage(
+        r.at_steps,
+        min(cfg.train.warmup_steps, r.at_steps),
+        r.at_batch_size,
+        batches=_tokenizer_batches,
+        loss=lambda run, b: at_loss(run.model, b["action"], b["wrench"], b["eps"], r.kl_weight),
+        validate=lambda run: tokenizer_errors(run.ema, run.normalizer, run.val_set) if run.val_set is not None else {},
+        write_policy=lambda run, path: _save_tokenizer(path, run.ema, run.cfg, run.normalizer, run.step),
+        trained=lambda run: (run.model, run.ema),
+        folder="at/last",
+        name="at",
+        desc="rdp tokenizer",
+    )
+
+
+def _ldp_loss(run: _Run, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+    """The diffusion objective on the frozen tokenizer's normalised posterior-mean latent."""
+    model, normalizer, schedule = run.model, run.normalizer, run.schedule
+    images, proprio, wrench, action = model_inputs(_to(batch, run.device), normalizer)
+    with torch.no_grad():
+        latent = normalizer.normalize("latent", model.at.encode(action, wrench)[0])
+    eps = torch.randn(latent.shape, generator=run.noise_gen).to(run.device)
+    k = torch.randint(0, run.cfg.diffusion.train_steps, (latent.shape[0],), generator=run.noise_gen).to(run.device)
+    pred = model.ldp(images, proprio, wrench, schedule.add_noise(latent, eps, k), k)
+    return ((pred - schedule.target(latent, eps, k)) ** 2).mean(), {}
+
+
+def _ldp_stage(cfg: Any) -> Stage:
+    """Stage 2: the latent diffusion policy, with every train.* setting (the tokenizer frozen)."""
+    tc = cfg.train
+    return Stage(
+        tc.max_steps,
+        tc.warmup_steps,
+        tc.batch_size,
+        batches=lambda run: iter(_train_loader(run)),
+        loss=_ldp_loss,
+        validate=lambda run: _validate_ldp(run.ema, run.normalizer, run.schedule, run.val_set, run.cfg, run.device),
+        write_policy=_write_policy,  # Policy files of the whole RDP: Policy.load gives an RDPPolicy
+        trained=lambda run: (run.model.ldp, run.ema.ldp),
+        ckpt_every=tc.ckpt_every,
+        name="ldp",
+        desc="rdp latent diffusion",
+        log_offset=cfg.rdp.at_steps,
+    )
 
 
 def _validate_ldp(
@@ -211,102 +207,47 @@ def _validate_ldp(
     }
 
 
-def train_rdp(args: Any, cfg: Any) -> Path:
-    """Both stages into `args.out` (see the module docstring); returns the stage-2 checkpoint folder."""
-    tc, out = cfg.train, Path(args.out)
+def rdp_stages(data: str | Path, out: str | Path, cfg: Any) -> Iterator[_Run]:
+    """The two stages for `run_stages`: the tokenizer's run, then (once it is trained) the LDP's."""
+    tc = cfg.train
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         raise ConfigError("--variant rdp: trains in one process (no torchrun / DDP)")
     _, _, device = setup_distributed(tc.device)
     if tc.threads > 0:
         torch.set_num_threads(tc.threads)
-    if not args.resume and any((out / p).exists() for p in ("last", "at/last")):
-        raise ConfigError(f"{out}: already holds a run; pass --resume to continue it or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    save_config(cfg, out / "config.yaml")
-    ds = open_dataset(args.data)
-    train_eps, val_eps = split_episodes(ds.n_episodes, cfg.window.val_fraction, tc.seed)
-    train_set = WindowDataset(args.data, cfg.window, train_eps, augment=True)
-    val_set = WindowDataset(args.data, cfg.window, val_eps, augment=False) if val_eps else None
-    normalizer = Normalizer(train_set.lowdim_stats())
+    train_set, val_set, normalizer, ingest_config = _datasets(data, cfg)
     torch.manual_seed(tc.seed)
     model: RDP = build_model(cfg)  # type: ignore[assignment]
-    progress = not args.no_progress
+    out, cpu = Path(out), torch.device("cpu")
 
     # stage 1: the tokenizer
-    _train_tokenizer(model, cfg, out, normalizer, train_set, val_set, args.resume, progress)
-    model.at.requires_grad_(False).eval()
-    normalizer = Normalizer({**normalizer.stats, "latent": latent_stats(model, normalizer, train_set)})
+    at, r = model.at, cfg.rdp
+    at_ema = copy.deepcopy(at).eval().requires_grad_(False)
+    groups = [{"params": list(at.parameters()), "lr": r.at_lr, "base_lr": r.at_lr}]
+    at_opt = torch.optim.AdamW(groups, lr=r.at_lr, weight_decay=tc.weight_decay, betas=(0.95, 0.999))
+    run = _Run(cfg, out, 0, 1, cpu, at, at, at_ema, at_opt, normalizer, None, None, train_set, val_set)
+    run.stage, run.ingest_config = _tokenizer_stage(cfg), ingest_config
+    yield run
+    at.load_state_dict(at_ema.state_dict())  # stage 2 uses the tokenizer's EMA weights, frozen
+    at.requires_grad_(False).eval()
+    normalizer = Normalizer({**run.normalizer.stats, "latent": latent_stats(model, run.normalizer, train_set)})
 
     # stage 2: the latent diffusion policy
     model = model.to(device)
     ema = copy.deepcopy(model).eval().requires_grad_(False)
-    vision, rest = model.ldp.param_groups()
-    groups = [{"params": rest, "lr": tc.lr, "base_lr": tc.lr}]
-    if vision:
-        groups.append({"params": vision, "lr": tc.lr * tc.vision_lr_scale, "base_lr": tc.lr * tc.vision_lr_scale})
-    optimizer = torch.optim.AdamW(groups, lr=tc.lr, weight_decay=tc.weight_decay, betas=(0.95, 0.999))
-    schedule = NoiseSchedule(cfg.diffusion)
+    optimizer = _adamw(tc, model.ldp)
     noise_gen = torch.Generator(device="cpu").manual_seed(tc.seed * 7919)
-    step = 0
-    if args.resume and find_checkpoint(out / "last") is not None:
-        meta, rng = load_train_state(out / "last", model, ema, optimizer)
-        step, normalizer = int(meta["step"]), Normalizer.from_json(meta["normalizer"])
-        torch.set_rng_state(rng["torch"])
-        noise_gen.set_state(rng["noise"])
-
-    def save(name: str) -> None:
-        policy = RDPPolicy(cfg, ema, normalizer, device, step=step)
-        meta = {"step": step, "stage": "ldp", "world_size": 1, "normalizer": normalizer.to_json()}
-        rng = {"torch": torch.get_rng_state(), "noise": noise_gen.get_state()}
-        write_checkpoint(out / name, policy.save, model, ema, optimizer, rng, meta)
-        model.train()  # Policy() put the EMA copy in eval mode; the trained copy stays in train mode
-
-    loader = iter(_train_loader(SimpleNamespace(cfg=cfg, train_set=train_set, step=step, rank=0, world=1)))
+    schedule = NoiseSchedule(cfg.diffusion)
     model.train()
     model.at.eval()
-    bar = tqdm(total=tc.max_steps, initial=step, desc="rdp latent diffusion", disable=not progress, dynamic_ncols=True)
-    t0, steps0 = time.perf_counter(), step
-    while step < tc.max_steps:
-        factor = lr_factor(step, tc.warmup_steps, tc.max_steps)
-        for group in optimizer.param_groups:
-            group["lr"] = group["base_lr"] * factor
-        images, proprio, wrench, action = model_inputs(_to(next(loader), device), normalizer)
-        with torch.no_grad():
-            latent = normalizer.normalize("latent", model.at.encode(action, wrench)[0])
-        eps = torch.randn(latent.shape, generator=noise_gen).to(device)
-        k = torch.randint(0, cfg.diffusion.train_steps, (latent.shape[0],), generator=noise_gen).to(device)
-        pred = model.ldp(images, proprio, wrench, schedule.add_noise(latent, eps, k), k)
-        loss = ((pred - schedule.target(latent, eps, k)) ** 2).mean()
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(
-            model.ldp.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf")
-        )
-        optimizer.step()
-        ema_update(ema.ldp, model.ldp, step, tc.ema_decay)
-        step += 1
-        bar.update(1)
-        rate = (step - steps0) / max(1e-9, time.perf_counter() - t0)
-        if step % tc.log_every == 0:
-            _log(
-                out,
-                {
-                    "stage": "ldp",
-                    "step": step,
-                    "loss": float(loss.detach()),
-                    "grad_norm": float(grad_norm),
-                    "lr": optimizer.param_groups[0]["lr"],
-                    "steps_per_s": rate,
-                    "samples_per_s": rate * tc.batch_size,
-                },
-            )
-        if tc.val_every and step % tc.val_every == 0 and step < tc.max_steps:
-            _log(out, {"stage": "ldp", "step": step, **_validate_ldp(ema, normalizer, schedule, val_set, cfg, device)})
-            save("last")
-        if tc.ckpt_every and step % tc.ckpt_every == 0:
-            save(f"step_{step:07d}")
-    bar.close()
-    if steps0 < tc.max_steps or not (out / "last" / "config.json").is_file():
-        _log(out, {"stage": "ldp", "step": step, **_validate_ldp(ema, normalizer, schedule, val_set, cfg, device)})
-        save("last")
-    return out / "last"
+    run = _Run(
+        cfg, out, 0, 1, device, model, model, ema, optimizer, normalizer, schedule, noise_gen, train_set, val_set
+    )
+    run.stage, run.ingest_config = _ldp_stage(cfg), ingest_config
+    yield run
+
+
+def train_rdp(args: Any, cfg: Any) -> Path:
+    """Both stages into `args.out` through train.py's loop (see the module docstring); returns the
+    stage-2 checkpoint folder."""
+    return run_stages(args, cfg, rdp_stages(args.data, args.out, cfg), ("at/last", "last"))

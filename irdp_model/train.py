@@ -25,6 +25,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,8 @@ __all__ = [
     "lr_factor",
     "ema_update",
     "setup_distributed",
+    "Stage",
+    "run_stages",
 ]
 
 HELP = "train ImplicitRDP / variants / the DP baseline on an irdp dataset"
@@ -181,7 +184,30 @@ def _to(batch: dict[str, Any], device: Any) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------------------------
-# The run
+# The run: one loop for every variant; a stage says what differs
+
+
+@dataclass
+class Stage:
+    """What one training stage brings to the loop (`_train_stage`, written once for every variant).
+
+    The one-stage variants train `_policy_stage` (the diffusion policy on action chunks); the RDP
+    baseline's two stages (tokenizer, latent diffusion) are built in irdp_model/rdp_train.py.
+    """
+
+    max_steps: int
+    warmup_steps: int  # of the linear warm-up before the cosine decay (`lr_factor`)
+    batch_size: int  # samples per step (for samples_per_s)
+    batches: Callable[[_Run], Iterator[Any]]  # the training batches from run.step on (made after a resume)
+    loss: Callable[[_Run, Any], tuple[Any, dict[str, float]]]  # a batch -> (loss tensor, extra scalars to log)
+    validate: Callable[[_Run], dict[str, float]]  # held-out metrics of the EMA weights (rank 0)
+    write_policy: Callable[[_Run, Path], None]  # a checkpoint's inference files into a folder
+    trained: Callable[[_Run], tuple[Any, Any]]  # the (module, its EMA copy) a step clips, steps and averages
+    folder: str = "last"  # its resumable checkpoint, under OUT
+    ckpt_every: int = 0  # also OUT/step_XXXXXXX/ every that many steps (0: never)
+    name: str | None = None  # a multi-stage run's rows carry {"stage": name}
+    desc: str | None = None  # the progress bar's label
+    log_offset: int = 0  # TensorBoard / wandb step = log_offset + step (one increasing axis over the stages)
 
 
 @dataclass
@@ -197,29 +223,24 @@ class _Run:
     optimizer: Any
     normalizer: Any
     schedule: Any
-    noise_gen: Any
+    noise_gen: Any  # the diffusion noise's generator (None: the stage draws its noise from (seed, step))
     train_set: Any
     val_set: Any
+    stage: Stage | None = None  # set by the builder: _build (the policy stage) or irdp_model/rdp_train.py
     step: int = 0
-    logger: Any = None  # irdp_model.metrics_log.MetricsLogger, set by train()
+    logger: Any = None  # irdp_model.metrics_log.MetricsLogger, set by run_stages()
     ingest_config: dict[str, Any] | None = None  # the dataset's, stored in each checkpoint's config.json
 
 
-def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
-    """Dataset split, normaliser, model, EMA copy, AdamW (two LR groups), DDP wrapper."""
-    import torch
-
+def _datasets(data: str | Path, cfg: Any, rank: int = 0) -> tuple[Any, Any, Any, dict[str, Any] | None]:
+    """(training windows, held-out windows or None, normaliser of the training windows, the dataset's
+    ingest configuration) for the selected episodes, split by episode with train.seed."""
     from irdp_data.selection import Selection
     from irdp_data.store import open_dataset
-    from irdp_model.diffusion import NoiseSchedule
     from irdp_model.normalizer import Normalizer
-    from irdp_model.policy import build_model
     from irdp_model.windows import WindowDataset, split_episodes, training_episodes
 
     tc = cfg.train
-    rank, world, device = setup_distributed(tc.device)
-    if tc.threads > 0:
-        torch.set_num_threads(tc.threads)
     chosen = training_episodes(data, Selection(tc.episodes, tc.task, tc.success_only), tc.any_task)
     train_idx, val_idx = split_episodes(len(chosen), cfg.window.val_fraction, tc.seed)
     train_eps, val_eps = [chosen[i] for i in train_idx], [chosen[i] for i in val_idx]
@@ -229,15 +250,37 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
         print(f"{data}: training on {len(chosen)} of {n_total} episodes", flush=True)
     train_set = WindowDataset(data, cfg.window, train_eps, augment=True)
     val_set = WindowDataset(data, cfg.window, val_eps, augment=False) if val_eps else None
-    normalizer = Normalizer(train_set.lowdim_stats())
-    torch.manual_seed(tc.seed)
-    model = build_model(cfg).to(device)
-    ema = copy.deepcopy(model).eval().requires_grad_(False)
-    vision, rest = model.param_groups()
+    return train_set, val_set, Normalizer(train_set.lowdim_stats()), ds.attrs.get("ingest_config")
+
+
+def _adamw(tc: Any, module: Any) -> Any:
+    """AdamW over `module.param_groups()` (vision, rest): the vision encoder at vision_lr_scale x LR.
+    Each group keeps its `base_lr` (what the schedule scales)."""
+    import torch
+
+    vision, rest = module.param_groups()
     groups = [{"params": rest, "lr": tc.lr, "base_lr": tc.lr}]
     if vision:
         groups.append({"params": vision, "lr": tc.lr * tc.vision_lr_scale, "base_lr": tc.lr * tc.vision_lr_scale})
-    optimizer = torch.optim.AdamW(groups, lr=tc.lr, weight_decay=tc.weight_decay, betas=(0.95, 0.999))
+    return torch.optim.AdamW(groups, lr=tc.lr, weight_decay=tc.weight_decay, betas=(0.95, 0.999))
+
+
+def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
+    """Dataset split, normaliser, model, EMA copy, AdamW (two LR groups), DDP wrapper."""
+    import torch
+
+    from irdp_model.diffusion import NoiseSchedule
+    from irdp_model.policy import build_model
+
+    tc = cfg.train
+    rank, world, device = setup_distributed(tc.device)
+    if tc.threads > 0:
+        torch.set_num_threads(tc.threads)
+    train_set, val_set, normalizer, ingest_config = _datasets(data, cfg, rank)
+    torch.manual_seed(tc.seed)
+    model = build_model(cfg).to(device)
+    ema = copy.deepcopy(model).eval().requires_grad_(False)
+    optimizer = _adamw(tc, model)
     net = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -259,28 +302,62 @@ def _build(data: str | Path, out: str | Path, cfg: Any) -> _Run:
         noise_gen,
         train_set,
         val_set,
-        ingest_config=ds.attrs.get("ingest_config"),
+        stage=_policy_stage(cfg),
+        ingest_config=ingest_config,
+    )
+
+
+def _policy_stage(cfg: Any) -> Stage:
+    """The diffusion policy on action chunks: every variant but RDP trains this one stage."""
+    tc = cfg.train
+    return Stage(
+        tc.max_steps,
+        tc.warmup_steps,
+        tc.batch_size,
+        batches=lambda run: iter(_train_loader(run)),
+        loss=_policy_loss,
+        validate=validate,
+        write_policy=_write_policy,
+        trained=lambda run: (run.model, run.ema),
+        ckpt_every=tc.ckpt_every,
     )
 
 
 def _rng_state(run: _Run) -> dict[str, Any]:
     import torch
 
-    return {"torch": torch.get_rng_state(), "noise": run.noise_gen.get_state()}
+    state = {"torch": torch.get_rng_state()}
+    if run.noise_gen is not None:
+        state["noise"] = run.noise_gen.get_state()
+    return state
+
+
+def _write_policy(run: _Run, path: Path) -> None:
+    """The Policy files of the EMA weights (what `Policy.load` reads) into `path`."""
+    from irdp_model.policy import Policy
+
+    policy = Policy(run.cfg, run.ema, run.normalizer, run.device, step=run.step)
+    # the dataset's ingest configuration travels with the policy: irdp_data.live builds the same rows from it
+    policy.save(path, {"ingest_config": run.ingest_config} if run.ingest_config is not None else None)
 
 
 def _save(run: _Run, name: str) -> None:
+    """The stage's inference files plus the train state into OUT/name (rank 0 only)."""
     from irdp_model.checkpoint import write_checkpoint
-    from irdp_model.policy import Policy
 
     if run.rank != 0:
         return
-    policy = Policy(run.cfg, run.ema, run.normalizer, run.device, step=run.step)
     meta = {"step": run.step, "world_size": run.world, "normalizer": run.normalizer.to_json()}
-    # the dataset's ingest configuration travels with the policy: irdp_data.live builds the same rows from it
-    extra = {"ingest_config": run.ingest_config} if run.ingest_config is not None else None
+    if run.stage.name is not None:
+        meta["stage"] = run.stage.name
     write_checkpoint(
-        run.out / name, lambda path: policy.save(path, extra), run.model, run.ema, run.optimizer, _rng_state(run), meta
+        run.out / name,
+        lambda path: run.stage.write_policy(run, path),
+        run.model,
+        run.ema,
+        run.optimizer,
+        _rng_state(run),
+        meta,
     )
 
 
@@ -290,13 +367,18 @@ def _resume(run: _Run) -> None:
     from irdp_model.checkpoint import load_train_state
     from irdp_model.normalizer import Normalizer
 
-    meta, rng = load_train_state(run.out / "last", run.model, run.ema, run.optimizer)
+    base_lr = [group["base_lr"] for group in run.optimizer.param_groups]
+    meta, rng = load_train_state(run.out / run.stage.folder, run.model, run.ema, run.optimizer)
     if meta.get("world_size", 1) != run.world:
         raise ConfigError(f"--resume: checkpoint was written with world size {meta.get('world_size')}, now {run.world}")
+    for group, lr in zip(run.optimizer.param_groups, base_lr):
+        group.setdefault("base_lr", lr)  # tokenizer checkpoints written before the shared loop lack it
     run.step = int(meta["step"])
     run.normalizer = Normalizer.from_json(meta["normalizer"])
-    torch.set_rng_state(rng["torch"])
-    run.noise_gen.set_state(rng["noise"])
+    if "torch" in rng:  # (tokenizer checkpoints written before the shared loop have no RNG state)
+        torch.set_rng_state(rng["torch"])
+    if run.noise_gen is not None:
+        run.noise_gen.set_state(rng["noise"])
 
 
 def _train_loader(run: _Run) -> Any:
@@ -317,27 +399,33 @@ def _train_loader(run: _Run) -> Any:
     )
 
 
-def _train_step(run: _Run, batch: dict[str, Any]) -> tuple[float, float]:
+def _policy_loss(run: _Run, batch: dict[str, Any]) -> tuple[Any, dict[str, float]]:
     import torch
 
-    tc = run.cfg.train
-    factor = lr_factor(run.step, tc.warmup_steps, tc.max_steps)
-    for group in run.optimizer.param_groups:
-        group["lr"] = group["base_lr"] * factor
     batch = _to(batch, run.device)
     b = batch["action"].shape[0]
     eps = torch.randn(batch["action"].shape, generator=run.noise_gen).to(run.device)
     k = torch.randint(0, run.cfg.diffusion.train_steps, (b,), generator=run.noise_gen).to(run.device)
-    loss = diffusion_loss(run.net, run.normalizer, run.schedule, batch, eps, k)
+    return diffusion_loss(run.net, run.normalizer, run.schedule, batch, eps, k), {}
+
+
+def _train_step(run: _Run, batch: Any) -> dict[str, float]:
+    """One optimiser step of the stage: scheduled LR, loss, clipped gradient, AdamW, EMA."""
+    import torch
+
+    tc, stage = run.cfg.train, run.stage
+    factor = lr_factor(run.step, stage.warmup_steps, stage.max_steps)
+    for group in run.optimizer.param_groups:
+        group["lr"] = group["base_lr"] * factor
+    loss, extra = stage.loss(run, batch)
     run.optimizer.zero_grad(set_to_none=True)
     loss.backward()
-    grad_norm = torch.nn.utils.clip_grad_norm_(
-        run.model.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf")
-    )
+    module, ema = stage.trained(run)
+    grad_norm = torch.nn.utils.clip_grad_norm_(module.parameters(), tc.grad_clip if tc.grad_clip > 0 else float("inf"))
     run.optimizer.step()
-    ema_update(run.ema, run.model, run.step, tc.ema_decay)
+    ema_update(ema, module, run.step, tc.ema_decay)
     run.step += 1
-    return float(loss.detach()), float(grad_norm)
+    return {"loss": float(loss.detach()), **extra, "grad_norm": float(grad_norm)}
 
 
 def validate(run: _Run) -> dict[str, float]:
@@ -380,106 +468,120 @@ def validate(run: _Run) -> dict[str, float]:
 
 
 def _log(run: _Run, row: dict[str, Any]) -> None:
-    run.logger.log(run.step, row)  # rank 0 only: the logger is disabled elsewhere
+    # rank 0 only: the logger is disabled elsewhere
+    run.logger.log(run.step, row, stage=run.stage.name, step_offset=run.stage.log_offset)
 
 
 def train(args: argparse.Namespace, cfg: Any) -> Path:
-    """The loop: build, optionally resume, step with periodic logs / validation / checkpoints."""
-    from tqdm import tqdm
-
-    from irdp_data.config import save_config
-    from irdp_model.metrics_log import MetricsLogger, require_wandb
+    """Build the variant's stages and train them (`run_stages`); returns the final checkpoint folder."""
+    from irdp_model.metrics_log import require_wandb
 
     require_wandb(getattr(args, "wandb", None))  # before the dataset and model are built
-
     if cfg.architecture == "rdp":  # the RDP baseline trains in two stages (irdp_model/rdp_train.py)
         from irdp_model.rdp_train import train_rdp
 
         return train_rdp(args, cfg)
-    run = _build(args.data, args.out, cfg)
-    tc = cfg.train
-    if args.resume:
-        _resume(run)
-        if run.step >= tc.max_steps:  # nothing to continue: write nothing
-            print(f"{run.out}: the run is finished (step {run.step} of max_steps {tc.max_steps}); nothing to do")
-            return run.out / "last"
-    elif (run.out / "last").exists():
-        raise ConfigError(f"{run.out}: already holds a run; pass --resume to continue it or choose another --out")
-    if run.rank == 0:
-        run.out.mkdir(parents=True, exist_ok=True)
-        save_config(cfg, run.out / "config.yaml")
+    return run_stages(args, cfg, iter([_build(args.data, args.out, cfg)]), ("last",))
+
+
+def run_stages(args: argparse.Namespace, cfg: Any, stages: Iterator[_Run], folders: tuple[str, ...]) -> Path:
+    """The loop of every variant: each stage in turn (`stages` builds the next one when asked: a
+    stage may need the trained one before it) is resumed if --resume finds its checkpoint,
+    skipped if that was finished, else trained with periodic logs / validation / checkpoints and
+    saved. `folders`: the stages' checkpoints under OUT (a fresh run refuses a folder holding one).
+    --resume on a finished run writes nothing."""
     from dataclasses import asdict
 
-    run.logger = MetricsLogger(
-        run.out,
-        enabled=run.rank == 0,
-        wandb_project=getattr(args, "wandb", None),
-        config=asdict(cfg),
-        resume_step=run.step if args.resume else None,
-    )
-    if run.rank == 0:
-        print(run.logger.where(), flush=True)
-    loader = iter(_train_loader(run))
-    bar = tqdm(total=tc.max_steps, initial=run.step, disable=args.no_progress or run.rank != 0, dynamic_ncols=True)
-    t0, steps0 = time.perf_counter(), run.step
-    save_every_s = getattr(args, "save_every_min", 0.0) * 60.0
-    saved_at = time.monotonic()
+    from irdp_data.config import save_config
+    from irdp_model.checkpoint import find_checkpoint
+    from irdp_model.metrics_log import MetricsLogger
+
+    out = Path(args.out)
+    if not args.resume and any((out / f).exists() for f in folders):
+        raise ConfigError(f"{out}: already holds a run; pass --resume to continue it or choose another --out")
+    logger, run = None, None
     try:
-        _loop(run, args, loader, bar, t0, steps0, save_every_s, saved_at)
+        for i, run in enumerate(stages):
+            # the first stage must have a checkpoint to resume; a later one may not have started yet
+            resumed = args.resume and (i == 0 or find_checkpoint(run.out / run.stage.folder) is not None)
+            if resumed:
+                _resume(run)
+                if run.step >= run.stage.max_steps:
+                    continue  # finished before: nothing to train, nothing to write
+            if logger is None:  # the first stage that trains sets up the run folder and the logs
+                if run.rank == 0:
+                    out.mkdir(parents=True, exist_ok=True)
+                    save_config(cfg, out / "config.yaml")
+                logger = MetricsLogger(
+                    out,
+                    enabled=run.rank == 0,
+                    wandb_project=getattr(args, "wandb", None),
+                    config=asdict(cfg),
+                    resume_step=run.stage.log_offset + run.step if args.resume else None,
+                )
+                if run.rank == 0:
+                    print(logger.where(), flush=True)
+            run.logger = logger
+            _train_stage(run, args)
+    finally:
+        if logger is not None:
+            logger.close()
+    if logger is None and run is not None:
+        print(f"{out}: the run is finished (step {run.step} of max_steps {run.stage.max_steps}); nothing to do")
+    return out / folders[-1]
+
+
+def _train_stage(run: _Run, args: argparse.Namespace) -> None:
+    """Train one stage to its max_steps, then validate and save; Ctrl-C saves before stopping."""
+    from tqdm import tqdm
+
+    stage = run.stage
+    batches = stage.batches(run)
+    bar = tqdm(
+        total=stage.max_steps,
+        initial=run.step,
+        desc=stage.desc,
+        disable=args.no_progress or run.rank != 0,
+        dynamic_ncols=True,
+    )
+    steps0 = run.step
+    try:
+        _loop(run, batches, bar, getattr(args, "save_every_min", 0.0) * 60.0)
     except KeyboardInterrupt:  # Ctrl-C: keep what was trained, for --resume
         bar.close()
         if run.step > steps0:
-            _save(run, "last")
+            _save(run, stage.folder)
             if run.rank == 0:
                 print(
-                    f"interrupted at step {run.step}: saved {run.out / 'last'}; --resume continues from it",
+                    f"interrupted at step {run.step}: saved {run.out / stage.folder}; --resume continues from it",
                     file=sys.stderr,
                 )
-        run.logger.close()
         raise
     bar.close()
     if run.rank == 0:
-        _log(run, validate(run))
-    _save(run, "last")
-    run.logger.close()
-    return run.out / "last"
+        _log(run, stage.validate(run))
+    _save(run, stage.folder)
 
 
-def _loop(
-    run: _Run,
-    args: argparse.Namespace,
-    loader: Any,
-    bar: Any,
-    t0: float,
-    steps0: int,
-    save_every_s: float,
-    saved_at: float,
-) -> None:
-    tc = run.cfg.train
-    while run.step < tc.max_steps:
-        loss, grad_norm = _train_step(run, next(loader))
+def _loop(run: _Run, batches: Iterator[Any], bar: Any, save_every_s: float) -> None:
+    tc, stage = run.cfg.train, run.stage
+    t0, steps0, saved_at = time.perf_counter(), run.step, time.monotonic()
+    while run.step < stage.max_steps:
+        row = _train_step(run, next(batches))
         rate = (run.step - steps0) / max(1e-9, time.perf_counter() - t0)
         bar.update(1)
-        bar.set_postfix(loss=f"{loss:.4f}", steps_s=f"{rate:.2f}")
+        bar.set_postfix(loss=f"{row['loss']:.4f}", steps_s=f"{rate:.2f}")
         if run.step % tc.log_every == 0:
-            _log(
-                run,
-                {
-                    "loss": loss,
-                    "grad_norm": grad_norm,
-                    "lr": run.optimizer.param_groups[0]["lr"],
-                    "steps_per_s": rate,
-                    "samples_per_s": rate * tc.batch_size,
-                },
-            )
-        if tc.val_every and run.step % tc.val_every == 0 and run.step < tc.max_steps:
+            lr = run.optimizer.param_groups[0]["lr"]
+            _log(run, {**row, "lr": lr, "steps_per_s": rate, "samples_per_s": rate * stage.batch_size})
+        if tc.val_every and run.step % tc.val_every == 0 and run.step < stage.max_steps:
             if run.rank == 0:
-                _log(run, validate(run))
-            _save(run, "last")
-        if tc.ckpt_every and run.step % tc.ckpt_every == 0:
+                _log(run, stage.validate(run))
+            _save(run, stage.folder)
+        if stage.ckpt_every and run.step % stage.ckpt_every == 0:
             _save(run, f"step_{run.step:07d}")
-        if save_every_s > 0 and time.monotonic() - saved_at >= save_every_s and run.step < tc.max_steps:
-            _save(run, "last")  # wall-clock insurance; DDP ranks may disagree on time, but only rank 0 writes
+        if save_every_s > 0 and time.monotonic() - saved_at >= save_every_s and run.step < stage.max_steps:
+            _save(run, stage.folder)  # wall-clock insurance; DDP ranks may disagree on time, but only rank 0 writes
             saved_at = time.monotonic()
 
 
