@@ -17,7 +17,9 @@ samples latents on held-out episodes and decodes them with the recorded wrench (
 Run folder: at/last/ (stage 1: tokenizer.safetensors, its train state), last/ (stage 2: a Policy
 checkpoint of the whole RDP, `Policy.load` gives an RDPPolicy), step_XXXXXXX/ every
 train.ckpt_every stage-2 steps, metrics.jsonl (rows carry "stage": "at" or "ldp"), config.yaml.
-Single process (no DDP): the RDP baseline is small.
+Both stages are `Stage`s of train.py's one loop (`run_stages`): logs (TensorBoard tags at/KEY,
+ldp/KEY), the --save-every-min and Ctrl-C saves and --resume work as for every variant; this
+module holds only what is RDP's own. Single process (no DDP): the RDP baseline is small.
 """
 
 from __future__ import annotations

@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +19,7 @@ from safetensors.torch import load_file
 from synthetic import train_argv
 
 from irdp_data.errors import ConfigError
+from irdp_model.checkpoint import find_checkpoint
 from irdp_model.normalizer import Normalizer
 from irdp_model.policy import Policy
 from irdp_model.rdp import AsymmetricTokenizer, RDPConfig
@@ -111,3 +118,89 @@ def test_rdp_resume_continues_bit_for_bit(tiny_dataset, tiny_overrides, tmp_path
         "latent",
         "action",
     }
+
+
+def _send_sigint_when(cond, timeout_s: float = 120.0) -> threading.Thread:
+    """A real Ctrl-C (SIGINT to this process) once `cond()` holds, from a watcher thread."""
+
+    def watch() -> None:
+        t0 = time.monotonic()
+        while not cond():
+            if time.monotonic() - t0 > timeout_s:
+                return
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
+
+
+def _at_loss_rows(run: Path) -> int:
+    try:
+        return sum(r.get("stage") == "at" and "loss" in r for r in _rows(run))
+    except (FileNotFoundError, json.JSONDecodeError):  # not there yet, or a row half written
+        return 0
+
+
+def test_rdp_ctrl_c_saves_the_stage_resume_continues_and_logs_to_tensorboard(
+    tiny_dataset, tiny_overrides, tmp_path, capsys
+) -> None:
+    """The shared loop's interrupt save, resume and TensorBoard logging, for the two-stage RDP."""
+    tiny_overrides["rdp"] = {"at_steps": 100_000, "hidden": 32, "at_batch_size": 16}
+    run = tmp_path / "run"
+    watcher = _send_sigint_when(lambda: _at_loss_rows(run) >= 2)
+    assert main(_args(tiny_dataset, run, tiny_overrides, "--max-steps", "2", "--save-every-min", "0")) == 130
+    watcher.join()
+    assert "interrupted at step" in capsys.readouterr().err
+    at_step = json.loads((run / "at" / "last" / "config.json").read_text())["step"]
+    assert 2 <= at_step < 100_000 and not (run / "last").exists()  # stage 1's checkpoint, stage 2 not begun
+    # resume with the tokenizer's steps cut to where it stopped: stage 1 is finished, stage 2 trains
+    tiny_overrides["rdp"]["at_steps"] = at_step
+    resume = _args(tiny_dataset, run, tiny_overrides, "--max-steps", "2", "--resume")
+    assert main(resume) == 0
+    rows = _rows(run)
+    at_rows, ldp_rows = ([r for r in rows if r["stage"] == stage and "loss" in r] for stage in ("at", "ldp"))
+    assert [r["step"] for r in at_rows] == list(range(1, len(at_rows) + 1)) and len(at_rows) >= at_step
+    assert [r["step"] for r in ldp_rows] == [1, 2]
+    assert Policy.load(run / "last").step == 2
+    # TensorBoard: one tag per stage and key, stage 2's steps after the tokenizer's
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    acc.Reload()
+    assert {"at/loss", "at/at_mse", "ldp/loss", "ldp/val_pos_err_mm"} <= set(acc.Tags()["scalars"])
+    want_at = [(r["step"], r["loss"]) for r in at_rows if r["step"] <= at_step]  # the resume purged the rest
+    assert [(e.step, e.value) for e in acc.Scalars("at/loss")] == [(s, pytest.approx(v, rel=1e-6)) for s, v in want_at]
+    assert [e.step for e in acc.Scalars("ldp/loss")] == [at_step + 1, at_step + 2]
+    assert [e.value for e in acc.Scalars("ldp/loss")] == pytest.approx([r["loss"] for r in ldp_rows], rel=1e-6)
+    # --resume once more: both stages are finished, and nothing is written
+    capsys.readouterr()
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
+    assert main(resume) == 0
+    assert "the run is finished (step 2 of max_steps 2)" in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
+
+
+def test_rdp_periodic_save_survives_kill_9(tiny_dataset, tiny_overrides, tmp_path) -> None:
+    """--save-every-min saves the tokenizer stage too: a run killed in stage 1 resumes from it."""
+    tiny_overrides["rdp"] = {"at_steps": 100_000, "hidden": 32, "at_batch_size": 16}
+    run = tmp_path / "run"
+    args = _args(tiny_dataset, run, tiny_overrides, "--max-steps", "1", "--save-every-min", "0.0005")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd()), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-m", "irdp_model.train", *args], env=env, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.monotonic()
+        while find_checkpoint(run / "at" / "last") is None:  # only the periodic save writes one in stage 1
+            assert proc.poll() is None and time.monotonic() - t0 < 120
+            time.sleep(0.1)
+    finally:
+        proc.kill()
+        proc.wait()
+    found = find_checkpoint(run / "at" / "last")  # (the kill may land mid-write: then the moved-aside copy)
+    at_step = json.loads((found / "config.json").read_text())["step"]
+    assert at_step >= 1 and not (run / "last").exists()
+    tiny_overrides["rdp"]["at_steps"] = at_step
+    assert main(_args(tiny_dataset, run, tiny_overrides, "--max-steps", "1", "--resume")) == 0
+    assert Policy.load(run / "last").step == 1
