@@ -25,6 +25,7 @@ module holds only what is RDP's own. Single process (no DDP): the RDP baseline i
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 import json
 import os
@@ -46,10 +47,9 @@ from irdp_model.train import (
     Stage,
     _adamw,
     _datasets,
+    _policy_stage,
     _Run,
     _to,
-    _train_loader,
-    _write_policy,
     model_inputs,
     run_stages,
     setup_distributed,
@@ -157,18 +157,13 @@ def _ldp_loss(run: _Run, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, 
 
 
 def _ldp_stage(cfg: Any) -> Stage:
-    """Stage 2: the latent diffusion policy, with every train.* setting (the tokenizer frozen)."""
-    tc = cfg.train
-    return Stage(
-        tc.max_steps,
-        tc.warmup_steps,
-        tc.batch_size,
-        batches=lambda run: iter(_train_loader(run)),
+    """Stage 2: the policy stage of every variant (train.* settings, windows, checkpoint files of the
+    whole RDP: Policy.load gives an RDPPolicy) on the frozen tokenizer's latent."""
+    return dataclasses.replace(
+        _policy_stage(cfg),
         loss=_ldp_loss,
         validate=lambda run: _validate_ldp(run.ema, run.normalizer, run.schedule, run.val_set, run.cfg, run.device),
-        write_policy=_write_policy,  # Policy files of the whole RDP: Policy.load gives an RDPPolicy
         trained=lambda run: (run.model.ldp, run.ema.ldp),
-        ckpt_every=tc.ckpt_every,
         name="ldp",
         desc="rdp latent diffusion",
         log_offset=cfg.rdp.at_steps,
