@@ -161,7 +161,8 @@ def test_rdp_ctrl_c_saves_the_stage_resume_continues_and_logs_to_tensorboard(
     assert main(resume) == 0
     rows = _rows(run)
     at_rows, ldp_rows = ([r for r in rows if r["stage"] == stage and "loss" in r] for stage in ("at", "ldp"))
-    assert [r["step"] for r in at_rows] == list(range(1, len(at_rows) + 1)) and len(at_rows) >= at_step
+    # the signal lands anywhere in a step: its row may be written or not, its checkpoint is
+    assert [r["step"] for r in at_rows] == list(range(1, len(at_rows) + 1)) and len(at_rows) >= at_step - 1
     assert [r["step"] for r in ldp_rows] == [1, 2]
     assert Policy.load(run / "last").step == 2
     # TensorBoard: one tag per stage and key, stage 2's steps after the tokenizer's
@@ -171,8 +172,9 @@ def test_rdp_ctrl_c_saves_the_stage_resume_continues_and_logs_to_tensorboard(
     acc = EventAccumulator(str(run), size_guidance={"scalars": 0})
     acc.Reload()
     assert {"at/loss", "at/at_mse", "ldp/loss", "ldp/val_pos_err_mm"} <= set(acc.Tags()["scalars"])
-    want_at = [(r["step"], r["loss"]) for r in at_rows if r["step"] <= at_step]  # the resume purged the rest
-    assert [(e.step, e.value) for e in acc.Scalars("at/loss")] == [(s, pytest.approx(v, rel=1e-6)) for s, v in want_at]
+    got_at = [(e.step, e.value) for e in acc.Scalars("at/loss")]  # (the last row's events may be cut off too)
+    assert len(at_rows) - 1 <= len(got_at) <= len(at_rows) and len(got_at) >= 1
+    assert got_at == [(r["step"], pytest.approx(r["loss"], rel=1e-6)) for r in at_rows[: len(got_at)]]
     assert [e.step for e in acc.Scalars("ldp/loss")] == [at_step + 1, at_step + 2]
     assert [e.value for e in acc.Scalars("ldp/loss")] == pytest.approx([r["loss"] for r in ldp_rows], rel=1e-6)
     # --resume once more: both stages are finished, and nothing is written
