@@ -25,9 +25,10 @@ same schedule (its other cells kept, both runs' commands and revisions recorded)
     python -m pipelines.reproduce --methods rdp --tasks box_flip,switch_toggle,hole_insert --out results/
 
 Schedules:
-  reduced  40 demos, a small network (2 layers x 128 wide, quarter-width ResNet-18 on 40x40
-           crops), 2000 training steps, 20 trials per method (as the paper); sized for the shared
-           2-core machine
+  reduced  40 demos, a small network (2 layers x 128 wide, quarter-width ResNet-18 on the whole
+           48x48 image: no random crop, which would hide where the switch or hole is; see
+           results/README.md), 2000 training steps, 40 trials per method (two sets of 20 seeds);
+           sized for the shared 2-core machine
   full     40 demos, the `default` preset at its 3000 steps (use `--preset paper` for the
            paper's network), 20 trials per method, as the paper; for a GPU
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
@@ -148,10 +149,10 @@ SCHEDULES: dict[str, Schedule] = {
         preset="default",
         max_steps=2000,
         batch_size=16,
-        trials=20,
+        trials=40,
         overrides=(
             "window.image_hw=[48,48]",
-            "window.crop_hw=[40,40]",
+            "window.crop_hw=[48,48]",  # no random crop: it shifts the wrist view by +-14 mm (results/README.md)
             "model.d_model=128",
             "model.n_layers=2",
             "model.vision_width=16",
