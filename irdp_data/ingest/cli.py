@@ -28,7 +28,7 @@ import dataclasses
 import sys
 import time
 
-from irdp_data.config import load_config, read_config_file
+from irdp_data.config import add_config_options, deep_merge, load_config, read_config_file, set_overrides
 from irdp_data.errors import MissingStreamError
 from irdp_data.ingest.batch import ingest_files
 from irdp_data.ingest.inputs import expand_inputs
@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=".mcap file, ROS 2 bag directory, ROS 1 .bag, a folder of them (recursive, sorted) or a quoted glob",
     )
     p.add_argument("--out", "-o", required=True, metavar="DATASET", help="Zarr dataset to create or append to")
-    p.add_argument("--config", metavar="FILE", help="YAML/TOML file with any of the options below (flags override it)")
+    add_config_options(p, "IngestConfig's fields, stiffness in a section `stiffness:`")
     _add_streams_and_sync(p)
     _add_values(p)
     _add_labels_and_segments(p)
@@ -212,8 +212,9 @@ def _add_labels_and_segments(p: argparse.ArgumentParser) -> None:
 
 
 def resolve_config(args: argparse.Namespace) -> IngestConfig:
-    """The config file's values, then the flags the user gave (stiffness keys merged)."""
+    """The config file's values, then --set, then the flags the user gave (stiffness keys merged)."""
     data = read_config_file(args.config) if args.config else {}
+    data = deep_merge(data, set_overrides(getattr(args, "set", [])))
     fields = {f.name for f in dataclasses.fields(IngestConfig)}
     for name in fields - {"stiffness", "image_size", "success", "tags"}:
         value = getattr(args, name, None)

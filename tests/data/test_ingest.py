@@ -277,6 +277,15 @@ def test_config_file_plus_overrides_are_stored_and_applied(tmp_path):
     (tmp_path / "bad.yaml").write_text("rate_hz: fast\n")
     assert cli("ingest", rec, "--out", tmp_path / "t.zarr", "--config", tmp_path / "bad.yaml") == 2
     assert not (tmp_path / "t.zarr").exists()
+    # --set overrides the file and yields to the flags, as on every tool.
+    sets = ["--set", "stiffness.f_max_n=3.0", "--set", "rate_hz=20", "--set", "stiffness.k_min_n_per_m=400"]
+    assert cli("ingest", rec, "--out", tmp_path / "s.zarr", "--config", cfg, *sets, "--k-min", "250") == 0
+    stored = open_dataset(tmp_path / "s.zarr").attrs["ingest_config"]
+    assert stored["rate_hz"] == 20.0 and stored["stiffness"]["f_max_n"] == 3.0
+    assert stored["stiffness"]["k_min_n_per_m"] == 250.0
+    assert cli("ingest", rec, "--out", tmp_path / "u.zarr", "--set", "rate_hz") == 2
+    assert cli("ingest", rec, "--out", tmp_path / "u.zarr", "--set", "rate=5") == 2  # unknown key
+    assert not (tmp_path / "u.zarr").exists()
 
 
 def test_parallel_jobs_store_the_same_episodes(tmp_path):
