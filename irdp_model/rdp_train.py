@@ -244,7 +244,7 @@ def rdp_stages(data: str | Path, out: str | Path, cfg: Any) -> Iterator[_Run]:
     yield run
 
 
-def train_rdp(args: Any, cfg: Any) -> Path:
-    """Both stages into `args.out` through train.py's loop (see the module docstring); returns the
-    stage-2 checkpoint folder."""
-    return run_stages(args, cfg, rdp_stages(args.data, args.out, cfg), ("at/last", "last"))
+def train_rdp(job: Any, cfg: Any) -> Path:
+    """Both stages into `job.out` (a train.TrainJob) through train.py's loop (see the module
+    docstring); returns the stage-2 checkpoint folder."""
+    return run_stages(job, cfg, rdp_stages(job.data, job.out, cfg), ("at/last", "last"))

@@ -35,7 +35,8 @@ from irdp_data.errors import ConfigError
 
 __all__ = [
     "main",
-    "train",
+    "run",
+    "TrainJob",
     "validate",
     "build_parser",
     "config_from_args",
@@ -100,6 +101,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="also log the scalars to this Weights & Biases project (needs `pip install wandb`; its run files go to OUT)",
     )
     return p
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """Where a training reads and writes and how it runs; the model and optimisation are the config."""
+
+    data: Path  # irdp Zarr dataset
+    out: Path  # run folder
+    resume: bool = False  # continue from OUT/last (and OUT/at/last for RDP)
+    save_every_min: float = 10.0  # also save OUT/last every this many minutes of wall time; 0: off
+    progress: bool = True  # the tqdm bar
+    wandb: str | None = None  # Weights & Biases project, or None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> TrainJob:
+        return cls(Path(args.data), Path(args.out), args.resume, args.save_every_min, not args.no_progress, args.wandb)
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
@@ -472,19 +489,19 @@ def _log(run: _Run, row: dict[str, Any]) -> None:
     run.logger.log(run.step, row, stage=run.stage.name, step_offset=run.stage.log_offset)
 
 
-def train(args: argparse.Namespace, cfg: Any) -> Path:
+def run(job: TrainJob, cfg: Any) -> Path:
     """Build the variant's stages and train them (`run_stages`); returns the final checkpoint folder."""
     from irdp_model.metrics_log import require_wandb
 
-    require_wandb(getattr(args, "wandb", None))  # before the dataset and model are built
+    require_wandb(job.wandb)  # before the dataset and model are built
     if cfg.architecture == "rdp":  # the RDP baseline trains in two stages (irdp_model/rdp_train.py)
         from irdp_model.rdp_train import train_rdp
 
-        return train_rdp(args, cfg)
-    return run_stages(args, cfg, iter([_build(args.data, args.out, cfg)]), ("last",))
+        return train_rdp(job, cfg)
+    return run_stages(job, cfg, iter([_build(job.data, job.out, cfg)]), ("last",))
 
 
-def run_stages(args: argparse.Namespace, cfg: Any, stages: Iterator[_Run], folders: tuple[str, ...]) -> Path:
+def run_stages(job: TrainJob, cfg: Any, stages: Iterator[_Run], folders: tuple[str, ...]) -> Path:
     """The loop of every variant: each stage in turn (`stages` builds the next one when asked: a
     stage may need the trained one before it) is resumed if --resume finds its checkpoint,
     skipped if that was finished, else trained with periodic logs / validation / checkpoints and
@@ -496,14 +513,14 @@ def run_stages(args: argparse.Namespace, cfg: Any, stages: Iterator[_Run], folde
     from irdp_model.checkpoint import find_checkpoint
     from irdp_model.metrics_log import MetricsLogger
 
-    out = Path(args.out)
-    if not args.resume and any((out / f).exists() for f in folders):
+    out = job.out
+    if not job.resume and any((out / f).exists() for f in folders):
         raise ConfigError(f"{out}: already holds a run; pass --resume to continue it or choose another --out")
     logger, run = None, None
     try:
         for i, run in enumerate(stages):
             # the first stage must have a checkpoint to resume; a later one may not have started yet
-            resumed = args.resume and (i == 0 or find_checkpoint(run.out / run.stage.folder) is not None)
+            resumed = job.resume and (i == 0 or find_checkpoint(run.out / run.stage.folder) is not None)
             if resumed:
                 _resume(run)
                 if run.step >= run.stage.max_steps:
@@ -515,14 +532,14 @@ def run_stages(args: argparse.Namespace, cfg: Any, stages: Iterator[_Run], folde
                 logger = MetricsLogger(
                     out,
                     enabled=run.rank == 0,
-                    wandb_project=getattr(args, "wandb", None),
+                    wandb_project=job.wandb,
                     config=asdict(cfg),
-                    resume_step=run.stage.log_offset + run.step if args.resume else None,
+                    resume_step=run.stage.log_offset + run.step if job.resume else None,
                 )
                 if run.rank == 0:
                     print(logger.where(), flush=True)
             run.logger = logger
-            _train_stage(run, args)
+            _train_stage(run, job)
     finally:
         if logger is not None:
             logger.close()
@@ -531,7 +548,7 @@ def run_stages(args: argparse.Namespace, cfg: Any, stages: Iterator[_Run], folde
     return out / folders[-1]
 
 
-def _train_stage(run: _Run, args: argparse.Namespace) -> None:
+def _train_stage(run: _Run, job: TrainJob) -> None:
     """Train one stage to its max_steps, then validate and save; Ctrl-C saves before stopping."""
     from tqdm import tqdm
 
@@ -541,12 +558,12 @@ def _train_stage(run: _Run, args: argparse.Namespace) -> None:
         total=stage.max_steps,
         initial=run.step,
         desc=stage.desc,
-        disable=args.no_progress or run.rank != 0,
+        disable=not job.progress or run.rank != 0,
         dynamic_ncols=True,
     )
     steps0 = run.step
     try:
-        _loop(run, batches, bar, getattr(args, "save_every_min", 0.0) * 60.0)
+        _loop(run, batches, bar, job.save_every_min * 60.0)
     except KeyboardInterrupt:  # Ctrl-C: keep what was trained, for --resume
         bar.close()
         if run.step > steps0:
@@ -602,7 +619,7 @@ def main(argv: list[str] | None = None) -> int:
 
             print(config_yaml(cfg), end="")
             return 0
-        out = train(args, cfg)
+        out = run(TrainJob.from_args(args), cfg)
         if int(os.environ.get("RANK", "0")) == 0:
             print(f"checkpoint: {out}")
         return 0
