@@ -26,9 +26,10 @@ same schedule (its other cells kept, both runs' commands and revisions recorded)
 
 Schedules:
   reduced  40 demos, a small network (2 layers x 128 wide, quarter-width ResNet-18 on the whole
-           48x48 image: no random crop, which would hide where the switch or hole is; see
-           results/README.md), 2000 training steps, 40 trials per method (two sets of 20 seeds);
-           sized for the shared 2-core machine
+           48x48 image: no random crop, which would hide where the switch or hole is), one
+           observation step (h_o = 1: with the pose history the policies copy their own motion
+           instead of looking; both measured in results/README.md), 2000 training steps, 40
+           trials per method (two sets of 20 seeds); sized for the shared 2-core machine
   full     40 demos, the `default` preset at its 3000 steps (use `--preset paper` for the
            paper's network), 20 trials per method, as the paper; for a GPU
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
@@ -153,6 +154,7 @@ SCHEDULES: dict[str, Schedule] = {
         overrides=(
             "window.image_hw=[48,48]",
             "window.crop_hw=[48,48]",  # no random crop: it shifts the wrist view by +-14 mm (results/README.md)
+            "window.n_obs_steps=1",  # no pose history: with it the policies copy their own motion (results/README.md)
             "model.d_model=128",
             "model.n_layers=2",
             "model.vision_width=16",
