@@ -3,8 +3,8 @@
     MUJOCO_GL=egl python results/diagnostics/hole_first_touch.py CHECKPOINT 900000 900001 ...
 
 Runs irdp-eval's trial loop (`pipelines.evaluate.run_trial`; 96x96 camera and images, JPEG 90,
-h_e = 6, l = 1) and records, at the first control period whose noise-free contact force passes
-0.5 N, the horizontal distance of the fingertip from the hole centre. The hole is 11 mm wide
+h_e = 6, l = 1) and takes, after the first control period whose noise-free contact force passes
+0.5 N, the horizontal distance of the TCP (the fingertip's rest point) from the hole centre. The hole is 11 mm wide
 and randomised over +-20 mm; the scripted teacher's first touch is 4-6.5 mm off (the error of
 the estimate it is given). Prints the median and 90th percentile, then per seed (* = success).
 """
@@ -26,24 +26,13 @@ policy = Policy.load(sys.argv[1])
 env = make_env("hole_insert", seed=0, image_size=(96, 96))
 adapter = ObservationAdapter(policy.config.window.wrench_key, (96, 96), 90, 0.0)
 runner = make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
-first_mm: list[float] = []
-env_step = env.step
-
-
-def logged_step(pos, quat):
-    res = env_step(pos, quat)
-    if res.max_force_n > 0.5 and not first_mm:
-        tip, p = env.task.tip_pos(env), env.params
-        first_mm.append(1e3 * float(np.hypot(tip[0] - p["hole_x_m"], tip[1] - p["hole_y_m"])))
-    return res
-
-
-env.step = logged_step
 dist_mm, success = [], []
 for seed in (int(s) for s in sys.argv[2:]):
-    first_mm.clear()
     trial = run_trial(env, runner, adapter, seed)
-    dist_mm.append(first_mm[0] if first_mm else np.nan)
+    hole_xy = np.array([env.params["hole_x_m"], env.params["hole_y_m"]])
+    touched = np.flatnonzero(trial.true_force_n > 0.5)  # per control step; the pose after it is row i + 1
+    first = trial.tcp_pos_m[min(touched[0] + 1, trial.steps - 1), :2] if touched.size else None
+    dist_mm.append(np.nan if first is None else 1e3 * float(np.linalg.norm(first - hole_xy)))
     success.append(trial.success)
 d = np.asarray(dist_mm)
 print(
