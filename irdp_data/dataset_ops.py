@@ -449,10 +449,17 @@ def _refuse_same(src: Path, out: Path) -> None:
 
 
 def _check_mergeable(a: Any, b: Any) -> None:
-    rate_a = (a.attrs.get("ingest_config") or {}).get("rate_hz")
-    rate_b = (b.attrs.get("ingest_config") or {}).get("rate_hz")
+    cfg_a, cfg_b = a.attrs.get("ingest_config") or {}, b.attrs.get("ingest_config") or {}
+    rate_a, rate_b = cfg_a.get("rate_hz"), cfg_b.get("rate_hz")
     if rate_a != rate_b:
         raise DatasetError(f"{b.path}: grid rate {rate_b} Hz, {a.path} has {rate_a} Hz; datasets of one rate only")
+    # Frames of another size are resized below; frames decoded another way would differ silently.
+    scaled_a, scaled_b = bool(cfg_a.get("jpeg_scaled_decode")), bool(cfg_b.get("jpeg_scaled_decode"))
+    if scaled_a != scaled_b:
+        raise DatasetError(
+            f"{b.path}: jpeg_scaled_decode {scaled_b}, {a.path} has {scaled_a}; "
+            "ingest both with or both without --jpeg-scaled-decode"
+        )
     if (a.attrs.get("stiffness_params") or {}) != (b.attrs.get("stiffness_params") or {}):
         raise DatasetError(
             f"{b.path}: stiffness parameters {b.attrs.get('stiffness_params')} differ from {a.path}'s "

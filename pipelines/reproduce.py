@@ -389,17 +389,40 @@ def _step(ckpt: Path) -> int:
 # Tables
 
 
+OURS = "implicitrdp"  # every table compares its other rows against this method's cell
+
+
+def fisher_p(successes_a: int, trials_a: int, successes_b: int, trials_b: int) -> float:
+    """Two-sided Fisher exact p of two success counts (the 2x2 table of a comparison the paper makes)."""
+    from scipy.stats import fisher_exact
+
+    table = [[successes_a, trials_a - successes_a], [successes_b, trials_b - successes_b]]
+    return float(fisher_exact(table, alternative="two-sided").pvalue)
+
+
 def _cell(results: dict[str, dict[str, Any]], task: str, method: str | None) -> str:
+    """'n/N (force-limit failures / time-outs)'; on every row but ImplicitRDP's also the Fisher p against it."""
     if method is None:
         return NOT_YET_RUN
     res = results.get(task, {}).get(method)
     if res is None:
         return "—"
-    return f"{res['n_success']}/{res['n_trials']}"
+    cell = f"{res['n_success']}/{res['n_trials']}"
+    if "n_failure_force" in res:
+        cell += f" ({res['n_failure_force']} / {res.get('n_timeout', 0)})"
+    ours = results.get(task, {}).get(OURS)
+    if method != OURS and ours is not None:
+        p = fisher_p(res["n_success"], res["n_trials"], ours["n_success"], ours["n_trials"])
+        cell += f", p {p:.2g}"
+    return cell
 
 
 def render_tables(results: dict[str, dict[str, Any]]) -> str:
-    """Markdown of Tables I-IV; `results[task][method]` holds evaluation summaries (n_success, n_trials)."""
+    """Markdown of Tables I-IV; `results[task][method]` holds evaluation summaries (n_success, n_trials).
+
+    A cell: successes/trials, in brackets the force-limit failures / time-outs, and on every row but
+    ImplicitRDP's the two-sided Fisher exact p of its comparison with ImplicitRDP's cell.
+    """
     lines: list[str] = []
     for t in TABLES:
         lines += [f"### Table {t.key}: {t.caption}", ""]
@@ -551,7 +574,8 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
         f"- schedule: **{meta['schedule']}** ({meta['schedule_detail']})",
         f"- finished: {meta['finished_utc']}; wall time summed over all (resumed) invocations: "
         f"{meta['stage_wall_s'] / 60:.1f} min (per stage in results.json, `stage_wall_s_by_key`)",
-        "- cells: successes / trials on held-out seeds; '—' = not run in this schedule.",
+        "- cells: successes / trials on held-out seeds (force-limit failures / time-outs), p: two-sided Fisher "
+        "exact test against ImplicitRDP's cell; '—' = not run in this schedule.",
         "",
     ]
     for run in meta.get("merged_runs", []):

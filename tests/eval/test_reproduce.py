@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from pipelines.reproduce import TABLES, main, methods_for, render_tables
+from pipelines.reproduce import TABLES, fisher_p, main, methods_for, render_tables
 
 
 def test_methods_follow_the_tables_and_hole_insert_needs_only_table_one() -> None:
@@ -28,17 +28,29 @@ def test_methods_follow_the_tables_and_hole_insert_needs_only_table_one() -> Non
 
 
 def test_tables_have_the_papers_layout_and_mark_missing_cells() -> None:
-    results = {"box_flip": {"dp": {"n_success": 1, "n_trials": 10}, "implicitrdp": {"n_success": 7, "n_trials": 10}}}
+    results = {
+        "box_flip": {
+            "dp": {"n_success": 1, "n_trials": 10, "n_failure_force": 6, "n_timeout": 3},
+            "implicitrdp": {"n_success": 7, "n_trials": 10, "n_failure_force": 3, "n_timeout": 0},
+        }
+    }
     md = render_tables(results)
     assert [line for line in md.splitlines() if line.startswith("### Table")] == [
         f"### Table {t.key}: {t.caption}" for t in TABLES
     ]
     assert "| Method | Box Flipping | Switch Toggling | Hole Inserting |" in md
-    assert "| DP | 1/10 | — | — |" in md
+    # 1/10 against 7/10: two-sided Fisher exact p = 0.0198 (hypergeometric sum, by hand)
+    assert "| DP | 1/10 (6 / 3), p 0.02 | — | — |" in md
     assert "| RDP | — | — | — |" in md
-    assert "| ImplicitRDP (Ours) | 7/10 | — | — |" in md
-    assert "| Virtual Target Prediction (Ours) | 7/10 | — |" in md  # the same run fills every table's own row
+    assert "| ImplicitRDP (Ours) | 7/10 (3 / 0) | — | — |" in md
+    assert "| Virtual Target Prediction (Ours) | 7/10 (3 / 0) | — |" in md  # the same run fills every table's own row
     assert "| ImplicitRDP (6D Rotation) | — | — |" in md
+
+
+def test_fisher_p_is_the_two_sided_exact_test() -> None:
+    assert fisher_p(5, 5, 5, 5) == pytest.approx(1.0)
+    assert fisher_p(10, 10, 0, 10) == pytest.approx(2 / 184756)  # only the two extreme tables: 2 / C(20, 10)
+    assert fisher_p(1, 10, 7, 10) == pytest.approx(fisher_p(7, 10, 1, 10))
 
 
 def test_bad_arguments_fail_with_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
@@ -122,9 +134,9 @@ def test_methods_run_later_merge_into_the_earlier_tables(tmp_path: Path) -> None
     assert res["command"] == first["command"] and [r["methods"] for r in res["merged_runs"]] == [["rdp"]]
     tables = (out / "tables.md").read_text()
     assert (
-        "| DP | 2/20 | — | — |" in tables
-        and "| RDP | 7/20 | — | — |" in tables
-        and "| ImplicitRDP (Ours) | 12/20 | — | — |" in tables
+        "| DP | 2/20 (1 / 17), p 0.0022 | — | — |" in tables
+        and "| RDP | 7/20 (1 / 12), p 0.2 | — | — |" in tables
+        and "| ImplicitRDP (Ours) | 12/20 (1 / 7) | — | — |" in tables
     )
     assert "- cells of rdp from `python -m pipelines.reproduce" in tables
     assert main([*base, "--methods", "rdp", "--max-steps", "10"]) == 2  # another schedule: refused, nothing written
