@@ -36,7 +36,8 @@ from torch import nn
 
 from irdp_data.errors import ConfigError
 from irdp_model.inference_config import FAST_PATHS, FastPath
-from irdp_model.int4_kernel import Int4Weight
+from irdp_model.int4_kernel import Int4Block, Int4Weight
+from irdp_model.model import DecoderBlock
 
 __all__ = ["FAST_PATHS", "FastPath", "PackedWeight", "convert_policy", "convert_module"]
 
@@ -111,14 +112,47 @@ class PackedWeight(torch.Tensor):
         return f"PackedWeight({self.kind}, out_features={self.out_features})"
 
 
+class _Int4Layer:
+    """`DecoderBlock.fused` for int4: the incremental step of one sequence as one `Int4Block` call
+    (instead of ~25 torch ops on 1-3 rows a layer); reads the block's cache and memory as the torch path does."""
+
+    def __init__(self, block: DecoderBlock) -> None:
+        attn, cross = block.self_attn, block.cross_attn
+        fc1, act, _, fc2 = block.mlp
+        linears = [attn.q, attn.kv, attn.out, cross.q, cross.out, fc1, fc2]
+        norms = [(n.weight, n.bias, n.eps) for n in (block.norm1, block.norm2, block.norm3)]
+        self.kernel = Int4Block([lin.weight.packed for lin in linears], norms, attn.h, act.approximate == "tanh")
+
+    def __call__(self, x, mem_kv, cross_mask, cache, pos: int) -> torch.Tensor:
+        keys, values = mem_kv
+        # rows past the first see more memory only when the fast tokens are in it (the mask's causal part)
+        causal = cross_mask is not None and not bool(cross_mask[0, -1])
+        y = self.kernel(x, pos, cache.buffer, keys, values, causal)
+        cache.take(pos, x.shape[0])
+        return y
+
+
+def _fusable(block: DecoderBlock) -> bool:
+    """A decoder layer whose 7 linear layers are int4-packed (d_model a multiple of INT4_GROUP) and whose MLP is GELU."""
+    attn, cross = block.self_attn, block.cross_attn
+    lins = [attn.q, attn.kv, attn.out, cross.q, cross.out, block.mlp[0], block.mlp[3]]
+    packed = all(isinstance(lin.weight, PackedWeight) and lin.weight.kind == "int4" for lin in lins)
+    return packed and isinstance(block.mlp[1], nn.GELU)
+
+
 def convert_module(module: nn.Module, kind: str) -> int:
-    """Packs the weight of every nn.Linear under `module` in place; returns how many."""
+    """Packs the weight of every nn.Linear under `module` in place; returns how many. int4 also gives every
+    decoder layer its one-call incremental step (`DecoderBlock.fused`)."""
     n = 0
     for m in module.modules():
         if isinstance(m, nn.Linear) and not isinstance(m.weight, PackedWeight) and packable(m, kind):
             # a plain dict entry, not a Parameter: an inference-only module (no grads, no state_dict round trip)
             m._parameters["weight"] = PackedWeight(m.weight, m.bias, kind)
             n += 1
+    if kind == "int4":
+        for m in module.modules():
+            if isinstance(m, DecoderBlock) and _fusable(m):
+                m.fused = _Int4Layer(m)
     return n
 
 

@@ -43,6 +43,7 @@ _SOURCE = r"""
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
+#include <string.h>
 
 static inline float hsum8(__m256 v) {
     __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
@@ -161,9 +162,183 @@ void irdp_int4_linear(const float *x, int64_t m, int64_t k, const uint8_t *w, co
     free(xq);
     free(xs);
 }
+
+/* ---- one decoder layer's incremental step for batch 1 (irdp_model/fast_path.py: Int4Block) ---- */
+
+typedef struct {
+    const uint8_t *codes;
+    const uint16_t *scale, *low;
+    const float *bias;
+    int64_t n, k;
+} irdp_lin;
+
+typedef struct {
+    irdp_lin lin[7]; /* self q, self kv, self out, cross q, cross out, fc1, fc2 */
+    const float *ln_w[3], *ln_b[3];
+    double eps[3];
+    int64_t d, heads, dk, group, gelu_tanh;
+} irdp_block;
+
+static void lin_apply(const irdp_lin *l, const float *x, int64_t m, float *y, int64_t g) {
+    irdp_int4_linear(x, m, l->k, l->codes, l->scale, l->low, l->bias, y, l->n, g);
+}
+
+static inline float dot_f32(const float *a, const float *b, int64_t n) {
+    __m256 acc = _mm256_setzero_ps();
+    int64_t j = 0;
+    for (; j + 8 <= n; j += 8) acc = _mm256_fmadd_ps(_mm256_loadu_ps(a + j), _mm256_loadu_ps(b + j), acc);
+    float s = hsum8(acc);
+    for (; j < n; j++) s += a[j] * b[j];
+    return s;
+}
+
+/* y = (x - mean) / sqrt(var + eps) * w + b per row (biased variance, as torch.layer_norm) */
+static void layer_norm_rows(const float *x, int64_t m, int64_t d, const float *w, const float *b, float eps, float *y) {
+    for (int64_t i = 0; i < m; i++) {
+        const float *xi = x + i * d;
+        float *yi = y + i * d;
+        __m256 acc = _mm256_setzero_ps();
+        int64_t j = 0;
+        for (; j + 8 <= d; j += 8) acc = _mm256_add_ps(acc, _mm256_loadu_ps(xi + j));
+        float sum = hsum8(acc);
+        for (; j < d; j++) sum += xi[j];
+        const float mean = sum / (float)d;
+        const __m256 vm = _mm256_set1_ps(mean);
+        acc = _mm256_setzero_ps();
+        for (j = 0; j + 8 <= d; j += 8) {
+            __m256 c = _mm256_sub_ps(_mm256_loadu_ps(xi + j), vm);
+            acc = _mm256_fmadd_ps(c, c, acc);
+        }
+        float var = hsum8(acc);
+        for (; j < d; j++) var += (xi[j] - mean) * (xi[j] - mean);
+        const float rstd = 1.f / sqrtf(var / (float)d + eps);
+        for (j = 0; j < d; j++) yi[j] = (xi[j] - mean) * rstd * w[j] + b[j];
+    }
+}
+
+/* e^x for x in [-87, 88] (Cephes' single-precision polynomial, ~1 ulp) */
+static inline __m256 exp256(__m256 x) {
+    x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-87.f)), _mm256_set1_ps(88.f));
+    __m256 fx = _mm256_round_ps(_mm256_mul_ps(x, _mm256_set1_ps(1.44269504088896341f)),
+                                _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+    x = _mm256_fnmadd_ps(fx, _mm256_set1_ps(0.693359375f), x);
+    x = _mm256_fnmadd_ps(fx, _mm256_set1_ps(-2.12194440e-4f), x);
+    __m256 y = _mm256_set1_ps(1.9875691500e-4f);
+    y = _mm256_fmadd_ps(y, x, _mm256_set1_ps(1.3981999507e-3f));
+    y = _mm256_fmadd_ps(y, x, _mm256_set1_ps(8.3334519073e-3f));
+    y = _mm256_fmadd_ps(y, x, _mm256_set1_ps(4.1665795894e-2f));
+    y = _mm256_fmadd_ps(y, x, _mm256_set1_ps(1.6666665459e-1f));
+    y = _mm256_fmadd_ps(y, x, _mm256_set1_ps(5.0000001201e-1f));
+    y = _mm256_fmadd_ps(y, _mm256_mul_ps(x, x), _mm256_add_ps(x, _mm256_set1_ps(1.f)));
+    __m256i e = _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvtps_epi32(fx), _mm256_set1_epi32(127)), 23);
+    return _mm256_mul_ps(y, _mm256_castsi256_ps(e));
+}
+
+/* GELU in place: exact (erf, Abramowitz-Stegun 7.1.26, |error| <= 1.5e-7) or the tanh form */
+static void gelu_inplace(float *u, int64_t n, int64_t tanh_form) {
+    const __m256 half = _mm256_set1_ps(0.5f), one = _mm256_set1_ps(1.f);
+    const __m256 absm = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
+    int64_t j = 0;
+    for (; j + 8 <= n; j += 8) {
+        __m256 x = _mm256_loadu_ps(u + j), t;
+        if (tanh_form) { /* tanh(z) = 1 - 2 / (e^2z + 1) */
+            __m256 z = _mm256_mul_ps(_mm256_set1_ps(0.7978845608028654f),
+                                     _mm256_fmadd_ps(_mm256_mul_ps(_mm256_set1_ps(0.044715f), x), _mm256_mul_ps(x, x), x));
+            __m256 e = exp256(_mm256_mul_ps(_mm256_set1_ps(2.f), z));
+            t = _mm256_sub_ps(one, _mm256_div_ps(_mm256_set1_ps(2.f), _mm256_add_ps(e, one)));
+        } else { /* erf(x / sqrt 2), odd */
+            __m256 z = _mm256_mul_ps(x, _mm256_set1_ps(0.70710678118654752f));
+            __m256 a = _mm256_min_ps(_mm256_and_ps(z, absm), _mm256_set1_ps(4.f)); /* erf(4) = 1 in fp32 */
+            __m256 r = _mm256_div_ps(one, _mm256_fmadd_ps(_mm256_set1_ps(0.3275911f), a, one));
+            __m256 p = _mm256_set1_ps(1.061405429f);
+            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(-1.453152027f));
+            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.421413741f));
+            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(-0.284496736f));
+            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(0.254829592f));
+            p = _mm256_mul_ps(p, r);
+            __m256 erf_a = _mm256_fnmadd_ps(p, exp256(_mm256_sub_ps(_mm256_setzero_ps(), _mm256_mul_ps(a, a))), one);
+            t = _mm256_or_ps(erf_a, _mm256_andnot_ps(absm, z)); /* the sign of z */
+        }
+        _mm256_storeu_ps(u + j, _mm256_mul_ps(_mm256_mul_ps(half, x), _mm256_add_ps(one, t)));
+    }
+    for (; j < n; j++) {
+        float x = u[j];
+        u[j] = tanh_form ? 0.5f * x * (1.f + tanhf(0.7978845608028654f * (x + 0.044715f * x * x * x)))
+                         : 0.5f * x * (1.f + erff(x * 0.70710678118654752f));
+    }
+}
+
+/* softmax(q k^T / sqrt(dk)) v per query row and head; row i sees keys [0, last - (m - 1 - i)) when causal, else [0, last) */
+static void attend(const float *q, int64_t m, int64_t heads, int64_t dk, const float *k, const float *v, int64_t hs,
+                   int64_t last, int64_t causal, float *y, float *s) {
+    const int64_t d = heads * dk;
+    const float scale = 1.f / sqrtf((float)dk);
+    for (int64_t i = 0; i < m; i++) {
+        const int64_t nk = causal ? last - (m - 1 - i) : last;
+        for (int64_t h = 0; h < heads; h++) {
+            const float *qi = q + i * d + h * dk, *kh = k + h * hs, *vh = v + h * hs;
+            float mx = -INFINITY, sum = 0.f;
+            for (int64_t j = 0; j < nk; j++) {
+                s[j] = dot_f32(qi, kh + j * dk, dk) * scale;
+                mx = s[j] > mx ? s[j] : mx;
+            }
+            for (int64_t j = 0; j < nk; j++) sum += (s[j] = expf(s[j] - mx));
+            float *yi = y + i * d + h * dk;
+            for (int64_t c = 0; c < dk; c++) yi[c] = 0.f;
+            for (int64_t j = 0; j < nk; j++) {
+                const float p = s[j] / sum, *vj = vh + j * dk;
+                for (int64_t c = 0; c < dk; c++) yi[c] += p * vj[c];
+            }
+        }
+    }
+}
+
+static inline void add_rows(float *x, const float *t, int64_t n) {
+    for (int64_t j = 0; j < n; j++) x[j] += t[j];
+}
+
+/* DecoderBlock.forward on rows pos .. pos + m - 1 of one sequence (pre-LN; eval: no dropout), x_in (m, d) -> x (m, d).
+   Writes the rows' self-attention keys/values into the cache (self_k / self_v: (heads, capacity, dk), head stride
+   self_hs) at pos.. and attends to its rows [0, pos + i]; cross-attends to the memory (mem_k / mem_v, head stride
+   mem_hs), rows [0, mem_len - (m - 1 - i)) when mem_causal (fast tokens), else [0, mem_len). */
+void irdp_int4_block(const irdp_block *B, const float *x_in, float *x, int64_t m, int64_t pos, float *self_k,
+                     float *self_v, int64_t self_hs, const float *mem_k, const float *mem_v, int64_t mem_hs,
+                     int64_t mem_len, int64_t mem_causal) {
+    const int64_t d = B->d, dk = B->dk, heads = B->heads, hid = B->lin[5].n, g = B->group;
+    const int64_t ns = (pos + m > mem_len ? pos + m : mem_len) + 8;
+    float *buf = malloc(sizeof(float) * (size_t)(m * (6 * d + hid) + ns));
+    float *h = buf, *q = h + m * d, *kv = q + m * d, *y = kv + 2 * m * d, *t = y + m * d, *u = t + m * d, *s = u + m * hid;
+    if (x != x_in) memcpy(x, x_in, sizeof(float) * (size_t)(m * d));
+    /* self-attention */
+    layer_norm_rows(x, m, d, B->ln_w[0], B->ln_b[0], (float)B->eps[0], h);
+    lin_apply(&B->lin[0], h, m, q, g);
+    lin_apply(&B->lin[1], h, m, kv, g);
+    for (int64_t i = 0; i < m; i++)
+        for (int64_t hh = 0; hh < heads; hh++) {
+            memcpy(self_k + hh * self_hs + (pos + i) * dk, kv + i * 2 * d + hh * dk, sizeof(float) * (size_t)dk);
+            memcpy(self_v + hh * self_hs + (pos + i) * dk, kv + i * 2 * d + d + hh * dk, sizeof(float) * (size_t)dk);
+        }
+    attend(q, m, heads, dk, self_k, self_v, self_hs, pos + m, 1, y, s);
+    lin_apply(&B->lin[2], y, m, t, g);
+    add_rows(x, t, m * d);
+    /* cross-attention to [time, slow..., fast...] */
+    layer_norm_rows(x, m, d, B->ln_w[1], B->ln_b[1], (float)B->eps[1], h);
+    lin_apply(&B->lin[3], h, m, q, g);
+    attend(q, m, heads, dk, mem_k, mem_v, mem_hs, mem_len, mem_causal, y, s);
+    lin_apply(&B->lin[4], y, m, t, g);
+    add_rows(x, t, m * d);
+    /* MLP */
+    layer_norm_rows(x, m, d, B->ln_w[2], B->ln_b[2], (float)B->eps[2], h);
+    lin_apply(&B->lin[5], h, m, u, g);
+    gelu_inplace(u, m * hid, B->gelu_tanh);
+    lin_apply(&B->lin[6], u, m, t, g);
+    add_rows(x, t, m * d);
+    free(buf);
+}
 """
 
 _FLAGS = ["-O3", "-mavx2", "-mfma", "-mf16c", "-shared", "-fPIC"]
+_LIBS = ["-lm"]  # after the source: erff, expf, tanhf
 _lib: ctypes.CDLL | None = None
 
 
@@ -181,7 +356,7 @@ def load_library() -> ctypes.CDLL:
             f"inference.fast_path int4: needs an x86-64 CPU with AVX2, this one has {torch.backends.cpu.get_cpu_capability()}"
         )
     cc = os.environ.get("CC", "cc")
-    tag = hashlib.sha256((_SOURCE + cc + " ".join(_FLAGS)).encode()).hexdigest()[:16]
+    tag = hashlib.sha256((_SOURCE + cc + " ".join(_FLAGS + _LIBS)).encode()).hexdigest()[:16]
     lib_path = _cache_dir() / f"int4_linear_{tag}.so"
     if not lib_path.exists():
         lib_path.parent.mkdir(parents=True, exist_ok=True)
@@ -189,7 +364,7 @@ def load_library() -> ctypes.CDLL:
             src, out = Path(tmp) / "int4_linear.c", Path(tmp) / lib_path.name
             src.write_text(_SOURCE)
             try:
-                res = subprocess.run([cc, *_FLAGS, str(src), "-o", str(out)], capture_output=True, text=True)
+                res = subprocess.run([cc, *_FLAGS, str(src), "-o", str(out), *_LIBS], capture_output=True, text=True)
             except FileNotFoundError:
                 raise ConfigError(
                     f"inference.fast_path int4: compiles its kernel with a C compiler; {cc!r} not found (set CC)"
@@ -203,6 +378,9 @@ def load_library() -> ctypes.CDLL:
     fn.restype = None
     p, i64 = ctypes.c_void_p, ctypes.c_int64
     fn.argtypes = [p, i64, i64, p, p, p, p, p, i64, i64]
+    blk = lib.irdp_int4_block
+    blk.restype = None
+    blk.argtypes = [p, p, p, i64, i64, p, p, i64, p, p, i64, i64, i64]
     _lib = lib
     return lib
 
@@ -260,3 +438,121 @@ class Int4Weight:
             x.data_ptr(), m, self.in_features, codes, scale, low, bias, y.data_ptr(), self.out_features, self.group
         )
         return y
+
+
+class _Lin(ctypes.Structure):
+    _fields_ = [
+        ("codes", ctypes.c_void_p),
+        ("scale", ctypes.c_void_p),
+        ("low", ctypes.c_void_p),
+        ("bias", ctypes.c_void_p),
+        ("n", ctypes.c_int64),
+        ("k", ctypes.c_int64),
+    ]
+
+
+class _Block(ctypes.Structure):  # irdp_block in the C source, field for field
+    _fields_ = [
+        ("lin", _Lin * 7),
+        ("ln_w", ctypes.c_void_p * 3),
+        ("ln_b", ctypes.c_void_p * 3),
+        ("eps", ctypes.c_double * 3),
+        ("d", ctypes.c_int64),
+        ("heads", ctypes.c_int64),
+        ("dk", ctypes.c_int64),
+        ("group", ctypes.c_int64),
+        ("gelu_tanh", ctypes.c_int64),
+    ]
+
+
+class Int4Block:
+    """One pre-LN decoder layer's incremental step for one sequence in a single C call (`irdp_int4_block`):
+    layer norm, self-attention over a key/value cache, cross-attention over a memory, GELU MLP, the
+    residuals, with the layer's 7 linear layers as `Int4Weight`s (order: self q, self kv, self out,
+    cross q, cross out, fc1, fc2) and norms (weight, bias, eps) x 3. The same math as the torch ops on
+    those weights (irdp_model/model.py DecoderBlock) to float rounding: what replaces ~25 torch op
+    calls a layer (their per-call overhead, not the arithmetic, is most of a 1-row layer's time)."""
+
+    def __init__(
+        self,
+        linears: list[Int4Weight],
+        norms: list[tuple[torch.Tensor, torch.Tensor, float]],
+        heads: int,
+        gelu_tanh: bool = False,
+    ) -> None:
+        if len(linears) != 7 or len(norms) != 3:
+            raise ValueError(f"Int4Block: expected 7 linear layers and 3 norms, got {len(linears)} and {len(norms)}")
+        d = linears[0].in_features
+        hid = linears[5].out_features
+        shapes = [(d, d), (2 * d, d), (d, d), (d, d), (d, d), (hid, d), (d, hid)]
+        got = [(w.out_features, w.in_features) for w in linears]
+        if got != shapes or d % heads or len({w.group for w in linears}) != 1:
+            raise ValueError(
+                f"Int4Block: expected (out, in) {shapes} in one group and {heads} heads dividing {d}, got {got}"
+            )
+        self._fn = load_library().irdp_int4_block
+        self.linears = linears
+        self.norms = [
+            (w.detach().float().contiguous(), b.detach().float().contiguous(), float(eps)) for w, b, eps in norms
+        ]
+        if any(w.shape != (d,) or b.shape != (d,) for w, b, _ in self.norms):
+            raise ValueError(f"Int4Block: expected norms of width {d}")
+        self.d, self.heads, self.dk = d, heads, d // heads
+        s = _Block()
+        for i, w in enumerate(linears):
+            codes, scale, low, bias = w._ptrs
+            s.lin[i] = _Lin(codes, scale, low, bias, w.out_features, w.in_features)
+        for i, (w, b, eps) in enumerate(self.norms):
+            s.ln_w[i], s.ln_b[i], s.eps[i] = w.data_ptr(), b.data_ptr(), eps
+        s.d, s.heads, s.dk, s.group, s.gelu_tanh = d, heads, self.dk, linears[0].group, int(gelu_tanh)
+        self._struct = s
+        self._ref = ctypes.addressof(s)
+
+    def __call__(
+        self,
+        x: torch.Tensor,
+        pos: int,
+        self_kv: torch.Tensor,
+        mem_k: torch.Tensor,
+        mem_v: torch.Tensor,
+        mem_causal: bool,
+    ) -> torch.Tensor:
+        """x (m, d) fp32: rows pos .. pos + m - 1. self_kv (2, 1, heads, capacity, dk) contiguous: the cache,
+        rows [0, pos) read, rows pos .. written. mem_k / mem_v (1, heads, L, dk), rows contiguous: the memory;
+        with mem_causal row i sees its first L - (m - 1 - i) rows, else all L. Returns the layer's output (m, d)."""
+        m, d, dk = x.shape[0], self.d, self.dk
+        if x.dim() != 2 or x.shape[1] != d or x.dtype is not torch.float32 or not x.is_contiguous():
+            raise ValueError(f"Int4Block: expected contiguous fp32 rows (m, {d}), got {tuple(x.shape)} {x.dtype}")
+        if (
+            self_kv.shape[:3] != (2, 1, self.heads)
+            or self_kv.shape[4] != dk
+            or pos + m > self_kv.shape[3]
+            or not self_kv.is_contiguous()
+        ):
+            raise ValueError(f"Int4Block: cache {tuple(self_kv.shape)} cannot take rows {pos} .. {pos + m - 1}")
+        if (
+            mem_k.shape[:2] != (1, self.heads)
+            or mem_k.stride(-1) != 1
+            or mem_k.stride(-2) != dk
+            or mem_v.shape != mem_k.shape
+            or mem_v.stride() != mem_k.stride()
+        ):
+            raise ValueError(f"Int4Block: expected memory rows (1, {self.heads}, L, {dk}) contiguous in a row")
+        out = torch.empty_like(x)
+        base = self_kv.data_ptr()
+        self._fn(
+            self._ref,
+            x.data_ptr(),
+            out.data_ptr(),
+            m,
+            pos,
+            base,
+            base + 4 * self_kv.stride(0),
+            self_kv.stride(2),
+            mem_k.data_ptr(),
+            mem_v.data_ptr(),
+            mem_k.stride(1),
+            mem_k.shape[2],
+            int(mem_causal),
+        )
+        return out

@@ -200,12 +200,16 @@ class KVCache:
         self.buffer, self.length = buffer, 0
 
     def write(self, pos: int, kv: torch.Tensor) -> torch.Tensor:
+        end = self.take(pos, kv.shape[3])
+        self.buffer[:, :, :, pos:end] = kv
+        return self.buffer[:, :, :, :end]
+
+    def take(self, pos: int, rows: int) -> int:
+        """Marks rows pos .. pos + rows - 1 as written (by `write`, or by a kernel straight into the buffer); their end."""
         if pos > self.length:
             raise ValueError(f"KVCache.write: rows [0, {self.length}) are cached, got position {pos}")
-        end = pos + kv.shape[3]
-        self.buffer[:, :, :, pos:end] = kv
-        self.length = end
-        return self.buffer[:, :, :, :end]
+        self.length = pos + rows
+        return self.length
 
 
 # The hot layers below are written for the incremental fast step, ~1000 ops on 1-3 rows, whose
@@ -295,6 +299,9 @@ class DecoderBlock(nn.Module):
             nn.Linear(d, cfg.mlp_ratio * d), nn.GELU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.mlp_ratio * d, d)
         )
         self.drop = nn.Dropout(cfg.dropout)
+        # the int4 fast path's one-call layer for the incremental step of one sequence (irdp_model/fast_path.py
+        # sets it on its converted copy; the same math as below to float rounding)
+        self.fused = None
 
     def forward(
         self,
@@ -309,6 +316,8 @@ class DecoderBlock(nn.Module):
         """x (B * L, D): rows pos .. pos + L - 1 of `batch` = B sequences (pos > 0 only with a cache
         of the earlier rows' self-attention K/V)."""
         m, train = self._modules, self.training
+        if self.fused is not None and cache is not None and batch == 1 and not train:
+            return self.fused(x, mem_kv, cross_mask, cache, pos)
         n1, n2, n3 = m["norm1"], m["norm2"], m["norm3"]
         shape = n1.normalized_shape
         p = n1._parameters

@@ -3,6 +3,7 @@ policy through ConsistentRunner against fp32."""
 
 from __future__ import annotations
 
+import copy
 import os
 import shutil
 import sys
@@ -116,3 +117,94 @@ def test_int4_without_a_compiler_is_a_one_line_config_error(tmp_path: Path, monk
     with pytest.raises(ConfigError, match="compiling the kernel with false failed"):
         int4_kernel.load_library()
     assert not list((tmp_path / "irdp").glob("*.so"))  # nothing half-written left in the cache
+
+
+def _block_call(block, x, mem, masks, cache, pos):
+    self_mask, cross_mask = masks
+    return block.forward(x, 1, mem, self_mask, cross_mask, cache, pos)
+
+
+@needs_kernel
+@pytest.mark.parametrize("gelu", ["none", "tanh"])
+@pytest.mark.parametrize("rows, fast", [(1, True), (3, True), (3, False)])
+def test_int4_fused_layer_equals_the_torch_ops_on_the_same_weights(gelu: str, rows: int, fast: bool) -> None:
+    """DecoderBlock.fused (one C call: norms, attention over the caches, GELU MLP, residuals) against the same
+    block's torch ops on the same int4 weights (fused off), both against fp32; rows pos .. pos + rows - 1."""
+    from irdp_model.fast_path import convert_module
+    from irdp_model.model import DecoderBlock, KVCache, ModelConfig
+
+    torch.manual_seed(rows + 10 * fast)
+    d, heads, cap, n_mem, pos = 256, 4, 16, 5, 6
+    block = DecoderBlock(ModelConfig(d_model=d, n_heads=heads)).eval()
+    block.mlp[1] = torch.nn.GELU(approximate=gelu)
+    for n in (block.norm1, block.norm2, block.norm3):  # not the identity init: the norms' weights must be read
+        n.weight.data.uniform_(0.5, 1.5)
+        n.bias.data.normal_(0, 0.1)
+    fp32 = copy.deepcopy(block)
+    convert_module(block, "int4")
+    assert block.fused is not None
+    dk = d // heads
+    mem_len = n_mem + (pos + rows if fast else 0)
+    memory = torch.randn(2, 1, heads, n_mem + cap, dk)
+    mem = (memory[0, :, :, :mem_len], memory[1, :, :, :mem_len])  # views with the memory's strides, as the cache's
+    masks = (None, None)
+    if rows > 1:  # the incremental masks (model.py _cached_memory)
+        self_mask = torch.ones(rows, pos + rows, dtype=torch.bool).tril(diagonal=pos)
+        visible = torch.ones(rows, n_mem, dtype=torch.bool)
+        masks = (self_mask, torch.cat([visible, self_mask], dim=1) if fast else visible)
+    x = torch.randn(rows, d)
+    prefix = torch.randn(2, 1, heads, cap, dk)
+    outs, caches = [], []
+    for blk, fused in ((block, True), (block, False), (fp32, False)):
+        cache = KVCache(prefix.clone())
+        cache.length = pos
+        saved, blk.fused = blk.fused, blk.fused if fused else None
+        with torch.inference_mode():
+            outs.append(_block_call(blk, x, mem, masks, cache, pos))
+        blk.fused = saved
+        assert cache.length == pos + rows
+        caches.append(cache.buffer)
+    fused_out, torch_out, ref = outs
+    err_fused, err_int4 = (fused_out - torch_out).abs().max(), (torch_out - ref).abs().max()
+    # float rounding (norms, softmax, erf) can flip an int8 activation rounding: far below int4's own error
+    assert err_fused <= 0.02 * err_int4, (err_fused, err_int4)
+    assert torch.allclose(caches[0], caches[1], atol=1e-5 * (1 + caches[1].abs().max()))  # the new rows' K/V, written
+    assert torch.equal(caches[0][:, :, :, :pos], prefix[:, :, :, :pos])  # earlier rows untouched
+    assert torch.equal(caches[0][:, :, :, pos + rows :], prefix[:, :, :, pos + rows :])  # and none past the rows
+
+
+@needs_kernel
+def test_int4_fused_layers_through_the_runner_match_the_torch_ops() -> None:
+    policy = tiny_policy("implicitrdp", model={"d_model": INT4_GROUP})
+    fused = make_runner(policy, InferenceConfig(seed=1, fast_path="int4"))
+    plain = make_runner(policy, InferenceConfig(seed=1, fast_path="int4"))
+    assert all(b.fused is not None for b in fused.policy.model.denoiser.blocks)
+    for b in plain.policy.model.denoiser.blocks:
+        b.fused = None
+    ref = make_runner(policy, InferenceConfig(seed=1))
+    d_fused, d_int4 = [], []
+    for row in random_rows(12, seed=2):
+        a, b, c = fused.act(row), plain.act(row), ref.act(row)
+        d_fused.append(np.abs(a.pos_m - b.pos_m).max())
+        d_int4.append(np.abs(b.pos_m - c.pos_m).max())
+    # measured here: fused vs torch ops <= 2.1e-5 m, int4 vs fp32 7.7e-3 m
+    assert max(d_fused) <= 0.02 * max(d_int4)
+
+
+@needs_kernel
+def test_int4_fused_layer_refuses_a_cache_it_cannot_write() -> None:
+    from irdp_model.int4_kernel import Int4Block
+
+    d = 128
+    ws = [
+        Int4Weight(torch.randn(n, k), None, 128)
+        for n, k in [(d, d), (2 * d, d), (d, d), (d, d), (d, d), (4 * d, d), (d, 4 * d)]
+    ]
+    block = Int4Block(ws, [(torch.ones(d), torch.zeros(d), 1e-5)] * 3, heads=4)
+    mem = torch.randn(2, 1, 4, 8, 32)
+    with pytest.raises(ValueError, match="cannot take rows 15 .. 16"):
+        block(torch.randn(2, d), 15, torch.zeros(2, 1, 4, 16, 32), mem[0], mem[1], False)
+    with pytest.raises(ValueError, match="expected 7 linear layers"):
+        Int4Block(ws[:6], [(torch.ones(d), torch.zeros(d), 1e-5)] * 3, heads=4)
+    with pytest.raises(ValueError, match=r"expected \(out, in\)"):
+        Int4Block([ws[1], *ws[1:]], [(torch.ones(d), torch.zeros(d), 1e-5)] * 3, heads=4)
