@@ -94,37 +94,54 @@ static void quantise_row(const float *xi, int64_t k, int64_t g, int8_t *xq, floa
     }
 }
 
-/* output rows r .. r + 3 of input row i (4 rows share each input load) */
-static inline void rows4(const int8_t *xq, const float *xs, const float *xsum, int64_t k, const uint8_t *w,
-                         const uint16_t *scale, const uint16_t *low, const float *bias, float *y, int64_t r, int64_t g) {
+/* output rows r .. r + 7 of input row i (8 rows share each input load; scale and low group-major, (k / g, n)) */
+static inline void rows8(const int8_t *xq, const float *xs, const float *xsum, int64_t k, const uint8_t *w,
+                         const uint16_t *scale, const uint16_t *low, const float *bias, float *y, int64_t r, int64_t g,
+                         int64_t n) {
     const int64_t ng = k / g, sub = g / 64, rb = k / 2;
     const __m256i ones = _mm256_set1_epi16(1);
-    __m256 a[4] = {_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps()};
-    float z[4] = {0.f, 0.f, 0.f, 0.f};
+    __m256 acc = _mm256_setzero_ps();
     const uint8_t *wr = w + r * rb;
-    const uint16_t *sr = scale + r * ng, *lr = low + r * ng;
     for (int64_t c = 0; c < ng; c++) {
-        __m256i d[4] = {_mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256()};
+        __m256i d0 = _mm256_setzero_si256(), d1 = d0, d2 = d0, d3 = d0, d4 = d0, d5 = d0, d6 = d0, d7 = d0;
         for (int64_t u = 0; u < sub; u++) {
-            const int64_t blk = c * sub + u;
-            for (int t = 0; t < 4; t++) {
-                /* the hardware prefetcher alone runs ~1.5x slower on the cold weights (measured) */
-                _mm_prefetch((const char *)(wr + t * rb + blk * 32 + 4096), _MM_HINT_T0);
-                d[t] = dot64(wr + t * rb + blk * 32, xq + blk * 64, d[t]);
-            }
+            const int64_t off = (c * sub + u) * 32;
+            const int8_t *xb = xq + (c * sub + u) * 64;
+            /* the hardware prefetcher alone runs ~1.5x slower on the cold weights (measured); one line (2 blocks)
+               a row, 8 KB ahead (4 KB: ~7% slower over the paper layers with 8 rows a block) */
+            if (!(u & 1))
+                for (int t = 0; t < 8; t++) _mm_prefetch((const char *)(wr + t * rb + off + 8192), _MM_HINT_T0);
+            d0 = dot64(wr + off, xb, d0);
+            d1 = dot64(wr + rb + off, xb, d1);
+            d2 = dot64(wr + 2 * rb + off, xb, d2);
+            d3 = dot64(wr + 3 * rb + off, xb, d3);
+            d4 = dot64(wr + 4 * rb + off, xb, d4);
+            d5 = dot64(wr + 5 * rb + off, xb, d5);
+            d6 = dot64(wr + 6 * rb + off, xb, d6);
+            d7 = dot64(wr + 7 * rb + off, xb, d7);
         }
-        for (int t = 0; t < 4; t++) {
-            __m256 dots = _mm256_cvtepi32_ps(_mm256_madd_epi16(d[t], ones));
-            a[t] = _mm256_fmadd_ps(dots, _mm256_set1_ps(_cvtsh_ss(sr[t * ng + c]) * xs[c]), a[t]);
-            z[t] += _cvtsh_ss(lr[t * ng + c]) * xsum[c];
-        }
+        /* the 8 rows' integer sums into one vector, row t in lane t, then one fp32 multiply-add for all 8 rows
+           (a scalar scale per row and group cost ~40% of the instructions) */
+        __m256i h01 = _mm256_hadd_epi32(_mm256_madd_epi16(d0, ones), _mm256_madd_epi16(d1, ones));
+        __m256i h23 = _mm256_hadd_epi32(_mm256_madd_epi16(d2, ones), _mm256_madd_epi16(d3, ones));
+        __m256i h45 = _mm256_hadd_epi32(_mm256_madd_epi16(d4, ones), _mm256_madd_epi16(d5, ones));
+        __m256i h67 = _mm256_hadd_epi32(_mm256_madd_epi16(d6, ones), _mm256_madd_epi16(d7, ones));
+        __m256i h0123 = _mm256_hadd_epi32(h01, h23), h4567 = _mm256_hadd_epi32(h45, h67);
+        __m256i sums = _mm256_add_epi32(_mm256_permute2x128_si256(h0123, h4567, 0x20),
+                                        _mm256_permute2x128_si256(h0123, h4567, 0x31));
+        __m256 sc = _mm256_cvtph_ps(_mm_loadu_si128((const __m128i *)(scale + c * n + r)));
+        __m256 lo = _mm256_cvtph_ps(_mm_loadu_si128((const __m128i *)(low + c * n + r)));
+        acc = _mm256_fmadd_ps(_mm256_cvtepi32_ps(sums), _mm256_mul_ps(sc, _mm256_set1_ps(xs[c])), acc);
+        acc = _mm256_fmadd_ps(lo, _mm256_set1_ps(xsum[c]), acc);
     }
-    for (int t = 0; t < 4; t++) y[r + t] = hsum8(a[t]) + z[t] + (bias ? bias[r + t] : 0.f);
+    if (bias) acc = _mm256_add_ps(acc, _mm256_loadu_ps(bias + r));
+    _mm256_storeu_ps(y + r, acc);
 }
 
-/* output row r of input row i (the last n % 4 rows) */
+/* output row r of input row i (the last n % 8 rows) */
 static inline void row1(const int8_t *xq, const float *xs, const float *xsum, int64_t k, const uint8_t *w,
-                        const uint16_t *scale, const uint16_t *low, const float *bias, float *y, int64_t r, int64_t g) {
+                        const uint16_t *scale, const uint16_t *low, const float *bias, float *y, int64_t r, int64_t g,
+                        int64_t n) {
     const int64_t ng = k / g, sub = g / 64, rb = k / 2;
     const __m256i ones = _mm256_set1_epi16(1);
     __m256 a = _mm256_setzero_ps();
@@ -132,33 +149,25 @@ static inline void row1(const int8_t *xq, const float *xs, const float *xsum, in
     for (int64_t c = 0; c < ng; c++) {
         __m256i d = _mm256_setzero_si256();
         for (int64_t u = 0; u < sub; u++) d = dot64(w + r * rb + (c * sub + u) * 32, xq + (c * sub + u) * 64, d);
-        a = _mm256_fmadd_ps(_mm256_cvtepi32_ps(_mm256_madd_epi16(d, ones)), _mm256_set1_ps(_cvtsh_ss(scale[r * ng + c]) * xs[c]), a);
-        z += _cvtsh_ss(low[r * ng + c]) * xsum[c];
+        a = _mm256_fmadd_ps(_mm256_cvtepi32_ps(_mm256_madd_epi16(d, ones)), _mm256_set1_ps(_cvtsh_ss(scale[c * n + r]) * xs[c]), a);
+        z += _cvtsh_ss(low[c * n + r]) * xsum[c];
     }
     y[r] = hsum8(a) + z + (bias ? bias[r] : 0.f);
 }
 
-/* y (m, n) = x (m, k) W^T + bias; W as codes (n, k / 2), scale and low (n, k / g) fp16; bias may be NULL.
-   One thread: splitting the output rows over 2 OpenMP threads (torch's pool) was slower on the shared
-   2-core machine (docs/evaluation.md). */
+/* y (m, n) = x (m, k) W^T + bias; W as codes (n, k / 2), scale and low (k / g, n) fp16 (group-major: 8 rows' scales
+   in one load); bias may be NULL. One thread: splitting the output rows over 2 OpenMP threads (torch's pool) was
+   slower on the shared 2-core machine (docs/evaluation.md). */
 void irdp_int4_linear(const float *x, int64_t m, int64_t k, const uint8_t *w, const uint16_t *scale, const uint16_t *low,
                       const float *bias, float *y, int64_t n, int64_t g) {
-    const int64_t ng = k / g, blocks = (n + 3) / 4;
+    const int64_t ng = k / g, blocks = n / 8;
     int8_t *xq = aligned_alloc(32, (size_t)(m * k + 32));
     float *xs = malloc(sizeof(float) * 2 * (size_t)(m * ng + 1)), *xsum = xs + m * ng;
     for (int64_t i = 0; i < m; i++) quantise_row(x + i * k, k, g, xq + i * k, xs + i * ng, xsum + i * ng);
-    for (int64_t b = 0; b < blocks; b++) {
-        const int64_t r = 4 * b;
-        for (int64_t i = 0; i < m; i++) {
-            const int8_t *xqi = xq + i * k;
-            const float *xsi = xs + i * ng, *xsumi = xsum + i * ng;
-            if (r + 4 <= n) {
-                rows4(xqi, xsi, xsumi, k, w, scale, low, bias, y + i * n, r, g);
-            } else {
-                for (int64_t rr = r; rr < n; rr++) row1(xqi, xsi, xsumi, k, w, scale, low, bias, y + i * n, rr, g);
-            }
-        }
-    }
+    for (int64_t b = 0; b < blocks; b++)
+        for (int64_t i = 0; i < m; i++) rows8(xq + i * k, xs + i * ng, xsum + i * ng, k, w, scale, low, bias, y + i * n, 8 * b, g, n);
+    for (int64_t i = 0; i < m; i++)
+        for (int64_t r = 8 * blocks; r < n; r++) row1(xq + i * k, xs + i * ng, xsum + i * ng, k, w, scale, low, bias, y + i * n, r, g, n);
     free(xq);
     free(xs);
 }
@@ -409,7 +418,8 @@ class Int4Weight:
         q = torch.round((w - low.float()[..., None]) / scale.float()[..., None]).clamp(0, 15).to(torch.uint8)
         q = q.reshape(n, k // 64, 2, 32)  # byte j of a 64-block: code j low, code 32 + j high
         self.codes = (q[:, :, 0] | (q[:, :, 1] << 4)).reshape(n, k // 2).contiguous()
-        self.scale, self.low = scale.contiguous(), low.contiguous()
+        # the kernel reads them group-major (k / group, n); (n, k / group) views for dequantized() and tests
+        self.scale, self.low = scale.T.contiguous().T, low.T.contiguous().T
         self.bias = None if bias is None else bias.detach().float().contiguous()
         self.out_features, self.in_features, self.group = n, k, group
         self._ptrs = (
