@@ -24,6 +24,16 @@ directly (irdp_model/model.py), so swapping the weight object is the one change 
 them, and the model code stays one code path for fp32 and the fast path. Any other op on a
 `PackedWeight` raises. The GRU and the vision encoder stay fp32: the GRU reads ~14 MB per fast
 step (paper size, <1% of the denoiser) and the ResNet runs once per chunk.
+
+int4 also sets `DecoderBlock.fused` on every decoder layer whose 7 linear layers it packed: the
+incremental step of one sequence (the runner's fast step, eval) then runs the whole layer (layer
+norms, self-attention over the KV cache, cross-attention over the chunk's memory, GELU MLP,
+residuals) as one C call (`int4_kernel.Int4Block`) instead of ~25 torch ops, whose per-call
+overhead was ~40% of the int4 step (paper size). Other calls (batches, one-shot denoising, training)
+take the torch ops on the same packed weights. The two agree to float rounding (tested), which the
+int8 activation rounding can turn into a flipped code: measured on the box_flip checkpoint, fused vs
+torch ops 0.07 mm p50 / 0.37 mm max of executed target, the size a float32 layer norm of another op
+order alone causes (0.04 / 0.41 mm), against int4's 1.0 / 3.9 mm from fp32 (docs/evaluation.md).
 """
 
 from __future__ import annotations

@@ -39,7 +39,8 @@ so not bit for bit; tested to 1e-5).
 
 The fast path (`InferenceConfig.fast_path`, `irdp-eval --fast-path`): `make_runner` gives the
 runner a copy of the policy whose denoiser's linear layers are int8, fp16 or int4 (irdp_model/fast_path.py;
-measured trade-off in docs/evaluation.md). Off by default.
+measured trade-off in docs/evaluation.md); int4 also runs each decoder layer of the incremental step as
+one C call (`DecoderBlock.fused`). Off by default.
 
 RecedingHorizonRunner (DP baseline, variants without SSL; any model with mode="receding"):
 one chunk per refresh from the same slow observation schedule, then rows h_o - 1 + l .. of it

@@ -11,7 +11,8 @@ activations and, with bf16 activations, slower than fbgemm's dynamic int8 (measu
 `python benchmarks/inference.py --kernels`), so neither pays.
 
 The math: per output row and group of `group` consecutive inputs, w = scale * q + low with
-codes q in [0, 15] (asymmetric min/max rounding) and scale, low in fp16. Each input row is
+codes q in [0, 15] (asymmetric min/max rounding) and scale, low in fp16 (stored group-major, so
+the kernel's 8 output rows a block read theirs in one load). Each input row is
 quantised per group to int8 (absmax / 127, round to nearest even), so a group's dot product is
 exact integer arithmetic (AVX2 u8 x s8 multiply-add):
 y = sum_groups scale * x_scale * (q . x_q) + low * sum(x) + bias (sum(x) in fp32, exact).
@@ -19,6 +20,11 @@ The C source below is compiled once per machine with the system C compiler (`CC`
 `cc`) into the user cache (`$XDG_CACHE_HOME/irdp`, default ~/.cache/irdp), keyed by its hash,
 and called through ctypes (the call releases the GIL, ~4 us of Python per call).
 Needs an x86-64 CPU with AVX2, FMA and F16C.
+
+`Int4Block` is one decoder layer's incremental step on these weights in one call
+(`irdp_int4_block`: the layer norms, both attentions over caller-owned K/V buffers, an AVX2 GELU
+(erf by Abramowitz-Stegun 7.1.26, |error| <= 1.5e-7, or the tanh form) and the residuals), for
+the int4 fast path's streaming step (irdp_model/fast_path.py).
 """
 
 from __future__ import annotations
