@@ -24,6 +24,12 @@ the rows of the first `n_episodes` episodes, so they never see a half-written on
 A dataset that does not exist yet is built in a temporary folder beside the target and renamed
 into place at its first commit, so a crash during the first episode leaves nothing behind.
 
+zarr (~0.2 s of imports) is loaded when a dataset is first opened, not with this module. A new
+dataset's writer holds its root attributes in memory until rows are written, and the ingest has
+zarr imported on a side thread meanwhile (`preload_zarr`), so its first frames decode on the
+other core instead of waiting for that import; its first slabs stay buffered until zarr is
+there (at most `_DEFER_BYTES`).
+
 Leftovers of crashed or interrupted writers (temporary folders of new datasets, `--jobs` stage
 datasets of a process that is gone, their lock files) are removed by the next writer. A file
 system error (disk full) is a StorageError: one line, and what can be rolled back is.
@@ -36,15 +42,15 @@ import fcntl
 import json
 import os
 import shutil
+import threading
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zarr
-from zarr.codecs import BloscCodec, BytesCodec
 
 from irdp_data.errors import DatasetError, StorageError
 
@@ -58,6 +64,7 @@ __all__ = [
     "copy_episode",
     "stage_name",
     "remove_stages",
+    "preload_zarr",
 ]
 
 FORMAT_VERSION = 1
@@ -75,46 +82,134 @@ CONTRACT: dict[str, tuple[tuple[int | None, ...], str]] = {
     "virtual_target": ((3,), "float32"),
 }
 _LOWDIM_CHUNK_ROWS = 4096
-# Images: one frame per chunk so a training window reads exactly its frames and an append never
-# rewrites an old frame; lz4 because decoding speed matters more than size for training reads.
-_IMAGE_CODEC = BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle")
-_LOWDIM_CODEC = BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")
+# Slabs a new dataset's episode may buffer while zarr is still being imported (then it waits):
+# a constant, so memory stays flat in the recording's length.
+_DEFER_BYTES = 64 << 20
+
+_zarr_loader: threading.Thread | None = None
 
 
-_FRAME_CODECS = (
-    BytesCodec(endian=None),
-    BloscCodec(typesize=1, cname="lz4", clevel=5, shuffle="noshuffle", blocksize=0),
-)
+def preload_zarr() -> None:
+    """Start importing zarr on a side thread (once per process; a no-op when it is loaded). For
+    the ingest, after its own imports: the import takes the GIL in turns with the reading while
+    the decoding threads run, instead of before anything else. A fork waits for it to finish
+    (a child must not inherit the import's module locks half-held)."""
+    global _zarr_loader
+    import sys
+
+    if "zarr" in sys.modules or _zarr_loader is not None:
+        return
+    _zarr_loader = threading.Thread(target=_import_zarr, name="irdp-zarr-import", daemon=True)
+    _zarr_loader.start()
+    os.register_at_fork(before=_zarr_loader.join)
+
+
+def _import_zarr() -> None:
+    try:
+        import zarr  # noqa: F401
+    except BaseException:  # noqa: BLE001  (imported again, and raised, where it is needed)
+        pass
+
+
+def _zarr_importing() -> bool:
+    """`preload_zarr`'s import is still running."""
+    return _zarr_loader is not None and _zarr_loader.is_alive()
+
+
+def _zarr() -> Any:
+    """The zarr module, waiting for `preload_zarr`'s import if one runs."""
+    if _zarr_loader is not None:
+        _zarr_loader.join()
+    import zarr
+
+    return zarr
+
+
+@cache
+def _codecs() -> dict[str, Any]:
+    from zarr.codecs import BloscCodec, BytesCodec
+
+    return {
+        # Images: one frame per chunk so a training window reads exactly its frames and an append
+        # never rewrites an old frame; lz4 because decoding speed matters more than size for
+        # training reads.
+        "image": BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle"),
+        "lowdim": BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"),
+        # the image codec as zarr stores it in an array's metadata
+        "frames": (
+            BytesCodec(endian=None),
+            BloscCodec(typesize=1, cname="lz4", clevel=5, shuffle="noshuffle", blocksize=0),
+        ),
+    }
 
 
 def _frames_writable(arr: Any, root: Path) -> bool:
-    """An image array of ours (one uint8 frame per chunk, `_IMAGE_CODEC`) on a local folder."""
+    """An image array of ours (one uint8 frame per chunk, the image codec) on a local folder."""
     return (
         arr.ndim == 4
         and arr.dtype == np.uint8
         and arr.chunks == (1,) + arr.shape[1:]
-        and tuple(arr.metadata.codecs) == _FRAME_CODECS
+        and tuple(arr.metadata.codecs) == _codecs()["frames"]
         and (root / arr.path / "zarr.json").is_file()
     )
 
 
-def _write_frames(arr: Any, root: Path, row0: int, frames: np.ndarray) -> None:
+def _write_frames(arr: Any, root: Path, row0: int, pieces: list[np.ndarray]) -> None:
     """Write whole one-frame chunks as zarr would (blosc lz4 of the raw bytes, write-to-temp +
     rename), without zarr's per-chunk asyncio round trips (~1 ms of GIL time per frame, as much
-    as decoding the JPEG). tests/data/test_ingest_fast.py checks the bytes match zarr's."""
+    as decoding the JPEG). tests/data/test_ingest_fast.py checks the bytes match zarr's.
+    `pieces`: the rows in parts of (n, H, W, 3), written in turn (no concatenation)."""
     from numcodecs import Blosc
 
     codec = Blosc(cname="lz4", clevel=5, shuffle=Blosc.NOSHUFFLE, blocksize=0)
     folder = root / arr.path
+    key = arr.metadata.encode_chunk_key
+    tail = (0,) * (arr.ndim - 1)
     made: set[Path] = set()
-    for k, frame in enumerate(frames):
-        path = folder / arr.metadata.encode_chunk_key((row0 + k,) + (0,) * (arr.ndim - 1))
-        if path.parent not in made:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            made.add(path.parent)
-        tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
-        tmp.write_bytes(codec.encode(np.ascontiguousarray(frame)))
-        os.replace(tmp, path)
+    row = row0
+    for piece in pieces:
+        for frame in piece:
+            path = folder / key((row,) + tail)
+            row += 1
+            if path.parent not in made:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                made.add(path.parent)
+            tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
+            tmp.write_bytes(codec.encode(np.ascontiguousarray(frame)))
+            os.replace(tmp, path)
+
+
+class _FrameFiles:
+    """The frame chunk files written on a side thread, one slab behind the rows: the writes
+    (mostly system calls, GIL-free) overlap the next slab's reading and decoding instead of
+    holding up the thread that feeds the decoders. At most one slab is in flight (memory stays
+    that of a double buffer); `wait` is called before the commit point and before a rollback,
+    so the journal's order of operations holds; a write's error (disk full) is raised there."""
+
+    def __init__(self) -> None:
+        self._pool: Any = None
+        self._pending: list[Any] = []
+
+    def submit(self, arr: Any, root: Path, row0: int, pieces: list[np.ndarray]) -> None:
+        self.wait()  # the previous slab first: one in flight
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="irdp-frame-files")
+        self._pending.append(self._pool.submit(_write_frames, arr, root, row0, pieces))
+
+    def wait(self, raise_errors: bool = True) -> None:
+        pending, self._pending = self._pending, []
+        errors = [f.exception() for f in pending]
+        first = next((e for e in errors if e is not None), None)
+        if first is not None and raise_errors:
+            raise first
+
+    def close(self) -> None:
+        self.wait(raise_errors=False)
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
 
 def _lock_path(path: Path) -> Path:
@@ -220,7 +315,7 @@ def open_dataset(path: str | Path) -> Dataset:
     path = Path(path)
     if not (path / "zarr.json").is_file():
         raise DatasetError(f"{path}: not an irdp dataset (no zarr.json)")
-    group = zarr.open_group(store=str(path), mode="r")
+    group = _zarr().open_group(store=str(path), mode="r")
     attrs = dict(group.attrs)
     if attrs.get("irdp_format_version") is None:
         raise DatasetError(f"{path}: not an irdp dataset (no irdp_format_version attribute)")
@@ -252,17 +347,22 @@ class EpisodeWriter:
     n_rows: int = 0  # rows written for every array
     _buffer: dict[str, list[np.ndarray]] = field(default_factory=dict)
     _buffered: int = 0  # rows appended since the last flush of the large arrays
+    _buffered_bytes: int = 0
     _written: dict[str, int] = field(default_factory=dict)  # key -> rows written
 
-    def append(self, rows: Mapping[str, np.ndarray]) -> None:
-        """Append rows (each value (n, ...) with the same n) for the contract's keys."""
-        lengths = {k: len(v) for k, v in rows.items()}
+    def append(self, rows: Mapping[str, np.ndarray | list[np.ndarray]]) -> None:
+        """Append rows (each value (n, ...) with the same n) for the contract's keys. A value may
+        also be a list of parts (n_i, ...) adding up to n rows, kept as they are: the ingest's
+        frames, one (1, H, W, 3) view each, reach the frame files without being copied."""
+        parts = {k: v if isinstance(v, list) else [np.asarray(v)] for k, v in rows.items()}
+        lengths = {k: sum(len(part) for part in v) for k, v in parts.items()}
         if len(set(lengths.values())) != 1:
             raise DatasetError(f"{self.writer.path}: rows of unequal length {lengths}")
-        for key, value in rows.items():
-            self._buffer.setdefault(key, []).append(np.asarray(value))
+        for key, value in parts.items():
+            self._buffer.setdefault(key, []).extend(value)
+            self._buffered_bytes += sum(part.nbytes for part in value)
         self._buffered += next(iter(lengths.values()))
-        if self._buffered >= self.flush_rows:
+        if self._buffered >= self.flush_rows and (self.writer._writable() or self._buffered_bytes >= _DEFER_BYTES):
             self.flush(final=False)
 
     def flush(self, final: bool = True) -> None:
@@ -270,18 +370,23 @@ class EpisodeWriter:
         _SMALL_FLUSH_ROWS rows (when the episode also has large ones: images)."""
         if not any(self._buffer.values()):
             return
-        slab = {k: np.concatenate(v) for k, v in self._buffer.items() if v}
+        # key -> the buffered parts; concatenated where zarr writes them, not for frame files
+        slab = {k: v for k, v in self._buffer.items() if v}
+        n_rows = {k: sum(len(part) for part in v) for k, v in slab.items()}
         if not final:
-            large = {k for k, v in slab.items() if v[:1].nbytes >= _SMALL_ROW_BYTES}
+            large = {k for k, v in slab.items() if v[0][:1].nbytes >= _SMALL_ROW_BYTES}
             if large:
-                slab = {k: v for k, v in slab.items() if k in large or len(v) >= _SMALL_FLUSH_ROWS}
+                slab = {k: v for k, v in slab.items() if k in large or n_rows[k] >= _SMALL_FLUSH_ROWS}
         rows0 = {k: self.start_row + self._written.get(k, 0) for k in slab}
         self.writer._write_rows(rows0, slab, all_keys=set(self._buffer))
-        for k, v in slab.items():
-            self._written[k] = self._written.get(k, 0) + len(v)
+        if final:
+            self.writer._frame_files.wait()
+        for k in slab:
+            self._written[k] = self._written.get(k, 0) + n_rows[k]
             self._buffer[k] = []
         self.n_rows = min(self._written.get(k, 0) for k in self._buffer)
         self._buffered = 0
+        self._buffered_bytes = sum(a.nbytes for v in self._buffer.values() for a in v)
 
 
 class DatasetWriter:
@@ -298,7 +403,29 @@ class DatasetWriter:
         self._root_attrs_init = dict(root_attrs or {})
         self._lock_file = None
         self.path = self.target  # where writes go; a temp folder until the first commit
-        self.group: Any = None
+        self._group: Any = None
+        self._new_attrs: dict[str, Any] | None = None  # a new dataset's root attributes, before its group exists
+        self._frame_files = _FrameFiles()
+
+    @property
+    def group(self) -> Any:
+        """The dataset's zarr group; a new dataset's is made here, at its first use."""
+        if self._group is None and self._new_attrs is not None:
+            # mode "a": the folder may hold the journal already (a new folder has nothing else)
+            group = _zarr().open_group(store=str(self.path), mode="a")
+            group.attrs.put(self._new_attrs)
+            group.require_group("data")
+            group.require_group("meta")
+            self._group, self._new_attrs = group, None
+        return self._group
+
+    @group.setter
+    def group(self, value: Any) -> None:
+        self._group = value
+
+    def _writable(self) -> bool:
+        """Rows can be written without waiting for `preload_zarr`'s import."""
+        return self._group is not None or not _zarr_importing()
 
     # -- lock and recovery ---------------------------------------------------------------
     def __enter__(self) -> DatasetWriter:
@@ -317,7 +444,7 @@ class DatasetWriter:
         self._clean_stale_temp_dirs()
         if (self.target / "zarr.json").is_file():
             self.path = self.target
-            self.group = zarr.open_group(store=str(self.path), mode="a")
+            self.group = _zarr().open_group(store=str(self.path), mode="a")
             if self.group.attrs.get("irdp_format_version") is None:
                 raise DatasetError(f"{self.target}: exists but is not an irdp dataset")
             self._recover()
@@ -325,15 +452,17 @@ class DatasetWriter:
             raise DatasetError(f"{self.target}: exists, is not empty and is not a Zarr dataset")
         else:
             self.path = self.target.parent / f".{self.target.name}.tmp-{uuid.uuid4().hex[:8]}"
-            self.group = zarr.open_group(store=str(self.path), mode="w")
-            self.group.attrs.put(
-                {"irdp_format_version": FORMAT_VERSION, "n_episodes": 0, "episodes": [], **self._root_attrs_init}
-            )
-            self.group.require_group("data")
-            self.group.require_group("meta")
+            self.path.mkdir()
+            self._new_attrs = {
+                "irdp_format_version": FORMAT_VERSION,
+                "n_episodes": 0,
+                "episodes": [],
+                **self._root_attrs_init,
+            }
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self._frame_files.close()
         if self.path != self.target and self.path.exists():
             shutil.rmtree(self.path, ignore_errors=True)  # nothing was committed
         if self._lock_file is not None:
@@ -388,6 +517,10 @@ class DatasetWriter:
             ) from None
 
     def _undo(self, journal: dict[str, Any]) -> None:
+        if self._group is None and self._new_attrs is not None:  # nothing was written yet
+            self._new_attrs = dict(journal["attrs"])
+            self._remove_leftovers()
+            return
         for name, arr in list(self.group["data"].arrays()):
             if name in journal["shapes"]:
                 arr.resize(tuple(journal["shapes"][name]))
@@ -401,10 +534,14 @@ class DatasetWriter:
     # -- queries -------------------------------------------------------------------------
     @property
     def attrs(self) -> dict[str, Any]:
+        if self._group is None and self._new_attrs is not None:
+            return dict(self._new_attrs)  # as zarr's `dict(group.attrs)`: the values as put
         return dict(self.group.attrs)
 
     def image_size(self, key: str) -> tuple[int, int] | None:
         """(width, height) of the image array `key` as stored, None when there is none yet."""
+        if self._group is None and self._new_attrs is not None:
+            return None
         data = self.group["data"] if "data" in self.group else None
         if data is None or key not in data or data[key].ndim != 4:
             return None
@@ -415,7 +552,7 @@ class DatasetWriter:
         return any(ep.get("sha256") == sha256 for ep in self.attrs["episodes"])
 
     def _n_rows(self) -> int:
-        n_episodes = int(self.group.attrs["n_episodes"])
+        n_episodes = int(self.attrs["n_episodes"])
         return int(self.group["meta/episode_ends"][n_episodes - 1]) if n_episodes else 0
 
     # -- the episode transaction ---------------------------------------------------------
@@ -429,7 +566,7 @@ class DatasetWriter:
         attrs = self.attrs
         journal = {
             "n_episodes": int(attrs["n_episodes"]),
-            "shapes": {name: list(arr.shape) for name, arr in self.group["data"].arrays()},
+            "shapes": {} if self._group is None else {n: list(a.shape) for n, a in self.group["data"].arrays()},
             "attrs": attrs,
         }
         _atomic_write_json(self.path / _JOURNAL, journal)
@@ -441,7 +578,8 @@ class DatasetWriter:
                 raise DatasetError(f"{provenance.get('source', self.target)}: episode has no rows")
             self._commit(ep, ep.provenance, journal)
         except BaseException as err:
-            if _stored_n_episodes(self.path) > journal["n_episodes"]:
+            self._frame_files.wait(raise_errors=False)  # no write may land after the rollback
+            if self._group is not None and _stored_n_episodes(self.path) > journal["n_episodes"]:
                 raise  # failed after the commit point: the episode stays (housekeeping is redone later)
             self._rollback(journal)
             if isinstance(err, OSError):
@@ -451,9 +589,14 @@ class DatasetWriter:
             raise
 
     def _write_rows(
-        self, row0: int | Mapping[str, int], slab: Mapping[str, np.ndarray], all_keys: set[str] | None = None
+        self,
+        row0: int | Mapping[str, int],
+        slab: Mapping[str, np.ndarray | list[np.ndarray]],
+        all_keys: set[str] | None = None,
     ) -> None:
-        """Write `slab` (key -> rows) at row `row0` (or row0[key]); `all_keys` are the episode's keys."""
+        """Write `slab` (key -> rows, or a list of parts of them) at row `row0` (or row0[key]);
+        `all_keys` are the episode's keys. Frame files may still be being written on return
+        (`_frame_files.wait()`)."""
         data = self.group["data"]
         existing = dict(data.arrays())
         keys = set(slab) if all_keys is None else all_keys
@@ -464,20 +607,23 @@ class DatasetWriter:
                 " (e.g. a --no-camera episode into a dataset with images)"
             )
         for key, value in slab.items():
-            n = value.shape[0]
+            parts = value if isinstance(value, list) else [value]
+            n = sum(part.shape[0] for part in parts)
             r0 = row0 if isinstance(row0, int) else row0[key]
             arr = existing.get(key)
             if arr is None:
-                arr = self._create_array(key, value)
-            if arr.shape[1:] != value.shape[1:]:
-                raise DatasetError(
-                    f"{self.target}: {key} rows have shape {value.shape[1:]}, dataset has {arr.shape[1:]}"
-                )
+                arr = self._create_array(key, parts[0])
+            for part in parts:
+                if arr.shape[1:] != part.shape[1:]:
+                    raise DatasetError(
+                        f"{self.target}: {key} rows have shape {part.shape[1:]}, dataset has {arr.shape[1:]}"
+                    )
             arr.resize((r0 + n,) + arr.shape[1:])
-            value = value.astype(arr.dtype, copy=False)
+            parts = [part.astype(arr.dtype, copy=False) for part in parts]
             if _frames_writable(arr, self.path):
-                _write_frames(arr, self.path, r0, value)
+                self._frame_files.submit(arr, self.path, r0, parts)
                 continue
+            value = parts[0] if len(parts) == 1 else np.concatenate(parts)
             # write_empty_chunks: skip zarr's per-chunk "all fill value?" test (a full-size compare
             # and allocation per chunk); the stored values are the same.
             arr = arr.with_config({"write_empty_chunks": True})
@@ -494,7 +640,7 @@ class DatasetWriter:
             shape=(0,) + value.shape[1:],
             dtype=dtype,
             chunks=chunks,
-            compressors=_IMAGE_CODEC if is_image else _LOWDIM_CODEC,
+            compressors=_codecs()["image" if is_image else "lowdim"],
             # flat chunk files ("c.17.0.0.0"): the default nests a folder per index, three
             # mkdirs per stored frame, which cost more than compressing it.
             chunk_key_encoding={"name": "default", "separator": "."},
@@ -518,10 +664,13 @@ class DatasetWriter:
                 self.target.rmdir()  # an empty folder the user made
             os.replace(self.path, self.target)
             self.path = self.target
-            self.group = zarr.open_group(store=str(self.path), mode="a")
+            self.group = _zarr().open_group(store=str(self.path), mode="a")
 
     def set_root_attrs(self, **values: Any) -> None:
         """Dataset-wide attributes (e.g. the stiffness parameters); only outside an episode."""
+        if self._group is None and self._new_attrs is not None:
+            self._new_attrs = {**self.attrs, **values}
+            return
         self.group.attrs.put({**self.attrs, **values})
 
 

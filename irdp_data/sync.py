@@ -518,7 +518,7 @@ class GridSync:
         stamps = np.fromiter((f[0] for f in self._frames), np.int64, len(self._frames))
         idx = newest_at_or_before(stamps, batch.t_ns)  # >= 0: the first frame is at or before t0
         ids = np.array([self._frames[i][1] for i in idx], np.int64)
-        for i in np.unique(idx):
+        for i in sorted(set(idx.tolist())):  # not np.unique: numpy 2.4 imports numpy.ma for it (~7 ms)
             t_f, fid, handle = self._frames[i]
             if fid > self._last_given_id:
                 batch.new_frames[fid] = handle

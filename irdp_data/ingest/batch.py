@@ -84,7 +84,7 @@ def _ingest_in_process(
     from irdp_data.ingest.segments import ingest_segmented, segmenting
 
     early = digest_started(paths[0]) if paths and not segmenting(cfg) else contextlib.nullcontext()
-    with early:  # the first input is hashed while zarr loads
+    with early:  # the first input is hashed while the rest of the ingest loads
         from irdp_data.store import DatasetWriter
 
         with DatasetWriter(out, root_attrs=root) as writer:

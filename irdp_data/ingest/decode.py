@@ -95,9 +95,11 @@ class FrameDecoder:
     def ready(self, frame_ids: np.ndarray) -> bool:
         return self._futures[int(frame_ids[-1])].done()  # decodes finish roughly in submission order
 
-    def frames(self, frame_ids: np.ndarray) -> np.ndarray:
-        """(n, H, W, 3) uint8 for the given ids (waits); frames older than the last are released."""
-        images = np.stack([self._futures[int(i)].result() for i in frame_ids])
+    def frames(self, frame_ids: np.ndarray) -> list[np.ndarray]:
+        """One (1, H, W, 3) uint8 view per id, in order (waits): the rows' frames as parts for
+        `EpisodeWriter.append`, not stacked (a copy of every frame, ~0.1 s a minute at 640x480).
+        Frames older than the last are released."""
+        images = [self._futures[int(i)].result()[None] for i in frame_ids]
         last = int(frame_ids[-1])
         for fid in [f for f in self._futures if f < last]:
             del self._futures[fid]

@@ -80,6 +80,9 @@ def ingest_file(
         )
         provenance = _provenance(path, size, rec, choice, cfg, streams.rows.wrench_frame)
         bar = _progress_bar(rec, path, progress, progress_position)
+        from irdp_data.store import preload_zarr
+
+        preload_zarr()  # for a new dataset: imported beside the first chunks' reading and decoding
         try:
             with writer.episode(provenance) as ep:
                 report = _fill_episode(rec, streams, writer, ep, cfg, notes, bar, digest.result, window_ns)

@@ -67,7 +67,7 @@ class RowWriter:
             or decoder.ready(self.waiting[0].frame_ids)
         ):
             batch = self.waiting.popleft()
-            rows = contract_rows(batch, self.cfg, self.wrench_frame)
+            rows: dict[str, np.ndarray | list[np.ndarray]] = {**contract_rows(batch, self.cfg, self.wrench_frame)}
             if decoder is not None:
-                rows["camera0_rgb"] = decoder.frames(batch.frame_ids)
+                rows["camera0_rgb"] = decoder.frames(batch.frame_ids)  # one part per frame, uncopied
             ep.append(rows)
