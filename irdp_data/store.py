@@ -9,7 +9,8 @@ single write never tears. An episode append touches many files, so it runs under
   1. take the dataset's exclusive lock (a `fcntl` lock on `.<name>.lock` beside the dataset);
   2. write `.irdp_journal.json` (atomic) with every array's shape and the root attributes;
   3. grow the arrays and write the new rows (old rows keep their values: the edge chunk is
-     rewritten whole with the old values in it);
+     rewritten whole with the old values in it; frame chunks are written on a side thread,
+     `_FrameFiles`, all of them finished before 4 and before any rollback);
   4. append to `meta/episode_ends`;
   5. replace the root attributes (which hold `n_episodes`) in one atomic rename: this is the
      commit point, the instant readers see the episode;
