@@ -46,6 +46,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "aux_force": {"window": {"aux_target": "force"}},
     "eps": {"diffusion": {"prediction": "eps"}},
     "sample": {"diffusion": {"prediction": "sample"}},
+    "vpred": {"diffusion": {"prediction": "v"}},
     "rot6d": {"window": {"rotation": "6d"}},
     "absolute": {"window": {"relative_actions": False}},
     "dp": {

@@ -25,13 +25,17 @@ same schedule (its other cells kept, both runs' commands and revisions recorded)
     python -m pipelines.reproduce --methods rdp --tasks box_flip,switch_toggle,hole_insert --out results/
 
 Schedules:
-  reduced  40 demos, a small network (2 layers x 128 wide, quarter-width ResNet-18 on the whole
-           48x48 image: no random crop, which would hide where the switch or hole is), one
-           observation step (h_o = 1: with the pose history the policies copy their own motion
-           instead of looking; both measured in results/README.md), 2000 training steps, 40
-           trials per method (two sets of 20 seeds); sized for the shared 2-core machine
+  reduced  40 demos, the `reduced` preset (irdp_model/presets/reduced.yaml): a small network
+           (2 layers x 128 wide, quarter-width ResNet-18 on the whole 48x48 image: no random
+           crop, which would hide where the switch or hole is), one observation step (h_o = 1:
+           with the pose history the policies copy their own motion instead of looking) and
+           sample-prediction (with v-prediction the fast loop's rows jump in contact; all three
+           measured in results/README.md); 2000 training steps at batch 16, 40 trials per method
+           (two sets of 20 seeds); sized for the shared 2-core machine
   full     40 demos, the `default` preset at its 3000 steps (use `--preset paper` for the
            paper's network), 20 trials per method, as the paper; for a GPU
+Table IV has a row for each diffusion parameterisation (eps, sample, v); the one that is the
+schedule's own (sample for reduced, v for the presets) repeats Ours' setting.
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
 only the tables, the per-method results and the exact command with the git revision.
 """
@@ -115,6 +119,7 @@ TABLES: tuple[Table, ...] = (
         (
             ("ImplicitRDP (ε-prediction)", "eps"),
             ("ImplicitRDP (sample-prediction)", "sample"),
+            ("ImplicitRDP (v-prediction)", "vpred"),
             ("ImplicitRDP (6D Rotation)", "rot6d"),
             ("ImplicitRDP (Ours)", "implicitrdp"),
         ),
@@ -144,27 +149,9 @@ class Schedule:
 
 
 SCHEDULES: dict[str, Schedule] = {
-    "reduced": Schedule(
-        episodes=40,
-        image_size="96x96",
-        preset="default",
-        max_steps=2000,
-        batch_size=16,
-        trials=40,
-        overrides=(
-            "window.image_hw=[48,48]",
-            "window.crop_hw=[48,48]",  # no random crop: it shifts the wrist view by +-14 mm (results/README.md)
-            "window.n_obs_steps=1",  # no pose history: with it the policies copy their own motion (results/README.md)
-            "model.d_model=128",
-            "model.n_layers=2",
-            "model.vision_width=16",
-            "train.warmup_steps=50",
-            "train.val_every=400",
-            "train.ckpt_every=0",
-            "train.workers=0",
-            "train.threads=1",
-        ),
-    ),
+    # the network, observations and sample-prediction are the `reduced` preset's (irdp_model/presets/reduced.yaml),
+    # so that the variants (eps, vpred, ...) layer on them; --set overrides would win over a variant
+    "reduced": Schedule(episodes=40, image_size="96x96", preset="reduced", max_steps=2000, batch_size=16, trials=40),
     "full": Schedule(episodes=40, image_size="128x128", preset="default", max_steps=None, batch_size=None, trials=20),
 }
 

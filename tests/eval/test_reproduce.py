@@ -21,6 +21,7 @@ def test_methods_follow_the_tables_and_hole_insert_needs_only_table_one() -> Non
         "aux_force",
         "eps",
         "sample",
+        "vpred",
         "rot6d",
     ]
     assert methods_for("hole_insert") == ["dp", "rdp", "implicitrdp"]

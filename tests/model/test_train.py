@@ -90,7 +90,13 @@ def test_presets_variants_and_print_config(tmp_path, capsys) -> None:
     assert (paper.model.n_layers, paper.model.n_heads, paper.model.d_model) == (7, 4, 768)
     assert (paper.window.horizon, paper.window.n_obs_steps, paper.diffusion.train_steps) == (16, 2, 100)
     assert resolve_config("default") == RunConfig()  # the dataclass defaults are the default preset
-    assert preset_names() == ["default", "paper"]
+    assert preset_names() == ["default", "paper", "reduced"]
+    # the reduced reproduction's preset: the tables' variants layer on it (a --set would win over them)
+    reduced = resolve_config("reduced")
+    assert (reduced.window.n_obs_steps, reduced.window.crop_hw, reduced.diffusion.prediction) == (1, (48, 48), "sample")
+    assert resolve_config("reduced", variant="eps").diffusion.prediction == "eps"
+    assert resolve_config("reduced", variant="vpred").diffusion.prediction == "v"
+    assert resolve_config("reduced", variant="dp").window.n_obs_steps == 1
     # a preset file holds only what differs from the dataclass defaults: no default is written twice
     defaults = config_to_dict(RunConfig())
     for name in preset_names():
