@@ -51,7 +51,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -145,7 +145,6 @@ class Schedule:
     max_steps: int | None  # training steps per method (None: the preset's)
     batch_size: int | None  # None: the preset's
     trials: int  # evaluation trials per method and task
-    overrides: tuple[str, ...] = field(default_factory=tuple)  # irdp-train --set items
 
 
 SCHEDULES: dict[str, Schedule] = {
@@ -338,8 +337,6 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
         cmd += ["--max-steps", str(sched.max_steps)]
     if sched.batch_size is not None:
         cmd += ["--batch-size", str(sched.batch_size)]
-    for item in sched.overrides:
-        cmd += ["--set", item]
     if (run / "last").exists() or (run / "at" / "last").exists():  # at/: RDP's first stage
         cmd.append("--resume")
     _run("irdp-train", cmd, work / "logs" / f"train_{task}_{method}.log", work, f"train/{task}/{method}")
@@ -679,7 +676,6 @@ def main(argv: list[str] | None = None) -> int:
             detail = (
                 f"{sched.episodes} demos/task, preset {preset}, {sched.max_steps or 'preset'} training steps, "
                 f"batch {sched.batch_size or 'preset'}, {sched.trials} trials/method"
-                + (f", overrides {' '.join(sched.overrides)}" if sched.overrides else "")
             )
             t_file = work / "timings.json"
             timings = json.loads(t_file.read_text()) if t_file.is_file() else {}
