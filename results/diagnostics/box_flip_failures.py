@@ -21,17 +21,12 @@ of trials with a jump per outcome:
 """
 
 import collections
-import os
 import sys
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+from replay import replay_setup
 
-from irdp_model.inference import InferenceConfig, make_runner  # noqa: E402
-from irdp_model.policy import Policy  # noqa: E402
-from pipelines.evaluate import ObservationAdapter, run_trial  # noqa: E402
-from pipelines.sim.env import make_env  # noqa: E402
+from pipelines.evaluate import run_trial
 
 T, TILT, FORCE, FX, FZ, X, Z, Y = range(8)  # columns of the log
 JUMP_MM, JUMP_MAX_TILT_DEG, TOUCH_N = 6.0, 15.0, 1.0
@@ -58,11 +53,7 @@ def jumps(a: np.ndarray, fast_step: list[int]) -> list[tuple[float, float, int]]
     return [(a[k + 1, T], step_mm[k], fast_step[k + 1]) for k in np.flatnonzero(hit)]
 
 
-torch.set_num_threads(1)
-policy = Policy.load(sys.argv[1])
-env = make_env("box_flip", seed=0, image_size=(96, 96))
-adapter = ObservationAdapter(policy.config.window.wrench_key, (96, 96), 90, 0.0)
-runner = make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
+env, runner, adapter = replay_setup(sys.argv[1], "box_flip")
 log: list[tuple[float, ...]] = []
 env_step = env.step
 
