@@ -34,6 +34,9 @@ Schedules:
            (two sets of 20 seeds); sized for the shared 2-core machine
   full     40 demos, the `default` preset at its 3000 steps (use `--preset paper` for the
            paper's network), 20 trials per method, as the paper; for a GPU
+Both record hole_insert with the teacher's `touch_off` error in half the demonstrations (the
+first touch 3-6 mm further off, corrected by feel; docs/sim.md), so that they show the recovery
+from the far first touches the learned policies make.
 Table IV has a row for each diffusion parameterisation (eps, sample, v); the one that is the
 schedule's own (sample for reduced, v for the presets) repeats Ours' setting.
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
@@ -145,13 +148,43 @@ class Schedule:
     max_steps: int | None  # training steps per method (None: the preset's)
     batch_size: int | None  # None: the preset's
     trials: int  # evaluation trials per method and task
+    # injected teacher errors per task (irdp-sim record --perturb PROB --perturb-kinds KINDS), so that
+    # the demonstrations hold the recoveries a person's would: task -> (chance per episode, kinds)
+    teacher_errors: tuple[tuple[str, float, str], ...] = ()
+
+    def record_flags(self, task: str) -> list[str]:
+        return [
+            f
+            for t, prob, kinds in self.teacher_errors
+            if t == task
+            for f in ("--perturb", str(prob), "--perturb-kinds", kinds)
+        ]
 
 
+# hole_insert: the first touch 3-6 mm further off in half the demonstrations (validation 900000-199:
+# 199/200 against 192/200 without; results/README.md)
+TEACHER_ERRORS = (("hole_insert", 0.5, "touch_off"),)
 SCHEDULES: dict[str, Schedule] = {
     # the network, observations and sample-prediction are the `reduced` preset's (irdp_model/presets/reduced.yaml),
     # so that the variants (eps, vpred, ...) layer on them; --set overrides would win over a variant
-    "reduced": Schedule(episodes=40, image_size="96x96", preset="reduced", max_steps=2000, batch_size=16, trials=40),
-    "full": Schedule(episodes=40, image_size="128x128", preset="default", max_steps=None, batch_size=None, trials=20),
+    "reduced": Schedule(
+        episodes=40,
+        image_size="96x96",
+        preset="reduced",
+        max_steps=2000,
+        batch_size=16,
+        trials=40,
+        teacher_errors=TEACHER_ERRORS,
+    ),
+    "full": Schedule(
+        episodes=40,
+        image_size="128x128",
+        preset="default",
+        max_steps=None,
+        batch_size=None,
+        trials=20,
+        teacher_errors=TEACHER_ERRORS,
+    ),
 }
 
 
@@ -278,6 +311,7 @@ def _record(task: str, sched: Schedule, work: Path, jobs: int) -> Path:
             "--jobs",
             str(jobs),
             "--overwrite",
+            *sched.record_flags(task),
         ],
         work / "logs" / f"record_{task}.log",
         work,
@@ -676,6 +710,7 @@ def main(argv: list[str] | None = None) -> int:
             detail = (
                 f"{sched.episodes} demos/task, preset {preset}, {sched.max_steps or 'preset'} training steps, "
                 f"batch {sched.batch_size or 'preset'}, {sched.trials} trials/method"
+                + "".join(f", {t} teacher errors {k} (p {p:g})" for t, p, k in sched.teacher_errors)
             )
             t_file = work / "timings.json"
             timings = json.loads(t_file.read_text()) if t_file.is_file() else {}

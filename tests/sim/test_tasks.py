@@ -122,6 +122,34 @@ def test_perturbed_teacher_recovers_and_logs_what_it_injected(task):
     assert happened >= 2
 
 
+def test_hole_touch_off_lands_the_first_touch_further_off_and_recovers():
+    """touch_off moves the first touch by its logged size from the estimate; the teacher still inserts."""
+    from pipelines.sim.tasks.perturb import PerturbConfig
+
+    env = make_env("hole_insert", seed=0, image_size=(32, 32))
+    env.teacher_perturb = PerturbConfig(prob=1.0, kinds=("touch_off",))
+    measured = 0
+    for seed in (41, 42, 43, 44):
+        obs = env.reset(seed)
+        teacher = env.task.make_teacher(env)
+        first_touch_xy = None
+        while True:
+            res = env.step(*teacher.act(obs))
+            obs = res.obs
+            if first_touch_xy is None and teacher.phase == "lift":  # the period it felt the first touch
+                first_touch_xy = obs.tcp_pos_m[:2].copy()
+            if res.done:
+                break
+        (drift,) = env.injected
+        assert res.success, res.reason
+        assert drift["kind"] == "touch_off" and drift["noticed"] == "felt", drift
+        if first_touch_xy is not None:  # touched the plate before dropping in
+            off_mm = 1000 * np.linalg.norm(first_touch_xy - teacher.estimate)
+            assert abs(off_mm - drift["size_mm"]) < 1.5, (off_mm, drift)
+            measured += 1
+    assert measured >= 2
+
+
 def test_recorded_poses_hold_the_drift(tmp_path):
     """The drift is in the recorded (measured) TCP pose, and it appears only after the drift starts."""
     from irdp_data.readers import open_recording

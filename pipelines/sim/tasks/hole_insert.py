@@ -134,6 +134,11 @@ class HoleTeacher:
         - press_on: at its first or second touch the teacher does not stop at 1 N but keeps coming
           down at its descent speed (up to 0.5 s, 6-9 mm through the fingertip spring), feels the
           force pass 2.5-3.5 N (the limit is 8 N), backs off over 0.3 s and goes on tapping.
+        - touch_off: the approach ends 3-6 mm further off (random horizontal direction), so the
+          first touch lands up to 12.5 mm from the hole (the learned policies' 90th percentile is
+          11 mm); the teacher feels the touch (1 N) and moves back over 0.3-0.5 s while it lifts
+          and shifts to its next touch point. If the tip drops into the hole first, it keeps
+          that position.
         """
         cfg, rng = env.teacher_perturb, env.perturb_rng
         on = rng.random(1) < cfg.prob
@@ -148,14 +153,31 @@ class HoleTeacher:
             feel_n=rng.uniform(2.5, 3.5),
         )
         self.press_touch = int(rng.integers(1, 3))
-        self.drifts = {press.kind: press} if on[0] and cfg.wants(press.kind) else {}
+        on = np.concatenate([on, rng.random(1) < cfg.prob])  # drawn after press_on's draws
+        off_dir = rng.uniform(0, 2 * np.pi)
+        off = Drift(
+            "touch_off",
+            np.array([np.cos(off_dir), np.sin(off_dir), 0.0]),
+            cfg.scale * rng.uniform(0.003, 0.006),
+            grow_s=self.approach_s,
+            see_s=np.inf,
+            back_s=rng.uniform(0.3, 0.5),
+            feel_n=1.0,
+        )
+        self.drifts = {d.kind: d for d, o in zip((press, off), on, strict=True) if o and cfg.wants(d.kind)}
         self._drift_logs = env.injected
         self._drift_logs += [d.log() for d in self.drifts.values()]
 
-    def _offset(self, obs: Observation, f_up: float) -> np.ndarray:
+    def _offset(self, obs: Observation, f_up: float, inside: bool) -> np.ndarray:
+        t_s = obs.t_ns / 1e9
+        off = self.drifts.get("touch_off")
+        if off is not None:
+            off.trigger(t_s)  # grows over the approach
+            if inside and off.active:  # dropped in while off: that is where the hole is
+                self.xy = self.xy + off.settle(t_s)[:2]
         out = np.zeros(3)
         for i, d in enumerate(self.drifts.values()):
-            out += d.update(obs.t_ns / 1e9, 0.1, f_up)
+            out += d.update(t_s, 0.1, f_up)
             self._drift_logs[i] = d.log()
         return out
 
@@ -172,14 +194,14 @@ class HoleTeacher:
     def act(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         dt = 0.1
         self.t_phase += dt
+        f_up = force_along(obs, np.array([0.0, 0.0, 1.0]))
+        inside = self.task.tip_pos(self.env)[2] < PLATE_TOP_M - 0.001  # felt the tip drop in
         if self.phase == "approach":
             goal = np.array([*self.estimate, PLATE_TOP_M + TIP_RADIUS_M + self.hover_m])
             cmd = self.start + min_jerk(self.t_phase / self.approach_s) * (goal - self.start)
             if self.t_phase >= self.approach_s:
                 self.phase, self.t_phase, self.z_cmd = "descend", 0.0, goal[2]
-            return cmd, self.quat
-        f_up = force_along(obs, np.array([0.0, 0.0, 1.0]))
-        inside = self.task.tip_pos(self.env)[2] < PLATE_TOP_M - 0.001  # felt the tip drop in
+            return cmd + self._offset(obs, f_up, inside), self.quat
         if inside or self.phase == "insert":
             self.phase = "insert"
             self.z_cmd = max(self.z_cmd - self.descend_m_s * dt, PLATE_TOP_M - 0.016)
@@ -207,4 +229,5 @@ class HoleTeacher:
         else:  # shift over to the next touch point, then come down again
             self.xy = self.next_xy
             self.phase = "descend"
-        return np.array([self.xy[0], self.xy[1], self.z_cmd]) + self._offset(obs, f_up), self.quat
+        offset = self._offset(obs, f_up, inside)  # first: it may move self.xy
+        return np.array([self.xy[0], self.xy[1], self.z_cmd]) + offset, self.quat

@@ -25,7 +25,7 @@ __all__ = ["PERTURB_KINDS", "Drift", "Wobble", "PerturbConfig", "drift_dir"]
 PERTURB_KINDS = {
     "box_flip": ("contact_off", "low_follow", "on_top", "overpush", "push_wobble"),
     "switch_toggle": ("misplaced", "overpress"),
-    "hole_insert": ("press_on",),
+    "hole_insert": ("press_on", "touch_off"),
 }
 
 
@@ -81,6 +81,13 @@ class Drift:
         if self.state == "growing":
             self.state, self.noticed, self.t_notice_s = "back", how, round(t_s, 3)
 
+    def settle(self, t_s: float) -> np.ndarray:
+        """The teacher keeps where the drift took it: returns the offset for its plan to absorb, then ends."""
+        out = self.offset()
+        self.notice(t_s, "felt")
+        self.state, self.frac = "done", 0.0
+        return out
+
     def update(self, t_s: float, dt: float, force_n: float) -> np.ndarray:
         """Advance one control period; returns the offset to add to the nominal command."""
         if self.state == "growing":
@@ -133,6 +140,13 @@ class Wobble:
         self._rng = np.random.default_rng(seed)
         self.value_m, self.peak_m, self.sum_sq, self.n = 0.0, 0.0, 0.0, 0
         self.peak_force_n, self.t_start_s = 0.0, None
+
+    def settle(self, t_s: float) -> np.ndarray:
+        """The teacher keeps where the drift took it: returns the offset for its plan to absorb, then ends."""
+        out = self.offset()
+        self.notice(t_s, "felt")
+        self.state, self.frac = "done", 0.0
+        return out
 
     def update(self, t_s: float, dt: float, force_n: float) -> np.ndarray:
         """Advance one control period (exact OU discretisation); returns the offset to add."""
