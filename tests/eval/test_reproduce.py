@@ -186,13 +186,13 @@ def test_settings_come_from_a_config_file_set_and_flags(tmp_path: Path, capsys: 
 
 
 def test_the_schedule_records_hole_insert_with_its_teacher_errors(tmp_path: Path) -> None:
-    """The record stage passes the schedule's injected teacher errors for hole_insert (and none for box_flip)."""
+    """The record stage passes the schedule's injected teacher error of each task, and only that kind."""
     work = tmp_path / "work"
     argv = ["--tasks", "hole_insert,box_flip", "--episodes", "2", "--stages", "record", "--work", str(work)]
     assert main(argv) == 0
     hole_log = (work / "logs" / "record_hole_insert.log").read_text().splitlines()[0]
     assert "--perturb 0.5 --perturb-kinds touch_off" in hole_log
-    assert "--perturb" not in (work / "logs" / "record_box_flip.log").read_text().splitlines()[0]
+    assert "--perturb-kinds on_top" in (work / "logs" / "record_box_flip.log").read_text().splitlines()[0]
     kinds = {
         d["kind"]
         for ep in json.loads((work / "demos" / "hole_insert" / "summary.json").read_text())
