@@ -34,10 +34,11 @@ Schedules:
            (two sets of 20 seeds); sized for the shared 2-core machine
   full     40 demos, the `default` preset at its 3000 steps (use `--preset paper` for the
            paper's network), 20 trials per method, as the paper; for a GPU
-Both inject one teacher error per task in half the demonstrations (docs/sim.md), so that they
-hold the recovery from a mistake the learned policies make: box_flip `on_top` (the approach runs
-onto the top of the box and arcs back), switch_toggle `overpress` (pressing on after the snap,
-then letting off), hole_insert `touch_off` (the first touch 3-6 mm further off, corrected by feel).
+Both inject one teacher error per task (docs/sim.md), so that the demonstrations hold the
+recovery from a mistake the learned policies make: box_flip `on_top` in half of them (the
+approach runs onto the top of the box and arcs back), switch_toggle `overpress` in all (pressing
+on after the snap, then letting off), hole_insert `touch_off` in half (the first touch 3-6 mm
+further off, corrected by feel).
 Table IV has a row for each diffusion parameterisation (eps, sample, v); the one that is the
 schedule's own (sample for reduced, v for the presets) repeats Ours' setting.
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
@@ -163,8 +164,9 @@ class Schedule:
 
 
 # Each chosen alone on validation seeds 900000-199 against the same schedule without it (results/README.md):
-# box_flip on_top 192/200 vs 181/200, switch_toggle overpress 182/200 vs 167/200, hole_insert touch_off 199/200 vs 192/200
-TEACHER_ERRORS = (("box_flip", 0.5, "on_top"), ("switch_toggle", 0.5, "overpress"), ("hole_insert", 0.5, "touch_off"))
+# box_flip on_top 192/200 vs 181/200, switch_toggle overpress in every demonstration 188/200 (in half 182/200)
+# vs 167/200, hole_insert touch_off 199/200 vs 192/200
+TEACHER_ERRORS = (("box_flip", 0.5, "on_top"), ("switch_toggle", 1.0, "overpress"), ("hole_insert", 0.5, "touch_off"))
 SCHEDULES: dict[str, Schedule] = {
     # the network, observations and sample-prediction are the `reduced` preset's (irdp_model/presets/reduced.yaml),
     # so that the variants (eps, vpred, ...) layer on them; --set overrides would win over a variant
