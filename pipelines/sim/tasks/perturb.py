@@ -141,13 +141,6 @@ class Wobble:
         self.value_m, self.peak_m, self.sum_sq, self.n = 0.0, 0.0, 0.0, 0
         self.peak_force_n, self.t_start_s = 0.0, None
 
-    def settle(self, t_s: float) -> np.ndarray:
-        """The teacher keeps where the drift took it: returns the offset for its plan to absorb, then ends."""
-        out = self.offset()
-        self.notice(t_s, "felt")
-        self.state, self.frac = "done", 0.0
-        return out
-
     def update(self, t_s: float, dt: float, force_n: float) -> np.ndarray:
         """Advance one control period (exact OU discretisation); returns the offset to add."""
         if self.t_start_s is None:
