@@ -61,7 +61,17 @@ from typing import Any
 
 from irdp_data.errors import StageError
 
-__all__ = ["TABLES", "SCHEDULES", "Schedule", "Table", "ReproduceConfig", "methods_for", "render_tables", "main"]
+__all__ = [
+    "TABLES",
+    "SCHEDULES",
+    "Schedule",
+    "Table",
+    "ReproduceConfig",
+    "methods_for",
+    "render_tables",
+    "successes_per_set",
+    "main",
+]
 
 NOT_YET_RUN = "not yet run"
 EVAL_SEED_BASE = 1_000_000  # evaluation seeds; recordings use 0 .. episodes-1
@@ -436,11 +446,18 @@ def _cell(results: dict[str, dict[str, Any]], task: str, method: str | None) -> 
     return cell
 
 
+def successes_per_set(res: dict[str, Any], set_size: int = 20) -> list[int]:
+    """Successes in each consecutive set of `set_size` seeds of an evaluation's trials (the paper counts per 20)."""
+    ok = [bool(t["success"]) for t in sorted(res.get("trials", []), key=lambda t: t["seed"])]
+    return [sum(ok[i : i + set_size]) for i in range(0, len(ok) - set_size + 1, set_size)]
+
+
 def render_tables(results: dict[str, dict[str, Any]]) -> str:
     """Markdown of Tables I-IV; `results[task][method]` holds evaluation summaries (n_success, n_trials).
 
     A cell: successes/trials, in brackets the force-limit failures / time-outs, and on every row but
-    ImplicitRDP's the two-sided Fisher exact p of its comparison with ImplicitRDP's cell.
+    ImplicitRDP's the two-sided Fisher exact p of its comparison with ImplicitRDP's cell. Under Table I,
+    ImplicitRDP's successes per set of 20 seeds.
     """
     lines: list[str] = []
     for t in TABLES:
@@ -454,6 +471,10 @@ def render_tables(results: dict[str, dict[str, Any]]) -> str:
             "Paper (real robot, 20 trials): " + "; ".join(f"{k} " + " / ".join(v) for k, v in t.paper.items()),
             "",
         ]
+        sets = {x: successes_per_set(results[x][OURS]) for x in t.tasks if OURS in results.get(x, {})}
+        if t.key == "I" and any(sets.values()):
+            per_task = [f"{TASK_TITLES[x]} " + " + ".join(f"{n}/20" for n in v) for x, v in sets.items() if v]
+            lines += ["ImplicitRDP (Ours) per set of 20 seeds, in seed order: " + "; ".join(per_task), ""]
     return "\n".join(lines)
 
 

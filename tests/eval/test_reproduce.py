@@ -46,6 +46,19 @@ def test_tables_have_the_papers_layout_and_mark_missing_cells() -> None:
     assert "| ImplicitRDP (Ours) | 7/10 (3 / 0) | — | — |" in md
     assert "| Virtual Target Prediction (Ours) | 7/10 (3 / 0) | — |" in md  # the same run fills every table's own row
     assert "| ImplicitRDP (6D Rotation) | — | — |" in md
+    assert "per set of 20" not in md  # no trials listed: no per-set line
+
+
+def test_table_one_counts_ours_per_set_of_twenty_seeds() -> None:
+    from pipelines.reproduce import successes_per_set
+
+    # seeds out of order; successes on 1000000-19: 18, on 1000020-39: 20
+    trials = [{"seed": 1_000_000 + i, "success": i not in (3, 11)} for i in reversed(range(40))]
+    res = {"n_success": 38, "n_trials": 40, "trials": trials}
+    assert successes_per_set(res) == [18, 20]
+    assert successes_per_set({"trials": trials[:30]}) == [sum(i not in (3, 11) for i in range(10, 30))]
+    md = render_tables({"hole_insert": {"implicitrdp": res}})
+    assert "ImplicitRDP (Ours) per set of 20 seeds, in seed order: Hole Inserting 18/20 + 20/20" in md
 
 
 def test_fisher_p_is_the_two_sided_exact_test() -> None:
