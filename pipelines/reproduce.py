@@ -447,7 +447,10 @@ def _cell(results: dict[str, dict[str, Any]], task: str, method: str | None) -> 
 
 
 def successes_per_set(res: dict[str, Any], set_size: int = 20) -> list[int]:
-    """Successes in each consecutive set of `set_size` seeds of an evaluation's trials (the paper counts per 20)."""
+    """Successes in each consecutive set of `set_size` seeds of an evaluation's trials (the paper counts per 20);
+    a summary read back from results.json carries them as `successes_per_20`."""
+    if set_size == 20 and "successes_per_20" in res:
+        return list(res["successes_per_20"])
     ok = [bool(t["success"]) for t in sorted(res.get("trials", []), key=lambda t: t["seed"])]
     return [sum(ok[i : i + set_size]) for i in range(0, len(ok) - set_size + 1, set_size)]
 
@@ -601,6 +604,7 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
                 )
                 if k in r
             }
+            | ({"successes_per_20": successes_per_set(r)} if successes_per_set(r) else {})
             for m, r in by.items()
         }
         for task, by in results.items()
@@ -612,7 +616,7 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
         f"- command: `{meta['command']}`",
         f"- git revision: {meta['git_revision']}",
         f"- schedule: **{meta['schedule']}** ({meta['schedule_detail']})",
-        f"- finished: {meta['finished_utc']}; wall time summed over all (resumed) invocations: "
+        f"- finished: {meta['finished_utc']}; stage time summed over all (resumed or parallel) invocations: "
         f"{meta['stage_wall_s'] / 60:.1f} min (per stage in results.json, `stage_wall_s_by_key`)",
         "- cells: successes / trials on held-out seeds (force-limit failures / time-outs), p: two-sided Fisher "
         "exact test against ImplicitRDP's cell; '—' = not run in this schedule.",

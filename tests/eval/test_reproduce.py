@@ -59,6 +59,7 @@ def test_table_one_counts_ours_per_set_of_twenty_seeds() -> None:
     assert successes_per_set({"trials": trials[:30]}) == [sum(i not in (3, 11) for i in range(10, 30))]
     md = render_tables({"hole_insert": {"implicitrdp": res}})
     assert "ImplicitRDP (Ours) per set of 20 seeds, in seed order: Hole Inserting 18/20 + 20/20" in md
+    assert successes_per_set({"successes_per_20": [17, 19]}) == [17, 19]  # as results.json keeps them
 
 
 def test_fisher_p_is_the_two_sided_exact_test() -> None:
