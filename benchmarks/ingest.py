@@ -13,9 +13,10 @@ with RecordingWriter as bare MCAP. For each one, `--repeat` rounds, each round r
   base 320    with --baseline SRC: `python -m irdp_data.cli ingest REC --image-size 320x240` of
               the source tree SRC (e.g. `git worktree add /tmp/irdp-main main`), the same way;
   ingest 320  `irdp-data ingest REC --image-size 320x240` of this tree as a subprocess (wall,
-              CPU = user + sys of the process and its threads, peak RSS);
-  scaled 320  ingest 320 with the opt-in --jpeg-scaled-decode (JPEGs decoded at 1/2 size by
-              libjpeg: other pixels, see docs/ingest.md);
+              CPU = user + sys of the process and its threads, peak RSS); the JPEGs decoded at
+              1/2 size by libjpeg (the default for a new dataset since issue #17 part 3);
+  full dec 320  ingest 320 with --no-jpeg-scaled-decode (every JPEG decoded in full, then area-
+              resized: the default before, other pixels, see docs/ingest.md);
   base full / full   the same at the recorded size (what the floor decodes);
   per msg     with --per-message: ingest 320 with the bulk parsing off (IRDP_BULK_PARSE=0).
 Interleaving the variants round by round spreads other jobs' load evenly over them; the tables
@@ -171,7 +172,7 @@ def bench_recording(rec: Path, meta: dict, args: argparse.Namespace) -> dict:
     variants: list[tuple[str, dict]] = [("ingest 320", {})]
     if args.baseline is not None:
         variants.insert(0, ("base 320", {"src": args.baseline}))
-    variants.append(("scaled 320", {"flags": ("--jpeg-scaled-decode",)}))
+    variants.append(("full dec 320", {"flags": ("--no-jpeg-scaled-decode",)}))
     if args.per_message:
         variants.append(("per msg", {"bulk": False}))
     variants.append(("full", {"image_size": None}))
@@ -251,10 +252,15 @@ def _print_tables(results: list, args: argparse.Namespace) -> None:
     if args.baseline is not None:
         print(f"\nthis tree against the baseline {args.baseline} (median CPU s, median wall s):")
         for minutes, _, runs, _, _ in results:
-            for size in ("320", "full"):
-                base, new = runs[f"base {size}"], runs["ingest 320" if size == "320" else "full"]
+            # the second line: the same pixels as the baseline's default (every JPEG decoded in full)
+            for size, base_key, new_key in (
+                ("320", "base 320", "ingest 320"),
+                ("320 full dec", "base 320", "full dec 320"),
+                ("full", "base full", "full"),
+            ):
+                base, new = runs[base_key], runs[new_key]
                 print(
-                    f"  {minutes:g} min {size:>4}: CPU {_median(base, 2):.2f} -> {_median(new, 2):.2f} s "
+                    f"  {minutes:g} min {size:>12}: CPU {_median(base, 2):.2f} -> {_median(new, 2):.2f} s "
                     f"({_median(new, 2) / _median(base, 2) - 1:+.0%}), wall {_median(base, 0):.2f} -> "
                     f"{_median(new, 0):.2f} s ({_median(new, 0) / _median(base, 0) - 1:+.0%})"
                 )
@@ -264,8 +270,8 @@ def _print_tables(results: list, args: argparse.Namespace) -> None:
     worst_cpu = max(_median(r[2]["full"], 2) / _median(r[2]["floor"], 2) for r in results)
     print("\ntargets:")
     print(f"  320x240 ingest >= 40x real time: slowest {slowest:.1f}x: {_verdict(slowest >= 40, load)}")
-    scaled = min(r[1]["duration_s"] / _median(r[2]["scaled 320"], 0) for r in results)
-    print(f"    (opt-in --jpeg-scaled-decode: slowest {scaled:.1f}x: {_verdict(scaled >= 40, load)})")
+    unscaled = min(r[1]["duration_s"] / _median(r[2]["full dec 320"], 0) for r in results)
+    print(f"    (--no-jpeg-scaled-decode: slowest {unscaled:.1f}x: {_verdict(unscaled >= 40, load)})")
     print(
         f"  full-size ingest <= 1.3x the floor: worst {worst:.2f}x (CPU {worst_cpu:.2f}x): "
         f"{_verdict(worst <= 1.3, load)}"

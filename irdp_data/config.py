@@ -28,14 +28,11 @@ import inspect
 import io
 import json
 import tokenize
-import tomllib
 import types
 import typing
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
-
-import yaml
 
 from irdp_data.errors import ConfigError
 
@@ -61,6 +58,10 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
+    import tomllib  # here, with PyYAML: ~15 ms of imports that a run without a config file skips
+
+    import yaml
+
     text = path.read_text()
     try:
         data = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
@@ -138,6 +139,8 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 
 def config_yaml(cfg: Any) -> str:
     """The whole (nested) dataclass config as YAML, fields in declaration order: a valid config file."""
+    import yaml
+
     return yaml.safe_dump(config_to_dict(cfg), sort_keys=False)
 
 
@@ -159,6 +162,8 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 def set_overrides(items: Sequence[str]) -> dict[str, Any]:
     """`--set` items "section.key=value" (or "key=value"; values in YAML syntax) -> nested dict."""
     out: dict[str, Any] = {}
+    if items:
+        import yaml
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key or "" in key.split("."):

@@ -458,7 +458,7 @@ def _check_mergeable(a: Any, b: Any) -> None:
     if scaled_a != scaled_b:
         raise DatasetError(
             f"{b.path}: jpeg_scaled_decode {scaled_b}, {a.path} has {scaled_a}; "
-            "ingest both with or both without --jpeg-scaled-decode"
+            "ingest both with --jpeg-scaled-decode or both with --no-jpeg-scaled-decode"
         )
     if (a.attrs.get("stiffness_params") or {}) != (b.attrs.get("stiffness_params") or {}):
         raise DatasetError(

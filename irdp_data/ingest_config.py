@@ -7,13 +7,15 @@ resolved configuration is stored in the dataset's attributes.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 from irdp_data.compliance import StiffnessParams
 from irdp_data.errors import ConfigError
 
-__all__ = ["IngestConfig", "DATA_FIELDS", "parse_image_size"]
+__all__ = ["IngestConfig", "DATA_FIELDS", "parse_image_size", "stored_scaled_decode", "with_scaled_decode"]
 
 
 @dataclass(frozen=True)
@@ -33,9 +35,10 @@ class IngestConfig:
     wrench_offset_s: float = 0.0  # added to wrench header stamps
     pose_offset_s: float = 0.0  # added to pose header stamps
     image_size: tuple[int, int] | None = None  # stored (width, height); None keeps the camera's size
-    # Opt-in: JPEGs at least twice image_size decoded at 1/2, 1/4 or 1/8 size by libjpeg, then
-    # area-resized (faster; pixels differ slightly from the default full decode + area resize).
-    jpeg_scaled_decode: bool = False
+    # JPEGs at least twice the stored size decoded at 1/2, 1/4 or 1/8 size by libjpeg, then
+    # area-resized (cheaper; pixels differ slightly from a full decode + area resize). None: as
+    # the dataset was ingested; on for a new dataset (a dataset from before this key: off).
+    jpeg_scaled_decode: bool | None = None
     wrench_sign: Literal[1, -1] = (
         1  # -1 for sensors reporting the force the robot applies (stored: the force on the TCP)
     )
@@ -95,6 +98,20 @@ class IngestConfig:
 
 # Keys that change what is stored: every episode of a dataset must agree on them.
 DATA_FIELDS = ("rate_hz", "no_camera", "image_size", "stiffness", "jpeg_scaled_decode")
+
+
+def stored_scaled_decode(stored: Mapping[str, Any] | None) -> bool:
+    """The JPEG decoding a dataset's stored ingest configuration says: a new dataset (None) gets
+    the scaled decoding, a dataset from before the key was decoded in full."""
+    return True if stored is None else bool(stored.get("jpeg_scaled_decode", False))
+
+
+def with_scaled_decode(cfg: IngestConfig, stored: Mapping[str, Any] | None) -> IngestConfig:
+    """`cfg` with jpeg_scaled_decode decided: the user's choice if any, else the dataset's
+    (`stored`: its ingest configuration, None for a new dataset; `stored_scaled_decode`)."""
+    if cfg.jpeg_scaled_decode is not None:
+        return cfg
+    return dataclasses.replace(cfg, jpeg_scaled_decode=stored_scaled_decode(stored))
 
 
 def parse_image_size(text: str, min_side: int = 1, max_side: int | None = None) -> tuple[int, int]:

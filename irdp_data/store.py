@@ -23,7 +23,8 @@ undoes a committed episode. Readers take no lock: they trust `attrs["n_episodes"
 the rows of the first `n_episodes` episodes, so they never see a half-written one.
 
 A dataset that does not exist yet is built in a temporary folder beside the target and renamed
-into place at its first commit, so a crash during the first episode leaves nothing behind.
+into place at its first commit, so a crash during the first episode leaves nothing behind (and
+its frame chunk files, which no reader can see there, are written in place, not to temp + rename).
 
 zarr (~0.2 s of imports) is loaded when a dataset is first opened, not with this module. A new
 dataset's writer holds its root attributes in memory until rows are written, and the ingest has
@@ -155,11 +156,13 @@ def _frames_writable(arr: Any, root: Path) -> bool:
     )
 
 
-def _write_frames(arr: Any, root: Path, row0: int, pieces: list[np.ndarray]) -> None:
+def _write_frames(arr: Any, root: Path, row0: int, pieces: list[np.ndarray], atomic: bool = True) -> None:
     """Write whole one-frame chunks as zarr would (blosc lz4 of the raw bytes, write-to-temp +
     rename), without zarr's per-chunk asyncio round trips (~1 ms of GIL time per frame, as much
     as decoding the JPEG). tests/data/test_ingest_fast.py checks the bytes match zarr's.
-    `pieces`: the rows in parts of (n, H, W, 3), written in turn (no concatenation)."""
+    `pieces`: the rows in parts of (n, H, W, 3), written in turn (no concatenation). Not
+    `atomic`: written in place, for a new dataset's private folder, which nobody reads before
+    its first commit and a crash leaves for removal whole (~25 % of the files' CPU)."""
     from numcodecs import Blosc
 
     codec = Blosc(cname="lz4", clevel=5, shuffle=Blosc.NOSHUFFLE, blocksize=0)
@@ -175,8 +178,12 @@ def _write_frames(arr: Any, root: Path, row0: int, pieces: list[np.ndarray]) -> 
             if path.parent not in made:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 made.add(path.parent)
+            data = codec.encode(np.ascontiguousarray(frame))
+            if not atomic:
+                path.write_bytes(data)
+                continue
             tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
-            tmp.write_bytes(codec.encode(np.ascontiguousarray(frame)))
+            tmp.write_bytes(data)
             os.replace(tmp, path)
 
 
@@ -191,13 +198,13 @@ class _FrameFiles:
         self._pool: Any = None
         self._pending: list[Any] = []
 
-    def submit(self, arr: Any, root: Path, row0: int, pieces: list[np.ndarray]) -> None:
+    def submit(self, arr: Any, root: Path, row0: int, pieces: list[np.ndarray], atomic: bool = True) -> None:
         self.wait()  # the previous slab first: one in flight
         if self._pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="irdp-frame-files")
-        self._pending.append(self._pool.submit(_write_frames, arr, root, row0, pieces))
+        self._pending.append(self._pool.submit(_write_frames, arr, root, row0, pieces, atomic))
 
     def wait(self, raise_errors: bool = True) -> None:
         pending, self._pending = self._pending, []
@@ -622,7 +629,7 @@ class DatasetWriter:
             arr.resize((r0 + n,) + arr.shape[1:])
             parts = [part.astype(arr.dtype, copy=False) for part in parts]
             if _frames_writable(arr, self.path):
-                self._frame_files.submit(arr, self.path, r0, parts)
+                self._frame_files.submit(arr, self.path, r0, parts, atomic=self.path == self.target)
                 continue
             value = parts[0] if len(parts) == 1 else np.concatenate(parts)
             # write_empty_chunks: skip zarr's per-chunk "all fill value?" test (a full-size compare

@@ -213,6 +213,7 @@ def _dataset_config(cfg: LerobotImportConfig, fps: float) -> dict[str, Any]:
             wrench_sign=cfg.wrench_sign,
             wrench_frame=cfg.wrench_frame,
             stiffness=cfg.stiffness,
+            jpeg_scaled_decode=False,  # no JPEGs here; a later ingest into it decodes them in full, as before
         )
     )
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
 import shutil
 import sys
@@ -18,7 +19,7 @@ from irdp_data.errors import ConfigError, IrdpError
 from irdp_data.ingest.pipeline import check_dataset_config, digest_started, ingest_file, source_changed
 from irdp_data.ingest.report import IngestReport
 from irdp_data.ingest.streams import source_digest
-from irdp_data.ingest_config import IngestConfig
+from irdp_data.ingest_config import IngestConfig, with_scaled_decode
 
 __all__ = ["ingest_files"]
 
@@ -36,8 +37,7 @@ def ingest_files(
     and the batch carries on. With `ray` ("local" or a cluster address) the files are Ray tasks
     instead (ray_batch.py), committed here in input order.
     """
-    resolved = config_to_dict(cfg)
-    root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
+    cfg, root = batch_config(cfg, out)
     reports: list[IngestReport] = []
     done = _Tally(cfg.skip_bad, reports).add
     if ray is not None:
@@ -55,6 +55,26 @@ def ingest_files(
     else:
         _ingest_in_workers(paths, out, cfg, root, done)
     return reports
+
+
+def batch_config(cfg: IngestConfig, out: str | Path) -> tuple[IngestConfig, dict[str, Any]]:
+    """The batch's configuration, decided once for every worker (a worker's stage is a new
+    dataset, no guide to how `out` decodes: `with_scaled_decode`), and the root attributes a
+    new `out` starts with."""
+    cfg = with_scaled_decode(cfg, _stored_config(Path(out)))
+    resolved = config_to_dict(cfg)
+    return cfg, {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
+
+
+def _stored_config(out: Path) -> dict[str, Any] | None:
+    """The ingest configuration `out` stores (its root zarr.json), None when it is not a dataset yet."""
+    meta = out / "zarr.json"
+    if not meta.is_file():
+        return None
+    try:
+        return json.loads(meta.read_text()).get("attributes", {}).get("ingest_config")
+    except ValueError:
+        return None  # not a dataset of ours: the writer refuses it with its own line
 
 
 class _Tally:

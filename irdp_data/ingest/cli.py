@@ -106,8 +106,17 @@ def _add_values(p: argparse.ArgumentParser) -> None:
         default=None,
         help="when the stored size (--image-size, or the dataset's) is at most half the camera's: "
         "decode JPEGs at 1/2, 1/4 or 1/8 size in the decoder, then area-resize (1.3-3.5x cheaper "
-        "decoding; pixels differ from the default by under a grey level on average, docs/ingest.md); "
-        "every episode of a dataset must agree (default: off)",
+        "decoding; pixels differ from a full decode + resize by under a grey level on average, "
+        "docs/ingest.md). Every episode of a dataset must agree (default: as the dataset was "
+        "ingested; on for a new dataset, off for one from before this option)",
+    )
+    g.add_argument(
+        "--no-jpeg-scaled-decode",
+        dest="jpeg_scaled_decode",
+        action="store_false",
+        default=None,
+        help="decode every JPEG in full, then area-resize (the pixels of datasets ingested before "
+        "the scaled decoding was the default)",
     )
     g.add_argument(
         "--wrench-sign",

@@ -25,7 +25,7 @@ from irdp_data.ingest.report import IngestReport, announce_repairs, check_stream
 from irdp_data.ingest.rows import RowWriter
 from irdp_data.ingest.streams import StreamChoice, select_streams, source_digest, source_size
 from irdp_data.ingest.tf_chain import TfChain
-from irdp_data.ingest_config import DATA_FIELDS, IngestConfig
+from irdp_data.ingest_config import DATA_FIELDS, IngestConfig, with_scaled_decode
 from irdp_data.sync import GridSync, StampRefusal
 
 if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is ingested, not by `--help`
@@ -54,12 +54,11 @@ def ingest_file(
     raises an IrdpError for bad input, after the store has rolled the episode back. Frames are
     stored at cfg.image_size, `image_size_wh` (a stage's target) or the dataset's size if any;
     `window_ns` (log times, inclusive) ingests only that stretch of the recording (a segment)."""
-    from tqdm import tqdm
-
     t_start = time.perf_counter()
+    cfg = with_scaled_decode(cfg, writer.attrs.get("ingest_config"))  # the dataset's decoding, unless told
     path = Path(path)
     file = str(path)
-    notes = _Notes(file, log or (lambda text: tqdm.write(text, file=sys.stderr)))
+    notes = _Notes(file, log or _say(progress))
     if not path.exists():
         raise MissingStreamError("no such file or directory", file=file)
     size = source_size(path)
@@ -99,7 +98,7 @@ def _fill_episode(
     ep: EpisodeWriter,
     cfg: IngestConfig,
     notes: _Notes,
-    bar: tqdm,
+    bar: tqdm | _NoBar,
     digest: Callable[[], tuple[str, int]],
     window_ns: tuple[int, int] | None,
 ) -> dict[str, Any]:
@@ -123,12 +122,13 @@ def _fill_episode(
 
 def check_dataset_config(writer: DatasetWriter, cfg: IngestConfig) -> None:
     """Every episode of a dataset shares the settings that change what is stored."""
-    resolved = config_to_dict(cfg)
     stored = writer.attrs.get("ingest_config")
+    resolved = config_to_dict(with_scaled_decode(cfg, stored))
     if stored is None:
         writer.set_root_attrs(ingest_config=resolved, stiffness_params=resolved["stiffness"])
         return
-    defaults = config_to_dict(IngestConfig())  # a key the dataset lacks predates it: it had the default
+    # a key the dataset lacks predates it: it had the default (the scaled decoding: off)
+    defaults = {**config_to_dict(IngestConfig()), "jpeg_scaled_decode": False}
     for key in DATA_FIELDS:
         was = stored.get(key, defaults[key])
         if was != resolved[key]:
@@ -187,7 +187,9 @@ class _FileStreams:
         decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic, cfg.jpeg_scaled_decode) if camera else None
         return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame), size_wh)
 
-    def feed(self, rec: Recording, ep: EpisodeWriter, bar: tqdm, window_ns: tuple[int, int] | None = None) -> None:
+    def feed(
+        self, rec: Recording, ep: EpisodeWriter, bar: tqdm | _NoBar, window_ns: tuple[int, int] | None = None
+    ) -> None:
         """Every message of the chosen connections through the grid into `ep`; a stamp sequence
         the cleaners cannot repair is a TimestampError naming the topic it was on. With
         `window_ns`, the streams' messages logged outside it are left out (static TF is kept)."""
@@ -342,8 +344,32 @@ def _provenance(
     }
 
 
-def _progress_bar(rec: Recording, path: Path, progress: bool, position: int) -> tqdm:
+def _say(progress: bool) -> Callable[[str], None]:
+    """How warnings reach the user: above the progress bars (tqdm.write), or printed when there
+    are none (tqdm, with the multiprocessing lock it makes, ~30 ms of imports, is not loaded)."""
+    if not progress:
+        return lambda text: print(text, file=sys.stderr, flush=True)
+    from tqdm import tqdm
+
+    return lambda text: tqdm.write(text, file=sys.stderr)
+
+
+class _NoBar:
+    """What the ingest asks of a progress bar, when none is shown."""
+
+    n = 0.0
+
+    def update(self, n: float) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress_bar(rec: Recording, path: Path, progress: bool, position: int) -> tqdm | _NoBar:
     """Seconds of the recording fed so far."""
+    if not progress:
+        return _NoBar()
     from tqdm import tqdm
 
     duration_s = max((rec.end_ns - rec.start_ns) * 1e-9, 0.0)
@@ -351,7 +377,6 @@ def _progress_bar(rec: Recording, path: Path, progress: bool, position: int) -> 
         total=round(duration_s, 1),
         unit="s",
         desc=path.name[:30],
-        disable=not progress,
         leave=False,
         position=position,
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s",

@@ -140,15 +140,16 @@ def test_merge_refuses_other_stiffness_and_resizes_frames(base: Path, tmp_path: 
 
 
 def test_merge_refuses_frames_decoded_another_way(base: Path, tmp_path: Path, capsys) -> None:
-    other = tmp_path / "scaled.zarr"
+    other = tmp_path / "full.zarr"  # `base` was ingested with the default, the scaled decoding
     rec = tmp_path / "big.mcap"
     write_recording(rec, duration_s=1.5, pose_hz=50.0, wrench_hz=200.0, image_wh=(64, 48))
     ingest = ["ingest", str(rec), "--out", str(other), "--no-progress", "--image-size", "32x24"]
-    assert main([*ingest, "--jpeg-scaled-decode"]) == 0
+    assert main([*ingest, "--no-jpeg-scaled-decode"]) == 0
+    assert open_dataset(base).attrs["ingest_config"]["jpeg_scaled_decode"] is True
     before = content(base)
     assert main(["merge", str(base), str(other), "--out", str(tmp_path / "m.zarr")]) != 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "jpeg_scaled_decode True" in err[0] and "--jpeg-scaled-decode" in err[0]
+    assert len(err) == 1 and "jpeg_scaled_decode False" in err[0] and "--no-jpeg-scaled-decode" in err[0]
     assert not (tmp_path / "m.zarr").exists() and content(base) == before
 
 

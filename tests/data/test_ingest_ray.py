@@ -22,7 +22,7 @@ from recording_factory import write_recording
 
 from irdp_data.cli import run_cli
 from irdp_data.errors import IrdpError
-from irdp_data.ingest.batch import _stage_worker, _Tally
+from irdp_data.ingest.batch import _stage_worker, _Tally, batch_config
 from irdp_data.ingest.ray_batch import commit_in_order
 from irdp_data.ingest_config import IngestConfig
 from irdp_data.store import open_dataset
@@ -73,10 +73,7 @@ def serial(recordings, tmp_path_factory) -> Path:
 
 def _ordered_commit(paths: list[Path], out: Path, cfg: IngestConfig, window: int) -> list:
     """commit_in_order fed by a real process pool: the driver side of --ray, without Ray."""
-    from irdp_data.config import config_to_dict
-
-    resolved = config_to_dict(cfg)
-    root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
+    cfg, root = batch_config(cfg, out)
     reports: list = []
     with ProcessPoolExecutor(max_workers=2) as pool:
         commit_in_order(

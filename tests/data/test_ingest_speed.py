@@ -5,10 +5,11 @@
   the good ones before it;
 - `irdp-data ingest` imports only its own subcommand; the first input's sha256 hashed early
   is the one stored;
-- opt-in scaled JPEG decoding (`--jpeg-scaled-decode`): the size read from the JPEG header,
-  the scale chosen, pixels within a few grey levels of the default on textured frames, every
-  other array equal, stored in the dataset's config, refused when a dataset disagrees, and
-  replayed live bit for bit.
+- scaled JPEG decoding (the default for a new dataset, `--no-jpeg-scaled-decode` off): the
+  size read from the JPEG header, the scale chosen, pixels within a few grey levels of a full
+  decode + resize on textured frames, every other array equal, stored in the dataset's config,
+  followed by later ingests (also by --jobs workers), refused when asked against the dataset,
+  off for a dataset from before the option, and replayed live bit for bit.
 """
 
 from __future__ import annotations
@@ -177,7 +178,7 @@ def test_scaled_decode_stays_within_a_few_grey_levels() -> None:
         fast = decode_compressed("jpeg", jpeg, target, scaled=True)
         assert fast.shape == exact.shape == (target[1], target[0], 3) and fast.dtype == np.uint8
         assert np.array_equal(fast, decode_compressed("jpeg", jpeg, target, scaled=True))  # deterministic
-        assert not np.array_equal(fast, exact)  # a different (DCT-domain) downscale: hence opt-in
+        assert not np.array_equal(fast, exact)  # a different (DCT-domain) downscale: a setting of its own
         diffs.append(np.abs(fast.astype(int) - exact.astype(int)))
     assert max(d.mean() for d in diffs) < 1.5 and max(d.max() for d in diffs) <= 32
     # no smaller decode possible: the default's pixels exactly; and PNG is never scaled
@@ -189,15 +190,16 @@ def test_scaled_decode_stays_within_a_few_grey_levels() -> None:
     assert np.array_equal(decode_compressed("png", png, (32, 24), scaled=True), decode_compressed("png", png, (32, 24)))
 
 
-def test_scaled_ingest_is_opt_in_stored_and_replayed(tmp_path: Path) -> None:
+def test_scaled_decoding_is_the_default_stored_and_replayed(tmp_path: Path) -> None:
     rec = _recording(tmp_path / "big.mcap", 1.5, wh=(640, 480), quality=90)
     flags = ["--no-progress", "--image-size", "160x120"]
     exact, fast = tmp_path / "exact.zarr", tmp_path / "fast.zarr"
-    assert main(["ingest", str(rec), "--out", str(exact), *flags]) == 0
-    assert main(["ingest", str(rec), "--out", str(fast), *flags, "--jpeg-scaled-decode"]) == 0
+    assert main(["ingest", str(rec), "--out", str(fast), *flags]) == 0  # a new dataset: scaled
+    assert main(["ingest", str(rec), "--out", str(exact), *flags, "--no-jpeg-scaled-decode"]) == 0
     a, b = open_dataset(exact), open_dataset(fast)
     assert a.attrs["ingest_config"]["jpeg_scaled_decode"] is False
     assert b.attrs["ingest_config"]["jpeg_scaled_decode"] is True
+    assert b.episode_info(0)["ingest_config"]["jpeg_scaled_decode"] is True
     for key in a.keys:
         x, y = np.asarray(a.arrays[key][:]), np.asarray(b.arrays[key][:])
         if key == "camera0_rgb":
@@ -205,26 +207,64 @@ def test_scaled_ingest_is_opt_in_stored_and_replayed(tmp_path: Path) -> None:
             assert 0 < np.abs(x.astype(int) - y.astype(int)).mean() < 1.5
         else:
             assert np.array_equal(x, y), key
-    # a dataset's episodes agree: the other decoding is refused, the dataset left as it was
+    frames = [decode_compressed("jpeg", m.msg.data, (160, 120)) for m in _camera_messages(rec)]
+    first = np.asarray(a.arrays["camera0_rgb"][0])
+    assert any(np.array_equal(first, f) for f in frames)  # --no-jpeg-scaled-decode: a full decode + resize
+    # a dataset's episodes agree: the other decoding, asked for, is refused, the dataset left as it was
+    other = _recording(tmp_path / "other.mcap", 1.0, (640, 480))
     with pytest.raises(DatasetError, match="jpeg_scaled_decode"):
-        main_raises(["ingest", str(_recording(tmp_path / "other.mcap", 1.0, (640, 480))), "--out", str(fast), *flags])
-    assert open_dataset(fast).n_episodes == 1
+        main_raises(["ingest", str(other), "--out", str(fast), *flags, "--no-jpeg-scaled-decode"])
+    with pytest.raises(DatasetError, match="jpeg_scaled_decode"):
+        main_raises(["ingest", str(other), "--out", str(exact), *flags, "--jpeg-scaled-decode"])
+    assert open_dataset(fast).n_episodes == open_dataset(exact).n_episodes == 1
+    # not told: an ingest into an existing dataset decodes as it did
+    assert main(["ingest", str(other), "--out", str(exact), *flags]) == 0
+    alone = tmp_path / "alone.zarr"
+    assert main(["ingest", str(other), "--out", str(alone), *flags, "--no-jpeg-scaled-decode"]) == 0
+    a = open_dataset(exact)
+    assert a.n_episodes == 2 and a.episode_info(1)["ingest_config"]["jpeg_scaled_decode"] is False
+    assert np.array_equal(a.episode(1)["camera0_rgb"], open_dataset(alone).episode(0)["camera0_rgb"])
     # live observations decode as the dataset says: replay equals the stored rows bit for bit
-    rows = tmp_path / "rows.npz"
-    assert main(["replay", str(rec), "--dataset", str(fast), "--rows-out", str(rows)]) == 0
-    assert np.array_equal(np.load(rows)["camera0_rgb"], np.asarray(b.arrays["camera0_rgb"][:]))
+    for dataset, stored in ((fast, b.arrays["camera0_rgb"][:]), (exact, a.episode(0)["camera0_rgb"])):
+        rows = tmp_path / "rows.npz"
+        assert main(["replay", str(rec), "--dataset", str(dataset), "--rows-out", str(rows)]) == 0
+        assert np.array_equal(np.load(rows)["camera0_rgb"], np.asarray(stored))
+
+
+def test_parallel_workers_decode_as_the_target_dataset(tmp_path: Path) -> None:
+    """--jobs stages are new datasets: they decode as the target says, not as a new one would."""
+    recs = [_recording(tmp_path / f"r{i}.mcap", 0.6 + 0.1 * i, (640, 480)) for i in range(3)]
+    flags = ["--no-progress", "--image-size", "160x120"]
+    out, alone = tmp_path / "d.zarr", tmp_path / "alone.zarr"
+    assert main(["ingest", str(recs[0]), "--out", str(out), *flags, "--no-jpeg-scaled-decode"]) == 0
+    assert main(["ingest", str(recs[1]), str(recs[2]), "--out", str(out), *flags, "-j", "2"]) == 0
+    assert main(["ingest", *map(str, recs), "--out", str(alone), *flags, "--no-jpeg-scaled-decode"]) == 0
+    d, ref = open_dataset(out), open_dataset(alone)
+    assert d.n_episodes == 3 and all(
+        d.episode_info(i)["ingest_config"]["jpeg_scaled_decode"] is False for i in range(3)
+    )
+    assert np.array_equal(np.asarray(d.arrays["camera0_rgb"][:]), np.asarray(ref.arrays["camera0_rgb"][:]))
+
+
+def _camera_messages(path: Path) -> list:
+    with open_recording(path) as rec:
+        return list(rec.messages([CAMERA]))
 
 
 def test_a_dataset_from_before_the_option_counts_as_unscaled(tmp_path: Path) -> None:
-    from irdp_data.ingest_config import IngestConfig
+    from irdp_data.ingest_config import IngestConfig, with_scaled_decode
     from irdp_data.store import DatasetWriter
 
     with DatasetWriter(tmp_path / "old.zarr") as w:
         stored = {k: v for k, v in pipeline.config_to_dict(IngestConfig()).items() if k != "jpeg_scaled_decode"}
         w.set_root_attrs(ingest_config=stored)
-        pipeline.check_dataset_config(w, IngestConfig())  # the default agrees with it
+        assert with_scaled_decode(IngestConfig(), stored).jpeg_scaled_decode is False
+        pipeline.check_dataset_config(w, IngestConfig())  # the default follows it
+        pipeline.check_dataset_config(w, IngestConfig(jpeg_scaled_decode=False))
         with pytest.raises(DatasetError, match="jpeg_scaled_decode=False, got jpeg_scaled_decode=True"):
             pipeline.check_dataset_config(w, IngestConfig(jpeg_scaled_decode=True))
+    assert with_scaled_decode(IngestConfig(), None).jpeg_scaled_decode is True  # a new dataset
+    assert with_scaled_decode(IngestConfig(jpeg_scaled_decode=False), None).jpeg_scaled_decode is False
 
 
 def main_raises(argv: list[str]) -> None:
