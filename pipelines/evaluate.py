@@ -19,8 +19,9 @@ models run with consistent inference (paper Alg. 1), the others (DP, variants wi
 receding-horizon execution; both refresh the slow loop every --exec-horizon steps (paper: 6).
 
 The policy sees what the ingest would have stored: the frame rendered at the recording's camera
-size, JPEG-compressed as the recorder does, resized with `irdp_data.images.resize_rgb` to the
-dataset's image size; the wrench at the 10 Hz instants as the ingest samples it (optionally its
+size, JPEG-compressed as the recorder does, decoded and resized to the dataset's image size as
+the ingest does (`irdp_data.images.decode_compressed`, scaled or not as the dataset's
+`jpeg_scaled_decode` says); the wrench at the 10 Hz instants as the ingest samples it (optionally its
 causal mean). --data reads these settings (and the recorded seeds, which must not overlap the
 evaluation's, and the adaptive-stiffness parameters the --rerun recording's k_adp and virtual
 target are computed with) from the training dataset; without it the recorder's and the ingest's
@@ -130,10 +131,18 @@ class ObservationAdapter:
     """Sim observations -> 10 Hz `ObsRow`s in the dataset's conventions (see the module docstring)."""
 
     def __init__(
-        self, wrench_key: str, image_size: tuple[int, int] | None, jpeg_quality: int, wrench_mean_s: float
+        self,
+        wrench_key: str,
+        image_size: tuple[int, int] | None,
+        jpeg_quality: int,
+        wrench_mean_s: float,
+        scaled_decode: bool = True,
     ) -> None:
+        """`scaled_decode`: the JPEG decoded as the training dataset's ingest decoded it (its
+        `jpeg_scaled_decode`; a new dataset's default: scaled)."""
         self.wrench_key, self.image_size = wrench_key, image_size
         self.jpeg_quality, self.window_ns = jpeg_quality, int(round(wrench_mean_s * 1e9))
+        self.scaled_decode = scaled_decode
         self._t = np.zeros(0, np.int64)
         self._w = np.zeros((0, 6))
         self.last_wrench_tcp = np.zeros(6)  # TCP-frame wrench of the newest row (for plots)
@@ -142,10 +151,11 @@ class ObservationAdapter:
         self._t, self._w = np.zeros(0, np.int64), np.zeros((0, 6))
 
     def image(self, rgb: np.ndarray) -> np.ndarray:
-        from irdp_data.images import decode_jpeg_or_png, encode_image, resize_rgb
+        from irdp_data.images import decode_compressed, encode_image, resize_rgb
 
-        if self.jpeg_quality:
-            rgb = decode_jpeg_or_png(encode_image(rgb, "jpeg", self.jpeg_quality))
+        if self.jpeg_quality:  # decoded and resized by the ingest's own function
+            jpeg = encode_image(rgb, "jpeg", self.jpeg_quality)
+            return decode_compressed("jpeg", jpeg, self.image_size, scaled=self.scaled_decode)
         return resize_rgb(rgb, self.image_size) if self.image_size else rgb
 
     def wrench_tcp(self, obs: Any) -> np.ndarray:
@@ -436,6 +446,7 @@ def _dataset_settings(data: Path) -> dict[str, Any]:
     eps = ds.attrs.get("episodes", [])
     ingest = ds.attrs.get("ingest_config", {})
     out["wrench_mean_s"] = float(ingest.get("wrench_mean_s", 0.0) or 0.0)
+    out["jpeg_scaled_decode"] = bool(ingest.get("jpeg_scaled_decode", False))  # absent: from before the key, off
     out["camera_size"] = None if ingest.get("image_size") else out.get("image_size")
     out["seeds"] = {seed for seed in map(_recorded_seed, eps) if seed is not None}
     return out
@@ -551,7 +562,8 @@ def evaluate(
     wrench_mean_s = settings.get("wrench_mean_s", cfg.wrench_mean_s) if data is not None else cfg.wrench_mean_s
     mode = facts["mode"]
     env = make_env(cfg.task, seed=cfg.seeds[0], image_size=camera)
-    adapter = ObservationAdapter(facts["wrench_key"], image_size, cfg.jpeg_quality, wrench_mean_s)
+    scaled = settings.get("jpeg_scaled_decode", True)  # without --data: what an ingest now does by default
+    adapter = ObservationAdapter(facts["wrench_key"], image_size, cfg.jpeg_quality, wrench_mean_s, scaled)
     method = cfg.method or facts["variant"]
     limit = getattr(env.task, "force_limit_n", None)
     if cfg.max_seconds is not None:  # the env reads the limit from its task object at every step

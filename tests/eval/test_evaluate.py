@@ -17,20 +17,26 @@ from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
 from viewer.rrd import read_rrd
 
 
-@pytest.mark.parametrize(("wrench_key", "wrench_mean_s"), [("wrench_tcp", 0.0), ("wrench_world", 0.02)])
-def test_policy_inputs_equal_what_the_ingest_stored(tmp_path: Path, wrench_key: str, wrench_mean_s: float) -> None:
-    """Replay the scripted teacher of a recorded seed: the adapter's rows equal the dataset's rows."""
+@pytest.mark.parametrize(
+    ("wrench_key", "wrench_mean_s", "scaled"),
+    [("wrench_tcp", 0.0, None), ("wrench_world", 0.02, None), ("wrench_tcp", 0.0, False)],
+)
+def test_policy_inputs_equal_what_the_ingest_stored(
+    tmp_path: Path, wrench_key: str, wrench_mean_s: float, scaled: bool | None
+) -> None:
+    """Replay the scripted teacher of a recorded seed: the adapter's rows equal the dataset's rows
+    (the 40x32 camera stored at 20x16: decoded at half size by default, in full when told)."""
     env = make_env("switch_toggle", seed=4, image_size=(40, 32), camera_rate_hz=CAMERA_RATE_HZ)
     record_episode(env, 4, tmp_path / "switch_toggle_00004.mcap")
     data = tmp_path / "d.zarr"
     ingest_files(
         [tmp_path / "switch_toggle_00004.mcap"],
         data,
-        IngestConfig(image_size=(20, 16), wrench_mean_s=wrench_mean_s),
+        IngestConfig(image_size=(20, 16), wrench_mean_s=wrench_mean_s, jpeg_scaled_decode=scaled),
         progress=False,
     )
     ep = open_dataset(data).episode(0)
-    adapter = ObservationAdapter(wrench_key, (20, 16), 90, wrench_mean_s)
+    adapter = ObservationAdapter(wrench_key, (20, 16), 90, wrench_mean_s, scaled_decode=scaled is not False)
     obs = env.reset(4)
     teacher = env.task.make_teacher(env)
     rows = []
