@@ -135,6 +135,23 @@ def test_ingest_imports_only_its_own_subcommand(tmp_path: Path) -> None:
     assert all(name in listing for name in ("inspect", "ingest", "merge", "viz", "import-lerobot"))
 
 
+def test_a_quiet_ingest_loads_no_tqdm_and_restores_the_collector(textured_mcap: Path, tmp_path: Path) -> None:
+    code = (
+        "import gc, sys; from irdp_data.cli import main; before = (gc.get_threshold(), gc.get_freeze_count()); "
+        "rc = main(['ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']); "
+        "print(rc, 'tqdm' in sys.modules, (gc.get_threshold(), gc.get_freeze_count()) == before)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(textured_mcap), str(tmp_path / "ds.zarr")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.strip().splitlines()[-1] == "0 False True"
+    assert open_dataset(tmp_path / "ds.zarr").n_steps > 0
+    assert not list((tmp_path / "ds.zarr").rglob("*.partial"))
+
+
 def test_the_early_sha256_is_the_one_stored(textured_mcap: Path, tmp_path: Path, monkeypatch) -> None:
     started: list[Path] = []
     real = pipeline._hash_in_background
