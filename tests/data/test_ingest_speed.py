@@ -260,7 +260,12 @@ def test_parallel_workers_decode_as_the_target_dataset(tmp_path: Path) -> None:
     assert d.n_episodes == 3 and all(
         d.episode_info(i)["ingest_config"]["jpeg_scaled_decode"] is False for i in range(3)
     )
-    assert np.array_equal(np.asarray(d.arrays["camera0_rgb"][:]), np.asarray(ref.arrays["camera0_rgb"][:]))
+
+    def frames_by_source(ds) -> dict[str, np.ndarray]:  # workers commit in the order they finish
+        return {ds.episode_info(i)["source"]: ds.episode(i, ["camera0_rgb"])["camera0_rgb"] for i in range(3)}
+
+    got, want = frames_by_source(d), frames_by_source(ref)
+    assert got.keys() == want.keys() and all(np.array_equal(got[k], want[k]) for k in want)
 
 
 def _camera_messages(path: Path) -> list:
