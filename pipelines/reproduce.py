@@ -448,13 +448,16 @@ def _cell(results: dict[str, dict[str, Any]], task: str, method: str | None) -> 
     return cell
 
 
-def successes_per_set(res: dict[str, Any], set_size: int = 20) -> list[int]:
-    """Successes in each consecutive set of `set_size` seeds of an evaluation's trials (the paper counts per 20);
-    a summary read back from results.json carries them as `successes_per_20`."""
-    if set_size == 20 and "successes_per_20" in res:
+SET_SIZE = 20  # the paper's trials per cell: the counts per set of this many seeds
+
+
+def successes_per_set(res: dict[str, Any]) -> list[int]:
+    """Successes in each consecutive set of SET_SIZE seeds of an evaluation's trials; a summary read
+    back from results.json carries them as `successes_per_20`."""
+    if "successes_per_20" in res:
         return list(res["successes_per_20"])
     ok = [bool(t["success"]) for t in sorted(res.get("trials", []), key=lambda t: t["seed"])]
-    return [sum(ok[i : i + set_size]) for i in range(0, len(ok) - set_size + 1, set_size)]
+    return [sum(ok[i : i + SET_SIZE]) for i in range(0, len(ok) - SET_SIZE + 1, SET_SIZE)]
 
 
 def render_tables(results: dict[str, dict[str, Any]]) -> str:
@@ -476,10 +479,11 @@ def render_tables(results: dict[str, dict[str, Any]]) -> str:
             "Paper (real robot, 20 trials): " + "; ".join(f"{k} " + " / ".join(v) for k, v in t.paper.items()),
             "",
         ]
-        sets = {x: successes_per_set(results[x][OURS]) for x in t.tasks if OURS in results.get(x, {})}
-        if t.key == "I" and any(sets.values()):
-            per_task = [f"{TASK_TITLES[x]} " + " + ".join(f"{n}/20" for n in v) for x, v in sets.items() if v]
-            lines += ["ImplicitRDP (Ours) per set of 20 seeds, in seed order: " + "; ".join(per_task), ""]
+        if t.key == "I":
+            sets = {x: successes_per_set(results[x][OURS]) for x in t.tasks if OURS in results.get(x, {})}
+            per_task = [f"{TASK_TITLES[x]} " + " + ".join(f"{n}/{SET_SIZE}" for n in v) for x, v in sets.items() if v]
+            if per_task:
+                lines += [f"ImplicitRDP (Ours) per set of {SET_SIZE} seeds, in seed order: " + "; ".join(per_task), ""]
     return "\n".join(lines)
 
 
@@ -606,7 +610,7 @@ def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str
                 )
                 if k in r
             }
-            | ({"successes_per_20": successes_per_set(r)} if successes_per_set(r) else {})
+            | ({"successes_per_20": sets} if (sets := successes_per_set(r)) else {})
             for m, r in by.items()
         }
         for task, by in results.items()
