@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from irdp_data.errors import DatasetError
+from irdp_data.ingest_config import stored_scaled_decode
 from irdp_data.selection import Selection, select_episodes
 
 __all__ = [
@@ -454,7 +455,7 @@ def _check_mergeable(a: Any, b: Any) -> None:
     if rate_a != rate_b:
         raise DatasetError(f"{b.path}: grid rate {rate_b} Hz, {a.path} has {rate_a} Hz; datasets of one rate only")
     # Frames of another size are resized below; frames decoded another way would differ silently.
-    scaled_a, scaled_b = bool(cfg_a.get("jpeg_scaled_decode")), bool(cfg_b.get("jpeg_scaled_decode"))
+    scaled_a, scaled_b = stored_scaled_decode(cfg_a), stored_scaled_decode(cfg_b)
     if scaled_a != scaled_b:
         raise DatasetError(
             f"{b.path}: jpeg_scaled_decode {scaled_b}, {a.path} has {scaled_a}; "

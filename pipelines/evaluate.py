@@ -435,6 +435,7 @@ def write_rerun(trial: Trial, path: Path, recording_id: str, stiffness: Stiffnes
 
 def _dataset_settings(data: Path) -> dict[str, Any]:
     """Camera size, stored image size, wrench window, stiffness parameters and recorded seeds of a training dataset."""
+    from irdp_data.ingest_config import stored_scaled_decode
     from irdp_data.store import open_dataset
     from viewer.dataset_view import stiffness_params_from_attrs
 
@@ -446,7 +447,7 @@ def _dataset_settings(data: Path) -> dict[str, Any]:
     eps = ds.attrs.get("episodes", [])
     ingest = ds.attrs.get("ingest_config", {})
     out["wrench_mean_s"] = float(ingest.get("wrench_mean_s", 0.0) or 0.0)
-    out["jpeg_scaled_decode"] = bool(ingest.get("jpeg_scaled_decode", False))  # absent: from before the key, off
+    out["jpeg_scaled_decode"] = stored_scaled_decode(ingest)
     out["camera_size"] = None if ingest.get("image_size") else out.get("image_size")
     out["seeds"] = {seed for seed in map(_recorded_seed, eps) if seed is not None}
     return out
