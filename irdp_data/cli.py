@@ -7,11 +7,18 @@ Errors a user can hit (IrdpError) print as one line without a traceback and exit
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
+import os
 import sys
 from collections.abc import Callable
 
 from irdp_data.errors import IrdpError
+
+# Set before numpy and OpenCV load their OpenBLAS: the data commands multiply 3x3 to 6x6
+# matrices at most, and each library's worker thread only spins (~0.1 CPU s a run, measured on
+# a one-minute ingest), taking that from the decoding threads on a small machine.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 __all__ = ["main", "run_cli", "guarded"]
 
@@ -83,12 +90,17 @@ def _silence_stdout() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_cli(
+    code = run_cli(
         "irdp-data",
         "Kinesthetic-teaching recordings (MCAP, ROS 2 bags, ROS 1 bags) to synchronized Zarr datasets.",
         SUBCOMMANDS,
         argv,
     )
+    if argv is None:  # the command line's call: the interpreter exits next
+        # Its final collections then skip every object alive: ~45 ms less at exit once zarr is
+        # loaded; objects are freed as always.
+        gc.freeze()
+    return code
 
 
 if __name__ == "__main__":

@@ -26,11 +26,11 @@ A dataset that does not exist yet is built in a temporary folder beside the targ
 into place at its first commit, so a crash during the first episode leaves nothing behind (and
 its frame chunk files, which no reader can see there, are written in place, not to temp + rename).
 
-zarr (~0.2 s of imports) is loaded when a dataset is first opened, not with this module. A new
-dataset's writer holds its root attributes in memory until rows are written, and the ingest has
-zarr imported on a side thread meanwhile (`preload_zarr`), so its first frames decode on the
-other core instead of waiting for that import; its first slabs stay buffered until zarr is
-there (at most `_DEFER_BYTES`).
+zarr (~0.2 s of imports, holding the GIL) is loaded when a dataset is first opened, not with
+this module. A new dataset's first episode does not load it at all (`_Held`): its frame chunk
+files are written on the way, its other rows (~80 kB a recorded minute) held, and the first
+commit writes every document and chunk as zarr would (zarr_files.py). Anything else the writer
+is asked for first (the raw-rate wrench's arrays, a second episode) hands the held rows to zarr.
 
 Leftovers of crashed or interrupted writers (temporary folders of new datasets, `--jobs` stage
 datasets of a process that is gone, their lock files) are removed by the next writer. A file
@@ -44,7 +44,6 @@ import fcntl
 import json
 import os
 import shutil
-import threading
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -66,7 +65,6 @@ __all__ = [
     "copy_episode",
     "stage_name",
     "remove_stages",
-    "preload_zarr",
 ]
 
 FORMAT_VERSION = 1
@@ -84,44 +82,9 @@ CONTRACT: dict[str, tuple[tuple[int | None, ...], str]] = {
     "virtual_target": ((3,), "float32"),
 }
 _LOWDIM_CHUNK_ROWS = 4096
-# Slabs a new dataset's episode may buffer while zarr is still being imported (then it waits):
-# a constant, so memory stays flat in the recording's length.
-_DEFER_BYTES = 64 << 20
-
-_zarr_loader: threading.Thread | None = None
-
-
-def preload_zarr() -> None:
-    """Start importing zarr on a side thread (once per process; a no-op when it is loaded). For
-    the ingest, after its own imports: the import takes the GIL in turns with the reading while
-    the decoding threads run, instead of before anything else. A fork waits for it to finish
-    (a child must not inherit the import's module locks half-held)."""
-    global _zarr_loader
-    import sys
-
-    if "zarr" in sys.modules or _zarr_loader is not None:
-        return
-    _zarr_loader = threading.Thread(target=_import_zarr, name="irdp-zarr-import", daemon=True)
-    _zarr_loader.start()
-    os.register_at_fork(before=_zarr_loader.join)
-
-
-def _import_zarr() -> None:
-    try:
-        import zarr  # noqa: F401
-    except BaseException:  # noqa: BLE001  (imported again, and raised, where it is needed)
-        pass
-
-
-def _zarr_importing() -> bool:
-    """`preload_zarr`'s import is still running."""
-    return _zarr_loader is not None and _zarr_loader.is_alive()
 
 
 def _zarr() -> Any:
-    """The zarr module, waiting for `preload_zarr`'s import if one runs."""
-    if _zarr_loader is not None:
-        _zarr_loader.join()
     import zarr
 
     return zarr
@@ -156,19 +119,20 @@ def _frames_writable(arr: Any, root: Path) -> bool:
     )
 
 
-def _write_frames(arr: Any, root: Path, row0: int, pieces: list[np.ndarray], atomic: bool = True) -> None:
+def _write_frames(
+    folder: Path, key: Callable[[tuple[int, ...]], str], row0: int, pieces: list[np.ndarray], atomic: bool = True
+) -> None:
     """Write whole one-frame chunks as zarr would (blosc lz4 of the raw bytes, write-to-temp +
     rename), without zarr's per-chunk asyncio round trips (~1 ms of GIL time per frame, as much
     as decoding the JPEG). tests/data/test_ingest_fast.py checks the bytes match zarr's.
-    `pieces`: the rows in parts of (n, H, W, 3), written in turn (no concatenation). Not
-    `atomic`: written in place, for a new dataset's private folder, which nobody reads before
-    its first commit and a crash leaves for removal whole (~25 % of the files' CPU)."""
+    `folder`: the array's; `key`: its chunk key encoding. `pieces`: the rows in parts of
+    (n, H, W, 3), written in turn (no concatenation). Not `atomic`: written in place, for a new
+    dataset's private folder, which nobody reads before its first commit and a crash leaves for
+    removal whole (~25 % of the files' CPU)."""
     from numcodecs import Blosc
 
     codec = Blosc(cname="lz4", clevel=5, shuffle=Blosc.NOSHUFFLE, blocksize=0)
-    folder = root / arr.path
-    key = arr.metadata.encode_chunk_key
-    tail = (0,) * (arr.ndim - 1)
+    tail = (0, 0, 0)
     made: set[Path] = set()
     row = row0
     for piece in pieces:
@@ -187,6 +151,16 @@ def _write_frames(arr: Any, root: Path, row0: int, pieces: list[np.ndarray], ato
             os.replace(tmp, path)
 
 
+def _parts(value: np.ndarray | list[np.ndarray]) -> list[np.ndarray]:
+    return value if isinstance(value, list) else [value]
+
+
+def _dot_key(index: tuple[int, ...]) -> str:
+    from irdp_data.zarr_files import chunk_key
+
+    return chunk_key(index, ".")
+
+
 class _FrameFiles:
     """The frame chunk files written on a side thread, one slab behind the rows: the writes
     (mostly system calls, GIL-free) overlap the next slab's reading and decoding instead of
@@ -198,13 +172,15 @@ class _FrameFiles:
         self._pool: Any = None
         self._pending: list[Any] = []
 
-    def submit(self, arr: Any, root: Path, row0: int, pieces: list[np.ndarray], atomic: bool = True) -> None:
+    def submit(
+        self, folder: Path, key: Callable[[tuple[int, ...]], str], row0: int, pieces: list[np.ndarray], atomic: bool
+    ) -> None:
         self.wait()  # the previous slab first: one in flight
         if self._pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="irdp-frame-files")
-        self._pending.append(self._pool.submit(_write_frames, arr, root, row0, pieces, atomic))
+        self._pending.append(self._pool.submit(_write_frames, folder, key, row0, pieces, atomic))
 
     def wait(self, raise_errors: bool = True) -> None:
         pending, self._pending = self._pending, []
@@ -370,14 +346,19 @@ class EpisodeWriter:
             self._buffer.setdefault(key, []).extend(value)
             self._buffered_bytes += sum(part.nbytes for part in value)
         self._buffered += next(iter(lengths.values()))
-        if self._buffered >= self.flush_rows and (self.writer._writable() or self._buffered_bytes >= _DEFER_BYTES):
+        if self._buffered >= self.flush_rows:
             self.flush(final=False)
 
     def flush(self, final: bool = True) -> None:
         """Write buffered rows; final=False leaves small arrays buffered until they hold
-        _SMALL_FLUSH_ROWS rows (when the episode also has large ones: images)."""
-        if not any(self._buffer.values()):
-            return
+        _SMALL_FLUSH_ROWS rows (when the episode also has large ones: images). final: every
+        frame file is on disk on return, also those of a slab an earlier flush wrote."""
+        if any(self._buffer.values()):
+            self._write_buffered(final)
+        if final:
+            self.writer._frame_files.wait()
+
+    def _write_buffered(self, final: bool) -> None:
         # key -> the buffered parts; concatenated where zarr writes them, not for frame files
         slab = {k: v for k, v in self._buffer.items() if v}
         n_rows = {k: sum(len(part) for part in v) for k, v in slab.items()}
@@ -387,14 +368,49 @@ class EpisodeWriter:
                 slab = {k: v for k, v in slab.items() if k in large or n_rows[k] >= _SMALL_FLUSH_ROWS}
         rows0 = {k: self.start_row + self._written.get(k, 0) for k in slab}
         self.writer._write_rows(rows0, slab, all_keys=set(self._buffer))
-        if final:
-            self.writer._frame_files.wait()
         for k in slab:
             self._written[k] = self._written.get(k, 0) + n_rows[k]
             self._buffer[k] = []
         self.n_rows = min(self._written.get(k, 0) for k in self._buffer)
         self._buffered = 0
         self._buffered_bytes = sum(a.nbytes for v in self._buffer.values() for a in v)
+
+
+@dataclass
+class _Held:
+    """A new dataset before zarr is loaded: its root attributes, its arrays' row shapes and
+    dtypes, and their rows (frame rows only counted: their chunk files are written on the way)."""
+
+    attrs: dict[str, Any]
+    specs: dict[str, tuple[tuple[int, ...], np.dtype]] = field(default_factory=dict)  # key -> (row shape, dtype)
+    rows: dict[str, list[np.ndarray]] = field(default_factory=dict)  # key -> its parts (empty for frames)
+    n_rows: dict[str, int] = field(default_factory=dict)
+
+    def write(self, root: Path, end_row: int) -> None:
+        """Every document and chunk of the dataset, as zarr writes them for the same calls: the
+        arrays (`_create_array`'s chunks and codecs), `meta/episode_ends` holding `end_row`, and
+        the root attributes last."""
+        from irdp_data import zarr_files as zf
+
+        for key, (trailing, dtype) in self.specs.items():
+            folder = root / "data" / key
+            folder.mkdir(parents=True, exist_ok=True)
+            image = len(trailing) == 3
+            chunks = (1 if image else _LOWDIM_CHUNK_ROWS, *trailing)
+            codecs = zf.IMAGE_CODECS if image else zf.lowdim_codecs(dtype.itemsize)
+            shape = (self.n_rows[key], *trailing)
+            (folder / "zarr.json").write_bytes(zf.array_document(shape, dtype, chunks, codecs, "."))
+            if not image:
+                for name, blob in zf.encode_chunks(np.concatenate(self.rows[key]), chunks[0], codecs, "."):
+                    (folder / name).write_bytes(blob)
+        (root / "data" / "zarr.json").write_bytes(zf.group_document({}))
+        ends = root / "meta" / "episode_ends"
+        (ends / "c").mkdir(parents=True)
+        (root / "meta" / "zarr.json").write_bytes(zf.group_document({}))
+        (ends / "zarr.json").write_bytes(zf.array_document((1,), np.dtype("int64"), (65536,), zf.ENDS_CODECS, "/"))
+        for name, blob in zf.encode_chunks(np.array([end_row], np.int64), 65536, zf.ENDS_CODECS, "/"):
+            (ends / name).write_bytes(blob)
+        (root / "zarr.json").write_bytes(zf.group_document(self.attrs))
 
 
 class DatasetWriter:
@@ -411,29 +427,33 @@ class DatasetWriter:
         self._root_attrs_init = dict(root_attrs or {})
         self._lock_file = None
         self.path = self.target  # where writes go; a temp folder until the first commit
-        self._group: Any = None
-        self._new_attrs: dict[str, Any] | None = None  # a new dataset's root attributes, before its group exists
+        self._group: Any = None  # opened at its first use
+        self._held: _Held | None = None  # a new dataset's, until the first commit or its group's first use
+        self._committed_attrs: dict[str, Any] | None = None  # what a held first commit wrote, until opened
         self._frame_files = _FrameFiles()
 
     @property
     def group(self) -> Any:
-        """The dataset's zarr group; a new dataset's is made here, at its first use."""
-        if self._group is None and self._new_attrs is not None:
-            # mode "a": the folder may hold the journal already (a new folder has nothing else)
-            group = _zarr().open_group(store=str(self.path), mode="a")
-            group.attrs.put(self._new_attrs)
-            group.require_group("data")
-            group.require_group("meta")
-            self._group, self._new_attrs = group, None
+        """The dataset's zarr group, opened at its first use; a new dataset's is made then from
+        what is held (its attributes, arrays and rows so far)."""
+        if self._group is None:
+            # mode "a": a new folder may hold the journal and frame chunk files already
+            self._group = _zarr().open_group(store=str(self.path), mode="a")
+            self._committed_attrs = None
+            held, self._held = self._held, None
+            if held is not None:
+                self._hand_to_zarr(held)
         return self._group
 
-    @group.setter
-    def group(self, value: Any) -> None:
-        self._group = value
-
-    def _writable(self) -> bool:
-        """Rows can be written without waiting for `preload_zarr`'s import."""
-        return self._group is not None or not _zarr_importing()
+    def _hand_to_zarr(self, held: _Held) -> None:
+        self._group.attrs.put(held.attrs)
+        self._group.require_group("data")
+        self._group.require_group("meta")
+        for key, (trailing, dtype) in held.specs.items():
+            arr = self._create_array(key, np.zeros((0, *trailing), dtype))
+            arr.resize((held.n_rows[key], *trailing))  # frames: their chunk files are there already
+            if held.rows.get(key):
+                arr.with_config({"write_empty_chunks": True})[:] = np.concatenate(held.rows[key])
 
     # -- lock and recovery ---------------------------------------------------------------
     def __enter__(self) -> DatasetWriter:
@@ -452,7 +472,6 @@ class DatasetWriter:
         self._clean_stale_temp_dirs()
         if (self.target / "zarr.json").is_file():
             self.path = self.target
-            self.group = _zarr().open_group(store=str(self.path), mode="a")
             if self.group.attrs.get("irdp_format_version") is None:
                 raise DatasetError(f"{self.target}: exists but is not an irdp dataset")
             self._recover()
@@ -461,12 +480,9 @@ class DatasetWriter:
         else:
             self.path = self.target.parent / f".{self.target.name}.tmp-{uuid.uuid4().hex[:8]}"
             self.path.mkdir()
-            self._new_attrs = {
-                "irdp_format_version": FORMAT_VERSION,
-                "n_episodes": 0,
-                "episodes": [],
-                **self._root_attrs_init,
-            }
+            self._held = _Held(
+                {"irdp_format_version": FORMAT_VERSION, "n_episodes": 0, "episodes": [], **self._root_attrs_init}
+            )
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -525,8 +541,9 @@ class DatasetWriter:
             ) from None
 
     def _undo(self, journal: dict[str, Any]) -> None:
-        if self._group is None and self._new_attrs is not None:  # nothing was written yet
-            self._new_attrs = dict(journal["attrs"])
+        if self._held is not None:  # nothing but frame chunk files was written: remove them
+            self._held = _Held(dict(journal["attrs"]))
+            shutil.rmtree(self.path / "data", ignore_errors=True)
             self._remove_leftovers()
             return
         for name, arr in list(self.group["data"].arrays()):
@@ -542,13 +559,15 @@ class DatasetWriter:
     # -- queries -------------------------------------------------------------------------
     @property
     def attrs(self) -> dict[str, Any]:
-        if self._group is None and self._new_attrs is not None:
-            return dict(self._new_attrs)  # as zarr's `dict(group.attrs)`: the values as put
+        if self._held is not None:
+            return dict(self._held.attrs)  # as zarr's `dict(group.attrs)`: the values as put
+        if self._committed_attrs is not None:
+            return dict(self._committed_attrs)
         return dict(self.group.attrs)
 
     def image_size(self, key: str) -> tuple[int, int] | None:
         """(width, height) of the image array `key` as stored, None when there is none yet."""
-        if self._group is None and self._new_attrs is not None:
+        if self._held is not None:
             return None
         data = self.group["data"] if "data" in self.group else None
         if data is None or key not in data or data[key].ndim != 4:
@@ -574,7 +593,7 @@ class DatasetWriter:
         attrs = self.attrs
         journal = {
             "n_episodes": int(attrs["n_episodes"]),
-            "shapes": {} if self._group is None else {n: list(a.shape) for n, a in self.group["data"].arrays()},
+            "shapes": {} if self._held is not None else {n: list(a.shape) for n, a in self.group["data"].arrays()},
             "attrs": attrs,
         }
         _atomic_write_json(self.path / _JOURNAL, journal)
@@ -587,7 +606,7 @@ class DatasetWriter:
             self._commit(ep, ep.provenance, journal)
         except BaseException as err:
             self._frame_files.wait(raise_errors=False)  # no write may land after the rollback
-            if self._group is not None and _stored_n_episodes(self.path) > journal["n_episodes"]:
+            if self._held is None and _stored_n_episodes(self.path) > journal["n_episodes"]:
                 raise  # failed after the commit point: the episode stays (housekeeping is redone later)
             self._rollback(journal)
             if isinstance(err, OSError):
@@ -605,15 +624,12 @@ class DatasetWriter:
         """Write `slab` (key -> rows, or a list of parts of them) at row `row0` (or row0[key]);
         `all_keys` are the episode's keys. Frame files may still be being written on return
         (`_frame_files.wait()`)."""
+        keys = set(slab) if all_keys is None else all_keys
+        if self._held is not None and self._hold_rows(row0, slab, keys):
+            return
         data = self.group["data"]
         existing = dict(data.arrays())
-        keys = set(slab) if all_keys is None else all_keys
-        committed = int(self.group.attrs["n_episodes"]) > 0
-        if set(existing) - keys or (committed and keys != set(existing)):
-            raise DatasetError(
-                f"{self.target}: episode has arrays {sorted(keys)}, dataset has {sorted(existing)}"
-                " (e.g. a --no-camera episode into a dataset with images)"
-            )
+        self._check_keys(set(existing), keys, committed=int(self.group.attrs["n_episodes"]) > 0)
         for key, value in slab.items():
             parts = value if isinstance(value, list) else [value]
             n = sum(part.shape[0] for part in parts)
@@ -629,7 +645,8 @@ class DatasetWriter:
             arr.resize((r0 + n,) + arr.shape[1:])
             parts = [part.astype(arr.dtype, copy=False) for part in parts]
             if _frames_writable(arr, self.path):
-                self._frame_files.submit(arr, self.path, r0, parts, atomic=self.path == self.target)
+                key_of = arr.metadata.encode_chunk_key
+                self._frame_files.submit(self.path / arr.path, key_of, r0, parts, atomic=self.path == self.target)
                 continue
             value = parts[0] if len(parts) == 1 else np.concatenate(parts)
             # write_empty_chunks: skip zarr's per-chunk "all fill value?" test (a full-size compare
@@ -637,10 +654,48 @@ class DatasetWriter:
             arr = arr.with_config({"write_empty_chunks": True})
             arr[r0 : r0 + n] = value
 
-    def _create_array(self, key: str, value: np.ndarray) -> Any:
+    def _check_keys(self, existing: set[str], keys: set[str], committed: bool) -> None:
+        if existing - keys or (committed and keys != existing):
+            raise DatasetError(
+                f"{self.target}: episode has arrays {sorted(keys)}, dataset has {sorted(existing)}"
+                " (e.g. a --no-camera episode into a dataset with images)"
+            )
+
+    def _hold_rows(
+        self, row0: int | Mapping[str, int], slab: Mapping[str, np.ndarray | list[np.ndarray]], keys: set[str]
+    ) -> bool:
+        """A new dataset's rows without zarr: uint8 frames to their chunk files ("." keys, as
+        `_create_array` asks zarr for), the rest held for the first commit. False (nothing held)
+        for arrays of another kind: zarr writes those."""
+        held = self._held
+        specs = {key: held.specs.get(key) or self._row_spec(key, _parts(value)[0]) for key, value in slab.items()}
+        if any(len(trailing) == 3 and dtype != np.uint8 for trailing, dtype in specs.values()):
+            return False
+        self._check_keys(set(held.specs), keys, committed=False)
+        for key, value in slab.items():
+            trailing, dtype = held.specs.setdefault(key, specs[key])
+            parts = _parts(value)
+            for part in parts:
+                if part.shape[1:] != trailing:
+                    raise DatasetError(f"{self.target}: {key} rows have shape {part.shape[1:]}, dataset has {trailing}")
+            r0 = row0 if isinstance(row0, int) else row0[key]
+            if len(trailing) == 3:
+                folder = self.path / "data" / key
+                self._frame_files.submit(folder, _dot_key, r0, [p.astype(dtype, copy=False) for p in parts], False)
+            else:  # a copy: the caller's arrays may change after the append
+                held.rows.setdefault(key, []).extend(np.array(p, dtype) for p in parts)
+            held.n_rows[key] = r0 + sum(len(part) for part in parts)
+        return True
+
+    def _row_spec(self, key: str, value: np.ndarray) -> tuple[tuple[int, ...], np.dtype]:
+        """(row shape, dtype) an array `key` gets from its first rows: CONTRACT's, checked."""
         trailing, dtype = CONTRACT.get(key, (value.shape[1:], str(value.dtype)))
         if len(trailing) != value.ndim - 1 or any(t is not None and t != s for t, s in zip(trailing, value.shape[1:])):
             raise DatasetError(f"{self.target}: {key} expects rows of shape {trailing}, got {value.shape[1:]}")
+        return tuple(value.shape[1:]), np.dtype(dtype)
+
+    def _create_array(self, key: str, value: np.ndarray) -> Any:
+        _, dtype = self._row_spec(key, value)
         is_image = value.ndim == 4
         chunks = (1,) + value.shape[1:] if is_image else (_LOWDIM_CHUNK_ROWS,) + value.shape[1:]
         return self.group.create_array(
@@ -655,29 +710,33 @@ class DatasetWriter:
         )
 
     def _commit(self, ep: EpisodeWriter, provenance: dict[str, Any], journal: dict[str, Any]) -> None:
-        meta = self.group["meta"]
         n_episodes = journal["n_episodes"]
-        if "episode_ends" not in meta:
-            self.group.create_array("meta/episode_ends", shape=(0,), dtype="int64", chunks=(65536,))
-        ends = self.group["meta/episode_ends"]
-        ends.resize((n_episodes + 1,))
-        ends[n_episodes] = ep.start_row + ep.n_rows
-        attrs = journal["attrs"]
         provenance["n_steps"] = ep.n_rows
+        attrs = journal["attrs"]
         attrs = {**attrs, "n_episodes": n_episodes + 1, "episodes": [*attrs["episodes"], provenance]}
-        self.group.attrs.put(attrs)
+        if self._held is not None:  # a new dataset's first episode: its files, without zarr
+            self._held.attrs = attrs
+            self._held.write(self.path, ep.start_row + ep.n_rows)
+        else:
+            if "episode_ends" not in self.group["meta"]:
+                self.group.create_array("meta/episode_ends", shape=(0,), dtype="int64", chunks=(65536,))
+            ends = self.group["meta/episode_ends"]
+            ends.resize((n_episodes + 1,))
+            ends[n_episodes] = ep.start_row + ep.n_rows
+            self.group.attrs.put(attrs)
         (self.path / _JOURNAL).unlink()
         if self.path != self.target:  # first commit of a new dataset: move it into place
             if self.target.exists():
                 self.target.rmdir()  # an empty folder the user made
             os.replace(self.path, self.target)
             self.path = self.target
-            self.group = _zarr().open_group(store=str(self.path), mode="a")
+            # zarr opens it where it is now at its next use, if any (a single-file ingest has none)
+            self._group, self._held, self._committed_attrs = None, None, attrs
 
     def set_root_attrs(self, **values: Any) -> None:
         """Dataset-wide attributes (e.g. the stiffness parameters); only outside an episode."""
-        if self._group is None and self._new_attrs is not None:
-            self._new_attrs = {**self.attrs, **values}
+        if self._held is not None:
+            self._held.attrs = {**self._held.attrs, **values}
             return
         self.group.attrs.put({**self.attrs, **values})
 

@@ -2,7 +2,8 @@
 
 The stages a recording flows through, one module each:
 
-  streams   which topics feed the camera / wrench / pose streams; the source's size and sha256
+  digest    the source's size and sha256, hashed on a side thread (started before the rest loads)
+  streams   which topics feed the camera / wrench / pose streams
   tf_chain  the TCP pose composed from /tf transforms
   feed      raw messages -> checked samples -> a StampCleaner per stream -> the GridSync grid
   decode    the grid's camera frames decoded and resized on worker threads
@@ -13,22 +14,30 @@ The stages a recording flows through, one module each:
   cli       `irdp-data ingest`: its options, the config they resolve to, and the run
 """
 
-from irdp_data.ingest.batch import ingest_files
-from irdp_data.ingest.cli import HELP, add_arguments, resolve_config, run
-from irdp_data.ingest.pipeline import ingest_file
-from irdp_data.ingest.report import IngestReport
-from irdp_data.ingest.streams import StreamChoice, select_streams, source_digest, source_size
+from __future__ import annotations
 
-__all__ = [
-    "HELP",
-    "add_arguments",
-    "run",
-    "IngestReport",
-    "StreamChoice",
-    "ingest_file",
-    "ingest_files",
-    "resolve_config",
-    "select_streams",
-    "source_digest",
-    "source_size",
-]
+import importlib
+from typing import Any
+
+# name -> its module, imported on first use: `irdp-data ingest` loads the pipeline only after
+# its first input's hash has started (digest.py)
+_WHERE = {
+    "HELP": "cli",
+    "add_arguments": "cli",
+    "run": "cli",
+    "resolve_config": "cli",
+    "IngestReport": "report",
+    "StreamChoice": "streams",
+    "ingest_file": "pipeline",
+    "ingest_files": "batch",
+    "select_streams": "streams",
+    "source_digest": "digest",
+    "source_size": "digest",
+}
+__all__ = list(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)

@@ -12,18 +12,19 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 from irdp_data.config import config_to_dict, load_config
 from irdp_data.errors import ConfigError, IrdpError
-from irdp_data.ingest.pipeline import check_dataset_config, digest_started, ingest_file, source_changed
-from irdp_data.ingest.report import IngestReport
-from irdp_data.ingest.streams import source_digest
+from irdp_data.ingest.digest import digest_started, source_digest
 from irdp_data.ingest_config import IngestConfig, with_scaled_decode
+
+if TYPE_CHECKING:  # the pipeline (readers, the grid) loads in the functions, while the first input hashes
+    from irdp_data.ingest.report import IngestReport
 
 __all__ = ["ingest_files"]
 
-_Result = IngestReport | IrdpError  # what one input came to; an error pickles as its one line
+_Result: TypeAlias = "IngestReport | IrdpError"  # what one input came to; an error pickles as its one line
 
 
 def ingest_files(
@@ -88,6 +89,8 @@ class _Tally:
         if isinstance(result, IrdpError):
             if not self.skip_bad:
                 raise result
+            from irdp_data.ingest.report import IngestReport
+
             result = IngestReport(source, "failed", str(result))
         self.reports.append(result)
         print(f"failed: {result.message}" if result.status == "failed" else result.message, flush=True)
@@ -105,6 +108,7 @@ def _ingest_in_process(
 
     early = digest_started(paths[0]) if paths and not segmenting(cfg) else contextlib.nullcontext()
     with early:  # the first input is hashed while the rest of the ingest loads
+        from irdp_data.ingest.pipeline import ingest_file
         from irdp_data.store import DatasetWriter
 
         with DatasetWriter(out, root_attrs=root) as writer:
@@ -173,6 +177,8 @@ def _stage_worker(
     batch's stages from a killed one's. Returns (report, stage folder) or (the error, None);
     IrdpErrors pickle as their one line.
     """
+    from irdp_data.ingest.pipeline import ingest_file
+    from irdp_data.ingest.report import IngestReport
     from irdp_data.store import DatasetWriter, open_dataset, stage_name
 
     stage = stage_name(Path(target), owner_pid if owner_pid is not None else os.getppid())
@@ -240,6 +246,7 @@ def _commit_staged(result: _Result, stage: str | None, out: str | Path, root: di
 
 def _commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: IngestReport) -> IngestReport:
     """Copy a worker's one-episode dataset into `out` under its lock."""
+    from irdp_data.ingest.pipeline import check_dataset_config, source_changed
     from irdp_data.store import DatasetWriter, copy_episode, open_dataset
 
     src = open_dataset(stage)

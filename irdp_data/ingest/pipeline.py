@@ -7,12 +7,11 @@ A source whose sha256 is already in the dataset is skipped.
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import time
 import warnings as warnings_module
-from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,10 +19,11 @@ from typing import TYPE_CHECKING, Any
 from irdp_data.config import config_to_dict
 from irdp_data.errors import DatasetError, MissingStreamError, TimestampError
 from irdp_data.ingest.decode import FrameDecoder
+from irdp_data.ingest.digest import hashing, source_size
 from irdp_data.ingest.feed import Feeder, Handler
 from irdp_data.ingest.report import IngestReport, announce_repairs, check_streams, sync_report
 from irdp_data.ingest.rows import RowWriter
-from irdp_data.ingest.streams import StreamChoice, select_streams, source_digest, source_size
+from irdp_data.ingest.streams import StreamChoice, select_streams
 from irdp_data.ingest.tf_chain import TfChain
 from irdp_data.ingest_config import DATA_FIELDS, IngestConfig, with_scaled_decode
 from irdp_data.sync import GridSync, StampRefusal
@@ -34,7 +34,7 @@ if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is inges
     from irdp_data.readers.base import ConnReader, Recording
     from irdp_data.store import DatasetWriter, EpisodeWriter
 
-__all__ = ["check_dataset_config", "ingest_file", "digest_started", "source_changed"]
+__all__ = ["check_dataset_config", "ingest_file", "source_changed"]
 
 
 def ingest_file(
@@ -62,7 +62,7 @@ def ingest_file(
     if not path.exists():
         raise MissingStreamError("no such file or directory", file=file)
     size = source_size(path)
-    digest = _prefetched.pop(path, None) or _hash_in_background(path)
+    digest = hashing(path)
     skipped = _already_stored(writer, file, size, digest) if window_ns is None else None
     if skipped is not None:
         skipped.seconds = time.perf_counter() - t_start
@@ -79,9 +79,6 @@ def ingest_file(
         )
         provenance = _provenance(path, size, rec, choice, cfg, streams.rows.wrench_frame)
         bar = _progress_bar(rec, path, progress, progress_position)
-        from irdp_data.store import preload_zarr
-
-        preload_zarr()  # for a new dataset: imported beside the first chunks' reading and decoding
         try:
             with writer.episode(provenance) as ep:
                 report = _fill_episode(rec, streams, writer, ep, cfg, notes, bar, digest.result, window_ns)
@@ -252,33 +249,6 @@ def _note_resize(streams: _FileStreams, size_wh: tuple[int, int] | None, cfg: In
     first = decoder.first_wh if decoder is not None else None
     if cfg.image_size is None and size_wh is not None and first is not None and first != tuple(size_wh):
         notes.warn(f"camera frames are {first[0]}x{first[1]}, resized to the dataset's {size_wh[0]}x{size_wh[1]}")
-
-
-_prefetched: dict[Path, Future[tuple[str, int]]] = {}  # path -> its sha256, started by digest_started
-
-
-@contextlib.contextmanager
-def digest_started(path: str | Path) -> Iterator[None]:
-    """Within: the sha256 of a recording `ingest_file(path)` reads is started now. Entered before
-    the store's modules load (zarr, ~0.2 s of one core), the first input's hash runs on the other
-    core meanwhile instead of later beside the decoding. Forgotten on exit, used or not, so a
-    file edited before a later ingest is hashed again."""
-    path = Path(path)
-    if path.exists():
-        _prefetched[path] = _hash_in_background(path)
-    try:
-        yield
-    finally:
-        _prefetched.pop(path, None)
-
-
-def _hash_in_background(path: Path) -> Future[tuple[str, int]]:
-    """The source's sha256 on a side thread while the ingest runs (hashlib releases the GIL; a
-    1.5 GB file takes ~1 s)."""
-    hasher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="irdp-sha256")
-    digest = hasher.submit(source_digest, path)
-    hasher.shutdown(wait=False)
-    return digest
 
 
 def _already_stored(

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from irdp_data.errors import MissingStreamError
-from irdp_data.ingest.streams import StreamChoice
-from irdp_data.ingest_config import IngestConfig
-from irdp_data.sync import GridSync, StampCleaner
+
+if TYPE_CHECKING:  # light to import: the batch reports failures before the pipeline has loaded
+    from irdp_data.ingest.streams import StreamChoice
+    from irdp_data.ingest_config import IngestConfig
+    from irdp_data.sync import GridSync, StampCleaner
 
 __all__ = ["IngestReport", "announce_repairs", "check_streams", "sync_report"]
 

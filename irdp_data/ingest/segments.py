@@ -103,8 +103,8 @@ def _windows(path: Path, cfg: IngestConfig) -> tuple[list[tuple[int, int] | None
 
 def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progress: bool = True) -> list[IngestReport]:
     """Ingest one recording as one episode per segment (trimmed if asked) into `writer`."""
+    from irdp_data.ingest.digest import source_digest
     from irdp_data.ingest.pipeline import check_dataset_config
-    from irdp_data.ingest.streams import source_digest
 
     path = Path(path)
     if not path.exists():

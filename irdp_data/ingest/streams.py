@@ -1,4 +1,4 @@
-"""Which topics a recording's camera / wrench / pose streams come from, and what the source is.
+"""Which topics a recording's camera / wrench / pose streams come from.
 
 With one topic of each kind the topics are found by message type; among several pose topics,
 names that say "cmd", "command", "desired", "target" or "goal" are commands, not measurements,
@@ -7,16 +7,14 @@ and are passed over. Otherwise the user chooses with the topic flags.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 from irdp_data.errors import AmbiguousStreamError, MissingStreamError, UnsupportedFormatError
 from irdp_data.ingest_config import IngestConfig
 from irdp_data.readers.base import Recording, TopicInfo
 
-__all__ = ["KINDS", "TF_MSGTYPE", "StreamChoice", "select_streams", "source_digest", "source_size"]
+__all__ = ["KINDS", "TF_MSGTYPE", "StreamChoice", "select_streams"]
 
 KINDS = ("camera", "wrench", "pose")
 TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
@@ -30,35 +28,6 @@ class StreamChoice:
     topics: dict[str, str]  # kind -> topic
     msgtypes: dict[str, str]  # kind -> message type
     notes: tuple[str, ...] = ()  # how an automatic choice was made, announced to the user
-
-
-# --------------------------------------------------------------------------------------------
-# Sources
-
-
-def _source_files(path: Path) -> list[Path]:
-    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-
-
-def source_size(path: str | Path) -> int:
-    """Bytes of a file, or of all files of a bag directory."""
-    return sum(f.stat().st_size for f in _source_files(Path(path)))
-
-
-def source_digest(path: str | Path) -> tuple[str, int]:
-    """(sha256 hex, size in bytes) of a file, or of a bag directory's files (names and contents)."""
-    path = Path(path)
-    files = _source_files(path)
-    h = hashlib.sha256()
-    size = 0
-    for f in files:
-        if path.is_dir():
-            h.update(str(f.relative_to(path)).encode() + b"\0")
-        with open(f, "rb") as fh:
-            while chunk := fh.read(1 << 22):
-                h.update(chunk)
-                size += len(chunk)
-    return h.hexdigest(), size
 
 
 # --------------------------------------------------------------------------------------------

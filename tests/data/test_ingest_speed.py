@@ -3,8 +3,9 @@
 - MCAP chunks read and inflated ahead on a side thread: the same batches, at most a bounded
   number of chunks ahead, the thread gone when the caller stops, a damaged chunk reported after
   the good ones before it;
-- `irdp-data ingest` imports only its own subcommand; the first input's sha256 hashed early
-  is the one stored;
+- `irdp-data ingest` imports only its own subcommand; the first input's sha256 is hashed
+  before the pipeline's modules load, and is the one stored; the command line runs without
+  OpenBLAS worker threads and exits with the collector frozen;
 - scaled JPEG decoding (the default for a new dataset, `--no-jpeg-scaled-decode` off): the
   size read from the JPEG header, the scale chosen, pixels within a few grey levels of a full
   decode + resize on textured frames, every other array equal, stored in the dataset's config,
@@ -14,6 +15,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import threading
@@ -26,8 +28,8 @@ import pytest
 from irdp_data.cli import main
 from irdp_data.errors import CorruptRecordingError, DatasetError
 from irdp_data.images import decode_compressed, encode_image, jpeg_scale, jpeg_size_wh
-from irdp_data.ingest import pipeline
-from irdp_data.ingest.streams import source_digest
+from irdp_data.ingest import digest, pipeline
+from irdp_data.ingest.digest import source_digest
 from irdp_data.readers import open_recording, rosbags_reader
 from irdp_data.store import open_dataset
 from irdp_data.writers import RecordingWriter
@@ -152,19 +154,62 @@ def test_a_quiet_ingest_loads_no_tqdm_and_restores_the_collector(textured_mcap: 
     assert not list((tmp_path / "ds.zarr").rglob("*.partial"))
 
 
+def test_the_first_input_hashes_before_the_pipeline_loads_and_zarr_never_does(
+    textured_mcap: Path, tmp_path: Path
+) -> None:
+    code = (
+        "import sys; from irdp_data.ingest import digest; real, seen = digest._start, []; "
+        "heavy = ('irdp_data.ingest.pipeline', 'irdp_data.readers', 'irdp_data.sync', 'zarr'); "
+        "digest._start = lambda p: seen.append([m for m in heavy if m in sys.modules]) or real(p); "
+        "from irdp_data.cli import main; rc = main(['ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']); "
+        "print(rc, seen, 'zarr' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(textured_mcap), str(tmp_path / "ds.zarr")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    # hashed once, with none of them loaded yet; and zarr never is: a new dataset's first episode
+    # is written without it (store._Held)
+    assert out.stdout.strip().splitlines()[-1] == "0 [[]] False"
+    ds = open_dataset(tmp_path / "ds.zarr")
+    assert ds.n_episodes == 1 and ds.episode(0)["camera0_rgb"].shape[0] == ds.n_steps > 0
+
+
+def test_the_command_line_leaves_the_collector_frozen_for_the_exit(textured_mcap: Path, tmp_path: Path) -> None:
+    code = (
+        "import gc, os, sys; from irdp_data.cli import main; import cv2, numpy; "
+        "blas_threads = len(os.listdir('/proc/self/task')) - 1; "
+        "sys.argv = ['irdp-data', 'ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']; "
+        "rc = main(); print(rc, blas_threads, gc.get_freeze_count() > 0)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(textured_mcap), str(tmp_path / "ds.zarr")],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"},
+    )
+    # no OpenBLAS worker threads (numpy's, OpenCV's) spinning beside the decoding; frozen after
+    # the run (main() called with a list, as the tests do, restores the collector instead)
+    assert out.stdout.strip().splitlines()[-1] == "0 0 True"
+    assert open_dataset(tmp_path / "ds.zarr").n_steps > 0
+
+
 def test_the_early_sha256_is_the_one_stored(textured_mcap: Path, tmp_path: Path, monkeypatch) -> None:
     started: list[Path] = []
-    real = pipeline._hash_in_background
-    monkeypatch.setattr(pipeline, "_hash_in_background", lambda p: started.append(p) or real(p))
+    real = digest._start
+    monkeypatch.setattr(digest, "_start", lambda p: started.append(p) or real(p))
     ds = tmp_path / "ds.zarr"
     assert main(["ingest", str(textured_mcap), "--out", str(ds), "--no-progress"]) == 0
     assert started == [textured_mcap]  # hashed once: before the store loaded, and that hash was used
-    assert pipeline._prefetched == {}  # taken by the ingest, not left behind
+    assert digest._prefetched == {}  # taken by the ingest, not left behind
     assert open_dataset(ds).attrs["episodes"][0]["sha256"] == source_digest(textured_mcap)[0]
     not_a_dataset = tmp_path / "file.zarr"
     not_a_dataset.write_text("x")
     assert main(["ingest", str(textured_mcap), "--out", str(not_a_dataset), "--no-progress"]) == 2
-    assert pipeline._prefetched == {}  # nor by one that failed before reading: a later one hashes again
+    assert digest._prefetched == {}  # nor by one that failed before reading: a later one hashes again
 
 
 # -- scaled JPEG decoding --------------------------------------------------------------------------

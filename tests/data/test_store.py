@@ -212,40 +212,6 @@ def test_a_reader_during_a_write_sees_only_committed_episodes(tmp_path):
     assert open_dataset(path).n_episodes == 2
 
 
-def test_a_new_dataset_holds_its_rows_while_zarr_loads_then_writes_them(tmp_path, monkeypatch):
-    # The ingest imports zarr on a side thread (store.preload_zarr); a new dataset's episode keeps
-    # its slabs in memory meanwhile, up to _DEFER_BYTES, then waits for the import and writes.
-    import threading
-
-    import irdp_data.store as store
-
-    rows = _rows(40, 3)
-    row_bytes = sum(v[:1].nbytes for v in rows.values())
-    gate = threading.Event()
-    loading = threading.Thread(target=gate.wait)  # an import that has not finished
-    loading.start()
-    monkeypatch.setattr(store, "_zarr_loader", loading)
-    monkeypatch.setattr(store, "_DEFER_BYTES", 30 * row_bytes)
-    path = tmp_path / "new.zarr"
-    with DatasetWriter(path, root_attrs={"ingest_config": {"rate_hz": 10.0}}) as ds:
-        ds.set_root_attrs(stiffness_params={"k_min": 200.0})
-        assert ds.attrs["stiffness_params"] == {"k_min": 200.0} and ds.image_size("camera0_rgb") is None
-        with ds.episode({"source": "a", "sha256": "a" * 4}, flush_rows=4) as ep:
-            parts = {k: [v[i : i + 1] for i in range(20)] for k, v in rows.items()}  # rows as parts
-            ep.append(parts)  # 20 rows: past flush_rows, under the bound
-            assert not (ds.path / "zarr.json").exists()  # held: nothing written, no group yet
-            threading.Timer(0.3, gate.set).start()  # the import finishes while the next append waits
-            ep.append({k: v[20:] for k, v in rows.items()})  # 40 rows: over the bound
-            assert (ds.path / "data" / "camera0_rgb" / "zarr.json").exists()  # written once zarr is there
-            assert not loading.is_alive()
-            with pytest.raises(DatasetError, match="unequal length"):
-                ep.append({"timestamp": [rows["timestamp"][:2]], "tcp_pos": rows["tcp_pos"][:3]})
-    ds = open_dataset(path)
-    assert ds.attrs["stiffness_params"] == {"k_min": 200.0} and ds.attrs["n_episodes"] == 1
-    for key, value in rows.items():
-        np.testing.assert_array_equal(ds.episode(0)[key], value)
-
-
 def test_a_new_dataset_failing_before_any_row_is_written_leaves_nothing_behind(tmp_path):
     path = tmp_path / "new.zarr"
     with DatasetWriter(path) as ds:
