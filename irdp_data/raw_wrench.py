@@ -64,7 +64,7 @@ def _next_start(writer: Any) -> int:
 
 def append_raw(writer: Any, ep: Any, t_s: np.ndarray, wrench_tcp: np.ndarray, rate_hz: float) -> None:
     """Write one episode's raw samples past the committed ones; call inside `writer.episode()`."""
-    from zarr.codecs import BloscCodec
+    from irdp_data.zarr_files import lowdim_codecs
 
     group = writer.group
     raw = group.require_group("raw")
@@ -80,7 +80,7 @@ def append_raw(writer: Any, ep: Any, t_s: np.ndarray, wrench_tcp: np.ndarray, ra
                 shape=(0, *trailing),
                 dtype=value.dtype,
                 chunks=(_CHUNK_ROWS, *trailing),
-                compressors=BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"),
+                compressors=lowdim_codecs(value.dtype.itemsize)[-1],
                 chunk_key_encoding={"name": "default", "separator": "."},
             )
         arr = raw[key]

@@ -47,12 +47,12 @@ import shutil
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from irdp_data import zarr_files
 from irdp_data.errors import DatasetError, StorageError
 
 __all__ = [
@@ -90,31 +90,13 @@ def _zarr() -> Any:
     return zarr
 
 
-@cache
-def _codecs() -> dict[str, Any]:
-    from zarr.codecs import BloscCodec, BytesCodec
-
-    return {
-        # Images: one frame per chunk so a training window reads exactly its frames and an append
-        # never rewrites an old frame; lz4 because decoding speed matters more than size for
-        # training reads.
-        "image": BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle"),
-        "lowdim": BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"),
-        # the image codec as zarr stores it in an array's metadata
-        "frames": (
-            BytesCodec(endian=None),
-            BloscCodec(typesize=1, cname="lz4", clevel=5, shuffle="noshuffle", blocksize=0),
-        ),
-    }
-
-
 def _frames_writable(arr: Any, root: Path) -> bool:
     """An image array of ours (one uint8 frame per chunk, the image codec) on a local folder."""
     return (
         arr.ndim == 4
         and arr.dtype == np.uint8
         and arr.chunks == (1,) + arr.shape[1:]
-        and tuple(arr.metadata.codecs) == _codecs()["frames"]
+        and tuple(arr.metadata.to_dict()["codecs"]) == zarr_files.IMAGE_CODECS
         and (root / arr.path / "zarr.json").is_file()
     )
 
@@ -156,9 +138,7 @@ def _parts(value: np.ndarray | list[np.ndarray]) -> list[np.ndarray]:
 
 
 def _dot_key(index: tuple[int, ...]) -> str:
-    from irdp_data.zarr_files import chunk_key
-
-    return chunk_key(index, ".")
+    return zarr_files.chunk_key(index, ".")
 
 
 class _FrameFiles:
@@ -383,34 +363,34 @@ class _Held:
 
     attrs: dict[str, Any]
     specs: dict[str, tuple[tuple[int, ...], np.dtype]] = field(default_factory=dict)  # key -> (row shape, dtype)
-    rows: dict[str, list[np.ndarray]] = field(default_factory=dict)  # key -> its parts (empty for frames)
+    rows: dict[str, list[np.ndarray]] = field(default_factory=dict)  # key -> its parts (frames: in their files)
     n_rows: dict[str, int] = field(default_factory=dict)
 
     def write(self, root: Path, end_row: int) -> None:
         """Every document and chunk of the dataset, as zarr writes them for the same calls: the
         arrays (`_create_array`'s chunks and codecs), `meta/episode_ends` holding `end_row`, and
         the root attributes last."""
-        from irdp_data import zarr_files as zf
-
         for key, (trailing, dtype) in self.specs.items():
             folder = root / "data" / key
             folder.mkdir(parents=True, exist_ok=True)
             image = len(trailing) == 3
             chunks = (1 if image else _LOWDIM_CHUNK_ROWS, *trailing)
-            codecs = zf.IMAGE_CODECS if image else zf.lowdim_codecs(dtype.itemsize)
+            codecs = zarr_files.IMAGE_CODECS if image else zarr_files.lowdim_codecs(dtype.itemsize)
             shape = (self.n_rows[key], *trailing)
-            (folder / "zarr.json").write_bytes(zf.array_document(shape, dtype, chunks, codecs, "."))
+            (folder / "zarr.json").write_bytes(zarr_files.array_document(shape, dtype, chunks, codecs, "."))
             if not image:
-                for name, blob in zf.encode_chunks(np.concatenate(self.rows[key]), chunks[0], codecs, "."):
+                for name, blob in zarr_files.encode_chunks(np.concatenate(self.rows[key]), chunks[0], codecs, "."):
                     (folder / name).write_bytes(blob)
-        (root / "data" / "zarr.json").write_bytes(zf.group_document({}))
+        (root / "data" / "zarr.json").write_bytes(zarr_files.group_document({}))
         ends = root / "meta" / "episode_ends"
-        (ends / "c").mkdir(parents=True)
-        (root / "meta" / "zarr.json").write_bytes(zf.group_document({}))
-        (ends / "zarr.json").write_bytes(zf.array_document((1,), np.dtype("int64"), (65536,), zf.ENDS_CODECS, "/"))
-        for name, blob in zf.encode_chunks(np.array([end_row], np.int64), 65536, zf.ENDS_CODECS, "/"):
+        (ends / "c").mkdir(parents=True, exist_ok=True)
+        (root / "meta" / "zarr.json").write_bytes(zarr_files.group_document({}))
+        (ends / "zarr.json").write_bytes(
+            zarr_files.array_document((1,), np.dtype("int64"), (65536,), zarr_files.ENDS_CODECS, "/")
+        )
+        for name, blob in zarr_files.encode_chunks(np.array([end_row], np.int64), 65536, zarr_files.ENDS_CODECS, "/"):
             (ends / name).write_bytes(blob)
-        (root / "zarr.json").write_bytes(zf.group_document(self.attrs))
+        (root / "zarr.json").write_bytes(zarr_files.group_document(self.attrs))
 
 
 class DatasetWriter:
@@ -541,9 +521,11 @@ class DatasetWriter:
             ) from None
 
     def _undo(self, journal: dict[str, Any]) -> None:
-        if self._held is not None:  # nothing but frame chunk files was written: remove them
+        if self._held is not None:  # a new dataset's files so far (frame chunks, a failed commit's): removed
             self._held = _Held(dict(journal["attrs"]))
-            shutil.rmtree(self.path / "data", ignore_errors=True)
+            for folder in ("data", "meta"):
+                shutil.rmtree(self.path / folder, ignore_errors=True)
+            (self.path / "zarr.json").unlink(missing_ok=True)
             self._remove_leftovers()
             return
         for name, arr in list(self.group["data"].arrays()):
@@ -698,12 +680,13 @@ class DatasetWriter:
         _, dtype = self._row_spec(key, value)
         is_image = value.ndim == 4
         chunks = (1,) + value.shape[1:] if is_image else (_LOWDIM_CHUNK_ROWS,) + value.shape[1:]
+        codecs = zarr_files.IMAGE_CODECS if is_image else zarr_files.lowdim_codecs(dtype.itemsize)
         return self.group.create_array(
             f"data/{key}",
             shape=(0,) + value.shape[1:],
             dtype=dtype,
             chunks=chunks,
-            compressors=_codecs()["image" if is_image else "lowdim"],
+            compressors=codecs[-1],
             # flat chunk files ("c.17.0.0.0"): the default nests a folder per index, three
             # mkdirs per stored frame, which cost more than compressing it.
             chunk_key_encoding={"name": "default", "separator": "."},
@@ -719,7 +702,13 @@ class DatasetWriter:
             self._held.write(self.path, ep.start_row + ep.n_rows)
         else:
             if "episode_ends" not in self.group["meta"]:
-                self.group.create_array("meta/episode_ends", shape=(0,), dtype="int64", chunks=(65536,))
+                self.group.create_array(
+                    "meta/episode_ends",
+                    shape=(0,),
+                    dtype="int64",
+                    chunks=(65536,),
+                    compressors=zarr_files.ENDS_CODECS[-1],
+                )
             ends = self.group["meta/episode_ends"]
             ends.resize((n_episodes + 1,))
             ends[n_episodes] = ep.start_row + ep.n_rows

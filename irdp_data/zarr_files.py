@@ -26,7 +26,9 @@ __all__ = [
     "lowdim_codecs",
 ]
 
-# The codecs as an array's zarr.json lists them (what zarr writes for the store's create_array calls).
+# The store's codecs, as an array's zarr.json lists them; its zarr calls pass the last of each.
+# Images: one frame per chunk (a training window reads exactly its frames, an append never
+# rewrites an old frame), lz4 because decoding speed matters more than size for training reads.
 IMAGE_CODECS = (
     {"name": "bytes"},
     {

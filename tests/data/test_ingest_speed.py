@@ -137,19 +137,21 @@ def test_ingest_imports_only_its_own_subcommand(tmp_path: Path) -> None:
     assert all(name in listing for name in ("inspect", "ingest", "merge", "viz", "import-lerobot"))
 
 
+def _last_line(code: str, recording: Path, out: Path, env: dict[str, str] | None = None) -> str:
+    """The last line `python -c code RECORDING OUT` prints."""
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(recording), str(out)], capture_output=True, text=True, check=True, env=env
+    )
+    return done.stdout.strip().splitlines()[-1]
+
+
 def test_a_quiet_ingest_loads_no_tqdm_and_restores_the_collector(textured_mcap: Path, tmp_path: Path) -> None:
     code = (
         "import gc, sys; from irdp_data.cli import main; before = (gc.get_threshold(), gc.get_freeze_count()); "
         "rc = main(['ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']); "
         "print(rc, 'tqdm' in sys.modules, (gc.get_threshold(), gc.get_freeze_count()) == before)"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code, str(textured_mcap), str(tmp_path / "ds.zarr")],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert out.stdout.strip().splitlines()[-1] == "0 False True"
+    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr") == "0 False True"
     assert open_dataset(tmp_path / "ds.zarr").n_steps > 0
     assert not list((tmp_path / "ds.zarr").rglob("*.partial"))
 
@@ -164,15 +166,9 @@ def test_the_first_input_hashes_before_the_pipeline_loads_and_zarr_never_does(
         "from irdp_data.cli import main; rc = main(['ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']); "
         "print(rc, seen, 'zarr' in sys.modules)"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code, str(textured_mcap), str(tmp_path / "ds.zarr")],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
     # hashed once, with none of them loaded yet; and zarr never is: a new dataset's first episode
     # is written without it (store._Held)
-    assert out.stdout.strip().splitlines()[-1] == "0 [[]] False"
+    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr") == "0 [[]] False"
     ds = open_dataset(tmp_path / "ds.zarr")
     assert ds.n_episodes == 1 and ds.episode(0)["camera0_rgb"].shape[0] == ds.n_steps > 0
 
@@ -184,16 +180,10 @@ def test_the_command_line_leaves_the_collector_frozen_for_the_exit(textured_mcap
         "sys.argv = ['irdp-data', 'ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']; "
         "rc = main(); print(rc, blas_threads, gc.get_freeze_count() > 0)"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code, str(textured_mcap), str(tmp_path / "ds.zarr")],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"},
-    )
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     # no OpenBLAS worker threads (numpy's, OpenCV's) spinning beside the decoding; frozen after
     # the run (main() called with a list, as the tests do, restores the collector instead)
-    assert out.stdout.strip().splitlines()[-1] == "0 0 True"
+    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr", env) == "0 0 True"
     assert open_dataset(tmp_path / "ds.zarr").n_steps > 0
 
 

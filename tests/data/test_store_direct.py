@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from irdp_data.errors import DatasetError
-from irdp_data.store import DatasetWriter, open_dataset
+from irdp_data.store import DatasetWriter, _frames_writable, open_dataset
 
 
 def _rows(n: int, seed: int) -> dict[str, np.ndarray]:
@@ -48,6 +48,7 @@ def test_the_files_are_those_zarr_writes(tmp_path: Path, held_until: int) -> Non
     assert direct.keys() == reference.keys() and "data/tcp_pos/c.1.0" in direct
     assert [name for name in direct if direct[name] != reference[name]] == []
     ds = open_dataset(tmp_path / "direct.zarr")
+    assert _frames_writable(ds.arrays["camera0_rgb"], ds.path)  # a later append writes its frame files too
     assert ds.n_steps == 5000 and ds.attrs["episodes"][0]["n_steps"] == 5000
     for key, value in rows.items():
         np.testing.assert_array_equal(ds.episode(0)[key], value.astype(ds.arrays[key].dtype))
