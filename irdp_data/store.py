@@ -28,7 +28,7 @@ its frame chunk files, which no reader can see there, are written in place, not 
 
 zarr (~0.2 s of imports, holding the GIL) is loaded when a dataset is first opened, not with
 this module. A new dataset's first episode does not load it at all (`_Held`): its frame chunk
-files are written on the way, its other rows (~80 kB a recorded minute) held, and the first
+files are written on the way, its other rows (~60 kB a recorded minute at 10 Hz) held, and the first
 commit writes every document and chunk as zarr would (zarr_files.py). Anything else the writer
 is asked for first (the raw-rate wrench's arrays, a second episode) hands the held rows to zarr.
 
