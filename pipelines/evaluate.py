@@ -25,7 +25,8 @@ the ingest does (`irdp_data.images.decode_compressed`, scaled or not as the data
 causal mean). --data reads these settings (and the recorded seeds, which must not overlap the
 evaluation's, and the adaptive-stiffness parameters the --rerun recording's k_adp and virtual
 target are computed with) from the training dataset; without it the recorder's and the ingest's
-defaults apply.
+defaults apply, except the JPEG decoding, which follows the ingest configuration the checkpoint
+stores (irdp-train keeps its dataset's).
 
 OUT gets results.json (per trial: seed, success, reason, steps, forces, latency), results.md (the
 table), wrench/trial_NNN.png (force curves with the task's limit), strip.png (camera frames of
@@ -433,6 +434,19 @@ def write_rerun(trial: Trial, path: Path, recording_id: str, stiffness: Stiffnes
 # The evaluation
 
 
+def _checkpoint_scaled_decode(checkpoint: str | Path | None) -> bool:
+    """Whether the checkpoint's training dataset had its JPEGs decoded scaled (the ingest
+    configuration irdp-train stores in config.json); a checkpoint from before it stored one, or
+    a served policy: scaled, what an ingest does by default now."""
+    from irdp_data.ingest_config import stored_scaled_decode
+
+    meta_path = Path(checkpoint) / "config.json" if checkpoint is not None else None
+    if meta_path is None or not meta_path.is_file():
+        return True
+    ingest = json.loads(meta_path.read_text()).get("ingest_config")
+    return True if ingest is None else stored_scaled_decode(ingest)
+
+
 def _dataset_settings(data: Path) -> dict[str, Any]:
     """Camera size, stored image size, wrench window, stiffness parameters and recorded seeds of a training dataset."""
     from irdp_data.ingest_config import stored_scaled_decode
@@ -563,7 +577,7 @@ def evaluate(
     wrench_mean_s = settings.get("wrench_mean_s", cfg.wrench_mean_s) if data is not None else cfg.wrench_mean_s
     mode = facts["mode"]
     env = make_env(cfg.task, seed=cfg.seeds[0], image_size=camera)
-    scaled = settings.get("jpeg_scaled_decode", True)  # without --data: what an ingest now does by default
+    scaled = settings.get("jpeg_scaled_decode", _checkpoint_scaled_decode(checkpoint))
     adapter = ObservationAdapter(facts["wrench_key"], image_size, cfg.jpeg_quality, wrench_mean_s, scaled)
     method = cfg.method or facts["variant"]
     limit = getattr(env.task, "force_limit_n", None)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 from irdp_data.ingest import ingest_files
 from irdp_data.ingest_config import IngestConfig
 from irdp_data.store import open_dataset
-from pipelines.evaluate import EvalConfig, ObservationAdapter, evaluate, main
+from pipelines.evaluate import EvalConfig, ObservationAdapter, _checkpoint_scaled_decode, evaluate, main
 from pipelines.sim.env import make_env
 from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
 from viewer.rrd import read_rrd
@@ -140,3 +141,19 @@ def test_rollout_recording_uses_the_datasets_stiffness_parameters(tmp_path: Path
     assert force_world.shape == (len(k), 3) and len(k) >= 4
     np.testing.assert_allclose(k, adaptive_stiffness(force_world, params), rtol=1e-6)
     assert not np.allclose(k, adaptive_stiffness(force_world))  # the defaults would give other values
+
+
+def test_without_data_the_jpeg_decoding_follows_the_checkpoints_dataset(tmp_path: Path, tiny_checkpoint: Path) -> None:
+    found = []
+    for stored in ({"jpeg_scaled_decode": False}, {"jpeg_scaled_decode": True}, {"rate_hz": 10.0}, None):
+        ckpt = tmp_path / f"ckpt{len(found)}"
+        shutil.copytree(tiny_checkpoint, ckpt)
+        meta = json.loads((ckpt / "config.json").read_text())
+        meta.pop("ingest_config", None)
+        if stored is not None:
+            meta["ingest_config"] = stored
+        (ckpt / "config.json").write_text(json.dumps(meta))
+        found.append(_checkpoint_scaled_decode(ckpt))
+    # off, on, a dataset from before the key (off), a checkpoint from before irdp-train stored
+    # the configuration (what an ingest does now: on); a served policy: on
+    assert found == [False, True, False, True] and _checkpoint_scaled_decode(None) is True
