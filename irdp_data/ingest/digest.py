@@ -17,6 +17,7 @@ from pathlib import Path
 __all__ = ["digest_started", "hashing", "source_digest", "source_size"]
 
 _prefetched: dict[Path, Future[tuple[str, int]]] = {}  # path -> its sha256, started by digest_started
+_shared: set[Path] = set()  # prefetched paths handed to every `hashing` call, not only the first
 
 
 def _source_files(path: Path) -> list[Path]:
@@ -46,6 +47,8 @@ def source_digest(path: str | Path) -> tuple[str, int]:
 
 def hashing(path: Path) -> Future[tuple[str, int]]:
     """The source's (sha256, size): the hash `digest_started` began, else one begun now."""
+    if path in _shared:
+        return _prefetched[path]
     return _prefetched.pop(path, None) or _start(path)
 
 
@@ -58,14 +61,18 @@ def _start(path: Path) -> Future[tuple[str, int]]:
 
 
 @contextlib.contextmanager
-def digest_started(path: str | Path) -> Iterator[None]:
+def digest_started(path: str | Path, shared: bool = False) -> Iterator[None]:
     """Within: the sha256 of a recording `ingest_file(path)` reads is started now, for `hashing`
-    to hand over. Forgotten on exit, used or not, so a file edited before a later ingest is
-    hashed again."""
+    to hand over; `shared`: to every `hashing(path)` within, not only the first (a recording
+    ingested segment by segment is hashed once). Forgotten on exit, used or not, so a file
+    edited before a later ingest is hashed again."""
     path = Path(path)
     if path.exists():
         _prefetched[path] = _start(path)
+        if shared:
+            _shared.add(path)
     try:
         yield
     finally:
         _prefetched.pop(path, None)
+        _shared.discard(path)

@@ -103,7 +103,7 @@ def _windows(path: Path, cfg: IngestConfig) -> tuple[list[tuple[int, int] | None
 
 def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progress: bool = True) -> list[IngestReport]:
     """Ingest one recording as one episode per segment (trimmed if asked) into `writer`."""
-    from irdp_data.ingest.digest import source_digest
+    from irdp_data.ingest.digest import digest_started, hashing
     from irdp_data.ingest.pipeline import check_dataset_config
 
     path = Path(path)
@@ -113,30 +113,35 @@ def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progre
         raise ConfigError("--split-on-gap / --split-topic / --trim-static: expected --jobs 1")
     cfg = with_scaled_decode(cfg, writer.attrs.get("ingest_config"))  # the target's, not its stages'
     check_dataset_config(writer, cfg)
-    sha256, _ = source_digest(path)
-    windows, how = _windows(path, cfg)
-    if not windows:
-        raise MissingStreamError(f"no segment found ({how})", file=path)
-    reports = []
-    for k, window in enumerate(windows):
-        segment = {
-            "by": how,
-            "index": k,
-            "of": len(windows),
-            "log_window_ns": list(window) if window else None,
-            "trim_static": cfg.trim_static,
-        }
-        stored = [
-            i
-            for i, ep in enumerate(writer.attrs["episodes"])
-            if ep.get("sha256") == sha256 and ep.get("segment") == segment
-        ]
-        if stored:
-            msg = f"skipped {path} segment {k}: already in {writer.target} as episode {stored[0]}"
-            reports.append(IngestReport(str(path), "skipped", msg, episode=stored[0]))
-            continue
-        reports.append(_ingest_segment(path, writer, cfg, segment, window, progress))
-    return reports
+    with digest_started(path, shared=True):  # hashed once: here and for every segment's episode
+        sha256 = hashing(path).result()[0]
+        windows, how = _windows(path, cfg)
+        if not windows:
+            raise MissingStreamError(f"no segment found ({how})", file=path)
+        return [_segment_report(path, writer, cfg, sha256, how, k, windows, progress) for k in range(len(windows))]
+
+
+def _segment_report(
+    path: Path, writer: Any, cfg: IngestConfig, sha256: str, how: str, k: int, windows: list[Any], progress: bool
+) -> IngestReport:
+    """Segment `k`'s episode, or "skipped" when this recording's segment is stored already."""
+    window = windows[k]
+    segment = {
+        "by": how,
+        "index": k,
+        "of": len(windows),
+        "log_window_ns": list(window) if window else None,
+        "trim_static": cfg.trim_static,
+    }
+    stored = [
+        i
+        for i, ep in enumerate(writer.attrs["episodes"])
+        if ep.get("sha256") == sha256 and ep.get("segment") == segment
+    ]
+    if stored:
+        msg = f"skipped {path} segment {k}: already in {writer.target} as episode {stored[0]}"
+        return IngestReport(str(path), "skipped", msg, episode=stored[0])
+    return _ingest_segment(path, writer, cfg, segment, window, progress)
 
 
 def _ingest_segment(

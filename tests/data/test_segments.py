@@ -103,6 +103,21 @@ def test_split_on_gap_and_reingest(tmp_path: Path, capsys) -> None:
     assert main(["ingest", str(rec), "--out", str(tmp_path / "x.zarr"), "--no-camera", "--no-progress"]) == 2
 
 
+def test_a_segmented_recording_is_hashed_once(tmp_path: Path, monkeypatch) -> None:
+    from irdp_data.ingest import digest
+
+    rec = tmp_path / "three.mcap"
+    _write(rec, [(0.0, 1.5), (4.0, 5.5), (8.0, 10.0)])
+    started: list[Path] = []
+    real = digest._start
+    monkeypatch.setattr(digest, "_start", lambda p: started.append(p) or real(p))
+    out = tmp_path / "ds.zarr"
+    assert main(["ingest", str(rec), "--out", str(out), "--no-camera", "--no-progress", "--split-on-gap", "1.0"]) == 0
+    assert started == [rec]  # not once more for each of the 3 segments' episodes
+    assert {e["sha256"] for e in open_dataset(out).attrs["episodes"]} == {digest.source_digest(rec)[0]}
+    assert digest._prefetched == {} and digest._shared == set()
+
+
 def test_split_topic_and_trim(tmp_path: Path) -> None:
     rec = tmp_path / "button.bag"
     _write(rec, [(0.5, 3.0), (4.0, 6.5)], still_s=0.8, button=True, fmt="ros1")
