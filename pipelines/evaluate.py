@@ -9,9 +9,10 @@ With --server the trials run through a running `irdp-serve` (the robot's path: o
 sent by `irdp_model.client.PolicyClient`, the runner on the server) instead of an in-process
 runner; with the same checkpoint, seeds and inference settings the results are the same, trial
 for trial (tested). The server's --exec-horizon, --latency and --mode must match this command's.
-Recording attention (the plots of an in-process run of a transformer) takes the runner off its
-incremental path, which equals it only to float rounding; the server never records it, so
-compare a served evaluation with an in-process one run with --no-plots.
+The attention figure (plots of an in-process run of a transformer) comes from a second run of
+the first seed with the attention recorded, which takes the runner off its incremental path
+(equal to it only to float rounding): the scored trials are the same with or without --no-plots,
+in-process or served (tested).
 
 Trials use held-out seeds --seed-base + i (default 1000000 + i; `irdp-sim record` uses 0, 1, ...),
 so the scene, the sensor noise and the policy's noise differ from every demonstration. SSL
@@ -536,7 +537,7 @@ def _policy_facts(
         raise ConfigError("irdp-eval: expected --checkpoint (or --server)")
     policy = Policy.load(checkpoint, device)
     has_attention = bool(policy.model.attention_modules())
-    runner = make_runner(policy, replace(cfg.inference, record_attention=cfg.plots and has_attention))
+    runner = make_runner(policy, cfg.inference)
     return runner, {
         "wrench_key": policy.config.window.wrench_key,
         "variant": policy.config.variant,
@@ -544,6 +545,10 @@ def _policy_facts(
         "mode": runner.loop,
         "checkpoint": str(checkpoint),
         "server": None,
+        # the attention figure's own runner: recording the weights changes the arithmetic
+        "attention_runner": make_runner(policy, replace(cfg.inference, record_attention=True))
+        if cfg.plots and has_attention
+        else None,
     }
 
 
@@ -587,6 +592,7 @@ def evaluate(
     if cfg.plots:
         (out / "wrench").mkdir(exist_ok=True)
     trials: list[Trial] = []
+    attended: Trial | None = None  # the first seed again, its attention recorded
     torch_threads = torch.get_num_threads()
     bar = tqdm(cfg.seeds, desc=f"eval {method} {cfg.task}", unit="trial", disable=not progress, dynamic_ncols=True)
     try:
@@ -596,8 +602,9 @@ def evaluate(
                 plot_wrench(tr, limit, out / "wrench" / f"trial_{n:03d}.png", f"{method} / {cfg.task}")
             if n == 0 and cfg.rerun:
                 write_rerun(tr, out / "rollout.rrd", f"irdp-eval-{method}-{cfg.task}-{seed}", settings.get("stiffness"))
-            if n == 0 and cfg.plots and tr.attention:
-                plot_attention(tr, out / "attention.png", f"{method} / {cfg.task} seed {seed}")
+            if n == 0 and facts.get("attention_runner") is not None:
+                attended = run_trial(env, facts["attention_runner"], adapter, seed)
+                plot_attention(attended, out / "attention.png", f"{method} / {cfg.task} seed {seed}")
             if not cfg.plots or n >= 4 * cfg.strip_trials:  # frames only of trials the strip may show
                 tr.frames = []
             trials.append(tr)
@@ -637,10 +644,10 @@ def evaluate(
         "torch_threads": torch_threads,
         "config": {k: v for k, v in asdict(cfg).items()},
         "trials": [t.summary() for t in trials],
-        "attention_first_trial": {  # the attention figure's data (transformer models)
-            "t_s": trials[0].t_s[: len(trials[0].attention)].round(3).tolist(),
-            "visual": [round(a.visual, 5) for a in trials[0].attention],
-            "force": [round(a.force, 5) for a in trials[0].attention],
+        "attention_first_trial": {  # the attention figure's data (transformer models, with plots)
+            "t_s": attended.t_s[: len(attended.attention)].round(3).tolist() if attended else [],
+            "visual": [round(a.visual, 5) for a in attended.attention] if attended else [],
+            "force": [round(a.force, 5) for a in attended.attention] if attended else [],
         },
     }
     (out / "results.json").write_text(json.dumps(summary, indent=1, default=list))

@@ -12,7 +12,14 @@ import pytest
 from irdp_data.ingest import ingest_files
 from irdp_data.ingest_config import IngestConfig
 from irdp_data.store import open_dataset
-from pipelines.evaluate import EvalConfig, ObservationAdapter, _checkpoint_scaled_decode, evaluate, main
+from pipelines.evaluate import (
+    EvalConfig,
+    ObservationAdapter,
+    _checkpoint_scaled_decode,
+    _policy_facts,
+    evaluate,
+    main,
+)
 from pipelines.sim.env import make_env
 from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
 from viewer.rrd import read_rrd
@@ -81,6 +88,11 @@ def test_eval_loop_runs_a_checkpoint_and_writes_its_results(tmp_path: Path, tiny
         progress=False,
     )
     assert [t["max_force_n"] for t in again["trials"]] == [t["max_force_n"] for t in res["trials"]]
+    # plots change no scored trial: those run on the incremental runner either way; the attention
+    # figure's data comes from a second runner, recording, on the first seed
+    runner, facts = _policy_facts(tiny_checkpoint, cfg, None, "cpu")
+    assert runner._incremental and not runner._attn and facts["attention_runner"]._attn
+    assert len(res["attention_first_trial"]["force"]) == 8 and again["attention_first_trial"]["force"] == []
 
 
 def test_cli_refuses_seeds_that_were_recorded_and_bad_checkpoints(
