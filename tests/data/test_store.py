@@ -142,14 +142,16 @@ _WRITER_SCRIPT = textwrap.dedent(
     path, source, n, mode = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
     rows = _rows(n, len(source))
     with DatasetWriter(path) as ds:
+        if mode == "hold":  # the lock is held: wait for the test's go (a file beside the dataset)
+            print("locked", flush=True)
+            while not os.path.exists(path + ".go"):
+                time.sleep(0.01)
         with ds.episode({{"source": source, "sha256": source}}, flush_rows=10) as ep:
             for i in range(n):
                 ep.append({{k: v[i : i + 1] for k, v in rows.items()}})
                 if mode == "die" and i == n // 2:
                     print("flushed", flush=True)
                     os.kill(os.getpid(), signal.SIGKILL)
-                if mode == "slow":
-                    time.sleep(0.01)
     """
 )
 
@@ -190,10 +192,17 @@ def test_kill_9_during_the_first_episode_leaves_no_dataset(tmp_path):
 
 def test_two_concurrent_writers_are_serialised(tmp_path):
     path = tmp_path / "d.zarr"
-    procs = [_writer(tmp_path, path, name, 30, "slow") for name in ("first", "second")]
+    first = _writer(tmp_path, path, "first", 30, "hold")
+    assert first.stdout.readline().strip() == "locked"
+    second = _writer(tmp_path, path, "second", 30, "run")
+    # the second says it waits, and does: no episode of its own until the first lets go
+    assert second.stdout.readline().startswith("waiting for another writer")
+    time.sleep(0.3)
+    assert second.poll() is None and not (path / "zarr.json").exists()
+    (tmp_path / "d.zarr.go").touch()
+    procs = [first, second]
     outs = [p.communicate(timeout=120)[0] for p in procs]
-    assert [p.returncode for p in procs] == [0, 0]
-    assert any("waiting for another writer" in o for o in outs)
+    assert [p.returncode for p in procs] == [0, 0], outs
     ds = open_dataset(path)
     assert ds.episode_ends.tolist() == [30, 60]
     for i, ep_info in enumerate(ds.attrs["episodes"]):
