@@ -24,6 +24,7 @@ from irdp_model.policy import Policy  # noqa: E402
 from irdp_model.serve import PolicyServer, SafetyConfig  # noqa: E402
 
 NO_LIMITS = SafetyConfig(force_limit_n=None, max_step_m=None)
+TIMEOUT_S = 60.0  # the client's default (2 s, a robot's) is no bound for a test on a busy machine
 
 
 @pytest.fixture()
@@ -50,7 +51,7 @@ def test_served_targets_equal_the_in_process_runner(serve, tiny_checkpoint: Path
     rows = random_rows(9, seed=3)
     local = make_runner(Policy.load(tiny_checkpoint), InferenceConfig(seed=0))
     local.reset(5)
-    with PolicyClient(server.endpoint) as client:
+    with PolicyClient(server.endpoint, timeout_s=TIMEOUT_S) as client:
         info = client.hello()
         assert info["protocol"] == 1 and info["policy"]["wrench_key"] == "wrench_tcp"
         client.reset(5)
@@ -79,7 +80,7 @@ def test_a_live_row_is_served_with_the_policys_wrench(serve, tiny_checkpoint: Pa
     local = make_runner(Policy.load(tiny_checkpoint), InferenceConfig(seed=0))
     from irdp_model.deploy_rows import obs_row
 
-    with PolicyClient(server.endpoint) as client:
+    with PolicyClient(server.endpoint, timeout_s=TIMEOUT_S) as client:
         client.reset(0)
         got = client.act(row)
     want = local.act(obs_row(row, "wrench_tcp", True))
@@ -102,7 +103,7 @@ def test_a_bad_message_gets_a_clear_error_and_the_server_keeps_serving(serve) ->
         assert reply["error"] == "bad_request" and "observation field" in reply["message"]
     finally:
         sock.close(linger=0)
-    with PolicyClient(server.endpoint) as client:
+    with PolicyClient(server.endpoint, timeout_s=TIMEOUT_S) as client:
         with pytest.raises(ServerError, match="unknown op"):
             client.request("jump")
         client.reset(0)
@@ -114,7 +115,7 @@ def test_force_limit_stops_the_episode_until_reset(serve) -> None:
     calm, hard = random_rows(2, seed=0)
     calm.wrench[:3] = [1.0, 0.0, 0.0]
     hard.wrench[:3] = [0.0, 3.0, 4.0]  # |F| = 5 N
-    with PolicyClient(server.endpoint) as client:
+    with PolicyClient(server.endpoint, timeout_s=TIMEOUT_S) as client:
         client.reset(0)
         client.act(calm)
         with pytest.raises(SafetyStop, match="force 5.0 N over the 4 N limit") as stop:
@@ -129,14 +130,14 @@ def test_force_limit_stops_the_episode_until_reset(serve) -> None:
 def test_workspace_and_step_limits_bound_the_target(serve) -> None:
     rows = random_rows(3, seed=2)
     server = serve(SafetyConfig(force_limit_n=None, max_step_m=1e-4))
-    with PolicyClient(server.endpoint) as client:
+    with PolicyClient(server.endpoint, timeout_s=TIMEOUT_S) as client:
         client.reset(0)
         for row in rows:
             t = client.act(row)
             assert np.linalg.norm(t.pos_m - row.tcp_pos_m) <= 1e-4 + 1e-12
             assert t.limited == ["max_step"]
     server = serve(SafetyConfig(force_limit_n=None, max_step_m=None, max_turn_rad=1e-3))
-    with PolicyClient(server.endpoint) as client:
+    with PolicyClient(server.endpoint, timeout_s=TIMEOUT_S) as client:
         client.reset(0)
         for row in rows:
             t = client.act(row)
@@ -144,7 +145,7 @@ def test_workspace_and_step_limits_bound_the_target(serve) -> None:
             assert 2 * np.arccos(min(1.0, dot)) == pytest.approx(1e-3, abs=1e-6) and t.limited == ["max_turn"]
     lo, hi = (0.5, 0.5, 0.5), (0.6, 0.6, 0.6)  # far from every row: every target lands on the box
     server = serve(SafetyConfig(force_limit_n=None, workspace_min_m=lo, workspace_max_m=hi, max_step_m=None))
-    with PolicyClient(server.endpoint) as client:
+    with PolicyClient(server.endpoint, timeout_s=TIMEOUT_S) as client:
         client.reset(0)
         t = client.act(rows[0])
         assert "workspace" in t.limited and np.all(t.pos_m >= lo) and np.all(t.pos_m <= hi)
@@ -167,11 +168,12 @@ def test_a_killed_server_gives_the_client_a_clear_error(tiny_checkpoint: Path) -
         line = proc.stdout.readline()  # type: ignore[union-attr]
         assert line.startswith("irdp-serve: listening on tcp://127.0.0.1:"), line
         endpoint = line.split()[-1]
-        client = PolicyClient(endpoint, timeout_s=0.5)
+        client = PolicyClient(endpoint, timeout_s=TIMEOUT_S)
         client.reset(0)
         client.act(random_rows(1, seed=0)[0])
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
+        client.timeout_ms = 500  # from here on no reply can come
         with pytest.raises(ServerUnavailable, match=f"{endpoint}: no reply to 'act' within 0.5 s"):
             client.act(random_rows(1, seed=1)[0])
         with pytest.raises(ServerUnavailable):  # the socket was reopened: a second call fails the same way
