@@ -61,7 +61,7 @@ from irdp_data.ingest.tf_chain import TfChain
 from irdp_data.ingest_config import IngestConfig, with_scaled_decode
 from irdp_data.sync import GridSync, StampRefusal
 
-__all__ = ["LiveObservations", "StreamLateError", "ingest_config_from", "CONTRACT_DTYPES"]
+__all__ = ["LiveObservations", "StreamLateError", "ingest_config_from", "stored_config", "CONTRACT_DTYPES"]
 
 # The stored dtypes of the dataset contract (irdp_data.store.CONTRACT, without importing zarr).
 CONTRACT_DTYPES = {
@@ -120,8 +120,9 @@ def ingest_config_from(path: str | Path) -> dict[str, Any]:
     raise ConfigError(f"{path}: expected a checkpoint folder (config.json) or a dataset (zarr.json)")
 
 
-def _config(data: dict[str, Any], overrides: dict[str, Any]) -> IngestConfig:
-    data = {**data, **overrides}
+def stored_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) -> IngestConfig:
+    """The IngestConfig a stored ingest configuration (`ingest_config_from`) holds, with `overrides`."""
+    data = {**data, **(overrides or {})}
     if isinstance(data.get("image_size"), list):
         data["image_size"] = tuple(data["image_size"])
     return with_scaled_decode(load_config(IngestConfig, None, data), data)  # from before the key: off
@@ -163,7 +164,7 @@ class LiveObservations:
         """From a stored ingest configuration; `reorder_window_s=` etc. among kwargs override it."""
         fields = {f.name for f in dataclasses.fields(IngestConfig)}
         overrides = {k: kwargs.pop(k) for k in list(kwargs) if k in fields}
-        return cls(_config(stored, overrides), **kwargs)
+        return cls(stored_config(stored, overrides), **kwargs)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, **kwargs: Any) -> LiveObservations:

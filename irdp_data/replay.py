@@ -55,14 +55,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _resolve(args: argparse.Namespace) -> Any:
     from irdp_data.config import load_config
-    from irdp_data.ingest_config import IngestConfig, parse_image_size, with_scaled_decode
-    from irdp_data.live import ingest_config_from
+    from irdp_data.ingest_config import IngestConfig, parse_image_size
+    from irdp_data.live import ingest_config_from, stored_config
 
     if args.dataset or (args.checkpoint and not args.config):
-        stored = ingest_config_from(args.dataset or args.checkpoint)
-        if isinstance(stored.get("image_size"), list):
-            stored["image_size"] = tuple(stored["image_size"])
-        return with_scaled_decode(load_config(IngestConfig, None, stored), stored)
+        return stored_config(ingest_config_from(args.dataset or args.checkpoint))
     if args.config:
         from irdp_data.config import read_config_file
 

@@ -82,6 +82,15 @@ CONTRACT: dict[str, tuple[tuple[int | None, ...], str]] = {
     "virtual_target": ((3,), "float32"),
 }
 _LOWDIM_CHUNK_ROWS = 4096
+_ENDS_CHUNK_ROWS = 65536  # meta/episode_ends
+
+
+def _layout(trailing: tuple[int, ...], dtype: np.dtype) -> tuple[tuple[int, ...], tuple[dict[str, Any], ...]]:
+    """(chunk shape, codecs) of a data array with rows of shape `trailing`: images (rows H, W, 3)
+    one frame a chunk, the rest _LOWDIM_CHUNK_ROWS rows a chunk."""
+    if len(trailing) == 3:
+        return (1, *trailing), zarr_files.IMAGE_CODECS
+    return (_LOWDIM_CHUNK_ROWS, *trailing), zarr_files.lowdim_codecs(dtype.itemsize)
 
 
 def _zarr() -> Any:
@@ -111,9 +120,7 @@ def _write_frames(
     (n, H, W, 3), written in turn (no concatenation). Not `atomic`: written in place, for a new
     dataset's private folder, which nobody reads before its first commit and a crash leaves for
     removal whole (~25 % of the files' CPU)."""
-    from numcodecs import Blosc
-
-    codec = Blosc(cname="lz4", clevel=5, shuffle=Blosc.NOSHUFFLE, blocksize=0)
+    codec = zarr_files.compressor(zarr_files.IMAGE_CODECS)
     tail = (0, 0, 0)
     made: set[Path] = set()
     row = row0
@@ -373,12 +380,10 @@ class _Held:
         for key, (trailing, dtype) in self.specs.items():
             folder = root / "data" / key
             folder.mkdir(parents=True, exist_ok=True)
-            image = len(trailing) == 3
-            chunks = (1 if image else _LOWDIM_CHUNK_ROWS, *trailing)
-            codecs = zarr_files.IMAGE_CODECS if image else zarr_files.lowdim_codecs(dtype.itemsize)
+            chunks, codecs = _layout(trailing, dtype)
             shape = (self.n_rows[key], *trailing)
             (folder / "zarr.json").write_bytes(zarr_files.array_document(shape, dtype, chunks, codecs, "."))
-            if not image:
+            if len(trailing) != 3:  # frames: their chunk files are written already
                 for name, blob in zarr_files.encode_chunks(np.concatenate(self.rows[key]), chunks[0], codecs, "."):
                     (folder / name).write_bytes(blob)
         (root / "data" / "zarr.json").write_bytes(zarr_files.group_document({}))
@@ -386,9 +391,11 @@ class _Held:
         (ends / "c").mkdir(parents=True, exist_ok=True)
         (root / "meta" / "zarr.json").write_bytes(zarr_files.group_document({}))
         (ends / "zarr.json").write_bytes(
-            zarr_files.array_document((1,), np.dtype("int64"), (65536,), zarr_files.ENDS_CODECS, "/")
+            zarr_files.array_document((1,), np.dtype("int64"), (_ENDS_CHUNK_ROWS,), zarr_files.ENDS_CODECS, "/")
         )
-        for name, blob in zarr_files.encode_chunks(np.array([end_row], np.int64), 65536, zarr_files.ENDS_CODECS, "/"):
+        for name, blob in zarr_files.encode_chunks(
+            np.array([end_row], np.int64), _ENDS_CHUNK_ROWS, zarr_files.ENDS_CODECS, "/"
+        ):
             (ends / name).write_bytes(blob)
         (root / "zarr.json").write_bytes(zarr_files.group_document(self.attrs))
 
@@ -678,9 +685,7 @@ class DatasetWriter:
 
     def _create_array(self, key: str, value: np.ndarray) -> Any:
         _, dtype = self._row_spec(key, value)
-        is_image = value.ndim == 4
-        chunks = (1,) + value.shape[1:] if is_image else (_LOWDIM_CHUNK_ROWS,) + value.shape[1:]
-        codecs = zarr_files.IMAGE_CODECS if is_image else zarr_files.lowdim_codecs(dtype.itemsize)
+        chunks, codecs = _layout(value.shape[1:], dtype)
         return self.group.create_array(
             f"data/{key}",
             shape=(0,) + value.shape[1:],
@@ -706,7 +711,7 @@ class DatasetWriter:
                     "meta/episode_ends",
                     shape=(0,),
                     dtype="int64",
-                    chunks=(65536,),
+                    chunks=(_ENDS_CHUNK_ROWS,),
                     compressors=zarr_files.ENDS_CODECS[-1],
                 )
             ends = self.group["meta/episode_ends"]

@@ -21,6 +21,7 @@ __all__ = [
     "IMAGE_CODECS",
     "array_document",
     "chunk_key",
+    "compressor",
     "encode_chunks",
     "group_document",
     "lowdim_codecs",
@@ -86,7 +87,7 @@ def chunk_key(index: tuple[int, ...], separator: str) -> str:
     return separator.join(["c", *map(str, index)])
 
 
-def _compressor(codecs: tuple[dict[str, Any], ...]) -> Any:
+def compressor(codecs: tuple[dict[str, Any], ...]) -> Any:
     """The numcodecs codec zarr builds from the array's last codec."""
     spec = codecs[-1]
     config = dict(spec["configuration"])
@@ -105,7 +106,7 @@ def encode_chunks(
     """(key, bytes) of every chunk of an array holding `rows` from row 0, chunked by `chunk_rows`
     along the first axis only: the edge chunk padded with the fill value (0) to its full shape,
     as zarr stores it."""
-    codec = _compressor(codecs)
+    codec = compressor(codecs)
     tail = (0,) * (rows.ndim - 1)
     for k, start in enumerate(range(0, len(rows), chunk_rows)):
         block = rows[start : start + chunk_rows]

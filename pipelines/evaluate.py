@@ -440,12 +440,14 @@ def _checkpoint_scaled_decode(checkpoint: str | Path | None) -> bool:
     configuration irdp-train stores in config.json); a checkpoint from before it stored one, or
     a served policy: scaled, what an ingest does by default now."""
     from irdp_data.ingest_config import stored_scaled_decode
+    from irdp_data.live import ingest_config_from
 
-    meta_path = Path(checkpoint) / "config.json" if checkpoint is not None else None
-    if meta_path is None or not meta_path.is_file():
+    if checkpoint is None:
         return True
-    ingest = json.loads(meta_path.read_text()).get("ingest_config")
-    return True if ingest is None else stored_scaled_decode(ingest)
+    try:
+        return stored_scaled_decode(ingest_config_from(checkpoint))
+    except ConfigError:  # none stored
+        return True
 
 
 def _dataset_settings(data: Path) -> dict[str, Any]:
