@@ -8,7 +8,7 @@ ingested with --image-size 320x240. In the same run:
   jobs1     ingest_files one file after another in this process (the --jobs 1 baseline);
   ray W     a local Ray cluster of W CPUs (ray.init(num_cpus=W)); the cluster start is timed apart,
             the batch from the first task submitted to the last episode committed;
-  commit    batch.py's _commit_stage alone (lock, journal, copy of a staged episode into the target),
+  commit    stages.py's commit_stage alone (lock, journal, copy of a staged episode into the target),
             per episode, on stages made beforehand: the serial part every --ray batch goes through.
 Prints recording seconds per wall second (total and per worker), the speed-up over jobs1, and how
 many workers one committer can keep up with (ingest time per file / commit time per file). The
@@ -31,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from ingest import make_recording  # noqa: E402  (the same recordings as the ingest benchmark)
 
 from irdp_data.config import config_to_dict  # noqa: E402
-from irdp_data.ingest.batch import _commit_stage, _remove_stage, _stage_worker, ingest_files  # noqa: E402
+from irdp_data.ingest.batch import ingest_files  # noqa: E402
+from irdp_data.ingest.stages import commit_stage, remove_stage, stage_worker  # noqa: E402
 from irdp_data.ingest_config import IngestConfig  # noqa: E402
 from irdp_data.store import open_dataset  # noqa: E402
 
@@ -108,12 +109,12 @@ def main() -> int:
         resolved = config_to_dict(cfg)
         root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
         target = work / "commit.zarr"
-        staged = [_stage_worker(str(p), str(target), cfg, 0, progress=False) for p in recs]
+        staged = [stage_worker(str(p), str(target), cfg, 0, progress=False) for p in recs]
         load0 = _load()
         t0 = time.perf_counter()
         for report, stage in staged:
-            _commit_stage(Path(stage), target, root, report)
-            _remove_stage(Path(stage))
+            commit_stage(Path(stage), target, root, report)
+            remove_stage(Path(stage))
         t_commit = (time.perf_counter() - t0) / len(staged)
         steps = open_dataset(target).n_steps / len(staged)
         mb = sum(f.stat().st_size for f in target.rglob("*") if f.is_file()) / 1e6 / len(staged)

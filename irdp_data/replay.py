@@ -14,24 +14,22 @@ the command proves (tests/data/test_live.py checks it on MCAP, ROS 2 and ROS 1 r
 
 With --checkpoint and --actions-out the rows are also fed, one per control step, to the
 policy's runner (consistent inference, --seed) and its targets are written (`pos_m`,
-`quat_xyzw`, `chunk_row`, `fast_step`, `refreshed`); that part needs the torch stack and runs in
-`irdp_model.deploy_rows`, imported only then (like `viz` imports the viewer).
+`quat_xyzw`, `chunk_row`, `fast_step`, `refreshed`); that part needs the torch stack, so the
+`irdp-data` program adds it from above (`pipelines.replay_cli`).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from irdp_data.errors import ConfigError, MissingStreamError
+from irdp_data.errors import MissingStreamError
 
-__all__ = ["HELP", "add_arguments", "run", "replay_recording"]
+__all__ = ["HELP", "add_arguments", "run", "write_rows", "replay_recording"]
 
 HELP = "stream a recording through the live observation path; write its rows (and a policy's targets)"
 
@@ -47,10 +45,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="CK",
         help="checkpoint folder: its stored ingest configuration (unless --dataset/--config), and the policy for --actions-out",
     )
-    p.add_argument("--actions-out", metavar="A.npz", help="with --checkpoint: write the runner's targets, one per row")
-    p.add_argument("--seed", type=int, default=0, help="runner noise seed for --actions-out (default 0)")
-    p.add_argument("--exec-horizon", type=int, default=6, help="h_e: steps per chunk for --actions-out (default 6)")
-    p.add_argument("--latency", type=int, default=1, help="latency steps l for --actions-out (default 1)")
 
 
 def _resolve(args: argparse.Namespace) -> Any:
@@ -124,8 +118,12 @@ def replay_recording(path: str | Path, cfg: Any, progress: Any = None) -> dict[s
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.actions_out and not args.checkpoint:
-        raise ConfigError("--actions-out: expected --checkpoint CK as well")
+    write_rows(args)
+    return 0
+
+
+def write_rows(args: argparse.Namespace) -> dict[str, np.ndarray]:
+    """Replay `args.recording` and write its rows to `args.rows_out`; returns the rows."""
     cfg = _resolve(args)
     t0 = time.perf_counter()
     rows = replay_recording(args.recording, cfg)
@@ -136,11 +134,4 @@ def run(args: argparse.Namespace) -> int:
         f"{args.rows_out}: {n} rows from {args.recording} in {time.perf_counter() - t0:.1f} s; "
         f"row ready after its grid time: median {np.median(lag_ms):.1f} ms, max {np.max(lag_ms):.1f} ms (log time)"
     )
-    if args.actions_out:
-        deploy_rows = importlib.import_module("irdp_model.deploy_rows")  # the torch side, only here
-        targets = deploy_rows.run_rows(
-            args.checkpoint, rows, seed=args.seed, exec_horizon=args.exec_horizon, latency_steps=args.latency
-        )
-        np.savez(args.actions_out, **targets)
-        print(f"{args.actions_out}: {len(targets['pos_m'])} targets from {args.checkpoint}", file=sys.stdout)
-    return 0
+    return rows

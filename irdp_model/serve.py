@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from irdp_data.cli import guarded
+from irdp_data.cli_runner import guarded
 from irdp_data.errors import ConfigError, IrdpError
 from irdp_model.client import PROTOCOL_VERSION, decode_array, encode_array, pack, unpack
 from irdp_model.inference_config import InferenceConfig

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from irdp_data.cli import guarded
+from irdp_data.cli_runner import guarded
 from irdp_data.errors import ConfigError
 
 __all__ = [

@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from irdp_data.cli import guarded
+from irdp_data.cli_runner import guarded
 from irdp_data.errors import StageError
 
 __all__ = ["main"]
@@ -43,8 +43,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from irdp_data.cli import main as irdp_data
     from irdp_model.train import main as irdp_train
+    from pipelines.data_cli import main as irdp_data
     from pipelines.evaluate import main as irdp_eval
     from pipelines.sim.cli import main as irdp_sim
 

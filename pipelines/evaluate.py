@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from irdp_data.cli import guarded
+from irdp_data.cli_runner import guarded
 from irdp_data.compliance import StiffnessParams
 from irdp_data.errors import ConfigError
 from irdp_model.inference_config import InferenceConfig

@@ -685,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
     from dataclasses import replace
     from datetime import UTC, datetime
 
-    from irdp_data.cli import guarded
+    from irdp_data.cli_runner import guarded
     from irdp_data.errors import ConfigError
     from pipelines.sim.tasks import TASK_NAMES
 

@@ -1,9 +1,9 @@
 """Many recordings into one dataset on a Ray cluster (`irdp-data ingest … --ray [ADDRESS]`).
 
-Each file is a Ray task running batch.py's `_stage_worker`: it ingests the file into a private
+Each file is a Ray task running stages.py's `stage_worker`: it ingests the file into a private
 one-episode stage dataset beside the target, on storage every node shares. The driver (this
-process) is the only writer of the target: it commits the stages through batch.py's
-`_commit_stage` (the dataset's lock and journal) in the order the inputs were given, so the
+process) is the only writer of the target: it commits the stages through stages.py's
+`commit_stage` (the dataset's lock and journal) in the order the inputs were given, so the
 result equals `--jobs 1` on the same inputs, and a worker that dies loses nothing committed.
 
 Ray is optional (`pip install 'irdp[cluster]'`) and imported only here, only when asked for.
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from irdp_data.errors import IrdpError
-from irdp_data.ingest.batch import _commit_staged, _remove_stage, _stage_worker
+from irdp_data.ingest.stages import Result, commit_staged, remove_stage, stage_worker
 from irdp_data.ingest_config import IngestConfig
 
 __all__ = ["LOCAL", "ClusterError", "commit_in_order", "ingest_on_ray"]
@@ -26,8 +26,7 @@ __all__ = ["LOCAL", "ClusterError", "commit_in_order", "ingest_on_ray"]
 LOCAL = "local"  # --ray without an address: start a cluster on this machine
 _INSTALL = "ray is not installed; install the cluster extra: pip install 'irdp[cluster]' (or pip install 'ray>=2.40')"
 
-_Result = Any  # IngestReport | IrdpError, as batch.py's
-_Done = Callable[[_Result, str], None]
+_Done = Callable[[Result, str], None]
 
 
 class ClusterError(IrdpError):
@@ -56,7 +55,7 @@ def ingest_on_ray(
         def submit(i: int, path: str) -> Any:
             return task.remote(cwd, path, str(out), cfg, i % max(1, cpus), driver_pid)
 
-        def result(ref: Any, path: str) -> tuple[_Result, str | None]:
+        def result(ref: Any, path: str) -> tuple[Result, str | None]:
             try:
                 return ray.get(ref)
             except ray.exceptions.RayError as err:  # the task died, not the file: reported like a bad file
@@ -76,13 +75,13 @@ def commit_in_order(
     root: dict[str, Any],
     done: _Done,
     submit: Callable[[int, str], Any],
-    result: Callable[[Any, str], tuple[_Result, str | None]],
+    result: Callable[[Any, str], tuple[Result, str | None]],
     window: int,
 ) -> None:
     """Keep `window` files staging ahead; commit each stage when all inputs before it are done.
 
     `submit(i, path)` starts staging input i and returns a handle; `result(handle, path)` waits
-    for it: (report, stage folder) or (error, None), as `_stage_worker` returns. When `done`
+    for it: (report, stage folder) or (error, None), as `stage_worker` returns. When `done`
     raises (a bad file without skip_bad) the files already staging are waited for and their
     stages removed, so nothing is left beside the dataset.
     """
@@ -102,19 +101,19 @@ def commit_in_order(
             staged = result(handle, path)
             pending.popleft()
             refill()
-            done(_commit_staged(*staged, out, root), path)
+            done(commit_staged(*staged, out, root), path)
     except IrdpError:
         for path, handle in pending:
             _, stage = result(handle, path)
             if stage is not None:
-                _remove_stage(Path(stage))
+                remove_stage(Path(stage))
         raise
 
 
 def _stage_in_cwd(
     cwd: str, path: str, target: str, cfg: IngestConfig, position: int, owner_pid: int
-) -> tuple[_Result, str | None]:
-    """The Ray task: `_stage_worker` from the driver's working directory, so relative inputs,
+) -> tuple[Result, str | None]:
+    """The Ray task: `stage_worker` from the driver's working directory, so relative inputs,
     the stage folder and the messages read as with --jobs 1 (this needs the shared filesystem
     mounted at the same path on every node)."""
     try:
@@ -126,7 +125,7 @@ def _stage_in_cwd(
         ), None
     # No progress bars: Ray would interleave every worker's in the driver's output; the driver
     # prints a line per committed file instead.
-    return _stage_worker(path, target, cfg, position, progress=False, owner_pid=owner_pid)
+    return stage_worker(path, target, cfg, position, progress=False, owner_pid=owner_pid)
 
 
 def _import_ray() -> Any:

@@ -148,8 +148,8 @@ def _ingest_segment(
     path: Path, writer: Any, cfg: IngestConfig, segment: dict[str, Any], window: Any, progress: bool
 ) -> IngestReport:
     """One segment through the whole pipeline into a private stage, then its kept rows into `writer`."""
-    from irdp_data.ingest.batch import _remove_stage
     from irdp_data.ingest.pipeline import ingest_file
+    from irdp_data.ingest.stages import remove_stage
     from irdp_data.store import DatasetWriter, copy_episode, open_dataset, stage_name
 
     stage = stage_name(writer.target, os.getpid())  # removed by the next writer if this process dies
@@ -171,7 +171,7 @@ def _ingest_segment(
             prov["trimmed_rows"] = [rows.start, src.n_steps - rows.stop]
         copy_episode(src, 0, writer, provenance=prov, rows=rows)
     finally:
-        _remove_stage(stage)
+        remove_stage(stage)
     episode = int(writer.attrs["n_episodes"]) - 1
     n = rows.stop - rows.start
     trim = f", trimmed {rows.start} + {src.n_steps - rows.stop} still rows" if cfg.trim_static else ""

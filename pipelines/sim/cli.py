@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from irdp_data.cli import run_cli
+from irdp_data.cli_runner import run_cli
 
 __all__ = ["main"]
 

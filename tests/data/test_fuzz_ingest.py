@@ -25,7 +25,7 @@ import pytest
 from dataset_snapshot import snapshot
 from recording_factory import write_recording
 
-from irdp_data.cli import run_cli
+from irdp_data.cli_runner import run_cli
 from irdp_data.store import open_dataset
 
 FORMATS = [  # (fmt, ros2 storage, name)

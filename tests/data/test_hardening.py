@@ -14,7 +14,7 @@ import pytest
 from dataset_snapshot import snapshot
 from recording_factory import T0_NS, write_recording
 
-from irdp_data.cli import run_cli
+from irdp_data.cli_runner import run_cli
 from irdp_data.errors import PartialRecordingError
 from irdp_data.ingest.feed import MAX_FORCE_N, MAX_POSITION_M
 from irdp_data.readers import open_recording

@@ -16,7 +16,7 @@ from dataset_snapshot import snapshot
 from recording_factory import T0_NS, Truth, frame_index, write_recording
 from scipy.spatial.transform import Rotation
 
-from irdp_data.cli import run_cli
+from irdp_data.cli_runner import run_cli
 from irdp_data.compliance import StiffnessParams, adaptive_stiffness, virtual_target
 from irdp_data.errors import AmbiguousStreamError, DatasetError, MissingStreamError
 from irdp_data.ingest import ingest_file
@@ -312,7 +312,7 @@ def test_parallel_jobs_store_the_same_episodes(tmp_path):
 
 def _ingest_proc(rec: Path, out: Path) -> subprocess.Popen:
     code = (
-        "import sys; from irdp_data.cli import run_cli; "
+        "import sys; from irdp_data.cli_runner import run_cli; "
         "sys.exit(run_cli('irdp-data', '', {'ingest': 'irdp_data.ingest'}, sys.argv[1:]))"
     )
     return subprocess.Popen(

@@ -20,10 +20,11 @@ import numpy as np
 import pytest
 from recording_factory import write_recording
 
-from irdp_data.cli import run_cli
+from irdp_data.cli_runner import run_cli
 from irdp_data.errors import IrdpError
-from irdp_data.ingest.batch import _stage_worker, _Tally, batch_config
+from irdp_data.ingest.batch import _Tally, batch_config
 from irdp_data.ingest.ray_batch import commit_in_order
+from irdp_data.ingest.stages import stage_worker
 from irdp_data.ingest_config import IngestConfig
 from irdp_data.store import open_dataset
 
@@ -81,7 +82,7 @@ def _ordered_commit(paths: list[Path], out: Path, cfg: IngestConfig, window: int
             out,
             root,
             _Tally(cfg.skip_bad, reports).add,
-            submit=lambda i, p: pool.submit(_stage_worker, p, str(out), cfg, i, False),
+            submit=lambda i, p: pool.submit(stage_worker, p, str(out), cfg, i, False),
             result=lambda fut, p: fut.result(),
             window=window,
         )

@@ -132,7 +132,7 @@ def test_ingest_imports_only_its_own_subcommand(tmp_path: Path) -> None:
     )
     assert out.stdout.split("\n")[0] == "2 []"  # the one-line error, and none of the other commands loaded
     listing = subprocess.run(
-        [sys.executable, "-m", "irdp_data.cli", "--help"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "pipelines.data_cli", "--help"], capture_output=True, text=True, check=True
     ).stdout
     assert all(name in listing for name in ("inspect", "ingest", "merge", "viz", "import-lerobot"))
 

@@ -184,7 +184,7 @@ _FILL = """
 import sys, numpy as np
 sys.path.insert(0, {tests!r})
 from test_store_crash_points import _append, _rows
-from irdp_data.cli import guarded
+from irdp_data.cli_runner import guarded
 def body():
     _append(__import__('pathlib').Path({path!r}), {{**_rows(4, 3), "camera0_rgb": np.random.default_rng(0).integers(0, 255, (4, 240, 320, 3), np.uint8)}}, "big")
 sys.exit(guarded(body))

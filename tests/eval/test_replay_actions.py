@@ -10,10 +10,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parents[1] / "data"))
 from recording_factory import write_recording  # noqa: E402
 
-from irdp_data.cli import main  # noqa: E402
 from irdp_data.store import open_dataset  # noqa: E402
 from irdp_model.inference import InferenceConfig, ObsRow, make_runner  # noqa: E402
 from irdp_model.policy import Policy  # noqa: E402
+from pipelines.data_cli import main  # noqa: E402
 
 
 def test_replay_writes_the_runners_targets_for_the_ingested_rows(tmp_path: Path, tiny_checkpoint: Path) -> None:

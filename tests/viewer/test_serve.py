@@ -32,7 +32,7 @@ def _listening(proc: psutil.Process) -> list[tuple[str, int]]:
 
 def _viz_serve_cmd(dataset: Path, grpc_port: int, web_port: int) -> list[str]:
     """`irdp-data viz DATASET --serve` through the real dispatcher, in a process of its own."""
-    code = "import sys; from irdp_data.cli import run_cli; sys.exit(run_cli('irdp-data', '', {'viz': 'viewer.cli'}, sys.argv[1:]))"
+    code = "import sys; from irdp_data.cli_runner import run_cli; sys.exit(run_cli('irdp-data', '', {'viz': 'viewer.cli'}, sys.argv[1:]))"
     return [
         sys.executable,
         "-c",

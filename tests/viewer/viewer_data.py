@@ -72,6 +72,6 @@ def write_dataset(path: Path, episodes: list[dict[str, np.ndarray]], root_attrs:
 def viz(*argv: str) -> int:
     """`irdp-data viz ...` through the real dispatcher, with only the viz subcommand registered
     (so these tests do not depend on the other subcommands' modules)."""
-    from irdp_data.cli import run_cli
+    from irdp_data.cli_runner import run_cli
 
     return run_cli("irdp-data", "test", {"viz": "viewer.cli"}, ["viz", *argv])
