@@ -24,6 +24,7 @@ SUBCOMMANDS = {
     "inspect": "irdp_data.inspect",
     "ingest": "irdp_data.ingest.cli",
     "info": "irdp_data.info",
+    "check": "irdp_data.check",
     "replay": "irdp_data.replay",
     "export": "irdp_data.export.cli",
     "import-lerobot": "irdp_data.export.lerobot_import",

@@ -222,10 +222,13 @@ class _FileStreams:
     def extras(
         self, writer: DatasetWriter, ep: EpisodeWriter, cfg: IngestConfig, notes: _Notes, rec: Recording
     ) -> None:
-        """Before the commit: a salvaged recording's losses; whether frames were resized (to the
-        dataset's size); the raw-rate wrench if asked."""
+        """Before the commit: a salvaged recording's losses; the camera's frame size and whether
+        frames were resized (to the dataset's size); the raw-rate wrench if asked."""
         if rec.losses:
             ep.provenance.update(salvaged=True, lost=list(rec.losses))
+        decoder = self.rows.decoder
+        if decoder is not None and decoder.first_wh is not None:  # the camera's own size (aspect check)
+            ep.provenance["camera_wh"] = list(decoder.first_wh)
         _note_resize(self, self.size_wh, cfg, notes)
         if cfg.keep_raw_wrench:
             from irdp_data.raw_wrench import keep_raw_from_sync
