@@ -4,7 +4,6 @@ recording with torch, MuJoCo and Rerun absent, and a command that needs an extra
 from __future__ import annotations
 
 import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -22,9 +21,8 @@ def _core_python() -> Path:
     return python
 
 
-def _tool(python: Path, *argv: str, cwd: Path) -> subprocess.CompletedProcess:
-    exe = python.parent / "irdp-data"
-    return subprocess.run([str(exe), *argv], capture_output=True, text=True, cwd=cwd, timeout=300)
+def _tool(python: Path, *argv: str, cwd: Path, tool: str = "irdp-data") -> subprocess.CompletedProcess:
+    return subprocess.run([str(python.parent / tool), *argv], capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
 def test_the_core_install_ingests_and_exports_without_torch_mujoco_or_rerun(tmp_path: Path) -> None:
@@ -56,4 +54,13 @@ def test_the_core_install_ingests_and_exports_without_torch_mujoco_or_rerun(tmp_
     assert viz.returncode == 2
     assert viz.stderr.strip().splitlines() == ["error: this command needs rerun: pip install 'irdp[viz]'"]
     assert "viz" in _tool(python, "--help", cwd=tmp_path).stdout
-    assert sys.executable != str(python)
+    for tool, argv, needs in (
+        ("irdp-train", ["--data", "ds.zarr", "--out", "run"], "torch"),
+        ("irdp-sim", ["tasks"], "mujoco"),
+    ):
+        done = _tool(python, *argv, cwd=tmp_path, tool=tool)
+        extra = {"torch": "train", "mujoco": "sim"}[needs]
+        assert (done.returncode, done.stderr.strip()) == (
+            2,
+            f"error: this command needs {needs}: pip install 'irdp[{extra}]'",
+        )
