@@ -14,7 +14,7 @@ with RecordingWriter as bare MCAP. For each one, `--repeat` rounds, each round r
               the source tree SRC (e.g. `git worktree add /tmp/irdp-main main`), the same way;
   ingest 320  `irdp-data ingest REC --image-size 320x240` of this tree as a subprocess (wall,
               CPU = user + sys of the process and its threads, peak RSS); the JPEGs decoded at
-              1/2 size by libjpeg (the default for a new dataset since issue #17 part 3);
+              1/2 size by libjpeg (the default for a new dataset);
   full dec 320  ingest 320 with --no-jpeg-scaled-decode (every JPEG decoded in full, then area-
               resized: the default before, other pixels, see docs/ingest.md);
   base full / full   the same at the recorded size (what the floor decodes);

@@ -1,4 +1,4 @@
-"""Seeded fuzzing of the ingest over the three formats (issue #13).
+"""Seeded fuzzing of the ingest over the three formats.
 
 Each case damages a real recording written by the libraries' writers (truncation, bit flips, a
 zeroed 4 KiB block, a duplicated chunk or byte range, a cut header) and ingests it into a copy
@@ -11,8 +11,7 @@ rosbags-written MCAP chunks carry no checksum over message payloads, so a flippe
 float of one message is valid data to any reader. There, a bit-flip case may also be ingested
 with the same grid stamps and at most two changed rows per flipped bit (the rows interpolating
 across that message). The bare MCAP (chunk CRCs) gets no such allowance. The default run covers
-96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases: 3 such flips, see
-the report of issue #13).
+96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases, 3 of them such flips).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue #13's reproductions on the ingest: damaged and partial recordings, absurd values, an
+"""Reproductions of hostile input to the ingest: damaged and partial recordings, absurd values, an
 outlier stamp, file-system surprises, leftovers of interrupted batches, sources edited in place."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The ingest's speed measures (issue #17 part 3) keep its results.
+"""The ingest's speed measures keep its results.
 
 - MCAP chunks read and inflated ahead on a side thread: the same batches, at most a bounded
   number of chunks ahead, the thread gone when the caller stops, a damaged chunk reported after

@@ -1,4 +1,4 @@
-"""Crash at every file-operation boundary of an append and its commit (issue #13).
+"""Crash at every file-operation boundary of an append and its commit.
 
 A forked child appends an episode and dies (os._exit, like kill -9) just before its k-th file
 operation (rename/replace, link, unlink, rmdir, mkdir, rmtree, opening a file to write), for

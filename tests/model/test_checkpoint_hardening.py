@@ -1,4 +1,4 @@
-"""Hostile and broken checkpoints, and training that is interrupted (issue #13)."""
+"""Hostile and broken checkpoints, and training that is interrupted."""
 
 from __future__ import annotations
 
