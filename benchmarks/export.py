@@ -9,7 +9,7 @@ Records simulator episodes (pipelines.sim.record), ingests them, then times in t
   lerobot    export_lerobot, h264 crf 18: parquet tables + MP4 encoding + stats
   import     import_lerobot of that export: MP4 decoding + physics + the store's commits
 Each row: wall seconds, ms per step, ratio to `read`, output size. Also the video loss (mean
-absolute error of the imported frames, grey levels). No targets: this is for docs/export.md.
+absolute error of the imported frames, grey levels). No targets: the table goes to RESULTS.md.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _results import markdown_table, write_section
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -35,6 +36,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10, help="simulator episodes to record (default 10)")
     ap.add_argument("--size", type=int, default=96, help="square camera size in pixels (default 96)")
     args = ap.parse_args()
+    load_before = os.getloadavg()[0]
 
     from irdp_data.cli import main as irdp_data
     from irdp_data.export.dp import export_dp
@@ -69,14 +71,23 @@ def main() -> None:
             fn()
             rows.append((name, time.perf_counter() - t0, _size_mb(out)))
         base = rows[0][1]
-        print(f"{args.episodes} episodes, {n} steps, {args.size}x{args.size} camera")
-        print(f"{'job':<8} {'wall s':>8} {'ms/step':>8} {'x read':>7} {'size MB':>8}")
-        for name, wall, size in rows:
-            print(f"{name:<8} {wall:8.2f} {1e3 * wall / n:8.2f} {wall / base:7.2f} {size:8.2f}")
+        table = markdown_table(
+            ["job", "wall s", "ms/step", "x read", "size MB"],
+            [
+                [name, f"{wall:.2f}", f"{1e3 * wall / n:.2f}", f"{wall / base:.2f}", f"{size:.2f}"]
+                for name, wall, size in rows
+            ],
+        )
         a = ds.arrays["camera0_rgb"][:n].astype(np.int16)
         b = open_dataset(tmp / "back.zarr").arrays["camera0_rgb"][:n].astype(np.int16)
         err = np.abs(a - b).mean(axis=(1, 2, 3))
-        print(f"video loss (h264 crf 18): mean abs {err.mean():.2f} grey levels, worst frame {err.max():.2f}")
+        body = (
+            f"{args.episodes} hole_insert episodes, {n} steps, {args.size}x{args.size} camera, in one process; "
+            f"`read` (every array once) is the baseline:\n\n{table}\n\nVideo loss (h264 crf 18): mean abs "
+            f"{err.mean():.2f} grey levels, worst frame {err.max():.2f}."
+        )
+        print(body)
+        write_section("export", body, load_before=load_before)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

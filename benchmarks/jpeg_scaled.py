@@ -7,7 +7,7 @@ For each recording's first `--frames` JPEG frames and each target size: millisec
 one thread (`time.thread_time`) for `images.decode_compressed(..., scaled=False)` and
 `scaled=True`, and how far the scaled pixels are from the full decode's: mean, 99th percentile
 and largest absolute difference [grey levels], the share of equal values, PSNR. A table row per
-(recording, size), as docs/ingest.md quotes them.
+(recording, size), kept in RESULTS.md.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _results import markdown_table, write_section
 
 from irdp_data.images import decode_compressed, jpeg_scale, jpeg_size_wh
 from irdp_data.ingest_config import parse_image_size
@@ -57,10 +58,7 @@ def main() -> int:
         "--size", nargs="+", default=["320x240", "160x120"], help="target sizes WxH (default 320x240 160x120)"
     )
     args = p.parse_args()
-    print(
-        "| frames | target | full decode + resize [ms/frame] | scaled [ms/frame] | abs diff mean / p99 / max | values equal | PSNR [dB] |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    rows = []
     for path in args.recordings or [DEFAULT_REC]:
         jpegs = jpeg_frames(path, args.frames)
         wh = jpeg_size_wh(jpegs[0])
@@ -72,11 +70,22 @@ def main() -> int:
             d = np.concatenate([np.abs(a.astype(np.int16) - b.astype(np.int16)).ravel() for a, b in zip(scaled, full)])
             mse = float(np.mean(d.astype(np.float64) ** 2))
             psnr = 10 * np.log10(255**2 / mse) if mse else float("inf")
-            print(
-                f"| {path.name}, {len(jpegs)} frames {wh[0]}x{wh[1]} | {size} | {full_ms:.2f} | "
-                f"{scaled_ms:.2f} (scale {jpeg_scale(wh, target)}) | {d.mean():.2f} / {np.percentile(d, 99):.0f} / "
-                f"{d.max()} | {100 * np.mean(d == 0):.0f}% | {psnr:.1f} |"
+            rows.append(
+                [
+                    f"{path.name}, {len(jpegs)} frames {wh[0]}x{wh[1]}",
+                    size,
+                    f"{full_ms:.2f}",
+                    f"{scaled_ms:.2f} (scale {jpeg_scale(wh, target)})",
+                    f"{d.mean():.2f} / {np.percentile(d, 99):.0f} / {d.max()}",
+                    f"{100 * np.mean(d == 0):.0f}%",
+                    f"{psnr:.1f}",
+                ]
             )
+    header = ["frames", "target", "full decode + resize [ms/frame]", "scaled [ms/frame]"]
+    header += ["abs diff mean / p99 / max [grey levels]", "values equal", "PSNR [dB]"]
+    body = "One thread (`time.thread_time`), `images.decode_compressed`:\n\n" + markdown_table(header, rows)
+    print(body)
+    write_section("jpeg_scaled", body)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Reader cost per message and memory flatness (not a test; prints a table).
+"""Reader cost per message and memory flatness (not a test; prints a table, kept in RESULTS.md).
 
 Writes recordings like the simulator's (30 Hz 640x480 JPEG, 1 kHz wrench, 500 Hz pose) with
 RecordingWriter, then reads every message:
@@ -25,6 +25,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from _results import markdown_table, write_section  # noqa: E402
 
 from irdp_data.images import encode_image  # noqa: E402
 from irdp_data.readers import open_recording  # noqa: E402
@@ -53,7 +55,8 @@ def _time(fn, topics: list[str]) -> tuple[float, int]:
     return time.perf_counter() - t, n
 
 
-def bench_paths(path: Path) -> None:
+def bench_paths(path: Path) -> list[list[str]]:
+    """One table row per topic set: messages, us/message of each path, ratios to the floor."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -71,18 +74,23 @@ def bench_paths(path: Path) -> None:
         with open_recording(path) as rec:
             yield from rec.messages(topics)
 
-    print(f"\nreading {path.name} ({path.stat().st_size / 1e6:.0f} MB), us per message (ratio to the raw floor):")
-    print(f"{'topics':<16} {'msgs':>7} {'floor raw':>10} {'mcap_ros2':>16} {'toolkit':>16}")
+    rows = []
     for topics in (["/ft"], ["/pose"], ["/cam"], ["/ft", "/pose", "/cam"]):
         t_floor, n = _time(floor, topics)
         t_m2, _ = _time(mcap_ros2, topics)
         t_tk, n_tk = _time(toolkit, topics)
         assert n_tk == n, (n_tk, n)
         us = lambda t, n=n: t / n * 1e6  # noqa: E731
-        print(
-            f"{'+'.join(topics):<16} {n:>7} {us(t_floor):>10.1f} {us(t_m2):>8.1f} ({t_m2 / t_floor:4.2f}x) "
-            f"{us(t_tk):>8.1f} ({t_tk / t_floor:4.2f}x)"
+        rows.append(
+            [
+                "+".join(topics),
+                str(n),
+                f"{us(t_floor):.1f}",
+                f"{us(t_m2):.1f} ({t_m2 / t_floor:.2f}x)",
+                f"{us(t_tk):.1f} ({t_tk / t_floor:.2f}x)",
+            ]
         )
+    return rows
 
 
 def _peak_rss_mb(path: Path) -> float:
@@ -99,24 +107,33 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=int, default=30, help="length of the short recording (the long one is 4x)")
     args = parser.parse_args()
-    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(dir=os.environ.get("TMPDIR")) as tmp:
         short, long = Path(tmp) / "short.mcap", Path(tmp) / "long.mcap"
         t = time.perf_counter()
         make_recording(short, args.seconds)
         t_write = time.perf_counter() - t
-        print(
-            f"RecordingWriter: {args.seconds} s recording written in {t_write:.2f} s "
-            f"({args.seconds / t_write:.0f}x real time, JPEGs pre-encoded)"
-        )
-        bench_paths(short)
+        rows = bench_paths(short)
+        size_mb = short.stat().st_size / 1e6
         make_recording(long, 4 * args.seconds)
         rss_short, rss_long = _peak_rss_mb(short), _peak_rss_mb(long)
-        print(
-            f"\npeak RSS reading every message: {args.seconds} s {rss_short:.0f} MB, {4 * args.seconds} s "
-            f"{rss_long:.0f} MB, ratio {rss_long / rss_short:.2f} (flat: about 1)"
-        )
-    print(f"load average {os.getloadavg()[0]:.2f}")
+    header = [
+        "topics",
+        "messages",
+        "floor: raw bytes [us/msg]",
+        "mcap_ros2 [us/msg] (x floor)",
+        "toolkit [us/msg] (x floor)",
+    ]
+    body = (
+        f"Reading every message of a {args.seconds} s recording ({size_mb:.0f} MB; 30 Hz 640x480 JPEG, 1 kHz "
+        "wrench, 500 Hz pose), ratios to mcap's raw-bytes reader in the same run:\n\n"
+        f"{markdown_table(header, rows)}\n\n"
+        f"Peak RSS reading every message: {args.seconds} s {rss_short:.0f} MB, {4 * args.seconds} s "
+        f"{rss_long:.0f} MB, ratio {rss_long / rss_short:.2f} (flat: about 1). RecordingWriter wrote the "
+        f"{args.seconds} s recording at {args.seconds / t_write:.0f}x real time (JPEGs pre-encoded)."
+    )
+    print(body)
+    write_section("readers", body, load_before=load_before)
     return 0
 
 

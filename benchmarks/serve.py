@@ -40,6 +40,8 @@ import torch  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "eval"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _results import markdown_table, write_section  # noqa: E402
+
 TARGET_ADDED_MS = 2.0
 
 
@@ -114,46 +116,36 @@ def _measure(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], tuple[int
     return {k: np.asarray(v) for k, v in out.items()}, hw  # type: ignore[return-value]
 
 
-def _report(t: dict[str, np.ndarray]) -> bool:
-    """Print the table; True when the target is met."""
-    print(
-        f"{'steps':<10} {'n':>4} {'in-process p50':>15} {'p99':>8} {'served p50':>11} {'p99':>8} {'added p50':>10} {'added p99':>10}"
-    )
-    diff_ok = False
+def _report(t: dict[str, np.ndarray]) -> tuple[str, bool]:
+    """The table as markdown, and whether the target is met."""
+    rows, diff_ok = [], False
     for name, sel in (("fast", ~t["refreshed"]), ("refresh", t["refreshed"])):
         if not sel.any():
             continue
-        a, b = t["local"][sel], t["served"][sel]
-        d50 = np.percentile(b, 50) - np.percentile(a, 50)
-        d99 = np.percentile(b, 99) - np.percentile(a, 99)
-        print(
-            f"{name:<10} {sel.sum():>4} {np.percentile(a, 50):>12.2f} ms {np.percentile(a, 99):>5.2f} ms "
-            f"{np.percentile(b, 50):>8.2f} ms {np.percentile(b, 99):>5.2f} ms {d50:>7.2f} ms {d99:>7.2f} ms"
-        )
+        a, b = np.percentile(t["local"][sel], (50, 99)), np.percentile(t["served"][sel], (50, 99))
+        rows.append([name, sel.sum(), *(f"{v:.2f} ms" for v in (*a, *b, *(b - a)))])
         if name == "fast":
-            diff_ok = d99 <= TARGET_ADDED_MS
-    pg = t["ping"]
-    print(
-        f"{'ping':<10} {len(pg):>4} {'':>15} {'':>8} {np.percentile(pg, 50):>8.2f} ms {np.percentile(pg, 99):>5.2f} ms"
-        f"   (transport only: encode, round trip, decode)"
-    )
+            diff_ok = b[1] - a[1] <= TARGET_ADDED_MS
+    ping = np.percentile(t["ping"], (50, 99))
+    rows.append(["ping (transport only)", len(t["ping"]), "", "", *(f"{v:.2f} ms" for v in ping), "", ""])
     fast = ~t["refreshed"]
     cpu_local, cpu_served = t["local_cpu"][fast].mean(), t["served_cpu"][fast].mean()
-    print(
-        f"{'CPU mean':<10} {fast.sum():>4} {cpu_local:>12.2f} ms {'':>8} {cpu_served:>8.2f} ms {'':>8} "
-        f"{cpu_served - cpu_local:>7.2f} ms   (fast steps, CPU time of client + server processes)"
+    rows.append(
+        ["CPU mean, fast steps", fast.sum(), f"{cpu_local:.2f} ms", "", f"{cpu_served:.2f} ms", "", ""]
+        + [f"{cpu_served - cpu_local:.2f} ms", ""]
+    )
+    header = ["steps", "n", "in-process p50", "p99", "served p50", "p99", "added p50", "added p99"]
+    text = (
+        f"{markdown_table(header, rows)}\n\nTarget: the transport adds <= {TARGET_ADDED_MS:g} ms to a fast step at "
+        f"p99 (served - in-process): {'met' if diff_ok else 'NOT met'}."
     )
     load = os.getloadavg()[0]
-    print(
-        f"target: the transport adds <= {TARGET_ADDED_MS:g} ms to a fast step at p99 (served - in-process): "
-        f"{'met' if diff_ok else 'NOT met'}"
-    )
     if load > (os.cpu_count() or 1):
-        print(
-            f"warning: load average {load:.1f} on {os.cpu_count()} cores: wall-clock tails here are the scheduler's, "
-            "not the transport's; the ping and CPU rows are the robust figures"
+        text += (
+            f" Load average {load:.1f} on {os.cpu_count()} cores: wall-clock tails here are the scheduler's, "
+            "not the transport's; the ping and CPU rows are the robust figures."
         )
-    return diff_ok
+    return text, diff_ok
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,12 +158,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    load_before = os.getloadavg()[0]
     times, hw = _measure(args)
-    print(
-        f"preset {args.preset}, {args.steps} steps, images {hw[1]}x{hw[0]} as {args.image_format}, "
-        f"{args.threads} torch thread(s) per process, server in a child process on loopback"
+    table, ok = _report(times)
+    body = (
+        f"Preset {args.preset}, {args.steps} steps, images {hw[1]}x{hw[0]} as {args.image_format}, "
+        f"{args.threads} torch thread(s) per process, server in a child process on loopback; in-process and "
+        f"served steps interleaved:\n\n{table}"
     )
-    return 0 if _report(times) else 1
+    print(body)
+    write_section("serve", body, load_before=load_before)
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ For each task it times, on the same machine in the same run:
 - baseline: the teacher driving the env with the 10 Hz policy camera only (no recording);
 - record:   `record_episode` as `irdp-sim record` runs it (30 Hz JPEG camera, 500 Hz wrench and
             pose messages, MCAP with zstd chunks).
-and prints both real-time factors and their ratio (the recording overhead).
+and prints both real-time factors and their ratio (the recording overhead), kept in RESULTS.md.
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _results import invoked_command, markdown_table, write_section
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -45,13 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--strict", action="store_true", help="exit 1 when the target is not met")
     args = ap.parse_args(argv)
     size = parse_image_size(args.image_size)
-    print(
-        f"load average {os.getloadavg()[0]:.2f} (2-core machine); image {size[0]}x{size[1]}, {args.episodes} episodes/task"
-    )
-    print(
-        f"{'task':15s} {'sim s':>7s} {'baseline RT':>12s} {'record RT':>10s} {'record/baseline':>16s} {'MB/sim s':>9s}"
-    )
-    ok = True
+    load_before = os.getloadavg()[0]
+    ok, rows = True, []
     with tempfile.TemporaryDirectory() as tmp:
         for task in TASK_NAMES:
             env10 = make_env(task, seed=0, image_size=size, camera_rate_hz=10)
@@ -69,13 +66,26 @@ def main(argv: list[str] | None = None) -> int:
             wall_rec = time.perf_counter() - t0
             rt_base, rt_rec = sim_base / wall_base, sim_rec / wall_rec
             ok &= rt_rec >= TARGET_RT
-            print(
-                f"{task:15s} {sim_rec:7.1f} {rt_base:11.1f}x {rt_rec:9.1f}x {rt_rec / rt_base:16.2f} "
-                f"{size_b / 1e6 / sim_rec:9.2f}"
+            rows.append(
+                [
+                    task,
+                    f"{sim_rec:.1f}",
+                    f"{rt_base:.1f}x",
+                    f"{rt_rec:.1f}x",
+                    f"{rt_rec / rt_base:.2f}",
+                    f"{size_b / 1e6 / sim_rec:.2f}",
+                ]
             )
             env10.close()
             env30.close()
-    print(f"target: record RT >= {TARGET_RT:g}x -> {'met' if ok else 'NOT met'} (RT depends on the machine's load)")
+    header = ["task", "sim s", "baseline RT", "record RT", "record / baseline", "MB per sim s"]
+    body = (
+        f"Camera {size[0]}x{size[1]}, {args.episodes} episodes per task; baseline: the teacher driving the env "
+        f"without recording, same run:\n\n{markdown_table(header, rows)}\n\n"
+        f"Target: record RT >= {TARGET_RT:g}x: {'met' if ok else 'NOT met'}."
+    )
+    print(body)
+    write_section("sim", body, command=f"MUJOCO_GL=egl {invoked_command()}", load_before=load_before)
     return 1 if args.strict and not ok else 0
 
 

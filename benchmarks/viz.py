@@ -1,6 +1,6 @@
 """Seconds of Rerun logging per minute of data, columnar (`irdp-data viz`) against a per-row `rr.log` loop.
 
-Run: .venv/bin/python benchmarks/viz.py [--minutes 3] [--image 96x96]
+Run: .venv/bin/python benchmarks/viz.py [--minutes 3] [--image 96x96]  (the tables go to RESULTS.md too)
 
 Times are the best of 3 runs. Both loggers write the same entities of the same synthetic episode (10 Hz grid, one camera) to an
 .rrd file, flush included. The per-row loop is the baseline measured in the same run; the table
@@ -22,6 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "viewer"))
 from viewer_data import camera_like_frames, helix_episode  # noqa: E402  (the test suite's synthetic episode)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import markdown_table, write_section  # noqa: E402
 
 from irdp_data.compliance import StiffnessParams  # noqa: E402
 from viewer import entities as ent  # noqa: E402
@@ -77,7 +80,7 @@ def _time_it(fn, path: Path) -> float:
     return best
 
 
-def _dataset_table(minutes: float, image_hw: tuple[int, int], tmp: Path) -> None:
+def _dataset_table(minutes: float, image_hw: tuple[int, int], tmp: Path) -> str:
     params = StiffnessParams()
     n = int(round(minutes * 600))
     episode = helix_episode(n, image_hw=None)
@@ -95,17 +98,18 @@ def _dataset_table(minutes: float, image_hw: tuple[int, int], tmp: Path) -> None
     ):
         seconds = _time_it(fn, tmp / "bench.rrd")
         rows.append((name, seconds, seconds / minutes, (tmp / "bench.rrd").stat().st_size / 1e6))
-    print(
-        f"\ndataset episode: {minutes:g} min at 10 Hz ({n} steps), camera {image_hw[1]}x{image_hw[0]}, written to an .rrd"
+    table = markdown_table(
+        ["logger", "total [s]", "s per min of data", "file [MB]"],
+        [[name, f"{s:.3f}", f"{per_min:.3f}", f"{mb:.1f}"] for name, s, per_min, mb in rows],
     )
-    print(f"{'logger':<40} {'total [s]':>10} {'s per min of data':>18} {'file [MB]':>10}")
-    for name, seconds, per_min, mb in rows:
-        print(f"{name:<40} {seconds:>10.3f} {per_min:>18.3f} {mb:>10.1f}")
-    print(f"{'speed-up, columnar raw over per-row raw':<40} {rows[1][1] / rows[0][1]:>10.1f}x")
-    print(f"{'file size, JPEG q90 over raw':<40} {rows[2][3] / rows[0][3]:>10.2f}x")
+    return (
+        f"Dataset episode: {minutes:g} min at 10 Hz ({n} steps), camera {image_hw[1]}x{image_hw[0]}, written to an "
+        f".rrd, best of {REPEATS}:\n\n{table}\n\nColumnar over the per-row loop: {rows[1][1] / rows[0][1]:.1f}x "
+        f"faster; file size, JPEG q90 over raw: {rows[2][3] / rows[0][3]:.2f}x."
+    )
 
 
-def _raw_table(seconds_of_data: float, tmp: Path) -> None:
+def _raw_table(seconds_of_data: float, tmp: Path) -> str:
     from irdp_data.images import encode_image
     from irdp_data.readers import open_recording
     from irdp_data.writers import RecordingWriter
@@ -137,11 +141,18 @@ def _raw_table(seconds_of_data: float, tmp: Path) -> None:
 
     t_all = _time_it(_log, tmp / "raw.rrd")
     minutes = seconds_of_data / 60
-    print(f"\nraw recording: {seconds_of_data:g} s, {n_msgs} messages (1 kHz wrench, 500 Hz pose, 30 Hz 96x96 JPEG)")
-    print(f"{'stage':<40} {'total [s]':>10} {'s per min of data':>18}")
-    print(f"{'read + decode messages only':<40} {t_read:>10.3f} {t_read / minutes:>18.3f}")
-    print(f"{'log_recording (reading included)':<40} {t_all:>10.3f} {t_all / minutes:>18.3f}")
-    print(f"{'logging share (difference)':<40} {t_all - t_read:>10.3f} {(t_all - t_read) / minutes:>18.3f}")
+    stages = (
+        ("read + decode messages only", t_read),
+        ("log_recording (reading included)", t_all),
+        ("logging share (difference)", t_all - t_read),
+    )
+    table = markdown_table(
+        ["stage", "total [s]", "s per min of data"], [[name, f"{s:.3f}", f"{s / minutes:.3f}"] for name, s in stages]
+    )
+    return (
+        f"Raw recording: {seconds_of_data:g} s, {n_msgs} messages (1 kHz wrench, 500 Hz pose, 30 Hz 96x96 JPEG):"
+        f"\n\n{table}"
+    )
 
 
 def main() -> int:
@@ -153,11 +164,11 @@ def main() -> int:
     parser.add_argument("--raw-seconds", type=float, default=20.0, help="raw recording length (default 20 s)")
     args = parser.parse_args()
     w, h = (int(v) for v in args.image.lower().split("x"))
-    print(f"load average before: {os.getloadavg()[0]:.2f} (2-core machine; other jobs may share it)")
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        _dataset_table(args.minutes, (h, w), Path(tmp))
-        _raw_table(args.raw_seconds, Path(tmp))
-    print(f"\nload average after: {os.getloadavg()[0]:.2f}")
+        body = _dataset_table(args.minutes, (h, w), Path(tmp)) + "\n\n" + _raw_table(args.raw_seconds, Path(tmp))
+    print(body)
+    write_section("viz", body, load_before=load_before)
     return 0
 
 
