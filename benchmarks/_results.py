@@ -60,7 +60,10 @@ def invoked_command() -> str:
 def markdown_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
     """A GitHub markdown table; cells are str()-ed, so format numbers before passing them."""
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    for row in rows:
+        if len(row) != len(header):  # a shifted row would put numbers under the wrong heading
+            raise ValueError(f"table row has {len(row)} cells for {len(header)} columns: {row!r}")
+        lines.append("| " + " | ".join(str(c) for c in row) + " |")
     return "\n".join(lines)
 
 

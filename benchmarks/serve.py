@@ -130,10 +130,8 @@ def _report(t: dict[str, np.ndarray]) -> tuple[str, bool]:
     rows.append(["ping (transport only)", len(t["ping"]), "", "", *(f"{v:.2f} ms" for v in ping), "", ""])
     fast = ~t["refreshed"]
     cpu_local, cpu_served = t["local_cpu"][fast].mean(), t["served_cpu"][fast].mean()
-    rows.append(
-        ["CPU mean, fast steps", fast.sum(), f"{cpu_local:.2f} ms", "", f"{cpu_served:.2f} ms", "", ""]
-        + [f"{cpu_served - cpu_local:.2f} ms", ""]
-    )
+    cpu = (f"{cpu_local:.2f} ms", "", f"{cpu_served:.2f} ms", "", f"{cpu_served - cpu_local:.2f} ms", "")
+    rows.append(["CPU mean, fast steps", fast.sum(), *cpu])
     header = ["steps", "n", "in-process p50", "p99", "served p50", "p99", "added p50", "added p99"]
     text = (
         f"{markdown_table(header, rows)}\n\nTarget: the transport adds <= {TARGET_ADDED_MS:g} ms to a fast step at "

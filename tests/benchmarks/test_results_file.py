@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
 import _results  # noqa: E402
@@ -37,3 +39,8 @@ def test_markdown_table_and_env_override(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("IRDP_RESULTS_MD", str(tmp_path / "other.md"))
     assert _results.write_section("t", table, command="c") == tmp_path / "other.md"
     assert "| 2.5 | y |" in (tmp_path / "other.md").read_text()
+
+
+def test_markdown_table_refuses_a_row_of_the_wrong_width() -> None:
+    with pytest.raises(ValueError, match="3 cells for 2 columns"):
+        _results.markdown_table(["a", "b"], [[1, 2, 3]])
