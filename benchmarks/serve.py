@@ -45,6 +45,47 @@ from _results import markdown_table, write_section  # noqa: E402
 TARGET_ADDED_MS = 2.0
 
 
+def _start_server(ckpt: Path, threads: int) -> tuple[subprocess.Popen, str]:
+    """`irdp-serve` of the checkpoint in a child process, safety limits off; returns it and its endpoint."""
+    cmd = [sys.executable, "-m", "irdp_model.serve", "--checkpoint", str(ckpt), "--port", "0"]
+    cmd += ["--threads", str(threads), "--force-limit", "0", "--max-step", "0"]
+    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    line = server.stdout.readline()  # type: ignore[union-attr]
+    if "listening on" not in line:
+        server.terminate()
+        raise SystemExit(f"irdp-serve did not start: {line!r}")
+    return server, line.split()[-1]
+
+
+def _time_steps(local, client, server_pid: int, rows: list) -> dict[str, list]:
+    """Ping, in-process step and served step of every row in turn: wall [ms] and CPU of both processes [ms]."""
+    import psutil
+
+    child = psutil.Process(server_pid)
+
+    def cpu_s() -> float:  # this process and the server's, user + system
+        a, b = time.process_time(), child.cpu_times()
+        return a + b.user + b.system
+
+    out: dict[str, list] = {"local": [], "served": [], "ping": [], "refreshed": [], "local_cpu": [], "served_cpu": []}
+    for row in rows:
+        t0 = time.perf_counter()
+        client.ping(row)
+        c1, t1 = cpu_s(), time.perf_counter()
+        mine = local.act(row)
+        c2, t2 = cpu_s(), time.perf_counter()
+        theirs = client.act(row)
+        c3, t3 = cpu_s(), time.perf_counter()
+        out["local_cpu"].append(1e3 * (c2 - c1))
+        out["served_cpu"].append(1e3 * (c3 - c2))
+        if not np.array_equal(mine.pos_m, theirs.pos_m):
+            raise SystemExit("served target differs from the in-process one")
+        for key, value in (("ping", t1 - t0), ("local", t2 - t1), ("served", t3 - t2)):
+            out[key].append(1e3 * value)
+        out["refreshed"].append(mine.refreshed)
+    return out
+
+
 def _measure(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], tuple[int, int]]:
     """Per step: in-process and served wall times [ms], the ping [ms], whether the step refreshed."""
     from inference import _policy  # benchmarks/inference.py's random policy of a preset
@@ -57,58 +98,17 @@ def _measure(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], tuple[int
     policy = _policy(args.preset)
     hw = tuple(policy.config.window.image_hw)
     rows = random_rows(args.steps, seed=0, image_hw=hw)  # type: ignore[arg-type]
-    import psutil
-
-    out: dict[str, list] = {"local": [], "served": [], "ping": [], "refreshed": [], "local_cpu": [], "served_cpu": []}
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = Path(tmp) / "ckpt"
         ckpt.mkdir()
         policy.save(ckpt)
-        cmd = [
-            sys.executable,
-            "-m",
-            "irdp_model.serve",
-            "--checkpoint",
-            str(ckpt),
-            "--port",
-            "0",
-            "--threads",
-            str(args.threads),
-            "--force-limit",
-            "0",
-            "--max-step",
-            "0",
-        ]
-        server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        server, endpoint = _start_server(ckpt, args.threads)
         try:
-            line = server.stdout.readline()  # type: ignore[union-attr]
-            if "listening on" not in line:
-                raise SystemExit(f"irdp-serve did not start: {line!r}")
-            client = PolicyClient(line.split()[-1], timeout_s=30.0, image_format=args.image_format)
-            child = psutil.Process(server.pid)
-
-            def cpu_s() -> float:  # this process and the server's, user + system
-                a, b = time.process_time(), child.cpu_times()
-                return a + b.user + b.system
-
+            client = PolicyClient(endpoint, timeout_s=30.0, image_format=args.image_format)
             local = make_runner(Policy.load(ckpt), InferenceConfig(seed=0))
             local.reset(0)
             client.reset(0)
-            for row in rows:
-                t0 = time.perf_counter()
-                client.ping(row)
-                c1, t1 = cpu_s(), time.perf_counter()
-                mine = local.act(row)
-                c2, t2 = cpu_s(), time.perf_counter()
-                theirs = client.act(row)
-                c3, t3 = cpu_s(), time.perf_counter()
-                out["local_cpu"].append(1e3 * (c2 - c1))
-                out["served_cpu"].append(1e3 * (c3 - c2))
-                if not np.array_equal(mine.pos_m, theirs.pos_m):
-                    raise SystemExit("served target differs from the in-process one")
-                for key, value in (("ping", t1 - t0), ("local", t2 - t1), ("served", t3 - t2)):
-                    out[key].append(1e3 * value)
-                out["refreshed"].append(mine.refreshed)
+            out = _time_steps(local, client, server.pid, rows)
             client.close()
         finally:
             server.terminate()
