@@ -57,8 +57,6 @@ def main() -> int:
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="Ray cluster sizes in CPUs (default 1 2)")
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "irdp-bench-ray"), help="recordings folder")
     args = ap.parse_args()
-    import ray
-
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     # Lengths differ by 0.1 s so that every file has its own sha256 (the batch skips duplicates).
@@ -69,55 +67,14 @@ def main() -> int:
     rec_s = sum(lengths_s)
     cfg = IngestConfig(image_size=(320, 240))
     work = Path(tempfile.mkdtemp(prefix="irdp-bench-ray-"))
-    rows: list[tuple[str, ...]] = []
     try:
-        base = work / "jobs1.zarr"
-        load0 = _load()
-        t0 = time.perf_counter()
-        ingest_files([str(p) for p in recs], base, cfg, progress=False)
+        load0, t0 = _load(), time.perf_counter()
+        ingest_files([str(p) for p in recs], work / "jobs1.zarr", cfg, progress=False)
         t_base = time.perf_counter() - t0
-        rows.append(
-            ("jobs1", "1", "-", f"{t_base:.1f}", f"{rec_s / t_base:.1f}", f"{rec_s / t_base:.1f}", "1.00", "yes", load0)
-        )
-        for w in args.workers:
-            load0 = _load()
-            t0 = time.perf_counter()
-            ray.init(num_cpus=w, include_dashboard=False)
-            t_start = time.perf_counter() - t0
-            try:
-                out = work / f"ray{w}.zarr"
-                t0 = time.perf_counter()
-                ingest_files([str(p) for p in recs], out, cfg, progress=False, ray="local")
-                t = time.perf_counter() - t0
-            finally:
-                ray.shutdown()
-            same = "yes" if _same(base, out) else "NO"
-            rows.append(
-                (
-                    f"ray {w}",
-                    str(w),
-                    f"{t_start:.1f}",
-                    f"{t:.1f}",
-                    f"{rec_s / t:.1f}",
-                    f"{rec_s / t / w:.1f}",
-                    f"{t_base / t:.2f}",
-                    same,
-                    load0,
-                )
-            )
-        # The committer alone: stage every file first, then time only the commits.
-        resolved = config_to_dict(cfg)
-        root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
-        target = work / "commit.zarr"
-        staged = [stage_worker(str(p), str(target), cfg, 0, progress=False) for p in recs]
-        load0 = _load()
-        t0 = time.perf_counter()
-        for report, stage in staged:
-            commit_stage(Path(stage), target, root, report)
-            remove_stage(Path(stage))
-        t_commit = (time.perf_counter() - t0) / len(staged)
-        steps = open_dataset(target).n_steps / len(staged)
-        mb = sum(f.stat().st_size for f in target.rglob("*") if f.is_file()) / 1e6 / len(staged)
+        rate = f"{rec_s / t_base:.1f}"
+        rows = [("jobs1", "1", "-", f"{t_base:.1f}", rate, rate, "1.00", "yes", load0)]
+        rows += [_ray_row(w, recs, work, cfg, rec_s, t_base) for w in args.workers]
+        t_commit, steps, mb, load0 = _time_commits(recs, work / "commit.zarr", cfg)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(
@@ -133,6 +90,50 @@ def main() -> int:
         f"ingest {per_file:.2f} s per file in jobs1: one committer keeps up with ~{per_file / t_commit:.0f} workers"
     )
     return 0
+
+
+def _ray_row(w: int, recs: list[Path], work: Path, cfg: IngestConfig, rec_s: float, t_base: float) -> tuple[str, ...]:
+    """The same batch on a local Ray cluster of `w` CPUs: its start-up, batch time and equality with jobs1."""
+    import ray
+
+    load0, t0 = _load(), time.perf_counter()
+    ray.init(num_cpus=w, include_dashboard=False)
+    t_start = time.perf_counter() - t0
+    try:
+        out = work / f"ray{w}.zarr"
+        t0 = time.perf_counter()
+        ingest_files([str(p) for p in recs], out, cfg, progress=False, ray="local")
+        t = time.perf_counter() - t0
+    finally:
+        ray.shutdown()
+    same = "yes" if _same(work / "jobs1.zarr", out) else "NO"
+    return (
+        f"ray {w}",
+        str(w),
+        f"{t_start:.1f}",
+        f"{t:.1f}",
+        f"{rec_s / t:.1f}",
+        f"{rec_s / t / w:.1f}",
+        f"{t_base / t:.2f}",
+        same,
+        load0,
+    )
+
+
+def _time_commits(recs: list[Path], target: Path, cfg: IngestConfig) -> tuple[float, float, float, str]:
+    """The committer alone: every file staged first, then only the commits timed. Seconds per
+    episode, steps and MB stored per episode, and the load before."""
+    resolved = config_to_dict(cfg)
+    root = {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
+    staged = [stage_worker(str(p), str(target), cfg, 0, progress=False) for p in recs]
+    load0, t0 = _load(), time.perf_counter()
+    for report, stage in staged:
+        commit_stage(Path(stage), target, root, report)
+        remove_stage(Path(stage))
+    t_commit = (time.perf_counter() - t0) / len(staged)
+    steps = open_dataset(target).n_steps / len(staged)
+    mb = sum(f.stat().st_size for f in target.rglob("*") if f.is_file()) / 1e6 / len(staged)
+    return t_commit, steps, mb, load0
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,44 +45,12 @@ def render_episode_png(
     grid = fig.add_gridspec(3, 2)
     ax_f, ax_k, ax_d = (fig.add_subplot(grid[i, 0]) for i in range(3))
     ax_p, ax_xy, ax_xz = fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, 1]), fig.add_subplot(grid[2, 1])
-
-    for i, axis in enumerate("xyz"):
-        ax_f.plot(t_s, force[:, i], color=_AXIS_COLORS[i], lw=1, label=f"F{axis}")
-    ax_f.plot(t_s, np.linalg.norm(force, axis=1), color="black", lw=1.6, label="|f|")
-    ax_f.axhline(params.f_min_n, color="tab:green", ls="--", lw=1, label=f"f_min {params.f_min_n:g} N")
-    ax_f.axhline(params.f_max_n, color="tab:red", ls="--", lw=1, label=f"f_max {params.f_max_n:g} N")
-    ax_f.set(title="force, world frame", ylabel="force [N]")
-
-    ax_k.semilogy(t_s, k, color="tab:purple", lw=1.4, label="k_adp")
-    ax_k.axhline(params.k_min_n_per_m, color="gray", ls=":", lw=1, label=f"k_min {params.k_min_n_per_m:g}")
-    ax_k.axhline(params.k_max_n_per_m, color="gray", ls="--", lw=1, label=f"k_max {params.k_max_n_per_m:g}")
-    ax_k.set(title="adaptive stiffness", ylabel="k_adp [N/m]")
-
+    _plot_force(ax_f, t_s, force, params)
+    _plot_stiffness(ax_k, t_s, k, params)
     ax_d.plot(t_s, 1000.0 * np.linalg.norm(target - pos, axis=1), color="tab:cyan", lw=1.4, label="|x_vt - x_tcp|")
     ax_d.set(title="TCP to virtual target", ylabel="distance [mm]", xlabel="time since episode start [s]")
-
-    for i, axis in enumerate("xyz"):
-        ax_p.plot(t_s, pos[:, i], color=_AXIS_COLORS[i], lw=1.4, label=f"tcp {axis}")
-        ax_p.plot(t_s, target[:, i], color=_AXIS_COLORS[i], lw=1, ls="--", label=f"target {axis}")
-    ax_p.set(
-        title="TCP (solid) and virtual target (dashed)", ylabel="position [m]", xlabel="time since episode start [s]"
-    )
-
-    norm = LogNorm(vmin=params.k_min_n_per_m, vmax=params.k_max_n_per_m)
-    for ax, (a, b), label in ((ax_xy, (0, 1), "top view"), (ax_xz, (0, 2), "side view")):
-        ax.plot(pos[:, a], pos[:, b], color="0.25", lw=1.0, label="tcp path", zorder=3)
-        ax.plot(pos[0, a], pos[0, b], "o", color="0.25", ms=5, label="start", zorder=4)
-        scatter = ax.scatter(
-            target[:, a],
-            target[:, b],
-            c=np.clip(k, norm.vmin, norm.vmax),
-            cmap="plasma_r",
-            norm=norm,
-            s=9,
-            label="virtual target",
-        )
-        ax.set(title=label, xlabel=f"{'xyz'[a]} [m]", ylabel=f"{'xyz'[b]} [m]", aspect="equal")
-        ax.set_aspect("equal", adjustable="datalim")
+    _plot_positions(ax_p, t_s, pos, target)
+    scatter = _plot_views(ax_xy, ax_xz, pos, target, k, LogNorm(vmin=params.k_min_n_per_m, vmax=params.k_max_n_per_m))
     fig.colorbar(scatter, ax=[ax_xy, ax_xz], label="k_adp [N/m] (target colour)")
 
     for ax in (ax_f, ax_k, ax_d, ax_p, ax_xy, ax_xz):
@@ -92,3 +61,40 @@ def render_episode_png(
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
     return path
+
+
+def _plot_force(ax: Any, t_s: np.ndarray, force: np.ndarray, params: StiffnessParams) -> None:
+    for i, axis in enumerate("xyz"):
+        ax.plot(t_s, force[:, i], color=_AXIS_COLORS[i], lw=1, label=f"F{axis}")
+    ax.plot(t_s, np.linalg.norm(force, axis=1), color="black", lw=1.6, label="|f|")
+    ax.axhline(params.f_min_n, color="tab:green", ls="--", lw=1, label=f"f_min {params.f_min_n:g} N")
+    ax.axhline(params.f_max_n, color="tab:red", ls="--", lw=1, label=f"f_max {params.f_max_n:g} N")
+    ax.set(title="force, world frame", ylabel="force [N]")
+
+
+def _plot_stiffness(ax: Any, t_s: np.ndarray, k: np.ndarray, params: StiffnessParams) -> None:
+    ax.semilogy(t_s, k, color="tab:purple", lw=1.4, label="k_adp")
+    ax.axhline(params.k_min_n_per_m, color="gray", ls=":", lw=1, label=f"k_min {params.k_min_n_per_m:g}")
+    ax.axhline(params.k_max_n_per_m, color="gray", ls="--", lw=1, label=f"k_max {params.k_max_n_per_m:g}")
+    ax.set(title="adaptive stiffness", ylabel="k_adp [N/m]")
+
+
+def _plot_positions(ax: Any, t_s: np.ndarray, pos: np.ndarray, target: np.ndarray) -> None:
+    for i, axis in enumerate("xyz"):
+        ax.plot(t_s, pos[:, i], color=_AXIS_COLORS[i], lw=1.4, label=f"tcp {axis}")
+        ax.plot(t_s, target[:, i], color=_AXIS_COLORS[i], lw=1, ls="--", label=f"target {axis}")
+    ax.set(
+        title="TCP (solid) and virtual target (dashed)", ylabel="position [m]", xlabel="time since episode start [s]"
+    )
+
+
+def _plot_views(ax_xy: Any, ax_xz: Any, pos: np.ndarray, target: np.ndarray, k: np.ndarray, norm: Any) -> Any:
+    """Top and side views of the TCP path and the virtual targets coloured by k_adp; the last scatter."""
+    for ax, (a, b), label in ((ax_xy, (0, 1), "top view"), (ax_xz, (0, 2), "side view")):
+        ax.plot(pos[:, a], pos[:, b], color="0.25", lw=1.0, label="tcp path", zorder=3)
+        ax.plot(pos[0, a], pos[0, b], "o", color="0.25", ms=5, label="start", zorder=4)
+        kc = np.clip(k, norm.vmin, norm.vmax)
+        scatter = ax.scatter(target[:, a], target[:, b], c=kc, cmap="plasma_r", norm=norm, s=9, label="virtual target")
+        ax.set(title=label, xlabel=f"{'xyz'[a]} [m]", ylabel=f"{'xyz'[b]} [m]", aspect="equal")
+        ax.set_aspect("equal", adjustable="datalim")
+    return scatter

@@ -107,30 +107,14 @@ def write_recording(
     """
     truth = Truth()
     lat = {"camera": 0.015, "wrench": 0.001, "pose": 0.002, **(latency_s or {})}
-    events: list[tuple[int, int, str, object]] = []  # (log_t_ns, order, kind, payload)
-    jitter_rng = np.random.default_rng(7)
-
-    def add(kind: str, stamp_ns: int, payload: object = None) -> None:
-        events.append((stamp_ns + round(lat[kind.split(":")[0]] * SEC), len(events), kind, (stamp_ns, payload)))
-
-    def stamps(rate_hz: float, start_s: float = 0.0) -> np.ndarray:
-        n = int(np.floor((duration_s - start_s) * rate_hz + 1e-9)) + 1
-        jitter = jitter_rng.uniform(-stamp_jitter_s, stamp_jitter_s, n) if stamp_jitter_s else np.zeros(n)
-        return T0_NS + np.round((start_s + np.arange(n) / rate_hz + jitter) * SEC).astype(np.int64)
-
+    streams = {
+        "wrench": (wrench_hz, 0.0, ["wrench:extra"] if extra_wrench_topic else []),
+        "pose": (pose_hz, pose_start_s, ["pose:cmd"] if cmd_pose_topic else []),
+    }
     if camera is not None:
-        truth.camera_stamps_ns = stamps(camera_hz, camera_start_s)
-        for k, t in enumerate(truth.camera_stamps_ns):
-            add("camera", int(t), k)
-    w_stamps = stamps(wrench_hz)
-    for t in w_stamps:
-        add("wrench", int(t))
-        if extra_wrench_topic:
-            add("wrench:extra", int(t))
-    for t in stamps(pose_hz, pose_start_s):
-        add("pose", int(t))
-        if cmd_pose_topic:
-            add("pose:cmd", int(t))
+        streams = {"camera": (camera_hz, camera_start_s, []), **streams}
+    events, stamps_of = _events(streams, duration_s, lat, stamp_jitter_s)
+    truth.camera_stamps_ns = stamps_of.get("camera", truth.camera_stamps_ns)
     events.sort()
     events = _apply_wrench_fault(events, wrench_fault)
 
@@ -148,22 +132,44 @@ def write_recording(
                 topic = "/ft_sensor/wrench" if kind == "wrench" else "/ft_sensor/raw"
                 w.write_wrench(topic, stamp, log_t, wr, frame_id="tcp")
             else:
-                pos, quat = Truth.pos(t_s)[0], Truth.quat(t_s)[0]
-                if kind == "pose:cmd":  # a commanded pose that leads the measured one: must not be chosen
-                    w.write_pose("/tcp_pose_cmd", stamp, log_t, pos + 0.01, quat)
-                elif pose_as == "pose":
-                    w.write_pose("/tcp_pose", stamp, log_t, pos, quat)
-                elif pose_as == "transform":
-                    w.write_transform("/tcp_transform", stamp, log_t, pos, quat, "base", "tool0")
-                else:  # base -> flange (the pose 5 cm above the TCP) -> tool0 (5 cm along flange z), plus a camera
-                    flange = pos - Truth.rot(t_s).apply([0.0, 0.0, 0.05])[0]
-                    w.write_tf(
-                        stamp,
-                        log_t,
-                        [(flange, quat, "base", "flange"), ((1.0, 2.0, 3.0), (0, 0, 0, 1), "base", "camera")],
-                    )
-                    w.write_tf(stamp, log_t, [((0.0, 0.0, 0.05), (0, 0, 0, 1), "flange", "tool0")], topic="/tf_static")
+                _write_pose(w, kind, pose_as, stamp, log_t, t_s)
     return truth
+
+
+def _events(
+    streams: dict[str, tuple[float, float, list[str]]], duration_s: float, lat: dict[str, float], jitter_s: float
+) -> tuple[list[tuple[int, int, str, object]], dict[str, np.ndarray]]:
+    """(log_t_ns, order, kind, (stamp_ns, payload)) of every message, and each stream's stamps.
+
+    A stream is (rate_hz, start_s, kinds that share its stamps); a camera message's payload is
+    its frame index."""
+    events: list[tuple[int, int, str, object]] = []
+    jitter_rng = np.random.default_rng(7)
+    stamps_of = {}
+    for kind, (rate_hz, start_s, also) in streams.items():
+        n = int(np.floor((duration_s - start_s) * rate_hz + 1e-9)) + 1
+        jitter = jitter_rng.uniform(-jitter_s, jitter_s, n) if jitter_s else np.zeros(n)
+        stamps_of[kind] = T0_NS + np.round((start_s + np.arange(n) / rate_hz + jitter) * SEC).astype(np.int64)
+        for k, t in enumerate(stamps_of[kind]):
+            for each in (kind, *also):
+                payload = k if kind == "camera" else None
+                events.append((int(t) + round(lat[kind] * SEC), len(events), each, (int(t), payload)))
+    return events, stamps_of
+
+
+def _write_pose(w: RecordingWriter, kind: str, pose_as: str, stamp: int, log_t: int, t_s: np.ndarray) -> None:
+    pos, quat = Truth.pos(t_s)[0], Truth.quat(t_s)[0]
+    if kind == "pose:cmd":  # a commanded pose that leads the measured one: must not be chosen
+        w.write_pose("/tcp_pose_cmd", stamp, log_t, pos + 0.01, quat)
+    elif pose_as == "pose":
+        w.write_pose("/tcp_pose", stamp, log_t, pos, quat)
+    elif pose_as == "transform":
+        w.write_transform("/tcp_transform", stamp, log_t, pos, quat, "base", "tool0")
+    else:  # base -> flange (the pose 5 cm above the TCP) -> tool0 (5 cm along flange z), plus a camera
+        flange = pos - Truth.rot(t_s).apply([0.0, 0.0, 0.05])[0]
+        tf = [(flange, quat, "base", "flange"), ((1.0, 2.0, 3.0), (0, 0, 0, 1), "base", "camera")]
+        w.write_tf(stamp, log_t, tf)
+        w.write_tf(stamp, log_t, [((0.0, 0.0, 0.05), (0, 0, 0, 1), "flange", "tool0")], topic="/tf_static")
 
 
 def _write_frame(
