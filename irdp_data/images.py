@@ -1,7 +1,14 @@
 """Camera messages to RGB pixels, and the one resize the project uses.
 
 The ingest and the closed-loop evaluation both go through `decode_image` / `resize_rgb`, so the
-policy sees the same pixels in training and in simulation. Pure apart from OpenCV.
+policy sees the same pixels in training and in simulation. Pure apart from the codecs.
+
+Only JPEG and PNG are decoded, told by their first bytes. Their declared size is read from the
+header and refused above `MAX_IMAGE_PIXELS` before anything is allocated. JPEGs are decoded by
+libjpeg-turbo through simplejpeg in strict mode: a frame whose entropy-coded data does not decode
+cleanly (libjpeg's "Corrupt JPEG data" / "Premature end" warnings, which OpenCV only prints) is a
+`DamagedImageError`. Its pixels equal OpenCV's `imdecode` bit for bit (same library, same
+IDCT and upsampling), scaled decoding included.
 """
 
 from __future__ import annotations
@@ -11,10 +18,14 @@ from typing import Any
 
 import cv2
 import numpy as np
+import simplejpeg
 
 from irdp_data.errors import DecodeError
 
 __all__ = [
+    "DamagedImageError",
+    "MAX_IMAGE_PIXELS",
+    "encoded_size_wh",
     "decode_compressed",
     "decode_image",
     "decode_jpeg_or_png",
@@ -37,38 +48,45 @@ RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
 }
 
 
-_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", 0)  # OpenCV >= 4.10 decodes straight to RGB
+_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", 0)  # OpenCV >= 4.10 decodes straight to RGB (PNG)
+MAX_IMAGE_PIXELS = 50_000_000  # a frame declaring more is refused before decoding (8K UHD is 33 MP)
+_JPEG_MAGIC = b"\xff\xd8"
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-# libjpeg's DCT scaling: decode at 1/2, 1/4 or 1/8 of the size (OpenCV's IMREAD_REDUCED_*),
-# straight to RGB where OpenCV can, like _IMREAD_RGB.
-_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
-_REDUCED_RGB = {s: (f & ~cv2.IMREAD_COLOR) | _IMREAD_RGB if _IMREAD_RGB else f for s, f in _REDUCED.items()}
-_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}  # start-of-frame markers
+class DamagedImageError(DecodeError):
+    """An image whose data is damaged (libjpeg recovered from corrupt entropy-coded data or a
+    premature end): refused, or with --salvage replaced by the frame before it."""
 
 
 def jpeg_size_wh(data: Any) -> tuple[int, int] | None:
-    """(width, height) from a JPEG's frame header, without decoding; None if it is not a JPEG
-    or the header is not found in the first markers."""
-    buf = memoryview(_as_u8(data))
-    if len(buf) < 4 or buf[0] != 0xFF or buf[1] != 0xD8:
+    """(width, height) from a JPEG's header (libjpeg reads it, nothing is decoded); None if it is
+    not a JPEG or its header does not parse."""
+    buf = _as_u8(data)
+    if bytes(buf[:2]) != _JPEG_MAGIC:
         return None
-    pos = 2
-    while pos + 9 <= len(buf):
-        if buf[pos] != 0xFF:
-            return None
-        marker = buf[pos + 1]
-        if marker == 0xFF:  # fill byte
-            pos += 1
-            continue
-        if marker in _SOF:
-            height = buf[pos + 5] << 8 | buf[pos + 6]
-            width = buf[pos + 7] << 8 | buf[pos + 8]
-            return (width, height) if width and height else None
-        if marker == 0xD9 or marker == 0xDA:  # end of image, start of scan: no frame header before
-            return None
-        pos += 2 + (buf[pos + 2] << 8 | buf[pos + 3])
-    return None
+    try:
+        height, width, _, _ = simplejpeg.decode_jpeg_header(buf, strict=False)
+    except ValueError:
+        return None
+    return (int(width), int(height)) if width and height else None
+
+
+def _png_size_wh(buf: np.ndarray) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk, which the format requires first."""
+    if buf.size < 24 or bytes(buf[12:16]) != b"IHDR":
+        return None
+    width, height = (int.from_bytes(bytes(buf[i : i + 4]), "big") for i in (16, 20))
+    return (width, height) if width and height else None
+
+
+def encoded_size_wh(data: Any) -> tuple[int, int] | None:
+    """(width, height) a JPEG or PNG declares in its header, without decoding; None for
+    anything else or a header that does not parse."""
+    buf = _as_u8(data)
+    if bytes(buf[:8]) == _PNG_MAGIC:
+        return _png_size_wh(buf)
+    return jpeg_size_wh(buf)
 
 
 def jpeg_scale(source_wh: tuple[int, int], size_wh: tuple[int, int]) -> int:
@@ -94,14 +112,12 @@ def _as_u8(data: Any) -> np.ndarray:
 
 
 def decode_jpeg_or_png(data: bytes | np.ndarray) -> np.ndarray | None:
-    """(H,W,3) uint8 RGB from JPEG/PNG bytes, or None when OpenCV cannot decode them."""
-    buf = _as_u8(data)
-    if buf.size == 0:
+    """(H,W,3) uint8 RGB from JPEG/PNG bytes, or None when they do not decode (`decode_compressed`'s
+    checks: a size cap before decoding, damaged JPEG data refused)."""
+    try:
+        return decode_compressed("", data)
+    except DecodeError:
         return None
-    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-    if bgr is None:
-        return None
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def decode_compressed(
@@ -113,13 +129,14 @@ def decode_compressed(
     topic: str | None = None,
     t_ns: int | None = None,
     scaled: bool = False,
+    strict: bool = True,
 ) -> np.ndarray:
     """(H,W,3) uint8 RGB from a CompressedImage's `format` and `data`, resized to `size_wh` if given.
 
-    Equals `resize_rgb(decode_image(msg), size_wh)` bit for bit, cheaper: the decoder writes RGB
-    itself where OpenCV can (4.10+), else the area resize, which works per channel, runs on the
-    BGR output and the channel swap on the smaller image. Each OpenCV call is a GIL round trip
-    for a decoding thread, so fewer calls matter as much as fewer cycles.
+    Equals `resize_rgb(decode_image(msg), size_wh)` bit for bit. The kind is told by the first
+    bytes (JPEG or PNG, whatever `fmt` says); the declared size is checked against
+    `MAX_IMAGE_PIXELS` first. `strict` (the default): a JPEG with damaged data is a
+    `DamagedImageError`; False keeps libjpeg's best effort (a salvaged frame).
 
     `scaled` (opt-in, `irdp-data ingest --jpeg-scaled-decode`): a JPEG at least twice `size_wh`
     is decoded by libjpeg at 1/2, 1/4 or 1/8 of its size (`jpeg_scale`: the largest that still
@@ -131,18 +148,51 @@ def decode_compressed(
     if "compresseddepth" in str(fmt).lower():
         raise DecodeError(f"unsupported CompressedImage format {fmt!r} (depth)", **where)
     buf = _as_u8(data)
-    flag = _IMREAD_RGB or cv2.IMREAD_COLOR
-    if scaled and size_wh is not None:
-        source_wh = jpeg_size_wh(buf)
-        scale = jpeg_scale(source_wh, size_wh) if source_wh is not None else 1
-        if scale > 1:
-            flag = _REDUCED_RGB[scale]
-    img = cv2.imdecode(buf, flag) if buf.size else None
-    if img is None:
-        raise DecodeError(f"undecodable {fmt or 'compressed'} image ({len(data)} bytes)", **where)
-    if size_wh is not None:
-        img = resize_rgb(img, size_wh)
-    return img if _IMREAD_RGB else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    what = f"{fmt or 'compressed'} image ({buf.size} bytes)"
+    source_wh = encoded_size_wh(buf)
+    if source_wh is None:
+        raise DecodeError(f"undecodable {what}: expected a JPEG or PNG header", **where)
+    if source_wh[0] * source_wh[1] > MAX_IMAGE_PIXELS:
+        raise DecodeError(
+            f"{what} declares {source_wh[0]}x{source_wh[1]} pixels: expected at most {MAX_IMAGE_PIXELS}", **where
+        )
+    if bytes(buf[:2]) == _JPEG_MAGIC:
+        img = _decode_jpeg(buf, source_wh, size_wh if scaled else None, strict, what, where)
+    else:
+        img = cv2.imdecode(buf, _IMREAD_RGB or cv2.IMREAD_COLOR)
+        if img is None:
+            raise DecodeError(f"undecodable {what}", **where)
+        if not _IMREAD_RGB:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return resize_rgb(img, size_wh) if size_wh is not None else img
+
+
+def _decode_jpeg(
+    buf: np.ndarray,
+    source_wh: tuple[int, int],
+    scaled_to_wh: tuple[int, int] | None,
+    strict: bool,
+    what: str,
+    where: dict[str, Any],
+) -> np.ndarray:
+    """RGB pixels of a JPEG, at 1/scale of its size when `scaled_to_wh` allows (`jpeg_scale`)."""
+    scale = jpeg_scale(source_wh, scaled_to_wh) if scaled_to_wh is not None else 1
+    min_w, min_h = -(-source_wh[0] // scale), -(-source_wh[1] // scale)
+    try:
+        return simplejpeg.decode_jpeg(
+            buf, colorspace="RGB", min_width=min_w, min_height=min_h, min_factor=scale, strict=strict
+        )
+    except ValueError as err:
+        reason = " ".join(str(err).split())
+    if strict:
+        try:  # libjpeg recovers from damaged data with a warning, which strict mode turns into an error
+            simplejpeg.decode_jpeg_header(buf, strict=False)
+            simplejpeg.decode_jpeg(buf, colorspace="RGB", min_factor=8, strict=False)
+        except ValueError:
+            pass
+        else:
+            raise DamagedImageError(f"damaged {what}: {reason}", **where)
+    raise DecodeError(f"undecodable {what}: {reason}", **where)
 
 
 def decode_image(msg: Any, *, file: str | Path | None = None, topic: str | None = None) -> np.ndarray:

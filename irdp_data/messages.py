@@ -16,6 +16,7 @@ __all__ = [
     "WRENCH_TYPES",
     "POSE_TYPES",
     "stream_kinds",
+    "FIELDS_READ",
     "wrench_frame_is_base",
     "has_header",
     "stamp_ns",
@@ -34,6 +35,37 @@ WRENCH_TYPES = frozenset({"geometry_msgs/msg/WrenchStamped", FRANKA_STATE})
 POSE_TYPES = frozenset(
     {"geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage", FRANKA_STATE}
 )
+
+
+_STAMP = ("header.stamp.sec", "header.stamp.nanosec", "header.frame_id")
+_XYZ = ("x", "y", "z")
+_XYZW = (*_XYZ, "w")
+# The fields this module reads of each stream type, as dotted paths (a sequence's elements are
+# looked into). A recording whose own definition of one of these types lacks one (a renamed
+# `Header hdr`) cannot feed that stream: the readers refuse its topic with one line.
+FIELDS_READ: dict[str, tuple[str, ...]] = {
+    "sensor_msgs/msg/CompressedImage": (*_STAMP, "format", "data"),
+    "sensor_msgs/msg/Image": (*_STAMP, "height", "width", "encoding", "step", "data"),
+    "geometry_msgs/msg/WrenchStamped": (
+        *_STAMP,
+        *(f"wrench.{part}.{a}" for part in ("force", "torque") for a in _XYZ),
+    ),
+    "geometry_msgs/msg/PoseStamped": (
+        *_STAMP,
+        *(f"pose.position.{a}" for a in _XYZ),
+        *(f"pose.orientation.{a}" for a in _XYZW),
+    ),
+    "geometry_msgs/msg/TransformStamped": (
+        *_STAMP,
+        "child_frame_id",
+        *(f"transform.translation.{a}" for a in _XYZ),
+        *(f"transform.rotation.{a}" for a in _XYZW),
+    ),
+    "tf2_msgs/msg/TFMessage": tuple(
+        f"transforms.{path}" for path in (*_STAMP, "child_frame_id", "transform.translation.x", "transform.rotation.w")
+    ),
+    FRANKA_STATE: (*_STAMP, "O_F_ext_hat_K", "O_T_EE"),
+}
 
 
 def stream_kinds(msgtype: str) -> tuple[StreamKind, ...]:

@@ -210,7 +210,11 @@ class RecordingWriter:
     def header(self, stamp_ns: int, frame_id: str, seq: int = 0) -> Any:
         """A std_msgs/Header for this writer's ROS version (ROS 1 has a sequence number)."""
         t = self._t
-        stamp = t["builtin_interfaces/msg/Time"](*divmod(int(stamp_ns), 1_000_000_000))
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        low, high = (0, 2**32) if self._is_ros1 else (-(2**31), 2**31)  # ROS 1 uint32 secs, ROS 2 int32 sec
+        if not low <= sec < high:
+            raise ValueError(f"stamp_ns: expected {low} <= seconds < {high} (the message's time field), got {stamp_ns}")
+        stamp = t["builtin_interfaces/msg/Time"](sec, nanosec)
         if self._is_ros1:
             return t["std_msgs/msg/Header"](seq, stamp, frame_id)
         return t["std_msgs/msg/Header"](stamp, frame_id)

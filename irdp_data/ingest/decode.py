@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, NamedTuple
 
@@ -19,15 +20,20 @@ class Compressed(NamedTuple):
 
 
 def decode_frame(
-    handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str, scaled: bool = False
+    handle: Any,
+    size_wh: tuple[int, int] | None,
+    file: str,
+    topic: str,
+    scaled: bool = False,
+    strict: bool = True,
 ) -> np.ndarray:
     """One camera frame (a Compressed, a message object, or an (H, W, 3) uint8 RGB array a live
     driver hands over) -> RGB uint8, resized; run on the ingest's decoding threads and by
     `irdp_data.live`. `scaled`: JPEGs decoded at a reduced size when `size_wh` allows
-    (`images.decode_compressed`, the config's jpeg_scaled_decode)."""
+    (`images.decode_compressed`, the config's jpeg_scaled_decode). `strict`: damaged JPEG data
+    is a DamagedImageError (False: libjpeg's best effort)."""
     from irdp_data.errors import DecodeError
     from irdp_data.images import decode_compressed, decode_image, resize_rgb
-    from irdp_data.messages import has_header, stamp_ns
 
     if isinstance(handle, np.ndarray):
         if handle.dtype != np.uint8 or handle.ndim != 3 or handle.shape[2] != 3:
@@ -35,15 +41,25 @@ def decode_frame(
                 f"expected an (H, W, 3) uint8 RGB image, got {handle.dtype} {handle.shape}", file=file, topic=topic
             )
         return resize_rgb(handle, size_wh) if size_wh else handle
-    if isinstance(handle, Compressed):
-        return decode_compressed(
-            handle.fmt, handle.data, size_wh, file=file, topic=topic, t_ns=handle.t_ns, scaled=scaled
-        )
-    if hasattr(handle, "format"):
-        t_ns = stamp_ns(handle) if has_header(handle) else None
-        return decode_compressed(handle.format, handle.data, size_wh, file=file, topic=topic, t_ns=t_ns, scaled=scaled)
+    if isinstance(handle, Compressed) or hasattr(handle, "format"):
+        fmt, t_ns = (handle.fmt, handle.t_ns) if isinstance(handle, Compressed) else (handle.format, _t_ns(handle))
+        where = {"file": file, "topic": topic, "t_ns": t_ns}
+        return decode_compressed(fmt, handle.data, size_wh, **where, scaled=scaled, strict=strict)
     rgb = decode_image(handle, file=file, topic=topic)
     return resize_rgb(rgb, size_wh) if size_wh else rgb
+
+
+def _t_ns(msg: Any) -> int | None:
+    from irdp_data.messages import has_header, stamp_ns
+
+    return stamp_ns(msg) if has_header(msg) else None
+
+
+class _Damaged(NamedTuple):
+    """What a decoding thread hands back for a damaged frame under salvage."""
+
+    error: Any  # the DamagedImageError
+    handle: Any
 
 
 class FrameDecoder:
@@ -56,7 +72,13 @@ class FrameDecoder:
     """
 
     def __init__(
-        self, workers: int, size_wh: tuple[int, int] | None, file: str, topic: str, scaled: bool = False
+        self,
+        workers: int,
+        size_wh: tuple[int, int] | None,
+        file: str,
+        topic: str,
+        scaled: bool = False,
+        on_damaged: Callable[[str], None] | None = None,
     ) -> None:
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="irdp-decode")
         self._size = size_wh
@@ -65,28 +87,40 @@ class FrameDecoder:
         self._futures: dict[int, Future] = {}
         self.max_pending = 4 * workers + 4
         self._probe = True  # the first frame is decoded at its own size once, to tell first_wh
+        # salvage: a damaged frame is replaced by the last good one before it, said through this
+        self._on_damaged = on_damaged
+        self._last_good: np.ndarray | None = None
+        self.damaged = 0  # frames found damaged (salvage only: otherwise the first one is raised)
 
     first_wh: tuple[int, int] | None = None  # the recording's own frame size, from its first frame
 
     def submit(self, frame_id: int, handle: Any) -> None:
-        fn, self._probe = (self._first_frame, False) if self._probe else (decode_frame, False)
-        self._futures[frame_id] = self._pool.submit(fn, handle, self._size, self._file, self._topic, self._scaled)
+        fn, self._probe = (self._first_frame, False) if self._probe else (self._decode, False)
+        self._futures[frame_id] = self._pool.submit(fn, handle)
 
-    def _first_frame(
-        self, handle: Any, size_wh: tuple[int, int] | None, file: str, topic: str, scaled: bool
-    ) -> np.ndarray:
-        """Decoded at its own size, noted, then resized like every other frame (with `scaled`, a
-        JPEG's size is read from its header and the frame decoded like the others)."""
-        from irdp_data.images import jpeg_size_wh, resize_rgb
+    def _decode(self, handle: Any) -> np.ndarray | _Damaged:
+        from irdp_data.images import DamagedImageError
+
+        try:
+            return decode_frame(handle, self._size, self._file, self._topic, self._scaled)
+        except DamagedImageError as err:
+            if self._on_damaged is None:
+                raise
+            return _Damaged(err, handle)
+
+    def _first_frame(self, handle: Any) -> np.ndarray | _Damaged:
+        """Decoded like every other frame, its own size noted: from a compressed frame's header,
+        or a raw frame decoded at its own size first."""
+        from irdp_data.images import encoded_size_wh, resize_rgb
 
         compressed = hasattr(handle, "data") and not isinstance(handle, np.ndarray)
-        wh = jpeg_size_wh(handle.data) if scaled and size_wh and compressed else None
+        wh = encoded_size_wh(handle.data) if compressed else None
         if wh is not None:
             self.first_wh = wh
-            return decode_frame(handle, size_wh, file, topic, scaled)
-        rgb = decode_frame(handle, None, file, topic)
+            return self._decode(handle)
+        rgb = decode_frame(handle, None, self._file, self._topic)
         self.first_wh = (int(rgb.shape[1]), int(rgb.shape[0]))
-        return resize_rgb(rgb, size_wh) if size_wh else rgb
+        return resize_rgb(rgb, self._size) if self._size else rgb
 
     @property
     def pending(self) -> int:
@@ -99,11 +133,35 @@ class FrameDecoder:
         """One (1, H, W, 3) uint8 view per id, in order (waits): the rows' frames as parts for
         `EpisodeWriter.append`, not stacked (a copy of every frame, ~0.1 s a minute at 640x480).
         Frames older than the last are released."""
-        images = [self._futures[int(i)].result()[None] for i in frame_ids]
+        images = []
+        for i in map(int, frame_ids):
+            rgb = self._futures[i].result()
+            if isinstance(rgb, _Damaged):
+                rgb = self._salvaged(i, rgb)
+            else:
+                self._last_good = rgb
+            images.append(rgb[None])
         last = int(frame_ids[-1])
         for fid in [f for f in self._futures if f < last]:
             del self._futures[fid]
         return images
+
+    def _salvaged(self, frame_id: int, bad: _Damaged) -> np.ndarray:
+        """A damaged frame's stand-in: the last good frame before it, else (the recording starts
+        with damage) libjpeg's best effort; said once, and kept for the id's later rows."""
+        self.damaged += 1
+        if self._last_good is not None:
+            rgb, instead = self._last_good, "replaced by the frame before it"
+        else:
+            rgb = decode_frame(bad.handle, self._size, self._file, self._topic, self._scaled, strict=False)
+            instead = "kept as libjpeg recovered it (no good frame before it)"
+        t = "" if bad.error.t_ns is None else f" stamped {bad.error.t_ns / 1e9:.6f}s"
+        assert self._on_damaged is not None  # only salvage hands back _Damaged
+        self._on_damaged(f"topic {self._topic}: camera frame{t} damaged ({bad.error.reason}): {instead}")
+        done: Future = Future()
+        done.set_result(rgb)
+        self._futures[frame_id] = done
+        return rgb
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)

@@ -21,7 +21,8 @@ _shared: set[Path] = set()  # prefetched paths handed to every `hashing` call, n
 
 
 def _source_files(path: Path) -> list[Path]:
-    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    # regular files only: a FIFO or /dev/zero would block or never end (the reader refuses them)
+    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path] if path.is_file() else []
 
 
 def source_size(path: str | Path) -> int:

@@ -181,7 +181,10 @@ class _FileStreams:
         readers = rec.readers(list(feeder.kinds))
         handlers = feeder.bind(readers)
         topic = choice.topics.get("camera", "")
-        decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic, cfg.jpeg_scaled_decode) if camera else None
+        damaged = rec.note_loss if cfg.salvage else None  # salvage: damaged frames replaced, noted
+        decoder = (
+            FrameDecoder(cfg.decode_threads, size_wh, file, topic, cfg.jpeg_scaled_decode, damaged) if camera else None
+        )
         return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame), size_wh)
 
     def feed(

@@ -7,7 +7,8 @@
   single .mcap file is truncated is treated like a bare one);
 - a ROS 1 `.bag`: rosbags.
 
-The format is told by content (magic bytes), not by name. No ROS install is needed: message
+Only regular files are opened (`irdp_data.source_files`). The format is told by content (magic
+bytes), not by name. No ROS install is needed: message
 definitions come from the recording itself.
 
 Damaged files: whatever a reader library raises (zstd, struct, OverflowError, MemoryError, OSError,
@@ -25,6 +26,7 @@ from irdp_data.readers._fastcdr import STANDARD_KIND
 from irdp_data.readers.base import RawMessage, Recording, RecordingWarning, TopicInfo
 from irdp_data.readers.mcap_reader import MCAP_MAGIC, McapRecording, mcap_metadata
 from irdp_data.readers.rosbags_reader import RosbagsRecording
+from irdp_data.source_files import check_source
 
 __all__ = ["STANDARD_KIND", "open_recording", "Recording", "RawMessage", "TopicInfo", "RecordingWarning"]
 
@@ -49,8 +51,7 @@ def open_recording(path: str | Path, salvage: bool = False) -> Recording:
 
 
 def _open(path: Path, salvage: bool) -> Recording:
-    if not path.exists():
-        raise InputError("no such file or directory", file=path)
+    check_source(path)  # a FIFO or a device is never opened: reading one blocks or never ends
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             try:

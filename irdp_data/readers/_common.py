@@ -186,7 +186,7 @@ class RecordingBase:
                 topic=topic,
                 t_ns=None if last is None else last[1],
             ) from None
-        self._lose(reason)
+        self.note_loss(reason)
 
     def _check_counts(self, conns: list[Conn], counts: dict[Any, int], end_ns: int | None) -> None:
         by_topic: dict[str, list[int]] = {}
@@ -205,9 +205,10 @@ class RecordingBase:
             raise PartialRecordingError(
                 f"partial recording: {what}, {end}; --salvage keeps what can be read", file=self.path
             )
-        self._lose(f"{what}, {end}")
+        self.note_loss(f"{what}, {end}")
 
-    def _lose(self, what: str) -> None:
+    def note_loss(self, what: str) -> None:
+        """Record (and announce) something salvage dropped or kept damaged, for the provenance."""
         self.losses.append(" ".join(what.split()))
         self._warn(f"salvaged: {what}")
 

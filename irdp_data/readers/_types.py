@@ -11,10 +11,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from rosbags.interfaces import MessageDefinitionFormat
+from rosbags.interfaces import MessageDefinitionFormat, Nodetype
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from irdp_data.messages import FIELDS_READ
 from irdp_data.readers._fastcdr import FastParser, fast_parser
 
 __all__ = ["Deserializer", "TypeRegistry"]
@@ -42,6 +43,19 @@ class _Pending:
     msgtype: str
     typs: dict[str, Any] | None  # None: use the standard store
     error: str | None = None
+
+
+def _has_field(fielddefs: dict[str, Any], msgtype: str, path: str) -> bool:
+    """Whether `msgtype` has the dotted field `path` (through nested types and sequences)."""
+    for name in path.split("."):
+        entries = dict(fielddefs[msgtype][1]) if msgtype in fielddefs else {}
+        if name not in entries:
+            return False
+        node = entries[name]
+        while node[0] in (Nodetype.SEQUENCE, Nodetype.ARRAY):  # look into the elements
+            node = node[1][0]
+        msgtype = node[1] if node[0] == Nodetype.NAME else ""
+    return True
 
 
 class TypeRegistry:
@@ -105,6 +119,13 @@ class TypeRegistry:
             self._errors[p.key] = "its embedded definition does not define this type"
             return
         msgtype = p.msgtype
+        missing = [path for path in FIELDS_READ.get(msgtype, ()) if not _has_field(store.fielddefs, msgtype, path)]
+        if missing:
+            fields = ", ".join(name for name, _ in store.fielddefs[msgtype][1])
+            self._errors[p.key] = (
+                f"its embedded definition lacks the field {missing[0]} (it has {fields or 'no fields'})"
+            )
+            return
         if self._ros1:
             des = store.deserialize_ros1
         else:

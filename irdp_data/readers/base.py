@@ -65,6 +65,7 @@ class Recording(Protocol):
     format: str  # "mcap", "ros2-sqlite3", "ros2-mcap", "ros1"
     warnings: list[str]  # one-line announcements (also issued as RecordingWarning)
     metadata: dict[str, dict[str, str]]  # MCAP metadata records, or a bag's JSON sidecars
+    losses: list[str]  # with salvage: what was lost, one line each (for the provenance)
 
     @property
     def topics(self) -> list[TopicInfo]: ...
@@ -102,6 +103,10 @@ class Recording(Protocol):
 
     def raw_batches_by_conn(self, readers: list[ConnReader]) -> Iterator[list[tuple[Any, int, Any]]]:
         """The records of `raw_by_conn`, in consecutive lists (one per MCAP chunk where there are chunks)."""
+        ...
+
+    def note_loss(self, what: str) -> None:
+        """With salvage: note one thing lost or kept damaged (listed in `losses`, announced)."""
         ...
 
     def close(self) -> None: ...

@@ -24,6 +24,8 @@ def read_sidecars(recording: Path) -> dict[str, dict[str, str]]:
     folder, pattern = (recording, "*.json") if recording.is_dir() else (recording.parent, f"{recording.stem}.*.json")
     found: dict[str, dict[str, str]] = {}
     for side in sorted(folder.glob(pattern)):
+        if not side.is_file():  # a FIFO named like a sidecar would block the read
+            continue
         name = side.name[:-5] if recording.is_dir() else side.name[len(recording.stem) + 1 : -5]
         try:
             values = json.loads(side.read_text())

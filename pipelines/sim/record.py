@@ -47,7 +47,8 @@ __all__ = [
 ]
 
 EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: sim time 0 of seed 0
-SEED_SPACING_NS = 3600 * 1_000_000_000  # episodes of different seeds never overlap in time
+SEED_SPACING_NS = 3600 * 1_000_000_000  # episodes of seeds under SEED_SLOTS apart never overlap in time
+SEED_SLOTS = 100_000  # epochs repeat after this many seeds: stamps stay below 2**31 s (ROS 2's int32 sec)
 TOPICS = {
     "image": "/wrist_camera/image_raw/compressed",
     "wrench": "/ft_sensor/wrench",
@@ -182,7 +183,7 @@ def record_episode(
         raise ValueError(f"env: expected a SimEnv made with camera_rate_hz={CAMERA_RATE_HZ:g}, got {env!r}")
     obs = env.reset(seed)
     teacher = env.task.make_teacher(env)
-    epoch_ns = EPOCH_NS + int(seed) * SEED_SPACING_NS
+    epoch_ns = EPOCH_NS + int(seed) % SEED_SLOTS * SEED_SPACING_NS
     max_force = 0.0
     statics = static_transforms(env.model)
     flange_in_tcp = _inverse(*statics[0][:2])  # statics[0]: flange -> tcp
