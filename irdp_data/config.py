@@ -27,6 +27,8 @@ import functools
 import inspect
 import io
 import json
+import math
+import reprlib
 import tokenize
 import types
 import typing
@@ -49,29 +51,72 @@ __all__ = [
     "flag_overrides",
     "config_from_args",
     "field_comments",
+    "check_bounded",
 ]
 
 T = TypeVar("T")
+
+
+MAX_CONFIG_BYTES = 1 << 20  # a configuration file is a page of settings, not data
+MAX_DEPTH = 16  # sections nest a level or two; deeper is refused before anything recurses on it
+MAX_VALUES = 100_000  # every value counted as often as YAML aliases repeat it (an alias bomb expands past this)
+_SHOWN_CHARS = 80  # how much of a refused value an error message quotes
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
+    if path.stat().st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(
+            f"{path}: expected a config file of at most {MAX_CONFIG_BYTES} bytes, got {path.stat().st_size}"
+        )
     import tomllib  # here, with PyYAML: ~15 ms of imports that a run without a config file skips
 
     import yaml
 
-    text = path.read_text()
+    text = path.read_text(errors="replace")
     try:
         data = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
+    except RecursionError:
+        raise ConfigError(
+            f"{path}: cannot parse config: nested too deeply (expected at most {MAX_DEPTH} levels)"
+        ) from None
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as err:
         raise ConfigError(f"{path}: cannot parse config: {' '.join(str(err).split())}") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    check_bounded(data, str(path))
     return data
+
+
+def check_bounded(data: Any, where: str) -> None:
+    """Refuse values nested deeper than MAX_DEPTH or holding more than MAX_VALUES values, before
+    anything copies, merges or prints them. Walked without recursion and counted as expanded:
+    YAML aliases share one object however often they are used (safe_load builds a bomb in the
+    time its text takes to read), and a self-containing one never ends; both stop here."""
+    count = 0
+    stack: list[tuple[Any, int]] = [(data, 1)]
+    while stack:
+        value, depth = stack.pop()
+        count += 1
+        if count > MAX_VALUES:
+            raise ConfigError(f"{where}: expected at most {MAX_VALUES} values (YAML aliases count each use), got more")
+        if isinstance(value, (dict, list, tuple)):
+            if depth > MAX_DEPTH:
+                raise ConfigError(f"{where}: expected at most {MAX_DEPTH} levels of nesting, got more")
+            items = value.items() if isinstance(value, dict) else enumerate(value)
+            stack.extend((v, depth + 1) for _, v in items)
+
+
+def _shown(value: Any) -> str:
+    """A refused value as an error message quotes it: its repr, cut short."""
+    short = reprlib.Repr()
+    short.maxlevel, short.maxstring, short.maxother = 3, _SHOWN_CHARS, _SHOWN_CHARS
+    text = short.repr(value)
+    return text if len(text) <= _SHOWN_CHARS else text[: _SHOWN_CHARS - 3] + "..."
 
 
 def _coerce(cls_name: str, name: str, tp: Any, value: Any) -> Any:
@@ -89,20 +134,20 @@ def _coerce(cls_name: str, name: str, tp: Any, value: Any) -> Any:
                 return _coerce(cls_name, name, arg, value)
             except ConfigError:
                 continue
-        raise ConfigError(f"{cls_name}.{name}: expected {tp}, got {value!r}")
+        raise ConfigError(f"{cls_name}.{name}: expected {tp}, got {_shown(value)}")
     if origin is typing.Literal:
         if value not in args:
-            raise ConfigError(f"{cls_name}.{name}: expected one of {list(args)}, got {value!r}")
+            raise ConfigError(f"{cls_name}.{name}: expected one of {list(args)}, got {_shown(value)}")
         return value
     if dataclasses.is_dataclass(tp) and isinstance(value, dict):
         return _from_dict(tp, value)
     if origin in (list, tuple) and isinstance(value, (list, tuple)):
-        inner = args[0] if args else Any
-        items = [_coerce(cls_name, name, inner, v) for v in value] if inner is not Ellipsis else list(value)
-        return tuple(items) if origin is tuple else items
+        return _coerce_items(cls_name, name, tp, value)
     if origin is dict and isinstance(value, dict):
         return dict(value)
     if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not math.isfinite(float(value)):
+            raise ConfigError(f"{cls_name}.{name}: expected a finite number, got {value}")
         return float(value)
     if tp is int and isinstance(value, int) and not isinstance(value, bool):
         return value
@@ -110,7 +155,20 @@ def _coerce(cls_name: str, name: str, tp: Any, value: Any) -> Any:
         return value
     if tp is Any:
         return value
-    raise ConfigError(f"{cls_name}.{name}: expected {getattr(tp, '__name__', tp)}, got {value!r}")
+    raise ConfigError(f"{cls_name}.{name}: expected {getattr(tp, '__name__', tp)}, got {_shown(value)}")
+
+
+def _coerce_items(cls_name: str, name: str, tp: Any, value: list[Any] | tuple[Any, ...]) -> Any:
+    """A list or tuple field: each item coerced; a fixed-size tuple (`tuple[int, int]`) also
+    checked for its length."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        if len(value) != len(args):
+            raise ConfigError(f"{cls_name}.{name}: expected {len(args)} values, got {_shown(value)}")
+        return tuple(_coerce(cls_name, name, arg, v) for arg, v in zip(args, value, strict=True))
+    inner = args[0] if args else Any
+    items = [_coerce(cls_name, name, inner, v) for v in value]
+    return tuple(items) if origin is tuple else items
 
 
 def _from_dict(cls: type[T], data: dict[str, Any]) -> T:
@@ -129,6 +187,7 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: dict[st
     for key, value in (overrides or {}).items():
         if value is not None:
             data[key] = value
+    check_bounded(data, cls.__name__)  # also what comes from a dataset's or a checkpoint's JSON
     return _from_dict(cls, data)
 
 
@@ -167,7 +226,7 @@ def set_overrides(items: Sequence[str]) -> dict[str, Any]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key or "" in key.split("."):
-            raise ConfigError(f"--set: expected SECTION.KEY=VALUE or KEY=VALUE, got {item!r}")
+            raise ConfigError(f"--set: expected SECTION.KEY=VALUE or KEY=VALUE, got {_shown(item)}")
         node = out
         *parents, leaf = key.split(".")
         for part in parents:
@@ -176,8 +235,11 @@ def set_overrides(items: Sequence[str]) -> dict[str, Any]:
                 raise ConfigError(f"--set: {key!r} sets a key inside a value given by another --set")
         try:
             node[leaf] = yaml.safe_load(value)
+        except RecursionError:
+            raise ConfigError(f"--set {key}: nested too deeply (expected at most {MAX_DEPTH} levels)") from None
         except yaml.YAMLError as err:
-            raise ConfigError(f"--set {item!r}: cannot parse the value: {' '.join(str(err).split())}") from None
+            raise ConfigError(f"--set {_shown(item)}: cannot parse the value: {' '.join(str(err).split())}") from None
+        check_bounded(node[leaf], f"--set {key}")
     return out
 
 
@@ -321,4 +383,5 @@ def config_from_args(cls: type[T], args: argparse.Namespace, extra: dict[str, An
         if f.metadata.get("required") and f.name not in data:
             flag = f.metadata.get("flag") or "--" + f.name.replace("_", "-")
             raise ConfigError(f"{flag}: required (or `{f.name}:` in --config)")
+    check_bounded(data, cls.__name__)
     return _from_dict(cls, data)

@@ -67,7 +67,7 @@ def jpeg_size_wh(data: Any) -> tuple[int, int] | None:
         return None
     try:
         height, width, _, _ = simplejpeg.decode_jpeg_header(buf, strict=False)
-    except ValueError:
+    except (ValueError, KeyError):  # KeyError: a header too short to name its subsampling
         return None
     return (int(width), int(height)) if width and height else None
 
@@ -182,13 +182,12 @@ def _decode_jpeg(
         return simplejpeg.decode_jpeg(
             buf, colorspace="RGB", min_width=min_w, min_height=min_h, min_factor=scale, strict=strict
         )
-    except ValueError as err:
+    except (ValueError, KeyError) as err:
         reason = " ".join(str(err).split())
     if strict:
         try:  # libjpeg recovers from damaged data with a warning, which strict mode turns into an error
-            simplejpeg.decode_jpeg_header(buf, strict=False)
             simplejpeg.decode_jpeg(buf, colorspace="RGB", min_factor=8, strict=False)
-        except ValueError:
+        except (ValueError, KeyError):
             pass
         else:
             raise DamagedImageError(f"damaged {what}: {reason}", **where)

@@ -70,8 +70,10 @@ class IngestConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.rate_hz <= 1000.0:
             raise ConfigError(f"rate_hz: expected 0 < rate <= 1000, got {self.rate_hz}")
-        if self.image_size is not None and (len(self.image_size) != 2 or min(self.image_size) <= 0):
-            raise ConfigError(f"image_size: expected (width, height) > 0, got {self.image_size}")
+        if self.image_size is not None and (
+            len(self.image_size) != 2 or not 0 < min(self.image_size) <= max(self.image_size) <= 4096
+        ):
+            raise ConfigError(f"image_size: expected (width, height) of 1..4096 pixels each, got {self.image_size}")
         if self.wrench_sign not in (1, -1):
             raise ConfigError(f"wrench_sign: expected 1 or -1, got {self.wrench_sign}")
         if self.wrench_mean_s < 0 or self.wrench_mean_s >= 1.0 / self.rate_hz:

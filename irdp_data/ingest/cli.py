@@ -150,7 +150,12 @@ def _add_values(p: argparse.ArgumentParser) -> None:
 
 def _add_batch(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("batch")
-    g.add_argument("--jobs", "-j", type=int, help="files ingested in parallel processes (default 1)")
+    g.add_argument(
+        "--jobs",
+        "-j",
+        type=int,
+        help="files ingested in parallel processes, at most one per file and per core (default 1)",
+    )
     g.add_argument(
         "--ray",
         nargs="?",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, NamedTuple
@@ -149,6 +150,8 @@ class FrameDecoder:
     def _salvaged(self, frame_id: int, bad: _Damaged) -> np.ndarray:
         """A damaged frame's stand-in: the last good frame before it, else (the recording starts
         with damage) libjpeg's best effort; said once, and kept for the id's later rows."""
+        from irdp_data.readers.base import RecordingWarning
+
         self.damaged += 1
         if self._last_good is not None:
             rgb, instead = self._last_good, "replaced by the frame before it"
@@ -157,7 +160,9 @@ class FrameDecoder:
             instead = "kept as libjpeg recovered it (no good frame before it)"
         t = "" if bad.error.t_ns is None else f" stamped {bad.error.t_ns / 1e9:.6f}s"
         assert self._on_damaged is not None  # only salvage hands back _Damaged
-        self._on_damaged(f"topic {self._topic}: camera frame{t} damaged ({bad.error.reason}): {instead}")
+        with warnings.catch_warnings():  # the ingest announces what its reader notes itself, once
+            warnings.simplefilter("ignore", RecordingWarning)
+            self._on_damaged(f"topic {self._topic}: camera frame{t}: {bad.error.reason}; {instead}")
         done: Future = Future()
         done.set_result(rgb)
         self._futures[frame_id] = done
