@@ -70,6 +70,7 @@ def _qos(depth: int, latched: bool = False) -> Qos:
     )
 
 
+_SECONDS_RANGE = (-(2**31), 2**31)  # a stamp's seconds: int32 in builtin_interfaces/Time (rosbags' ROS 1 too)
 _CDR_LE_HEADER = b"\x00\x01\x00\x00"  # CDR encapsulation: plain CDR, little-endian
 
 
@@ -211,7 +212,7 @@ class RecordingWriter:
         """A std_msgs/Header for this writer's ROS version (ROS 1 has a sequence number)."""
         t = self._t
         sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        low, high = (0, 2**32) if self._is_ros1 else (-(2**31), 2**31)  # ROS 1 uint32 secs, ROS 2 int32 sec
+        low, high = _SECONDS_RANGE
         if not low <= sec < high:
             raise ValueError(f"stamp_ns: expected {low} <= seconds < {high} (the message's time field), got {stamp_ns}")
         stamp = t["builtin_interfaces/msg/Time"](sec, nanosec)
@@ -287,6 +288,9 @@ class RecordingWriter:
                 return None
         try:
             sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+            low, high = _SECONDS_RANGE
+            if not low <= sec < high:
+                return None  # header() says why
             head = self._seq.get((topic, msgtype, ""), 0) if self._is_ros1 else _CDR_LE_HEADER
             if blob is not None:
                 layout, middle = _fixed_layout(self._is_ros1, strings, "bytes")

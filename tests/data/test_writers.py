@@ -194,3 +194,12 @@ def test_bad_arguments_rejected(tmp_path: Path) -> None:
             w.write_image("/cam", T0, T0, np.zeros((4, 4, 3), np.uint8), "mono8")
         with pytest.raises(ValueError, match="encoding: expected one of"):
             w.write_image("/cam", T0, T0, np.zeros((4, 4, 3), np.uint8), "yuv422")
+
+
+@pytest.mark.parametrize(("fmt", "bad_s"), [("mcap", 2**31), ("mcap", -(2**31) - 1), ("ros1", 2**31)])
+def test_a_stamp_outside_the_time_field_is_a_clear_value_error(tmp_path, fmt, bad_s):
+    path = tmp_path / ("r.mcap" if fmt == "mcap" else "r.bag")
+    with RecordingWriter(path, fmt) as w:
+        with pytest.raises(ValueError, match="stamp_ns: expected .* seconds"):
+            w.write_wrench("/w", bad_s * 1_000_000_000, 0, np.zeros(6))
+        w.write_wrench("/w", (2**31 - 1) * 1_000_000_000, 0, np.zeros(6))  # the last second that fits

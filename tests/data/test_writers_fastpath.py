@@ -9,7 +9,6 @@ appender writes the same file as mcap's `Writer.add_message`.
 
 from __future__ import annotations
 
-import struct
 from pathlib import Path
 from typing import Any
 
@@ -175,7 +174,7 @@ def test_declined_inputs_behave_as_before(tmp_path: Path, recording_kind: tuple[
         w.write_pose("/pose", 13, 13, range(3), [0, 0, 0, 1])  # any other sequence
         w.write_compressed_image("/cam", 14, 14, bytearray(b"abc"))
         w.write_compressed_image("/cam", 15, 15, memoryview(b"de"))
-        with pytest.raises(struct.error):
+        with pytest.raises(ValueError, match="stamp_ns"):
             w.write_wrench("/ft", 2**31 * 10**9, 16, [0.0] * 6)
         with pytest.raises(TypeError):
             w.write_pose("/pose", 17, 17, [0.0] * 2, [0, 0, 0, 1])  # too few values
