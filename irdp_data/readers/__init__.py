@@ -5,7 +5,9 @@
   salvage=True read up to its last complete record with a warning);
 - a ROS 2 bag directory (sqlite3 or mcap storage) or a lone `.db3`: rosbags (a directory whose
   single .mcap file is truncated is treated like a bare one);
-- a ROS 1 `.bag`: rosbags.
+- a ROS 1 `.bag`: rosbags; one without a readable index (a recorder killed before writing it)
+  is refused saying what its chunks hold, or with salvage=True read from them in file order
+  (`ros1_scan`, as `rosbag reindex` does).
 
 Only regular files are opened (`irdp_data.source_files`). The format is told by content (magic
 bytes), not by name. No ROS install is needed: message
@@ -21,7 +23,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from irdp_data.errors import CorruptRecordingError, InputError, IrdpError, UnsupportedFormatError
+from irdp_data.errors import (
+    CorruptRecordingError,
+    InputError,
+    IrdpError,
+    PartialRecordingError,
+    UnsupportedFormatError,
+)
 from irdp_data.readers._fastcdr import STANDARD_KIND
 from irdp_data.readers.base import RawMessage, Recording, RecordingWarning, TopicInfo
 from irdp_data.readers.mcap_reader import MCAP_MAGIC, McapRecording, mcap_metadata
@@ -48,6 +56,29 @@ def open_recording(path: str | Path, salvage: bool = False) -> Recording:
         raise CorruptRecordingError(
             f"damaged recording: cannot open it ({type(err).__name__}: {err})", file=path
         ) from None
+
+
+def _unindexed_ros1(path: Path, salvage: bool, err: UnsupportedFormatError) -> Recording:
+    """A ROS 1 bag rosbags cannot index (a recorder killed before writing the index): refused
+    saying what its chunks hold, or with salvage read from them (`ros1_scan`)."""
+    from irdp_data.readers.ros1_scan import Ros1ScanRecording, scan_ros1
+
+    scan = scan_ros1(path)
+    if not scan.messages:
+        raise CorruptRecordingError(
+            f"{err.reason}; its chunks hold no complete message either ({scan.stopped or 'none written'}), "
+            "so --salvage cannot help: the recording is lost",
+            file=path,
+        ) from None
+    what = (
+        f"a ROS 1 bag without a readable index, as a recorder that did not finish leaves it ({err.reason}): "
+        f"{scan.messages} messages readable in its chunks ({scan.stopped or 'read to the end of the file'})"
+    )
+    if not salvage:
+        raise PartialRecordingError(
+            f"{what}; --salvage reads the chunks in order without the index (as `rosbag reindex` does)", file=path
+        )
+    return Ros1ScanRecording(path, scan, f"{what}, read without the index; the rest is lost")
 
 
 def _open(path: Path, salvage: bool) -> Recording:
@@ -82,7 +113,10 @@ def _open(path: Path, salvage: bool) -> Recording:
                 return rec
         return McapRecording(path, salvage)
     if head.startswith(_ROS1_MAGIC):
-        return RosbagsRecording(path, "ros1", salvage)
+        try:
+            return RosbagsRecording(path, "ros1", salvage)
+        except UnsupportedFormatError as err:  # no index, or a damaged one: the chunks may still hold it
+            return _unindexed_ros1(path, salvage, err)
     if head.startswith(b"#ROSBAG V"):
         raise UnsupportedFormatError(
             f"unsupported ROS bag version {head[9:12].decode(errors='replace')} (expected 2.0)", file=path

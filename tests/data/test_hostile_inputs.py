@@ -257,7 +257,7 @@ def test_jobs_is_capped_at_the_files_and_the_cores(tmp_path):
         write_recording(tmp_path / f"{name}.mcap", **{**_SMALL, "duration_s": seconds})
     out = tmp_path / "d.zarr"
     argv = [sys.executable, "-m", "irdp_data.cli", "ingest", tmp_path / "a.mcap", tmp_path / "b.mcap"]
-    proc = subprocess.Popen([*map(str, argv), "--out", str(out), "--no-progress", "--jobs", "48"])
+    proc = subprocess.Popen([*map(str, argv), "--out", str(out), "--no-progress", "--jobs", "16"])
     most = 0
     deadline = time.monotonic() + _BOUND_S
     while proc.poll() is None and time.monotonic() < deadline:
@@ -268,3 +268,56 @@ def test_jobs_is_capped_at_the_files_and_the_cores(tmp_path):
     assert open_dataset(out).n_episodes == 2
     help_text = subprocess.run([*map(str, argv[:4]), "--help"], capture_output=True, text=True, timeout=_BOUND_S)
     assert "at most one per file and per core" in " ".join(help_text.stdout.split())
+
+
+def test_a_cut_off_ros1_bag_is_refused_with_what_to_pass_and_salvaged_from_its_chunks(tmp_path, capsys):
+    full, cut = tmp_path / "full.bag", tmp_path / "cut.bag"
+    write_recording(full, "ros1", **{**_SMALL, "duration_s": 4.0})
+    data = full.read_bytes()
+    cut.write_bytes(data[: len(data) * 3 // 5])  # the recorder died: no index, the last chunk cut
+    out = tmp_path / "d.zarr"
+    assert cli("ingest", cut, "--out", out, "--no-progress") == 2
+    line = _error_line(capsys.readouterr().err)
+    assert "without a readable index" in line and "messages readable in its chunks" in line and "--salvage" in line
+    assert cli("ingest", cut, "--out", out, "--no-progress", "--salvage") == 0
+    assert cli("ingest", full, "--out", tmp_path / "full.zarr", "--no-progress") == 0
+    salvaged, whole = open_dataset(out), open_dataset(tmp_path / "full.zarr")
+    assert salvaged.attrs["episodes"][0]["salvaged"] is True
+    n = salvaged.arrays["timestamp"].shape[0]
+    assert 10 <= n < whole.arrays["timestamp"].shape[0]
+    for key in ("timestamp", "tcp_pos", "wrench_tcp", "camera0_rgb"):  # what was read equals the whole bag's start
+        np.testing.assert_array_equal(salvaged.arrays[key][: n - 1], whole.arrays[key][: n - 1])
+
+    head = tmp_path / "head.bag"
+    head.write_bytes(data[:3000])  # the bag header and no chunk
+    assert cli("ingest", head, "--out", out, "--no-progress", "--salvage") == 2
+    assert "--salvage cannot help" in _error_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("compression", ["BZ2", "LZ4"])
+def test_compressed_chunks_of_a_cut_ros1_bag_are_read_as_far_as_they_go(tmp_path, compression):
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from irdp_data.readers.ros1_scan import scan_ros1
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    path = tmp_path / "c.bag"
+    writer = Writer(path)
+    writer.set_compression(getattr(Writer.CompressionFormat, compression))
+    writer.chunk_threshold = 4096  # several chunks
+    writer.open()
+    conn = writer.add_connection("/n", "std_msgs/msg/UInt32", typestore=store)
+    uint32 = store.types["std_msgs/msg/UInt32"]
+    for i in range(2000):
+        writer.write(conn, T0_NS + i * 1_000_000, store.serialize_ros1(uint32(i), "std_msgs/msg/UInt32"))
+    writer.close()
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    scan = scan_ros1(path)
+    assert len(scan.chunks) >= 2 and 0 < scan.messages < 2000 and scan.stopped is not None
+    from irdp_data.readers import open_recording
+
+    with open_recording(path, salvage=True) as rec:
+        values = [int(m.msg.data) for m in rec.messages(["/n"])]
+    assert values == list(range(len(values))) and len(values) == scan.messages
