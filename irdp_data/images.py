@@ -151,7 +151,10 @@ def decode_compressed(
     what = f"{fmt or 'compressed'} image ({buf.size} bytes)"
     source_wh = encoded_size_wh(buf)
     if source_wh is None:
-        raise DecodeError(f"undecodable {what}: expected a JPEG or PNG header", **where)
+        known = bytes(buf[:2]) == _JPEG_MAGIC or bytes(buf[:8]) == _PNG_MAGIC
+        raise DecodeError(
+            f"undecodable {what}: {'its header does not parse' if known else 'not a JPEG or PNG'}", **where
+        )
     if source_wh[0] * source_wh[1] > MAX_IMAGE_PIXELS:
         raise DecodeError(
             f"{what} declares {source_wh[0]}x{source_wh[1]} pixels: expected at most {MAX_IMAGE_PIXELS}", **where

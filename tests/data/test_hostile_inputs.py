@@ -321,3 +321,22 @@ def test_compressed_chunks_of_a_cut_ros1_bag_are_read_as_far_as_they_go(tmp_path
     with open_recording(path, salvage=True) as rec:
         values = [int(m.msg.data) for m in rec.messages(["/n"])]
     assert values == list(range(len(values))) and len(values) == scan.messages
+
+
+@pytest.mark.parametrize("size_wh", [None, (20, 15), (7, 5)])
+@pytest.mark.parametrize("scaled", [False, True])
+def test_strict_jpeg_decoding_gives_opencvs_pixels(size_wh, scaled):
+    """The same libjpeg-turbo decode as `cv2.imdecode`, full size and DCT-scaled: datasets
+    ingested before keep their pixels."""
+    import cv2
+
+    reduced = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+    from irdp_data.images import jpeg_scale, resize_rgb
+
+    for k, quality in ((2, 90), (3, 60)):
+        jpeg = encode_image(_texture(k, (97, 71)), "jpeg", quality)
+        scale = jpeg_scale((97, 71), size_wh) if scaled and size_wh else 1
+        flag = reduced[scale] if scale > 1 else cv2.IMREAD_COLOR
+        bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), flag)
+        rgb = cv2.cvtColor(resize_rgb(bgr, size_wh) if size_wh else bgr, cv2.COLOR_BGR2RGB)
+        assert np.array_equal(decode_compressed("jpeg", jpeg, size_wh, scaled=scaled), rgb)

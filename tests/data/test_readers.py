@@ -157,9 +157,9 @@ def test_cut_ros1_bag_refused_in_one_line(tmp_path: Path) -> None:
             w.write_wrench("/ft", T0 + i, T0 + i, [i, 0, 0, 0, 0, 0])
     cut = tmp_path / "cut.bag"
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with pytest.raises(UnsupportedFormatError) as err:
+    with pytest.raises(PartialRecordingError) as err:  # the chunks hold messages: salvage can read them
         open_recording(cut)
-    assert "cut.bag" in str(err.value) and "\n" not in str(err.value)
+    assert "cut.bag" in str(err.value) and "\n" not in str(err.value) and "--salvage" in str(err.value)
 
 
 def _long_mcap(path: Path, n: int = 3000) -> None:
@@ -321,7 +321,9 @@ def test_jpeg_decodes_to_rgb_in_the_right_channel_order() -> None:
 def test_undecodable_image_names_file_topic_and_stamp() -> None:
     with pytest.raises(DecodeError) as err:
         decode_image(_compressed(b"\xff\xd8 not really a jpeg"), file="run.bag", topic="/cam")
-    assert str(err.value) == "run.bag, topic /cam, t=1700000000.250000s: undecodable jpeg image (20 bytes)"
+    assert str(err.value) == (
+        "run.bag, topic /cam, t=1700000000.250000s: undecodable jpeg image (20 bytes): its header does not parse"
+    )
 
 
 def test_raw_image_with_row_padding_and_unsupported_encodings() -> None:
