@@ -187,6 +187,36 @@ def _lock_path(path: Path) -> Path:
     return path.parent / f".{path.name}.lock"
 
 
+def _take_lock(path: Path, target: Path) -> Any:
+    """The open lock file `path`, held exclusively. Its holder deletes it on release
+    (`_release_lock`), so lock files do not pile up; a waiter that was given the lock of a file
+    deleted meanwhile tries again on the one now at `path`."""
+    said = False
+    while True:
+        lock = open(path, "a+")
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if not said:
+                print(f"waiting for another writer of {target} ...", flush=True)
+                said = True
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            now = os.stat(path)
+        except FileNotFoundError:
+            now = None
+        held = os.fstat(lock.fileno())
+        if now is not None and (now.st_ino, now.st_dev) == (held.st_ino, held.st_dev):
+            return lock
+        lock.close()
+
+
+def _release_lock(lock: Any, path: Path) -> None:
+    path.unlink(missing_ok=True)  # still held: nobody can be given this file's lock after it
+    fcntl.flock(lock, fcntl.LOCK_UN)
+    lock.close()
+
+
 def stage_name(target: Path, owner_pid: int) -> Path:
     """A private stage dataset beside `target` for a `--jobs` worker, named after the ingest
     process that owns it, so a later writer can tell a live one from a killed one's leftover."""
@@ -450,12 +480,7 @@ class DatasetWriter:
             self.target.parent.mkdir(parents=True, exist_ok=True)
         except (FileExistsError, NotADirectoryError):
             raise DatasetError(f"{self.target}: a parent of the dataset is not a folder") from None
-        self._lock_file = open(_lock_path(self.target), "a+")
-        try:
-            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            print(f"waiting for another writer of {self.target} ...", flush=True)
-            fcntl.flock(self._lock_file, fcntl.LOCK_EX)
+        self._lock_file = _take_lock(_lock_path(self.target), self.target)
         self._clean_stale_temp_dirs()
         if (self.target / "zarr.json").is_file():
             self.path = self.target
@@ -477,8 +502,7 @@ class DatasetWriter:
         if self.path != self.target and self.path.exists():
             shutil.rmtree(self.path, ignore_errors=True)  # nothing was committed
         if self._lock_file is not None:
-            fcntl.flock(self._lock_file, fcntl.LOCK_UN)
-            self._lock_file.close()
+            _release_lock(self._lock_file, _lock_path(self.target))
             self._lock_file = None
 
     def _clean_stale_temp_dirs(self) -> None:

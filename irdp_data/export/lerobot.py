@@ -17,8 +17,9 @@ episode boundary), file indices to the next chunk after `chunks_size` files, as 
 
 `timestamp` is LeRobot's: seconds since the episode's start (frame_index / fps); the absolute
 start (irdp's epoch seconds) is kept in the episodes table as `irdp/start_time_s` so an import
-restores it. Image statistics are over at most `_STATS_FRAMES` frames an episode, scaled to [0, 1],
-shape (3, 1, 1), as LeRobot computes them; quantiles are exact (numpy), not histogram estimates.
+restores it, and so are the labels LeRobot has no field for (`irdp/success`, `irdp/tags`). Image
+statistics are over at most `_STATS_FRAMES` frames an episode, scaled to [0, 1], shape (3, 1, 1),
+as LeRobot computes them; quantiles are exact (numpy), not histogram estimates.
 """
 
 from __future__ import annotations
@@ -327,6 +328,9 @@ def export_lerobot(
                         row[f"stats/{feat}/{name}"] = np.asarray(value).tolist()
                 row["irdp/start_time_s"] = float(ep["timestamp"][0])
                 row["irdp/source"] = str(ds.episode_info(e).get("source", ""))
+                # the labels LeRobot has no place for, so an import gives them back
+                row["irdp/success"] = ds.episode_info(e).get("success")
+                row["irdp/tags"] = [str(t) for t in ds.episode_info(e).get("tags") or []]
                 episode_rows.append(row)
                 bar.update(length)
         finally:
@@ -337,6 +341,8 @@ def export_lerobot(
                 video_writer.close()
 
         episodes = pa.Table.from_pylist(episode_rows)
+        for name, kind in (("irdp/success", pa.bool_()), ("irdp/tags", pa.list_(pa.string()))):  # typed when unset
+            episodes = episodes.set_column(episodes.column_names.index(name), name, episodes.column(name).cast(kind))
         path = stage / EPISODES_PATH.format(chunk_index=0, file_index=0)
         path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(episodes, path)

@@ -21,9 +21,12 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import math
+import re
+import string
 import sys
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any, Literal
 
 import numpy as np
@@ -31,6 +34,7 @@ import numpy as np
 from irdp_data.compliance import StiffnessParams, adaptive_stiffness, virtual_target
 from irdp_data.errors import BadValueError, DatasetError, DecodeError
 from irdp_data.frames import wrench_tcp_to_world, wrench_world_to_tcp
+from irdp_data.ingest.feed import MAX_FORCE_N, MAX_POSITION_M, MAX_TORQUE_NM
 
 __all__ = ["HELP", "LerobotImportConfig", "import_lerobot", "add_arguments", "run"]
 
@@ -38,6 +42,9 @@ HELP = "import a LeRobot v3.0 dataset with a wrench and a TCP pose into an irdp 
 
 _SLAB_ROWS = 64
 _SYNC_TOLERANCE_S = 1e-4  # LeRobot's own check_timestamps_sync tolerance
+# The placeholders LeRobot v3.0 fills in info.json's path templates, per template.
+_PLACEHOLDERS = {"data_path": ("chunk_index", "file_index"), "video_path": ("video_key", "chunk_index", "file_index")}
+_INT_SPEC = re.compile(r"0?[1-9]?[0-9]?d?")  # what LeRobot's templates use: "03d"
 
 
 @dataclass(frozen=True)
@@ -70,16 +77,87 @@ def _read_table(path: Path, columns: list[str] | None = None) -> Any:
         raise DatasetError(f"{path}: cannot read parquet: {' '.join(str(err).split())}") from None
 
 
-def _column(table: Any, key: str, path: Path) -> np.ndarray:
-    """One column as a numpy array, (n,) or (n, D) for fixed-size / variable lists."""
+def _column(table: Any, key: str, path: Path, width: int | None = None) -> np.ndarray:
+    """One numeric column as a numpy array: (n,), or (n, D) for lists, whose rows must all have
+    the same length D >= `width`."""
     import pyarrow as pa
+    import pyarrow.compute as pc
 
     col = table.column(key).combine_chunks()
-    if pa.types.is_fixed_size_list(col.type):
-        return col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), col.type.list_size)
-    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
-        return np.array(col.to_pylist(), dtype=np.float64)
-    return col.to_numpy(zero_copy_only=False)
+    if col.null_count:
+        raise BadValueError(
+            f"{key}: no value at row {int(np.argmax(col.is_null().to_numpy(zero_copy_only=False)))}", file=path
+        )
+    listed = pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type)
+    kind = col.type.value_type if listed else col.type
+    if not (pa.types.is_floating(kind) or pa.types.is_integer(kind)):
+        raise DatasetError(f"{path}: column {key!r} holds {col.type}, expected numbers")
+    if not listed:
+        return col.to_numpy(zero_copy_only=False)
+    lengths = pc.list_value_length(col).to_numpy(zero_copy_only=False)
+    short = (lengths != lengths[0]) | (lengths < (width or 0)) if len(lengths) else lengths.astype(bool)
+    if short.any():
+        i = int(np.argmax(short))
+        raise BadValueError(
+            f"{key}: row {i} has {lengths[i]} values, expected {width or lengths[0]} or more", file=path
+        )
+    values = col.flatten().to_numpy(zero_copy_only=False)
+    return values.reshape(len(col), int(lengths[0]) if len(lengths) else 0)
+
+
+def _inside(root: Path, rel: str, where: str) -> Path:
+    """`root / rel` where that stays inside `root`: no absolute path, no `..`, no symlink out."""
+    pure = PurePosixPath(rel)
+    if not rel or pure.is_absolute() or ".." in pure.parts or "\\" in rel:
+        raise DatasetError(f"{where}: {rel!r} leaves the dataset folder")
+    path = root / rel
+    try:
+        real, base = path.resolve(), root.resolve()
+    except (OSError, RuntimeError):  # a symlink loop
+        raise DatasetError(f"{where}: {rel!r} cannot be resolved (a symlink loop?)") from None
+    if base not in real.parents:
+        raise DatasetError(f"{where}: {rel!r} leads outside the dataset folder")
+    return path
+
+
+def _dataset_file(root: Path, info: dict[str, Any], name: str, **values: int | str) -> Path:
+    """The file `info[name]` names for `values`: only LeRobot's placeholders of that template,
+    integers with an integer format ("03d"), no attribute or item access; inside `root`."""
+    where = f"{root}/meta/info.json: {name}"
+    template = info.get(name)
+    if not isinstance(template, str):
+        raise DatasetError(f"{where} is {template!r}, expected a path template")
+    try:
+        pieces = list(string.Formatter().parse(template))
+    except ValueError as err:
+        raise DatasetError(f"{where} {template!r}: {err}") from None
+    known, text = _PLACEHOLDERS[name], []
+    for literal, placeholder, spec, conversion in pieces:
+        text.append(literal)
+        if placeholder is None:
+            continue
+        value = values.get(placeholder or "")
+        if value is None or conversion or not _INT_SPEC.fullmatch(spec or "") or (spec and isinstance(value, str)):
+            raise DatasetError(
+                f"{where} {template!r}: unknown placeholder {{{placeholder}{':' + spec if spec else ''}}};"
+                f" expected {', '.join('{' + k + '}' for k in known)}"
+            )
+        text.append(format(value, spec or ""))
+    return _inside(root, "".join(text), where)
+
+
+def _index(ep: dict[str, Any], key: str, where: str) -> int:
+    value = ep.get(key)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise DatasetError(f"{where}: {key} is {value!r}, expected an integer >= 0")
+    return value
+
+
+def _seconds(ep: dict[str, Any], key: str, where: str) -> float:
+    value = ep.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise DatasetError(f"{where}: {key} is {value!r}, expected finite seconds >= 0")
+    return float(value)
 
 
 def _check_features(root: Path, info: dict[str, Any], cfg: LerobotImportConfig) -> None:
@@ -106,13 +184,22 @@ def _check_features(root: Path, info: dict[str, Any], cfg: LerobotImportConfig) 
 
 
 def _episodes(root: Path) -> list[dict[str, Any]]:
+    """The rows of meta/episodes, their indices and lengths checked, in episode order."""
     files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not files:
         raise DatasetError(f"{root}: no meta/episodes/chunk-*/file-*.parquet")
     rows = []
     for f in files:
-        table = _read_table(f)
-        rows += table.drop_columns([c for c in table.column_names if c.startswith("stats/")]).to_pylist()
+        table = _read_table(_inside(root, str(f.relative_to(root)), f"{root}/meta/episodes"))
+        for row in table.drop_columns([c for c in table.column_names if c.startswith("stats/")]).to_pylist():
+            where = f"{f}: episode {row.get('episode_index')!r}"
+            _index(row, "episode_index", where)
+            if _index(row, "length", where) == 0:
+                raise DatasetError(f"{where}: length 0")
+            rows.append(row)
+    indices = [r["episode_index"] for r in rows]
+    if len(set(indices)) != len(indices):
+        raise DatasetError(f"{root}/meta/episodes: an episode_index appears twice")
     return sorted(rows, key=lambda r: r["episode_index"])
 
 
@@ -147,7 +234,9 @@ def _physics(pos: np.ndarray, quat: np.ndarray, wrench: np.ndarray, cfg: Lerobot
 def _episode_lowdim(
     root: Path, info: dict[str, Any], ep: dict[str, Any], cfg: LerobotImportConfig, tables: dict[Path, Any]
 ) -> dict[str, np.ndarray]:
-    path = root / info["data_path"].format(chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"])
+    where = f"{root}/meta/episodes: episode {ep['episode_index']}"
+    chunk, file = _index(ep, "data/chunk_index", where), _index(ep, "data/file_index", where)
+    path = _dataset_file(root, info, "data_path", chunk_index=chunk, file_index=file)
     if path not in tables:
         tables.clear()  # one data file in memory at a time
         tables[path] = _read_table(path, ["episode_index", "frame_index", "timestamp", cfg.state_key, cfg.wrench_key])
@@ -160,43 +249,65 @@ def _episode_lowdim(
     if len(order) != ep["length"] or not np.array_equal(frame_index[order], np.arange(ep["length"])):
         raise DatasetError(f"{where}: has {len(order)} rows with frame_index not 0..{ep['length'] - 1}")
     t_s = _column(table, "timestamp", path)[mask][order].astype(np.float64)
-    state = _column(table, cfg.state_key, path)[mask][order].astype(np.float64)
-    wrench = _column(table, cfg.wrench_key, path)[mask][order][:, :6].astype(np.float64)
+    state = _column(table, cfg.state_key, path, cfg.pos_start + 7)[mask][order].astype(np.float64)
+    wrench = _column(table, cfg.wrench_key, path, 6)[mask][order][:, :6].astype(np.float64)
     fps = float(info["fps"])
-    if np.abs(t_s - np.arange(len(t_s)) / fps).max(initial=0.0) > _SYNC_TOLERANCE_S:
+    if not np.isfinite(t_s).all() or np.abs(t_s - np.arange(len(t_s)) / fps).max(initial=0.0) > _SYNC_TOLERANCE_S:
         raise DatasetError(f"{where}: timestamps are not frame_index / fps ({fps:g} Hz); irdp datasets are on a grid")
     pos = state[:, cfg.pos_start : cfg.pos_start + 3]
     quat = state[:, cfg.pos_start + 3 : cfg.pos_start + 7]
     if cfg.quat_order == "wxyz":
         quat = quat[:, [1, 2, 3, 0]]
+    norms = _check_values(f"{path} episode {e}", cfg, state, pos, quat, wrench)
+    start = _seconds(ep, "irdp/start_time_s", where) if ep.get("irdp/start_time_s") is not None else 0.0
+    rows = _physics(pos, quat / norms[:, None], wrench, cfg)
+    rows["timestamp"] = start + t_s
+    return rows
+
+
+def _check_values(
+    file: str, cfg: LerobotImportConfig, state: np.ndarray, pos: np.ndarray, quat: np.ndarray, wrench: np.ndarray
+) -> np.ndarray:
+    """Refuse what an ingest refuses (non-finite, beyond the ingest's force, torque and position
+    bounds, a quaternion that is not one); returns the quaternions' norms."""
     for key, value in ((cfg.state_key, state), (cfg.wrench_key, wrench)):
         bad = ~np.isfinite(value).all(axis=1)
         if bad.any():
-            raise BadValueError(f"{key}: non-finite value at frame {int(np.argmax(bad))}", file=f"{path} episode {e}")
+            raise BadValueError(f"{key}: non-finite value at frame {int(np.argmax(bad))}", file=file)
+    for key, value, limit, what in (
+        (cfg.wrench_key, wrench[:, :3], MAX_FORCE_N, "N (force)"),
+        (cfg.wrench_key, wrench[:, 3:], MAX_TORQUE_NM, "N m (torque)"),
+        (cfg.state_key, pos, MAX_POSITION_M, "m (position)"),
+    ):
+        bad = (np.abs(value) > limit).any(axis=1)
+        if bad.any():
+            raise BadValueError(
+                f"{key}: absurd value beyond {limit:g} {what} at frame {int(np.argmax(bad))}", file=file
+            )
     norms = np.linalg.norm(quat, axis=1)
     if (np.abs(norms - 1.0) > 1e-3).any():
         i = int(np.argmax(np.abs(norms - 1.0)))
         raise BadValueError(
             f"{cfg.state_key}: quaternion norm {norms[i]:.4g} at frame {i} (check --pos-start / --quat-order)",
-            file=f"{path} episode {e}",
+            file=file,
         )
-    start = float(ep.get("irdp/start_time_s") or 0.0)
-    rows = _physics(pos, quat / norms[:, None], wrench, cfg)
-    rows["timestamp"] = start + t_s
-    return rows
+    return norms
 
 
 def _frames(root: Path, info: dict[str, Any], ep: dict[str, Any], key: str) -> tuple[Path, Any]:
     """The episode's video file and an iterator over its frames (RGB uint8), in order."""
     from irdp_data.export.video import read_frames
 
+    where = f"{root}/meta/episodes: episode {ep['episode_index']}"
     if f"videos/{key}/chunk_index" not in ep:
-        raise DatasetError(f"{root}: episode {ep['episode_index']} has no videos/{key}/... columns in meta/episodes")
-    chunk, file = ep[f"videos/{key}/chunk_index"], ep[f"videos/{key}/file_index"]
-    path = root / info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
+        raise DatasetError(f"{where}: no videos/{key}/... columns")
+    chunk, file = _index(ep, f"videos/{key}/chunk_index", where), _index(ep, f"videos/{key}/file_index", where)
+    path = _dataset_file(root, info, "video_path", video_key=key, chunk_index=chunk, file_index=file)
     if not path.is_file():
         raise DecodeError(f"episode {ep['episode_index']}: video file missing", file=path)
-    t0, t1 = float(ep[f"videos/{key}/from_timestamp"]), float(ep[f"videos/{key}/to_timestamp"])
+    t0, t1 = _seconds(ep, f"videos/{key}/from_timestamp", where), _seconds(ep, f"videos/{key}/to_timestamp", where)
+    if t1 <= t0:
+        raise DatasetError(f"{where}: videos/{key}/to_timestamp {t1:g} s is not after from_timestamp {t0:g} s")
     return path, (frame for _, frame in read_frames(path, t0, t1))
 
 
@@ -218,6 +329,62 @@ def _dataset_config(cfg: LerobotImportConfig, fps: float) -> dict[str, Any]:
     )
 
 
+def _read_info(root: Path, cfg: LerobotImportConfig) -> tuple[dict[str, Any], float]:
+    """meta/info.json, checked: the codebase version, the features `cfg` names, the rate."""
+    if not (root / "meta" / "info.json").is_file():
+        raise DatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
+    info = _read_json(_inside(root, "meta/info.json", str(root)))
+    if not isinstance(info, dict) or info.get("codebase_version") != "v3.0":
+        version = info.get("codebase_version") if isinstance(info, dict) else None
+        raise DatasetError(
+            f"{root}/meta/info.json: codebase_version {version!r}, expected 'v3.0'"
+            " (convert older datasets with lerobot's converter first)"
+        )
+    _check_features(root, info, cfg)
+    fps = info.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= 1e4:
+        raise DatasetError(f"{root}/meta/info.json: fps is {fps!r}, expected a rate in Hz")
+    return info, float(fps)
+
+
+def _labels(ep: dict[str, Any], where: str) -> dict[str, Any]:
+    """task, and the success and tags an irdp export kept (`irdp/success`, `irdp/tags`)."""
+    tasks, success, tags = ep.get("tasks") or [None], ep.get("irdp/success"), ep.get("irdp/tags") or []
+    if success is not None and not isinstance(success, bool):
+        raise DatasetError(f"{where}: irdp/success is {success!r}, expected true, false or null")
+    if not isinstance(tags, list) or not all(isinstance(t, str) for t in tags):
+        raise DatasetError(f"{where}: irdp/tags is {tags!r}, expected a list of strings")
+    task = tasks[0] if isinstance(tasks, list) and tasks else None
+    return {"task": task if isinstance(task, str) else None, "success": success, "tags": tags}
+
+
+def _episode_digest(rows: dict[str, np.ndarray], video: Path | None, from_s: Any, digests: dict[Path, str]) -> str:
+    """What identifies an imported episode: its arrays, and its video file's content and span."""
+    sha = hashlib.sha256()
+    for key in sorted(rows):
+        sha.update(key.encode() + np.ascontiguousarray(rows[key], dtype=np.float64).tobytes())
+    if video is not None:
+        sha.update(f"{_sha256_file(video, digests)}:{from_s}".encode())
+    return sha.hexdigest()
+
+
+def _append_episode(
+    writer: Any, e: int, provenance: dict[str, Any], rows: dict[str, np.ndarray], frames: Any, video: Any
+) -> None:
+    """One imported episode through the store's episode commit, in slabs; `frames` yields its
+    video's frames (None: no camera)."""
+    n = len(rows["timestamp"])
+    with writer.episode(provenance, flush_rows=_SLAB_ROWS) as ew:
+        for r0 in range(0, n, _SLAB_ROWS):
+            slab = {k: v[r0 : r0 + _SLAB_ROWS] for k, v in rows.items()}
+            if frames is not None:
+                images = [f for _, f in zip(range(len(slab["timestamp"])), frames, strict=False)]
+                if len(images) != len(slab["timestamp"]):
+                    raise DecodeError(f"episode {e}: video has {r0 + len(images)} frames, episode {n}", file=video)
+                slab["camera0_rgb"] = np.stack(images)
+            ew.append(slab)
+
+
 def import_lerobot(
     src: str | Path, out: str | Path, cfg: LerobotImportConfig = LerobotImportConfig(), progress: bool = True
 ) -> tuple[int, int]:
@@ -228,17 +395,8 @@ def import_lerobot(
     from irdp_data.store import DatasetWriter
 
     root = Path(src)
-    if not (root / "meta" / "info.json").is_file():
-        raise DatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
-    info = _read_json(root / "meta" / "info.json")
-    if info.get("codebase_version") != "v3.0":
-        raise DatasetError(
-            f"{root}/meta/info.json: codebase_version {info.get('codebase_version')!r}, expected 'v3.0'"
-            " (convert older datasets with lerobot's converter first)"
-        )
-    _check_features(root, info, cfg)
+    info, fps = _read_info(root, cfg)
     episodes = _episodes(root)
-    fps = float(info["fps"])
     resolved = _dataset_config(cfg, fps)
     imported = skipped = 0
     tables: dict[Path, Any] = {}
@@ -256,18 +414,13 @@ def import_lerobot(
             episodes, unit="episode", desc="import lerobot", disable=not progress or None, file=sys.stderr, leave=False
         )
         for ep in bar:
+            e, where = ep["episode_index"], f"{root}/meta/episodes: episode {ep['episode_index']}"
             rows = _episode_lowdim(root, info, ep, cfg, tables)
-            sha = hashlib.sha256()
-            for key in sorted(rows):
-                sha.update(key.encode() + np.ascontiguousarray(rows[key], dtype=np.float64).tobytes())
             video, frames = (None, None) if cfg.camera_key is None else _frames(root, info, ep, cfg.camera_key)
-            if video is not None:  # the frames: the file's content and the episode's span in it
-                sha.update(f"{_sha256_file(video, digests)}:{ep[f'videos/{cfg.camera_key}/from_timestamp']}".encode())
-            digest = sha.hexdigest()
+            digest = _episode_digest(rows, video, ep.get(f"videos/{cfg.camera_key}/from_timestamp"), digests)
             if writer.has_source(digest):
                 skipped += 1
                 continue
-            e, n = ep["episode_index"], ep["length"]
             provenance = {
                 "source": f"{root}#episode={e}",
                 "sha256": digest,
@@ -278,19 +431,9 @@ def import_lerobot(
                     **({"camera": cfg.camera_key} if video else {}),
                 },
                 "rates_hz": {"pose": fps, "wrench": fps, **({"camera": fps} if video else {})},
-                "task": (ep.get("tasks") or [None])[0],
+                **_labels(ep, where),
             }
-            with writer.episode(provenance, flush_rows=_SLAB_ROWS) as ew:
-                for r0 in range(0, n, _SLAB_ROWS):
-                    slab = {k: v[r0 : r0 + _SLAB_ROWS] for k, v in rows.items()}
-                    if frames is not None:
-                        images = [f for _, f in zip(range(len(slab["timestamp"])), frames, strict=False)]
-                        if len(images) != len(slab["timestamp"]):
-                            raise DecodeError(
-                                f"episode {e}: video has {r0 + len(images)} frames, episode {n}", file=video
-                            )
-                        slab["camera0_rgb"] = np.stack(images)
-                    ew.append(slab)
+            _append_episode(writer, e, provenance, rows, frames, video)
             imported += 1
     return imported, skipped
 
