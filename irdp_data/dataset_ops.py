@@ -36,6 +36,7 @@ import numpy as np
 
 from irdp_data.errors import DatasetError
 from irdp_data.ingest_config import stored_scaled_decode
+from irdp_data.leftovers import remove_stale
 from irdp_data.selection import Selection, select_episodes
 
 __all__ = [
@@ -66,6 +67,12 @@ class OpResult:
 
 def _edit_dir(path: Path, token: str) -> Path:
     return path.parent / f".{path.name}.edit-{token}"
+
+
+def _new_token() -> str:
+    """An edit's token, naming its process (leftovers.py), so a later run can tell a killed
+    edit's build folder from a live one's."""
+    return f"{os.getpid()}-{uuid.uuid4().hex[:12]}"
 
 
 def _marker(path: Path) -> Path:
@@ -150,9 +157,10 @@ def recover_edit(path: str | Path, say: Callable[[str], None] = print) -> None:
             say(f"warning: {path}: finishing an edit interrupted by a crash ({json.loads(marker.read_text())['op']})")
             _finish_swap(path, token, lambda _: None)
         marker.unlink(missing_ok=True)
-    for stale in path.parent.glob(f".{path.name}.edit-*"):
-        if stale.is_dir():
-            _remove_tree(stale)
+    # build folders of killed edits, and what the store left beside them (their temporary
+    # folders `..<name>.edit-<token>.tmp-*`, their lock files)
+    remove_stale(path.parent, f".{path.name}.edit")
+    remove_stale(path.parent, f"..{path.name}.edit")
 
 
 def _build(
@@ -203,7 +211,7 @@ class _InPlace:
     path: Path
     op: str
     hook: Hook
-    token: str = field(default_factory=lambda: uuid.uuid4().hex[:12])
+    token: str = field(default_factory=_new_token)
 
     def run(self, body: Callable[[Any, Path, str], OpResult]) -> OpResult:
         from irdp_data.store import DatasetWriter, open_dataset
@@ -229,7 +237,7 @@ def _new_output(out: Path, build: Callable[[Path, str], OpResult], hook: Hook) -
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DatasetError(f"{out}: exists; choose a new --out (the operations never overwrite a dataset)")
     recover_edit(out)
-    token = uuid.uuid4().hex[:12]
+    token = _new_token()
     tmp = _edit_dir(out, token)
     try:
         result = build(tmp, token)

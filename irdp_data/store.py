@@ -26,15 +26,15 @@ A dataset that does not exist yet is built in a temporary folder beside the targ
 into place at its first commit, so a crash during the first episode leaves nothing behind (and
 its frame chunk files, which no reader can see there, are written in place, not to temp + rename).
 
-zarr (~0.2 s of imports, holding the GIL) is loaded when a dataset is first opened, not with
-this module. A new dataset's first episode does not load it at all (`_Held`): its frame chunk
-files are written on the way, its other rows (~60 kB a recorded minute at 10 Hz) held, and the first
-commit writes every document and chunk as zarr would (zarr_files.py). Anything else the writer
-is asked for first (the raw-rate wrench's arrays, a second episode) hands the held rows to zarr.
+zarr is loaded when a dataset is first opened or written, not with this module (`irdp-data
+--help` does not need it).
 
 Leftovers of crashed or interrupted writers (temporary folders of new datasets, `--jobs` stage
-datasets of a process that is gone, their lock files) are removed by the next writer. A file
-system error (disk full) is a StorageError: one line, and what can be rolled back is.
+datasets of a process that is gone, their lock files) are removed by the next writer; a lock
+file is deleted by its holder on release. Before each slab of rows the free space is checked
+against the slab's size and a reserve for the commit or the rollback: a disk too full for the
+episode is a StorageError (one line) while the dataset can still be rolled back. A file system
+error (disk full) is a StorageError too, and what can be rolled back is.
 """
 
 from __future__ import annotations
@@ -52,8 +52,8 @@ from typing import Any
 
 import numpy as np
 
-from irdp_data import zarr_files
 from irdp_data.errors import DatasetError, StorageError
+from irdp_data.leftovers import owned_name, remove_stale
 
 __all__ = [
     "FORMAT_VERSION",
@@ -84,13 +84,47 @@ CONTRACT: dict[str, tuple[tuple[int | None, ...], str]] = {
 _LOWDIM_CHUNK_ROWS = 4096
 _ENDS_CHUNK_ROWS = 65536  # meta/episode_ends
 
+# The store's codecs, as an array's zarr.json lists them; its zarr calls pass the last of each.
+# Images: one frame per chunk (a training window reads exactly its frames, an append never
+# rewrites an old frame), lz4 because decoding speed matters more than size for training reads.
+IMAGE_CODECS = (
+    {"name": "bytes"},
+    {
+        "name": "blosc",
+        "configuration": {"typesize": 1, "cname": "lz4", "clevel": 5, "shuffle": "noshuffle", "blocksize": 0},
+    },
+)
+ENDS_CODECS = (
+    {"name": "bytes", "configuration": {"endian": "little"}},
+    {"name": "zstd", "configuration": {"level": 0, "checksum": False}},
+)
+
+
+def lowdim_codecs(itemsize: int) -> tuple[dict[str, Any], ...]:
+    """Codecs of an array of numbers (not images): zstd with byte shuffling."""
+    return (
+        {"name": "bytes", "configuration": {"endian": "little"}},
+        {
+            "name": "blosc",
+            "configuration": {"typesize": itemsize, "cname": "zstd", "clevel": 3, "shuffle": "shuffle", "blocksize": 0},
+        },
+    )
+
 
 def _layout(trailing: tuple[int, ...], dtype: np.dtype) -> tuple[tuple[int, ...], tuple[dict[str, Any], ...]]:
     """(chunk shape, codecs) of a data array with rows of shape `trailing`: images (rows H, W, 3)
     one frame a chunk, the rest _LOWDIM_CHUNK_ROWS rows a chunk."""
     if len(trailing) == 3:
-        return (1, *trailing), zarr_files.IMAGE_CODECS
-    return (_LOWDIM_CHUNK_ROWS, *trailing), zarr_files.lowdim_codecs(dtype.itemsize)
+        return (1, *trailing), IMAGE_CODECS
+    return (_LOWDIM_CHUNK_ROWS, *trailing), lowdim_codecs(dtype.itemsize)
+
+
+def _frame_codec() -> Any:
+    """The numcodecs codec zarr builds from IMAGE_CODECS' last entry."""
+    from numcodecs import Blosc
+
+    config = dict(IMAGE_CODECS[-1]["configuration"])
+    return Blosc.from_config({**config, "shuffle": Blosc.NOSHUFFLE})
 
 
 def _zarr() -> Any:
@@ -105,7 +139,7 @@ def _frames_writable(arr: Any, root: Path) -> bool:
         arr.ndim == 4
         and arr.dtype == np.uint8
         and arr.chunks == (1,) + arr.shape[1:]
-        and tuple(arr.metadata.to_dict()["codecs"]) == zarr_files.IMAGE_CODECS
+        and tuple(arr.metadata.to_dict()["codecs"]) == IMAGE_CODECS
         and (root / arr.path / "zarr.json").is_file()
     )
 
@@ -120,7 +154,7 @@ def _write_frames(
     (n, H, W, 3), written in turn (no concatenation). Not `atomic`: written in place, for a new
     dataset's private folder, which nobody reads before its first commit and a crash leaves for
     removal whole (~25 % of the files' CPU)."""
-    codec = zarr_files.compressor(zarr_files.IMAGE_CODECS)
+    codec = _frame_codec()
     tail = (0, 0, 0)
     made: set[Path] = set()
     row = row0
@@ -138,14 +172,6 @@ def _write_frames(
             tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
             tmp.write_bytes(data)
             os.replace(tmp, path)
-
-
-def _parts(value: np.ndarray | list[np.ndarray]) -> list[np.ndarray]:
-    return value if isinstance(value, list) else [value]
-
-
-def _dot_key(index: tuple[int, ...]) -> str:
-    return zarr_files.chunk_key(index, ".")
 
 
 class _FrameFiles:
@@ -226,32 +252,8 @@ def stage_name(target: Path, owner_pid: int) -> Path:
 def remove_stages(target: Path, owner_pid: int | None = None) -> None:
     """Remove stage datasets beside `target` (with their temporary folders and lock files): those
     of `owner_pid`, or with None those whose owner process is gone."""
-    parent, name = target.parent, target.name
-    for path in [*parent.glob(f".{name}.stage-*"), *parent.glob(f"..{name}.stage-*")]:
-        pid = _stage_owner(path.name)
-        if (pid != owner_pid) if owner_pid is not None else (pid is not None and _alive(pid)):
-            continue
-        if path.is_dir():
-            shutil.rmtree(path, ignore_errors=True)
-        else:
-            path.unlink(missing_ok=True)
-
-
-def _stage_owner(name: str) -> int | None:
-    try:
-        return int(name.split(".stage-", 1)[1].split("-", 1)[0])
-    except (IndexError, ValueError):
-        return None  # not ours to judge: an older name without a pid is removed as stale
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    for prefix in (f".{target.name}.stage", f"..{target.name}.stage"):
+        remove_stale(target.parent, prefix, owner_pid)
 
 
 def _stored_n_episodes(path: Path) -> int:
@@ -335,6 +337,27 @@ def open_dataset(path: str | Path) -> Dataset:
 # read-modify-write of its edge chunk (~1.5 ms), a tenth of an ingest's CPU when done per 64 rows.
 _SMALL_ROW_BYTES = 4096
 _SMALL_FLUSH_ROWS = 1024
+# Room kept free for the commit's or the rollback's metadata files (temp file + rename each).
+_RESERVE_BYTES = 256 << 10
+_RESERVE_FILES = 64
+_FRAME_SIZE_MARGIN = 1.25  # later frames may compress less well than the one measured
+
+
+def _room_needed(slab: Mapping[str, list[np.ndarray]], n_rows: int, block_bytes: int) -> tuple[int, int]:
+    """(bytes, files) that writing `n_rows` rows like `slab`'s may take: a frame file as large as
+    the slab's first frame compresses to (with a margin), other arrays' rows raw with one chunk
+    rewritten beside its old copy (temp file + rename), each file rounded up by a block."""
+    n_bytes = n_files = 0
+    for parts in slab.values():
+        row_bytes = parts[0][:1].nbytes
+        if parts[0].ndim == 4:
+            packed = min(len(_frame_codec().encode(np.ascontiguousarray(parts[0][0]))) * _FRAME_SIZE_MARGIN, row_bytes)
+            n_bytes, n_files = n_bytes + n_rows * (int(packed) + 16 + block_bytes), n_files + n_rows
+        else:
+            chunks = -(-n_rows // _LOWDIM_CHUNK_ROWS) + 1
+            n_bytes += (n_rows + _LOWDIM_CHUNK_ROWS) * row_bytes + chunks * block_bytes
+            n_files += chunks
+    return n_bytes, n_files
 
 
 @dataclass
@@ -345,6 +368,7 @@ class EpisodeWriter:
     start_row: int
     flush_rows: int = 64
     provenance: dict[str, Any] = field(default_factory=dict)  # may be completed until the commit
+    expected_rows: int = 0  # the episode's length as the caller estimates it (0: unknown)
     n_rows: int = 0  # rows written for every array
     _buffer: dict[str, list[np.ndarray]] = field(default_factory=dict)
     _buffered: int = 0  # rows appended since the last flush of the large arrays
@@ -384,6 +408,8 @@ class EpisodeWriter:
             if large:
                 slab = {k: v for k, v in slab.items() if k in large or n_rows[k] >= _SMALL_FLUSH_ROWS}
         rows0 = {k: self.start_row + self._written.get(k, 0) for k in slab}
+        # room for this slab, and for the rest of the episode where its length is known
+        self.writer._check_room(slab, max(max(n_rows.values()), self.expected_rows - self.n_rows))
         self.writer._write_rows(rows0, slab, all_keys=set(self._buffer))
         for k in slab:
             self._written[k] = self._written.get(k, 0) + n_rows[k]
@@ -391,43 +417,6 @@ class EpisodeWriter:
         self.n_rows = min(self._written.get(k, 0) for k in self._buffer)
         self._buffered = 0
         self._buffered_bytes = sum(a.nbytes for v in self._buffer.values() for a in v)
-
-
-@dataclass
-class _Held:
-    """A new dataset before zarr is loaded: its root attributes, its arrays' row shapes and
-    dtypes, and their rows (frame rows only counted: their chunk files are written on the way)."""
-
-    attrs: dict[str, Any]
-    specs: dict[str, tuple[tuple[int, ...], np.dtype]] = field(default_factory=dict)  # key -> (row shape, dtype)
-    rows: dict[str, list[np.ndarray]] = field(default_factory=dict)  # key -> its parts (frames: in their files)
-    n_rows: dict[str, int] = field(default_factory=dict)
-
-    def write(self, root: Path, end_row: int) -> None:
-        """Every document and chunk of the dataset, as zarr writes them for the same calls: the
-        arrays (`_create_array`'s chunks and codecs), `meta/episode_ends` holding `end_row`, and
-        the root attributes last."""
-        for key, (trailing, dtype) in self.specs.items():
-            folder = root / "data" / key
-            folder.mkdir(parents=True, exist_ok=True)
-            chunks, codecs = _layout(trailing, dtype)
-            shape = (self.n_rows[key], *trailing)
-            (folder / "zarr.json").write_bytes(zarr_files.array_document(shape, dtype, chunks, codecs, "."))
-            if len(trailing) != 3:  # frames: their chunk files are written already
-                for name, blob in zarr_files.encode_chunks(np.concatenate(self.rows[key]), chunks[0], codecs, "."):
-                    (folder / name).write_bytes(blob)
-        (root / "data" / "zarr.json").write_bytes(zarr_files.group_document({}))
-        ends = root / "meta" / "episode_ends"
-        (ends / "c").mkdir(parents=True, exist_ok=True)
-        (root / "meta" / "zarr.json").write_bytes(zarr_files.group_document({}))
-        (ends / "zarr.json").write_bytes(
-            zarr_files.array_document((1,), np.dtype("int64"), (_ENDS_CHUNK_ROWS,), zarr_files.ENDS_CODECS, "/")
-        )
-        for name, blob in zarr_files.encode_chunks(
-            np.array([end_row], np.int64), _ENDS_CHUNK_ROWS, zarr_files.ENDS_CODECS, "/"
-        ):
-            (ends / name).write_bytes(blob)
-        (root / "zarr.json").write_bytes(zarr_files.group_document(self.attrs))
 
 
 class DatasetWriter:
@@ -444,33 +433,15 @@ class DatasetWriter:
         self._root_attrs_init = dict(root_attrs or {})
         self._lock_file = None
         self.path = self.target  # where writes go; a temp folder until the first commit
-        self._group: Any = None  # opened at its first use
-        self._held: _Held | None = None  # a new dataset's, until the first commit or its group's first use
-        self._committed_attrs: dict[str, Any] | None = None  # what a held first commit wrote, until opened
+        self._group: Any = None  # opened at its first use (and again where the first commit moved it)
         self._frame_files = _FrameFiles()
 
     @property
     def group(self) -> Any:
-        """The dataset's zarr group, opened at its first use; a new dataset's is made then from
-        what is held (its attributes, arrays and rows so far)."""
+        """The dataset's zarr group, opened at its first use."""
         if self._group is None:
-            # mode "a": a new folder may hold the journal and frame chunk files already
             self._group = _zarr().open_group(store=str(self.path), mode="a")
-            self._committed_attrs = None
-            held, self._held = self._held, None
-            if held is not None:
-                self._hand_to_zarr(held)
         return self._group
-
-    def _hand_to_zarr(self, held: _Held) -> None:
-        self._group.attrs.put(held.attrs)
-        self._group.require_group("data")
-        self._group.require_group("meta")
-        for key, (trailing, dtype) in held.specs.items():
-            arr = self._create_array(key, np.zeros((0, *trailing), dtype))
-            arr.resize((held.n_rows[key], *trailing))  # frames: their chunk files are there already
-            if held.rows.get(key):
-                arr.with_config({"write_empty_chunks": True})[:] = np.concatenate(held.rows[key])
 
     # -- lock and recovery ---------------------------------------------------------------
     def __enter__(self) -> DatasetWriter:
@@ -481,6 +452,15 @@ class DatasetWriter:
         except (FileExistsError, NotADirectoryError):
             raise DatasetError(f"{self.target}: a parent of the dataset is not a folder") from None
         self._lock_file = _take_lock(_lock_path(self.target), self.target)
+        try:
+            self._open()
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def _open(self) -> None:
+        """Under the lock: clean up after crashed writers, then open the dataset or start a new one."""
         self._clean_stale_temp_dirs()
         if (self.target / "zarr.json").is_file():
             self.path = self.target
@@ -490,12 +470,13 @@ class DatasetWriter:
         elif self.target.exists() and any(self.target.iterdir()):
             raise DatasetError(f"{self.target}: exists, is not empty and is not a Zarr dataset")
         else:
-            self.path = self.target.parent / f".{self.target.name}.tmp-{uuid.uuid4().hex[:8]}"
+            self.path = owned_name(self.target.parent, f".{self.target.name}.tmp")
             self.path.mkdir()
-            self._held = _Held(
+            self.group.attrs.put(
                 {"irdp_format_version": FORMAT_VERSION, "n_episodes": 0, "episodes": [], **self._root_attrs_init}
             )
-        return self
+            self.group.require_group("data")
+            self.group.require_group("meta")
 
     def __exit__(self, *exc: object) -> None:
         self._frame_files.close()
@@ -506,10 +487,8 @@ class DatasetWriter:
             self._lock_file = None
 
     def _clean_stale_temp_dirs(self) -> None:
-        """Temporary folders of new datasets (only a lock holder makes them, so none is live), and
-        stage datasets of ingest processes that are gone."""
-        for stale in self.target.parent.glob(f".{self.target.name}.tmp-*"):
-            shutil.rmtree(stale, ignore_errors=True)
+        """Temporary folders of new datasets, and stage datasets, of processes that are gone."""
+        remove_stale(self.target.parent, f".{self.target.name}.tmp")
         if ".stage-" not in self.target.name:
             remove_stages(self.target)
 
@@ -529,7 +508,7 @@ class DatasetWriter:
             print(f"warning: {self.path}: finishing the commit of an episode a crashed ingest left", flush=True)
             self._remove_leftovers()
             return
-        print(f"warning: {self.path}: rolling back an episode left half-written by a crashed ingest", flush=True)
+        print(f"warning: {self.path}: rolling back an episode a crashed or failed writer left half-written", flush=True)
         self._rollback(journal)
 
     def _remove_leftovers(self) -> None:
@@ -552,14 +531,8 @@ class DatasetWriter:
             ) from None
 
     def _undo(self, journal: dict[str, Any]) -> None:
-        if self._held is not None:  # a new dataset's files so far (frame chunks, a failed commit's): removed
-            self._held = _Held(dict(journal["attrs"]))
-            for folder in ("data", "meta"):
-                shutil.rmtree(self.path / folder, ignore_errors=True)
-            (self.path / "zarr.json").unlink(missing_ok=True)
-            self._remove_leftovers()
-            return
-        for name, arr in list(self.group["data"].arrays()):
+        # the largest rows first: deleting their chunks frees room for the other arrays' metadata
+        for name, arr in sorted(self.group["data"].arrays(), key=lambda item: -int(np.prod(item[1].shape[1:]))):
             if name in journal["shapes"]:
                 arr.resize(tuple(journal["shapes"][name]))
             else:
@@ -572,16 +545,10 @@ class DatasetWriter:
     # -- queries -------------------------------------------------------------------------
     @property
     def attrs(self) -> dict[str, Any]:
-        if self._held is not None:
-            return dict(self._held.attrs)  # as zarr's `dict(group.attrs)`: the values as put
-        if self._committed_attrs is not None:
-            return dict(self._committed_attrs)
         return dict(self.group.attrs)
 
     def image_size(self, key: str) -> tuple[int, int] | None:
         """(width, height) of the image array `key` as stored, None when there is none yet."""
-        if self._held is not None:
-            return None
         data = self.group["data"] if "data" in self.group else None
         if data is None or key not in data or data[key].ndim != 4:
             return None
@@ -597,20 +564,29 @@ class DatasetWriter:
 
     # -- the episode transaction ---------------------------------------------------------
     @contextlib.contextmanager
-    def episode(self, provenance: Mapping[str, Any], flush_rows: int = 64) -> Iterator[EpisodeWriter]:
+    def episode(
+        self, provenance: Mapping[str, Any], flush_rows: int = 64, expected_rows: int = 0
+    ) -> Iterator[EpisodeWriter]:
         """Open one episode; it is committed when the block exits normally, rolled back otherwise.
 
         `ep.provenance` starts as a copy of `provenance`; what the block adds to it (e.g. a sync
-        report known only at the end) is stored with the episode.
+        report known only at the end) is stored with the episode. `expected_rows` (an estimate
+        of its length) lets a disk too small for the whole episode refuse it at its first rows.
         """
         attrs = self.attrs
         journal = {
             "n_episodes": int(attrs["n_episodes"]),
-            "shapes": {} if self._held is not None else {n: list(a.shape) for n, a in self.group["data"].arrays()},
+            "shapes": {n: list(a.shape) for n, a in self.group["data"].arrays()},
             "attrs": attrs,
         }
         _atomic_write_json(self.path / _JOURNAL, journal)
-        ep = EpisodeWriter(writer=self, start_row=self._n_rows(), flush_rows=flush_rows, provenance=dict(provenance))
+        ep = EpisodeWriter(
+            writer=self,
+            start_row=self._n_rows(),
+            flush_rows=flush_rows,
+            provenance=dict(provenance),
+            expected_rows=expected_rows,
+        )
         try:
             yield ep
             ep.flush()
@@ -619,7 +595,7 @@ class DatasetWriter:
             self._commit(ep, ep.provenance, journal)
         except BaseException as err:
             self._frame_files.wait(raise_errors=False)  # no write may land after the rollback
-            if self._held is None and _stored_n_episodes(self.path) > journal["n_episodes"]:
+            if _stored_n_episodes(self.path) > journal["n_episodes"]:
                 raise  # failed after the commit point: the episode stays (housekeeping is redone later)
             self._rollback(journal)
             if isinstance(err, OSError):
@@ -627,6 +603,19 @@ class DatasetWriter:
                     f"{self.target}: writing the episode failed ({err.strerror or err}); the dataset is as it was"
                 ) from None
             raise
+
+    def _check_room(self, slab: Mapping[str, list[np.ndarray]], n_rows: int) -> None:
+        """A StorageError, before anything is written, when the file system has no room for
+        `n_rows` more rows like `slab`'s and the reserve the rollback needs."""
+        st = os.statvfs(self.path)
+        n_bytes, n_files = _room_needed(slab, n_rows, st.f_frsize)
+        free_bytes, need_bytes = st.f_bavail * st.f_frsize, n_bytes + _RESERVE_BYTES
+        if free_bytes < need_bytes or (st.f_files > 0 and st.f_favail < n_files + _RESERVE_FILES):
+            raise StorageError(
+                f"{self.target}: not enough free space for the episode ({free_bytes / 2**20:.1f} MiB and"
+                f" {st.f_favail} files free, {n_rows} more rows need up to {need_bytes / 2**20:.1f} MiB and"
+                f" {n_files + _RESERVE_FILES} files); the dataset is as it was"
+            )
 
     def _write_rows(
         self,
@@ -638,8 +627,6 @@ class DatasetWriter:
         `all_keys` are the episode's keys. Frame files may still be being written on return
         (`_frame_files.wait()`)."""
         keys = set(slab) if all_keys is None else all_keys
-        if self._held is not None and self._hold_rows(row0, slab, keys):
-            return
         data = self.group["data"]
         existing = dict(data.arrays())
         self._check_keys(set(existing), keys, committed=int(self.group.attrs["n_episodes"]) > 0)
@@ -674,32 +661,6 @@ class DatasetWriter:
                 " (e.g. a --no-camera episode into a dataset with images)"
             )
 
-    def _hold_rows(
-        self, row0: int | Mapping[str, int], slab: Mapping[str, np.ndarray | list[np.ndarray]], keys: set[str]
-    ) -> bool:
-        """A new dataset's rows without zarr: uint8 frames to their chunk files ("." keys, as
-        `_create_array` asks zarr for), the rest held for the first commit. False (nothing held)
-        for arrays of another kind: zarr writes those."""
-        held = self._held
-        specs = {key: held.specs.get(key) or self._row_spec(key, _parts(value)[0]) for key, value in slab.items()}
-        if any(len(trailing) == 3 and dtype != np.uint8 for trailing, dtype in specs.values()):
-            return False
-        self._check_keys(set(held.specs), keys, committed=False)
-        for key, value in slab.items():
-            trailing, dtype = held.specs.setdefault(key, specs[key])
-            parts = _parts(value)
-            for part in parts:
-                if part.shape[1:] != trailing:
-                    raise DatasetError(f"{self.target}: {key} rows have shape {part.shape[1:]}, dataset has {trailing}")
-            r0 = row0 if isinstance(row0, int) else row0[key]
-            if len(trailing) == 3:
-                folder = self.path / "data" / key
-                self._frame_files.submit(folder, _dot_key, r0, [p.astype(dtype, copy=False) for p in parts], False)
-            else:  # a copy: the caller's arrays may change after the append
-                held.rows.setdefault(key, []).extend(np.array(p, dtype) for p in parts)
-            held.n_rows[key] = r0 + sum(len(part) for part in parts)
-        return True
-
     def _row_spec(self, key: str, value: np.ndarray) -> tuple[tuple[int, ...], np.dtype]:
         """(row shape, dtype) an array `key` gets from its first rows: CONTRACT's, checked."""
         trailing, dtype = CONTRACT.get(key, (value.shape[1:], str(value.dtype)))
@@ -726,36 +687,24 @@ class DatasetWriter:
         provenance["n_steps"] = ep.n_rows
         attrs = journal["attrs"]
         attrs = {**attrs, "n_episodes": n_episodes + 1, "episodes": [*attrs["episodes"], provenance]}
-        if self._held is not None:  # a new dataset's first episode: its files, without zarr
-            self._held.attrs = attrs
-            self._held.write(self.path, ep.start_row + ep.n_rows)
-        else:
-            if "episode_ends" not in self.group["meta"]:
-                self.group.create_array(
-                    "meta/episode_ends",
-                    shape=(0,),
-                    dtype="int64",
-                    chunks=(_ENDS_CHUNK_ROWS,),
-                    compressors=zarr_files.ENDS_CODECS[-1],
-                )
-            ends = self.group["meta/episode_ends"]
-            ends.resize((n_episodes + 1,))
-            ends[n_episodes] = ep.start_row + ep.n_rows
-            self.group.attrs.put(attrs)
+        if "episode_ends" not in self.group["meta"]:
+            self.group.create_array(
+                "meta/episode_ends", shape=(0,), dtype="int64", chunks=(_ENDS_CHUNK_ROWS,), compressors=ENDS_CODECS[-1]
+            )
+        ends = self.group["meta/episode_ends"]
+        ends.resize((n_episodes + 1,))
+        ends[n_episodes] = ep.start_row + ep.n_rows
+        self.group.attrs.put(attrs)
         (self.path / _JOURNAL).unlink()
         if self.path != self.target:  # first commit of a new dataset: move it into place
             if self.target.exists():
                 self.target.rmdir()  # an empty folder the user made
             os.replace(self.path, self.target)
             self.path = self.target
-            # zarr opens it where it is now at its next use, if any (a single-file ingest has none)
-            self._group, self._held, self._committed_attrs = None, None, attrs
+            self._group = None  # opened where it is now at its next use
 
     def set_root_attrs(self, **values: Any) -> None:
         """Dataset-wide attributes (e.g. the stiffness parameters); only outside an episode."""
-        if self._held is not None:
-            self._held.attrs = {**self._held.attrs, **values}
-            return
         self.group.attrs.put({**self.attrs, **values})
 
 
@@ -783,7 +732,8 @@ def copy_episode(
     if rows is not None:
         start, stop, _ = rows.indices(sl.stop - sl.start)
         sl = slice(sl.start + start, sl.start + stop)
-    with writer.episode(provenance if provenance is not None else src.episode_info(index), flush_rows=slab_rows) as ep:
+    prov = provenance if provenance is not None else src.episode_info(index)
+    with writer.episode(prov, flush_rows=slab_rows, expected_rows=sl.stop - sl.start) as ep:
         for row in range(sl.start, sl.stop, slab_rows):
             stop = min(row + slab_rows, sl.stop)
             slab = {k: np.asarray(arr[row:stop]) for k, arr in src.arrays.items()}

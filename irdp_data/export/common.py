@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import shutil
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -13,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from irdp_data.errors import DatasetError
+from irdp_data.leftovers import owned_name, remove_stale
 
 __all__ = ["ACTION_NAMES", "next_pose_action", "episode_task", "dataset_rate_hz", "staged_output"]
 
@@ -48,7 +48,8 @@ def dataset_rate_hz(attrs: dict[str, Any], default: float = 10.0) -> float:
 @contextlib.contextmanager
 def staged_output(out: str | Path, overwrite: bool, source: str | Path) -> Iterator[Path]:
     """Yield a fresh folder beside `out`; on success it replaces `out`, on failure it is removed,
-    so an interrupted export never leaves a half-written `out` (nor deletes the old one).
+    so an interrupted export never leaves a half-written `out` (nor deletes the old one); what a
+    killed export left beside `out` is removed by the next one.
     `out` may not be, contain or lie inside `source` (--overwrite would delete the source)."""
     out = Path(out)
     src, dst = Path(source).resolve(), out.resolve()
@@ -57,7 +58,9 @@ def staged_output(out: str | Path, overwrite: bool, source: str | Path) -> Itera
     if out.exists() and not overwrite:
         raise DatasetError(f"{out}: already exists (pass --overwrite to replace it)")
     out.parent.mkdir(parents=True, exist_ok=True)
-    stage = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
+    for prefix in (f".{out.name}.tmp", f".{out.name}.old"):  # what killed exports left
+        remove_stale(out.parent, prefix)
+    stage = owned_name(out.parent, f".{out.name}.tmp")
     stage.mkdir()
     try:
         yield stage
@@ -65,7 +68,7 @@ def staged_output(out: str | Path, overwrite: bool, source: str | Path) -> Itera
         shutil.rmtree(stage, ignore_errors=True)
         raise
     if out.exists():
-        old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+        old = owned_name(out.parent, f".{out.name}.old")
         out.rename(old)
         stage.rename(out)
         shutil.rmtree(old) if old.is_dir() else old.unlink()

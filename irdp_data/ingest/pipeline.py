@@ -79,8 +79,9 @@ def ingest_file(
         )
         provenance = _provenance(path, size, rec, choice, cfg, streams.rows.wrench_frame)
         bar = _progress_bar(rec, path, progress, progress_position)
-        try:
-            with writer.episode(provenance) as ep:
+        span_ns = window_ns[1] - window_ns[0] if window_ns is not None else rec.end_ns - rec.start_ns
+        try:  # the episode's rows estimated from its span: a disk too small refuses it at its first rows
+            with writer.episode(provenance, expected_rows=int(max(span_ns, 0) * 1e-9 * cfg.rate_hz) + 1) as ep:
                 report = _fill_episode(rec, streams, writer, ep, cfg, notes, bar, digest.result, window_ns)
         finally:
             bar.close()

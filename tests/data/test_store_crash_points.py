@@ -254,7 +254,9 @@ def test_disk_full_during_the_rollback_is_one_line(tmp_path, small_disk):
                 ep.append(_rows(2, 3))  # new frame chunks: no inode for them
                 ep.flush()
     line = str(err.value)
-    assert "\n" not in line and "No space left on device" in line and str(path) in line, line
+    # refused before the disk filled (the free-space check), or by the file system
+    assert "\n" not in line and str(path) in line, line
+    assert "No space left on device" in line or "not enough free space" in line, line
     assert not list(path.rglob("*.partial"))
     assert snapshot(path) == before  # readers are fine
     rolled_back = not (path / ".irdp_journal.json").exists()
