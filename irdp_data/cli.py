@@ -7,7 +7,6 @@ Errors a user can hit (IrdpError) print as one line without a traceback and exit
 from __future__ import annotations
 
 import argparse
-import gc
 import importlib
 import os
 import sys
@@ -90,17 +89,12 @@ def _silence_stdout() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    code = run_cli(
+    return run_cli(
         "irdp-data",
         "Kinesthetic-teaching recordings (MCAP, ROS 2 bags, ROS 1 bags) to synchronized Zarr datasets.",
         SUBCOMMANDS,
         argv,
     )
-    if argv is None:  # the command line's call: the interpreter exits next
-        # Its final collections then skip every object alive: ~45 ms less at exit once zarr is
-        # loaded; objects are freed as always.
-        gc.freeze()
-    return code
 
 
 if __name__ == "__main__":

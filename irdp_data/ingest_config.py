@@ -9,13 +9,20 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from irdp_data.compliance import StiffnessParams
 from irdp_data.errors import ConfigError
 
-__all__ = ["IngestConfig", "DATA_FIELDS", "parse_image_size", "stored_scaled_decode", "with_scaled_decode"]
+__all__ = [
+    "IngestConfig",
+    "DATA_FIELDS",
+    "matching_flags",
+    "parse_image_size",
+    "stored_scaled_decode",
+    "with_dataset_settings",
+]
 
 
 @dataclass(frozen=True)
@@ -34,7 +41,7 @@ class IngestConfig:
     camera_offset_s: float = 0.0  # added to camera header stamps (e.g. -0.03 for frames stamped 30 ms late)
     wrench_offset_s: float = 0.0  # added to wrench header stamps
     pose_offset_s: float = 0.0  # added to pose header stamps
-    image_size: tuple[int, int] | None = None  # stored (width, height); None keeps the camera's size
+    image_size: tuple[int, int] | None = None  # stored (width, height); None: the dataset's, else the camera's
     # JPEGs at least twice the stored size decoded at 1/2, 1/4 or 1/8 size by libjpeg, then
     # area-resized (cheaper; pixels differ slightly from a full decode + area resize). None: as
     # the dataset was ingested; on for a new dataset (a dataset from before this key: off).
@@ -46,7 +53,7 @@ class IngestConfig:
         None  # frame the sensor reports in; None: tcp (world for FrankaState)
     )
     wrench_mean_s: float = 0.0  # causal mean window over the wrench before sampling; 0: plain interpolation
-    stiffness: StiffnessParams = field(default_factory=StiffnessParams)  # adaptive stiffness (paper defaults)
+    stiffness: StiffnessParams | None = None  # adaptive stiffness; None: the dataset's, else the paper's defaults
     max_gap_s: float = 0.5  # a step between consecutive stamps longer than this is refused
     reorder_window_s: float = 0.1  # stamps arriving up to this late (in stamp time) are put back in order
     decode_threads: int = 2  # image decoding threads (OpenCV releases the GIL)
@@ -106,12 +113,52 @@ def stored_scaled_decode(stored: Mapping[str, Any] | None) -> bool:
     return True if stored is None else bool(stored.get("jpeg_scaled_decode", False))
 
 
-def with_scaled_decode(cfg: IngestConfig, stored: Mapping[str, Any] | None) -> IngestConfig:
-    """`cfg` with jpeg_scaled_decode decided: the user's choice if any, else the dataset's
-    (`stored`: its ingest configuration, None for a new dataset; `stored_scaled_decode`)."""
-    if cfg.jpeg_scaled_decode is not None:
-        return cfg
-    return dataclasses.replace(cfg, jpeg_scaled_decode=stored_scaled_decode(stored))
+def with_dataset_settings(cfg: IngestConfig, stored: Mapping[str, Any] | None) -> IngestConfig:
+    """`cfg` with what the user left unset (None) taken from the dataset (`stored`: its ingest
+    configuration, None for a new dataset): the JPEG decoding (`stored_scaled_decode`), the
+    stored image size, the stiffness parameters (a new dataset's: the paper's defaults)."""
+    from irdp_data.config import load_config
+
+    changes: dict[str, Any] = {}
+    if cfg.jpeg_scaled_decode is None:
+        changes["jpeg_scaled_decode"] = stored_scaled_decode(stored)
+    if cfg.image_size is None and stored is not None and stored.get("image_size"):
+        changes["image_size"] = tuple(stored["image_size"])
+    if cfg.stiffness is None:
+        given = stored.get("stiffness") if stored is not None else None
+        changes["stiffness"] = (
+            load_config(StiffnessParams, None, given) if isinstance(given, dict) else StiffnessParams()
+        )
+    return dataclasses.replace(cfg, **changes) if changes else cfg
+
+
+# The ingest's flag for each key of DATA_FIELDS (stiffness: for each of its keys).
+_FLAGS = {
+    "rate_hz": "--rate",
+    "no_camera": "--no-camera",
+    "image_size": "--image-size",
+    "f_min_n": "--f-min",
+    "f_max_n": "--f-max",
+    "k_min_n_per_m": "--k-min",
+    "k_max_n_per_m": "--k-max",
+    "k_high_n_per_m": "--k-high",
+}
+
+
+def matching_flags(key: str, stored: Any, given: Any) -> str:
+    """The flags that would make `given` (a DATA_FIELDS value, as config_to_dict writes it) match
+    the dataset's `stored` one, for a refusal's message."""
+    if key == "stiffness" and isinstance(stored, dict) and isinstance(given, dict):
+        return " ".join(f"{_FLAGS.get(k, k)} {v:g}" for k, v in stored.items() if given.get(k) != v)
+    if key == "image_size" and stored:
+        return f"--image-size {stored[0]}x{stored[1]}"
+    if key == "jpeg_scaled_decode":
+        return "--jpeg-scaled-decode" if stored else "--no-jpeg-scaled-decode"
+    if key == "no_camera":
+        return "--no-camera" if stored else "no --no-camera"
+    if key == "image_size":
+        return "no --image-size"
+    return f"{_FLAGS.get(key, key)} {stored:g}" if isinstance(stored, (int, float)) else f"{key}={stored}"
 
 
 def parse_image_size(text: str, min_side: int = 1, max_side: int | None = None) -> tuple[int, int]:

@@ -58,7 +58,7 @@ from irdp_data.ingest.feed import Feeder
 from irdp_data.ingest.rows import contract_rows
 from irdp_data.ingest.streams import KINDS, StreamChoice
 from irdp_data.ingest.tf_chain import TfChain
-from irdp_data.ingest_config import IngestConfig, with_scaled_decode
+from irdp_data.ingest_config import IngestConfig, with_dataset_settings
 from irdp_data.sync import GridSync, StampRefusal
 
 __all__ = ["LiveObservations", "StreamLateError", "ingest_config_from", "stored_config", "CONTRACT_DTYPES"]
@@ -125,7 +125,7 @@ def stored_config(data: dict[str, Any], overrides: dict[str, Any] | None = None)
     data = {**data, **(overrides or {})}
     if isinstance(data.get("image_size"), list):
         data["image_size"] = tuple(data["image_size"])
-    return with_scaled_decode(load_config(IngestConfig, None, data), data)  # from before the key: off
+    return with_dataset_settings(load_config(IngestConfig, None, data), data)  # from before the key: off
 
 
 class LiveObservations:
@@ -148,7 +148,7 @@ class LiveObservations:
         stream; `history`: completed rows kept for `row_at`."""
         if wrench_frame not in ("tcp", "world"):
             raise ConfigError(f"wrench_frame: expected tcp or world, got {wrench_frame!r}")
-        self.cfg = with_scaled_decode(cfg, None)  # unless told: decoded as a new dataset would be
+        self.cfg = with_dataset_settings(cfg, None)  # unless told: decoded as a new dataset would be
         self.wrench_frame = wrench_frame
         self.camera = (not cfg.no_camera) if camera is None else bool(camera)
         kinds = [k for k in KINDS if k != "camera" or self.camera]

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 from irdp_data.config import config_to_dict, load_config
 from irdp_data.errors import ConfigError, IrdpError
 from irdp_data.ingest.digest import digest_started, source_digest
-from irdp_data.ingest_config import IngestConfig, with_scaled_decode
+from irdp_data.ingest_config import IngestConfig, with_dataset_settings
 
 if TYPE_CHECKING:  # the pipeline (readers, the grid) loads in the functions, while the first input hashes
     from irdp_data.ingest.report import IngestReport
@@ -60,9 +60,9 @@ def ingest_files(
 
 def batch_config(cfg: IngestConfig, out: str | Path) -> tuple[IngestConfig, dict[str, Any]]:
     """The batch's configuration, decided once for every worker (a worker's stage is a new
-    dataset, no guide to how `out` decodes: `with_scaled_decode`), and the root attributes a
+    dataset, no guide to how `out` decodes: `with_dataset_settings`), and the root attributes a
     new `out` starts with."""
-    cfg = with_scaled_decode(cfg, _stored_config(Path(out)))
+    cfg = with_dataset_settings(cfg, _stored_config(Path(out)))
     resolved = config_to_dict(cfg)
     return cfg, {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
 

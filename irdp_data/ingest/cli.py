@@ -24,12 +24,9 @@ override it; the resolved configuration is stored in the dataset.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import gc
 import sys
 import time
-from collections.abc import Iterator
 
 from irdp_data.config import add_config_options, deep_merge, load_config, read_config_file, set_overrides
 from irdp_data.errors import MissingStreamError
@@ -246,22 +243,6 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
     return load_config(IngestConfig, None, data)
 
 
-@contextlib.contextmanager
-def _fewer_collections() -> Iterator[None]:
-    """The cyclic garbage collector, within: the objects of the imports frozen (not traversed by
-    every full pass) and a young-generation pass every 5000 allocations instead of 700. The
-    ingest allocates small acyclic objects by the hundred thousand (records, samples), so the
-    collector's passes cost ~0.05 CPU s a recorded minute, ~0.02 s with this; restored after."""
-    threshold = gc.get_threshold()
-    gc.freeze()
-    gc.set_threshold(max(threshold[0], 5000), *threshold[1:])
-    try:
-        yield
-    finally:
-        gc.set_threshold(*threshold)
-        gc.unfreeze()
-
-
 def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     t0 = time.perf_counter()
@@ -270,10 +251,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: {note}", file=sys.stderr)
     if not inputs:
         raise MissingStreamError("no recordings found", file=" ".join(args.inputs))
-    with _fewer_collections():
-        reports = ingest_files(
-            inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty(), ray=args.ray
-        )
+    reports = ingest_files(inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty(), ray=args.ray)
     counts = {s: sum(r.status == s for r in reports) for s in ("ingested", "skipped", "failed")}
     steps = sum(r.n_steps for r in reports)
     print(

@@ -25,7 +25,7 @@ from irdp_data.ingest.report import IngestReport, announce_repairs, check_stream
 from irdp_data.ingest.rows import RowWriter
 from irdp_data.ingest.streams import StreamChoice, select_streams
 from irdp_data.ingest.tf_chain import TfChain
-from irdp_data.ingest_config import DATA_FIELDS, IngestConfig, with_scaled_decode
+from irdp_data.ingest_config import DATA_FIELDS, IngestConfig, matching_flags, with_dataset_settings
 from irdp_data.sync import GridSync, StampRefusal
 
 if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is ingested, not by `--help`
@@ -55,7 +55,7 @@ def ingest_file(
     stored at cfg.image_size, `image_size_wh` (a stage's target) or the dataset's size if any;
     `window_ns` (log times, inclusive) ingests only that stretch of the recording (a segment)."""
     t_start = time.perf_counter()
-    cfg = with_scaled_decode(cfg, writer.attrs.get("ingest_config"))  # the dataset's decoding, unless told
+    cfg = with_dataset_settings(cfg, writer.attrs.get("ingest_config"))  # the dataset's, where not told
     path = Path(path)
     file = str(path)
     notes = _Notes(file, log or _say(progress))
@@ -121,16 +121,19 @@ def _fill_episode(
 def check_dataset_config(writer: DatasetWriter, cfg: IngestConfig) -> None:
     """Every episode of a dataset shares the settings that change what is stored."""
     stored = writer.attrs.get("ingest_config")
-    resolved = config_to_dict(with_scaled_decode(cfg, stored))
+    resolved = config_to_dict(with_dataset_settings(cfg, stored))
     if stored is None:
         writer.set_root_attrs(ingest_config=resolved, stiffness_params=resolved["stiffness"])
         return
     # a key the dataset lacks predates it: it had the default (the scaled decoding: off)
-    defaults = {**config_to_dict(IngestConfig()), "jpeg_scaled_decode": False}
+    defaults = {**config_to_dict(with_dataset_settings(IngestConfig(), None)), "jpeg_scaled_decode": False}
     for key in DATA_FIELDS:
         was = stored.get(key, defaults[key])
         if was != resolved[key]:
-            raise DatasetError(f"{writer.target}: dataset was ingested with {key}={was}, got {key}={resolved[key]}")
+            raise DatasetError(
+                f"{writer.target}: dataset was ingested with {key}={was}, got {key}={resolved[key]};"
+                f" {matching_flags(key, was, resolved[key])} would match"
+            )
 
 
 class _Notes:

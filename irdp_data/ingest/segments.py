@@ -26,7 +26,7 @@ import numpy as np
 
 from irdp_data.errors import ConfigError, MissingStreamError
 from irdp_data.ingest.report import IngestReport
-from irdp_data.ingest_config import IngestConfig, with_scaled_decode
+from irdp_data.ingest_config import IngestConfig, with_dataset_settings
 
 __all__ = ["segmenting", "split_on_gaps", "split_on_edges", "static_trim", "ingest_segmented"]
 
@@ -111,7 +111,7 @@ def ingest_segmented(path: str | Path, writer: Any, cfg: IngestConfig, *, progre
         raise MissingStreamError("no such file or directory", file=path)
     if cfg.jobs > 1:
         raise ConfigError("--split-on-gap / --split-topic / --trim-static: expected --jobs 1")
-    cfg = with_scaled_decode(cfg, writer.attrs.get("ingest_config"))  # the target's, not its stages'
+    cfg = with_dataset_settings(cfg, writer.attrs.get("ingest_config"))  # the target's, not its stages'
     check_dataset_config(writer, cfg)
     with digest_started(path, shared=True):  # hashed once: here and for every segment's episode
         sha256 = hashing(path).result()[0]

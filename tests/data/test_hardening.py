@@ -245,4 +245,4 @@ def test_leftovers_of_an_interrupted_parallel_ingest_are_removed(tmp_path):
         running.kill()
         running.wait()
     names = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("."))
-    assert names == [".d.zarr.lock", live]
+    assert names == [live]  # the lock file goes with its holder

@@ -218,7 +218,7 @@ def test_every_bad_input_is_one_line_and_leaves_the_dataset_unchanged(tmp_path, 
         assert len(lines) == 1 and expected in lines[0] and str(rec) in lines[0], (name, err)
         assert "Traceback" not in err, name
         assert snapshot(out) == before, name
-    assert [p.name for p in tmp_path.glob(".d.zarr*")] == [".d.zarr.lock"]  # no temporary folders left
+    assert [p.name for p in tmp_path.glob(".d.zarr*")] == []  # no temporary folders nor lock file left
 
 
 def test_reingest_is_skipped_and_skip_bad_carries_on(tmp_path, capsys):

@@ -1,11 +1,11 @@
-"""The ingest's speed measures (issue #17 part 3) keep its results.
+"""The ingest's speed measures keep its results.
 
 - MCAP chunks read and inflated ahead on a side thread: the same batches, at most a bounded
   number of chunks ahead, the thread gone when the caller stops, a damaged chunk reported after
   the good ones before it;
 - `irdp-data ingest` imports only its own subcommand; the first input's sha256 is hashed
   before the pipeline's modules load, and is the one stored; the command line runs without
-  OpenBLAS worker threads and exits with the collector frozen;
+  OpenBLAS worker threads;
 - scaled JPEG decoding (the default for a new dataset, `--no-jpeg-scaled-decode` off): the
   size read from the JPEG header, the scale chosen, pixels within a few grey levels of a full
   decode + resize on textured frames, every other array equal, stored in the dataset's config,
@@ -145,45 +145,40 @@ def _last_line(code: str, recording: Path, out: Path, env: dict[str, str] | None
     return done.stdout.strip().splitlines()[-1]
 
 
-def test_a_quiet_ingest_loads_no_tqdm_and_restores_the_collector(textured_mcap: Path, tmp_path: Path) -> None:
+def test_a_quiet_ingest_loads_no_tqdm(textured_mcap: Path, tmp_path: Path) -> None:
     code = (
-        "import gc, sys; from irdp_data.cli import main; before = (gc.get_threshold(), gc.get_freeze_count()); "
+        "import sys; from irdp_data.cli import main; "
         "rc = main(['ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']); "
-        "print(rc, 'tqdm' in sys.modules, (gc.get_threshold(), gc.get_freeze_count()) == before)"
+        "print(rc, 'tqdm' in sys.modules)"
     )
-    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr") == "0 False True"
+    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr") == "0 False"
     assert open_dataset(tmp_path / "ds.zarr").n_steps > 0
     assert not list((tmp_path / "ds.zarr").rglob("*.partial"))
 
 
-def test_the_first_input_hashes_before_the_pipeline_loads_and_zarr_never_does(
-    textured_mcap: Path, tmp_path: Path
-) -> None:
+def test_the_first_input_hashes_before_the_pipeline_loads(textured_mcap: Path, tmp_path: Path) -> None:
     code = (
         "import sys; from irdp_data.ingest import digest; real, seen = digest._start, []; "
-        "heavy = ('irdp_data.ingest.pipeline', 'irdp_data.readers', 'irdp_data.sync', 'zarr'); "
+        "heavy = ('irdp_data.ingest.pipeline', 'irdp_data.readers', 'irdp_data.sync'); "
         "digest._start = lambda p: seen.append([m for m in heavy if m in sys.modules]) or real(p); "
         "from irdp_data.cli import main; rc = main(['ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']); "
-        "print(rc, seen, 'zarr' in sys.modules)"
+        "print(rc, seen)"
     )
-    # hashed once, with none of them loaded yet; and zarr never is: a new dataset's first episode
-    # is written without it (store._Held)
-    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr") == "0 [[]] False"
+    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr") == "0 [[]]"  # hashed once, none of them loaded yet
     ds = open_dataset(tmp_path / "ds.zarr")
     assert ds.n_episodes == 1 and ds.episode(0)["camera0_rgb"].shape[0] == ds.n_steps > 0
 
 
-def test_the_command_line_leaves_the_collector_frozen_for_the_exit(textured_mcap: Path, tmp_path: Path) -> None:
+def test_the_command_line_runs_without_openblas_threads(textured_mcap: Path, tmp_path: Path) -> None:
     code = (
-        "import gc, os, sys; from irdp_data.cli import main; import cv2, numpy; "
+        "import os, sys; from irdp_data.cli import main; import cv2, numpy; "
         "blas_threads = len(os.listdir('/proc/self/task')) - 1; "
         "sys.argv = ['irdp-data', 'ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']; "
-        "rc = main(); print(rc, blas_threads, gc.get_freeze_count() > 0)"
+        "rc = main(); print(rc, blas_threads)"
     )
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
-    # no OpenBLAS worker threads (numpy's, OpenCV's) spinning beside the decoding; frozen after
-    # the run (main() called with a list, as the tests do, restores the collector instead)
-    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr", env) == "0 0 True"
+    # no OpenBLAS worker threads (numpy's, OpenCV's) spinning beside the decoding
+    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr", env) == "0 0"
     assert open_dataset(tmp_path / "ds.zarr").n_steps > 0
 
 
@@ -309,19 +304,20 @@ def _camera_messages(path: Path) -> list:
 
 
 def test_a_dataset_from_before_the_option_counts_as_unscaled(tmp_path: Path) -> None:
-    from irdp_data.ingest_config import IngestConfig, with_scaled_decode
+    from irdp_data.ingest_config import IngestConfig, with_dataset_settings
     from irdp_data.store import DatasetWriter
 
     with DatasetWriter(tmp_path / "old.zarr") as w:
-        stored = {k: v for k, v in pipeline.config_to_dict(IngestConfig()).items() if k != "jpeg_scaled_decode"}
+        new = pipeline.config_to_dict(with_dataset_settings(IngestConfig(), None))  # as a new dataset stores it
+        stored = {k: v for k, v in new.items() if k != "jpeg_scaled_decode"}
         w.set_root_attrs(ingest_config=stored)
-        assert with_scaled_decode(IngestConfig(), stored).jpeg_scaled_decode is False
+        assert with_dataset_settings(IngestConfig(), stored).jpeg_scaled_decode is False
         pipeline.check_dataset_config(w, IngestConfig())  # the default follows it
         pipeline.check_dataset_config(w, IngestConfig(jpeg_scaled_decode=False))
         with pytest.raises(DatasetError, match="jpeg_scaled_decode=False, got jpeg_scaled_decode=True"):
             pipeline.check_dataset_config(w, IngestConfig(jpeg_scaled_decode=True))
-    assert with_scaled_decode(IngestConfig(), None).jpeg_scaled_decode is True  # a new dataset
-    assert with_scaled_decode(IngestConfig(jpeg_scaled_decode=False), None).jpeg_scaled_decode is False
+    assert with_dataset_settings(IngestConfig(), None).jpeg_scaled_decode is True  # a new dataset
+    assert with_dataset_settings(IngestConfig(jpeg_scaled_decode=False), None).jpeg_scaled_decode is False
 
 
 def main_raises(argv: list[str]) -> None:

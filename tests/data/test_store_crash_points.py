@@ -1,4 +1,4 @@
-"""Crash at every file-operation boundary of an append and its commit (issue #13).
+"""Crash at every file-operation boundary of an append and its commit.
 
 A forked child appends an episode and dies (os._exit, like kill -9) just before its k-th file
 operation (rename/replace, link, unlink, rmdir, mkdir, rmtree, opening a file to write), for
@@ -146,7 +146,7 @@ def test_crash_at_every_file_operation_of_a_first_episode(tmp_path):
 
 
 def test_a_crash_after_the_commit_point_keeps_the_episode(tmp_path):
-    """The regression the issue describes: attributes written, journal not yet removed."""
+    """A crash between the commit point and the journal's removal: attributes written, journal not yet removed."""
     path = tmp_path / "d.zarr"
     _append(path, _rows(7, 1), "a")
     journal = {}
