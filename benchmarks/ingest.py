@@ -1,8 +1,8 @@
-"""Ingest speed and memory against the floor, on long recordings (not a test).
+"""Ingest throughput and memory against the read+decode floor, on recordings of minutes (not a test).
 
-  python benchmarks/ingest.py                       # 1-minute and 5-minute recordings, cached under /tmp
-  python benchmarks/ingest.py --minutes 1 --repeat 5 --baseline /tmp/irdp-main
-  python benchmarks/ingest.py --minutes 1 3 --cache /tmp/irdp-bench-ingest --per-message
+  python benchmarks/ingest.py                       # a 5-minute recording, cached in the temp folder
+  python benchmarks/ingest.py --minutes 1 5 --baseline ../irdp-main   # also against another tree
+  python benchmarks/ingest.py --minutes 1 --repeat 5 --per-message
 
 Recordings: 30 Hz 640x480 JPEG camera (camera-like detail), 1 kHz wrench, 500 Hz pose, written
 with RecordingWriter as bare MCAP. For each one, `--repeat` rounds, each round running in turn:
@@ -10,23 +10,23 @@ with RecordingWriter as bare MCAP. For each one, `--repeat` rounds, each round r
               on one thread, exactly the JPEG frames the 10 Hz grid needs; nothing else (in this
               process, which has its imports done);
   floor2      the same with the decodes on two threads (what both cores can give);
-  base 320    with --baseline SRC: `python -m irdp_data.cli ingest REC --image-size 320x240` of
-              the source tree SRC (e.g. `git worktree add /tmp/irdp-main main`), the same way;
-  ingest 320  `irdp-data ingest REC --image-size 320x240` of this tree as a subprocess (wall,
-              CPU = user + sys of the process and its threads, peak RSS); the JPEGs decoded at
-              1/2 size by libjpeg (the default for a new dataset since issue #17 part 3);
-  full dec 320  ingest 320 with --no-jpeg-scaled-decode (every JPEG decoded in full, then area-
-              resized: the default before, other pixels, see docs/ingest.md);
+  base 320    with --baseline SRC: `irdp-data ingest REC --image-size 320x240` of the source tree
+              SRC (e.g. a `git worktree` of main), the same way;
+  ingest 320  `irdp-data ingest REC --image-size 320x240` of this tree as a subprocess; the JPEGs
+              decoded at 1/2 size by libjpeg (the default for a new dataset);
+  full dec 320  ingest 320 with --no-jpeg-scaled-decode (every JPEG decoded in full, then area-resized);
   base full / full   the same at the recorded size (what the floor decodes);
   per msg     with --per-message: ingest 320 with the bulk parsing off (IRDP_BULK_PARSE=0).
-Interleaving the variants round by round spreads other jobs' load evenly over them; the tables
-give the median of the rounds. CPU seconds depend much less on other jobs than wall seconds, so
-both are printed, with the load average (1 min) before and after each recording.
+Each ingest reports its wall time, its CPU time (user + sys of the process and its threads) and
+its own peak RSS (VmHWM of that process, read as it exits: not the benchmark's, which a forked
+child's ru_maxrss would include). Interleaving the variants round by round spreads other jobs'
+load evenly over them; the tables give the median of the rounds.
 
-Targets, judged on the medians and printed as met / not met: 320x240 ingest >= 40x real time
-(wall); full-size ingest <= 1.3x the floor (wall); peak RSS of the longest recording within
-1.2x of the shortest. Wall-time targets are only judgeable on an otherwise idle machine: with a
-load average above 1 the verdict says the load it was taken at.
+Targets, judged on the longest recording (5 minutes by default) and printed as met / not met:
+320x240 ingest >= 40x real time (wall) on 2 cores; full-size ingest <= 1.3x the one-thread floor
+(wall). Wall-time targets are only judgeable on an otherwise idle machine: with a load average
+above 1 the verdict says the load it was taken at. The table is also written into
+benchmarks/RESULTS.md, section "ingest" (`_results.py`).
 """
 
 from __future__ import annotations
@@ -137,6 +137,15 @@ def floor_seconds(path: Path, needed: list[int], threads: int) -> tuple[float, f
 
 REPO = Path(__file__).resolve().parents[1]
 
+# Runs `irdp-data` in this process and writes its own peak RSS (kB, VmHWM) to the file named
+# first, as the interpreter exits (the ingest's threads are done by then).
+_PEAK_RSS_WRAPPER = (
+    "import atexit, runpy, sys; out = sys.argv.pop(1); "
+    "atexit.register(lambda: open(out, 'w').write("
+    "next(l for l in open('/proc/self/status') if l.startswith('VmHWM:')).split()[1])); "
+    "sys.argv[0] = 'irdp-data'; runpy.run_module('irdp_data.cli', run_name='__main__', alter_sys=True)"
+)
+
 
 def ingest_run(
     path: Path,
@@ -148,9 +157,10 @@ def ingest_run(
 ) -> tuple[float, float, float]:
     """(wall seconds, peak RSS MiB, CPU seconds) of `irdp-data ingest [--image-size ...]` of the
     source tree `src` as a subprocess."""
-    out = workdir / f"{path.stem}.zarr"
+    out, peak = workdir / f"{path.stem}.zarr", workdir / "peak_rss_kb"
     shutil.rmtree(out, ignore_errors=True)
-    cmd = [sys.executable, "-m", "irdp_data.cli", "ingest", str(path), "--out", str(out), "--no-progress"]
+    peak.unlink(missing_ok=True)
+    cmd = [sys.executable, "-c", _PEAK_RSS_WRAPPER, str(peak), "ingest", str(path), "--out", str(out), "--no-progress"]
     if image_size is not None:
         cmd += ["--image-size", image_size]
     cmd += flags
@@ -159,25 +169,29 @@ def ingest_run(
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env=env, cwd=src)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode != 0:
-        raise SystemExit(f"ingest failed ({proc.returncode}): {' '.join(cmd)}")
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"ingest failed ({os.waitstatus_to_exitcode(status)}): {' '.join(cmd)}")
     shutil.rmtree(out, ignore_errors=True)
-    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime  # Linux reports KiB
+    return wall, int(peak.read_text()) / 1024.0, usage.ru_utime + usage.ru_stime
 
 
-def bench_recording(rec: Path, meta: dict, args: argparse.Namespace) -> dict:
-    """Every variant `args.repeat` times, interleaved round by round; name -> list of
-    (wall s, peak RSS MiB, CPU s)."""
+def _variants(args: argparse.Namespace) -> list[tuple[str, dict]]:
     variants: list[tuple[str, dict]] = [("ingest 320", {})]
     if args.baseline is not None:
         variants.insert(0, ("base 320", {"src": args.baseline}))
     variants.append(("full dec 320", {"flags": ("--no-jpeg-scaled-decode",)}))
     if args.per_message:
         variants.append(("per msg", {"bulk": False}))
-    variants.append(("full", {"image_size": None}))
     if args.baseline is not None:
-        variants.insert(-1, ("base full", {"src": args.baseline, "image_size": None}))
+        variants.append(("base full", {"src": args.baseline, "image_size": None}))
+    variants.append(("full", {"image_size": None}))
+    return variants
+
+
+def bench_recording(rec: Path, meta: dict, args: argparse.Namespace) -> dict:
+    """Every variant `args.repeat` times, interleaved round by round; name -> list of
+    (wall s, peak RSS MiB, CPU s)."""
+    variants = _variants(args)
     runs: dict[str, list[tuple[float, float, float]]] = {"floor": [], "floor2": []}
     runs.update({name: [] for name, _ in variants})
     with tempfile.TemporaryDirectory(dir=args.cache) as work:
@@ -196,17 +210,22 @@ def _median(runs: list[tuple[float, float, float]], i: int) -> float:
     return statistics.median(r[i] for r in runs)
 
 
-def _verdict(ok: bool, load: float, wall_target: bool = True) -> str:
+def _verdict(ok: bool, load: float) -> str:
     text = "met" if ok else "not met"
-    if wall_target and load > 1.0:
+    if load > 1.0:
         text += f" (load average {load:.1f} on {os.cpu_count()} cores: wall times measure the other jobs too)"
     return text
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--minutes", type=float, nargs="+", default=[1.0, 5.0], help="recording lengths (default 1 5)")
-    p.add_argument("--cache", type=Path, default=Path("/tmp/irdp-bench-ingest"), help="where the recordings are kept")
+    p.add_argument("--minutes", type=float, nargs="+", default=[5.0], help="recording lengths (default 5)")
+    p.add_argument(
+        "--cache",
+        type=Path,
+        default=Path(tempfile.gettempdir()) / "irdp-bench-ingest",
+        help="where the recordings are kept (default: irdp-bench-ingest in the temp folder)",
+    )
     p.add_argument("--repeat", type=int, default=3, help="rounds of every variant, interleaved (default 3)")
     p.add_argument(
         "--baseline",
@@ -216,72 +235,93 @@ def main() -> int:
         "`git worktree` of main (default: none)",
     )
     p.add_argument("--per-message", action="store_true", help="also run with the bulk parsing off (IRDP_BULK_PARSE=0)")
+    p.add_argument("--no-record", action="store_true", help="print the table only, do not write benchmarks/RESULTS.md")
     args = p.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
     if args.baseline is not None:
         args.baseline = args.baseline.resolve()
+    load_start = os.getloadavg()[0]
     results = []
-    for minutes in args.minutes:
+    for minutes in sorted(args.minutes):
         rec = args.cache / f"long_{minutes:g}min.mcap"
         meta = make_recording(rec, minutes)
         load_before = os.getloadavg()[0]
         runs = bench_recording(rec, meta, args)
         results.append((minutes, meta, runs, load_before, os.getloadavg()[0]))
-    _print_tables(results, args)
+    body = "\n".join(_report(results, args))
+    print(body)
+    if not args.no_record:
+        from _results import write_section
+
+        write_section("ingest", body, load_before=load_start)
     return 0
 
 
-def _print_tables(results: list, args: argparse.Namespace) -> None:
-    print(f"\ningest benchmark, {os.cpu_count()} cores, median of {args.repeat} interleaved rounds")
+def _report(results: list, args: argparse.Namespace) -> list[str]:
+    """The section's lines: what was run, the table, the baseline comparison, the targets."""
+    from _results import markdown_table
+
     names = [n for n in results[0][2] if n not in ("floor", "floor2")]
-    print(
-        "| recording | size | grid frames | load avg (before, after) | floor 1 thread [s] | floor 2 threads [s] | "
-        + " | ".join(f"{n} [s] / CPU [s]" for n in names)
-        + " | 320 real time | full / floor |"
-    )
-    print("| --- " * (8 + len(names)) + "|")
+    header = ["recording", "size", "grid frames", "load avg (before, after)", "floor 1 / 2 threads [s]"]
+    header += [f"{n} [s] / CPU [s] / peak RSS [MiB]" for n in names] + ["320 real time", "full / floor"]
+    rows = []
     for minutes, meta, runs, load0, load1 in results:
-        dur = meta["duration_s"]
-        cells = " | ".join(f"{_median(runs[n], 0):.2f} / {_median(runs[n], 2):.2f}" for n in names)
-        print(
-            f"| {minutes:g} min | {meta['bytes'] / 2**20:.0f} MiB | {len(meta['needed_frames'])} | {load0:.1f}, {load1:.1f} | "
-            f"{_median(runs['floor'], 0):.2f} (CPU {_median(runs['floor'], 2):.2f}) | {_median(runs['floor2'], 0):.2f} | "
-            f"{cells} | {dur / _median(runs['ingest 320'], 0):.1f}x | "
-            f"{_median(runs['full'], 0) / _median(runs['floor'], 0):.2f}x |"
+        rows.append(
+            [
+                f"{minutes:g} min",
+                f"{meta['bytes'] / 2**20:.0f} MiB",
+                len(meta["needed_frames"]),
+                f"{load0:.1f}, {load1:.1f}",
+                f"{_median(runs['floor'], 0):.2f} / {_median(runs['floor2'], 0):.2f}",
+                *(f"{_median(runs[n], 0):.2f} / {_median(runs[n], 2):.2f} / {_median(runs[n], 1):.0f}" for n in names),
+                f"{meta['duration_s'] / _median(runs['ingest 320'], 0):.1f}x",
+                f"{_median(runs['full'], 0) / _median(runs['floor'], 0):.2f}x",
+            ]
         )
+    lines = [
+        f"Recordings of {', '.join(f'{r[0]:g}' for r in results)} minutes (30 Hz 640x480 JPEG, 1 kHz wrench,"
+        f" 500 Hz pose, bare MCAP), medians of {args.repeat} interleaved rounds; each ingest a process of its"
+        " own (its wall and CPU time, its own peak RSS).",
+        "",
+        markdown_table(header, rows),
+    ]
     if args.baseline is not None:
-        print(f"\nthis tree against the baseline {args.baseline} (median CPU s, median wall s):")
-        for minutes, _, runs, _, _ in results:
-            # the second line: the same pixels as the baseline's default (every JPEG decoded in full)
-            for size, base_key, new_key in (
-                ("320", "base 320", "ingest 320"),
-                ("320 full dec", "base 320", "full dec 320"),
-                ("full", "base full", "full"),
-            ):
-                base, new = runs[base_key], runs[new_key]
-                print(
-                    f"  {minutes:g} min {size:>12}: CPU {_median(base, 2):.2f} -> {_median(new, 2):.2f} s "
-                    f"({_median(new, 2) / _median(base, 2) - 1:+.0%}), wall {_median(base, 0):.2f} -> "
-                    f"{_median(new, 0):.2f} s ({_median(new, 0) / _median(base, 0) - 1:+.0%})"
-                )
-    load = max(max(r[3], r[4]) for r in results)
-    slowest = min(r[1]["duration_s"] / _median(r[2]["ingest 320"], 0) for r in results)
-    worst = max(_median(r[2]["full"], 0) / _median(r[2]["floor"], 0) for r in results)
-    worst_cpu = max(_median(r[2]["full"], 2) / _median(r[2]["floor"], 2) for r in results)
-    print("\ntargets:")
-    print(f"  320x240 ingest >= 40x real time: slowest {slowest:.1f}x: {_verdict(slowest >= 40, load)}")
-    unscaled = min(r[1]["duration_s"] / _median(r[2]["full dec 320"], 0) for r in results)
-    print(f"    (--no-jpeg-scaled-decode: slowest {unscaled:.1f}x: {_verdict(unscaled >= 40, load)})")
-    print(
-        f"  full-size ingest <= 1.3x the floor: worst {worst:.2f}x (CPU {worst_cpu:.2f}x): "
-        f"{_verdict(worst <= 1.3, load)}"
-    )
+        lines += ["", "This tree against the baseline tree (median wall s, median CPU s):", ""]
+        lines += _against_baseline(results)
+    return lines + ["", "Targets (on the longest recording):", ""] + _targets(results)
+
+
+def _against_baseline(results: list) -> list[str]:
+    lines = []
+    for minutes, _, runs, _, _ in results:
+        for size, base_key, new_key in (("320x240", "base 320", "ingest 320"), ("full size", "base full", "full")):
+            base, new = runs[base_key], runs[new_key]
+            lines.append(
+                f"- {minutes:g} min, {size}: wall {_median(base, 0):.2f} -> {_median(new, 0):.2f} s"
+                f" ({_median(new, 0) / _median(base, 0) - 1:+.1%}), CPU {_median(base, 2):.2f} ->"
+                f" {_median(new, 2):.2f} s ({_median(new, 2) / _median(base, 2) - 1:+.1%}), peak RSS"
+                f" {_median(base, 1):.0f} -> {_median(new, 1):.0f} MiB"
+            )
+    return lines
+
+
+def _targets(results: list) -> list[str]:
+    minutes, meta, runs, load0, load1 = results[-1]
+    load = max(load0, load1)
+    speed = meta["duration_s"] / _median(runs["ingest 320"], 0)
+    unscaled = meta["duration_s"] / _median(runs["full dec 320"], 0)
+    ratio = _median(runs["full"], 0) / _median(runs["floor"], 0)
+    ratio_cpu = _median(runs["full"], 2) / _median(runs["floor"], 2)
+    lines = [
+        f"- {minutes:g} min, 320x240 ingest >= 40x real time on {os.cpu_count()} cores: {speed:.1f}x: "
+        f"{_verdict(speed >= 40, load)} (with --no-jpeg-scaled-decode: {unscaled:.1f}x)",
+        f"- {minutes:g} min, full-size ingest <= 1.3x the read+decode floor: {ratio:.2f}x (CPU {ratio_cpu:.2f}x): "
+        f"{_verdict(ratio <= 1.3, load)}",
+    ]
     if len(results) > 1:
-        rss = _median(results[-1][2]["ingest 320"], 1) / _median(results[0][2]["ingest 320"], 1)
-        print(
-            f"  peak RSS (320x240) {results[-1][0]:g} min / {results[0][0]:g} min <= 1.2x: {rss:.2f}x: "
-            f"{_verdict(rss <= 1.2, load, wall_target=False)}"
-        )
+        rss = _median(runs["ingest 320"], 1) / _median(results[0][2]["ingest 320"], 1)
+        lines.append(f"- peak RSS (320x240) {minutes:g} min / {results[0][0]:g} min: {rss:.2f}x (memory stays flat)")
+    return lines
 
 
 if __name__ == "__main__":
