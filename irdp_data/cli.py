@@ -7,7 +7,6 @@ floor (`viz`, `replay --actions-out`); this module's `main` runs the data comman
 
 from __future__ import annotations
 
-import gc
 import os
 import sys
 
@@ -36,17 +35,12 @@ SUBCOMMANDS = {
 
 
 def main(argv: list[str] | None = None, subcommands: dict[str, str] = SUBCOMMANDS) -> int:
-    code = run_cli(
+    return run_cli(
         "irdp-data",
         "Kinesthetic-teaching recordings (MCAP, ROS 2 bags, ROS 1 bags) to synchronized Zarr datasets.",
         subcommands,
         argv,
     )
-    if argv is None:  # the command line's call: the interpreter exits next
-        # Its final collections then skip every object alive: ~45 ms less at exit once zarr is
-        # loaded; objects are freed as always.
-        gc.freeze()
-    return code
 
 
 if __name__ == "__main__":

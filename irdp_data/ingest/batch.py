@@ -15,7 +15,7 @@ from irdp_data.config import config_to_dict
 from irdp_data.errors import ConfigError, IrdpError
 from irdp_data.ingest.digest import digest_started
 from irdp_data.ingest.stages import Result, commit_staged, stage_worker
-from irdp_data.ingest_config import IngestConfig, with_scaled_decode
+from irdp_data.ingest_config import IngestConfig, with_dataset_settings
 
 if TYPE_CHECKING:  # the pipeline (readers, the grid) loads in the functions, while the first input hashes
     from irdp_data.ingest.report import IngestReport
@@ -56,9 +56,9 @@ def ingest_files(
 
 def batch_config(cfg: IngestConfig, out: str | Path) -> tuple[IngestConfig, dict[str, Any]]:
     """The batch's configuration, decided once for every worker (a worker's stage is a new
-    dataset, no guide to how `out` decodes: `with_scaled_decode`), and the root attributes a
+    dataset, no guide to how `out` decodes: `with_dataset_settings`), and the root attributes a
     new `out` starts with."""
-    cfg = with_scaled_decode(cfg, _stored_config(Path(out)))
+    cfg = with_dataset_settings(cfg, _stored_config(Path(out)))
     resolved = config_to_dict(cfg)
     return cfg, {"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
 
