@@ -3,6 +3,7 @@ recording with torch, MuJoCo and Rerun absent, and a command that needs an extra
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import tomllib
 from pathlib import Path
@@ -13,11 +14,18 @@ from venvs import cached_venv
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _core_python() -> Path:
+def _core_python(tmp_path: Path) -> Path:
+    """A venv with the core dependencies (cached) and this tree installed into it, built from a
+    copy so that the build leaves nothing in the tree."""
     deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
     python = cached_venv("irdp-core", ["setuptools>=77", *deps])
+    src = tmp_path / "src"
+    for name in ("irdp_data", "irdp_model", "pipelines", "viewer"):
+        shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(REPO / name, src / name)
     install = [str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--force-reinstall"]
-    subprocess.run([*install, str(REPO)], check=True, capture_output=True, timeout=300)
+    subprocess.run([*install, str(src)], check=True, capture_output=True, timeout=300)
     return python
 
 
@@ -26,7 +34,7 @@ def _tool(python: Path, *argv: str, cwd: Path, tool: str = "irdp-data") -> subpr
 
 
 def test_the_core_install_ingests_and_exports_without_torch_mujoco_or_rerun(tmp_path: Path) -> None:
-    python = _core_python()
+    python = _core_python(tmp_path)
     absent = subprocess.run(
         [
             str(python),
