@@ -15,8 +15,8 @@ from irdp_data.store import open_dataset
 from pipelines.evaluate import (
     EvalConfig,
     ObservationAdapter,
-    _checkpoint_scaled_decode,
-    _policy_facts,
+    checkpoint_scaled_decode,
+    policy_facts,
     evaluate,
     main,
 )
@@ -90,7 +90,7 @@ def test_eval_loop_runs_a_checkpoint_and_writes_its_results(tmp_path: Path, tiny
     assert [t["max_force_n"] for t in again["trials"]] == [t["max_force_n"] for t in res["trials"]]
     # plots change no scored trial: those run on the incremental runner either way; the attention
     # figure's data comes from a second runner, recording, on the first seed
-    runner, facts = _policy_facts(tiny_checkpoint, cfg, None, "cpu")
+    runner, facts = policy_facts(tiny_checkpoint, cfg, None, "cpu")
     assert runner._incremental and not runner._attn and facts["attention_runner"]._attn
     assert len(res["attention_first_trial"]["force"]) == 8 and again["attention_first_trial"]["force"] == []
 
@@ -165,7 +165,7 @@ def test_without_data_the_jpeg_decoding_follows_the_checkpoints_dataset(tmp_path
         if stored is not None:
             meta["ingest_config"] = stored
         (ckpt / "config.json").write_text(json.dumps(meta))
-        found.append(_checkpoint_scaled_decode(ckpt))
+        found.append(checkpoint_scaled_decode(ckpt))
     # off, on, a dataset from before the key (off), a checkpoint from before irdp-train stored
     # the configuration (what an ingest does now: on); a served policy: on
-    assert found == [False, True, False, True] and _checkpoint_scaled_decode(None) is True
+    assert found == [False, True, False, True] and checkpoint_scaled_decode(None) is True
