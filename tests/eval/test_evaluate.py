@@ -16,9 +16,9 @@ from pipelines.evaluate import (
     EvalConfig,
     ObservationAdapter,
     checkpoint_scaled_decode,
-    policy_facts,
     evaluate,
     main,
+    policy_facts,
 )
 from pipelines.sim.env import make_env
 from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
