@@ -43,6 +43,12 @@ Table IV has a row for each diffusion parameterisation (eps, sample, v); the one
 schedule's own (sample for reduced, v for the presets) repeats Ours' setting.
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
 only the tables, the per-method results and the exact command with the git revision.
+
+`--variant hard` records, trains and evaluates on the sim's hard task variants (docs/sim.md), with
+the same table specification, into OUT results/hard/ and WORK runs/reproduce_hard/ by default;
+`--disturb` adds the per-seed external push to the evaluations (WORK/eval_disturb/).
+The tables' specification and the schedules are pipelines/tables.py, the Fisher test
+pipelines/stats.py, the outputs pipelines/reproduce_report.py; this module runs the stages.
 """
 
 from __future__ import annotations
@@ -52,15 +58,18 @@ import contextlib
 import functools
 import json
 import os
-import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from irdp_data.errors import StageError
+from irdp_data.errors import ConfigError, StageError
+from pipelines.reproduce_report import merge_previous, plot_attention_comparison, write_outputs
+from pipelines.revision import git_revision
+from pipelines.stats import fisher_p
+from pipelines.tables import SCHEDULES, TABLES, Schedule, Table, methods_for, render_tables, successes_per_set
 
 __all__ = [
     "TABLES",
@@ -68,146 +77,17 @@ __all__ = [
     "Schedule",
     "Table",
     "ReproduceConfig",
+    "fisher_p",
     "methods_for",
+    "plot_attention_comparison",
     "render_tables",
     "successes_per_set",
+    "build_parser",
     "main",
 ]
 
-NOT_YET_RUN = "not yet run"
 EVAL_SEED_BASE = 1_000_000  # evaluation seeds; recordings use 0 .. episodes-1
-
-
-@dataclass(frozen=True)
-class Table:
-    """One of the paper's tables: rows (label, method or None for a row this toolkit lacks) x tasks."""
-
-    key: str
-    caption: str
-    tasks: tuple[str, ...]
-    rows: tuple[tuple[str, str | None], ...]
-    paper: dict[str, tuple[str, ...]]  # the paper's real-robot numbers, row label -> cells (for reference)
-
-
-TABLES: tuple[Table, ...] = (
-    Table(
-        "I",
-        "Success Rate Compared with Baseline Methods",
-        ("box_flip", "switch_toggle", "hole_insert"),
-        (("DP", "dp"), ("RDP", "rdp"), ("ImplicitRDP (Ours)", "implicitrdp")),
-        {
-            "DP": ("0/20", "8/20", "0/20"),
-            "RDP": ("16/20", "10/20", "5/20"),
-            "ImplicitRDP (Ours)": ("18/20", "18/20", "8/20"),
-        },
-    ),
-    Table(
-        "II",
-        "Comparison between Open-loop and Closed-loop Control",
-        ("box_flip", "switch_toggle"),
-        (
-            ("ImplicitRDP w.o. SSL and VRR", "no_ssl_no_vrr"),
-            ("ImplicitRDP w.o. SSL", "no_ssl"),
-            ("ImplicitRDP (Ours)", "implicitrdp"),
-        ),
-        {
-            "ImplicitRDP w.o. SSL and VRR": ("6/20", "5/20"),
-            "ImplicitRDP w.o. SSL": ("4/20", "15/20"),
-            "ImplicitRDP (Ours)": ("18/20", "18/20"),
-        },
-    ),
-    Table(
-        "III",
-        "Comparison of Different Auxiliary Tasks",
-        ("box_flip", "switch_toggle"),
-        (("None", "aux_none"), ("Force Prediction", "aux_force"), ("Virtual Target Prediction (Ours)", "implicitrdp")),
-        {
-            "None": ("6/20", "6/20"),
-            "Force Prediction": ("8/20", "10/20"),
-            "Virtual Target Prediction (Ours)": ("18/20", "18/20"),
-        },
-    ),
-    Table(
-        "IV",
-        "Ablation Study on Learning Stability",
-        ("box_flip", "switch_toggle"),
-        (
-            ("ImplicitRDP (ε-prediction)", "eps"),
-            ("ImplicitRDP (sample-prediction)", "sample"),
-            ("ImplicitRDP (v-prediction)", "vpred"),
-            ("ImplicitRDP (6D Rotation)", "rot6d"),
-            ("ImplicitRDP (Ours)", "implicitrdp"),
-        ),
-        {
-            "ImplicitRDP (ε-prediction)": ("9/20", "18/20"),
-            "ImplicitRDP (sample-prediction)": ("7/20", "14/20"),
-            "ImplicitRDP (6D Rotation)": ("16/20", "12/20"),
-            "ImplicitRDP (Ours)": ("18/20", "18/20"),
-        },
-    ),
-)
-
-TASK_TITLES = {"box_flip": "Box Flipping", "switch_toggle": "Switch Toggling", "hole_insert": "Hole Inserting"}
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """How much work each stage does."""
-
-    episodes: int  # demonstrations recorded per task
-    image_size: str  # camera WIDTHxHEIGHT of the recordings (and of the evaluation renders)
-    preset: str  # irdp-train preset
-    max_steps: int | None  # training steps per method (None: the preset's)
-    batch_size: int | None  # None: the preset's
-    trials: int  # evaluation trials per method and task
-    # injected teacher errors per task (irdp-sim record --perturb PROB --perturb-kinds KINDS), so that
-    # the demonstrations hold the recoveries a person's would: task -> (chance per episode, kinds)
-    teacher_errors: tuple[tuple[str, float, str], ...] = ()
-
-    def record_flags(self, task: str) -> list[str]:
-        return [
-            f
-            for t, prob, kinds in self.teacher_errors
-            if t == task
-            for f in ("--perturb", str(prob), "--perturb-kinds", kinds)
-        ]
-
-
-# Each chosen alone on validation seeds 900000-199 against the same schedule without it (results/README.md):
-# box_flip on_top 192/200 vs 181/200, switch_toggle overpress in every demonstration 188/200 (in half 182/200)
-# vs 167/200, hole_insert touch_off 199/200 vs 192/200
-TEACHER_ERRORS = (("box_flip", 0.5, "on_top"), ("switch_toggle", 1.0, "overpress"), ("hole_insert", 0.5, "touch_off"))
-SCHEDULES: dict[str, Schedule] = {
-    # the network, observations and sample-prediction are the `reduced` preset's (irdp_model/presets/reduced.yaml),
-    # so that the variants (eps, vpred, ...) layer on them; --set overrides would win over a variant
-    "reduced": Schedule(
-        episodes=40,
-        image_size="96x96",
-        preset="reduced",
-        max_steps=2000,
-        batch_size=16,
-        trials=40,
-        teacher_errors=TEACHER_ERRORS,
-    ),
-    "full": Schedule(
-        episodes=40,
-        image_size="128x128",
-        preset="default",
-        max_steps=None,
-        batch_size=None,
-        trials=20,
-        teacher_errors=TEACHER_ERRORS,
-    ),
-}
-
-
-def methods_for(task: str, only: list[str] | None = None) -> list[str]:
-    """The methods the tables need for `task`, in table order (optionally restricted to `only`)."""
-    out: list[str] = []
-    for table in TABLES:
-        if task in table.tasks:
-            out += [m for _, m in table.rows if m is not None and m not in out]
-    return [m for m in out if only is None or m in only]
+STAGES = ("record", "ingest", "train", "eval", "tables")
 
 
 # --------------------------------------------------------------------------------------------
@@ -304,7 +184,7 @@ def _run(tool: str, argv: list[str], log: Path, work: Path, key: str) -> None:
         raise StageError(f"{tool} failed with exit {rc} (log: {log}): {tool} {shlex.join(argv)}")
 
 
-def _record(task: str, sched: Schedule, work: Path, jobs: int) -> Path:
+def _record(task: str, sched: Schedule, work: Path, jobs: int, variant: str) -> Path:
     demos = work / "demos" / task
     summary = demos / "summary.json"
     if summary.is_file() and len(json.loads(summary.read_text())) >= sched.episodes:
@@ -325,6 +205,7 @@ def _record(task: str, sched: Schedule, work: Path, jobs: int) -> Path:
             str(jobs),
             "--overwrite",
             *sched.record_flags(task),
+            *(["--variant", variant] if variant != "nominal" else []),
         ],
         work / "logs" / f"record_{task}.log",
         work,
@@ -390,261 +271,43 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
     return run / "last"
 
 
-def _evaluate(
-    task: str, method: str, sched: Schedule, work: Path, ckpt: Path, data: Path, trials: int
-) -> dict[str, Any]:
-    from pipelines.evaluate import EvalConfig, evaluate
+def _eval_dir(work: Path, disturb: bool) -> Path:
+    return work / ("eval_disturb" if disturb else "eval")
 
-    out = work / "eval" / task / method
+
+def _evaluate(task: str, method: str, args: ReproduceConfig, sched: Schedule, ckpt: Path, data: Path) -> dict[str, Any]:
+    """One cell's evaluation (or its earlier results, when they are of this checkpoint, trials and variant)."""
+    from pipelines.evaluation.config import EvalConfig
+    from pipelines.evaluation.run import evaluate
+
+    work = Path(args.work)
+    out = _eval_dir(work, args.disturb) / task / method
     res_file = out / "results.json"
     if res_file.is_file():
         res = json.loads(res_file.read_text())
-        if res.get("n_trials") == trials and res.get("checkpoint_step") == _step(ckpt):
+        same = (res.get("task_variant", "nominal"), bool(res.get("disturb"))) == (args.variant, args.disturb)
+        if res.get("n_trials") == sched.trials and res.get("checkpoint_step") == _step(ckpt) and same:
             return res
     import torch
 
-    cfg = EvalConfig(task=task, trials=trials, seed_base=EVAL_SEED_BASE, method=method)
+    cfg = EvalConfig(
+        task=task,
+        trials=sched.trials,
+        seed_base=EVAL_SEED_BASE,
+        method=method,
+        variant=args.variant,
+        disturb=args.disturb,
+    )
     t0 = time.perf_counter()
     with _stage_threads():
         torch.set_num_threads(1)  # the evaluation shares the CPU with training: one thread, no oversubscription
         res = evaluate(ckpt, cfg, out, data=data, progress=True)
-    _add_time(work, f"eval/{task}/{method}", time.perf_counter() - t0)
+    _add_time(work, f"{_eval_dir(work, args.disturb).name}/{task}/{method}", time.perf_counter() - t0)
     return res
 
 
 def _step(ckpt: Path) -> int:
     return int(json.loads((ckpt / "config.json").read_text()).get("step", 0))
-
-
-# --------------------------------------------------------------------------------------------
-# Tables
-
-
-OURS = "implicitrdp"  # every table compares its other rows against this method's cell
-
-
-def fisher_p(successes_a: int, trials_a: int, successes_b: int, trials_b: int) -> float:
-    """Two-sided Fisher exact p of two success counts (the 2x2 table of a comparison the paper makes)."""
-    from scipy.stats import fisher_exact
-
-    table = [[successes_a, trials_a - successes_a], [successes_b, trials_b - successes_b]]
-    return float(fisher_exact(table, alternative="two-sided").pvalue)
-
-
-def _cell(results: dict[str, dict[str, Any]], task: str, method: str | None) -> str:
-    """'n/N (force-limit failures / time-outs)'; on every row but ImplicitRDP's also the Fisher p against it."""
-    if method is None:
-        return NOT_YET_RUN
-    res = results.get(task, {}).get(method)
-    if res is None:
-        return "—"
-    cell = f"{res['n_success']}/{res['n_trials']}"
-    if "n_failure_force" in res:
-        cell += f" ({res['n_failure_force']} / {res.get('n_timeout', 0)})"
-    ours = results.get(task, {}).get(OURS)
-    if method != OURS and ours is not None:
-        p = fisher_p(res["n_success"], res["n_trials"], ours["n_success"], ours["n_trials"])
-        cell += f", p {p:.2g}"
-    return cell
-
-
-SET_SIZE = 20  # the paper's trials per cell: the counts per set of this many seeds
-
-
-def successes_per_set(res: dict[str, Any]) -> list[int]:
-    """Successes in each consecutive set of SET_SIZE seeds of an evaluation's trials; a summary read
-    back from results.json carries them as `successes_per_20`."""
-    if "successes_per_20" in res:
-        return list(res["successes_per_20"])
-    ok = [bool(t["success"]) for t in sorted(res.get("trials", []), key=lambda t: t["seed"])]
-    return [sum(ok[i : i + SET_SIZE]) for i in range(0, len(ok) - SET_SIZE + 1, SET_SIZE)]
-
-
-def render_tables(results: dict[str, dict[str, Any]]) -> str:
-    """Markdown of Tables I-IV; `results[task][method]` holds evaluation summaries (n_success, n_trials).
-
-    A cell: successes/trials, in brackets the force-limit failures / time-outs, and on every row but
-    ImplicitRDP's the two-sided Fisher exact p of its comparison with ImplicitRDP's cell. Under Table I,
-    ImplicitRDP's successes per set of 20 seeds.
-    """
-    lines: list[str] = []
-    for t in TABLES:
-        lines += [f"### Table {t.key}: {t.caption}", ""]
-        lines.append("| Method | " + " | ".join(TASK_TITLES[x] for x in t.tasks) + " |")
-        lines.append("| --- |" + " --- |" * len(t.tasks))
-        for label, method in t.rows:
-            lines.append(f"| {label} | " + " | ".join(_cell(results, task, method) for task in t.tasks) + " |")
-        lines += [
-            "",
-            "Paper (real robot, 20 trials): " + "; ".join(f"{k} " + " / ".join(v) for k, v in t.paper.items()),
-            "",
-        ]
-        if t.key == "I":
-            sets = {x: successes_per_set(results[x][OURS]) for x in t.tasks if OURS in results.get(x, {})}
-            per_task = [f"{TASK_TITLES[x]} " + " + ".join(f"{n}/{SET_SIZE}" for n in v) for x, v in sets.items() if v]
-            if per_task:
-                lines += [f"ImplicitRDP (Ours) per set of {SET_SIZE} seeds, in seed order: " + "; ".join(per_task), ""]
-    return "\n".join(lines)
-
-
-def _git_revision() -> str:
-    try:
-        rev = subprocess.check_output(["git", "rev-parse", "HEAD"], text=True, stderr=subprocess.DEVNULL).strip()
-        dirty = subprocess.call(["git", "diff", "--quiet", "HEAD"], stderr=subprocess.DEVNULL) != 0
-        untracked = bool(subprocess.check_output(["git", "status", "--porcelain"], text=True).strip())
-        return rev + (" (with uncommitted changes)" if dirty or untracked else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-ATTENTION_METHODS = (
-    ("implicitrdp", "virtual target (ours)", "tab:green"),
-    ("aux_force", "force prediction", "tab:purple"),
-    ("aux_none", "no auxiliary task", "tab:gray"),
-)
-
-
-def plot_attention_comparison(task: str, results: dict[str, dict[str, Any]], path: Path) -> Path | None:
-    """The paper's attention figure for Table III's methods: first-layer attention to visual (solid)
-    and force (dashed) tokens over each method's first evaluation rollout, window 10."""
-    from pipelines.evaluate import _figure, smooth
-
-    series = [
-        (results[m]["attention_first_trial"], label, color)
-        for m, label, color in ATTENTION_METHODS
-        if results.get(m, {}).get("attention_first_trial", {}).get("t_s")
-    ]
-    if not series:
-        return None
-    fig = _figure(7.0, 3.2)
-    ax = fig.subplots()
-    for att, label, color in series:
-        ax.plot(att["t_s"], smooth(att["visual"]), color=color, lw=1.5, label=f"{label}: visual")
-        ax.plot(att["t_s"], smooth(att["force"]), color=color, lw=1.5, ls="--", label=f"{label}: force")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("summed attention weight")
-    ax.set_ylim(0, 1)
-    ax.legend(fontsize=7, ncol=2)
-    ax.set_title(
-        f"{TASK_TITLES[task]}: first-layer attention, mean over heads, queries, DDIM steps (window 10)", fontsize=8
-    )
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return path
-
-
-def _copy_figures(work: Path, out: Path, results: dict[str, dict[str, Any]]) -> list[str]:
-    """Small, commit-ready figures in OUT/figures: the attention comparison per task, and strips and
-    wrench curves of Table I's methods (every method's are in WORK/eval/<task>/<method>/)."""
-    import shutil
-
-    fig_dir = out / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    for task, by_method in results.items():
-        att = plot_attention_comparison(task, by_method, fig_dir / f"{task}_attention.png")
-        if att is not None:
-            written.append(att.name)
-        for method in (m for _, m in TABLES[0].rows if m in by_method):
-            src = work / "eval" / task / method
-            for name, dst in (
-                ("strip.png", f"{task}_{method}_strip.png"),
-                ("wrench/trial_000.png", f"{task}_{method}_wrench_trial0.png"),
-            ):
-                if (src / name).is_file():
-                    shutil.copyfile(src / name, fig_dir / dst)
-                    written.append(dst)
-    return written
-
-
-def _merge_previous(
-    out: Path, results: dict[str, dict[str, Any]], meta: dict[str, Any], only: list[str]
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Cells of `only` from this run over OUT/results.json of an earlier run of the same schedule;
-    the header keeps the earlier run's command and revision and lists this one's."""
-    from irdp_data.errors import ConfigError
-
-    prev_file = out / "results.json"
-    if not prev_file.is_file():
-        return results, meta
-    prev = json.loads(prev_file.read_text())
-    if prev.get("schedule_detail") != meta["schedule_detail"]:
-        raise ConfigError(
-            f"{prev_file}: written with another schedule ({prev.get('schedule_detail')!r}); "
-            f"its cells cannot share a table with this run's ({meta['schedule_detail']!r})"
-        )
-    merged = {task: dict(by) for task, by in prev.get("results", {}).items()}
-    for task, by in results.items():
-        merged.setdefault(task, {}).update(by)
-    this = {"methods": only, **{k: meta[k] for k in ("command", "git_revision", "finished_utc")}}
-    runs = [r for r in prev.get("merged_runs", []) if r["methods"] != only] + [
-        this
-    ]  # a rerun of the same methods replaces its record
-    keep = {k: prev[k] for k in ("command", "git_revision", "finished_utc", "wall_s") if k in prev}
-    timings = {**prev.get("stage_wall_s_by_key", {}), **meta["stage_wall_s_by_key"]}
-    return merged, {
-        **meta,
-        **keep,
-        "merged_runs": runs,
-        "stage_wall_s_by_key": timings,
-        "stage_wall_s": sum(timings.values()),
-    }
-
-
-def _write_outputs(out: Path, results: dict[str, dict[str, Any]], meta: dict[str, Any], work: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    figures = _copy_figures(work, out, results)
-    summary = {
-        task: {
-            m: {
-                k: r[k]
-                for k in (
-                    "n_success",
-                    "n_trials",
-                    "n_failure_force",
-                    "n_timeout",
-                    "checkpoint_step",
-                    "mean_latency_ms",
-                    "p99_latency_ms",
-                    "mode",
-                )
-                if k in r
-            }
-            | ({"successes_per_20": sets} if (sets := successes_per_set(r)) else {})
-            for m, r in by.items()
-        }
-        for task, by in results.items()
-    }
-    (out / "results.json").write_text(json.dumps({**meta, "results": summary}, indent=1))
-    head = [
-        "# Reproduction of the paper's Tables I-IV in the MuJoCo tasks",
-        "",
-        f"- command: `{meta['command']}`",
-        f"- git revision: {meta['git_revision']}",
-        f"- schedule: **{meta['schedule']}** ({meta['schedule_detail']})",
-        f"- finished: {meta['finished_utc']}; stage time summed over all (resumed or parallel) invocations: "
-        f"{meta['stage_wall_s'] / 60:.1f} min (per stage in results.json, `stage_wall_s_by_key`)",
-        "- cells: successes / trials on held-out seeds (force-limit failures / time-outs), p: two-sided Fisher "
-        "exact test against ImplicitRDP's cell; '—' = not run in this schedule.",
-        "",
-    ]
-    for run in meta.get("merged_runs", []):
-        head.insert(
-            -2,
-            f"- cells of {', '.join(run['methods'])} from `{run['command']}` at {run['git_revision']} "
-            f"(finished {run['finished_utc']}), merged into the earlier run's",
-        )
-    if meta["schedule"] != "full":
-        head += [
-            "**This is a reduced schedule** (small network, short training) so that it fits the shared 2-core",
-            "CPU; its numbers are not comparable to the paper's real-robot results.",
-            "",
-        ]
-    figures = sorted(
-        set(figures) | {p.name for p in (out / "figures").glob("*.png")}
-    )  # with those of a merged earlier run
-    tail = ["### Figures", "", *[f"- `figures/{name}`" for name in figures], ""] if figures else []
-    (out / "tables.md").write_text("\n".join(head) + render_tables(results) + "\n" + "\n".join(tail))
 
 
 # --------------------------------------------------------------------------------------------
@@ -656,16 +319,18 @@ class ReproduceConfig:
     """One reproduction run (the flags of `python -m pipelines.reproduce` are these fields)."""
 
     tasks: str = "box_flip"  # comma-separated tasks (box_flip,switch_toggle,hole_insert)
-    out: str = "results"  # where tables.md and results.json go
-    work: str = "runs/reproduce"  # demos, datasets, checkpoints, evaluations
+    out: str | None = None  # where tables.md and results.json go (none: results, or results/hard for --variant hard)
+    work: str | None = None  # demos, datasets, checkpoints, evaluations (none: runs/reproduce, or runs/reproduce_hard)
     schedule: str = "reduced"  # a name of SCHEDULES: reduced (CPU) or full (GPU)
     preset: str | None = None  # irdp-train preset (none: the schedule's; 'paper' for the paper's network)
     methods: str | None = None  # comma-separated subset of the tables' methods (none: all)
     episodes: int | None = None  # demonstrations per task (none: the schedule's)
     max_steps: int | None = None  # training steps per method (none: the schedule's)
     trials: int | None = None  # evaluation trials per method (none: the schedule's)
-    stages: str = "record,ingest,train,eval,tables"  # comma-separated stages to run
+    stages: str = ",".join(STAGES)  # comma-separated stages to run
     jobs: int = 1  # parallel recording processes
+    variant: str = "nominal"  # the sim's task variant: nominal or hard (docs/sim.md)
+    disturb: bool = False  # evaluate with the per-seed external push (the training demonstrations have none)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -679,15 +344,101 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_variant(variant: str, stages: set[str]) -> None:
+    """A hard variant needs a sim whose recorder takes --variant; refused before any stage, not half-run."""
+    from pipelines.evaluation.config import VARIANTS
+    from pipelines.sim.record_cli import RecordConfig
+
+    if variant not in VARIANTS:
+        raise ConfigError(f"--variant: expected one of {', '.join(VARIANTS)}, got {variant!r}")
+    if variant != "nominal" and "record" in stages and "variant" not in {f.name for f in fields(RecordConfig)}:
+        raise ConfigError(f"--variant {variant}: this sim's `irdp-sim record` takes no --variant (pipelines/sim)")
+
+
+def _resolve(args: ReproduceConfig) -> tuple[ReproduceConfig, list[str], set[str], list[str] | None, Schedule]:
+    """The checked settings: (config with out/work filled in, tasks, stages, methods or None, schedule)."""
+    from pipelines.sim.tasks import TASK_NAMES
+
+    tasks = [t for t in args.tasks.split(",") if t]
+    if [t for t in tasks if t not in TASK_NAMES] or not tasks:
+        raise ConfigError(f"--tasks: expected names from {', '.join(TASK_NAMES)}, got {args.tasks!r}")
+    stages = set(args.stages.split(","))
+    if not stages <= set(STAGES):
+        raise ConfigError(f"--stages: expected a subset of {sorted(STAGES)}, got {sorted(stages - set(STAGES))}")
+    only = args.methods.split(",") if args.methods else None
+    all_methods = {m for t in TABLES for _, m in t.rows if m}
+    if only and not set(only) <= all_methods:
+        raise ConfigError(
+            f"--methods: expected names from {sorted(all_methods)}, got {sorted(set(only) - all_methods)}"
+        )
+    if args.schedule not in SCHEDULES:
+        raise ConfigError(f"--schedule: expected one of {', '.join(sorted(SCHEDULES))}, got {args.schedule!r}")
+    _check_variant(args.variant, stages)
+    given = (("episodes", args.episodes), ("max_steps", args.max_steps), ("trials", args.trials))
+    sched = replace(SCHEDULES[args.schedule], **{k: v for k, v in given if v is not None})
+    hard = args.variant != "nominal"
+    args = replace(
+        args,
+        out=args.out or ("results/" + args.variant if hard else "results"),
+        work=args.work or ("runs/reproduce_" + args.variant if hard else "runs/reproduce"),
+    )
+    return args, tasks, stages, only, sched
+
+
+def _run_cells(
+    args: ReproduceConfig, tasks: list[str], stages: set[str], only: list[str] | None, sched: Schedule, t0: float
+) -> dict[str, dict[str, Any]]:
+    """Every task's record / ingest and every method's train / eval stage; the evaluations' summaries."""
+    work, preset = Path(args.work), args.preset or sched.preset
+    results: dict[str, dict[str, Any]] = {}
+    for task in tasks:
+        demos = _record(task, sched, work, args.jobs, args.variant) if "record" in stages else work / "demos" / task
+        data = _ingest(task, sched, work, demos) if "ingest" in stages else work / "data" / f"{task}.zarr"
+        for method in methods_for(task, only):
+            print(f"[{time.perf_counter() - t0:7.0f} s] {task} / {method}", flush=True)
+            run = work / "runs" / task / method
+            ckpt = _train(task, method, sched, work, data, preset) if "train" in stages else run / "last"
+            res_file = _eval_dir(work, args.disturb) / task / method / "results.json"
+            if "eval" in stages and _train_done(run, sched.max_steps):  # never a checkpoint still training
+                results.setdefault(task, {})[method] = _evaluate(task, method, args, sched, ckpt, data)
+            elif res_file.is_file():
+                results.setdefault(task, {})[method] = json.loads(res_file.read_text())
+    return results
+
+
+def _meta(args: ReproduceConfig, sched: Schedule, argv: list[str] | None, t0: float) -> dict[str, Any]:
+    """results.json's header: the command, revision, schedule and the stages' wall times."""
+    from datetime import UTC, datetime
+
+    detail = (
+        f"{sched.episodes} demos/task, preset {args.preset or sched.preset}, {sched.max_steps or 'preset'} training steps, "
+        f"batch {sched.batch_size or 'preset'}, {sched.trials} trials/method"
+        + "".join(f", {t} teacher errors {k} (p {p:g})" for t, p, k in sched.teacher_errors)
+        + (f", task variant {args.variant}" if args.variant != "nominal" else "")
+        + (", disturbed evaluations" if args.disturb else "")
+    )
+    t_file = Path(args.work) / "timings.json"
+    timings = json.loads(t_file.read_text()) if t_file.is_file() else {}
+    return {
+        "command": "python -m pipelines.reproduce " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "git_revision": git_revision(),
+        "schedule": args.schedule,
+        "schedule_detail": detail,
+        "variant": args.variant,
+        "disturb": args.disturb,
+        "finished_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "wall_s": time.perf_counter() - t0,
+        "stage_wall_s": sum(timings.values()),
+        "stage_wall_s_by_key": timings,
+        "load_average_at_end": os.getloadavg()[0],
+        "eval_seed_base": EVAL_SEED_BASE,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: no spinning threads on a shared CPU
-    from dataclasses import replace
-    from datetime import UTC, datetime
-
     from irdp_data.cli import guarded
-    from irdp_data.errors import ConfigError
-    from pipelines.sim.tasks import TASK_NAMES
 
     parsed = build_parser().parse_args(argv)
     t0 = time.perf_counter()
@@ -695,72 +446,13 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         from irdp_data.config import config_from_args
 
-        args = config_from_args(ReproduceConfig, parsed)
-        tasks = [t for t in args.tasks.split(",") if t]
-        bad = [t for t in tasks if t not in TASK_NAMES]
-        if bad or not tasks:
-            raise ConfigError(f"--tasks: expected names from {', '.join(TASK_NAMES)}, got {args.tasks!r}")
-        stages = set(args.stages.split(","))
-        known = {"record", "ingest", "train", "eval", "tables"}
-        if not stages <= known:
-            raise ConfigError(f"--stages: expected a subset of {sorted(known)}, got {sorted(stages - known)}")
-        only = args.methods.split(",") if args.methods else None
-        all_methods = {m for t in TABLES for _, m in t.rows if m}
-        if only and not set(only) <= all_methods:
-            raise ConfigError(
-                f"--methods: expected names from {sorted(all_methods)}, got {sorted(set(only) - all_methods)}"
-            )
-        if args.schedule not in SCHEDULES:
-            raise ConfigError(f"--schedule: expected one of {', '.join(sorted(SCHEDULES))}, got {args.schedule!r}")
-        sched = SCHEDULES[args.schedule]
-        sched = replace(
-            sched,
-            **{
-                k: v
-                for k, v in (("episodes", args.episodes), ("max_steps", args.max_steps), ("trials", args.trials))
-                if v is not None
-            },
-        )
-        preset = args.preset or sched.preset
-        work = Path(args.work)
-        results: dict[str, dict[str, Any]] = {}
-        for task in tasks:
-            demos = _record(task, sched, work, args.jobs) if "record" in stages else work / "demos" / task
-            data = _ingest(task, sched, work, demos) if "ingest" in stages else work / "data" / f"{task}.zarr"
-            for method in methods_for(task, only):
-                print(f"[{time.perf_counter() - t0:7.0f} s] {task} / {method}", flush=True)
-                run = work / "runs" / task / method
-                ckpt = _train(task, method, sched, work, data, preset) if "train" in stages else run / "last"
-                res_file = work / "eval" / task / method / "results.json"
-                if "eval" in stages and _train_done(run, sched.max_steps):  # never a checkpoint still training
-                    results.setdefault(task, {})[method] = _evaluate(
-                        task, method, sched, work, ckpt, data, sched.trials
-                    )
-                elif res_file.is_file():
-                    results.setdefault(task, {})[method] = json.loads(res_file.read_text())
+        args, tasks, stages, only, sched = _resolve(config_from_args(ReproduceConfig, parsed))
+        results = _run_cells(args, tasks, stages, only, sched, t0)
         if "tables" in stages:
-            detail = (
-                f"{sched.episodes} demos/task, preset {preset}, {sched.max_steps or 'preset'} training steps, "
-                f"batch {sched.batch_size or 'preset'}, {sched.trials} trials/method"
-                + "".join(f", {t} teacher errors {k} (p {p:g})" for t, p, k in sched.teacher_errors)
-            )
-            t_file = work / "timings.json"
-            timings = json.loads(t_file.read_text()) if t_file.is_file() else {}
-            meta = {
-                "command": "python -m pipelines.reproduce " + " ".join(argv if argv is not None else sys.argv[1:]),
-                "git_revision": _git_revision(),
-                "schedule": args.schedule,
-                "schedule_detail": detail,
-                "finished_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-                "wall_s": time.perf_counter() - t0,
-                "stage_wall_s": sum(timings.values()),
-                "stage_wall_s_by_key": timings,
-                "load_average_at_end": os.getloadavg()[0],
-                "eval_seed_base": EVAL_SEED_BASE,
-            }
+            meta = _meta(args, sched, argv, t0)
             if only:
-                results, meta = _merge_previous(Path(args.out), results, meta, only)
-            _write_outputs(Path(args.out), results, meta, work)
+                results, meta = merge_previous(Path(args.out), results, meta, only)
+            write_outputs(Path(args.out), results, meta, Path(args.work))
             print(f"tables: {Path(args.out) / 'tables.md'}")
         return 0
 

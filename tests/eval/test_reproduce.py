@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from pipelines.reproduce import TABLES, fisher_p, main, methods_for, render_tables
+from pipelines.reproduce import main
+from pipelines.stats import fisher_p
+from pipelines.tables import TABLES, methods_for, render_tables
 
 
 def test_methods_follow_the_tables_and_hole_insert_needs_only_table_one() -> None:
@@ -50,7 +52,7 @@ def test_tables_have_the_papers_layout_and_mark_missing_cells() -> None:
 
 
 def test_table_one_counts_ours_per_set_of_twenty_seeds() -> None:
-    from pipelines.reproduce import successes_per_set
+    from pipelines.tables import successes_per_set
 
     # seeds out of order; successes on 1000000-19: 18, on 1000020-39: 20
     trials = [{"seed": 1_000_000 + i, "success": i not in (3, 11)} for i in reversed(range(40))]
@@ -109,7 +111,7 @@ def test_reduced_pipeline_end_to_end_and_resumes(tmp_path: Path) -> None:
 
 
 def test_attention_comparison_figure_uses_table_three_methods(tmp_path: Path) -> None:
-    from pipelines.reproduce import plot_attention_comparison
+    from pipelines.reproduce_report import plot_attention_comparison
 
     att = {"t_s": [0.1 * i for i in range(30)], "visual": [0.3] * 30, "force": [0.5] * 30}
     assert (
@@ -213,3 +215,33 @@ def test_the_schedule_records_hole_insert_with_its_teacher_errors(tmp_path: Path
         for d in ep["perturbations"]
     }
     assert kinds <= {"touch_off"}
+
+
+def test_hard_variant_goes_to_its_own_folders_and_needs_a_sim_that_records_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--variant hard: OUT results/hard and WORK runs/reproduce_hard by default, the variant named in the
+    tables' header; the record stage passes --variant to irdp-sim record, or is refused before it runs."""
+    from dataclasses import fields
+
+    from pipelines.sim.record_cli import RecordConfig
+
+    monkeypatch.chdir(tmp_path)
+    evaluated = tmp_path / "runs" / "reproduce_hard" / "eval" / "box_flip" / "implicitrdp" / "results.json"
+    evaluated.parent.mkdir(parents=True)
+    evaluated.write_text(json.dumps({"n_success": 9, "n_trials": 20, "task_variant": "hard"}))
+    assert main(["--variant", "hard", "--stages", "tables"]) == 0
+    tables = (tmp_path / "results" / "hard" / "tables.md").read_text()
+    assert "- task variant: **hard**" in tables and "| ImplicitRDP (Ours) | 9/20 | — | — |" in tables
+    assert json.loads((tmp_path / "results" / "hard" / "results.json").read_text())["variant"] == "hard"
+    assert not (tmp_path / "results" / "tables.md").exists()  # the nominal tables are not touched
+    argv = ["--variant", "hard", "--tasks", "box_flip", "--episodes", "1", "--stages", "record"]
+    if "variant" in {f.name for f in fields(RecordConfig)}:
+        assert main(argv) == 0
+        log = tmp_path / "runs" / "reproduce_hard" / "logs" / "record_box_flip.log"
+        assert "--variant hard" in log.read_text().splitlines()[0]
+    else:
+        assert main(argv) == 2
+        assert "--variant hard: this sim's `irdp-sim record` takes no --variant" in capsys.readouterr().err
+    assert main(["--variant", "medium", "--stages", "tables"]) == 2
+    assert "--variant: expected one of nominal, hard, got 'medium'" in capsys.readouterr().err
