@@ -42,12 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     return guarded(lambda: _run(args))
 
 
-def _run(args: argparse.Namespace) -> int:
-    from irdp_data.cli import main as irdp_data
-    from irdp_model.train import main as irdp_train
-    from pipelines.evaluate import main as irdp_eval
-    from pipelines.sim.cli import main as irdp_sim
-
+def _record_and_ingest(args: argparse.Namespace, irdp_sim: Callable, irdp_data: Callable) -> Path:
+    """Recordings (only those missing), inspect, ingest, info, the viewer file and plots; the dataset."""
     out: Path = args.out
     demos = out / "demos" / args.task
     dataset = out / f"{args.task}.zarr"
@@ -66,61 +62,38 @@ def _run(args: argparse.Namespace) -> int:
         ["irdp-data", "ingest", *recordings, "--out", str(dataset), "--image-size", "96x96"],
     )
     _stage("dataset summary", irdp_data, ["irdp-data", "info", str(dataset)])
-    _stage(
-        "viewer file (Rerun) and PNG plots of episode 0",
-        irdp_data,
-        [
-            "irdp-data",
-            "viz",
-            str(dataset),
-            "--episode",
-            "0",
-            "--save",
-            str(out / "episode0.rrd"),
-            "--png",
-            str(out / "episode0.png"),
-        ],
-    )
-    run_dir = out / "runs" / args.task
-    _stage(
-        "short training run",
-        irdp_train,
-        [
-            "irdp-train",
-            "--data",
-            str(dataset),
-            "--out",
-            str(run_dir),
-            "--max-steps",
-            str(args.train_steps),
-            *(["--resume"] if (run_dir / "last").exists() else []),
-        ],  # a re-run continues (or finds it finished)
-    )
+    viz = ["irdp-data", "viz", str(dataset), "--episode", "0", "--save", str(out / "episode0.rrd")]
+    _stage("viewer file (Rerun) and PNG plots of episode 0", irdp_data, [*viz, "--png", str(out / "episode0.png")])
+    return dataset
+
+
+def _train_and_evaluate(args: argparse.Namespace, dataset: Path, irdp_train: Callable, irdp_eval: Callable) -> Path:
+    """A short training run (resumed when it exists) and a short closed-loop evaluation; the run folder."""
+    run_dir = args.out / "runs" / args.task
+    train = ["irdp-train", "--data", str(dataset), "--out", str(run_dir), "--max-steps", str(args.train_steps)]
+    resume = ["--resume"] if (run_dir / "last").exists() else []  # a re-run continues (or finds it finished)
+    _stage("short training run", irdp_train, [*train, *resume])
     # A 30-step policy does not solve the task; this stage shows the loop runs, not a success rate.
-    _stage(
-        "closed-loop rollouts of the checkpoint (short)",
-        irdp_eval,
-        [
-            "irdp-eval",
-            "--checkpoint",
-            str(run_dir / "last"),
-            "--task",
-            args.task,
-            "--data",
-            str(dataset),
-            "--trials",
-            "2",
-            "--max-seconds",
-            "3",
-            "--out",
-            str(out / "eval"),
-        ],
-    )
+    rollouts = ["irdp-eval", "--checkpoint", str(run_dir / "last"), "--task", args.task, "--data", str(dataset)]
+    rollouts += ["--trials", "2", "--max-seconds", "3", "--out", str(args.out / "eval")]
+    _stage("closed-loop rollouts of the checkpoint (short)", irdp_eval, rollouts)
+    return run_dir
+
+
+def _run(args: argparse.Namespace) -> int:
+    from irdp_data.cli import main as irdp_data
+    from irdp_model.train import main as irdp_train
+    from pipelines.evaluate import main as irdp_eval
+    from pipelines.sim.cli import main as irdp_sim
+
+    out: Path = args.out
+    dataset = _record_and_ingest(args, irdp_sim, irdp_data)
+    run_dir = _train_and_evaluate(args, dataset, irdp_train, irdp_eval)
     print(
         f"\ndemo done. Outputs in {out}/:\n"
-        f"  recordings   {demos}/\n  dataset      {dataset}\n  viewer file  {out / 'episode0.rrd'}  "
+        f"  recordings   {out / 'demos' / args.task}/\n  dataset      {dataset}\n  viewer file  {out / 'episode0.rrd'}  "
         f"(open with: rerun {out / 'episode0.rrd'})\n  plots        {out / 'episode0.png'}\n"
-        f"  checkpoint   {run_dir}/last/\n  rollouts     {out / 'eval'}/  (results.md, wrench/, strip.png)"
+        f"  checkpoint   {run_dir}/last/\n  rollouts     {out / 'eval'}/  (results.md, trials.jsonl, wrench/, strip.png)"
     )
     return 0
 
