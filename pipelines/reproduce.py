@@ -57,6 +57,7 @@ import argparse
 import contextlib
 import functools
 import json
+import logging
 import os
 import sys
 import time
@@ -88,6 +89,7 @@ __all__ = [
 
 EVAL_SEED_BASE = 1_000_000  # evaluation seeds; recordings use 0 .. episodes-1
 STAGES = ("record", "ingest", "train", "eval", "tables")
+log = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------------------------------------
@@ -395,7 +397,7 @@ def _run_cells(
         demos = _record(task, sched, work, args.jobs, args.variant) if "record" in stages else work / "demos" / task
         data = _ingest(task, sched, work, demos) if "ingest" in stages else work / "data" / f"{task}.zarr"
         for method in methods_for(task, only):
-            print(f"[{time.perf_counter() - t0:7.0f} s] {task} / {method}", flush=True)
+            log.info("[%7.0f s] %s / %s", time.perf_counter() - t0, task, method)
             run = work / "runs" / task / method
             ckpt = _train(task, method, sched, work, data, preset) if "train" in stages else run / "last"
             res_file = _eval_dir(work, args.disturb) / task / method / "results.json"
@@ -447,6 +449,7 @@ def main(argv: list[str] | None = None) -> int:
         from irdp_data.config import config_from_args
 
         args, tasks, stages, only, sched = _resolve(config_from_args(ReproduceConfig, parsed))
+        logging.basicConfig(level=logging.INFO, format="reproduce: %(message)s")
         results = _run_cells(args, tasks, stages, only, sched, t0)
         if "tables" in stages:
             meta = _meta(args, sched, argv, t0)

@@ -84,7 +84,7 @@ def results_markdown(summary: dict[str, Any]) -> str:
         f"{s['mode']} | {s['p99_latency_ms']:.1f} |",
         "",
         f"Checkpoint `{s['checkpoint']}` (step {s['checkpoint_step']}), seeds {s['seeds'][0]}..{s['seeds'][-1]}, "
-        f"h_e = {s['exec_horizon']}, l = {s['latency_steps']}.",
+        f"h_e = {s['exec_horizon']}, l = {s['latency_steps']}{_conditions(s)}.",
         "",
         "| Seed | Outcome | Reason | Steps | Max force [N] |",
         "| --- | --- | --- | --- | --- |",
@@ -94,6 +94,19 @@ def results_markdown(summary: dict[str, Any]) -> str:
             f"| {t['seed']} | {'success' if t['success'] else 'failure'} | {t['reason']} | {t['steps']} | {t['max_force_n']:.1f} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _conditions(s: dict[str, Any]) -> str:
+    """The non-default conditions of a run, for the table's caption ('' for a nominal run without latency)."""
+    lat, parts = s["compute_latency_ms"], []
+    if s["task_variant"] != "nominal":
+        parts.append(f"task variant {s['task_variant']}")
+    if s["disturb"]:
+        parts.append("with disturbances")
+    if lat["slow"] or lat["fast"]:
+        how = " (measured)" if lat["measured"] else ""
+        parts.append(f"compute latency slow {lat['slow']:g} ms, fast {lat['fast']:g} ms{how}")
+    return "".join(", " + p for p in parts)
 
 
 def write_results(out: Path, summary: dict[str, Any]) -> None:
