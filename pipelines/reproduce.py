@@ -46,7 +46,10 @@ only the tables, the per-method results and the exact command with the git revis
 
 `--variant hard` records, trains and evaluates on the sim's hard task variants (docs/sim.md), with
 the same table specification, into OUT results/hard/ and WORK runs/reproduce_hard/ by default;
-`--disturb` adds the per-seed external push to the evaluations (WORK/eval_disturb/).
+`--disturb` adds the per-seed external push to the evaluations (WORK/eval_disturb/), and
+`--latency-ms SLOW[,FAST]` evaluates with that compute time spent in simulated time (irdp-eval's
+flag; WORK/eval_lat<SLOW>[_<FAST>]/ and OUT/latency_<SLOW>[_<FAST>]/ by default), e.g. the latency
+sweep of one set of checkpoints: `--stages eval,tables --latency-ms 100`.
 The tables' specification and the schedules are pipelines/tables.py, the Fisher test
 pipelines/stats.py, the outputs pipelines/reproduce_report.py; this module runs the stages.
 """
@@ -62,7 +65,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -273,8 +276,32 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
     return run / "last"
 
 
-def _eval_dir(work: Path, disturb: bool) -> Path:
-    return work / ("eval_disturb" if disturb else "eval")
+def _latency_slug(latency_ms: str) -> str:
+    """'' for no latency, else e.g. 'lat100' or 'lat100_10' (a folder name)."""
+    from pipelines.evaluation.latency import parse_latency
+
+    lat = parse_latency(latency_ms)
+    if lat is not None and lat.zero:
+        return ""
+    return "lat" + ("measured" if lat is None else f"{lat.slow_ms:g}" + (f"_{lat.fast_ms:g}" if lat.fast_ms else ""))
+
+
+def _eval_dir(work: Path, args: ReproduceConfig) -> Path:
+    """WORK/eval, with _disturb and _lat<...> for disturbed or delayed evaluations (their own cells)."""
+    slug = _latency_slug(args.latency_ms)
+    return work / ("eval" + ("_disturb" if args.disturb else "") + (f"_{slug}" if slug else ""))
+
+
+def _same_conditions(res: dict[str, Any], args: ReproduceConfig) -> bool:
+    """Whether an earlier evaluation ran in this run's variant, disturbances and latency (an
+    evaluation that recorded no settings: nominal, undisturbed, no latency)."""
+    prev = res.get("config", {})
+    mine = (args.variant, args.disturb, _latency_slug(args.latency_ms))
+    return (
+        prev.get("variant", "nominal"),
+        bool(prev.get("disturb")),
+        _latency_slug(str(prev.get("latency_ms", "0"))),
+    ) == mine
 
 
 def _evaluate(task: str, method: str, args: ReproduceConfig, sched: Schedule, ckpt: Path, data: Path) -> dict[str, Any]:
@@ -283,12 +310,15 @@ def _evaluate(task: str, method: str, args: ReproduceConfig, sched: Schedule, ck
     from pipelines.evaluation.run import evaluate
 
     work = Path(args.work)
-    out = _eval_dir(work, args.disturb) / task / method
+    out = _eval_dir(work, args) / task / method
     res_file = out / "results.json"
     if res_file.is_file():
         res = json.loads(res_file.read_text())
-        same = (res.get("task_variant", "nominal"), bool(res.get("disturb"))) == (args.variant, args.disturb)
-        if res.get("n_trials") == sched.trials and res.get("checkpoint_step") == _step(ckpt) and same:
+        if (
+            res.get("n_trials") == sched.trials
+            and res.get("checkpoint_step") == _step(ckpt)
+            and _same_conditions(res, args)
+        ):
             return res
     import torch
 
@@ -299,12 +329,13 @@ def _evaluate(task: str, method: str, args: ReproduceConfig, sched: Schedule, ck
         method=method,
         variant=args.variant,
         disturb=args.disturb,
+        latency_ms=args.latency_ms,
     )
     t0 = time.perf_counter()
     with _stage_threads():
         torch.set_num_threads(1)  # the evaluation shares the CPU with training: one thread, no oversubscription
         res = evaluate(ckpt, cfg, out, data=data, progress=True)
-    _add_time(work, f"{_eval_dir(work, args.disturb).name}/{task}/{method}", time.perf_counter() - t0)
+    _add_time(work, f"{_eval_dir(work, args).name}/{task}/{method}", time.perf_counter() - t0)
     return res
 
 
@@ -333,6 +364,9 @@ class ReproduceConfig:
     jobs: int = 1  # parallel recording processes
     variant: str = "nominal"  # the sim's task variant: nominal or hard (docs/sim.md)
     disturb: bool = False  # evaluate with the per-seed external push (the training demonstrations have none)
+    latency_ms: str = field(
+        default="0", metadata={"metavar": "SLOW[,FAST]|measured"}
+    )  # evaluate with this compute time spent in simulated time (irdp-eval --latency-ms)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -378,10 +412,11 @@ def _resolve(args: ReproduceConfig) -> tuple[ReproduceConfig, list[str], set[str
     _check_variant(args.variant, stages)
     given = (("episodes", args.episodes), ("max_steps", args.max_steps), ("trials", args.trials))
     sched = replace(SCHEDULES[args.schedule], **{k: v for k, v in given if v is not None})
-    hard = args.variant != "nominal"
+    hard, slug = args.variant != "nominal", _latency_slug(args.latency_ms)  # parsing checks the value
+    out = "results/" + args.variant if hard else "results"
     args = replace(
         args,
-        out=args.out or ("results/" + args.variant if hard else "results"),
+        out=args.out or (out + (f"/latency_{slug[3:]}" if slug else "")),
         work=args.work or ("runs/reproduce_" + args.variant if hard else "runs/reproduce"),
     )
     return args, tasks, stages, only, sched
@@ -400,7 +435,7 @@ def _run_cells(
             log.info("[%7.0f s] %s / %s", time.perf_counter() - t0, task, method)
             run = work / "runs" / task / method
             ckpt = _train(task, method, sched, work, data, preset) if "train" in stages else run / "last"
-            res_file = _eval_dir(work, args.disturb) / task / method / "results.json"
+            res_file = _eval_dir(work, args) / task / method / "results.json"
             if "eval" in stages and _train_done(run, sched.max_steps):  # never a checkpoint still training
                 results.setdefault(task, {})[method] = _evaluate(task, method, args, sched, ckpt, data)
             elif res_file.is_file():
@@ -418,6 +453,7 @@ def _meta(args: ReproduceConfig, sched: Schedule, argv: list[str] | None, t0: fl
         + "".join(f", {t} teacher errors {k} (p {p:g})" for t, p, k in sched.teacher_errors)
         + (f", task variant {args.variant}" if args.variant != "nominal" else "")
         + (", disturbed evaluations" if args.disturb else "")
+        + (f", compute latency {args.latency_ms} ms" if _latency_slug(args.latency_ms) else "")
     )
     t_file = Path(args.work) / "timings.json"
     timings = json.loads(t_file.read_text()) if t_file.is_file() else {}
@@ -428,6 +464,7 @@ def _meta(args: ReproduceConfig, sched: Schedule, argv: list[str] | None, t0: fl
         "schedule_detail": detail,
         "variant": args.variant,
         "disturb": args.disturb,
+        "latency_ms": args.latency_ms if _latency_slug(args.latency_ms) else None,
         "finished_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "wall_s": time.perf_counter() - t0,
         "stage_wall_s": sum(timings.values()),

@@ -141,6 +141,8 @@ def _tables_head(meta: dict[str, Any]) -> list[str]:
             ", with disturbances" if meta.get("disturb") else ""
         )
         head.insert(-2, extra)
+    if meta.get("latency_ms"):
+        head.insert(-2, f"- evaluated with compute latency `--latency-ms {meta['latency_ms']}` (docs/evaluation.md)")
     for run in meta.get("merged_runs", []):
         head.insert(
             -2,

@@ -245,3 +245,24 @@ def test_hard_variant_goes_to_its_own_folders_and_needs_a_sim_that_records_it(
         assert "--variant hard: this sim's `irdp-sim record` takes no --variant" in capsys.readouterr().err
     assert main(["--variant", "medium", "--stages", "tables"]) == 2
     assert "--variant: expected one of nominal, hard, got 'medium'" in capsys.readouterr().err
+
+
+def test_a_latency_run_has_its_own_cells_and_tables(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """--latency-ms 100: cells from WORK/eval_lat100, tables to results/latency_100 (the 0 ms tables
+    untouched), and an evaluation made without latency is not taken for one with it."""
+    from pipelines.reproduce import ReproduceConfig, _same_conditions
+
+    monkeypatch.chdir(tmp_path)
+    for folder, n in (("eval", 15), ("eval_lat100", 9)):
+        path = tmp_path / "runs" / "reproduce" / folder / "box_flip" / "implicitrdp" / "results.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps({"n_success": n, "n_trials": 20}))
+    assert main(["--latency-ms", "100", "--stages", "tables"]) == 0
+    tables = (tmp_path / "results" / "latency_100" / "tables.md").read_text()
+    assert "| ImplicitRDP (Ours) | 9/20 | — | — |" in tables and "`--latency-ms 100`" in tables
+    assert not (tmp_path / "results" / "tables.md").exists()
+    plain = {"config": {"variant": "nominal", "disturb": False, "latency_ms": "0"}}
+    assert _same_conditions(plain, ReproduceConfig()) and _same_conditions({}, ReproduceConfig())
+    assert not _same_conditions(plain, ReproduceConfig(latency_ms="100"))
+    assert not _same_conditions(plain, ReproduceConfig(variant="hard"))
+    assert _same_conditions({"config": {"latency_ms": "100,0"}}, ReproduceConfig(latency_ms="100"))
