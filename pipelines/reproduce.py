@@ -67,7 +67,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from irdp_data.errors import ConfigError, StageError
 from pipelines.reproduce_report import merge_previous, plot_attention_comparison, write_outputs
@@ -276,11 +276,11 @@ def _train(task: str, method: str, sched: Schedule, work: Path, data: Path, pres
     return run / "last"
 
 
-def _latency_slug(latency_ms: str) -> str:
+def _latency_slug(latency_ms: str | float) -> str:
     """'' for no latency, else e.g. 'lat100' or 'lat100_10' (a folder name)."""
     from pipelines.evaluation.latency import parse_latency
 
-    lat = parse_latency(latency_ms)
+    lat = parse_latency(str(latency_ms))
     if lat is not None and lat.zero:
         return ""
     return "lat" + ("measured" if lat is None else f"{lat.slow_ms:g}" + (f"_{lat.fast_ms:g}" if lat.fast_ms else ""))
@@ -362,10 +362,10 @@ class ReproduceConfig:
     trials: int | None = None  # evaluation trials per method (none: the schedule's)
     stages: str = ",".join(STAGES)  # comma-separated stages to run
     jobs: int = 1  # parallel recording processes
-    variant: str = "nominal"  # the sim's task variant: nominal or hard (docs/sim.md)
+    variant: Literal["nominal", "hard"] = "nominal"  # the sim's task variant: nominal or hard (docs/sim.md)
     disturb: bool = False  # evaluate with the per-seed external push (the training demonstrations have none)
-    latency_ms: str = field(
-        default="0", metadata={"metavar": "SLOW[,FAST]|measured"}
+    latency_ms: str | float = field(
+        default="0", metadata={"metavar": "SLOW[,FAST]|measured", "parse": str}
     )  # evaluate with this compute time spent in simulated time (irdp-eval --latency-ms)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from irdp_data.errors import ConfigError
 from irdp_model.inference_config import InferenceConfig
@@ -30,10 +31,12 @@ class EvalConfig:
     trials: int = 20  # number of trials, seeds seed_base .. seed_base + trials - 1 (the paper runs 20)
     seed_base: int = DEFAULT_SEED_BASE  # first trial seed (must not be a recorded seed; irdp-sim record uses 0, 1, ...)
     method: str = ""  # label in the tables ('': the checkpoint's variant)
-    variant: str = "nominal"  # the task variant: nominal or hard (physical variation the camera cannot see)
+    variant: Literal["nominal", "hard"] = (
+        "nominal"  # the task variant: nominal or hard (physical variation the camera cannot see)
+    )
     disturb: bool = False  # an external push on the object or the tool at a random time per seed, logged per trial
-    latency_ms: str = field(
-        default="0", metadata={"metavar": "SLOW[,FAST]|measured"}
+    latency_ms: str | float = field(
+        default="0", metadata={"metavar": "SLOW[,FAST]|measured", "parse": str}
     )  # compute times in ms the world moves on during: slow-loop refresh, fast step ('measured': this machine's)
     inference: InferenceConfig = field(
         default_factory=InferenceConfig
@@ -69,7 +72,7 @@ class EvalConfig:
             raise ConfigError(f"--variant: expected one of {', '.join(VARIANTS)}, got {self.variant!r}")
         if not self.server_timeout_s > 0:
             raise ConfigError(f"--server-timeout-s: expected > 0, got {self.server_timeout_s}")
-        parse_latency(self.latency_ms)
+        parse_latency(str(self.latency_ms))
 
     @property
     def seeds(self) -> list[int]:

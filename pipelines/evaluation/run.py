@@ -194,7 +194,7 @@ def evaluate(
     setup = _setup(checkpoint, cfg, data, facts)
     env = make_task_env(cfg, setup["camera"])
     try:
-        latency = parse_latency(cfg.latency_ms)
+        latency = parse_latency(str(cfg.latency_ms))
         setup["measured"] = latency is None
         if latency is None:
             latency = measure_latency(env, runner, setup["adapter"], cfg.seeds[0], cfg.inference.exec_horizon)

@@ -243,8 +243,10 @@ def test_hard_variant_goes_to_its_own_folders_and_needs_a_sim_that_records_it(
     else:
         assert main(argv) == 2
         assert "--variant hard: this sim's `irdp-sim record` takes no --variant" in capsys.readouterr().err
-    assert main(["--variant", "medium", "--stages", "tables"]) == 2
-    assert "--variant: expected one of nominal, hard, got 'medium'" in capsys.readouterr().err
+    assert main(["--set", "variant=medium", "--stages", "tables"]) == 2
+    assert "variant: expected one of ['nominal', 'hard'], got 'medium'" in capsys.readouterr().err
+    assert main(["--latency-ms", "fast", "--stages", "tables"]) == 2
+    assert "--latency-ms: expected SLOW[,FAST] milliseconds" in capsys.readouterr().err
 
 
 def test_a_latency_run_has_its_own_cells_and_tables(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
