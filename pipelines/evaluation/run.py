@@ -201,6 +201,8 @@ def evaluate(
             log.info("measured compute latency: slow %.1f ms, fast %.1f ms", latency.slow_ms, latency.fast_ms)
         setup["latency"], setup["torch_threads"] = latency, torch.get_num_threads()
         out.mkdir(parents=True, exist_ok=True)
+        for name in ("results.json", "results.md"):  # an earlier run's summary must not pass for this run's
+            (out / name).unlink(missing_ok=True)
         if cfg.plots:
             (out / "wrench").mkdir(exist_ok=True)
         trials, attended = _run_trials(env, runner, cfg, setup, facts, out, progress)

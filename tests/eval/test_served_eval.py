@@ -30,6 +30,8 @@ def test_a_server_killed_mid_run_leaves_the_served_trials(tmp_path: Path, tiny_c
 
     proc, endpoint = _start_server(tiny_checkpoint)
     out = tmp_path / "served"
+    out.mkdir()
+    (out / "results.json").write_text("{}")  # an earlier run's summary in the same folder
     killed_at: list[float] = []
 
     def kill_after_two_trials() -> None:
@@ -60,4 +62,4 @@ def test_a_server_killed_mid_run_leaves_the_served_trials(tmp_path: Path, tiny_c
     assert re.search(r"no reply to '(act|reset)' within 2 s", err)  # killed between two requests or during one
     assert f"{n} finished trial(s) in {out / 'trials.jsonl'}" in err
     assert noticed - killed_at[0] < 2.0 + 1.5  # the configured timeout, not a fixed 30 s
-    assert not (out / "results.json").exists()  # the summary of a run that did not finish is not written
+    assert not (out / "results.json").exists()  # no summary: neither this unfinished run's nor the earlier one's
