@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {', '.join(str(p) for p in paths)}")
         return 0
 
-    from irdp_data.cli import guarded
+    from irdp_data.cli_runner import guarded
 
     return guarded(body)
 

@@ -477,7 +477,7 @@ def _meta(args: ReproduceConfig, sched: Schedule, argv: list[str] | None, t0: fl
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: no spinning threads on a shared CPU
-    from irdp_data.cli import guarded
+    from irdp_data.cli_runner import guarded
 
     parsed = build_parser().parse_args(argv)
     t0 = time.perf_counter()

@@ -7,7 +7,7 @@ import logging
 import os
 from pathlib import Path
 
-from irdp_data.cli import guarded
+from irdp_data.cli_runner import guarded
 from irdp_data.errors import ConfigError
 from irdp_model.inference_config import InferenceConfig
 from pipelines.evaluation.config import EvalConfig

@@ -1,4 +1,4 @@
-"""Issue #13's reproductions on the ingest: damaged and partial recordings, absurd values, an
+"""Reproductions of hostile input to the ingest: damaged and partial recordings, absurd values, an
 outlier stamp, file-system surprises, leftovers of interrupted batches, sources edited in place."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 from dataset_snapshot import snapshot
 from recording_factory import T0_NS, write_recording
 
-from irdp_data.cli import run_cli
+from irdp_data.cli_runner import run_cli
 from irdp_data.errors import PartialRecordingError
 from irdp_data.ingest.feed import MAX_FORCE_N, MAX_POSITION_M
 from irdp_data.readers import open_recording

@@ -1,4 +1,4 @@
-"""The ingest's speed measures (issue #17 part 3) keep its results.
+"""The ingest's speed measures keep its results.
 
 - MCAP chunks read and inflated ahead on a side thread: the same batches, at most a bounded
   number of chunks ahead, the thread gone when the caller stops, a damaged chunk reported after
@@ -132,7 +132,7 @@ def test_ingest_imports_only_its_own_subcommand(tmp_path: Path) -> None:
     )
     assert out.stdout.split("\n")[0] == "2 []"  # the one-line error, and none of the other commands loaded
     listing = subprocess.run(
-        [sys.executable, "-m", "irdp_data.cli", "--help"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "pipelines.data_cli", "--help"], capture_output=True, text=True, check=True
     ).stdout
     assert all(name in listing for name in ("inspect", "ingest", "merge", "viz", "import-lerobot"))
 
