@@ -1,4 +1,4 @@
-"""irdp-eval and irdp-serve take their settings from their dataclasses: --help without torch, one
+"""irdp-eval, irdp-serve and irdp-probe take their settings from their dataclasses: --help without torch, one
 default per setting (InferenceConfig's, shared by both), --config FILE -> --set -> flags."""
 
 from __future__ import annotations
@@ -54,6 +54,9 @@ def test_inference_config_and_the_tools_help_load_no_torch() -> None:
             and "--fast-path {none,int8,fp16,int4}" in text
         )
         assert "--config FILE" in text and "--set KEY=VALUE" in text
+    found = _run("from pipelines.probe import main; main(['--help'])")
+    assert [m for m in found["loaded"] if m.split(".")[0] == "torch"] == []
+    assert "--delta-n DELTA_N newtons added along the contact normal" in " ".join(found["help"].split())
     found = _run("from irdp_model.train import main; main(['--help'])")
     assert [m for m in found["loaded"] if m.split(".")[0] == "torch"] == []
     assert "--max-steps MAX_STEPS optimiser steps in the whole run (default: the preset's)" in " ".join(
