@@ -26,6 +26,11 @@ def _stats_mm(values: np.ndarray | None) -> dict[str, float] | None:
     }
 
 
+def _finite(value: float) -> float | None:
+    """None for a slope that does not exist (JSON has no NaN)."""
+    return float(value) if np.isfinite(value) else None
+
+
 def _share(values: np.ndarray | None) -> float | None:
     return float(np.mean(values)) if values is not None and len(values) else None
 
@@ -40,7 +45,7 @@ def summarize(pooled: dict[str, np.ndarray | None], meta: dict[str, Any]) -> dic
         "contact_steps": int(len(force)),
         "force_response_mm_per_n": _stats_mm(pooled["response_m_per_n"]),
         "compliance_mm_per_n": _stats_mm(pooled["compliance_m_per_n"]),
-        "teacher_response_mm_per_n": MM * teacher_response(force, teacher_next),
+        "teacher_response_mm_per_n": _finite(MM * teacher_response(force, teacher_next)),
         "zeroed_wrench_shift_along_n_mm": _stats_mm(pooled["zeroed_along_n_m"]),
         "zeroed_wrench_shift_norm_mm": _stats_mm(pooled["zeroed_norm_m"]),
         "attention_force_share": {
@@ -55,8 +60,8 @@ def summarize(pooled: dict[str, np.ndarray | None], meta: dict[str, Any]) -> dic
     }
 
 
-def _fmt(stats: dict[str, float] | None, key: str = "mean") -> str:
-    return "n/a" if stats is None else f"{stats[key]:+.3f}"
+def _fmt(stats: dict[str, float | None] | None, key: str = "mean") -> str:
+    return "n/a" if stats is None or stats[key] is None else f"{stats[key]:+.3f}"
 
 
 def table(r: dict[str, Any]) -> str:
@@ -74,7 +79,7 @@ def table(r: dict[str, Any]) -> str:
             f"{_fmt(resp)} (median {_fmt(resp, 'median')}, p10 {_fmt(resp, 'p10')}, p90 {_fmt(resp, 'p90')}, {resp['n'] if resp else 0} windows)",
         ),
         ("dataset compliance 1/k_adp [mm/N]", f"{_fmt(comp)} (median {_fmt(comp, 'median')})"),
-        ("teacher: next displacement along n vs |F| [mm/N]", f"{r['teacher_response_mm_per_n']:+.3f}"),
+        ("teacher: next displacement along n vs |F| [mm/N]", _fmt({"mean": r["teacher_response_mm_per_n"]})),
         ("wrench zeroed: next target shift along n [mm]", _fmt(r["zeroed_wrench_shift_along_n_mm"])),
         ("wrench zeroed: next target shift, length [mm]", _fmt(r["zeroed_wrench_shift_norm_mm"])),
         ("first-layer attention on force tokens at contact", share),
@@ -100,12 +105,13 @@ def _plot(r: dict[str, Any], path: Path) -> Path:
         ax1.hist(w["response_mm_per_n"], bins=30, color="tab:blue", alpha=0.7, label="policy (per window)")
     if r["compliance_mm_per_n"]:
         ax1.axvline(r["compliance_mm_per_n"]["mean"], color="tab:green", ls="--", label="compliance 1/k_adp (mean)")
-    ax1.axvline(r["teacher_response_mm_per_n"], color="tab:red", ls=":", label="teacher slope")
+    if r["teacher_response_mm_per_n"] is not None:
+        ax1.axvline(r["teacher_response_mm_per_n"], color="tab:red", ls=":", label="teacher slope")
     ax1.set_xlabel("next target along n per N [mm/N] (+: backing off)")
     ax1.set_ylabel("windows")
     ax1.legend(fontsize=7)
     ax2.scatter(w["force_n"], w["teacher_next_mm"], s=4, color="0.4", label="teacher next displacement")
-    if np.isfinite(r["teacher_response_mm_per_n"]) and w["force_n"]:
+    if r["teacher_response_mm_per_n"] is not None and w["force_n"]:
         f = np.array([min(w["force_n"]), max(w["force_n"])])
         b = float(np.mean(w["teacher_next_mm"]) - r["teacher_response_mm_per_n"] * np.mean(w["force_n"]))
         ax2.plot(f, b + r["teacher_response_mm_per_n"] * f, color="tab:red", ls=":", label="least-squares slope")
