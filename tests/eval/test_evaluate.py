@@ -15,10 +15,10 @@ from irdp_data.store import open_dataset
 from pipelines.evaluate import (
     EvalConfig,
     ObservationAdapter,
-    _checkpoint_scaled_decode,
-    _policy_facts,
+    checkpoint_scaled_decode,
     evaluate,
     main,
+    policy_facts,
 )
 from pipelines.sim.env import make_env
 from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
@@ -90,7 +90,7 @@ def test_eval_loop_runs_a_checkpoint_and_writes_its_results(tmp_path: Path, tiny
     assert [t["max_force_n"] for t in again["trials"]] == [t["max_force_n"] for t in res["trials"]]
     # plots change no scored trial: those run on the incremental runner either way; the attention
     # figure's data comes from a second runner, recording, on the first seed
-    runner, facts = _policy_facts(tiny_checkpoint, cfg, None, "cpu")
+    runner, facts = policy_facts(tiny_checkpoint, cfg, None, "cpu")
     assert runner._incremental and not runner._attn and facts["attention_runner"]._attn
     assert len(res["attention_first_trial"]["force"]) == 8 and again["attention_first_trial"]["force"] == []
 
@@ -165,7 +165,29 @@ def test_without_data_the_jpeg_decoding_follows_the_checkpoints_dataset(tmp_path
         if stored is not None:
             meta["ingest_config"] = stored
         (ckpt / "config.json").write_text(json.dumps(meta))
-        found.append(_checkpoint_scaled_decode(ckpt))
+        found.append(checkpoint_scaled_decode(ckpt))
     # off, on, a dataset from before the key (off), a checkpoint from before irdp-train stored
     # the configuration (what an ingest does now: on); a served policy: on
-    assert found == [False, True, False, True] and _checkpoint_scaled_decode(None) is True
+    assert found == [False, True, False, True] and checkpoint_scaled_decode(None) is True
+
+
+def test_variant_and_disturbances_reach_the_env_or_are_refused(tmp_path: Path, tiny_checkpoint: Path) -> None:
+    """--variant hard / --disturb go to make_env when it takes them; a sim without them refuses, never ignores."""
+    import inspect
+
+    from irdp_data.errors import ConfigError
+    from pipelines.evaluation.run import make_task_env
+
+    accepts = inspect.signature(make_env).parameters
+    for cfg, name in ((EvalConfig(variant="hard"), "variant"), (EvalConfig(disturb=True), "disturb")):
+        if name in accepts:
+            env = make_task_env(cfg, (32, 32))
+            env.close()
+        else:
+            with pytest.raises(ConfigError, match=f"--{name}: this sim's make_env takes no {name}"):
+                make_task_env(cfg, (32, 32))
+    env = make_task_env(EvalConfig(task="switch_toggle", max_seconds=2.0), (32, 32))  # nominal: today's env
+    assert env.task.max_duration_s == 2.0
+    env.close()
+    with pytest.raises(ConfigError, match="--variant: expected one of nominal, hard, got 'x'"):
+        EvalConfig(variant="x")
