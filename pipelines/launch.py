@@ -8,7 +8,7 @@ import importlib
 
 from irdp_data.cli_runner import guarded
 
-__all__ = ["train", "serve", "sim", "evaluate"]
+__all__ = ["train", "serve", "sim", "evaluate", "probe"]
 
 
 def _launch(module: str) -> int:
@@ -29,3 +29,7 @@ def sim() -> int:
 
 def evaluate() -> int:
     return _launch("pipelines.evaluate")
+
+
+def probe() -> int:
+    return _launch("pipelines.probe")
