@@ -34,6 +34,7 @@ SUBCOMMANDS = {
     "merge": "irdp_data.ops_cli.merge",
     "remove": "irdp_data.ops_cli.remove",
     "recompute": "irdp_data.ops_cli.recompute",
+    "calibrate-ft": "irdp_data.calibrate_cli",
 }
 
 

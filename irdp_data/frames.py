@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["wrench_tcp_to_world", "wrench_world_to_tcp", "compose_poses", "rotation_matrices"]
+__all__ = ["wrench_tcp_to_world", "wrench_world_to_tcp", "compose_poses", "invert_pose", "rotation_matrices"]
 
 
 def rotation_matrices(quat_xyzw: np.ndarray, inverse: bool = False) -> np.ndarray:
@@ -65,3 +65,11 @@ def compose_poses(
     pos = np.asarray(pos_ab_m, dtype=np.float64) + rot_ab.apply(np.asarray(pos_bc_m, dtype=np.float64))
     quat = (rot_ab * Rotation.from_quat(np.asarray(quat_bc_xyzw, dtype=np.float64))).as_quat()
     return pos, quat
+
+
+def invert_pose(pos_ab_m: np.ndarray, quat_ab_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """T_ba from T_ab (one pose, or (N,) poses)."""
+    from scipy.spatial.transform import Rotation
+
+    inv = Rotation.from_quat(np.asarray(quat_ab_xyzw, dtype=np.float64)).inv()
+    return -inv.apply(np.asarray(pos_ab_m, dtype=np.float64)), inv.as_quat()

@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 from irdp_data.compliance import StiffnessParams
 from irdp_data.errors import ConfigError
+from irdp_data.ft_calibration import FtCalibration, mount_from_offset
 
 __all__ = ["IngestConfig", "DATA_FIELDS", "parse_image_size", "stored_scaled_decode", "with_scaled_decode"]
 
@@ -44,6 +45,16 @@ class IngestConfig:
     )
     wrench_frame: Literal["tcp", "world"] | None = (
         None  # frame the sensor reports in; None: tcp (world for FrankaState)
+    )
+    # The wrist sensor (docs/sensor.md): corrected in its own frame, then moved to the TCP, before
+    # the world rotation and ACP. None of them: the reading is taken as the contact wrench at the TCP.
+    ft_calibration: FtCalibration | None = None  # bias, tool mass and centre of mass (irdp-data calibrate-ft)
+    wrench_bias: Literal["auto"] | None = None  # auto: the bias is the mean reading over the still start
+    sensor_offset: tuple[float, ...] | None = (
+        None  # the TCP in the sensor frame: x,y,z [m] (,qx,qy,qz,qw); None: from TF
+    )
+    tcp_frame: str | None = (
+        None  # the TCP's TF frame, to find the sensor -> TCP transform; None: the pose's child frame
     )
     wrench_mean_s: float = 0.0  # causal mean window over the wrench before sampling; 0: plain interpolation
     stiffness: StiffnessParams = field(default_factory=StiffnessParams)  # adaptive stiffness (paper defaults)
@@ -92,6 +103,8 @@ class IngestConfig:
             raise ConfigError(
                 f"trim_speed_m_s, trim_force_n: expected >= 0, got {self.trim_speed_m_s}, {self.trim_force_n}"
             )
+        if self.sensor_offset is not None:
+            mount_from_offset(self.sensor_offset)  # refuses a malformed offset here, once
         if self.no_camera and self.camera_topic:
             raise ConfigError(f"no_camera: expected no camera_topic with no_camera, got {self.camera_topic!r}")
 

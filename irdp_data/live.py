@@ -53,15 +53,23 @@ import numpy as np
 
 from irdp_data.config import load_config
 from irdp_data.errors import ConfigError, IrdpError, TimestampError
+from irdp_data.ft_calibration import Correction, Mount, mount_from_offset
 from irdp_data.ingest.decode import decode_frame
 from irdp_data.ingest.feed import Feeder
-from irdp_data.ingest.rows import contract_rows
+from irdp_data.ingest.rows import StartBias, contract_rows
 from irdp_data.ingest.streams import KINDS, StreamChoice
 from irdp_data.ingest.tf_chain import TfChain
 from irdp_data.ingest_config import IngestConfig, with_scaled_decode
 from irdp_data.sync import GridSync, StampRefusal
 
-__all__ = ["LiveObservations", "StreamLateError", "ingest_config_from", "stored_config", "CONTRACT_DTYPES"]
+__all__ = [
+    "LiveObservations",
+    "StreamLateError",
+    "ingest_config_from",
+    "stored_config",
+    "config_correction",
+    "CONTRACT_DTYPES",
+]
 
 # The stored dtypes of the dataset contract (irdp_data.store.CONTRACT, without importing zarr).
 CONTRACT_DTYPES = {
@@ -128,6 +136,13 @@ def stored_config(data: dict[str, Any], overrides: dict[str, Any] | None = None)
     return with_scaled_decode(load_config(IngestConfig, None, data), data)  # from before the key: off
 
 
+def config_correction(cfg: IngestConfig) -> Correction:
+    """The wrist sensor's correction an ingest configuration names (no TF lookup: on the robot
+    the mount is --sensor-offset, or the default identity)."""
+    mount = Mount() if cfg.sensor_offset is None else mount_from_offset(cfg.sensor_offset)
+    return Correction(cfg.ft_calibration, mount)
+
+
 class LiveObservations:
     """Feed raw messages as they arrive; ask for the 10 Hz rows of the dataset contract."""
 
@@ -141,15 +156,21 @@ class LiveObservations:
         tf_chain: TfChain | None = None,
         history: int = 64,
         source: str = "live",
+        correction: Correction | None = None,
     ) -> None:
-        """`wrench_frame`: the frame the sensor reports in ("tcp", or "world" for a base-frame
-        estimate such as FrankaState); `camera`: whether a camera stream is expected (default:
+        """`wrench_frame`: the frame the sensor reports in ("tcp": its own, or "world" for a
+        base-frame estimate); `camera`: whether a camera stream is expected (default:
         not cfg.no_camera); `topics`: names used in error messages; `tf_chain`: for a /tf pose
-        stream; `history`: completed rows kept for `row_at`."""
+        stream; `history`: completed rows kept for `row_at`; `correction`: the wrist sensor's
+        calibration and mount (default: cfg.ft_calibration at cfg.sensor_offset, as the ingest
+        applies them; with cfg.wrench_bias "auto" the first rows wait for the still start)."""
         if wrench_frame not in ("tcp", "world"):
             raise ConfigError(f"wrench_frame: expected tcp or world, got {wrench_frame!r}")
         self.cfg = with_scaled_decode(cfg, None)  # unless told: decoded as a new dataset would be
         self.wrench_frame = wrench_frame
+        self.correction = correction if correction is not None else config_correction(cfg)
+        if wrench_frame != "tcp" and (self.correction.active or cfg.wrench_bias):
+            raise ConfigError("a wrist sensor's correction needs wrench_frame tcp (the sensor's own frame)")
         self.camera = (not cfg.no_camera) if camera is None else bool(camera)
         kinds = [k for k in KINDS if k != "camera" or self.camera]
         self.topics = {k: (topics or {}).get(k, f"<{k}>") for k in kinds}
@@ -183,6 +204,7 @@ class LiveObservations:
         tf = None if tf is None else TfChain(tf.child, tf.root, tf.static_topic)
         choice = StreamChoice(topics=dict(self.topics), msgtypes={})
         self.feeder = Feeder(choice, cfg, self.source, self.sync, tf)
+        self.start_bias = StartBias(cfg, self.correction) if cfg.wrench_bias == "auto" else None
         self._images: dict[int, np.ndarray] = {}
         # rows not yet taken by pop_rows: bounded like the history, so a loop that never pops
         # (it uses latest / row_at) does not grow; `rows_unpopped_dropped` counts what fell out
@@ -255,7 +277,7 @@ class LiveObservations:
             raise TimestampError(
                 err.reason, file=self.source, topic=self.topics.get(err.kind or ""), t_ns=err.t_ns
             ) from None
-        self._drain()
+        self._drain(final=True)
 
     # -- rows ----------------------------------------------------------------------------------
     @_locked
@@ -351,26 +373,34 @@ class LiveObservations:
         except StampRefusal as err:
             raise TimestampError(err.reason, file=self.source, topic=self.topics[kind], t_ns=err.t_ns) from None
 
-    def _drain(self) -> None:
+    def _drain(self, final: bool = False) -> None:
         while (batch := self.sync.pop_ready()) is not None:
-            rows = contract_rows(batch, self.cfg, self.wrench_frame)
-            if self.camera:
-                topic = self.topics["camera"]
-                for fid, handle in batch.new_frames.items():
-                    self._images[fid] = decode_frame(
-                        handle, self.cfg.image_size, self.source, topic, self.cfg.jpeg_scaled_decode
-                    )
-                ids = batch.frame_ids
-                rows["camera0_rgb"] = np.stack([self._images[int(i)] for i in ids])
-                for fid in [f for f in self._images if f < int(ids[-1])]:
-                    del self._images[fid]
-            typed = {k: np.asarray(v, CONTRACT_DTYPES[k]) for k, v in rows.items()}
-            self.rows_unpopped_dropped += max(0, len(self._pending) + 1 - self._history_len)
-            self._pending.append(typed)
-            for r in range(len(batch)):
-                one = {k: v[r : r + 1] for k, v in typed.items()}
-                one["_t_ns"] = batch.t_ns[r : r + 1]
-                self._history.append(one)
+            for ready in self.start_bias.push(batch) if self.start_bias else [batch]:
+                self._emit(ready)
+        if final and self.start_bias:
+            for ready in self.start_bias.finish():
+                self._emit(ready)
+
+    def _emit(self, batch: Any) -> None:
+        correction = self.start_bias.correction if self.start_bias else self.correction
+        rows = contract_rows(batch, self.cfg, self.wrench_frame, correction)
+        if self.camera:
+            topic = self.topics["camera"]
+            for fid, handle in batch.new_frames.items():
+                self._images[fid] = decode_frame(
+                    handle, self.cfg.image_size, self.source, topic, self.cfg.jpeg_scaled_decode
+                )
+            ids = batch.frame_ids
+            rows["camera0_rgb"] = np.stack([self._images[int(i)] for i in ids])
+            for fid in [f for f in self._images if f < int(ids[-1])]:
+                del self._images[fid]
+        typed = {k: np.asarray(v, CONTRACT_DTYPES[k]) for k, v in rows.items()}
+        self.rows_unpopped_dropped += max(0, len(self._pending) + 1 - self._history_len)
+        self._pending.append(typed)
+        for r in range(len(batch)):
+            one = {k: v[r : r + 1] for k, v in typed.items()}
+            one["_t_ns"] = batch.t_ns[r : r + 1]
+            self._history.append(one)
 
 
 def _one(row: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -49,11 +49,10 @@ def stream_kinds(msgtype: str) -> tuple[StreamKind, ...]:
 
 
 def wrench_frame_is_base(msgtype: str) -> bool:
-    """True where the wrench is expressed in the robot base frame rather than the sensor/TCP frame.
-
-    FrankaState's O_F_ext_hat_K is the estimated external wrench in the base frame ("O").
-    """
-    return msgtype == FRANKA_STATE
+    """True where a message type's wrench is expressed in the robot base frame rather than the
+    sensor/TCP frame. None of the supported types is: FrankaState is read from K_F_ext_hat_K,
+    the estimate at the stiffness frame K and in its axes (`--wrench-frame world` for others)."""
+    return False
 
 
 def has_header(msg: Any) -> bool:
@@ -71,10 +70,12 @@ def frame_id(msg: Any) -> str:
 
 
 def wrench6(msg: Any) -> np.ndarray:
-    """(6,) float64 Fx,Fy,Fz [N], Tx,Ty,Tz [N m] from a WrenchStamped (or a FrankaState's O_F_ext_hat_K)."""
+    """(6,) float64 Fx,Fy,Fz [N], Tx,Ty,Tz [N m] from a WrenchStamped, or a FrankaState's
+    K_F_ext_hat_K: at and in the stiffness frame K (its O_F_ext_hat_K has the torque about the
+    base origin, tau_O = R tau_K + p x F, which is no use at the TCP)."""
     w = getattr(msg, "wrench", None)
     if w is None:
-        return np.asarray(msg.O_F_ext_hat_K, dtype=np.float64).reshape(6)
+        return np.asarray(msg.K_F_ext_hat_K, dtype=np.float64).reshape(6)
     f, t = w.force, w.torque
     return np.array((f.x, f.y, f.z, t.x, t.y, t.z), dtype=np.float64)
 

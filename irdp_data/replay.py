@@ -70,10 +70,11 @@ def _resolve(args: argparse.Namespace) -> Any:
     return IngestConfig()
 
 
-def replay_recording(path: str | Path, cfg: Any, progress: Any = None) -> dict[str, np.ndarray]:
-    """The rows LiveObservations completes for `path`'s messages fed in log order (numpy arrays)."""
+def replay_recording(path: str | Path, cfg: Any, progress: Any = None, correction: Any = None) -> dict[str, np.ndarray]:
+    """The rows LiveObservations completes for `path`'s messages fed in log order (numpy arrays);
+    the wrench corrected as the ingest would (`correction`: another, e.g. none for calibrating)."""
     from irdp_data.ingest.streams import select_streams
-    from irdp_data.ingest.tf_chain import TfChain
+    from irdp_data.ingest.tf_chain import TfChain, recording_correction
     from irdp_data.live import LiveObservations
     from irdp_data.messages import wrench_frame_is_base
     from irdp_data.readers import open_recording
@@ -87,6 +88,8 @@ def replay_recording(path: str | Path, cfg: Any, progress: Any = None) -> dict[s
         choice = select_streams(rec, cfg)
         wrench_frame = cfg.wrench_frame or ("world" if wrench_frame_is_base(choice.msgtypes["wrench"]) else "tcp")
         tf = TfChain.for_recording(rec, choice, cfg)
+        if correction is None:
+            correction = recording_correction(rec, choice, cfg, wrench_frame)[0]
         live = LiveObservations(
             cfg,
             wrench_frame=wrench_frame,
@@ -94,6 +97,7 @@ def replay_recording(path: str | Path, cfg: Any, progress: Any = None) -> dict[s
             topics=dict(choice.topics),
             tf_chain=tf,
             source=str(path),
+            correction=correction,
         )
         kinds_of: dict[str, list[str]] = {}
         for kind, topic in choice.topics.items():

@@ -16,7 +16,7 @@ import numpy as np
 
 from irdp_data.compliance import StiffnessParams, adaptive_stiffness
 
-__all__ = ["RestForce", "still_mask", "still_runs", "force_at_rest"]
+__all__ = ["RestForce", "still_mask", "still_runs", "force_at_rest", "rest_warning"]
 
 MAX_SPEED_M_S = 0.005
 MAX_ANG_SPEED_RAD_S = 0.05
@@ -128,3 +128,15 @@ def force_at_rest(
     f_rest = float(np.median(np.linalg.norm(f[f_mask], axis=1)))
     k = float(adaptive_stiffness(np.array([f_rest, 0.0, 0.0]), params))
     return RestForce(f_rest, rest_s, len(runs), f_rest / k, params.f_min_n)
+
+
+def rest_warning(rest: RestForce) -> str | None:
+    """The one-line warning for a force at rest above f_min, else None (docs/sensor.md)."""
+    if not rest.exceeds_f_min:
+        return None
+    return (
+        f"force at rest {rest.force_n:.2f} N (median over {rest.rest_s:.1f} s standing still) exceeds "
+        f"f_min {rest.f_min_n:g} N: unless the tool was pressing on something, that is sensor bias or tool "
+        f"weight, and ACP puts the virtual target {rest.vt_error_m * 1e3:.1f} mm off in free space "
+        "(irdp-data calibrate-ft, or ingest --wrench-bias auto)"
+    )

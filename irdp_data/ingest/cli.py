@@ -15,7 +15,8 @@ Synchronization uses header stamps only: a grid at --rate from the first instant
 have data to the last; pose linear + slerp, wrench linear (or a causal mean, --wrench-mean),
 camera the newest frame at or before the grid time. The wrench is rotated into the world frame
 with the TCP orientation at the same instant, then the adaptive stiffness and virtual target are
-computed (paper Sec. III-C). Frames of another size than the dataset's are resized to it (said
+computed (paper Sec. III-C). A wrist sensor's reading is corrected first (--ft-calibration,
+--wrench-bias auto) and moved to the TCP (--sensor-offset, or TF; docs/sensor.md). Frames of another size than the dataset's are resized to it (said
 once per recording). Each episode is committed whole or not at all; a source already in
 the dataset (same sha256) is skipped. Every option can live in a YAML/TOML --config file; flags
 override it; the resolved configuration is stored in the dataset.
@@ -32,13 +33,13 @@ import time
 from collections.abc import Iterator
 
 from irdp_data.config import add_config_options, deep_merge, load_config, read_config_file, set_overrides
-from irdp_data.errors import MissingStreamError
+from irdp_data.errors import ConfigError, MissingStreamError
 from irdp_data.ingest.batch import ingest_files
 from irdp_data.ingest.inputs import expand_inputs
 from irdp_data.ingest_config import IngestConfig, parse_image_size
 from irdp_data.labels import parse_success
 
-__all__ = ["HELP", "add_arguments", "resolve_config", "run"]
+__all__ = ["HELP", "add_arguments", "add_sensor_flags", "parse_floats", "resolve_config", "run"]
 
 HELP = "recordings (.mcap, ROS 2 bag dirs, ROS 1 .bag) -> synchronized Zarr dataset, one episode each"
 
@@ -56,6 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_options(p, "IngestConfig's fields, stiffness in a section `stiffness:`")
     _add_streams_and_sync(p)
     _add_values(p)
+    add_sensor_flags(p)
     _add_labels_and_segments(p)
     _add_batch(p)
 
@@ -130,7 +132,7 @@ def _add_values(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--wrench-frame",
         choices=("tcp", "world"),
-        help="frame the sensor reports in (default: tcp, world for FrankaState)",
+        help="frame the sensor reports in (default: tcp, the sensor's own frame; FrankaState: K_F_ext_hat_K)",
     )
     g.add_argument(
         "--keep-raw-wrench",
@@ -146,6 +148,37 @@ def _add_values(p: argparse.ArgumentParser) -> None:
     g.add_argument("--k-min", dest="k_min_n_per_m", type=float, help="lowest stiffness [N/m] (200)")
     g.add_argument("--k-max", dest="k_max_n_per_m", type=float, help="highest stiffness [N/m] (10000)")
     g.add_argument("--k-high", dest="k_high_n_per_m", type=float, help="stiffness across the force [N/m] (10000)")
+
+
+def add_sensor_flags(p: argparse.ArgumentParser, calibration: bool = True) -> None:
+    """The wrist sensor's correction (docs/sensor.md); `calibrate-ft` takes the mount flags alone."""
+    g = p.add_argument_group("wrist sensor (docs/sensor.md): corrected before the world rotation and ACP")
+    if calibration:
+        g.add_argument(
+            "--ft-calibration",
+            metavar="FT.yaml",
+            help="subtract this sensor bias and tool weight (irdp-data calibrate-ft writes it)",
+        )
+        g.add_argument(
+            "--wrench-bias",
+            choices=("auto",),
+            help="auto: the mean reading over the first still stretch (in the first 5 s) is the bias "
+            "(the robot held still, touching nothing, before the demonstration)",
+        )
+    g.add_argument(
+        "--sensor-offset",
+        metavar="X,Y,Z[,QX,QY,QZ,QW]",
+        help="the TCP in the sensor frame [m] (default: from TF between the wrench's frame_id and --tcp-frame); "
+        "the torque is moved to the TCP",
+    )
+    g.add_argument("--tcp-frame", help="the TCP's TF frame (default: --pose-child-frame, a TransformStamped's child)")
+
+
+def parse_floats(text: str, flag: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{flag}: expected comma-separated numbers, got {text!r}") from None
 
 
 def _add_batch(p: argparse.ArgumentParser) -> None:
@@ -228,7 +261,7 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
     data = read_config_file(args.config) if args.config else {}
     data = deep_merge(data, set_overrides(getattr(args, "set", [])))
     fields = {f.name for f in dataclasses.fields(IngestConfig)}
-    for name in fields - {"stiffness", "image_size", "success", "tags"}:
+    for name in fields - {"stiffness", "image_size", "success", "tags", "ft_calibration", "sensor_offset"}:
         value = getattr(args, name, None)
         if value is not None:
             data[name] = value
@@ -240,6 +273,12 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
         data["image_size"] = parse_image_size(args.image_size)
     elif isinstance(data.get("image_size"), str):
         data["image_size"] = parse_image_size(data["image_size"])
+    if getattr(args, "ft_calibration", None):
+        from irdp_data.calibrate_cli import read_ft_file
+
+        data.update(read_ft_file(args.ft_calibration))  # its sensor_offset, unless the flag gives one
+    if getattr(args, "sensor_offset", None):
+        data["sensor_offset"] = parse_floats(args.sensor_offset, "--sensor-offset")
     stiffness = {k: getattr(args, k) for k in _STIFFNESS_FLAGS if getattr(args, k) is not None}
     if stiffness:
         data["stiffness"] = {**data.get("stiffness", {}), **stiffness}

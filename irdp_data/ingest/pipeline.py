@@ -21,10 +21,10 @@ from irdp_data.errors import DatasetError, MissingStreamError, TimestampError
 from irdp_data.ingest.decode import FrameDecoder
 from irdp_data.ingest.digest import hashing, source_size
 from irdp_data.ingest.feed import Feeder, Handler
-from irdp_data.ingest.report import IngestReport, announce_repairs, check_streams, sync_report
+from irdp_data.ingest.report import IngestReport, announce_repairs, check_streams, sync_report, wrench_report
 from irdp_data.ingest.rows import RowWriter
 from irdp_data.ingest.streams import StreamChoice, select_streams
-from irdp_data.ingest.tf_chain import TfChain
+from irdp_data.ingest.tf_chain import TfChain, recording_correction
 from irdp_data.ingest_config import DATA_FIELDS, IngestConfig, with_scaled_decode
 from irdp_data.sync import GridSync, StampRefusal
 
@@ -105,6 +105,9 @@ def _fill_episode(
     for line in rec.warnings[n_warned:]:  # losses found while reading (salvage only)
         notes.reader_warning(line)
     report = streams.check_and_report(cfg, notes)
+    for line in streams.mount_notes:
+        notes.warn(line)
+    ep.provenance["wrench"] = {"frame_id": streams.wrench_frame_id, **wrench_report(streams.rows, cfg, notes.warn)}
     streams.extras(writer, ep, cfg, notes, rec)
     sha256 = digest()[0]
     _warn_if_source_changed(writer, ep.provenance["source"], sha256, notes)
@@ -161,6 +164,8 @@ class _FileStreams:
     handlers: dict[Any, Handler]
     rows: RowWriter
     size_wh: tuple[int, int] | None  # the stored frame size (None: as recorded)
+    wrench_frame_id: str = ""  # as the wrench messages name it
+    mount_notes: tuple[str, ...] = ()  # what is unknown about the sensor -> TCP transform
 
     @classmethod
     def wire(
@@ -182,7 +187,9 @@ class _FileStreams:
         handlers = feeder.bind(readers)
         topic = choice.topics.get("camera", "")
         decoder = FrameDecoder(cfg.decode_threads, size_wh, file, topic, cfg.jpeg_scaled_decode) if camera else None
-        return cls(file, choice, sync, feeder, readers, handlers, RowWriter(sync, decoder, cfg, wrench_frame), size_wh)
+        correction, frames, mount_notes = recording_correction(rec, choice, cfg, wrench_frame)
+        rows = RowWriter(sync, decoder, cfg, wrench_frame, correction)
+        return cls(file, choice, sync, feeder, readers, handlers, rows, size_wh, frames.wrench, tuple(mount_notes))
 
     def feed(
         self, rec: Recording, ep: EpisodeWriter, bar: tqdm | _NoBar, window_ns: tuple[int, int] | None = None

@@ -9,11 +9,12 @@ from typing import TYPE_CHECKING, Any
 from irdp_data.errors import MissingStreamError
 
 if TYPE_CHECKING:  # light to import: the batch reports failures before the pipeline has loaded
+    from irdp_data.ingest.rows import RowWriter
     from irdp_data.ingest.streams import StreamChoice
     from irdp_data.ingest_config import IngestConfig
     from irdp_data.sync import GridSync, StampCleaner
 
-__all__ = ["IngestReport", "announce_repairs", "check_streams", "sync_report"]
+__all__ = ["IngestReport", "announce_repairs", "check_streams", "sync_report", "wrench_report"]
 
 
 @dataclass
@@ -78,3 +79,33 @@ def announce_repairs(warn: Callable[[str], None], topic: str, st: dict[str, Any]
         )
     if st["duplicates_dropped"]:
         warn(f"topic {topic}: {st['duplicates_dropped']} repeated header stamps dropped (first message kept)")
+
+
+def wrench_report(rows: RowWriter, cfg: IngestConfig, warn: Callable[[str], None]) -> dict[str, Any]:
+    """The wrench's correction and its force at rest before and after it, for the provenance;
+    a warning when the corrected force at rest exceeds f_min."""
+    from irdp_data.rest_force import force_at_rest, rest_warning
+
+    t, pos, quat, raw_f, f = rows.rest.arrays()
+    rest = force_at_rest(t, pos, quat, f, params=cfg.stiffness)
+    raw = force_at_rest(t, pos, quat, raw_f, params=cfg.stiffness)
+    text = rest_warning(rest)
+    if text is not None:
+        warn(text)
+    correction = rows.start_bias.correction if rows.start_bias else rows.correction
+    out: dict[str, Any] = {**(correction or rows.correction).as_dict()}
+    if rows.start_bias is not None:
+        out["bias_auto"] = rows.start_bias.report
+        if rows.start_bias.report.get("bias") is None:
+            warn(f"--wrench-bias auto: {rows.start_bias.report['why']}; no bias subtracted")
+    out["force_at_rest"] = {
+        "force_n": _finite(rest.force_n),
+        "rest_s": round(rest.rest_s, 3),
+        "vt_error_m": _finite(rest.vt_error_m),
+        "uncorrected_force_n": _finite(raw.force_n),
+    }
+    return out
+
+
+def _finite(x: float) -> float | None:
+    return None if x != x else round(float(x), 6)  # JSON has no NaN

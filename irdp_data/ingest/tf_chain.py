@@ -1,4 +1,5 @@
-"""The TCP pose from /tf: the chain of transforms from the world (root) frame down to the TCP."""
+"""TF in a recording: the TCP pose from /tf (the chain of transforms from the world (root) frame
+down to the TCP), and where the wrench sensor sits relative to the TCP."""
 
 from __future__ import annotations
 
@@ -7,12 +8,13 @@ from typing import Any
 
 import numpy as np
 
-from irdp_data.errors import MissingStreamError
+from irdp_data.errors import ConfigError, MissingStreamError
+from irdp_data.ft_calibration import Correction, Mount, mount_from_offset
 from irdp_data.ingest.streams import TF_MSGTYPE, StreamChoice
 from irdp_data.ingest_config import IngestConfig
 from irdp_data.readers.base import Recording
 
-__all__ = ["TfChain"]
+__all__ = ["TfChain", "SensorFrames", "sensor_mount", "recording_correction"]
 
 
 class TfChain:
@@ -84,3 +86,136 @@ def _tree_root(rec: Recording, tf_topics: list[str], child: str, topic: str) -> 
         seen.add(root)
         root = parents[root]
     return root
+
+
+# --------------------------------------------------------------------------------------------
+# The sensor -> TCP transform
+
+
+class SensorFrames:
+    """The wrench's frame and the TCP's, as the recording names them (empty when it does not)."""
+
+    def __init__(self, wrench_frame_id: str, tcp_frame: str) -> None:
+        self.wrench = wrench_frame_id.lstrip("/")
+        self.tcp = tcp_frame.lstrip("/")
+
+    @classmethod
+    def of(cls, rec: Recording, choice: StreamChoice, cfg: IngestConfig) -> tuple[SensorFrames, Any]:
+        """From the first wrench and pose messages; also the first wrench message (FrankaState's EE_T_K)."""
+        first = next(iter(rec.messages([choice.topics["wrench"]])), None)
+        msg = None if first is None else first.msg
+        header = getattr(msg, "header", None)
+        wrench_frame = str(getattr(header, "frame_id", "") or "")
+        tcp = cfg.tcp_frame or cfg.pose_child_frame or ""
+        if not tcp and choice.msgtypes.get("pose") == "geometry_msgs/msg/TransformStamped":
+            pose = next(iter(rec.messages([choice.topics["pose"]])), None)
+            tcp = "" if pose is None else str(pose.msg.child_frame_id)
+        return cls(wrench_frame, tcp), msg
+
+
+def sensor_mount(rec: Recording, choice: StreamChoice, cfg: IngestConfig) -> tuple[Mount, SensorFrames, list[str]]:
+    """The TCP pose in the sensor frame: --sensor-offset, else FrankaState's EE_T_K, else TF
+    between the wrench's frame_id and the TCP's frame; with a warning where none is known but
+    the frames differ (the torque then stays about the sensor's origin)."""
+    frames, first = SensorFrames.of(rec, choice, cfg)
+    if cfg.sensor_offset is not None:
+        return mount_from_offset(cfg.sensor_offset), frames, []
+    if first is not None and hasattr(first, "EE_T_K"):
+        return _franka_mount(np.asarray(first.EE_T_K, np.float64)), frames, []
+    if not frames.wrench or frames.wrench == frames.tcp or (not frames.tcp and _names_tcp(frames.wrench)):
+        return Mount(), frames, []
+    if frames.tcp:
+        found = _rigid_transform(rec, frames.wrench, frames.tcp)
+        if found is not None:
+            return (
+                Mount(tuple(found[0].tolist()), tuple(found[1].tolist()), f"tf {frames.wrench} -> {frames.tcp}"),
+                frames,
+                [],
+            )
+        why = f"no fixed TF path from it to the TCP's frame {frames.tcp!r}"
+    else:
+        why = "the pose stream names no TCP frame (give it with --tcp-frame)"
+    return (
+        Mount(),
+        frames,
+        [
+            f"the wrench is in frame {frames.wrench!r} and {why}: its torque is stored about that frame's origin, "
+            "not the TCP; give --sensor-offset X,Y,Z[,QX,QY,QZ,QW] (the TCP in the sensor frame) if they differ"
+        ],
+    )
+
+
+def _names_tcp(frame: str) -> bool:
+    """A frame named "tcp" (or "..._tcp") is taken to be the TCP where the pose names none."""
+    return frame.rsplit("/", 1)[-1].lower().endswith("tcp")
+
+
+def _franka_mount(ee_t_k: np.ndarray) -> Mount:
+    """K_F_ext_hat_K is at the stiffness frame K; the TCP is the end effector, EE_T_K^-1 in K."""
+    from scipy.spatial.transform import Rotation
+
+    from irdp_data.frames import invert_pose
+
+    m = ee_t_k.reshape(4, 4).T  # column major
+    if np.allclose(m, np.eye(4)):
+        return Mount()
+    pos, quat = invert_pose(m[:3, 3], Rotation.from_matrix(m[:3, :3]).as_quat())
+    return Mount(tuple(pos.tolist()), tuple(quat.tolist()), "EE_T_K")
+
+
+def _rigid_transform(rec: Recording, frame_a: str, frame_b: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """T_ab (frame b in frame a) from the TF topics, where every edge between them never changes."""
+    from irdp_data.frames import compose_poses, invert_pose
+
+    tf_topics = [t.name for t in rec.topics if t.msgtype == TF_MSGTYPE and t.count > 0]
+    if not tf_topics:
+        return None
+    edges: dict[str, tuple[str, np.ndarray, np.ndarray, bool]] = {}  # child -> (parent, pos, quat, fixed)
+    for raw in rec.messages(tf_topics):
+        for tr in raw.msg.transforms:
+            child, parent = str(tr.child_frame_id).lstrip("/"), str(tr.header.frame_id).lstrip("/")
+            p, q = tr.transform.translation, tr.transform.rotation
+            pos, quat = np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w])
+            old = edges.get(child)
+            fixed = old is None or (
+                old[0] == parent and old[3] and np.allclose(old[1], pos) and np.allclose(old[2], quat)
+            )
+            edges[child] = (parent, pos, quat, fixed)
+
+    def to_root(frame: str) -> list[str]:
+        chain, seen = [frame], {frame}
+        while chain[-1] in edges and edges[chain[-1]][0] not in seen:
+            chain.append(edges[chain[-1]][0])
+            seen.add(chain[-1])
+        return chain
+
+    up_a, up_b = to_root(frame_a), to_root(frame_b)
+    common = next((f for f in up_a if f in up_b), None)
+    if common is None:
+        return None
+    poses = []  # T_common_b, then T_common_a
+    for chain in (up_b, up_a):
+        pos, quat = np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])
+        for frame in chain[: chain.index(common)]:
+            parent, p, q, fixed = edges[frame]
+            if not fixed:
+                return None
+            pos, quat = compose_poses(p, q, pos, quat)
+        poses.append((pos, quat))
+    (p_cb, q_cb), (p_ca, q_ca) = poses
+    return compose_poses(*invert_pose(p_ca, q_ca), p_cb, q_cb)
+
+
+def recording_correction(
+    rec: Recording, choice: StreamChoice, cfg: IngestConfig, wrench_frame: str
+) -> tuple[Correction, SensorFrames, list[str]]:
+    """The sensor's correction for one recording (its calibration and where it sits), what the
+    ingest and a replay both apply; with the frames it found and what is unknown about them."""
+    file = str(rec.path)
+    mount, frames, notes = sensor_mount(rec, choice, cfg)
+    if wrench_frame != "tcp" and (not mount.is_identity or cfg.ft_calibration is not None or cfg.wrench_bias):
+        raise ConfigError(
+            f"{file}: --ft-calibration, --wrench-bias and a sensor -> TCP transform need a wrench in the sensor "
+            f"frame, got wrench_frame={wrench_frame}"
+        )
+    return Correction(cfg.ft_calibration, mount), frames, notes

@@ -357,7 +357,7 @@ def test_stream_kinds_and_wrench_frames() -> None:
     assert M.stream_kinds("tf2_msgs/msg/TFMessage") == ("pose",)
     assert M.stream_kinds("franka_msgs/msg/FrankaState") == ("wrench", "pose")
     assert M.stream_kinds("sensor_msgs/msg/JointState") == ()
-    assert M.wrench_frame_is_base("franka_msgs/msg/FrankaState")
+    assert not M.wrench_frame_is_base("franka_msgs/msg/FrankaState")  # read from K_F_ext_hat_K, at the TCP
     assert not M.wrench_frame_is_base("geometry_msgs/msg/WrenchStamped")
 
 
@@ -366,7 +366,9 @@ def test_franka_state_pose_is_column_major() -> None:
     m = np.eye(4)
     m[:3, :3] = rot.as_matrix()
     m[:3, 3] = [0.4, -0.1, 0.6]
-    state = SimpleNamespace(O_T_EE=m.T.reshape(-1), O_F_ext_hat_K=np.arange(6.0))  # column-major storage
+    state = SimpleNamespace(
+        O_T_EE=m.T.reshape(-1), K_F_ext_hat_K=np.arange(6.0), O_F_ext_hat_K=-np.arange(6.0)
+    )  # column-major storage
     pos, quat = M.pose7(state)
     np.testing.assert_allclose(pos, [0.4, -0.1, 0.6])
     np.testing.assert_allclose(Rotation.from_quat(quat).as_matrix(), rot.as_matrix(), atol=1e-12)

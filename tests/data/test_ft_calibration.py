@@ -1,0 +1,100 @@
+"""Bias / tool-gravity identification, compensation and sensor-to-TCP transport (irdp_data/ft_calibration.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from irdp_data.errors import ConfigError
+from irdp_data.ft_calibration import (
+    FtCalibration,
+    Mount,
+    compensate,
+    count_orientations,
+    from_tcp,
+    gravity_wrench,
+    identify,
+    mount_from_offset,
+    sensor_rotations,
+    to_tcp,
+)
+
+TRUTH = FtCalibration(bias=(1.2, -0.7, 2.3, 0.05, -0.03, 0.02), tool_mass_kg=0.45, tool_com_m=(0.004, -0.006, 0.035))
+
+
+def _readings(rotations: Rotation, cal: FtCalibration, noise_n: float = 0.0, seed: int = 0):
+    """Readings at each rotation; noise noise_n [N] on the force, a fortieth of it [N m] on the torque."""
+    r_ws = rotations.as_matrix()
+    w = gravity_wrench(r_ws, cal.tool_mass_kg, np.array(cal.tool_com_m)) + np.array(cal.bias)
+    rng = np.random.default_rng(seed)
+    return w + rng.normal(0.0, 1.0, w.shape) * noise_n * np.array([1, 1, 1, 0.025, 0.025, 0.025]), r_ws
+
+
+def test_gravity_reads_down_in_world_axes():
+    w = gravity_wrench(np.eye(3)[None], 1.0, np.array([0.0, 0.1, 0.0]))
+    np.testing.assert_allclose(w[0, :3], [0, 0, -9.81])
+    np.testing.assert_allclose(w[0, 3:], np.cross([0, 0.1, 0], [0, 0, -9.81]))
+    upside_down = Rotation.from_euler("x", np.pi).as_matrix()[None]  # sensor z points down
+    np.testing.assert_allclose(gravity_wrench(upside_down, 1.0, np.zeros(3))[0, :3], [0, 0, 9.81], atol=1e-12)
+
+
+def test_identify_recovers_truth_from_six_poses_with_noise():
+    poses = Rotation.from_euler(
+        "xyz", [[0, 0, 0], [0.6, 0, 0], [-0.6, 0, 0], [0, 0.6, 0], [0, -0.6, 0], [0.4, 0.4, 1.0]]
+    )
+    rots = Rotation.concatenate([poses[i] for i in np.repeat(np.arange(6), 50)])
+    w, r_ws = _readings(rots, TRUTH, noise_n=0.05)
+    got = identify(w, r_ws)
+    assert got.n_orientations == 6 and not got.bias_only
+    assert got.calibration.tool_mass_kg == pytest.approx(0.45, abs=0.01)
+    np.testing.assert_allclose(got.calibration.bias[:3], TRUTH.bias[:3], atol=0.02)
+    np.testing.assert_allclose(got.calibration.bias[3:], TRUTH.bias[3:], atol=0.005)
+    np.testing.assert_allclose(got.calibration.tool_com_m, TRUTH.tool_com_m, atol=0.003)
+    assert 0.05 < got.rms_force_n < 0.15 and got.condition < 20
+    clean = compensate(w, r_ws, got.calibration)
+    assert np.abs(clean[:, :3]).max() < 0.3
+
+
+def test_two_orientations_are_refused_and_bias_only_with_known_mass():
+    rots = Rotation.from_euler("x", np.repeat([0.0, 0.5], 20)[:, None])
+    w, r_ws = _readings(rots, TRUTH)
+    assert count_orientations(r_ws) == 2
+    with pytest.raises(ConfigError, match="need at least 3"):
+        identify(w, r_ws)
+    one = Rotation.from_euler("z", np.linspace(0, 3, 30)[:, None])  # turning about gravity: one orientation
+    w1, r1 = _readings(one, TRUTH)
+    assert count_orientations(r1) == 1
+    got = identify(w1, r1, tool_mass_kg=0.45, tool_com_m=TRUTH.tool_com_m)
+    assert got.bias_only
+    np.testing.assert_allclose(got.calibration.bias, TRUTH.bias, atol=1e-9)
+
+
+def test_transport_moves_torque_to_tcp_and_back():
+    mount = mount_from_offset([0.0, 0.0, 0.087, *Rotation.from_euler("z", 0.3).as_quat()])
+    f_tcp = np.array([[0.0, 0.0, 5.0, 0.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.1, 0.0, 0.0]])
+    w_s = from_tcp(f_tcp, mount)
+    # a force along the tool axis through the TCP has no torque at a sensor on that axis
+    np.testing.assert_allclose(w_s[0, 3:], 0.0, atol=1e-12)
+    # a sideways force at the TCP 8.7 cm below the sensor: torque r x F at the sensor
+    r_st = Rotation.from_quat(mount.tcp_quat_xyzw)
+    expected_t = r_st.apply([0.1, 0, 0]) + np.cross([0, 0, 0.087], r_st.apply([1.0, 2.0, 0.0]))
+    np.testing.assert_allclose(w_s[1, 3:], expected_t, atol=1e-12)
+    np.testing.assert_allclose(to_tcp(w_s, mount), f_tcp, atol=1e-12)
+    assert Mount().is_identity and not mount.is_identity
+
+
+def test_sensor_rotations_compose_with_the_mount():
+    mount = mount_from_offset([0, 0, 0.1, *Rotation.from_euler("y", 0.5).as_quat()])
+    q_wt = Rotation.from_euler("x", 0.2)
+    r_ws = sensor_rotations(q_wt.as_quat()[None], mount)[0]
+    np.testing.assert_allclose(r_ws, (q_wt * Rotation.from_quat(mount.tcp_quat_xyzw).inv()).as_matrix(), atol=1e-12)
+
+
+def test_bad_values_are_config_errors():
+    with pytest.raises(ConfigError, match="bias"):
+        FtCalibration(bias=(0.0, 1.0))
+    with pytest.raises(ConfigError, match="mass"):
+        FtCalibration(tool_mass_kg=-1.0)
+    with pytest.raises(ConfigError, match="sensor_offset"):
+        mount_from_offset([0.0, 1.0])
