@@ -35,6 +35,7 @@ from irdp_data.frames import compose_poses
 from irdp_data.images import encode_image
 from irdp_data.writers import RecordingFormat, RecordingWriter
 from pipelines.sim.scene import camera_matrix
+from pipelines.sim.sensor import SimSensor, TareTeacher
 
 __all__ = [
     "EPOCH_NS",
@@ -143,8 +144,8 @@ def _inverse(pos: np.ndarray, quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.nda
 class _Stream:
     """Buffers messages and writes them in log-time order, as a recorder receives them."""
 
-    def __init__(self, writer: RecordingWriter, epoch_ns: int) -> None:
-        self.writer, self.epoch_ns = writer, epoch_ns
+    def __init__(self, writer: RecordingWriter, epoch_ns: int, wrench_frame: str = FRAMES["tcp"]) -> None:
+        self.writer, self.epoch_ns, self.wrench_frame = writer, epoch_ns, wrench_frame
         self.items: list[tuple[int, int, str, tuple[Any, ...]]] = []
 
     def add(self, kind: str, t_ns: int, *payload: Any) -> None:
@@ -166,29 +167,39 @@ class _Stream:
             elif kind in ("tf", "tf_static"):
                 w.write_tf(stamp, log_t, payload[1], topic=TOPICS[kind])
             elif kind == "wrench":
-                w.write_wrench(TOPICS["wrench"], stamp, log_t, payload[1], FRAMES["tcp"])
+                w.write_wrench(TOPICS["wrench"], stamp, log_t, payload[1], self.wrench_frame)
             else:
                 w.write_pose(TOPICS[kind], stamp, log_t, payload[1], payload[2], FRAMES["base"])
         del self.items[:n]
 
 
 def record_episode(
-    env: Any, seed: int, path: str | Path, fmt: RecordingFormat = "mcap", overwrite: bool = False
+    env: Any,
+    seed: int,
+    path: str | Path,
+    fmt: RecordingFormat = "mcap",
+    overwrite: bool = False,
+    sensor: SimSensor | None = None,
+    tare: bool = False,
 ) -> EpisodeSummary:
-    """Run the task's scripted teacher for one episode of `env` (camera at 30 Hz) and write it to `path`."""
+    """Run the task's scripted teacher for one episode of `env` (camera at 30 Hz) and write it to
+    `path`; with `sensor` the wrench is what that uncompensated sensor reads, in its frame; with
+    `tare` the calibration routine is recorded instead of the demonstration."""
     from pipelines.sim.env import SimEnv
 
     if not isinstance(env, SimEnv) or env.camera_rate_hz != CAMERA_RATE_HZ:
         raise ValueError(f"env: expected a SimEnv made with camera_rate_hz={CAMERA_RATE_HZ:g}, got {env!r}")
     obs = env.reset(seed)
-    teacher = env.task.make_teacher(env)
+    teacher = TareTeacher(obs.tcp_pos_m, obs.tcp_quat_xyzw) if tare else env.task.make_teacher(env)
     epoch_ns = EPOCH_NS + int(seed) * SEED_SPACING_NS
     max_force = 0.0
     statics = static_transforms(env.model)
+    if sensor is not None:  # the sensor where it was said to be
+        statics[1] = (*sensor.sensor_in_tcp(), FRAMES["tcp"], sensor.frame)
     flange_in_tcp = _inverse(*statics[0][:2])  # statics[0]: flange -> tcp
     k_px = camera_matrix(float(env.model.camera("wrist").fovy[0]), env.image_size)
     with RecordingWriter(path, fmt=fmt, overwrite=overwrite) as writer:
-        out = _Stream(writer, epoch_ns)
+        out = _Stream(writer, epoch_ns, FRAMES["tcp"] if sensor is None else sensor.frame)
 
         def image(t_ns: int, rgb: np.ndarray) -> None:
             out.add("image", t_ns, encode_image(rgb, "jpeg", JPEG_QUALITY))
@@ -203,7 +214,8 @@ def record_episode(
         out.add("tf_static", 0, statics)
         image(0, obs.rgb)
         poses(np.zeros(1, np.int64), obs.tcp_pos_m[None], obs.tcp_quat_xyzw[None])
-        out.add("wrench", 0, obs.wrench_tcp[0])
+        w0 = obs.wrench_tcp[0]
+        out.add("wrench", 0, w0 if sensor is None else sensor.reading(w0, obs.tcp_quat_xyzw))
         while True:
             t_cmd = env.t_ns
             pos, quat = teacher.act(obs)
@@ -212,12 +224,17 @@ def record_episode(
             for t_ns, rgb in res.frames:
                 image(t_ns, rgb)
             poses(res.pose_t_ns, res.pose_pos_m, res.pose_quat_xyzw)
-            for k in range(len(res.obs.wrench_t_ns)):
-                out.add("wrench", int(res.obs.wrench_t_ns[k]), res.obs.wrench_tcp[k])
+            for k in range(len(res.obs.wrench_t_ns)):  # the wrench samples share the pose stamps
+                w = res.obs.wrench_tcp[k]
+                out.add(
+                    "wrench",
+                    int(res.obs.wrench_t_ns[k]),
+                    w if sensor is None else sensor.reading(w, res.pose_quat_xyzw[k]),
+                )
             out.flush(before_t_ns=env.t_ns + min(LOG_DELAY_NS.values()))  # the next period logs later
             max_force = max(max_force, res.max_force_n)
             obs = res.obs
-            if res.done:
+            if res.done or (tare and teacher.finished):
                 break
         out.flush()
         duration_s = env.t_ns / 1e9
@@ -235,7 +252,11 @@ def record_episode(
                 "image_size": f"{w}x{h}",
                 "rates_hz": json.dumps({"camera": CAMERA_RATE_HZ, "wrench": 500.0, "pose": 500.0, "cmd": 10.0}),
                 "epoch_ns": str(epoch_ns),
-                "wrench_convention": "force the environment applies to the fingertip, TCP frame, torque about the TCP",
+                "wrench_convention": "force the environment applies to the fingertip, TCP frame, torque about the TCP"
+                if sensor is None
+                else "an uncompensated sensor: that wrench moved to the sensor frame, plus tool weight and bias",
+                **({} if sensor is None else {"sensor": json.dumps(sensor.truth())}),
+                **({"routine": "tare"} if tare else {}),
                 "versions": json.dumps(_versions(), sort_keys=True),
             },
         )

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
+
 from irdp_data import ingest_config
 from irdp_data.config import add_config_flags, add_config_options, config_from_args
 from irdp_data.errors import ConfigError
@@ -66,6 +68,14 @@ class RecordConfig:
     perturb_kinds: str = field(
         default="", metadata={"metavar": "K1,K2"}
     )  # inject only these kinds of error, e.g. on_top,low_follow ('': all of the task's; docs/sim.md lists them)
+    # An uncompensated wrist sensor with known parameters (docs/sensor.md); none given: the clean TCP wrench.
+    sensor_bias: str = field(default="", metadata={"metavar": "FX,..,TZ"})  # offsets [N, N m], sensor frame
+    tool_mass: float = field(default=0.0, metadata={"metavar": "KG"})  # tool weight the sensor reads
+    sensor_com: str = field(default="", metadata={"metavar": "X,Y,Z"})  # the tool's centre of mass, sensor frame [m]
+    sensor_offset: str = field(
+        default="", metadata={"metavar": "X,Y,Z[,QX,QY,QZ,QW]"}
+    )  # the TCP in the sensor frame ('': where the model's sensor is)
+    tare: bool = False  # record the calibration routine (still poses in free space) instead of the demonstration
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,18 +91,22 @@ def _record_one(
     image_size: tuple[int, int],
     overwrite: bool,
     perturb: tuple[float, float, tuple[str, ...] | None] = (0.0, 1.0, None),
+    sensor: tuple[str, float, str, str, bool] = ("", 0.0, "", "", False),
 ) -> dict:
     from dataclasses import asdict
 
     from pipelines.sim.env import make_env
     from pipelines.sim.record import CAMERA_RATE_HZ, episode_path, record_episode
+    from pipelines.sim.sensor import parse_sensor
     from pipelines.sim.tasks.perturb import PerturbConfig
 
     global _WORKER_ENV
     if _WORKER_ENV is None or _WORKER_ENV.task.name != task or _WORKER_ENV.image_size != image_size:
         _WORKER_ENV = make_env(task, seed=seed, image_size=image_size, camera_rate_hz=CAMERA_RATE_HZ)
     _WORKER_ENV.teacher_perturb = PerturbConfig(*perturb)
-    summary = record_episode(_WORKER_ENV, seed, episode_path(out, task, seed, fmt), fmt, overwrite)  # type: ignore[arg-type]
+    sim_sensor = parse_sensor(*sensor[:4], _WORKER_ENV.model.geom("sensor").pos)
+    path = episode_path(out, task, seed, fmt)  # type: ignore[arg-type]
+    summary = record_episode(_WORKER_ENV, seed, path, fmt, overwrite, sim_sensor, sensor[4])  # type: ignore[arg-type]
     return {**asdict(summary), "perturbations": list(_WORKER_ENV.injected)}
 
 
@@ -140,7 +154,11 @@ def record(cfg: RecordConfig) -> int:
     if existing and not cfg.overwrite:
         raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
     out.mkdir(parents=True, exist_ok=True)
-    job = (cfg.task, str(out), cfg.format, size, cfg.overwrite, (cfg.perturb, cfg.perturb_scale, kinds))
+    sensor = (cfg.sensor_bias, cfg.tool_mass, cfg.sensor_com, cfg.sensor_offset, cfg.tare)
+    from pipelines.sim.sensor import parse_sensor
+
+    parse_sensor(*sensor[:4], np.zeros(3))  # malformed numbers fail here, before anything is written
+    job = (cfg.task, str(out), cfg.format, size, cfg.overwrite, (cfg.perturb, cfg.perturb_scale, kinds), sensor)
     results: list[dict] = []
     bar = tqdm(total=len(seeds), unit="episode", desc=f"record {cfg.task}")
     if cfg.jobs == 1:

@@ -148,6 +148,10 @@ def test_live_is_configured_from_a_dataset(tmp_path: Path) -> None:
             "pnpush_St_block_Test_st_1.bag",
             ["--no-camera", "--wrench-topic", "/netft_data", "--pose-topic", "/tip_pose"],
         ),
+        (  # the bias from the still start: the first rows wait for it, live as in the ingest
+            "pnpush_St_block_Test_st_1.bag",
+            ["--no-camera", "--wrench-topic", "/netft_data", "--pose-topic", "/tip_pose", "--wrench-bias", "auto"],
+        ),
         pytest.param(
             "tera_iiwa_forearm_r2.bag", ["--no-camera", "--wrench-mean", "0.02"], marks=pytest.mark.slow
         ),  # 3367 reordered stamps
@@ -159,6 +163,41 @@ def test_replay_equals_ingest_on_real_recordings(
     stored, replayed = _ingest_and_replay(tmp_path, real_recordings / name, flags)
     for key, value in stored.items():
         assert np.array_equal(replayed[key], value), key
+
+
+def test_replay_equals_ingest_with_a_sensor_calibration(tmp_path: Path) -> None:
+    """--ft-calibration and --sensor-offset are stored with the dataset; replay applies them bit for bit."""
+    rec = tmp_path / "r.mcap"
+    write_recording(rec, duration_s=1.5, camera=None)
+    ft = tmp_path / "ft.yaml"
+    ft.write_text(
+        "ft_calibration:\n  bias: [0.5, -0.2, 1.0, 0.01, 0.02, -0.01]\n  tool_mass_kg: 0.3\n  tool_com_m: [0, 0, 0.04]\n"
+    )
+    flags = ["--no-camera", "--ft-calibration", str(ft), "--sensor-offset", "0,0,0.05"]
+    stored, replayed = _ingest_and_replay(tmp_path, rec, flags)
+    (tmp_path / "plain").mkdir()
+    plain, _ = _ingest_and_replay(tmp_path / "plain", rec, ["--no-camera"])
+    for key, value in stored.items():
+        assert np.array_equal(replayed[key], value), key
+    assert np.abs(stored["wrench_tcp"] - plain["wrench_tcp"]).max() > 0.5  # the calibration was applied
+
+
+def test_live_applies_the_configured_calibration() -> None:
+    from irdp_data.ft_calibration import FtCalibration, Mount, gravity_wrench, sensor_rotations, to_tcp
+
+    cal = FtCalibration(bias=(1.0, 0.0, -2.0, 0.0, 0.1, 0.0), tool_mass_kg=0.5, tool_com_m=(0.0, 0.01, 0.03))
+    live = LiveObservations(IngestConfig(no_camera=True, ft_calibration=cal, sensor_offset=(0.0, 0.0, 0.1)))
+    quat = np.array([1.0, 0.0, 0.0, 0.0])  # tool pointing down
+    contact = np.array([0.0, 0.0, 3.0, 0.0, 0.0, 0.0])  # pushing up at the sensor origin
+    mount = Mount((0.0, 0.0, 0.1))
+    reading = contact + gravity_wrench(sensor_rotations(quat[None], mount), 0.5, np.array(cal.tool_com_m))[0] + cal.bias
+    for k in range(12):
+        t = T0_NS + k * 50_000_000
+        live.add_wrench(t_ns=t, wrench=reading)
+        live.add_pose(t_ns=t, pos=np.zeros(3), quat=quat)
+    row = live.latest()
+    assert row is not None
+    np.testing.assert_allclose(row["wrench_tcp"], to_tcp(contact[None], mount)[0], atol=1e-5)
 
 
 def test_live_fed_from_driver_threads_gives_the_same_rows_as_one_thread() -> None:

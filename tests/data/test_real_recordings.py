@@ -149,3 +149,44 @@ def test_real_files_are_left_untouched(real_recordings: Path, described: dict[st
     # describe() ran on everything above; nothing may have been written beside the files
     names = sorted(p.name for p in real_recordings.rglob("*"))
     assert not [n for n in names if n.endswith((".json", ".partial")) or n.startswith(".")]
+
+
+def _ingest(tmp_path: Path, rec: Path, flags: list[str], name: str = "ds.zarr") -> tuple[dict, dict]:
+    from irdp_data.cli import main
+    from irdp_data.store import open_dataset
+
+    ds = tmp_path / name
+    assert main(["ingest", str(rec), "--out", str(ds), "--no-progress", *flags]) == 0
+    opened = open_dataset(ds)
+    return opened.episode(0), opened.episode_info(0)
+
+
+def test_franka_torques_are_the_robots_own_k_f_ext_hat_k(real_recordings: Path, tmp_path: Path) -> None:
+    """O_F_ext_hat_K's torque is about the base origin; the stored wrench is K_F_ext_hat_K, at the TCP."""
+    path = real_recordings / "dlo_fr3_calib_1309.bag"
+    rows, info = _ingest(tmp_path, path, ["--image-size", "96x54"])
+    with open_recording(path) as rec:
+        states = [m.msg for m in rec.messages(["/franka_state_controller/franka_states"])]
+    t = np.array([M.stamp_ns(s) for s in states]) * 1e-9
+    k = np.array([np.asarray(s.K_F_ext_hat_K, np.float64) for s in states])
+    want = np.stack([np.interp(rows["timestamp"], t, k[:, i]) for i in range(6)], axis=1)
+    np.testing.assert_allclose(rows["wrench_tcp"], want, atol=2e-5)
+    assert np.abs(want[:, 3:]).max() < 1.0  # the true size; O_F_ext_hat_K's torques reach 2.1 N m
+    assert info["wrench"]["sensor_to_tcp"]["source"] == "none"  # EE_T_K is the identity here
+
+
+def test_rest_force_is_warned_and_auto_bias_brings_it_under_f_min(real_recordings: Path, tmp_path: Path) -> None:
+    path = real_recordings / "pnpush_St_block_Test_st_1.bag"
+    flags = ["--no-camera", "--wrench-topic", "/netft_data", "--pose-topic", "/tip_pose"]
+    _, raw = _ingest(tmp_path, path, flags, "raw.zarr")
+    rest = raw["wrench"]["force_at_rest"]
+    assert rest["force_n"] == pytest.approx(2.33, abs=0.01) and rest["rest_s"] >= 1.5
+    assert any("force at rest 2.33 N" in w and "0.4 mm off" in w for w in raw["warnings"])
+    # the sensor's frame is not the TCP's, and the pose stream cannot say where the TCP is
+    assert raw["wrench"]["frame_id"] == "link_ft"
+    assert any("'link_ft'" in w and "--sensor-offset" in w for w in raw["warnings"])
+    _, fixed = _ingest(tmp_path, path, [*flags, "--wrench-bias", "auto"], "auto.zarr")
+    assert fixed["wrench"]["force_at_rest"]["force_n"] < 0.1 < 0.5
+    assert fixed["wrench"]["force_at_rest"]["uncorrected_force_n"] == pytest.approx(2.33, abs=0.01)
+    assert fixed["wrench"]["bias_auto"]["seconds"] >= 1.5
+    assert not any("force at rest" in w for w in fixed["warnings"])

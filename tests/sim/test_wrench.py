@@ -56,3 +56,71 @@ def test_contact_wrench_matches_the_fingertip_spring():
     spring_tcp = -k * q  # the spring pulls the fingertip back to rest
     np.testing.assert_allclose(rot.inv().apply(world[:3]), -spring_tcp, rtol=0.05, atol=0.05)
     assert world[2] > 4.0
+
+
+# -- an uncompensated sensor with known parameters: calibration and ingest recover the truth -----
+
+SENSOR_FLAGS = ("1.5,-0.8,2.2,0.05,-0.03,0.02", 0.35, "0.003,-0.004,0.03", "0,0,0.06")
+
+
+@pytest.fixture(scope="module")
+def sensor_recordings(tmp_path_factory):
+    """The tare routine and a demonstration through the biased sensor, and the clean demonstration (seed 3)."""
+    from pipelines.sim.record import episode_path, record_episode
+    from pipelines.sim.sensor import parse_sensor
+
+    out = tmp_path_factory.mktemp("sensor")
+    env = make_env("hole_insert", seed=0, image_size=(32, 32), camera_rate_hz=30)
+    sensor = parse_sensor(*SENSOR_FLAGS, env.model.geom("sensor").pos)
+    paths = {}
+    for name, kw in (("tare", {"sensor": sensor, "tare": True}), ("biased", {"sensor": sensor}), ("clean", {})):
+        paths[name] = episode_path(out / name, "hole_insert", 3, "mcap")
+        paths[name].parent.mkdir()
+        record_episode(env, 3, paths[name], **kw)
+    env.reset(3)
+    return paths, sensor, env._bias.copy()  # the sim's own small per-episode offset, TCP frame
+
+
+def test_calibration_recovers_the_sensor_truth(sensor_recordings):
+    from irdp_data.calibrate_cli import calibrate
+    from irdp_data.ft_calibration import Mount, from_tcp
+    from irdp_data.ingest_config import IngestConfig
+
+    paths, sensor, sim_bias = sensor_recordings
+    ident, mount = calibrate([str(paths["tare"])], IngestConfig(no_camera=True, tcp_frame="tcp"), None, None)
+    cal = ident.calibration
+    assert ident.n_orientations >= 5 and ident.condition < 10
+    assert mount.source == "tf ft_sensor -> tcp"
+    np.testing.assert_allclose(mount.tcp_pos_m, [0, 0, 0.06], atol=1e-9)
+    # the truth: the flags' bias plus the sim's own offset seen from the sensor
+    true_bias = np.asarray(sensor.calibration.bias) + from_tcp(sim_bias[None], Mount(mount.tcp_pos_m))[0]
+    assert cal.tool_mass_kg == pytest.approx(0.35, abs=0.005)
+    np.testing.assert_allclose(cal.tool_com_m, [0.003, -0.004, 0.03], atol=0.0015)
+    np.testing.assert_allclose(cal.bias[:3], true_bias[:3], atol=0.03)
+    np.testing.assert_allclose(cal.bias[3:], true_bias[3:], atol=0.002)
+
+
+def test_ingest_with_the_calibration_gives_back_the_clean_wrench(sensor_recordings, tmp_path):
+    from irdp_data.calibrate_cli import calibrate
+    from irdp_data.ingest import ingest_file
+    from irdp_data.ingest_config import IngestConfig
+    from irdp_data.store import DatasetWriter, open_dataset
+
+    paths, _, sim_bias = sensor_recordings
+    cal = calibrate([str(paths["tare"])], IngestConfig(no_camera=True, tcp_frame="tcp"), None, None)[0].calibration
+    runs = {
+        "clean": IngestConfig(),
+        "raw": IngestConfig(),
+        "biased": IngestConfig(ft_calibration=cal, tcp_frame="tcp"),
+    }
+    got = {}
+    for name, cfg in runs.items():
+        with DatasetWriter(tmp_path / f"{name}.zarr") as w:
+            ingest_file(paths["clean" if name == "clean" else "biased"], w, cfg, progress=False)
+        got[name] = open_dataset(tmp_path / f"{name}.zarr").episode(0)
+    # the tare took the sim's own offset into the bias: the corrected wrench lacks it
+    want = got["clean"]["wrench_tcp"] - sim_bias
+    err = got["biased"]["wrench_tcp"] - want
+    assert np.abs(err[:, :3]).max() < 0.05  # N (docs/sensor.md: the documented tolerance)
+    assert np.abs(err[:, 3:]).max() < 0.003  # N m
+    assert np.abs(got["raw"]["wrench_tcp"] - want)[:, :3].max() > 2.0  # uncorrected: the weight and bias
