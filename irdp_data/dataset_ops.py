@@ -44,6 +44,7 @@ __all__ = [
     "merge_datasets",
     "remove_episodes",
     "recompute_stiffness",
+    "recompute_wrench",
     "recover_edit",
 ]
 
@@ -432,6 +433,62 @@ def recompute_stiffness(path: str | Path, changes: dict[str, float], hook: Hook 
         return OpResult(path, lines, ds.n_episodes)
 
     return _InPlace(path, "recompute", hook).run(body)
+
+
+def recompute_wrench(path: str | Path, calibration: Any, hook: Hook = _no_hook) -> OpResult:
+    """Apply a wrist sensor's calibration (irdp_data/ft_calibration.py) to every episode from the
+    stored `wrench_tcp`: the reading behind it (the episode's own correction undone), corrected
+    anew, then `wrench_world`, `stiffness` and `virtual_target` follow. Every episode must share
+    one sensor mount and one previous correction (each is in its provenance `wrench`)."""
+    from dataclasses import asdict
+
+    from irdp_data.compliance import StiffnessParams, adaptive_stiffness, virtual_target
+    from irdp_data.frames import wrench_tcp_to_world
+    from irdp_data.ft_calibration import Correction
+
+    path = Path(path)
+
+    def body(ds: Any, new: Path, token: str) -> OpResult:
+        missing = [k for k in ("wrench_tcp", "tcp_quat", "tcp_pos") if k not in ds.arrays]
+        if missing:
+            raise DatasetError(f"{path}: cannot recompute the wrench without {missing}")
+        episodes = _episodes(ds)
+        olds = {json.dumps(p.get("wrench", {}).get("ft_calibration"), sort_keys=True) for p in episodes}
+        mounts = {json.dumps(p.get("wrench", {}).get("sensor_to_tcp"), sort_keys=True) for p in episodes}
+        if len(olds) > 1 or len(mounts) > 1:
+            raise DatasetError(f"{path}: the episodes were corrected differently; recompute each set alone (filter)")
+        old = Correction.from_dict(episodes[0].get("wrench"))
+        new_corr = Correction(calibration, old.mount)
+        params = StiffnessParams(**(ds.attrs.get("stiffness_params") or {}))
+
+        def recompute(src: Any, slab: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+            quat = slab["tcp_quat"].astype(np.float64)
+            w_tcp = new_corr.apply(old.undo(slab["wrench_tcp"].astype(np.float64), quat), quat)
+            w_world = wrench_tcp_to_world(w_tcp, quat)
+            k = adaptive_stiffness(w_world[:, :3], params)
+            slab.update(wrench_tcp=w_tcp, wrench_world=w_world, stiffness=k)
+            slab["virtual_target"] = virtual_target(slab["tcp_pos"], w_world[:, :3], k)
+            return slab
+
+        root = _root(ds.attrs)
+        if isinstance(root.get("ingest_config"), dict):
+            root["ingest_config"] = {**root["ingest_config"], "ft_calibration": asdict(calibration)}
+        root["history"] = _history(ds.attrs, "recompute", token, ft_calibration_after=asdict(calibration))
+        sources = []
+        for i, prov in enumerate(episodes):
+            prov["wrench"] = {**prov.get("wrench", {}), **new_corr.as_dict(), "recomputed_utc": _utc_now()}
+            sources.append((ds, i, prov))
+        _build(new, sources, root, hook, transform=recompute, progress=_progress())
+        lines = [
+            f"{path}: wrench, stiffness and virtual_target recomputed with the calibration for {ds.n_episodes} episodes"
+        ]
+        return OpResult(path, lines, ds.n_episodes)
+
+    return _InPlace(path, "recompute", hook).run(body)
+
+
+def _utc_now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
 # --------------------------------------------------------------------------------------------

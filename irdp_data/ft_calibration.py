@@ -18,6 +18,7 @@ a /tf_static sensor -> tcp transform would give. Moving the wrench to the TCP:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -241,6 +242,17 @@ class Correction:
             w = compensate(w, sensor_rotations(tcp_quat_xyzw, self.mount), self.calibration)
         return to_tcp(w, self.mount)
 
+    def undo(self, wrench_tcp: np.ndarray, tcp_quat_xyzw: np.ndarray) -> np.ndarray:
+        """Inverse of `apply`: the sensor's reading (sign applied) behind a corrected TCP wrench."""
+        w = from_tcp(np.asarray(wrench_tcp, np.float64), self.mount)
+        cal = self.calibration
+        if cal is not None:
+            w = w + np.asarray(cal.bias)
+            if cal.tool_mass_kg:
+                r_ws = sensor_rotations(tcp_quat_xyzw, self.mount)
+                w = w + gravity_wrench(r_ws, cal.tool_mass_kg, np.asarray(cal.tool_com_m))
+        return w
+
     def with_bias(self, bias: np.ndarray) -> Correction:
         cal = self.calibration or FtCalibration()
         return Correction(
@@ -252,3 +264,18 @@ class Correction:
 
         cal = None if self.calibration is None else asdict(self.calibration)
         return {"ft_calibration": cal, "sensor_to_tcp": self.mount.as_dict()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> Correction:
+        """From `as_dict` (an episode's provenance `wrench`); None or {}: no correction."""
+        data = data or {}
+        cal = data.get("ft_calibration")
+        mount = data.get("sensor_to_tcp") or {}
+        return cls(
+            None if cal is None else FtCalibration(**cal),
+            Mount(
+                tuple(mount.get("tcp_pos_m", (0.0, 0.0, 0.0))),
+                tuple(mount.get("tcp_quat_xyzw", (0.0, 0.0, 0.0, 1.0))),
+                str(mount.get("source", "none")),
+            ),
+        )

@@ -1,12 +1,16 @@
 """Recompute adaptive stiffness and virtual targets of a dataset in place with new ACP parameters.
 
   irdp-data recompute lab.zarr --f-min 1.0 --k-min 100
+  irdp-data recompute lab.zarr --ft-calibration ft.yaml
 
 `stiffness` and `virtual_target` are pure functions of the stored `wrench_world` and `tcp_pos`
 (paper Sec. III-C): k = k_max below f_min, k_min above f_max, linear between, on |f| of the world
 force; x_vt = x_tcp - f / k. Parameters not given keep the dataset's. The dataset's
 `stiffness_params`, its ingest configuration and each episode's provenance are updated and a
 `history` entry records before and after. Rebuilt beside the dataset and swapped in atomically.
+With --ft-calibration the wrench itself is corrected first (docs/sensor.md): the reading behind
+the stored `wrench_tcp` (the episode's own correction undone) gets the new bias and tool weight,
+then `wrench_world`, stiffness and virtual target follow.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import argparse
 from irdp_data.errors import ConfigError
 from irdp_data.ops_cli._common import say
 
-HELP = "recompute stiffness and virtual targets in place with new --f-min/--f-max/--k-min/--k-max"
+HELP = "recompute stiffness and virtual targets in place with new --f-min/--f-max/--k-min/--k-max or --ft-calibration"
 
 _FLAGS = {
     "f_min": "f_min_n",
@@ -40,12 +44,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--k-high", type=float, help="stiffness across the force [N/m] (default: the dataset's; the paper's 10000)"
     )
+    p.add_argument("--ft-calibration", metavar="FT.yaml", help="correct the wrench with this sensor calibration first")
 
 
 def run(args: argparse.Namespace) -> int:
-    from irdp_data.dataset_ops import recompute_stiffness
+    from irdp_data.dataset_ops import recompute_stiffness, recompute_wrench
 
     changes = {field: getattr(args, flag) for flag, field in _FLAGS.items() if getattr(args, flag) is not None}
-    if not changes:
-        raise ConfigError("recompute: expected at least one of --f-min, --f-max, --k-min, --k-max, --k-high")
-    return say(recompute_stiffness(args.dataset, changes).lines)
+    if not changes and not args.ft_calibration:
+        raise ConfigError(
+            "recompute: expected at least one of --f-min, --f-max, --k-min, --k-max, --k-high, --ft-calibration"
+        )
+    lines = []
+    if args.ft_calibration:
+        from irdp_data.calibrate_cli import read_ft_file
+        from irdp_data.ft_calibration import FtCalibration
+
+        lines += recompute_wrench(
+            args.dataset, FtCalibration(**read_ft_file(args.ft_calibration)["ft_calibration"])
+        ).lines
+    if changes:
+        lines += recompute_stiffness(args.dataset, changes).lines
+    return say(lines)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -19,6 +22,8 @@ from irdp_data.ft_calibration import (
     sensor_rotations,
     to_tcp,
 )
+
+sys.path.insert(0, str(Path(__file__).parent))  # recording_factory
 
 TRUTH = FtCalibration(bias=(1.2, -0.7, 2.3, 0.05, -0.03, 0.02), tool_mass_kg=0.45, tool_com_m=(0.004, -0.006, 0.035))
 
@@ -98,3 +103,31 @@ def test_bad_values_are_config_errors():
         FtCalibration(tool_mass_kg=-1.0)
     with pytest.raises(ConfigError, match="sensor_offset"):
         mount_from_offset([0.0, 1.0])
+
+
+def test_recompute_with_a_calibration_equals_ingesting_with_it(tmp_path):
+    """`irdp-data recompute --ft-calibration` on a plain dataset gives what the ingest with it stores."""
+    from recording_factory import write_recording
+
+    from irdp_data.cli import main
+    from irdp_data.store import open_dataset
+
+    rec = tmp_path / "r.mcap"
+    write_recording(rec, duration_s=1.5, camera=None)
+    ft = tmp_path / "ft.yaml"
+    ft.write_text(
+        "ft_calibration:\n  bias: [0.5, -0.2, 1.0, 0.01, 0.02, -0.01]\n  tool_mass_kg: 0.3\n  tool_com_m: [0, 0.01, 0.04]\n"
+    )
+    ingest = ["ingest", str(rec), "--no-camera", "--no-progress", "--sensor-offset", "0,0,0.05", "--out"]
+    assert main([*ingest, str(tmp_path / "direct.zarr"), "--ft-calibration", str(ft)]) == 0
+    assert main([*ingest, str(tmp_path / "later.zarr")]) == 0
+    assert main(["recompute", str(tmp_path / "later.zarr"), "--ft-calibration", str(ft)]) == 0
+    direct, later = (open_dataset(tmp_path / f"{n}.zarr") for n in ("direct", "later"))
+    for key in ("wrench_tcp", "wrench_world", "stiffness", "virtual_target"):
+        np.testing.assert_allclose(later.episode(0)[key], direct.episode(0)[key], rtol=1e-5, atol=2e-5, err_msg=key)
+    assert later.episode_info(0)["wrench"]["ft_calibration"]["tool_mass_kg"] == 0.3
+    # a second recompute replaces the correction instead of stacking it
+    assert main(["recompute", str(tmp_path / "later.zarr"), "--ft-calibration", str(ft)]) == 0
+    np.testing.assert_allclose(
+        open_dataset(tmp_path / "later.zarr").episode(0)["wrench_tcp"], direct.episode(0)["wrench_tcp"], atol=2e-5
+    )
