@@ -40,6 +40,7 @@ def describe_dataset(path: str | Path) -> dict[str, Any]:
     episodes = []
     starts = np.concatenate([[0], ds.episode_ends[:-1]]).astype(int)
     timestamps = np.asarray(ds.arrays["timestamp"][:n]) if "timestamp" in ds.arrays and n else np.zeros(0)
+    rest_of = _rest_forces(ds, starts, timestamps)
     for i, (start, length) in enumerate(zip(starts, ds.episode_lengths)):
         prov = ds.episode_info(i)
         t = timestamps[start : start + length]
@@ -62,6 +63,8 @@ def describe_dataset(path: str | Path) -> dict[str, Any]:
                 "salvaged": bool(prov.get("salvaged", False)),
                 "lost": prov.get("lost", []),
                 "sync_report": prov.get("sync_report", {}),
+                "wrench_frame_id": (prov.get("wrench") or {}).get("frame_id"),
+                "rest_force": rest_of(i),
             }
         )
     return {
@@ -77,6 +80,32 @@ def describe_dataset(path: str | Path) -> dict[str, Any]:
         "keys": keys,
         "episodes": episodes,
     }
+
+
+def _rest_forces(ds: Any, starts: np.ndarray, timestamps: np.ndarray) -> Any:
+    """index -> the episode's force at rest from its stored rows (irdp_data/rest_force.py), or None."""
+    from irdp_data.compliance import StiffnessParams
+    from irdp_data.rest_force import force_at_rest, rest_warning
+
+    if not {"tcp_pos", "tcp_quat", "wrench_world"} <= set(ds.arrays) or not len(timestamps):
+        return lambda i: None
+    n = ds.n_steps
+    pos, quat, force = (np.asarray(ds.arrays[k][:n], np.float64) for k in ("tcp_pos", "tcp_quat", "wrench_world"))
+    params = StiffnessParams(**(ds.attrs.get("stiffness_params") or {}))
+    t_ns = np.round(timestamps * 1e9).astype(np.int64)
+
+    def one(i: int) -> dict[str, Any]:
+        sl = slice(int(starts[i]), int(starts[i] + ds.episode_lengths[i]))
+        rest = force_at_rest(t_ns[sl], pos[sl], quat[sl], force[sl, :3], params=params)
+        found = rest.force_n == rest.force_n  # not NaN
+        return {
+            "force_n": rest.force_n if found else None,
+            "rest_s": rest.rest_s,
+            "vt_error_m": rest.vt_error_m if found else None,
+            "warning": rest_warning(rest),
+        }
+
+    return one
 
 
 def task_counts(episodes: list[dict[str, Any]]) -> dict[str, int]:
@@ -137,6 +166,14 @@ def format_summary(d: dict[str, Any]) -> str:
             lines.append(f"         {kind}: {topic}")
         for lost in ep["lost"] if ep["salvaged"] else []:
             lines.append(f"         salvaged: {lost}")
+        rest = ep["rest_force"]
+        if rest and rest["force_n"] is not None:
+            lines.append(
+                f"         force at rest {rest['force_n']:.2f} N over {rest['rest_s']:.1f} s still "
+                f"(virtual target {rest['vt_error_m'] * 1e3:.1f} mm off); wrench frame {ep['wrench_frame_id']!r}"
+            )
+        if rest and rest["warning"]:
+            lines.append(f"         warning: {rest['warning']}")
     return "\n".join(lines)
 
 

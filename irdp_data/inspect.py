@@ -109,6 +109,7 @@ class _TopicScan:
     decode_errors: int = 0
     first_error: str | None = None
     image: str | None = None
+    rest: dict[str, list[tuple[float, ...]]] | None = None  # kind -> stamped values, for the force at rest
 
 
 def _scan_messages(rec: Any, scans: dict[str, _TopicScan], total: int) -> None:
@@ -132,6 +133,8 @@ def _scan_messages(rec: Any, scans: dict[str, _TopicScan], total: int) -> None:
                 s.decode_errors += 1
                 s.first_error = s.first_error or str(err)
                 continue
+            if s.rest is not None and has_header(msg):
+                _take_rest(s.rest, msg)
             if has_header(msg):
                 s.header_ns.append(stamp_ns(msg))
                 if len(s.frame_ids) < _MAX_FRAMES:
@@ -148,6 +151,47 @@ def _scan_messages(rec: Any, scans: dict[str, _TopicScan], total: int) -> None:
                     s.image = f"{kind} {w}x{h}"
                 except IrdpError as err:
                     s.image = f"undecodable: {err.reason}"
+
+
+def _take_rest(rest: dict[str, list[tuple[float, ...]]], msg: Any) -> None:
+    from irdp_data.messages import pose7, stamp_ns, wrench6
+
+    t = stamp_ns(msg)
+    if "wrench" in rest:
+        rest["wrench"].append((t, *wrench6(msg)[:3]))
+    if "pose" in rest:
+        pos, quat = pose7(msg)
+        rest["pose"].append((t, *pos, *quat))
+
+
+def _rest_topics(streams: dict[str, Any], scans: dict[str, _TopicScan], rec: Any) -> None:
+    """Ask the scan for the wrench and pose samples of the streams an ingest would take (a /tf pose: none)."""
+    verdict = streams["ingest"]["--no-camera"]
+    msgtypes = {t.name: t.msgtype for t in rec.topics}
+    if not verdict["ok"] or msgtypes[verdict["topics"]["pose"]] == "tf2_msgs/msg/TFMessage":
+        return
+    for kind in ("wrench", "pose"):
+        scan = scans[verdict["topics"][kind]]
+        scan.rest = scan.rest if scan.rest is not None else {}
+        scan.rest[kind] = []
+
+
+def _rest_force(scans: dict[str, _TopicScan]) -> dict[str, Any] | None:
+    """The force at rest over the scanned samples (irdp_data/rest_force.py), stamps sorted."""
+    from irdp_data.rest_force import force_at_rest, rest_warning
+
+    got = {k: np.array(v, np.float64) for s in scans.values() if s.rest for k, v in s.rest.items()}
+    if set(got) != {"wrench", "pose"} or min(len(v) for v in got.values()) < 2:
+        return None
+    w, p = (got[k][np.argsort(got[k][:, 0], kind="stable")] for k in ("wrench", "pose"))
+    keep = np.concatenate([[True], np.diff(p[:, 0]) > 0])  # repeated stamps: the first
+    p = p[keep]
+    rest = force_at_rest(p[:, 0].astype(np.int64), p[:, 1:4], p[:, 4:8], w[:, 1:4], force_t_ns=w[:, 0].astype(np.int64))
+    out = {"force_n": None if np.isnan(rest.force_n) else rest.force_n, "rest_s": rest.rest_s}
+    if rest.force_n == rest.force_n:
+        out["vt_error_m"] = rest.vt_error_m
+    out["warning"] = rest_warning(rest)
+    return out
 
 
 def _streams(rec: Any) -> dict[str, Any]:
@@ -196,6 +240,8 @@ def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True
             "metadata": rec.metadata,
         }
         scans = {t.name: _TopicScan() for t in rec.topics}
+        desc["streams"] = _streams(rec)
+        _rest_topics(desc["streams"], scans, rec)
         stamps_error = None
         if read_stamps and scans:
             try:
@@ -243,7 +289,8 @@ def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True
         desc["warnings"] = list(rec.warnings)  # with what reading found
         if rec.losses:
             desc["partial"] = list(rec.losses)
-        desc["streams"] = _streams(rec)
+        if read_stamps and not stamps_error:
+            desc["rest_force"] = _rest_force(scans)
     return desc
 
 
@@ -323,6 +370,16 @@ def format_description(desc: dict[str, Any], gap_factor: float = 5.0) -> str:
             lines.append(f"  ingest ({label}): {chosen}" + "".join(f" [{n}]" for n in verdict["notes"]))
         else:
             lines.append(f"  ingest ({label}): cannot: {verdict['error']}")
+    rest = desc.get("rest_force")
+    if rest and rest["force_n"] is not None:
+        lines.append(
+            f"  force at rest: {rest['force_n']:.2f} N over {rest['rest_s']:.1f} s still "
+            f"(virtual target {rest['vt_error_m'] * 1e3:.1f} mm off in free space)"
+        )
+    elif rest:
+        lines.append("  force at rest: the TCP never stands still for 0.5 s")
+    if rest and rest["warning"]:
+        lines.append(f"  warning: {rest['warning']}")
     return "\n".join(lines) + "\n"
 
 

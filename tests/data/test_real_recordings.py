@@ -190,3 +190,21 @@ def test_rest_force_is_warned_and_auto_bias_brings_it_under_f_min(real_recording
     assert fixed["wrench"]["force_at_rest"]["uncorrected_force_n"] == pytest.approx(2.33, abs=0.01)
     assert fixed["wrench"]["bias_auto"]["seconds"] >= 1.5
     assert not any("force at rest" in w for w in fixed["warnings"])
+
+
+def test_inspect_and_info_report_the_force_at_rest(
+    real_recordings: Path, described: dict[str, dict], tmp_path: Path
+) -> None:
+    from irdp_data.info import describe_dataset, format_summary
+    from irdp_data.inspect import format_description
+
+    rest = described["tera_iiwa_forearm_r2.bag"]["rest_force"]
+    assert rest["force_n"] == pytest.approx(3.22, abs=0.01) and "exceeds f_min 0.5 N" in rest["warning"]
+    assert "force at rest: 3.22 N" in format_description(described["tera_iiwa_forearm_r2.bag"])
+    assert described["dlo_fr3_calib_1309.bag"]["rest_force"]["force_n"] == pytest.approx(2.98, abs=0.01)
+    path = real_recordings / "pnpush_St_block_Test_st_1.bag"
+    _ingest(tmp_path, path, ["--no-camera", "--wrench-topic", "/netft_data", "--pose-topic", "/tip_pose"])
+    d = describe_dataset(tmp_path / "ds.zarr")
+    (ep,) = d["episodes"]
+    assert ep["rest_force"]["force_n"] == pytest.approx(2.33, abs=0.01) and ep["wrench_frame_id"] == "link_ft"
+    assert "force at rest 2.33 N" in format_summary(d) and "0.4 mm off" in format_summary(d)
