@@ -96,8 +96,14 @@ def wrench_report(rows: RowWriter, cfg: IngestConfig, warn: Callable[[str], None
     out: dict[str, Any] = {**(correction or rows.correction).as_dict()}
     if rows.start_bias is not None:
         out["bias_auto"] = rows.start_bias.report
-        if rows.start_bias.report.get("bias") is None:
-            warn(f"--wrench-bias auto: {rows.start_bias.report['why']}; no bias subtracted")
+        report = rows.start_bias.report
+        if report.get("bias") is None:
+            warn(f"--wrench-bias auto: {report['why']}; no bias subtracted")
+        elif report["force_spread_n"] > cfg.stiffness.f_min_n:
+            warn(
+                f"--wrench-bias auto: the force changes by {report['force_spread_n']:.2f} N over the still start "
+                "it was taken from: was the tool touching something?"
+            )
     out["force_at_rest"] = {
         "force_n": _finite(rest.force_n),
         "rest_s": round(rest.rest_s, 3),

@@ -22,6 +22,7 @@ if TYPE_CHECKING:  # the store (zarr) is imported when a dataset is written, not
 __all__ = ["RowWriter", "contract_rows", "StartBias", "RestTrace", "AUTO_BIAS_SEARCH_S"]
 
 AUTO_BIAS_SEARCH_S = 5.0  # --wrench-bias auto looks for its still stretch in this much of the start
+AUTO_BIAS_SPAN_S = 1.0  # and averages its first second: the longer, the likelier a contact has begun
 
 
 def contract_rows(
@@ -92,12 +93,16 @@ class StartBias:
             self.report = {"bias": None, "why": f"no still stretch of 0.5 s in the first {self.search_ns / 1e9:g} s"}
             return self.base
         a, b = runs[0]
+        b = a + int(np.searchsorted(t[a:b], t[a] + round(AUTO_BIAS_SPAN_S * 1e9), side="right"))
         cal = self.base.with_bias(np.zeros(6)).calibration
-        bias = compensate(wrench[a:b], sensor_rotations(quat[a:b], self.base.mount), cal).mean(axis=0)
+        seen = compensate(wrench[a:b], sensor_rotations(quat[a:b], self.base.mount), cal)
+        bias = seen.mean(axis=0)
+        spread = float(np.ptp(np.linalg.norm(seen[:, :3] - bias[:3], axis=1)))  # a contact beginning shows here
         self.report = {
             "bias": [round(float(v), 6) for v in bias],
             "t_start_ns": int(t[a]),
             "seconds": (t[b - 1] - t[a]) / 1e9,
+            "force_spread_n": round(spread, 4),
         }
         return self.base.with_bias(bias)
 
