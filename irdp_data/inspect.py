@@ -214,6 +214,42 @@ def _streams(rec: Any) -> dict[str, Any]:
     return {"candidates": candidates, "ingest": verdicts}
 
 
+def _topic_entry(t: Any, s: _TopicScan, read_stamps: bool, gap_factor: float) -> dict[str, Any]:
+    """One topic's line of the description: what the index says, and what reading it found."""
+    entry: dict[str, Any] = {
+        "name": t.name,
+        "msgtype": t.msgtype,
+        "msgtypes": list(t.msgtypes),
+        "count": t.count,
+        "connections": t.connections,
+        "encoding": t.encoding,
+        "decodable": t.decodable,
+    }
+    if not t.decodable:
+        entry["problem"] = f"unsupported message encoding {t.encoding} on topic {t.name}"
+    if read_stamps:
+        use_header = bool(s.header_ns) and not s.headerless
+        stamps = np.frombuffer(s.header_ns if use_header else s.log_ns, dtype=np.int64)
+        entry["stamps"] = "header" if use_header else "log"
+        entry.update(stamp_stats(stamps, gap_factor))
+        if use_header and len(s.header_ns) == len(s.log_ns):
+            offset_ms = (np.frombuffer(s.log_ns, dtype=np.int64) - stamps) / 1e6
+            entry["log_minus_stamp_ms"] = {
+                "median": float(np.median(offset_ms)),
+                "min": float(offset_ms.min()),
+                "max": float(offset_ms.max()),
+            }
+        entry["frame_ids"] = list(s.frame_ids)
+        if s.tf_pairs:
+            entry["tf"] = list(s.tf_pairs)
+        if s.image:
+            entry["image"] = s.image
+        if s.decode_errors:
+            entry["decode_errors"] = s.decode_errors
+            entry["first_decode_error"] = s.first_error
+    return entry
+
+
 def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True) -> dict[str, Any]:
     """Everything `inspect` reports about one recording, as plain JSON-able data.
 
@@ -248,41 +284,7 @@ def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True
                 _scan_messages(rec, scans, desc["messages"])
             except IrdpError as err:  # the file breaks off while reading: report what was read
                 stamps_error = str(err)
-        topics = []
-        for t in rec.topics:
-            s = scans[t.name]
-            entry: dict[str, Any] = {
-                "name": t.name,
-                "msgtype": t.msgtype,
-                "msgtypes": list(t.msgtypes),
-                "count": t.count,
-                "connections": t.connections,
-                "encoding": t.encoding,
-                "decodable": t.decodable,
-            }
-            if not t.decodable:
-                entry["problem"] = f"unsupported message encoding {t.encoding} on topic {t.name}"
-            if read_stamps:
-                use_header = bool(s.header_ns) and not s.headerless
-                stamps = np.frombuffer(s.header_ns if use_header else s.log_ns, dtype=np.int64)
-                entry["stamps"] = "header" if use_header else "log"
-                entry.update(stamp_stats(stamps, gap_factor))
-                if use_header and len(s.header_ns) == len(s.log_ns):
-                    offset_ms = (np.frombuffer(s.log_ns, dtype=np.int64) - stamps) / 1e6
-                    entry["log_minus_stamp_ms"] = {
-                        "median": float(np.median(offset_ms)),
-                        "min": float(offset_ms.min()),
-                        "max": float(offset_ms.max()),
-                    }
-                entry["frame_ids"] = list(s.frame_ids)
-                if s.tf_pairs:
-                    entry["tf"] = list(s.tf_pairs)
-                if s.image:
-                    entry["image"] = s.image
-                if s.decode_errors:
-                    entry["decode_errors"] = s.decode_errors
-                    entry["first_decode_error"] = s.first_error
-            topics.append(entry)
+        topics = [_topic_entry(t, scans[t.name], read_stamps, gap_factor) for t in rec.topics]
         desc["topics"] = topics
         if stamps_error:
             desc["read_error"] = stamps_error
@@ -370,17 +372,21 @@ def format_description(desc: dict[str, Any], gap_factor: float = 5.0) -> str:
             lines.append(f"  ingest ({label}): {chosen}" + "".join(f" [{n}]" for n in verdict["notes"]))
         else:
             lines.append(f"  ingest ({label}): cannot: {verdict['error']}")
-    rest = desc.get("rest_force")
-    if rest and rest["force_n"] is not None:
-        lines.append(
+    lines += _rest_lines(desc.get("rest_force"))
+    return "\n".join(lines) + "\n"
+
+
+def _rest_lines(rest: dict[str, Any] | None) -> list[str]:
+    if not rest:
+        return []
+    if rest["force_n"] is None:
+        lines = ["  force at rest: the TCP never stands still for 0.5 s"]
+    else:
+        lines = [
             f"  force at rest: {rest['force_n']:.2f} N over {rest['rest_s']:.1f} s still "
             f"(virtual target {rest['vt_error_m'] * 1e3:.1f} mm off in free space)"
-        )
-    elif rest:
-        lines.append("  force at rest: the TCP never stands still for 0.5 s")
-    if rest and rest["warning"]:
-        lines.append(f"  warning: {rest['warning']}")
-    return "\n".join(lines) + "\n"
+        ]
+    return lines + ([f"  warning: {rest['warning']}"] if rest["warning"] else [])
 
 
 def run(args: argparse.Namespace) -> int:

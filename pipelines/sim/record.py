@@ -5,7 +5,9 @@ Topics (header stamps = sim time + a fixed epoch, log times a few ms later, like
 - /wrist_camera/camera_info           sensor_msgs/msg/CameraInfo, with every frame (same stamp): K from
                                       MuJoCo's fovy and the image size (`scene.camera_matrix`), plumb_bob zeros
 - /ft_sensor/wrench                   geometry_msgs/msg/WrenchStamped, 500 Hz, TCP frame "tcp",
-                                      the wrench the environment applies to the fingertip, noise + bias
+                                      the wrench the environment applies to the fingertip, noise + bias;
+                                      with a `SimSensor` (irdp-sim record --sensor-*), what an
+                                      uncompensated sensor reads in frame "ft_sensor" (docs/sensor.md)
 - /tcp_pose                           geometry_msgs/msg/PoseStamped, 500 Hz, base frame "base"
 - /tcp_pose_cmd                       geometry_msgs/msg/PoseStamped, 10 Hz, the commanded target
 - /tf                                 tf2_msgs/msg/TFMessage, 500 Hz (the /tcp_pose stamps): base -> flange,
@@ -31,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from irdp_data.frames import compose_poses
+from irdp_data.frames import compose_poses, invert_pose
 from irdp_data.images import encode_image
 from irdp_data.writers import RecordingFormat, RecordingWriter
 from pipelines.sim.scene import camera_matrix
@@ -93,13 +95,14 @@ def episode_path(out_dir: str | Path, task: str, seed: int, fmt: RecordingFormat
     return Path(out_dir) / f"{stem}{suffix}"
 
 
-def static_transforms(model: Any) -> list[tuple[np.ndarray, np.ndarray, str, str]]:
-    """(pos [m], quat xyzw, parent, child) of the fixed frames of the tool, read from the MuJoCo model."""
+def static_transforms(model: Any, sensor: SimSensor | None = None) -> list[tuple[np.ndarray, np.ndarray, str, str]]:
+    """(pos [m], quat xyzw, parent, child) of the fixed frames of the tool, read from the MuJoCo
+    model; the F/T sensor where `sensor` says it is, if given."""
     tcp = model.body("tcp").id
-    flange, sensor, cam = model.geom("flange"), model.geom("sensor"), model.camera("wrist")
+    flange, sensor_geom, cam = model.geom("flange"), model.geom("sensor"), model.camera("wrist")
     for what, body in (
         ("flange geom", flange.bodyid[0]),
-        ("sensor geom", sensor.bodyid[0]),
+        ("sensor geom", sensor_geom.bodyid[0]),
         ("wrist camera", cam.bodyid[0]),
     ):
         if body != tcp:
@@ -109,9 +112,12 @@ def static_transforms(model: Any) -> list[tuple[np.ndarray, np.ndarray, str, str
     tcp_in_flange = 0.0 - flange_pos  # the flange has the tcp's axes (0.0 - : no -0.0 entries)
     cam_quat = compose_poses(np.zeros(3), np.roll(cam.quat, -1), np.zeros(3), np.array(_HALF_TURN_X_XYZW))[1]
     f = FRAMES
+    ft = (sensor_geom.pos.copy(), axes, f["tcp"], f["ft"])
+    if sensor is not None:
+        ft = (*sensor.sensor_in_tcp(), f["tcp"], sensor.frame)
     return [
         (tcp_in_flange, axes, f["flange"], f["tcp"]),
-        (sensor.pos.copy(), axes, f["tcp"], f["ft"]),
+        ft,
         (cam.pos.copy(), cam_quat, f["tcp"], f["camera"]),
     ]
 
@@ -133,12 +139,30 @@ def _versions() -> dict[str, str]:
     }
 
 
-def _inverse(pos: np.ndarray, quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """T^-1 of one rigid transform."""
-    from scipy.spatial.transform import Rotation
-
-    inv = Rotation.from_quat(quat_xyzw).inv()
-    return -inv.apply(pos), inv.as_quat()
+def _metadata(
+    env: Any, seed: int, res: Any, max_force: float, epoch_ns: int, sensor: SimSensor | None, tare: bool
+) -> dict[str, str]:
+    """The "irdp_sim" metadata record of one episode."""
+    w, h = env.image_size
+    convention = "force the environment applies to the fingertip, TCP frame, torque about the TCP"
+    if sensor is not None:
+        convention = "an uncompensated sensor: that wrench moved to the sensor frame, plus tool weight and bias"
+    return {
+        "task": env.task.name,
+        "seed": str(seed),
+        "success": "true" if res.success else "false",
+        "reason": res.reason,
+        "duration_s": f"{env.t_ns / 1e9:.3f}",
+        "max_force_n": f"{max_force:.3f}",
+        "params": json.dumps(env.params, sort_keys=True),
+        "image_size": f"{w}x{h}",
+        "rates_hz": json.dumps({"camera": CAMERA_RATE_HZ, "wrench": 500.0, "pose": 500.0, "cmd": 10.0}),
+        "epoch_ns": str(epoch_ns),
+        "wrench_convention": convention,
+        **({} if sensor is None else {"sensor": json.dumps(sensor.truth())}),
+        **({"routine": "tare"} if tare else {}),
+        "versions": json.dumps(_versions(), sort_keys=True),
+    }
 
 
 class _Stream:
@@ -151,6 +175,11 @@ class _Stream:
     def add(self, kind: str, t_ns: int, *payload: Any) -> None:
         stamp = self.epoch_ns + int(t_ns)
         self.items.append((stamp + LOG_DELAY_NS[kind], len(self.items), kind, (stamp, *payload)))
+
+    def add_wrenches(self, t_ns: np.ndarray, w: np.ndarray, quat: np.ndarray, sensor: SimSensor | None) -> None:
+        """Wrench samples (clean, TCP frame) as the sensor reports them; they share the pose stamps."""
+        for k in range(len(t_ns)):
+            self.add("wrench", int(t_ns[k]), w[k] if sensor is None else sensor.reading(w[k], quat[k]))
 
     def flush(self, before_t_ns: int | None = None) -> None:
         """Write every buffered message logged before sim time `before_t_ns` (all when None)."""
@@ -193,10 +222,8 @@ def record_episode(
     teacher = TareTeacher(obs.tcp_pos_m, obs.tcp_quat_xyzw) if tare else env.task.make_teacher(env)
     epoch_ns = EPOCH_NS + int(seed) * SEED_SPACING_NS
     max_force = 0.0
-    statics = static_transforms(env.model)
-    if sensor is not None:  # the sensor where it was said to be
-        statics[1] = (*sensor.sensor_in_tcp(), FRAMES["tcp"], sensor.frame)
-    flange_in_tcp = _inverse(*statics[0][:2])  # statics[0]: flange -> tcp
+    statics = static_transforms(env.model, sensor)
+    flange_in_tcp = invert_pose(*statics[0][:2])  # statics[0]: flange -> tcp
     k_px = camera_matrix(float(env.model.camera("wrist").fovy[0]), env.image_size)
     with RecordingWriter(path, fmt=fmt, overwrite=overwrite) as writer:
         out = _Stream(writer, epoch_ns, FRAMES["tcp"] if sensor is None else sensor.frame)
@@ -214,8 +241,7 @@ def record_episode(
         out.add("tf_static", 0, statics)
         image(0, obs.rgb)
         poses(np.zeros(1, np.int64), obs.tcp_pos_m[None], obs.tcp_quat_xyzw[None])
-        w0 = obs.wrench_tcp[0]
-        out.add("wrench", 0, w0 if sensor is None else sensor.reading(w0, obs.tcp_quat_xyzw))
+        out.add_wrenches(np.zeros(1, np.int64), obs.wrench_tcp, obs.tcp_quat_xyzw[None], sensor)
         while True:
             t_cmd = env.t_ns
             pos, quat = teacher.act(obs)
@@ -224,13 +250,7 @@ def record_episode(
             for t_ns, rgb in res.frames:
                 image(t_ns, rgb)
             poses(res.pose_t_ns, res.pose_pos_m, res.pose_quat_xyzw)
-            for k in range(len(res.obs.wrench_t_ns)):  # the wrench samples share the pose stamps
-                w = res.obs.wrench_tcp[k]
-                out.add(
-                    "wrench",
-                    int(res.obs.wrench_t_ns[k]),
-                    w if sensor is None else sensor.reading(w, res.pose_quat_xyzw[k]),
-                )
+            out.add_wrenches(res.obs.wrench_t_ns, res.obs.wrench_tcp, res.pose_quat_xyzw, sensor)
             out.flush(before_t_ns=env.t_ns + min(LOG_DELAY_NS.values()))  # the next period logs later
             max_force = max(max_force, res.max_force_n)
             obs = res.obs
@@ -238,28 +258,7 @@ def record_episode(
                 break
         out.flush()
         duration_s = env.t_ns / 1e9
-        w, h = env.image_size
-        writer.write_metadata(
-            "irdp_sim",
-            {
-                "task": env.task.name,
-                "seed": str(seed),
-                "success": "true" if res.success else "false",
-                "reason": res.reason,
-                "duration_s": f"{duration_s:.3f}",
-                "max_force_n": f"{max_force:.3f}",
-                "params": json.dumps(env.params, sort_keys=True),
-                "image_size": f"{w}x{h}",
-                "rates_hz": json.dumps({"camera": CAMERA_RATE_HZ, "wrench": 500.0, "pose": 500.0, "cmd": 10.0}),
-                "epoch_ns": str(epoch_ns),
-                "wrench_convention": "force the environment applies to the fingertip, TCP frame, torque about the TCP"
-                if sensor is None
-                else "an uncompensated sensor: that wrench moved to the sensor frame, plus tool weight and bias",
-                **({} if sensor is None else {"sensor": json.dumps(sensor.truth())}),
-                **({"routine": "tare"} if tare else {}),
-                "versions": json.dumps(_versions(), sort_keys=True),
-            },
-        )
+        writer.write_metadata("irdp_sim", _metadata(env, seed, res, max_force, epoch_ns, sensor, tare))
     return EpisodeSummary(
         str(path), env.task.name, int(seed), bool(res.success), res.reason, duration_s, max_force, dict(env.params)
     )

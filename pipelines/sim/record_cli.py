@@ -10,6 +10,12 @@ so re-running with the same --seed gives the same recordings. Each file holds a 
 frames), the commanded pose (10 Hz) and an "irdp_sim" metadata record with the task, seed, parameters and whether the
 demonstration succeeded (failed ones are kept and marked). `irdp-data ingest OUT/*.mcap` reads
 them with no topic flags. A summary.json beside the files lists every episode.
+
+    irdp-sim record --task hole_insert --episodes 1 --tare --tool-mass 0.35 --sensor-bias 1.5,-0.8,2.2,0.05,-0.03,0.02 --out tare/
+
+--sensor-bias, --tool-mass, --sensor-com and --sensor-offset record an uncompensated wrist sensor
+with those parameters (frame ft_sensor, its /tf_static where it is); --tare records the
+calibration routine instead of the demonstration (docs/sensor.md).
 """
 
 from __future__ import annotations
@@ -122,13 +128,9 @@ def run(args: argparse.Namespace) -> int:
     return record(config_from_args(RecordConfig, args))
 
 
-def record(cfg: RecordConfig) -> int:
-    """Record cfg.episodes demonstrations into cfg.out (summary.json beside them)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    out = Path(cfg.out)
-    from tqdm import tqdm
-
-    from pipelines.sim.record import episode_path
+def _checked(cfg: RecordConfig) -> tuple[tuple[int, int], tuple[str, ...] | None]:
+    """Refuse bad settings before anything is written; the image size and the perturbation kinds."""
+    from pipelines.sim.sensor import parse_sensor
     from pipelines.sim.tasks import get_task
     from pipelines.sim.tasks.perturb import PERTURB_KINDS
 
@@ -149,15 +151,25 @@ def record(cfg: RecordConfig) -> int:
             f"--perturb-kinds: {cfg.task} has no {', '.join(unknown)}; "
             f"expected some of {', '.join(PERTURB_KINDS[cfg.task])}"
         )
+    parse_sensor(cfg.sensor_bias, cfg.tool_mass, cfg.sensor_com, cfg.sensor_offset, np.zeros(3))  # malformed numbers
+    return size, kinds
+
+
+def record(cfg: RecordConfig) -> int:
+    """Record cfg.episodes demonstrations into cfg.out (summary.json beside them)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    out = Path(cfg.out)
+    from tqdm import tqdm
+
+    from pipelines.sim.record import episode_path
+
+    size, kinds = _checked(cfg)
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     existing = [p for s in seeds if (p := episode_path(out, cfg.task, s, cfg.format)).exists()]
     if existing and not cfg.overwrite:
         raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
     out.mkdir(parents=True, exist_ok=True)
     sensor = (cfg.sensor_bias, cfg.tool_mass, cfg.sensor_com, cfg.sensor_offset, cfg.tare)
-    from pipelines.sim.sensor import parse_sensor
-
-    parse_sensor(*sensor[:4], np.zeros(3))  # malformed numbers fail here, before anything is written
     job = (cfg.task, str(out), cfg.format, size, cfg.overwrite, (cfg.perturb, cfg.perturb_scale, kinds), sensor)
     results: list[dict] = []
     bar = tqdm(total=len(seeds), unit="episode", desc=f"record {cfg.task}")

@@ -188,7 +188,7 @@ def test_rest_force_is_warned_and_auto_bias_brings_it_under_f_min(real_recording
     _, fixed = _ingest(tmp_path, path, [*flags, "--wrench-bias", "auto"], "auto.zarr")
     assert fixed["wrench"]["force_at_rest"]["force_n"] < 0.1 < 0.5
     assert fixed["wrench"]["force_at_rest"]["uncorrected_force_n"] == pytest.approx(2.33, abs=0.01)
-    assert fixed["wrench"]["bias_auto"]["seconds"] >= 1.5
+    assert fixed["wrench"]["bias_auto"]["seconds"] == pytest.approx(1.0)  # the first second of the still start
     assert not any("force at rest" in w for w in fixed["warnings"])
 
 
