@@ -178,8 +178,9 @@ class _Stream:
 
     def add_wrenches(self, t_ns: np.ndarray, w: np.ndarray, quat: np.ndarray, sensor: SimSensor | None) -> None:
         """Wrench samples (clean, TCP frame) as the sensor reports them; they share the pose stamps."""
+        values = w if sensor is None else sensor.reading(w, quat)
         for k in range(len(t_ns)):
-            self.add("wrench", int(t_ns[k]), w[k] if sensor is None else sensor.reading(w[k], quat[k]))
+            self.add("wrench", int(t_ns[k]), values[k])
 
     def flush(self, before_t_ns: int | None = None) -> None:
         """Write every buffered message logged before sim time `before_t_ns` (all when None)."""

@@ -36,11 +36,11 @@ class SimSensor:
     frame: str = "ft_sensor"
 
     def reading(self, wrench_tcp: np.ndarray, tcp_quat_xyzw: np.ndarray) -> np.ndarray:
-        """(6,) what the sensor reports for one clean TCP wrench at one TCP orientation."""
-        w = from_tcp(np.asarray(wrench_tcp, np.float64)[None], self.mount)
-        r_ws = sensor_rotations(np.asarray(tcp_quat_xyzw, np.float64)[None], self.mount)
+        """(N, 6) what the sensor reports for clean TCP wrenches (N, 6) at TCP orientations (N, 4)."""
+        w = from_tcp(np.asarray(wrench_tcp, np.float64), self.mount)
+        r_ws = sensor_rotations(np.asarray(tcp_quat_xyzw, np.float64), self.mount)
         cal = self.calibration
-        return (w + gravity_wrench(r_ws, cal.tool_mass_kg, np.asarray(cal.tool_com_m)) + np.asarray(cal.bias))[0]
+        return w + gravity_wrench(r_ws, cal.tool_mass_kg, np.asarray(cal.tool_com_m)) + np.asarray(cal.bias)
 
     def sensor_in_tcp(self) -> tuple[np.ndarray, np.ndarray]:
         """The sensor's pose in the TCP frame, as /tf_static publishes it (tcp -> sensor)."""

@@ -138,6 +138,11 @@ def test_live_is_configured_from_a_dataset(tmp_path: Path) -> None:
     )
     live = LiveObservations.from_dataset(ds, reorder_window_s=0.0)
     assert live.cfg.image_size == (8, 6) and live.cfg.wrench_sign == -1 and live.cfg.reorder_window_s == 0.0
+    assert not live.correction.active
+    # a session's fresh calibration (FT.yaml's mapping) on top of the stored configuration
+    tared = LiveObservations.from_dataset(ds, ft_calibration={"bias": [1, 2, 3, 0, 0, 0]}, sensor_offset=(0, 0, 0.1))
+    assert tared.correction.calibration.bias[:3] == (1.0, 2.0, 3.0)
+    assert tared.correction.mount.tcp_pos_m == (0.0, 0.0, 0.1)
 
 
 @pytest.mark.parametrize(

@@ -208,3 +208,20 @@ def test_inspect_and_info_report_the_force_at_rest(
     (ep,) = d["episodes"]
     assert ep["rest_force"]["force_n"] == pytest.approx(2.33, abs=0.01) and ep["wrench_frame_id"] == "link_ft"
     assert "force at rest 2.33 N" in format_summary(d) and "0.4 mm off" in format_summary(d)
+
+
+def test_calibrate_ft_refuses_one_orientation_and_fits_the_bias_with_a_known_weight(
+    real_recordings: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """tera_iiwa_forearm_r2 stands still at one orientation for all its 72 s."""
+    from irdp_data.calibrate_cli import read_ft_file
+    from irdp_data.cli import main
+
+    path, out = str(real_recordings / "tera_iiwa_forearm_r2.bag"), tmp_path / "ft.yaml"
+    assert main(["calibrate-ft", path, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "1 orientation(s)" in err and "need at least 3" in err and "--tool-mass" in err
+    assert not out.exists()
+    assert main(["calibrate-ft", path, "--tool-mass", "0", "--out", str(out)]) == 0
+    assert "bias only" in capsys.readouterr().out
+    assert read_ft_file(out)["ft_calibration"]["tool_mass_kg"] == 0.0

@@ -124,3 +124,22 @@ def test_ingest_with_the_calibration_gives_back_the_clean_wrench(sensor_recordin
     assert np.abs(err[:, :3]).max() < 0.05  # N (docs/sensor.md: the documented tolerance)
     assert np.abs(err[:, 3:]).max() < 0.003  # N m
     assert np.abs(got["raw"]["wrench_tcp"] - want)[:, :3].max() > 2.0  # uncorrected: the weight and bias
+
+
+def test_calibrate_ft_command_writes_the_file_and_refuses_a_moving_recording(sensor_recordings, tmp_path, capsys):
+    from irdp_data.calibrate_cli import read_ft_file
+    from irdp_data.cli import main
+
+    paths, _, _ = sensor_recordings
+    out = tmp_path / "ft.yaml"
+    assert main(["calibrate-ft", str(paths["tare"]), "--tcp-frame", "tcp", "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "at 6 orientation(s)" in said and "condition" in said and "residual" in said
+    data = read_ft_file(out)
+    assert data["ft_calibration"]["tool_mass_kg"] == pytest.approx(0.35, abs=0.005)
+    assert data["sensor_offset"] == pytest.approx((0, 0, 0.06, 0, 0, 0, 1))
+    # this demonstration never stands still: nothing to calibrate from, one line, no file
+    assert main(["calibrate-ft", str(paths["biased"]), "--out", str(tmp_path / "no.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no still stretch" in err
+    assert not (tmp_path / "no.yaml").exists()
