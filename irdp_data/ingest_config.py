@@ -44,7 +44,7 @@ class IngestConfig:
         1  # -1 for sensors reporting the force the robot applies (stored: the force on the TCP)
     )
     wrench_frame: Literal["tcp", "world"] | None = (
-        None  # frame the sensor reports in; None: tcp (world for FrankaState)
+        None  # frame the sensor reports in; None: tcp (its own frame; FrankaState's K_F_ext_hat_K too)
     )
     # The wrist sensor (docs/sensor.md): corrected in its own frame, then moved to the TCP, before
     # the world rotation and ACP. None of them: the reading is taken as the contact wrench at the TCP.

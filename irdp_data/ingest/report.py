@@ -92,11 +92,10 @@ def wrench_report(rows: RowWriter, cfg: IngestConfig, warn: Callable[[str], None
     text = rest_warning(rest)
     if text is not None:
         warn(text)
-    correction = rows.start_bias.correction if rows.start_bias else rows.correction
-    out: dict[str, Any] = {**(correction or rows.correction).as_dict()}
+    correction = rows.start_bias.correction if rows.start_bias else None
+    out: dict[str, Any] = (correction or rows.correction).as_dict()
     if rows.start_bias is not None:
-        out["bias_auto"] = rows.start_bias.report
-        report = rows.start_bias.report
+        report = out["bias_auto"] = rows.start_bias.report
         if report.get("bias") is None:
             warn(f"--wrench-bias auto: {report['why']}; no bias subtracted")
         elif report["force_spread_n"] > cfg.stiffness.f_min_n:
