@@ -131,3 +131,53 @@ def test_recompute_with_a_calibration_equals_ingesting_with_it(tmp_path):
     np.testing.assert_allclose(
         open_dataset(tmp_path / "later.zarr").episode(0)["wrench_tcp"], direct.episode(0)["wrench_tcp"], atol=2e-5
     )
+
+
+def _mounted_recording(path, with_static: bool):
+    """A TransformStamped TCP pose (base -> tool0), a sensor "ft" whose /tf_static places it on the
+    flange turned and offset from the tool, and its reading of a constant contact wrench at the TCP."""
+    from irdp_data.writers import RecordingWriter
+
+    flange_tool = (np.array([0.0, 0.0, 0.1]), Rotation.from_euler("z", 90, degrees=True))
+    flange_ft = (np.array([0.01, 0.0, 0.02]), Rotation.from_euler("x", 180, degrees=True))
+    # the TCP in the sensor frame, composed here with scipy: T_ft_tool = T_flange_ft^-1 T_flange_tool
+    r_st = flange_ft[1].inv() * flange_tool[1]
+    r = flange_ft[1].inv().apply(flange_tool[0] - flange_ft[0])
+    w_tcp = np.array([1.0, 2.0, -5.0, 0.1, 0.0, 0.05])
+    f_s = r_st.apply(w_tcp[:3])
+    reading = np.concatenate([f_s, r_st.apply(w_tcp[3:]) + np.cross(r, f_s)])
+    t0 = 1_700_000_000 * 10**9
+    with RecordingWriter(path) as w:
+        if with_static:
+            statics = [(p, q.as_quat(), "flange", c) for (p, q), c in ((flange_tool, "tool0"), (flange_ft, "ft"))]
+            w.write_tf(t0, t0, statics, topic="/tf_static")
+        for k in range(200):
+            t = t0 + k * 10_000_000
+            quat = Rotation.from_euler("y", 0.2 * k / 200).as_quat()
+            w.write_transform("/ee", t, t + 1000, [0.3, 0.0, 0.4 + 0.001 * k], quat, "base", "tool0")
+            w.write_wrench("/ft", t, t + 1000, reading, "ft")
+    return w_tcp, r
+
+
+def test_the_wrench_is_moved_to_the_tcp_through_tf(tmp_path):
+    from irdp_data.ingest import ingest_file
+    from irdp_data.ingest_config import IngestConfig
+    from irdp_data.store import DatasetWriter, open_dataset
+
+    for with_static in (True, False):
+        rec = tmp_path / f"m{with_static}.mcap"
+        w_tcp, r = _mounted_recording(rec, with_static)
+        with DatasetWriter(tmp_path / f"m{with_static}.zarr") as w:
+            report = ingest_file(rec, w, IngestConfig(no_camera=True), progress=False)
+        ds = open_dataset(tmp_path / f"m{with_static}.zarr")
+        mount = ds.episode_info(0)["wrench"]["sensor_to_tcp"]
+        if with_static:
+            assert mount["source"] == "tf ft -> tool0"
+            np.testing.assert_allclose(mount["tcp_pos_m"], r, atol=1e-12)
+            np.testing.assert_allclose(
+                ds.episode(0)["wrench_tcp"], np.tile(w_tcp, (len(ds.episode(0)["wrench_tcp"]), 1)), atol=1e-5
+            )
+        else:  # no transform to find: said, and the torque stays about the sensor
+            assert mount["source"] == "none"
+            assert any("'ft'" in line and "no fixed TF path" in line and "'tool0'" in line for line in report.warnings)
+            assert np.abs(ds.episode(0)["wrench_tcp"][:, :3] - w_tcp[:3]).max() > 1.0

@@ -113,11 +113,15 @@ def test_ingest_with_the_calibration_gives_back_the_clean_wrench(sensor_recordin
         "raw": IngestConfig(),
         "biased": IngestConfig(ft_calibration=cal, tcp_frame="tcp"),
     }
-    got = {}
+    got, info = {}, {}
     for name, cfg in runs.items():
         with DatasetWriter(tmp_path / f"{name}.zarr") as w:
             ingest_file(paths["clean" if name == "clean" else "biased"], w, cfg, progress=False)
         got[name] = open_dataset(tmp_path / f"{name}.zarr").episode(0)
+        info[name] = open_dataset(tmp_path / f"{name}.zarr").episode_info(0)
+    assert info["biased"]["wrench"]["sensor_to_tcp"]["source"] == "tf ft_sensor -> tcp"
+    assert any("'ft_sensor'" in w and "--tcp-frame" in w for w in info["raw"]["warnings"])  # PoseStamped: TCP unnamed
+    assert not info["clean"]["warnings"]
     # the tare took the sim's own offset into the bias: the corrected wrench lacks it
     want = got["clean"]["wrench_tcp"] - sim_bias
     err = got["biased"]["wrench_tcp"] - want
