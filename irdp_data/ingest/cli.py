@@ -16,8 +16,8 @@ have data to the last; pose linear + slerp, wrench linear (or a causal mean, --w
 camera the newest frame at or before the grid time. The wrench is rotated into the world frame
 with the TCP orientation at the same instant, then the adaptive stiffness and virtual target are
 computed (paper Sec. III-C). A wrist sensor's reading is corrected first (--ft-calibration,
---wrench-bias auto) and moved to the TCP (--sensor-offset, or TF; docs/sensor.md). Frames of another size than the dataset's are resized to it (said
-once per recording). Each episode is committed whole or not at all; a source already in
+--wrench-bias auto) and moved to the TCP (--sensor-offset, or TF; docs/sensor.md). Frames of
+another size than the dataset's are resized to it (said once per recording). Each episode is committed whole or not at all; a source already in
 the dataset (same sha256) is skipped. Every option can live in a YAML/TOML --config file; flags
 override it; the resolved configuration is stored in the dataset.
 """
