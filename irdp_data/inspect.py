@@ -109,6 +109,7 @@ class _TopicScan:
     decode_errors: int = 0
     first_error: str | None = None
     image: str | None = None
+    rest: dict[str, list[tuple[float, ...]]] | None = None  # kind -> stamped values, for the force at rest
 
 
 def _scan_messages(rec: Any, scans: dict[str, _TopicScan], total: int) -> None:
@@ -132,6 +133,8 @@ def _scan_messages(rec: Any, scans: dict[str, _TopicScan], total: int) -> None:
                 s.decode_errors += 1
                 s.first_error = s.first_error or str(err)
                 continue
+            if s.rest is not None and has_header(msg):
+                _take_rest(s.rest, msg)
             if has_header(msg):
                 s.header_ns.append(stamp_ns(msg))
                 if len(s.frame_ids) < _MAX_FRAMES:
@@ -148,6 +151,47 @@ def _scan_messages(rec: Any, scans: dict[str, _TopicScan], total: int) -> None:
                     s.image = f"{kind} {w}x{h}"
                 except IrdpError as err:
                     s.image = f"undecodable: {err.reason}"
+
+
+def _take_rest(rest: dict[str, list[tuple[float, ...]]], msg: Any) -> None:
+    from irdp_data.messages import pose7, stamp_ns, wrench6
+
+    t = stamp_ns(msg)
+    if "wrench" in rest:
+        rest["wrench"].append((t, *wrench6(msg)[:3]))
+    if "pose" in rest:
+        pos, quat = pose7(msg)
+        rest["pose"].append((t, *pos, *quat))
+
+
+def _rest_topics(streams: dict[str, Any], scans: dict[str, _TopicScan], rec: Any) -> None:
+    """Ask the scan for the wrench and pose samples of the streams an ingest would take (a /tf pose: none)."""
+    verdict = streams["ingest"]["--no-camera"]
+    msgtypes = {t.name: t.msgtype for t in rec.topics}
+    if not verdict["ok"] or msgtypes[verdict["topics"]["pose"]] == "tf2_msgs/msg/TFMessage":
+        return
+    for kind in ("wrench", "pose"):
+        scan = scans[verdict["topics"][kind]]
+        scan.rest = scan.rest if scan.rest is not None else {}
+        scan.rest[kind] = []
+
+
+def _rest_force(scans: dict[str, _TopicScan]) -> dict[str, Any] | None:
+    """The force at rest over the scanned samples (irdp_data/rest_force.py), stamps sorted."""
+    from irdp_data.rest_force import force_at_rest, rest_warning
+
+    got = {k: np.array(v, np.float64) for s in scans.values() if s.rest for k, v in s.rest.items()}
+    if set(got) != {"wrench", "pose"} or min(len(v) for v in got.values()) < 2:
+        return None
+    w, p = (got[k][np.argsort(got[k][:, 0], kind="stable")] for k in ("wrench", "pose"))
+    keep = np.concatenate([[True], np.diff(p[:, 0]) > 0])  # repeated stamps: the first
+    p = p[keep]
+    rest = force_at_rest(p[:, 0].astype(np.int64), p[:, 1:4], p[:, 4:8], w[:, 1:4], force_t_ns=w[:, 0].astype(np.int64))
+    out = {"force_n": None if np.isnan(rest.force_n) else rest.force_n, "rest_s": rest.rest_s}
+    if rest.force_n == rest.force_n:
+        out["vt_error_m"] = rest.vt_error_m
+    out["warning"] = rest_warning(rest)
+    return out
 
 
 def _streams(rec: Any) -> dict[str, Any]:
@@ -168,6 +212,42 @@ def _streams(rec: Any) -> dict[str, Any]:
         except IrdpError as err:
             verdicts[label] = {"ok": False, "error": getattr(err, "reason", str(err))}
     return {"candidates": candidates, "ingest": verdicts}
+
+
+def _topic_entry(t: Any, s: _TopicScan, read_stamps: bool, gap_factor: float) -> dict[str, Any]:
+    """One topic's line of the description: what the index says, and what reading it found."""
+    entry: dict[str, Any] = {
+        "name": t.name,
+        "msgtype": t.msgtype,
+        "msgtypes": list(t.msgtypes),
+        "count": t.count,
+        "connections": t.connections,
+        "encoding": t.encoding,
+        "decodable": t.decodable,
+    }
+    if not t.decodable:
+        entry["problem"] = f"unsupported message encoding {t.encoding} on topic {t.name}"
+    if read_stamps:
+        use_header = bool(s.header_ns) and not s.headerless
+        stamps = np.frombuffer(s.header_ns if use_header else s.log_ns, dtype=np.int64)
+        entry["stamps"] = "header" if use_header else "log"
+        entry.update(stamp_stats(stamps, gap_factor))
+        if use_header and len(s.header_ns) == len(s.log_ns):
+            offset_ms = (np.frombuffer(s.log_ns, dtype=np.int64) - stamps) / 1e6
+            entry["log_minus_stamp_ms"] = {
+                "median": float(np.median(offset_ms)),
+                "min": float(offset_ms.min()),
+                "max": float(offset_ms.max()),
+            }
+        entry["frame_ids"] = list(s.frame_ids)
+        if s.tf_pairs:
+            entry["tf"] = list(s.tf_pairs)
+        if s.image:
+            entry["image"] = s.image
+        if s.decode_errors:
+            entry["decode_errors"] = s.decode_errors
+            entry["first_decode_error"] = s.first_error
+    return entry
 
 
 def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True) -> dict[str, Any]:
@@ -196,54 +276,23 @@ def describe(path: str | Path, gap_factor: float = 5.0, read_stamps: bool = True
             "metadata": rec.metadata,
         }
         scans = {t.name: _TopicScan() for t in rec.topics}
+        desc["streams"] = _streams(rec)
+        _rest_topics(desc["streams"], scans, rec)
         stamps_error = None
         if read_stamps and scans:
             try:
                 _scan_messages(rec, scans, desc["messages"])
             except IrdpError as err:  # the file breaks off while reading: report what was read
                 stamps_error = str(err)
-        topics = []
-        for t in rec.topics:
-            s = scans[t.name]
-            entry: dict[str, Any] = {
-                "name": t.name,
-                "msgtype": t.msgtype,
-                "msgtypes": list(t.msgtypes),
-                "count": t.count,
-                "connections": t.connections,
-                "encoding": t.encoding,
-                "decodable": t.decodable,
-            }
-            if not t.decodable:
-                entry["problem"] = f"unsupported message encoding {t.encoding} on topic {t.name}"
-            if read_stamps:
-                use_header = bool(s.header_ns) and not s.headerless
-                stamps = np.frombuffer(s.header_ns if use_header else s.log_ns, dtype=np.int64)
-                entry["stamps"] = "header" if use_header else "log"
-                entry.update(stamp_stats(stamps, gap_factor))
-                if use_header and len(s.header_ns) == len(s.log_ns):
-                    offset_ms = (np.frombuffer(s.log_ns, dtype=np.int64) - stamps) / 1e6
-                    entry["log_minus_stamp_ms"] = {
-                        "median": float(np.median(offset_ms)),
-                        "min": float(offset_ms.min()),
-                        "max": float(offset_ms.max()),
-                    }
-                entry["frame_ids"] = list(s.frame_ids)
-                if s.tf_pairs:
-                    entry["tf"] = list(s.tf_pairs)
-                if s.image:
-                    entry["image"] = s.image
-                if s.decode_errors:
-                    entry["decode_errors"] = s.decode_errors
-                    entry["first_decode_error"] = s.first_error
-            topics.append(entry)
+        topics = [_topic_entry(t, scans[t.name], read_stamps, gap_factor) for t in rec.topics]
         desc["topics"] = topics
         if stamps_error:
             desc["read_error"] = stamps_error
         desc["warnings"] = list(rec.warnings)  # with what reading found
         if rec.losses:
             desc["partial"] = list(rec.losses)
-        desc["streams"] = _streams(rec)
+        if read_stamps and not stamps_error:
+            desc["rest_force"] = _rest_force(scans)
     return desc
 
 
@@ -323,7 +372,21 @@ def format_description(desc: dict[str, Any], gap_factor: float = 5.0) -> str:
             lines.append(f"  ingest ({label}): {chosen}" + "".join(f" [{n}]" for n in verdict["notes"]))
         else:
             lines.append(f"  ingest ({label}): cannot: {verdict['error']}")
+    lines += _rest_lines(desc.get("rest_force"))
     return "\n".join(lines) + "\n"
+
+
+def _rest_lines(rest: dict[str, Any] | None) -> list[str]:
+    if not rest:
+        return []
+    if rest["force_n"] is None:
+        lines = ["  force at rest: the TCP never stands still for 0.5 s"]
+    else:
+        lines = [
+            f"  force at rest: {rest['force_n']:.2f} N over {rest['rest_s']:.1f} s still "
+            f"(virtual target {rest['vt_error_m'] * 1e3:.1f} mm off in free space)"
+        ]
+    return lines + ([f"  warning: {rest['warning']}"] if rest["warning"] else [])
 
 
 def run(args: argparse.Namespace) -> int:

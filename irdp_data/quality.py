@@ -16,7 +16,7 @@ from typing import Any, Literal
 import numpy as np
 
 from irdp_data.compliance import StiffnessParams
-from irdp_data.rest_force import force_at_rest, still_mask, still_runs
+from irdp_data.rest_force import force_at_rest, rest_warning, still_mask, still_runs
 
 __all__ = [
     "Finding",
@@ -93,15 +93,8 @@ def rest_force_finding(
     episode: int | None = None,
 ) -> list[Finding]:
     """The force while the robot stands still, judged against ACP's f_min (a biased sensor)."""
-    rest = force_at_rest(t_ns, tcp_pos_m, tcp_quat_xyzw, wrench, params=params)
-    if not rest.exceeds_f_min:
-        return []
-    msg = (
-        f"force at rest {rest.force_n:.2f} N over {rest.rest_s:.1f} s of standing still, above f_min "
-        f"{rest.f_min_n:g} N: the virtual target sits {rest.vt_error_m * 1e3:.1f} mm off in free space "
-        "(sensor bias or tool weight; irdp-data calibrate-ft)"
-    )
-    return [Finding("force_at_rest", "fail", msg, episode)]
+    message = rest_warning(force_at_rest(t_ns, tcp_pos_m, tcp_quat_xyzw, wrench, params=params))
+    return [] if message is None else [Finding("force_at_rest", "fail", message, episode)]
 
 
 def idle_stretches(
