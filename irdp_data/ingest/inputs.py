@@ -94,7 +94,8 @@ def _glob(pattern: str) -> list[Path]:
     """The pattern's matches in sorted order, hidden names left out (as the shell does). `**`
     does not descend into symlinked folders (pathlib's rule), so a symlink cycle cannot
     multiply the matches."""
-    parts = Path(pattern).parts
+    # `**` inside a name means `*` to glob; pathlib takes it only as a whole component
+    parts = [part if part == "**" else part.replace("**", "*") for part in Path(pattern).parts]
     fixed = next(i for i, part in enumerate(parts) if glob.has_magic(part))
     root = Path(*parts[:fixed]) if fixed else Path()
     rest = "/".join(parts[fixed:])

@@ -1,4 +1,4 @@
-"""Seeded fuzzing of the ingest over the three formats (issue #13).
+"""Seeded fuzzing of the ingest over the three formats, and of its image decoding.
 
 Each case damages a real recording written by the libraries' writers (truncation, bit flips, a
 zeroed 4 KiB block, a duplicated chunk or byte range, a cut header) and ingests it into a copy
@@ -11,8 +11,11 @@ rosbags-written MCAP chunks carry no checksum over message payloads, so a flippe
 float of one message is valid data to any reader. There, a bit-flip case may also be ingested
 with the same grid stamps and at most two changed rows per flipped bit (the rows interpolating
 across that message). The bare MCAP (chunk CRCs) gets no such allowance. The default run covers
-96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases: 3 such flips, see
-the report of issue #13).
+96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases: 3 such flips).
+
+Camera frames are fuzzed on their own: damaged, cut, padded JPEG and PNG bytes and headers
+declaring other sizes are either decoded to the asked size or refused with a DecodeError,
+never anything else, and never decoded past the pixel cap.
 """
 
 from __future__ import annotations
@@ -180,3 +183,52 @@ def test_fuzzed_recordings_are_refused_cleanly_or_ingested_correctly(clean, tmp_
 @pytest.mark.slow
 def test_fuzz_bigger_sweep(clean, tmp_path, capsys):
     _sweep(clean, tmp_path, capsys, range(1000, 1600))
+
+
+def _mutated_image(data: bytes, rng: np.random.Generator) -> bytes:
+    """One random damage of an encoded frame: overwritten bytes, a cut, inserted bytes, a
+    truncation, or a header that declares another size."""
+    out = bytearray(data)
+    kind = rng.integers(5)
+    at = int(rng.integers(2, len(out) - 2))
+    span = int(rng.integers(1, 32))
+    if kind == 0:
+        out[at : at + span] = rng.integers(0, 256, len(out[at : at + span]), dtype=np.uint8).tobytes()
+    elif kind == 1:
+        del out[at : at + span]
+    elif kind == 2:
+        out[at:at] = rng.integers(0, 256, span, dtype=np.uint8).tobytes()
+    elif kind == 3:
+        del out[at:]
+    else:  # the declared size: JPEG SOF0 height/width, PNG IHDR width/height
+        size = int(rng.choice([0, 1, 7, 65500, 1 << 20]))
+        if out[:2] == b"\xff\xd8":
+            sof = out.find(b"\xff\xc0")
+            out[sof + 5 : sof + 9] = np.array([size, size], ">u2").tobytes() if size < 65536 else b"\xff" * 4
+        else:
+            out[16:24] = np.array([size, size], ">u4").tobytes()
+    return bytes(out)
+
+
+def test_fuzzed_frames_decode_to_the_asked_size_or_are_refused():
+    from irdp_data.errors import DecodeError
+    from irdp_data.images import MAX_IMAGE_PIXELS, decode_compressed, encode_image, encoded_size_wh
+
+    rng = np.random.default_rng(2026)
+    frame = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    outcomes = {"decoded": 0, "refused": 0}
+    for fmt in ("jpeg", "png"):
+        data = encode_image(frame, fmt, 90)
+        for _ in range(150):
+            bad = _mutated_image(data, rng)
+            declared = encoded_size_wh(bad)
+            try:
+                rgb = decode_compressed(fmt, bad, (16, 12), file="f.mcap", topic="/cam", t_ns=0)
+            except DecodeError as err:
+                assert "\n" not in str(err) and str(err).startswith("f.mcap, topic /cam")
+                outcomes["refused"] += 1
+                continue
+            assert rgb.shape == (12, 16, 3) and rgb.dtype == np.uint8
+            assert declared is not None and declared[0] * declared[1] <= MAX_IMAGE_PIXELS
+            outcomes["decoded"] += 1
+    assert outcomes["refused"] > 0 and outcomes["decoded"] > 0, outcomes
