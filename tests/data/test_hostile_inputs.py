@@ -270,11 +270,16 @@ def test_jobs_is_capped_at_the_files_and_the_cores(tmp_path):
     assert "at most one per file and per core" in " ".join(help_text.stdout.split())
 
 
-def test_a_cut_off_ros1_bag_is_refused_with_what_to_pass_and_salvaged_from_its_chunks(tmp_path, capsys):
+@pytest.mark.parametrize("index_pos", ["kept", "zero"])
+def test_a_cut_off_ros1_bag_is_refused_with_what_to_pass_and_salvaged_from_its_chunks(tmp_path, capsys, index_pos):
     full, cut = tmp_path / "full.bag", tmp_path / "cut.bag"
     write_recording(full, "ros1", **{**_SMALL, "duration_s": 4.0})
     data = full.read_bytes()
-    cut.write_bytes(data[: len(data) * 3 // 5])  # the recorder died: no index, the last chunk cut
+    partial = bytearray(data[: len(data) * 3 // 5])  # the recorder died: no index, the last chunk cut
+    if index_pos == "zero":  # what `rosbag record` leaves in the bag header until it closes the bag
+        at = partial.index(b"index_pos=") + len(b"index_pos=")
+        partial[at : at + 8] = bytes(8)
+    cut.write_bytes(bytes(partial))
     out = tmp_path / "d.zarr"
     assert cli("ingest", cut, "--out", out, "--no-progress") == 2
     line = _error_line(capsys.readouterr().err)
