@@ -64,9 +64,16 @@ _SHOWN_CHARS = 80  # how much of a refused value an error message quotes
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
+    from irdp_data.source_files import file_kind
+
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
+    kind = file_kind(path)  # a FIFO or a device given as --config is refused, not read
+    if kind != "file":
+        raise ConfigError(
+            f"{path}: config file not found"
+            if kind == "missing"
+            else f"{path}: expected a config file, got {'a folder' if kind == 'dir' else kind}"
+        )
     if path.stat().st_size > MAX_CONFIG_BYTES:
         raise ConfigError(
             f"{path}: expected a config file of at most {MAX_CONFIG_BYTES} bytes, got {path.stat().st_size}"

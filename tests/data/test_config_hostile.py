@@ -122,3 +122,12 @@ def test_every_field_is_validated_with_a_short_line(tmp_path, capsys, text, expe
     line = next(ln for ln in err.splitlines() if ln.startswith("error:"))
     assert expected in line and len(line) < 300 and "Traceback" not in err, err
     assert not (tmp_path / "d").exists()
+
+
+def test_a_fifo_given_as_config_is_refused_without_reading_it(tmp_path):
+    fifo = tmp_path / "c.yaml"
+    os.mkfifo(fifo)
+    with pytest.raises(ConfigError, match="expected a config file, got a FIFO"):
+        load_config(IngestConfig, fifo)
+    with pytest.raises(ConfigError, match="got a folder"):
+        load_config(IngestConfig, tmp_path)
