@@ -66,10 +66,12 @@ class _Damaged(NamedTuple):
 class FrameDecoder:
     """Decodes (and resizes) the camera frames the grid uses on worker threads, in order.
 
-    Threads, not processes: OpenCV releases the GIL for the decode and the resize, which is
-    nearly all of a frame's cost, and threads need no pickling of JPEG bytes and pixels and no
-    interpreter start-up per worker. Memory is bounded: at most `max_pending` frames are in
-    flight or waiting to be written.
+    Threads, not processes: the JPEG decoder (libjpeg-turbo through simplejpeg) and OpenCV's
+    resize release the GIL, which is nearly all of a frame's cost, and threads need no pickling
+    of JPEG bytes and pixels and no interpreter start-up per worker. Memory is bounded: at most `max_pending` frames are in
+    flight or waiting to be written. With `on_damaged` (salvage), a frame whose JPEG data is
+    damaged is replaced by the last good frame before it and said through `on_damaged`;
+    without, its DamagedImageError is raised when its row is written.
     """
 
     def __init__(
