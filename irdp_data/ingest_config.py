@@ -49,7 +49,7 @@ class IngestConfig:
     stiffness: StiffnessParams = field(default_factory=StiffnessParams)  # adaptive stiffness (paper defaults)
     max_gap_s: float = 0.5  # a step between consecutive stamps longer than this is refused
     reorder_window_s: float = 0.1  # stamps arriving up to this late (in stamp time) are put back in order
-    decode_threads: int = 2  # image decoding threads (OpenCV releases the GIL)
+    decode_threads: int = 2  # image decoding threads, at most one per core (the decoders release the GIL)
     jobs: int = 1  # files ingested in parallel processes
     skip_bad: bool = False  # carry on past a bad file and report it at the end
     # Episode labels given at ingest; they override the recording's metadata (irdp_data/labels.py).

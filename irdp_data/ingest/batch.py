@@ -133,10 +133,10 @@ def _ingest_in_workers(
 ) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed  # here: only --jobs > 1 needs processes
 
+    from irdp_data.ingest.decode import usable_cores
     from irdp_data.store import remove_stages
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    jobs = max(1, min(cfg.jobs, len(paths), cores))  # more workers than files or cores only cost memory
+    jobs = max(1, min(cfg.jobs, len(paths), usable_cores()))  # more workers than files or cores only cost memory
     try:
         with ProcessPoolExecutor(max_workers=jobs, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(_stage_worker, str(p), str(out), cfg, i % jobs): str(p) for i, p in enumerate(paths)}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -9,7 +10,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Compressed", "FrameDecoder", "decode_frame"]
+__all__ = ["Compressed", "FrameDecoder", "decode_frame", "usable_cores"]
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 class Compressed(NamedTuple):
@@ -83,6 +89,7 @@ class FrameDecoder:
         scaled: bool = False,
         on_damaged: Callable[[str], None] | None = None,
     ) -> None:
+        workers = max(1, min(workers, usable_cores()))  # more threads than cores only hold more frames
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="irdp-decode")
         self._size = size_wh
         self._scaled = scaled

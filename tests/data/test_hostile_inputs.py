@@ -345,3 +345,13 @@ def test_strict_jpeg_decoding_gives_opencvs_pixels(size_wh, scaled):
         bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), flag)
         rgb = cv2.cvtColor(resize_rgb(bgr, size_wh) if size_wh else bgr, cv2.COLOR_BGR2RGB)
         assert np.array_equal(decode_compressed("jpeg", jpeg, size_wh, scaled=scaled), rgb)
+
+
+def test_decode_threads_are_capped_at_the_cores():
+    from irdp_data.ingest.decode import FrameDecoder, usable_cores
+
+    decoder = FrameDecoder(100_000, None, "f.mcap", "/cam")
+    try:  # frames held in flight follow the threads: a config's 100000 must not hold 400000 frames
+        assert decoder.max_pending == 4 * usable_cores() + 4
+    finally:
+        decoder.close()
