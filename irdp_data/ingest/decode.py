@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -9,7 +10,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Compressed", "FrameDecoder", "decode_frame"]
+__all__ = ["Compressed", "FrameDecoder", "decode_frame", "usable_cores"]
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 class Compressed(NamedTuple):
@@ -66,10 +72,12 @@ class _Damaged(NamedTuple):
 class FrameDecoder:
     """Decodes (and resizes) the camera frames the grid uses on worker threads, in order.
 
-    Threads, not processes: OpenCV releases the GIL for the decode and the resize, which is
-    nearly all of a frame's cost, and threads need no pickling of JPEG bytes and pixels and no
-    interpreter start-up per worker. Memory is bounded: at most `max_pending` frames are in
-    flight or waiting to be written.
+    Threads, not processes: the JPEG decoder (libjpeg-turbo through simplejpeg) and OpenCV's
+    resize release the GIL, which is nearly all of a frame's cost, and threads need no pickling
+    of JPEG bytes and pixels and no interpreter start-up per worker. Memory is bounded: at most `max_pending` frames are in
+    flight or waiting to be written. With `on_damaged` (salvage), a frame whose JPEG data is
+    damaged is replaced by the last good frame before it and said through `on_damaged`;
+    without, its DamagedImageError is raised when its row is written.
     """
 
     def __init__(
@@ -81,6 +89,7 @@ class FrameDecoder:
         scaled: bool = False,
         on_damaged: Callable[[str], None] | None = None,
     ) -> None:
+        workers = max(1, min(workers, usable_cores()))  # more threads than cores only hold more frames
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="irdp-decode")
         self._size = size_wh
         self._scaled = scaled
