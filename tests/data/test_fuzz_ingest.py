@@ -1,8 +1,4 @@
-<<<<<<< HEAD
-"""Seeded fuzzing of the ingest over the three formats.
-=======
 """Seeded fuzzing of the ingest over the three formats, and of its image decoding.
->>>>>>> ingestin
 
 Each case damages a real recording written by the libraries' writers (truncation, bit flips, a
 zeroed 4 KiB block, a duplicated chunk or byte range, a cut header) and ingests it into a copy
@@ -15,15 +11,11 @@ rosbags-written MCAP chunks carry no checksum over message payloads, so a flippe
 float of one message is valid data to any reader. There, a bit-flip case may also be ingested
 with the same grid stamps and at most two changed rows per flipped bit (the rows interpolating
 across that message). The bare MCAP (chunk CRCs) gets no such allowance. The default run covers
-<<<<<<< HEAD
-96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases, 3 of them such flips).
-=======
 96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases: 3 such flips).
 
 Camera frames are fuzzed on their own: damaged, cut, padded JPEG and PNG bytes and headers
 declaring other sizes are either decoded to the asked size or refused with a DecodeError,
 never anything else, and never decoded past the pixel cap.
->>>>>>> ingestin
 """
 
 from __future__ import annotations
