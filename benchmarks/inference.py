@@ -200,8 +200,7 @@ def accuracy(checkpoint: Path, data: Path, fast_paths: list[str], max_episodes: 
 def _policy(preset: str, variant: str | None = None):
     from irdp_model.config import resolve_config
     from irdp_model.normalizer import Normalizer
-    from irdp_model.policy import Policy, build_model
-    from irdp_model.rdp_runner import RDPPolicy
+    from irdp_model.policies import policy_class
     from irdp_model.windows import action_dim, proprio_dim
 
     cfg = resolve_config(preset, None, {"train": {"device": "cpu"}}, variant)
@@ -213,12 +212,11 @@ def _policy(preset: str, variant: str | None = None):
         "wrench": (np.full(6, -5.0), np.full(6, 5.0)),
         "action": (np.full((w.horizon, a), -0.05), np.full((w.horizon, a), 0.05)),
     }  # per chunk row, as training fits it
-    if cfg.architecture == "rdp":
-        shape = (cfg.rdp.latent_steps, cfg.rdp.latent_dim)
-        return RDPPolicy(
-            cfg, build_model(cfg), Normalizer({**stats, "latent": (np.full(shape, -2.0), np.full(shape, 2.0))})
-        )
-    return Policy(cfg, build_model(cfg), Normalizer(stats))
+    method = policy_class(cfg.architecture)
+    model = method.build_model(cfg)
+    # what the method's training fits itself (RDP: the tokenizer latent's range)
+    stats |= {key: (np.full(shape, -2.0), np.full(shape, 2.0)) for key, shape in method.fitted_stats(cfg).items()}
+    return method(cfg, model, Normalizer(stats))
 
 
 def _timed(fn) -> tuple[float, float]:

@@ -39,7 +39,7 @@ def _train_rate(cfg, batch: dict, steps: int) -> tuple[float, float]:
     from irdp_model.diffusion import NoiseSchedule
     from irdp_model.normalizer import Normalizer
     from irdp_model.policy import build_model
-    from irdp_model.train import diffusion_loss
+    from irdp_model.policy_train import diffusion_loss
 
     torch.manual_seed(0)
     model = build_model(cfg).train()

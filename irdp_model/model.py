@@ -232,7 +232,7 @@ def _layer_norm(m: nn.Module, x: torch.Tensor) -> torch.Tensor:
 
 
 class Attention(nn.Module):
-    """Multi-head attention; `record` keeps the last softmax weights (B, heads, Lq, Lk) for figures."""
+    """Multi-head attention; with `record` (a list) a call also keeps its softmax weights (B, heads, Lq, Lk) for figures."""
 
     def __init__(self, d_model: int, n_heads: int, dropout: float) -> None:
         super().__init__()
@@ -241,8 +241,6 @@ class Attention(nn.Module):
         self.kv = nn.Linear(d_model, 2 * d_model)
         self.out = nn.Linear(d_model, d_model)
         self.dropout = dropout
-        self.record = False
-        self.weights: torch.Tensor | None = None
 
     def keys_values(self, x: torch.Tensor, batch: int | None = None) -> torch.Tensor:
         """(B, L, D), or rows (B * L, D) with `batch` = B -> keys and values stacked, (2, B, heads, L, dk)."""
@@ -257,11 +255,13 @@ class Attention(nn.Module):
         kv: torch.Tensor | None = None,
         cache: KVCache | None = None,
         pos: int = 0,
+        record: list[torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """x (B * Lq, D), the rows of `batch` = B sequences, attends where mask (Lq, Lk) is True (None:
         everywhere) to kv, (2, B, heads, Lk, dk) or a (keys, values) pair (cross-attention) or, when kv is None, to its own
         keys/values (self-attention); with a cache, x holds rows pos .. pos + Lq - 1 of each
-        sequence and also attends to the cached rows before pos. Returns (B * Lq, D)."""
+        sequence and also attends to the cached rows before pos. With `record`, the softmax weights
+        are formed explicitly (the fused kernel does not return them) and appended to it. Returns (B * Lq, D)."""
         if kv is None:  # self-attention (`keys_values`, inlined: this is the hot path)
             p = self._modules["kv"]._parameters
             kv = F.linear(x, p["weight"], p["bias"]).view(batch, -1, 2, self.h, self.dk).permute(2, 0, 3, 1, 4)
@@ -272,11 +272,11 @@ class Attention(nn.Module):
         q = F.linear(x, p["weight"], p["bias"])
         # (B, heads, Lq, dk); with one query row the head split is a view, no transpose needed
         q = q.view(batch, self.h, 1, self.dk) if n == 1 else q.view(batch, n, self.h, self.dk).transpose(1, 2)
-        if self.record:
+        if record is not None:
             logits = (q @ k.transpose(-1, -2)) / math.sqrt(self.dk)
             w = logits if mask is None else logits.masked_fill(~mask, float("-inf"))
             w = w.softmax(-1)
-            self.weights = w.detach()
+            record.append(w.detach())
             y = w @ v
         else:
             y = F.scaled_dot_product_attention(
@@ -312,11 +312,14 @@ class DecoderBlock(nn.Module):
         cross_mask: torch.Tensor | None,
         cache: KVCache | None = None,
         pos: int = 0,
+        record: list[torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """x (B * L, D): rows pos .. pos + L - 1 of `batch` = B sequences (pos > 0 only with a cache
-        of the earlier rows' self-attention K/V)."""
+        of the earlier rows' self-attention K/V). The one definition of the layer: training, the
+        one-shot and the cached step run it; `record` (a list) also keeps the cross-attention
+        weights; `fused` is its checked int4 kernel for one sequence's cached step."""
         m, train = self._modules, self.training
-        if self.fused is not None and cache is not None and batch == 1 and not train:
+        if self.fused is not None and cache is not None and batch == 1 and not train and record is None:
             return self.fused(x, mem_kv, cross_mask, cache, pos)
         n1, n2, n3 = m["norm1"], m["norm2"], m["norm3"]
         shape = n1.normalized_shape
@@ -327,7 +330,7 @@ class DecoderBlock(nn.Module):
         x = x + (m["drop"](y) if train else y)
         p = n2._parameters
         y = m["cross_attn"].forward(
-            torch.layer_norm(x, shape, p["weight"], p["bias"], n2.eps), batch, cross_mask, kv=mem_kv
+            torch.layer_norm(x, shape, p["weight"], p["bias"], n2.eps), batch, cross_mask, kv=mem_kv, record=record
         )
         x = x + (m["drop"](y) if train else y)
         fc1, act, fc_drop, fc2 = m["mlp"]._modules.values()
@@ -453,10 +456,12 @@ class CausalTransformerDenoiser(nn.Module):
         fast: torch.Tensor | None,
         cache: _StepCache | None = None,
         pos: int = 0,
+        record: dict[int, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """noisy (B, L, A), fast (B, L, D) -> (B, L, A). Without a cache: rows 0 .. L - 1 (pos must be 0).
         With `cache` (a `DenoiserCache.steps` entry: its DDIM step's time token is in the cache, k
-        is not read): rows pos .. pos + L - 1, given that the cache holds rows [0, pos) of this chunk."""
+        is not read): rows pos .. pos + L - 1, given that the cache holds rows [0, pos) of this chunk.
+        `record`: layer index -> filled with that layer's cross-attention weights (see `Attention`)."""
         n = noisy.shape[1]
         if fast is not None and fast.shape[1] != n:
             raise ValueError(f"denoise: expected {n} fast tokens for {n} action tokens, got {fast.shape[1]}")
@@ -481,8 +486,11 @@ class CausalTransformerDenoiser(nn.Module):
             self._parameters["action_pos"] if cache is None else cache.chunk.action_pos
         )  # the latter: rows pos .. pos + n - 1
         x = (_linear(m["action_in"], noisy) + action_pos).view(b * rows, -1)
-        for blk, mem, kv in zip(m["blocks"], mems, kvs):
-            x = blk.forward(x, b, mem, self_mask, cross_mask, kv, pos)
+        for i, (blk, mem, kv) in enumerate(zip(m["blocks"], mems, kvs)):
+            kept = [] if record is not None and i in record else None
+            x = blk.forward(x, b, mem, self_mask, cross_mask, kv, pos, kept)
+            if kept:
+                record[i] = kept[0]
         out = _linear(m["head"], _layer_norm(m["norm_out"], x)).view(b, rows, -1)
         return out if rows == n else out[:, :n]  # cut after the head: a 1-row matmul rounds differently
 
@@ -690,12 +698,15 @@ class ImplicitRDP(nn.Module):
         fast: torch.Tensor | None,
         cache: _StepCache | None = None,
         pos: int = 0,
+        record: dict[int, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """(B, L, A) noisy chunk prefix (L <= horizon), k (B,) diffusion steps -> (B, L, A) model output.
-        With `cache` (an entry of `new_cache(...).steps`, transformer only): rows pos .. pos + L - 1."""
-        if cache is None and not pos:
+        With `cache` (an entry of `new_cache(...).steps`, transformer only): rows pos .. pos + L - 1.
+        `record` (transformer only): {layer: ...} gets those layers' cross-attention weights
+        (B, heads, L, memory), memory laid out as `memory_layout` says."""
+        if cache is None and not pos and record is None:
             return self.denoiser(noisy, k, slow, fast)
-        return self.denoiser(noisy, k, slow, fast, cache, pos)
+        return self.denoiser(noisy, k, slow, fast, cache, pos, record)
 
     def new_cache(self, slow: SlowContext, timesteps: list[int]) -> DenoiserCache:
         """The incremental denoiser's state for one chunk (transformer only; see DenoiserCache)."""
@@ -750,7 +761,7 @@ class ImplicitRDP(nn.Module):
         return layout
 
     def attention_modules(self) -> list[Attention]:
-        """Cross-attention modules, first layer first (set `.record = True` to keep weights)."""
+        """Cross-attention modules, first layer first (`denoise(..., record=)` keeps their weights)."""
         if isinstance(self.denoiser, CausalTransformerDenoiser):
             return [blk.cross_attn for blk in self.denoiser.blocks]
         return []

@@ -1,7 +1,7 @@
-"""The RDP baseline at run time: `RDPPolicy` (latent sampling, tokenizer decoding) and its slow-fast loop.
+"""The RDP baseline's slow-fast loop at run time: `RDPRunner`, what `RDPPolicy.make_runner` returns.
 
-    policy = Policy.load("runs/flip_rdp/last")          # an RDPPolicy (config architecture "rdp")
-    runner = make_runner(policy, InferenceConfig())      # an RDPRunner
+    policy = Policy.load("runs/flip_rdp/last")          # an RDPPolicy (irdp_model/policies/rdp.py)
+    runner = policy.make_runner(InferenceConfig())       # an RDPRunner
     target = runner.act(ObsRow(...))                     # as for every runner
 
 RDPRunner, per chunk (the slow loop, every h_e steps): encode the slow observation, draw the
@@ -18,51 +18,22 @@ with the newest wrench held (RDP without its fast loop, for comparison).
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
+
 import torch
 
-from irdp_model.inference import InferenceConfig, Runner, Target
-from irdp_model.policy import ActionChunk, Policy, chunk_wrench_rows
+from irdp_model.chunk import chunk_wrench_rows
+from irdp_model.inference_config import InferenceConfig
+from irdp_model.runners import Runner, Target
 
-__all__ = ["RDPPolicy", "RDPRunner"]
-
-
-class RDPPolicy(Policy):
-    """`Policy` whose diffusion runs on the tokenizer latent; `decode_latent` turns it into action rows."""
-
-    def initial_noise(self, generator: torch.Generator | None = None) -> torch.Tensor:
-        """The latent's A^K, (1, latent_steps, latent_dim)."""
-        r = self.config.rdp
-        return torch.randn((1, r.latent_steps, r.latent_dim), generator=generator).to(self.device)
-
-    @torch.no_grad()
-    def sample_latent(self, slow, noise: torch.Tensor) -> torch.Tensor:  # type: ignore[no-untyped-def]
-        """The slow loop: DDIM (eta = 0) on the latent -> the tokenizer's (unnormalised) latent (1, latent_steps, latent_dim)."""
-        return self.normalizer.unnormalize("latent", self.sample(slow, None, noise))
-
-    @torch.no_grad()
-    def decode_latent(self, latent: torch.Tensor, wrench: np.ndarray) -> torch.Tensor:
-        """The fast loop: latent (1, latent_steps, latent_dim) + raw wrench rows (L, 6) from chunk row 0 -> normalised chunk rows (1, L, A)."""
-        return self.model.at.decode(latent, self.normalizer.normalize("wrench", self._tensor(wrench)[None]))
-
-    def predict_chunk(self, obs: dict[str, np.ndarray], generator: torch.Generator | None = None) -> ActionChunk:
-        """One-shot chunk (see `Policy.predict_chunk`): the newest wrench held for the rows not observed yet."""
-        w = self.config.window
-        h_o = w.n_obs_steps
-        pos, quat = np.asarray(obs["tcp_pos"])[-h_o:], np.asarray(obs["tcp_quat"])[-h_o:]
-        if "wrench" not in obs:
-            raise ValueError("predict_chunk: the RDP policy decodes with the wrench: obs['wrench'] (>= h_o, 6)")
-        observed = np.asarray(obs["wrench"], np.float64)
-        latent = self.sample_latent(self.encode_slow(obs.get("images"), pos, quat), self.initial_noise(generator))
-        rows = chunk_wrench_rows(list(observed), len(observed) - 1, h_o, w.horizon, w.fast_lag_steps)
-        return self.decode(self.decode_latent(latent, rows), pos[-1], quat[-1])
+__all__ = ["RDPRunner"]
 
 
 class RDPRunner(Runner):
     """RDP's slow-fast loop (see the module docstring)."""
 
-    def __init__(self, policy: Policy, cfg: InferenceConfig) -> None:
-        if not isinstance(policy, RDPPolicy):
+    def __init__(self, policy: Any, cfg: InferenceConfig) -> None:
+        if not hasattr(policy, "decode_latent"):
             raise TypeError(
                 f"RDPRunner: expected an RDPPolicy (Policy.load of an RDP checkpoint), got {type(policy).__name__}"
             )

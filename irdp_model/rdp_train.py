@@ -1,4 +1,4 @@
-"""Two-stage training of the RDP baseline, what `irdp-train --variant rdp` runs (irdp_model/rdp.py).
+"""Two-stage training of the RDP baseline, what `irdp-train --variant rdp` runs (architecture "rdp", irdp_model/rdp.py).
 
     irdp-train --variant rdp --data flip.zarr --out runs/flip_rdp            # stage 1, then stage 2
     irdp-train --variant rdp --data flip.zarr --out runs/flip_rdp --resume   # continues either stage
@@ -17,7 +17,7 @@ samples latents on held-out episodes and decodes them with the recorded wrench (
 Run folder: at/last/ (stage 1: tokenizer.safetensors, its train state), last/ (stage 2: a Policy
 checkpoint of the whole RDP, `Policy.load` gives an RDPPolicy), step_XXXXXXX/ every
 train.ckpt_every stage-2 steps, metrics.jsonl (rows carry "stage": "at" or "ldp"), config.yaml.
-Both stages are `Stage`s of train.py's one loop (`run_stages`): logs (TensorBoard tags at/KEY,
+Both stages are `Stage`s of the one training loop (irdp_model/train_loop.py `run_stages`): logs (TensorBoard tags at/KEY,
 ldp/KEY), the --save-every-min and Ctrl-C saves and --resume work as for every variant; this
 module holds only what is RDP's own. Single process (no DDP): the RDP baseline is small.
 """
@@ -41,22 +41,15 @@ from irdp_data.config import config_to_dict
 from irdp_data.errors import ConfigError
 from irdp_model.diffusion import NoiseSchedule, ddim_sample
 from irdp_model.normalizer import Normalizer
-from irdp_model.policy import build_model
+from irdp_model.policies import RDPPolicy
+from irdp_model.policy_train import policy_stage
 from irdp_model.rdp import RDP, at_loss
-from irdp_model.train import (
-    Stage,
-    _adamw,
-    _datasets,
-    _policy_stage,
-    _Run,
-    _to,
-    model_inputs,
-    run_stages,
-    setup_distributed,
-)
+from irdp_model.train_loop import Stage, TrainRun, adamw, model_inputs, setup_distributed, to_device, training_data
 from irdp_model.windows import WindowDataset, action_layout, collate
 
-__all__ = ["train_rdp", "rdp_stages", "latent_stats", "tokenizer_errors"]
+__all__ = ["rdp_stages", "RDP_FOLDERS", "latent_stats", "tokenizer_errors"]
+
+RDP_FOLDERS = ("at/last", "last")  # the stages' checkpoints under OUT: the tokenizer's, then the whole RDP's
 
 
 def _pose_errors(pred_n: torch.Tensor, action_n: torch.Tensor, normalizer: Normalizer, pose: slice) -> dict[str, float]:
@@ -113,7 +106,7 @@ def _save_tokenizer(path: Path, at: torch.nn.Module, cfg: Any, normalizer: Norma
     (path / "normalizer.json").write_text(json.dumps(normalizer.to_json(), indent=1))
 
 
-def _tokenizer_batches(run: _Run) -> Iterator[dict[str, torch.Tensor]]:
+def _tokenizer_batches(run: TrainRun) -> Iterator[dict[str, torch.Tensor]]:
     """Stage 1's batches from run.step on: window indices and the VAE noise drawn from (seed, step),
     so a resumed run draws what an uninterrupted one would without an RNG state."""
     r, seed = run.cfg.rdp, run.cfg.train.seed
@@ -144,10 +137,10 @@ def _tokenizer_stage(cfg: Any) -> Stage:
     )
 
 
-def _ldp_loss(run: _Run, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+def _ldp_loss(run: TrainRun, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
     """The diffusion objective on the frozen tokenizer's normalised posterior-mean latent."""
     model, normalizer, schedule = run.model, run.normalizer, run.schedule
-    images, proprio, wrench, action = model_inputs(_to(batch, run.device), normalizer)
+    images, proprio, wrench, action = model_inputs(to_device(batch, run.device), normalizer)
     with torch.no_grad():
         latent = normalizer.normalize("latent", model.at.encode(action, wrench)[0])
     eps = torch.randn(latent.shape, generator=run.noise_gen).to(run.device)
@@ -160,7 +153,7 @@ def _ldp_stage(cfg: Any) -> Stage:
     """Stage 2: the policy stage of every variant (train.* settings, windows, checkpoint files of the
     whole RDP: Policy.load gives an RDPPolicy) on the frozen tokenizer's latent."""
     return dataclasses.replace(
-        _policy_stage(cfg),
+        policy_stage(cfg),
         loss=_ldp_loss,
         validate=lambda run: _validate_ldp(run.ema, run.normalizer, run.schedule, run.val_set, run.cfg, run.device),
         trained=lambda run: (run.model.ldp, run.ema.ldp),
@@ -184,7 +177,7 @@ def _validate_ldp(
     losses, errs = [], []
     with torch.no_grad():
         for i in range(0, n, tc.batch_size):
-            batch = _to(collate([val_set[j] for j in idx[i : i + tc.batch_size]]), device)
+            batch = to_device(collate([val_set[j] for j in idx[i : i + tc.batch_size]]), device)
             images, proprio, wrench, action = model_inputs(batch, normalizer)
             latent = normalizer.normalize("latent", model.at.encode(action, wrench)[0])
             eps = torch.randn(latent.shape, generator=gen).to(device)
@@ -204,7 +197,7 @@ def _validate_ldp(
     }
 
 
-def rdp_stages(data: str | Path, out: str | Path, cfg: Any) -> Iterator[_Run]:
+def rdp_stages(data: str | Path, out: str | Path, cfg: Any) -> Iterator[TrainRun]:
     """The two stages for `run_stages`: the tokenizer's run, then (once it is trained) the LDP's."""
     tc = cfg.train
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
@@ -212,9 +205,9 @@ def rdp_stages(data: str | Path, out: str | Path, cfg: Any) -> Iterator[_Run]:
     _, _, device = setup_distributed(tc.device)
     if tc.threads > 0:
         torch.set_num_threads(tc.threads)
-    train_set, val_set, normalizer, ingest_config = _datasets(data, cfg)
+    train_set, val_set, normalizer, ingest_config = training_data(data, cfg)
     torch.manual_seed(tc.seed)
-    model: RDP = build_model(cfg)  # type: ignore[assignment]
+    model = RDPPolicy.build_model(cfg)
     out, cpu = Path(out), torch.device("cpu")
 
     # stage 1: the tokenizer
@@ -222,7 +215,7 @@ def rdp_stages(data: str | Path, out: str | Path, cfg: Any) -> Iterator[_Run]:
     at_ema = copy.deepcopy(at).eval().requires_grad_(False)
     groups = [{"params": list(at.parameters()), "lr": r.at_lr, "base_lr": r.at_lr}]
     at_opt = torch.optim.AdamW(groups, lr=r.at_lr, weight_decay=tc.weight_decay, betas=(0.95, 0.999))
-    run = _Run(cfg, out, 0, 1, cpu, at, at, at_ema, at_opt, normalizer, None, None, train_set, val_set)
+    run = TrainRun(cfg, out, 0, 1, cpu, at, at, at_ema, at_opt, normalizer, None, None, train_set, val_set)
     run.stage, run.ingest_config = _tokenizer_stage(cfg), ingest_config
     yield run
     at.load_state_dict(at_ema.state_dict())  # stage 2 uses the tokenizer's EMA weights, frozen
@@ -232,19 +225,13 @@ def rdp_stages(data: str | Path, out: str | Path, cfg: Any) -> Iterator[_Run]:
     # stage 2: the latent diffusion policy
     model = model.to(device)
     ema = copy.deepcopy(model).eval().requires_grad_(False)
-    optimizer = _adamw(tc, model.ldp)
+    optimizer = adamw(tc, model.ldp)
     noise_gen = torch.Generator(device="cpu").manual_seed(tc.seed * 7919)
     schedule = NoiseSchedule(cfg.diffusion)
     model.train()
     model.at.eval()
-    run = _Run(
+    run = TrainRun(
         cfg, out, 0, 1, device, model, model, ema, optimizer, normalizer, schedule, noise_gen, train_set, val_set
     )
     run.stage, run.ingest_config = _ldp_stage(cfg), ingest_config
     yield run
-
-
-def train_rdp(job: Any, cfg: Any) -> Path:
-    """Both stages into `job.out` (a train.TrainJob) through train.py's loop (see the module
-    docstring); returns the stage-2 checkpoint folder."""
-    return run_stages(job, cfg, rdp_stages(job.data, job.out, cfg), ("at/last", "last"))

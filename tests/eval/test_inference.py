@@ -158,7 +158,6 @@ def test_attention_shares_are_recorded_per_step_and_sum_to_one() -> None:
     for share in runner.attention:
         assert share.visual > 0 and share.force > 0
         assert abs(share.visual + share.force + share.other - 1.0) < 1e-5
-    assert not any(a.record for a in policy.model.attention_modules())
 
 
 @pytest.mark.parametrize(("latency", "lag"), [(1, 1), (1, 0), (2, 1)])

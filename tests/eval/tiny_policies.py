@@ -30,12 +30,13 @@ def tiny_policy(variant: str = "implicitrdp", seed: int = 0, model: dict | None 
     """A random-weight policy of `variant` with a normaliser covering plausible sim ranges (`model`: ModelConfig overrides)."""
     from irdp_model.config import deep_merge, resolve_config
     from irdp_model.normalizer import Normalizer
-    from irdp_model.policy import Policy, build_model
+    from irdp_model.policies import policy_class
     from irdp_model.windows import action_dim, proprio_dim
 
     cfg = resolve_config("default", None, deep_merge(TINY, {"window": dict(window), "model": model or {}}), variant)
+    method = policy_class(cfg.architecture)
     torch.manual_seed(seed)
-    model = build_model(cfg)
+    model = method.build_model(cfg)
     w = cfg.window
     p, a = proprio_dim(w), action_dim(w)
     stats = {
@@ -50,13 +51,9 @@ def tiny_policy(variant: str = "implicitrdp", seed: int = 0, model: dict | None 
     if w.aux_target == "virtual_target":
         lo, hi = stats["action"]
         lo[:, -1], hi[:, -1] = 200.0, 10000.0  # k_adp
-    if cfg.architecture == "rdp":  # the tokenizer latent's range, as stage 2 fits it
-        from irdp_model.rdp_runner import RDPPolicy
-
-        shape = (cfg.rdp.latent_steps, cfg.rdp.latent_dim)
-        stats["latent"] = (np.full(shape, -2.0), np.full(shape, 2.0))
-        return RDPPolicy(cfg, model, Normalizer(stats))
-    return Policy(cfg, model, Normalizer(stats))
+    # what the method's training fits itself (RDP: the tokenizer latent's range, as its stage 2 does)
+    stats |= {key: (np.full(shape, -2.0), np.full(shape, 2.0)) for key, shape in method.fitted_stats(cfg).items()}
+    return method(cfg, model, Normalizer(stats))
 
 
 def random_rows(n: int, seed: int, image_hw: tuple[int, int] = (24, 24)):

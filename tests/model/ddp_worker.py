@@ -1,5 +1,5 @@
 """One DDP rank for test_ddp.py (run by torchrun): one backward on this rank's share of a fixed
-global batch through irdp-train's own set-up (`_build`), gradients written for comparison."""
+global batch through irdp-train's own set-up (`policy_run`), gradients written for comparison."""
 
 from __future__ import annotations
 
@@ -13,12 +13,12 @@ from safetensors.torch import save_file
 
 def grads_for_global_batch(data: str, out: str, overrides: dict, variant: str) -> dict[str, torch.Tensor]:
     from irdp_model.config import resolve_config
-    from irdp_model.train import _build, diffusion_loss
+    from irdp_model.policy_train import diffusion_loss, policy_run
     from irdp_model.windows import WindowBatchSampler, collate
 
     torch.set_num_threads(1)
     cfg = resolve_config("default", None, overrides, variant)
-    run = _build(data, out, cfg)
+    run = policy_run(data, out, cfg)
     tc = cfg.train
     batch_idx = next(iter(WindowBatchSampler(len(run.train_set), tc.batch_size, tc.seed, 0, run.rank, run.world)))
     batch = collate([run.train_set[i] for i in batch_idx])

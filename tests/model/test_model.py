@@ -147,11 +147,12 @@ def test_keypoints_are_where_the_feature_is() -> None:
 def test_attention_weights_can_be_recorded() -> None:
     m = _model()
     img, pr, w, x, k = _inputs()
-    first = m.attention_modules()[0]
-    first.record = True
+    record: dict = {0: None}
     with torch.no_grad():
-        m(img, pr, w, x, k)
-    wts = first.weights
+        plain = m(img, pr, w, x, k)
+        recorded = m.denoise(x, k, *m.encode_window(img, pr, w), record=record)
+    torch.testing.assert_close(recorded, plain, rtol=0, atol=1e-5)  # the same forward, weights formed explicitly
+    wts = record[0]
     assert wts.shape == (3, 4, H, 1 + 2 * HO + H)
     torch.testing.assert_close(wts.sum(-1), torch.ones(3, 4, H))
     assert float(wts[..., 0, 1 + 2 * HO + 1 :].abs().max()) == 0.0  # action 0 never sees force token 1+

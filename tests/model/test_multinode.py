@@ -32,14 +32,15 @@ def _free_port() -> int:
 
 def _single_process_reference(data: Path, out: Path, overrides: dict, world: int) -> list[tuple[dict, dict]]:
     """irdp-train's step on the whole global batch in one process, the noise each rank drew put
-    side by side (rank r draws from seed*7919 + r, see _build). Per step from 0 (the initial
+    side by side (rank r draws from seed*7919 + r, see policy_run). Per step from 0 (the initial
     model): the model/ and ema/ weights, and each model weight's gradient RMS (AdamW's sqrt(v))."""
     from irdp_model.config import resolve_config
-    from irdp_model.train import _build, diffusion_loss, ema_update, lr_factor
+    from irdp_model.policy_train import diffusion_loss, policy_run
+    from irdp_model.train_loop import ema_update, lr_factor
     from irdp_model.windows import WindowBatchSampler, collate
 
     cfg = resolve_config("default", None, overrides, "implicitrdp")
-    run = _build(data, out, cfg)
+    run = policy_run(data, out, cfg)
     tc = cfg.train
     assert run.world == 1
 

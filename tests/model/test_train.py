@@ -14,7 +14,8 @@ from irdp_data.errors import ConfigError
 from irdp_model.config import VARIANTS, RunConfig, resolve_config
 from irdp_model.policy import Policy, build_model
 from irdp_model.presets import PRESET_DIR, preset_names, read_preset
-from irdp_model.train import lr_factor, main
+from irdp_model.train import main
+from irdp_model.train_loop import lr_factor
 
 
 def _losses(run: Path) -> list[float]:
