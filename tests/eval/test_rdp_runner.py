@@ -10,8 +10,8 @@ import torch
 from tiny_policies import random_rows, tiny_policy
 
 from irdp_model.inference import InferenceConfig, chunk_wrench_rows, make_runner
-from irdp_model.policy import Policy
 from irdp_model.policies import RDPPolicy
+from irdp_model.policy import Policy
 from irdp_model.rdp_runner import RDPRunner
 
 

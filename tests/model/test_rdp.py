@@ -21,9 +21,9 @@ from synthetic import train_argv
 from irdp_data.errors import ConfigError
 from irdp_model.checkpoint import find_checkpoint
 from irdp_model.normalizer import Normalizer
+from irdp_model.policies import RDPPolicy
 from irdp_model.policy import Policy
 from irdp_model.rdp import AsymmetricTokenizer, RDPConfig
-from irdp_model.policies import RDPPolicy
 from irdp_model.rdp_train import tokenizer_errors
 from irdp_model.train import main
 from irdp_model.windows import WindowDataset, split_episodes
