@@ -29,19 +29,23 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd()), os.environ.get("PYTHONPATH", "")])}
 
 
-def _interrupt_at(cmd: list[str], run: Path, step: int, timeout_s: float = 180.0) -> str:
-    """Starts `cmd`, sends SIGINT once the run has logged `step` steps; its stderr."""
+def _interrupt_at(cmd: list[str], run: Path, step: int, timeout_s: float = 180.0) -> None:
+    """Starts `cmd` and sends SIGINT half a step after the run has logged `step` steps: inside the
+    next step's loss and optimiser update, where most of a step's time goes."""
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=_env())
-    t0 = time.monotonic()
-    while len(_losses(run)) < step:
+    t0, seen = time.monotonic(), {}  # logged steps -> when they were first seen
+    while len(seen) < step:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() - t0 < timeout_s, "training did not get there in time"
-        time.sleep(0.01)
+        for s in _losses(run):
+            seen.setdefault(s, time.monotonic())
+        time.sleep(0.002)
+    times = sorted(seen.values())[-6:]
+    time.sleep(0.5 * (times[-1] - times[0]) / (len(times) - 1))
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=timeout_s)
     assert proc.returncode == 130, err
-    assert "interrupted at step" in err and "Traceback" not in err
-    return err
+    assert "interrupted at step" in err and "Traceback" not in err, err
 
 
 @pytest.mark.slow  # three short training processes
