@@ -5,7 +5,7 @@
   irdp-train --preset paper --print-config > paper.yaml        # the whole resolved configuration
   irdp-train --config paper.yaml --data flip.zarr --out runs/paper   # the same run, from the file
   irdp-train --data flip.zarr --out runs/flip --resume           # continues exactly where it stopped
-  irdp-train --data flip.zarr --out /tmp/smoke --max-steps 20    # a quick smoke run
+  irdp-train --data flip.zarr --out runs/smoke --max-steps 20    # a quick smoke run
   irdp-train --variant dp --data flip.zarr --out runs/flip_dp    # the vision-only DP baseline
   torchrun --nproc-per-node 4 -m irdp_model.train --data ...     # DDP (gloo on CPU, NCCL on GPU)
 

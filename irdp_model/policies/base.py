@@ -147,7 +147,9 @@ class Policy:
         cfg = load_config(RunConfig, None, meta["config"])
         make = policy_class(cfg.architecture)
         if not issubclass(make, cls):
-            raise CheckpointError(f"{path}: a {make.__name__} checkpoint ({cfg.architecture}), not a {cls.__name__}")
+            raise CheckpointError(
+                f"{path}: expected a {cls.__name__} checkpoint, got architecture {cfg.architecture!r} ({make.__name__})"
+            )
         weights = path / "model.safetensors"
         check_against_weights(weights, cfg, make.build_model, safetensors_header(weights))  # before building anything
         normalizer = Normalizer.load_checked(path / "normalizer.json", read_json(path / "normalizer.json"))

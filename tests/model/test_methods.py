@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 import irdp_model
+from irdp_data.errors import CheckpointError, ConfigError
 from irdp_model.config import RunConfig
 from irdp_model.methods import METHODS, method
 from irdp_model.policies import ImplicitRDPPolicy, Policy, RDPPolicy, build_model, policy_class
@@ -77,7 +78,7 @@ def test_every_architecture_has_one_method_and_loading_builds_its_class(tmp_path
     assert {a: method(a).policy for a in literal} == {"implicitrdp": ImplicitRDPPolicy, "rdp": RDPPolicy}
     assert all(policy_class(a) is method(a).policy for a in literal)
     assert method("rdp").folders[-1] == method("implicitrdp").folders[-1] == "last"  # the policy's checkpoint
-    with pytest.raises(Exception, match="expected one of"):
+    with pytest.raises(ConfigError, match="expected one of"):
         method("act")
 
     import sys
@@ -94,5 +95,5 @@ def test_every_architecture_has_one_method_and_loading_builds_its_class(tmp_path
         policy.save(folder)
         assert type(Policy.load(folder)) is cls
         assert type(cls.load(folder)) is cls
-    with pytest.raises(Exception, match="not a ImplicitRDPPolicy"):
+    with pytest.raises(CheckpointError, match="expected a ImplicitRDPPolicy checkpoint, got architecture 'rdp'"):
         ImplicitRDPPolicy.load(tmp_path / "rdp")
