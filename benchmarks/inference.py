@@ -11,7 +11,7 @@ inputs and the same chunk:
               rows (l - lag + 1: one with the defaults l = window.fast_lag_steps = 1), reusing the
               chunk's `DenoiserCache` (slow and time tokens' keys/values, the new fast tokens'
               once for all DDIM steps, the settled rows' self-attention keys/values) under
-              `torch.inference_mode` (irdp_model.inference._ChunkState)
+              `torch.inference_mode` (irdp_model.runners._ChunkState)
   slow-cache  the paper's Alg. 1 caching only (slow tokens, their keys/values, the noise): the
               full padded prefix is denoised at every step (`incremental=False`)
   uncached    the same step as a naive loop does it: the ResNet re-encodes the h_o images, the slow
@@ -28,7 +28,7 @@ Wall-clock p50 / p99 and the process-CPU p50 (robust on a shared machine) are pr
 ratios to the cached step (wall p50 and CPU p50). Targets: cached p99 <= 30 ms on this CPU and
 >= 3x faster than uncached (wall p50), checked for every preset (the paper: < 30 ms per fast
 step on an RTX 4090; the paper-size network reads ~2 GB of weights per fast step here, so its
-p99 target is out of reach on this CPU: memory bandwidth, not overhead). Fast-path target (issue #17): >= 4x the fp32 cached step (wall and CPU p50) and p99 <= 30 ms.
+p99 target is out of reach on this CPU: memory bandwidth, not overhead). Fast-path target: >= 4x the fp32 cached step (wall and CPU p50) and p99 <= 30 ms.
 With --kernels: the candidate 1-row kernels over the paper step's 392 linear calls.
 With --checkpoint/--data: the fast paths' executed targets against fp32 (mm, rad) on the
 checkpoint's held-out episodes (training's own split), every recorded row replayed through
@@ -53,7 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "eval"))
 
 TARGET_P99_MS = 30.0
 TARGET_SPEEDUP = 3.0
-TARGET_FAST_GAIN = 4.0  # issue #17: the fast path >= 4x faster than the cached fp32 step, same run
+TARGET_FAST_GAIN = 4.0  # the fast path >= 4x faster than the cached fp32 step, same run
 
 
 def _angle_rad(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:

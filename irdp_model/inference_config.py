@@ -1,7 +1,7 @@
 """How a policy is executed in closed loop (`InferenceConfig`), without torch.
 
 Its own module so the tools that take these settings as flags (irdp-eval, irdp-serve) build their
-`--help` from this one dataclass without loading torch; the runners are in irdp_model/inference.py.
+`--help` from this one dataclass without loading torch; the runners are in irdp_model/runners.py (and irdp_model/rdp_runner.py).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ class InferenceConfig:
     seed: int = 0  # seeds the initial-noise generator at every reset (same seed, same rollout)
     record_attention: bool = False  # keep first-layer attention to visual vs force tokens per step
     incremental: bool = (
-        True  # run the denoiser only on prefix rows whose inputs changed (transformer; irdp_model/inference.py)
+        True  # run the denoiser only on prefix rows whose inputs changed (transformer; irdp_model/runners.py)
     )
     fast_path: FastPath = field(
         default="none",

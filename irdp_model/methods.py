@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 from irdp_data.errors import ConfigError
-from irdp_model.inference_config import InferenceConfig
 from irdp_model.policies import ImplicitRDPPolicy, Policy, RDPPolicy
 from irdp_model.policy_train import policy_stages
 from irdp_model.rdp_train import RDP_FOLDERS, rdp_stages
@@ -32,10 +31,6 @@ class Method:
     policy: type[Policy]  # what `Policy.load` builds for its checkpoints
     stages: Callable[[Path, Path, Any], Iterator[TrainRun]]  # (data, out, cfg) -> the training stages, in order
     folders: tuple[str, ...]  # the stages' resumable checkpoints under OUT, the last one the policy's
-
-    def runner(self, policy: Policy, cfg: InferenceConfig) -> Any:
-        """The closed-loop runner (the policy class decides which)."""
-        return policy.make_runner(cfg)
 
 
 METHODS: dict[str, Method] = {

@@ -2,7 +2,7 @@
 normaliser and noise schedule), and the registry of methods keyed by `RunConfig.architecture`.
 
     policy = Policy.load("runs/flip/last")     # the class the checkpoint's architecture names
-    runner = policy.make_runner(InferenceConfig())   # its closed-loop runner (irdp_model/inference.py)
+    runner = policy.make_runner(InferenceConfig())   # its closed-loop runner (irdp_model/runners.py)
     chunk = policy.predict_chunk(obs)           # one chunk, open loop
 
 A method subclasses `Policy` and names its `architecture`; defining the class registers it
