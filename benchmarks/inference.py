@@ -62,39 +62,35 @@ def _angle_rad(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return 4.0 * np.arcsin((np.linalg.norm(q1 - sign * q2, axis=-1) / 2.0).clip(0.0, 1.0))
 
 
-def kernels(repeats: int = 12) -> None:
-    """The paper preset's linear layers as one fast step calls them (7 layers x 7 matmuls of 1 row, 8 passes,
-    every weight cold in cache as in the step), wall and process CPU time per step (all torch threads):
-    which 1-row kernels pay on this CPU."""
+def _int8_weight_only(lin, x, act):
+    """torch's weight-only int8 op: per-output-channel symmetric weights, activations as given."""
+    w = lin.weight.detach()
+    scale = (w.abs().amax(1) / 127).clamp_min(1e-12)
+    q = torch.round(w / scale[:, None]).clamp(-127, 127).to(torch.int8)
+    x, b = x.to(act), lin.bias.detach().to(act)
+    return lambda: torch.ops.aten._weight_int8pack_mm(x, q, scale.to(act)) + b
+
+
+def _int4_torch(lin, x, act, group):
+    """torch's CPU int4 op: groupwise asymmetric, codes in [0, 15]."""
+    w = lin.weight.detach()
+    n, k = w.shape
+    wg = w.reshape(n, k // group, group)
+    low, high = wg.amin(-1), wg.amax(-1)
+    scale = ((high - low) / 15).clamp_min(1e-12)
+    q = torch.round((wg - low[..., None]) / scale[..., None]).clamp(0, 15).to(torch.int32).reshape(n, k)
+    packed = torch.ops.aten._convert_weight_to_int4pack_for_cpu(q, 1)
+    sz = torch.stack([scale, low + 8 * scale], -1).transpose(0, 1).contiguous().to(act)  # w = (q - 8) s + zero
+    x, b = x.to(act), lin.bias.detach().to(act)
+    return lambda: torch.ops.aten._weight_int4pack_mm_for_cpu(x, packed, group, sz) + b
+
+
+def _kernel_kinds(xs: dict[int, torch.Tensor]) -> dict:
+    """Name -> (linear layer -> a call of it on one row) for every candidate 1-row kernel."""
     import torch.nn.functional as F
 
     from irdp_model.fast_path import INT4_GROUP, PackedWeight
     from irdp_model.int4_kernel import Int4Weight
-
-    d, layers = 768, 7
-    shapes = [(d, d), (2 * d, d), (d, d), (d, d), (d, d), (4 * d, d), (d, 4 * d)]  # q, kv, out, q, out, fc1, fc2
-    torch.manual_seed(0)
-    lins = [[torch.nn.Linear(k, n) for n, k in shapes] for _ in range(layers)]
-    xs = {k: torch.randn(1, k) for k in (d, 4 * d)}
-
-    def int8w(lin, act):  # torch's weight-only int8 op: per-output-channel symmetric weights, activations as given
-        w = lin.weight.detach()
-        scale = (w.abs().amax(1) / 127).clamp_min(1e-12)
-        q = torch.round(w / scale[:, None]).clamp(-127, 127).to(torch.int8)
-        x, b = xs[w.shape[1]].to(act), lin.bias.detach().to(act)
-        return lambda: torch.ops.aten._weight_int8pack_mm(x, q, scale.to(act)) + b
-
-    def int4_torch(lin, act, group):  # torch's CPU int4 op: groupwise asymmetric, codes in [0, 15]
-        w = lin.weight.detach()
-        n, k = w.shape
-        wg = w.reshape(n, k // group, group)
-        low, high = wg.amin(-1), wg.amax(-1)
-        scale = ((high - low) / 15).clamp_min(1e-12)
-        q = torch.round((wg - low[..., None]) / scale[..., None]).clamp(0, 15).to(torch.int32).reshape(n, k)
-        packed = torch.ops.aten._convert_weight_to_int4pack_for_cpu(q, 1)
-        sz = torch.stack([scale, low + 8 * scale], -1).transpose(0, 1).contiguous().to(act)  # w = (q - 8) s + zero
-        x, b = xs[k].to(act), lin.bias.detach().to(act)
-        return lambda: torch.ops.aten._weight_int4pack_mm_for_cpu(x, packed, group, sz) + b
 
     def packed(lin, kind):
         w = PackedWeight(lin.weight, lin.bias, kind)
@@ -110,18 +106,43 @@ def kernels(repeats: int = 12) -> None:
         w, b, x = lin.weight.detach().bfloat16(), lin.bias.detach().bfloat16(), xs[lin.in_features].bfloat16()
         return lambda: F.linear(x, w, b)
 
-    kinds = {
-        "fp32 (today's step)": lambda lin: lambda x=xs[lin.in_features]: F.linear(x, lin.weight, lin.bias),
+    def fp32(lin):
+        x = xs[lin.in_features]
+        return lambda: F.linear(x, lin.weight, lin.bias)
+
+    return {
+        "fp32 (today's step)": fp32,
         "int8: fbgemm dynamic (weights and activation int8)": lambda lin: packed(lin, "int8"),
         "fp16: fbgemm fp16 weights": lambda lin: packed(lin, "fp16"),
         "bf16 weights and activations": bf16,
-        "aten._weight_int8pack_mm, fp32 activations": lambda lin: int8w(lin, torch.float32),
-        "aten._weight_int8pack_mm, bf16 activations": lambda lin: int8w(lin, torch.bfloat16),
-        "aten._weight_int4pack_mm_for_cpu g32, fp32 activations": lambda lin: int4_torch(lin, torch.float32, 32),
-        "aten._weight_int4pack_mm_for_cpu g32, bf16 activations": lambda lin: int4_torch(lin, torch.bfloat16, 32),
-        "aten._weight_int4pack_mm_for_cpu g128, bf16 activations": lambda lin: int4_torch(lin, torch.bfloat16, 128),
+        "aten._weight_int8pack_mm, fp32 activations": lambda lin: _int8_weight_only(
+            lin, xs[lin.in_features], torch.float32
+        ),
+        "aten._weight_int8pack_mm, bf16 activations": lambda lin: _int8_weight_only(
+            lin, xs[lin.in_features], torch.bfloat16
+        ),
+        "aten._weight_int4pack_mm_for_cpu g32, fp32 activations": lambda lin: _int4_torch(
+            lin, xs[lin.in_features], torch.float32, 32
+        ),
+        "aten._weight_int4pack_mm_for_cpu g32, bf16 activations": lambda lin: _int4_torch(
+            lin, xs[lin.in_features], torch.bfloat16, 32
+        ),
+        "aten._weight_int4pack_mm_for_cpu g128, bf16 activations": lambda lin: _int4_torch(
+            lin, xs[lin.in_features], torch.bfloat16, 128
+        ),
         f"int4: irdp_model/int4_kernel.py g{INT4_GROUP}, int8 activations": ours,
     }
+
+
+def kernels(repeats: int = 12) -> None:
+    """The paper preset's linear layers as one fast step calls them (7 layers x 7 matmuls of 1 row, 8 passes,
+    every weight cold in cache as in the step), wall and process CPU time per step (all torch threads):
+    which 1-row kernels pay on this CPU."""
+    d, layers = 768, 7
+    shapes = [(d, d), (2 * d, d), (d, d), (d, d), (d, d), (4 * d, d), (d, 4 * d)]  # q, kv, out, q, out, fc1, fc2
+    torch.manual_seed(0)
+    lins = [[torch.nn.Linear(k, n) for n, k in shapes] for _ in range(layers)]
+    kinds = _kernel_kinds({k: torch.randn(1, k) for k in (d, 4 * d)})
     print(f"{torch.get_num_threads()} torch threads")
     print(
         "| 1-row kernel, the paper step's 392 linear calls | wall per step [ms] | CPU per step [ms] | fp32 / kernel (CPU) |"
@@ -281,15 +302,65 @@ def measure(preset: str, steps: int, fast_paths: list[str]) -> dict[str, tuple[n
             if not refresh:  # the same step, the same inputs, the other two ways
                 out["slow-cache"].append(_timed(slow_cache_step))
                 out["uncached"].append(_timed(naive_step))
-        rdp = make_runner(_policy(preset, "rdp"), InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
-        rdp.act(rows[0])
-        for row in rows[1:]:  # the same observation rows
-            refresh = rdp.step_index + 1 - rdp.chunk_start >= rdp.cfg.exec_horizon
-            out["rdp refresh" if refresh else "rdp fast"].append(_timed(lambda row=row: rdp.act(row)))
+        _measure_rdp(preset, rows, out)
     return {k: (np.array([v[0] for v in vals]), np.array([v[1] for v in vals])) for k, vals in out.items()}
 
 
-def main(argv: list[str] | None = None) -> int:
+def _measure_rdp(preset: str, rows: list, out: dict[str, list[tuple[float, float]]]) -> None:
+    """RDP's fast and refresh steps on the same observation rows."""
+    from irdp_model.inference import InferenceConfig, make_runner
+
+    rdp = make_runner(_policy(preset, "rdp"), InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
+    rdp.act(rows[0])
+    for row in rows[1:]:
+        refresh = rdp.step_index + 1 - rdp.chunk_start >= rdp.cfg.exec_horizon
+        out["rdp refresh" if refresh else "rdp fast"].append(_timed(lambda row=row: rdp.act(row)))
+
+
+def _verdicts(preset: str, res: dict[str, tuple[np.ndarray, np.ndarray]], fast_paths: list[str]) -> list[str]:
+    """The targets met or not, one line each."""
+    base, base_cpu = float(np.median(res["cached"][0])), float(np.median(res["cached"][1]))
+    p99 = float(np.percentile(res["cached"][0], 99))
+    speedup = float(np.median(res["uncached"][0]) / base)
+    out = [
+        f"{preset} cached p99 {p99:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99 <= TARGET_P99_MS else 'NOT met'}",
+        f"{preset} uncached / cached {speedup:.2f}x (target >= {TARGET_SPEEDUP:g}x): "
+        f"{'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}",
+    ]
+    for k in fast_paths:
+        wall, cpu = res[f"cached {k}"]
+        p99_k = float(np.percentile(wall, 99))
+        gain, gain_cpu = base / float(np.median(wall)), base_cpu / float(np.median(cpu))
+        out.append(
+            f"{preset} {k}: p99 {p99_k:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99_k <= TARGET_P99_MS else 'NOT met'}; "
+            f"fp32 cached / {k} {gain:.2f}x wall p50, {gain_cpu:.2f}x CPU p50 (target >= {TARGET_FAST_GAIN:g}x): "
+            f"{'met' if min(gain, gain_cpu) >= TARGET_FAST_GAIN else 'NOT met'}"
+        )
+    return out
+
+
+def _latency_table(presets: list[str], steps: int, fast_paths: list[str]) -> list[str]:
+    """Prints the per-preset step table; returns the verdicts."""
+    print(
+        "| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) | / cached (CPU p50) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    verdicts = []
+    for preset in presets:
+        res = measure(preset, steps, fast_paths)
+        base, base_cpu = float(np.median(res["cached"][0])), float(np.median(res["cached"][1]))
+        for name in res:
+            wall, cpu = res[name]
+            ratio, ratio_cpu = np.median(wall) / base, np.median(cpu) / base_cpu
+            print(
+                f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} "
+                f"| {ratio:.2f}x | {ratio_cpu:.2f}x |"
+            )
+        verdicts += _verdicts(preset, res, fast_paths)
+    return verdicts
+
+
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--presets", default="default,paper", help="comma-separated irdp-train presets")
     p.add_argument("--steps", type=int, default=120, help="control steps per preset (default 120)")
@@ -321,6 +392,11 @@ def main(argv: list[str] | None = None) -> int:
         help="also time the candidate 1-row linear kernels (fp32, fbgemm int8/fp16, bf16, torch's int8/int4 "
         "weight-only ops, the int4 kernel) over the paper step's weights",
     )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _parser()
     args = p.parse_args(argv)
     fast_paths = [k for k in args.fast_paths.split(",") if k]
     torch.set_num_threads(args.threads)
@@ -339,39 +415,7 @@ def main(argv: list[str] | None = None) -> int:
         print()
     if args.skip_latency:
         return 0
-    print(
-        "| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) | / cached (CPU p50) |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-    verdicts = []
-    for preset in args.presets.split(","):
-        res = measure(preset, args.steps, fast_paths)
-        base, base_cpu = float(np.median(res["cached"][0])), float(np.median(res["cached"][1]))
-        for name in res:
-            wall, cpu = res[name]
-            ratio, ratio_cpu = np.median(wall) / base, np.median(cpu) / base_cpu
-            print(
-                f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} "
-                f"| {ratio:.2f}x | {ratio_cpu:.2f}x |"
-            )
-        p99 = float(np.percentile(res["cached"][0], 99))
-        speedup = float(np.median(res["uncached"][0]) / base)
-        verdicts.append(
-            f"{preset} cached p99 {p99:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99 <= TARGET_P99_MS else 'NOT met'}"
-        )
-        verdicts.append(
-            f"{preset} uncached / cached {speedup:.2f}x (target >= {TARGET_SPEEDUP:g}x): "
-            f"{'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}"
-        )
-        for k in fast_paths:
-            wall, cpu = res[f"cached {k}"]
-            p99_k = float(np.percentile(wall, 99))
-            gain, gain_cpu = base / float(np.median(wall)), base_cpu / float(np.median(cpu))
-            verdicts.append(
-                f"{preset} {k}: p99 {p99_k:.1f} ms (target <= {TARGET_P99_MS:g}): {'met' if p99_k <= TARGET_P99_MS else 'NOT met'}; "
-                f"fp32 cached / {k} {gain:.2f}x wall p50, {gain_cpu:.2f}x CPU p50 (target >= {TARGET_FAST_GAIN:g}x): "
-                f"{'met' if min(gain, gain_cpu) >= TARGET_FAST_GAIN else 'NOT met'}"
-            )
+    verdicts = _latency_table(args.presets.split(","), args.steps, fast_paths)
     print()
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
     for v in verdicts:
