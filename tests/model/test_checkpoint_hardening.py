@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -139,37 +138,6 @@ def _wait_for(cond, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() - t0 < timeout_s, "training did not get there in time"
         time.sleep(0.2)
-
-
-@pytest.mark.slow  # two training processes (~30 s on the shared 2-core machine)
-def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tiny_dataset, tiny_overrides, tmp_path):
-    run = tmp_path / "run"
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd()), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen(
-        _train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", "100000", "--save-every-min", "0"),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    _wait_for(lambda: len(_steps(run)) >= 2, proc)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert "interrupted at step" in err and "Traceback" not in err
-    step = json.loads((run / "last" / "config.json").read_text())["step"]
-    assert step >= 2
-    # --resume with a smaller max-steps than done: finished, and nothing is written
-    before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
-    done = subprocess.run(
-        _train_cmd(tiny_dataset, run, tiny_overrides, "--max-steps", str(step), "--resume"),
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
-    assert done.returncode == 0 and "the run is finished" in done.stdout, done.stderr
-    assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
 
 
 @pytest.mark.slow

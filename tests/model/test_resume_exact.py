@@ -73,3 +73,13 @@ def test_ctrl_c_then_resume_equals_the_uninterrupted_run(tiny_dataset, tiny_over
     sa = load_file(str(straight / "last" / "train_state.safetensors"))
     sb = load_file(str(cut / "last" / "train_state.safetensors"))
     assert sa.keys() == sb.keys() and [k for k in sa if not torch.equal(sa[k], sb[k])] == []
+    # --resume on the finished run: nothing to do, nothing written
+    before = {p: p.stat().st_mtime_ns for p in cut.rglob("*")}
+    again = subprocess.run(
+        _cmd(tiny_dataset, cut, tiny_overrides, "--max-steps", "60", "--resume"),
+        capture_output=True,
+        text=True,
+        env=_env(),
+    )
+    assert again.returncode == 0 and "the run is finished" in again.stdout, again.stderr
+    assert {p: p.stat().st_mtime_ns for p in cut.rglob("*")} == before
