@@ -12,7 +12,7 @@ from collections.abc import Callable
 import pytest
 from recording_factory import write_recording
 
-from irdp_data.cli import run_cli
+from irdp_data.cli_runner import run_cli
 from irdp_data.config import MAX_VALUES, load_config, set_overrides
 from irdp_data.errors import ConfigError
 from irdp_data.ingest_config import IngestConfig

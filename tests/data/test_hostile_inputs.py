@@ -18,7 +18,7 @@ import pytest
 from dataset_snapshot import snapshot
 from recording_factory import T0_NS, Truth, write_recording
 
-from irdp_data.cli import run_cli
+from irdp_data.cli_runner import run_cli
 from irdp_data.errors import DecodeError
 from irdp_data.images import MAX_IMAGE_PIXELS, DamagedImageError, decode_compressed, encode_image
 from irdp_data.store import open_dataset
