@@ -12,7 +12,10 @@ Loading trusts nothing in the folder: `safetensors_header` reads and checks a we
 header (its first 8 + N bytes) without loading a tensor, and `check_against_weights` compares a
 config with it before any layer is built: a config that asks for 10^9 layers or a 10^6-wide
 model is refused in milliseconds, not after building for a minute or allocating terabytes.
-Every problem is a one-line CheckpointError naming the file.
+`read_policy_config` checks every field of a policy's config.json (its format, step, versions,
+stored ingest configuration and each RunConfig field, with bounds on the sizes the weights do not
+fix), and `load_weights` refuses NaN or inf in any floating-point tensor. Every problem is a
+one-line CheckpointError naming the file (and the field).
 """
 
 from __future__ import annotations
@@ -27,9 +30,13 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from irdp_data.errors import CheckpointError, IrdpError
+from irdp_data.config import load_config
+from irdp_data.errors import CheckpointError, ConfigError, IrdpError
+from irdp_model.config import VARIANTS, RunConfig
 
 __all__ = [
+    "CHECKPOINT_FORMAT",
+    "read_policy_config",
     "write_checkpoint",
     "load_train_state",
     "find_checkpoint",
@@ -39,7 +46,12 @@ __all__ = [
     "load_weights",
 ]
 
+CHECKPOINT_FORMAT = 1  # config.json's "format": the layout this code reads and writes
 _MAX_HEADER_BYTES = 100 * 2**20  # safetensors' own limit
+# Sizes a config sets that the weights do not fix, bounded before anything is built from them.
+_MAX_IMAGE_SIDE = 4096  # window.image_hw [px]: every frame is resized to it at each step
+_MAX_DIFFUSION_STEPS = 10_000  # diffusion.train_steps: the noise schedule is built step by step at load
+_META_TYPES = {"format": int, "config": dict, "step": int, "versions": dict, "ingest_config": dict}
 _DTYPE_BYTES = {
     "BOOL": 1,
     "U8": 1,
@@ -67,6 +79,55 @@ def read_json(path: Path) -> Any:
         raise CheckpointError(f"{path}: missing") from None
     except (ValueError, UnicodeDecodeError) as err:
         raise CheckpointError(f"{path}: not valid JSON ({err})") from None
+
+
+def read_policy_config(path: Path) -> tuple[RunConfig, int]:
+    """A policy checkpoint's config.json -> (its RunConfig, the training step), every field checked."""
+    meta = read_json(path)
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise CheckpointError(f"{path}: expected an object with a 'config' object, got {str(meta)[:60]}")
+    _check_meta(path, meta)
+    # checkpoints written before window.fast_lag_steps existed paired each action with its own step's wrench
+    window = meta["config"].get("window", {})
+    if isinstance(window, dict):
+        window.setdefault("fast_lag_steps", 0)
+    try:
+        cfg = load_config(RunConfig, None, meta["config"])
+    except ConfigError as err:
+        raise CheckpointError(f"{path}: config: {err}") from None
+    w, steps = cfg.window, cfg.diffusion.train_steps
+    checks = [  # (field, value, within bounds, what is expected)
+        ("window.image_hw", list(w.image_hw), max(w.image_hw) <= _MAX_IMAGE_SIDE, f"sides <= {_MAX_IMAGE_SIDE} px"),
+        ("diffusion.train_steps", steps, steps <= _MAX_DIFFUSION_STEPS, f"<= {_MAX_DIFFUSION_STEPS}"),
+        ("variant", cfg.variant, cfg.variant in VARIANTS, f"one of {sorted(VARIANTS)}"),
+    ]
+    for name, value, ok, expected in checks:
+        if not ok:
+            raise CheckpointError(f"{path}: config.{name}: expected {expected}, got {value!r:.60}")
+    return cfg, meta.get("step", 0)
+
+
+def _check_meta(path: Path, meta: dict[str, Any]) -> None:
+    """config.json's own fields: known keys of the right types, this format, a step >= 0."""
+    for key, value in meta.items():
+        want = _META_TYPES.get(key)
+        if want is None:
+            raise CheckpointError(f"{path}: unknown field {key!r:.40}; expected some of {sorted(_META_TYPES)}")
+        if type(value) is not want:  # not isinstance: a bool is an int
+            raise CheckpointError(f"{path}: {key}: expected {want.__name__}, got {value!r:.40}")
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: format: expected {CHECKPOINT_FORMAT}, got {meta.get('format')!r}")
+    if meta.get("step", 0) < 0:
+        raise CheckpointError(f"{path}: step: expected >= 0, got {meta['step']}")
+    if not all(isinstance(v, str) for v in meta.get("versions", {}).values()):
+        raise CheckpointError(f"{path}: versions: expected package -> version strings")
+    if "ingest_config" in meta:
+        from irdp_data.live import stored_config
+
+        try:
+            stored_config(meta["ingest_config"])
+        except (ConfigError, TypeError, ValueError) as err:
+            raise CheckpointError(f"{path}: ingest_config: {err}") from None
 
 
 def safetensors_header(path: Path) -> dict[str, tuple[str, tuple[int, ...]]]:
@@ -162,11 +223,17 @@ def check_against_weights(path: Path, cfg: Any, build: Any, header: dict[str, tu
 
 
 def load_weights(path: Path) -> dict[str, torch.Tensor]:
-    """safetensors' load_file with its failures as a CheckpointError (the header was checked first)."""
+    """safetensors' load_file with its failures as a CheckpointError (the header was checked first);
+    a floating-point tensor holding NaN or inf is refused (a policy of it answers NaN targets)."""
     try:
-        return load_file(str(path))
+        tensors = load_file(str(path))
     except Exception as err:  # noqa: BLE001  (safetensors raises its own error types)
         raise CheckpointError(f"{path}: cannot load the weights ({type(err).__name__}: {err})") from None
+    for name, t in tensors.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
+            raise CheckpointError(f"{path}: weight {name} holds {bad} NaN or inf value(s) of {t.numel()}")
+    return tensors
 
 
 def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:

@@ -16,7 +16,8 @@ handshake and an asyncio loop on both sides for no gain on a point-to-point link
 Messages are msgpack maps with `"v": PROTOCOL_VERSION`; a server answers any other version with
 an error naming both. Requests: `{"op": "hello"}`, `{"op": "reset", "seed": int | None}`,
 `{"op": "act", "obs": {...}}`, `{"op": "ping", "obs": {...} (optional)}`. Replies: `{"ok": true, ...}` or `{"ok": false, "error": kind,
-"message": one line}`. A REQ socket whose reply does not come within `timeout_s` is closed and
+"message": one line}`, plus `hold_pos_m` / `hold_quat_xyzw` when the robot should hold the
+observed pose instead (SafetyStop). A REQ socket whose reply does not come within `timeout_s` is closed and
 reopened (a half-finished exchange would block it forever), and the call raises ServerUnavailable.
 """
 
@@ -59,10 +60,16 @@ class ServerError(IrdpError):
 
 
 class SafetyStop(ServerError):
-    """The server stopped the episode (force limit); `hold` is the pose to stay at. reset() to go on."""
+    """The server gave no target but a pose to hold (`hold_pos_m`, `hold_quat_xyzw`).
 
-    def __init__(self, message: str, hold_pos_m: np.ndarray, hold_quat_xyzw: np.ndarray) -> None:
-        super().__init__("safety_stop", message)
+    kind "safety_stop" (force limit, a non-finite target) or "internal" (the policy step failed):
+    the episode is stopped and every act is refused until reset(); "unsafe_target": this step's
+    target was outside the workspace box, the episode goes on."""
+
+    def __init__(
+        self, message: str, hold_pos_m: np.ndarray, hold_quat_xyzw: np.ndarray, kind: str = "safety_stop"
+    ) -> None:
+        super().__init__(kind, message)
         self.hold_pos_m, self.hold_quat_xyzw = hold_pos_m, hold_quat_xyzw
 
 
@@ -75,7 +82,7 @@ class ServedTarget:
     chunk_row: int
     fast_step: int
     refreshed: bool
-    limited: list[str] = field(default_factory=list)  # safety limits that changed the target ("workspace", "max_step")
+    limited: list[str] = field(default_factory=list)  # safety limits that changed the target ("max_step", "max_turn")
 
 
 # --------------------------------------------------------------------------------------------
@@ -97,6 +104,9 @@ def unpack(data: bytes) -> dict[str, Any]:
     return obj
 
 
+_ARRAY_FIELDS = {"dtype": str, "shape": list, "data": bytes}
+
+
 def encode_array(a: Any) -> dict[str, Any]:
     a = np.ascontiguousarray(a)
     return {
@@ -106,12 +116,23 @@ def encode_array(a: Any) -> dict[str, Any]:
     }
 
 
-def decode_array(d: dict[str, Any]) -> np.ndarray:
-    dtype = np.dtype(d["dtype"])
-    if dtype.kind not in "fiub":
-        raise ValueError(f"array dtype {dtype}: expected numbers")
-    a = np.frombuffer(d["data"], dtype=dtype)
-    return a.reshape([int(s) for s in d["shape"]])
+def decode_array(d: Any) -> np.ndarray:
+    """An `encode_array` map -> a read-only array; ValueError for anything else (it is untrusted)."""
+    if not isinstance(d, dict) or not all(isinstance(d.get(k), t) for k, t in _ARRAY_FIELDS.items()):
+        raise ValueError("expected an array map {dtype: str, shape: [int], data: bytes}")
+    try:
+        dtype = np.dtype(d["dtype"]) if len(d["dtype"]) <= 8 else None
+    except TypeError:
+        dtype = None
+    if dtype is None:
+        raise ValueError(f"array dtype {d['dtype']!r:.20}: not a numpy dtype")
+    if dtype.kind not in "fiub" or dtype.itemsize > 8:
+        raise ValueError(f"array dtype {dtype}: expected numbers of at most 8 bytes")
+    shape = d["shape"]
+    if len(shape) > 8 or not all(isinstance(n, int) and n >= 0 for n in shape):
+        raise ValueError(f"array shape {shape!r:.40}: expected at most 8 sizes >= 0")
+    a = np.frombuffer(d["data"], dtype=dtype)  # ValueError when the bytes are not whole items
+    return a.reshape(shape)
 
 
 def encode_image(rgb: np.ndarray, fmt: str, jpeg_quality: int) -> dict[str, Any]:
@@ -199,8 +220,9 @@ class PolicyClient:
         reply = unpack(self._sock.recv())
         if not reply.get("ok"):
             kind, message = str(reply.get("error", "error")), str(reply.get("message", ""))
-            if kind == "safety_stop":
-                raise SafetyStop(message, decode_array(reply["hold_pos_m"]), decode_array(reply["hold_quat_xyzw"]))
+            if "hold_pos_m" in reply:
+                hold = decode_array(reply["hold_pos_m"]), decode_array(reply["hold_quat_xyzw"])
+                raise SafetyStop(message, *hold, kind=kind)
             raise ServerError(kind, message)
         return reply
 

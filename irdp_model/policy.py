@@ -25,9 +25,10 @@ import numpy as np
 import torch
 from safetensors.torch import save_file
 
-from irdp_data.config import config_to_dict, load_config
-from irdp_data.errors import CheckpointError, DatasetError
+from irdp_data.config import config_to_dict
+from irdp_data.errors import DatasetError
 from irdp_model.actions import point_to_absolute, pose_from_vector, to_absolute
+from irdp_model.checkpoint import CHECKPOINT_FORMAT
 from irdp_model.config import RunConfig
 from irdp_model.diffusion import NoiseSchedule, ddim_sample
 from irdp_model.model import ImplicitRDP, SlowContext
@@ -35,8 +36,6 @@ from irdp_model.normalizer import Normalizer
 from irdp_model.windows import action_dim, action_layout, image_transform, make_proprio, proprio_dim
 
 __all__ = ["Policy", "ActionChunk", "build_model", "chunk_wrench_rows", "versions"]
-
-CHECKPOINT_FORMAT = 1
 
 
 def versions() -> dict[str, str]:
@@ -124,18 +123,15 @@ class Policy:
         for name in ("config.json", "normalizer.json", "model.safetensors"):
             if not (path / name).is_file():
                 raise DatasetError(f"{path}: not an irdp checkpoint (missing {name})")
-        from irdp_model.checkpoint import check_against_weights, load_weights, read_json, safetensors_header
+        from irdp_model.checkpoint import (
+            check_against_weights,
+            load_weights,
+            read_json,
+            read_policy_config,
+            safetensors_header,
+        )
 
-        meta = read_json(path / "config.json")
-        if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
-            raise CheckpointError(
-                f"{path / 'config.json'}: expected an object with a 'config' object, got {str(meta)[:60]}"
-            )
-        # checkpoints written before window.fast_lag_steps existed paired each action with its own step's wrench
-        window = meta["config"].get("window", {})
-        if isinstance(window, dict):
-            window.setdefault("fast_lag_steps", 0)
-        cfg = load_config(RunConfig, None, meta["config"])
+        cfg, step = read_policy_config(path / "config.json")
         make = cls
         if cfg.architecture == "rdp" and cls is Policy:  # the RDP baseline: latent sampling + tokenizer decoding
             from irdp_model.rdp_runner import RDPPolicy
@@ -146,7 +142,7 @@ class Policy:
         normalizer = Normalizer.load_checked(path / "normalizer.json", read_json(path / "normalizer.json"))
         model = build_model(cfg)
         model.load_state_dict(load_weights(weights))
-        return make(cfg, model, normalizer, device, step=int(meta.get("step", 0)))
+        return make(cfg, model, normalizer, device, step=step)
 
     def save(self, path: str | Path, extra_meta: dict[str, Any] | None = None) -> None:
         """Write the three files into `path` (an existing folder; the caller makes it atomic)."""

@@ -10,20 +10,27 @@ so a robot loop only sends observation rows and receives targets (`irdp_model.cl
 format and the choice of transport are described there). One request is served at a time: a
 second client would interleave with the first's episode, so run one robot per server.
 
-Safety the server enforces on every step (SafetyConfig; each can be switched off with 0 / "none",
-the defaults are in --help):
+The rule: the server never replies ok with a non-finite or out-of-bounds target. What it checks
+is in irdp_model/safety.py (SafetyConfig; defaults in --help):
+  observations      pose and wrench finite and within the ingest's bounds, the observed position
+                    inside the workspace box; otherwise a bad_value reply and no policy step
+  images            PNG/JPEG whose header declares at most --max-image-pixels, checked before decoding
+  --workspace B     the box xmin,ymin,zmin,xmax,ymax,zmax [m] in the world/base frame (default: the
+                    checkpoint's training TCP range widened by --workspace-margin; none: no box);
+                    a target outside it is refused (unsafe_target, with the observed pose to hold)
   --force-limit N   the observed force |F| [N] above which the episode stops: the reply is a
                     safety_stop carrying the observed pose to hold, and every act after it is
                     refused until the client resets
-  --workspace B     target positions are clipped into the box xmin,ymin,zmin,xmax,ymax,zmax [m]
-                    in the world/base frame
   --max-step M      a target further than M [m] from the observed TCP position is pulled back
                     along the same direction to M: the largest move commanded per 10 Hz period
   --max-turn R      a target orientation more than R [rad] from the observed one is turned back
                     (slerp) to R
-A reply says which limits changed the target (`limited`). A request that cannot be read (not
-msgpack, a wrong protocol version, a missing field) gets an error reply naming what was wrong,
-and the server keeps serving.
+A reply says which limits changed the target (`limited`). A non-finite target or a failure
+inside the policy step (kind internal) stops the episode like the force limit, with the observed
+pose to hold (the runner's caches may hold what made it). Every other way a request can fail (not one frame, not msgpack, a wrong protocol
+version, a missing or malformed field) is an error reply naming what was wrong, and the server
+keeps serving. A frame over MAX_MESSAGE_BYTES is dropped by ZeroMQ before it is read (the
+client sees no reply).
 
 It binds to loopback by default; --host 0.0.0.0 exposes an unauthenticated control port to the
 network, so only do that on a closed robot network.
@@ -46,94 +53,38 @@ from irdp_data.cli import guarded
 from irdp_data.errors import ConfigError, IrdpError
 from irdp_model.client import PROTOCOL_VERSION, decode_array, encode_array, pack, unpack
 from irdp_model.inference_config import InferenceConfig
+from irdp_model.safety import (
+    Refused,
+    SafetyConfig,
+    check_image_header,
+    check_observation,
+    check_target,
+    limit_target,
+    with_checkpoint_workspace,
+)
 
-__all__ = ["SafetyConfig", "ServeConfig", "PolicyServer", "build_parser", "run", "main"]
+__all__ = ["SafetyConfig", "ServeConfig", "PolicyServer", "MAX_MESSAGE_BYTES", "build_parser", "run", "main"]
 
 HELP = "serve a checkpoint's runner to a robot-side client (ZeroMQ, loopback by default)"
 
-
-def _off_if_zero(text: str) -> float | None:
-    """A limit flag's value: 0 switches the limit off."""
-    value = float(text)
-    return None if value == 0 else value
+MAX_MESSAGE_BYTES = 64 * 2**20  # one request frame; a 4096x4096 PNG of camera-like detail is well under it
 
 
-@dataclass(frozen=True)
-class SafetyConfig:
-    """Limits the server applies to every step; None switches one off."""
-
-    force_limit_n: float | None = field(
-        default=50.0, metadata={"flag": "--force-limit", "parse": _off_if_zero}
-    )  # stop the episode above this observed |F| in N (0: off)
-    workspace_min_m: tuple[float, float, float] | None = None  # target positions are clipped into [min, max]
-    workspace_max_m: tuple[float, float, float] | None = None
-    max_step_m: float | None = field(
-        default=0.05, metadata={"flag": "--max-step", "parse": _off_if_zero}
-    )  # largest target distance from the observed TCP position per step in m (0: off)
-    max_turn_rad: float | None = field(
-        default=None, metadata={"flag": "--max-turn", "parse": _off_if_zero}
-    )  # largest target rotation from the observed TCP orientation per step in rad (0: off)
-
-    def __post_init__(self) -> None:
-        if self.force_limit_n is not None and not self.force_limit_n > 0:
-            raise ConfigError(f"--force-limit: expected > 0 N, got {self.force_limit_n}")
-        if self.max_step_m is not None and not self.max_step_m > 0:
-            raise ConfigError(f"--max-step: expected > 0 m, got {self.max_step_m}")
-        if self.max_turn_rad is not None and not 0 < self.max_turn_rad <= math.pi:
-            raise ConfigError(f"--max-turn: expected 0 < angle <= pi rad, got {self.max_turn_rad}")
-        if (self.workspace_min_m is None) != (self.workspace_max_m is None):
-            raise ConfigError("--workspace: expected both corners")
-        if self.workspace_min_m is not None and any(
-            lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m or ())
-        ):
-            raise ConfigError(
-                f"--workspace: expected min < max on each axis, got {self.workspace_min_m} .. {self.workspace_max_m}"
-            )
-
-
-class _BadRequest(Exception):
-    def __init__(self, kind: str, message: str) -> None:
-        super().__init__(message)
-        self.kind, self.message = kind, message
-
-
-def _turn_limit(quat: np.ndarray, observed: np.ndarray, max_rad: float) -> np.ndarray | None:
-    """The target orientation turned back towards the observed one to `max_rad`, or None if within."""
-    from irdp_data.sync import slerp
-
-    q, q0 = np.asarray(quat, np.float64), np.asarray(observed, np.float64)
-    q, q0 = q / np.linalg.norm(q), q0 / np.linalg.norm(q0)
-    angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(q, q0)))))
-    if angle <= max_rad:
-        return None
-    return slerp(q0[None], q[None], np.array([max_rad / angle]))[0]
-
-
-def _limit(pos_m: np.ndarray, observed_m: np.ndarray, safety: SafetyConfig) -> tuple[np.ndarray, list[str]]:
-    """The target position after the workspace box and the per-period step limit."""
-    limited = []
-    pos = np.asarray(pos_m, np.float64)
-    if safety.workspace_min_m is not None:
-        clipped = np.clip(pos, safety.workspace_min_m, safety.workspace_max_m)
-        if not np.array_equal(clipped, pos):
-            limited.append("workspace")
-        pos = clipped
-    if safety.max_step_m is not None:
-        step = pos - observed_m
-        dist = float(np.linalg.norm(step))
-        if dist > safety.max_step_m:
-            pos = observed_m + step * (safety.max_step_m / dist)
-            limited.append("max_step")
-    return pos, limited
+def _seed(value: Any) -> int | None:
+    if value is None or (isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**63):
+        return value
+    raise Refused("bad_request", f"reset: seed must be an int in [0, 2^63) or nil, got {value!r:.40}")
 
 
 class PolicyServer:
     """The request handler (`handle`: bytes in, bytes out) and its ZeroMQ REP loop (`serve`)."""
 
     def __init__(self, runner: Any, safety: SafetyConfig, info: dict[str, Any]) -> None:
+        """`safety` as it applies (its workspace box resolved: `with_checkpoint_workspace`)."""
         self.runner, self.safety, self.info = runner, safety, info
         w = runner.policy.config.window
         self.wrench_key, self.use_images = w.wrench_key, w.use_images
+        self.image_wh = (w.image_hw[1], w.image_hw[0])
         self.stopped: str | None = None  # why the episode was stopped, until the next reset
         self.served = 0
         self._stop = threading.Event()
@@ -150,6 +101,7 @@ class PolicyServer:
         policy = Policy.load(checkpoint, device)
         runner = make_runner(policy, inference)
         w = policy.config.window
+        safety = with_checkpoint_workspace(safety, policy.normalizer, w)
         info = {
             "server": "irdp-serve",
             "protocol": PROTOCOL_VERSION,
@@ -173,114 +125,102 @@ class PolicyServer:
     def handle(self, data: bytes) -> bytes:
         """Any bytes -> a reply; never raises for a bad request (the loop must keep serving)."""
         try:
-            try:
-                req = unpack(data)
-            except Exception as err:  # msgpack raises several unrelated types for garbage
-                raise _BadRequest("bad_request", f"not a msgpack map ({type(err).__name__}: {err})") from None
-            if req.get("v") != PROTOCOL_VERSION:
-                raise _BadRequest(
-                    "version", f"protocol version {req.get('v')!r}, this server speaks {PROTOCOL_VERSION}"
-                )
-            op = req.get("op")
-            if op == "hello":
-                return pack({"ok": True, **self.info})
-            if op == "reset":
-                seed = req.get("seed")
-                if seed is not None and not isinstance(seed, int):
-                    raise _BadRequest("bad_request", f"reset: seed must be an int or nil, got {type(seed).__name__}")
-                self.runner.reset(seed)
-                self.stopped = None
-                return pack({"ok": True})
-            if op == "act":
-                return self._act(req.get("obs"))
-            if op == "ping":  # liveness, and the transport's own cost: the observation decoded, no policy step
-                if "obs" in req:
-                    self._observation(req["obs"])
-                return pack({"ok": True})
-            raise _BadRequest("bad_request", f"unknown op {op!r} (expected hello, reset, act or ping)")
-        except _BadRequest as err:
+            return pack(self._reply(data))
+        except Refused as err:
             return pack({"ok": False, "error": err.kind, "message": err.message})
         except IrdpError as err:
             return pack({"ok": False, "error": "bad_request", "message": str(err)})
         except Exception as err:  # a runner failure must not take the server down; say what it was
-            return pack(
-                {
-                    "ok": False,
-                    "error": "internal",
-                    "message": f"{type(err).__name__}: {err} (reset before acting again)",
-                }
-            )
+            return pack({"ok": False, "error": "internal", "message": f"{type(err).__name__}: {err}"})
 
-    def _observation(self, obs: Any) -> tuple[Any, np.ndarray]:
+    def _reply(self, data: bytes) -> dict[str, Any]:
+        try:
+            req = unpack(data)
+        except Exception as err:  # msgpack raises several unrelated types for garbage
+            raise Refused("bad_request", f"not a msgpack map ({type(err).__name__}: {err})") from None
+        if req.get("v") != PROTOCOL_VERSION:
+            raise Refused("version", f"protocol version {req.get('v')!r:.40}, this server speaks {PROTOCOL_VERSION}")
+        op = req.get("op")
+        if op == "hello":
+            return {"ok": True, **self.info}
+        if op == "reset":
+            self.runner.reset(_seed(req.get("seed")))
+            self.stopped = None
+            return {"ok": True}
+        if op == "act":
+            return self._act(req.get("obs"))
+        if op == "ping":  # liveness, and the transport's own cost: the observation decoded, no policy step
+            if "obs" in req:
+                self._observation(req["obs"])
+            return {"ok": True}
+        raise Refused("bad_request", f"unknown op {op!r:.40} (expected hello, reset, act or ping)")
+
+    def _observation(self, obs: Any) -> Any:
+        """The request's observation as an ObsRow, every field checked (`Refused` otherwise)."""
         from irdp_model.inference import ObsRow
 
         if not isinstance(obs, dict):
-            raise _BadRequest("bad_request", "act: expected an 'obs' map")
-        try:
-            pos = decode_array(obs["tcp_pos_m"]).astype(np.float64).reshape(3)
-            quat = decode_array(obs["tcp_quat_xyzw"]).reshape(4)
-            key = "wrench" if "wrench" in obs else self.wrench_key
-            wrench = decode_array(obs[key]).reshape(6)
-            image = self._image(obs.get("image")) if self.use_images else None
-        except _BadRequest:
-            raise
-        except (KeyError, TypeError, ValueError) as err:
-            raise _BadRequest("bad_request", f"act: observation field {err} missing or malformed") from None
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat)) and np.all(np.isfinite(wrench))):
-            raise _BadRequest("bad_value", "act: non-finite pose or wrench")
-        return ObsRow(image, pos, quat, wrench), wrench
+            raise Refused("bad_request", "act: expected an 'obs' map")
+        key = "wrench" if "wrench" in obs else self.wrench_key
+        pos, quat, wrench = (_field(obs, name, n) for name, n in (("tcp_pos_m", 3), ("tcp_quat_xyzw", 4), (key, 6)))
+        check_observation(pos, quat, wrench, self.safety)
+        image = self._image(obs.get("image")) if self.use_images else None
+        return ObsRow(image, pos, quat, wrench)
 
     def _image(self, img: Any) -> np.ndarray:
-        from irdp_data.images import decode_jpeg_or_png
+        """The decoded frame at the policy's image_hw: the area resize the policy applies to any
+        other size (the same pixels), so frames of other sizes within an episode still stack."""
+        from irdp_data.images import decode_jpeg_or_png, resize_rgb
 
         if not isinstance(img, dict):
-            raise _BadRequest("bad_request", "act: this policy reads images; the observation has none")
-        rgb = decode_jpeg_or_png(img["data"]) if img.get("fmt") in ("png", "jpeg") else None
+            raise Refused("bad_request", "act: this policy reads images; the observation has none")
+        check_image_header(img.get("fmt"), img.get("data"), self.safety.max_image_pixels)
+        rgb = decode_jpeg_or_png(img["data"])
         if rgb is None:
-            raise _BadRequest("bad_image", f"act: image ({img.get('fmt')!r}) does not decode as PNG/JPEG")
-        return rgb
+            raise Refused("bad_image", f"act: image ({img.get('fmt')!r}) does not decode as PNG/JPEG")
+        return resize_rgb(rgb, self.image_wh)
 
-    def _act(self, obs: Any) -> bytes:
-        row, wrench = self._observation(obs)
+    def _act(self, obs: Any) -> dict[str, Any]:
+        row = self._observation(obs)
         if self.stopped is not None:
-            return self._stop_reply(row, f"episode stopped ({self.stopped}); reset to start a new one")
-        force_n = float(np.linalg.norm(np.asarray(wrench[:3], np.float64)))
+            return self._hold("safety_stop", row, f"episode stopped ({self.stopped}); reset to start a new one")
+        force_n = float(np.linalg.norm(row.wrench[:3]))
         limit = self.safety.force_limit_n
         if limit is not None and force_n > limit:
             self.stopped = f"force {force_n:.1f} N over the {limit:g} N limit"
-            return self._stop_reply(row, self.stopped)
-        target = self.runner.act(row)
+            return self._hold("safety_stop", row, self.stopped)
+        try:
+            target = self.runner.act(row)
+        except Exception as err:  # its caches may be half updated: no further step from them
+            self.stopped = f"the policy step failed: {type(err).__name__}: {err}"
+            return self._hold("internal", row, f"{self.stopped}; episode stopped, reset to start a new one")
         self.served += 1
-        pos, limited = _limit(target.pos_m, row.tcp_pos_m, self.safety)
-        quat = np.asarray(target.quat_xyzw, np.float64)
-        if self.safety.max_turn_rad is not None:
-            turned = _turn_limit(quat, np.asarray(row.tcp_quat_xyzw, np.float64), self.safety.max_turn_rad)
-            if turned is not None:
-                quat = turned
-                limited.append("max_turn")
-        reply = {
-            "ok": True,
-            "limited": limited,
-            "target": {
-                "pos_m": encode_array(pos),
-                "quat_xyzw": encode_array(quat),
-                "chunk_row": int(target.chunk_row),
-                "fast_step": int(target.fast_step),
-                "refreshed": bool(target.refreshed),
-            },
+        pos, quat, limited = limit_target(target.pos_m, target.quat_xyzw, row.tcp_pos_m, row.tcp_quat_xyzw, self.safety)
+        try:
+            check_target(pos, quat, self.safety)
+        except Refused as err:
+            if err.kind == "non_finite_target":  # what made it may sit in the runner's caches
+                self.stopped = err.message
+                return self._hold("safety_stop", row, f"{err.message}; episode stopped, reset to start a new one")
+            return self._hold(err.kind, row, err.message)
+        target_map = {
+            "pos_m": encode_array(pos),
+            "quat_xyzw": encode_array(quat),
+            "chunk_row": int(target.chunk_row),
+            "fast_step": int(target.fast_step),
+            "refreshed": bool(target.refreshed),
         }
-        return pack(reply)
+        return {"ok": True, "limited": limited, "target": target_map}
 
-    def _stop_reply(self, row: Any, message: str) -> bytes:
-        return pack(
-            {
-                "ok": False,
-                "error": "safety_stop",
-                "message": message,
-                "hold_pos_m": encode_array(row.tcp_pos_m),
-                "hold_quat_xyzw": encode_array(np.asarray(row.tcp_quat_xyzw)),
-            }
-        )
+    def _hold(self, kind: str, row: Any, message: str) -> dict[str, Any]:
+        """A refusal that tells the robot what to do instead: hold the observed pose."""
+        return {
+            "ok": False,
+            "error": kind,
+            "message": message,
+            "hold_pos_m": encode_array(row.tcp_pos_m),
+            "hold_quat_xyzw": encode_array(np.asarray(row.tcp_quat_xyzw)),
+        }
 
     # -- the loop --------------------------------------------------------------------------------
     def serve(self, host: str = "127.0.0.1", port: int = 5555, announce: bool = True) -> None:
@@ -290,6 +230,7 @@ class PolicyServer:
         ctx = zmq.Context.instance()
         sock = ctx.socket(zmq.REP)
         sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)
         try:
             if port == 0:
                 port = sock.bind_to_random_port(f"tcp://{host}")
@@ -305,12 +246,34 @@ class PolicyServer:
         try:
             while not self._stop.is_set():
                 if sock.poll(100, zmq.POLLIN):
-                    sock.send(self.handle(sock.recv()))
+                    sock.send(self._one_request(sock))
         finally:
             sock.close(linger=0)
 
+    def _one_request(self, sock: Any) -> bytes:
+        """The reply to the next message; a REP socket must read every frame before it may send."""
+        import zmq
+
+        data, extra = sock.recv(), 0
+        while sock.getsockopt(zmq.RCVMORE):
+            sock.recv()  # dropped one at a time: a many-frame message is not held whole
+            extra += 1
+        if extra:
+            return pack({"ok": False, "error": "bad_request", "message": f"expected one frame, got {extra + 1}"})
+        return self.handle(data)
+
     def stop(self) -> None:
         self._stop.set()
+
+
+def _field(obs: dict[str, Any], name: str, n: int) -> np.ndarray:
+    """Observation field `name` as n float64 numbers, or `Refused` naming it."""
+    if name not in obs:
+        raise Refused("bad_request", f"act: observation field {name!r} missing")
+    try:
+        return decode_array(obs[name]).astype(np.float64).reshape(n)
+    except (TypeError, ValueError) as err:
+        raise Refused("bad_request", f"act: observation field {name!r} malformed ({err})") from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -334,17 +297,19 @@ SERVE_INFERENCE_FLAGS = ("mode", "exec_horizon", "latency_steps", "seed", "fast_
 
 
 def _workspace(text: str | None) -> dict[str, Any]:
-    """--workspace xmin,ymin,zmin,xmax,ymax,zmax (or none) -> the two SafetyConfig corners."""
+    """--workspace xmin,ymin,zmin,xmax,ymax,zmax | checkpoint | none -> SafetyConfig's box fields."""
     if text is None:
         return {}
-    if text.lower() == "none":
-        return {"workspace_min_m": None, "workspace_max_m": None}
+    if text.lower() in ("none", "checkpoint"):
+        return {"workspace_min_m": None, "workspace_max_m": None, "workspace_from_checkpoint": text.lower() != "none"}
     try:
         v = [float(x) for x in text.split(",")]
     except ValueError:
         v = []
     if len(v) != 6 or not all(math.isfinite(x) for x in v):
-        raise ConfigError(f"--workspace: expected xmin,ymin,zmin,xmax,ymax,zmax in metres, got {text!r}")
+        raise ConfigError(
+            f"--workspace: expected xmin,ymin,zmin,xmax,ymax,zmax in metres, checkpoint or none, got {text!r}"
+        )
     return {"workspace_min_m": v[:3], "workspace_max_m": v[3:]}
 
 
@@ -359,9 +324,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_flags(p, InferenceConfig, SERVE_INFERENCE_FLAGS, section="inference")
     add_config_flags(p, SafetyConfig, ["force_limit_n"], section="safety")
     p.add_argument(
-        "--workspace", default=None, help="clip targets into xmin,ymin,zmin,xmax,ymax,zmax in m (default: none, off)"
+        "--workspace",
+        default=None,
+        help="refuse targets and observed positions outside xmin,ymin,zmin,xmax,ymax,zmax in m; "
+        "checkpoint: the training data's TCP range + --workspace-margin; none: no box (default: checkpoint)",
     )
-    add_config_flags(p, SafetyConfig, ["max_step_m", "max_turn_rad"], section="safety")
+    add_config_flags(
+        p, SafetyConfig, ["workspace_margin_m", "max_step_m", "max_turn_rad", "max_image_pixels"], section="safety"
+    )
     add_config_flags(p, ServeConfig, ["device", "threads"])
     return p
 

@@ -6,8 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,29 +19,9 @@ from irdp_data.errors import ConfigError  # noqa: E402
 from irdp_model.client import PolicyClient, SafetyStop, ServerError, ServerUnavailable, pack, unpack  # noqa: E402
 from irdp_model.inference import InferenceConfig, make_runner  # noqa: E402
 from irdp_model.policy import Policy  # noqa: E402
-from irdp_model.serve import PolicyServer, SafetyConfig  # noqa: E402
+from irdp_model.serve import SafetyConfig  # noqa: E402
 
-NO_LIMITS = SafetyConfig(force_limit_n=None, max_step_m=None)
 TIMEOUT_S = 60.0  # the client's default (2 s, a robot's) is no bound for a test on a busy machine
-
-
-@pytest.fixture()
-def serve(tiny_checkpoint: Path) -> Iterator:
-    """Start a PolicyServer on a free loopback port in a thread; yields a function making one."""
-    servers: list[tuple[PolicyServer, threading.Thread]] = []
-
-    def start(safety: SafetyConfig = NO_LIMITS) -> PolicyServer:
-        server = PolicyServer.from_checkpoint(str(tiny_checkpoint), InferenceConfig(seed=0), safety)
-        thread = threading.Thread(target=server.serve, kwargs={"port": 0, "announce": False}, daemon=True)
-        thread.start()
-        assert server.ready.wait(10)
-        servers.append((server, thread))
-        return server
-
-    yield start
-    for server, thread in servers:
-        server.stop()
-        thread.join(5)
 
 
 def test_served_targets_equal_the_in_process_runner(serve, tiny_checkpoint: Path) -> None:
@@ -143,12 +121,18 @@ def test_workspace_and_step_limits_bound_the_target(serve) -> None:
             t = client.act(row)
             dot = abs(float(np.dot(t.quat_xyzw, row.tcp_quat_xyzw / np.linalg.norm(row.tcp_quat_xyzw))))
             assert 2 * np.arccos(min(1.0, dot)) == pytest.approx(1e-3, abs=1e-6) and t.limited == ["max_turn"]
-    lo, hi = (0.5, 0.5, 0.5), (0.6, 0.6, 0.6)  # far from every row: every target lands on the box
+    # a box around the observed positions only: every target (a move of millimetres) leaves it
+    lo, hi = tuple(rows[0].tcp_pos_m - 1e-6), tuple(rows[0].tcp_pos_m + 1e-6)
     server = serve(SafetyConfig(force_limit_n=None, workspace_min_m=lo, workspace_max_m=hi, max_step_m=None))
     with PolicyClient(server.endpoint, timeout_s=TIMEOUT_S) as client:
         client.reset(0)
-        t = client.act(rows[0])
-        assert "workspace" in t.limited and np.all(t.pos_m >= lo) and np.all(t.pos_m <= hi)
+        with pytest.raises(SafetyStop, match="outside the workspace") as refused:
+            client.act(rows[0])
+        assert refused.value.kind == "unsafe_target"
+        np.testing.assert_array_equal(refused.value.hold_pos_m, rows[0].tcp_pos_m)
+        with pytest.raises(ServerError, match="observed position .* outside the workspace") as outside:
+            client.act(rows[2])  # 2 cm away: the observation itself is refused
+        assert outside.value.kind == "bad_value"
 
 
 def test_a_killed_server_gives_the_client_a_clear_error(tiny_checkpoint: Path) -> None:

@@ -1,4 +1,4 @@
-"""Hostile and broken checkpoints, and training that is interrupted (issue #13)."""
+"""Hostile and broken checkpoints, and training that is interrupted."""
 
 from __future__ import annotations
 
@@ -85,8 +85,66 @@ def test_broken_config_json(ckpt, tmp_path):
     _refused(bad, "config.json: not valid JSON")
     (bad / "config.json").write_text("{}")
     _refused(bad, "expected an object with a 'config' object")
-    (bad / "config.json").write_text('{"config": {}}')  # the default model: not these weights
+    (bad / "config.json").write_text('{"format": 1, "config": {}}')  # the default model: not these weights
     _refused(bad, "does not match the weights")
+
+
+def _edit_meta(folder: Path, edit) -> None:
+    meta = json.loads((folder / "config.json").read_text())
+    edit(meta)
+    (folder / "config.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda m: m.update(step="five"), "step: expected int, got 'five'"),
+        (lambda m: m.update(step=-3), "step: expected >= 0, got -3"),
+        (lambda m: m.update(format=99), "format: expected 1, got 99"),
+        (lambda m: m.update(format=True), "format: expected int, got True"),
+        (lambda m: m.pop("format"), "format: expected 1, got None"),
+        (lambda m: m.update(steps=5), "unknown field 'steps'"),
+        (lambda m: m.update(versions={"torch": 2}), "versions: expected package -> version strings"),
+        (lambda m: m.update(ingest_config={"image_size": "big"}), "ingest_config: "),
+        (lambda m: m["config"]["window"].update(image_hw=[1e6, 1e6]), "config: WindowConfig.image_hw: expected int"),
+        (lambda m: m["config"]["window"].update(image_hw=[10**6, 10**6]), "config.window.image_hw: expected sides"),
+        (lambda m: m["config"]["diffusion"].update(train_steps=10**9), "config.diffusion.train_steps: expected <="),
+        (lambda m: m["config"].update(variant="bogus"), "config.variant: expected one of"),
+        (lambda m: m["config"].update(architecture="bogus"), "config: RunConfig.architecture: expected one of"),
+    ],
+)
+def test_every_config_json_field_is_checked(ckpt, tmp_path, edit, field):
+    bad = _copy(ckpt, tmp_path / "bad")
+    _edit_meta(bad, edit)
+    with pytest.raises(CheckpointError) as err:
+        Policy.load(bad)
+    assert str(err.value).startswith(f"{bad / 'config.json'}: ") and field in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_weights_holding_nan_or_inf_are_refused(ckpt, tmp_path):
+    from safetensors.torch import save_file
+
+    bad = _copy(ckpt, tmp_path / "bad")
+    tensors = load_file(str(bad / "model.safetensors"))
+    name = sorted(k for k, t in tensors.items() if t.is_floating_point())[0]
+    for value in (float("nan"), float("inf")):
+        tensors[name].view(-1)[-1] = value
+        save_file(tensors, str(bad / "model.safetensors"))
+        _refused(bad, f"model.safetensors: weight {name} holds 1 NaN or inf value")
+
+
+def test_serve_and_eval_print_one_line_for_a_bad_checkpoint_field(ckpt, tmp_path, capfd):
+    from irdp_model.serve import main as serve_main
+    from pipelines.evaluate import main as eval_main
+
+    bad = _copy(ckpt, tmp_path / "bad")
+    _edit_meta(bad, lambda m: m.update(step="five"))
+    eval_args = ["--checkpoint", str(bad), "--task", "box_flip", "--trials", "1", "--out", str(tmp_path / "e")]
+    for main, argv in ((serve_main, ["--checkpoint", str(bad), "--port", "0"]), (eval_main, eval_args)):
+        assert main(argv) == 2
+        err = capfd.readouterr().err
+        assert err == f"error: {bad / 'config.json'}: step: expected int, got 'five'\n", err
 
 
 def test_truncated_or_corrupt_safetensors(ckpt, tmp_path):
