@@ -57,18 +57,16 @@ class SafetyConfig:
     )  # stop the episode above this observed |F| in N (0: off)
     workspace_min_m: tuple[float, float, float] | None = None  # the box's low corner in m (None: from the checkpoint)
     workspace_max_m: tuple[float, float, float] | None = None  # the box's high corner in m
-    workspace_from_checkpoint: bool = (
-        True  # without a box given: the training data's TCP range + margin (False: no box)
-    )
-    workspace_margin_m: float = field(
-        default=0.1, metadata={"flag": "--workspace-margin"}
-    )  # added on each side of the checkpoint's TCP position range, in m
     max_step_m: float | None = field(
         default=0.05, metadata={"flag": "--max-step", "parse": _off_if_zero}
     )  # largest target distance from the observed TCP position per step in m (0: off)
     max_turn_rad: float | None = field(
         default=None, metadata={"flag": "--max-turn", "parse": _off_if_zero}
     )  # largest target rotation from the observed TCP orientation per step in rad (0: off)
+    workspace_from_checkpoint: bool = True  # no box given: the training data's TCP range + margin (False: none)
+    workspace_margin_m: float = field(
+        default=0.1, metadata={"flag": "--workspace-margin"}
+    )  # added on each side of the checkpoint's TCP position range, in m
     max_image_pixels: int = field(
         default=4096 * 4096, metadata={"flag": "--max-image-pixels"}
     )  # width x height an image's header may declare; checked before decoding

@@ -14,10 +14,11 @@ from tiny_policies import random_rows
 
 zmq = pytest.importorskip("zmq")
 
+from irdp_data.errors import CheckpointError  # noqa: E402
 from irdp_model.client import PolicyClient, SafetyStop, encode_array, pack  # noqa: E402
 from irdp_model.inference import InferenceConfig, make_runner  # noqa: E402
 from irdp_model.policy import Policy  # noqa: E402
-from irdp_model.serve import SafetyConfig  # noqa: E402
+from irdp_model.serve import PolicyServer, SafetyConfig  # noqa: E402
 
 TIMEOUT_S = 60.0
 
@@ -143,6 +144,8 @@ def test_a_checkpoint_with_nan_weights_is_refused_by_the_server(tiny_checkpoint:
     name = sorted(k for k, t in tensors.items() if t.is_floating_point())[-1]
     tensors[name].view(-1)[0] = float("nan")
     save_file(tensors, str(weights), metadata={"format": "irdp-policy", "version": "1"})
+    with pytest.raises(CheckpointError, match=f"weight {name} holds 1 NaN or inf"):
+        PolicyServer.from_checkpoint(str(tiny_checkpoint), InferenceConfig(), SafetyConfig())
     assert main(["--checkpoint", str(tiny_checkpoint), "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"weight {name} holds 1 NaN or inf" in err and "Traceback" not in err
