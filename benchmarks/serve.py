@@ -76,6 +76,8 @@ def _measure(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], tuple[int
             "0",
             "--max-step",
             "0",
+            "--workspace",
+            "none",  # the rows walk 2 m: no box, the transport is what is measured
         ]
         server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         try:
