@@ -37,6 +37,33 @@ def test_a_two_frame_message_is_an_error_and_the_server_keeps_serving(serve) -> 
     _valid_act_is_served(server.endpoint)
 
 
+def _act_with(**fields: object) -> bytes:
+    obs = observation(random_rows(1, seed=0)[0])
+    obs.update(fields)
+    return pack({"op": "act", "obs": obs})
+
+
+@pytest.mark.parametrize(
+    "message, kind, says",
+    [
+        (b"", "bad_request", "not a msgpack map"),
+        (b"\x91" * 100_000 + b"\xc0", "bad_request", "not a msgpack map"),  # nested 100000 deep
+        (pack({"op": "act", "obs": [1, 2]}), "bad_request", "expected an 'obs' map"),
+        (pack({"op": "reset", "seed": 2**64 - 1}), "bad_request", "seed must be an int in [0, 2^63)"),
+        (_act_with(tcp_pos_m={"dtype": "<f8", "shape": [3], "data": bytes(8 * 10**6)}), "bad_request", "tcp_pos_m"),
+        (_act_with(wrench={"dtype": "|O", "shape": [6], "data": bytes(48)}), "bad_request", "expected numbers"),
+        (_act_with(tcp_quat_xyzw={"dtype": "<f8", "shape": [-1], "data": bytes(32)}), "bad_request", "sizes >= 0"),
+        (_act_with(tcp_quat_xyzw={"dtype": "<f8", "shape": [4], "data": bytes(32)}), "bad_value", "no direction"),
+        (_act_with(image={"fmt": "bmp", "data": b"BM"}), "bad_image", "expected an image"),
+    ],
+    ids=["empty", "nested", "obs-list", "seed-2^64", "8-MB-array", "object-dtype", "shape-1", "zero-quat", "bmp"],
+)
+def test_each_malformed_message_gets_its_error_reply(serve, message: bytes, kind: str, says: str) -> None:
+    server = serve()
+    reply = exchange(server.endpoint, [message])
+    assert reply is not None and reply["ok"] is False and reply["error"] == kind and says in reply["message"], reply
+
+
 def test_a_torque_overflowing_float32_is_refused_and_does_not_poison_the_episode(serve, tiny_checkpoint) -> None:
     server = serve()
     rows = random_rows(4, seed=7)
