@@ -15,10 +15,11 @@ handshake and an asyncio loop on both sides for no gain on a point-to-point link
 
 Messages are msgpack maps with `"v": PROTOCOL_VERSION`; a server answers any other version with
 an error naming both. Requests: `{"op": "hello"}`, `{"op": "reset", "seed": int | None}`,
-`{"op": "act", "obs": {...}}`, `{"op": "ping", "obs": {...} (optional)}`. Replies: `{"ok": true, ...}` or `{"ok": false, "error": kind,
-"message": one line}`, plus `hold_pos_m` / `hold_quat_xyzw` when the robot should hold the
-observed pose instead (SafetyStop). A REQ socket whose reply does not come within `timeout_s` is closed and
-reopened (a half-finished exchange would block it forever), and the call raises ServerUnavailable.
+`{"op": "act", "obs": {...}}`, `{"op": "ping", "obs": {...} (optional)}`. Replies: `{"ok": true,
+...}` or `{"ok": false, "error": kind, "message": one line}`, plus `hold_pos_m` / `hold_quat_xyzw`
+when the robot should hold the observed pose instead (SafetyStop). A REQ socket whose reply does
+not come within `timeout_s` is closed and reopened (a half-finished exchange would block it
+forever), and the call raises ServerUnavailable.
 """
 
 from __future__ import annotations
@@ -122,7 +123,7 @@ def decode_array(d: Any) -> np.ndarray:
         raise ValueError("expected an array map {dtype: str, shape: [int], data: bytes}")
     try:
         dtype = np.dtype(d["dtype"]) if len(d["dtype"]) <= 8 else None
-    except TypeError:
+    except (TypeError, ValueError, SyntaxError):  # numpy parses some strings as Python ("(1,")
         dtype = None
     if dtype is None:
         raise ValueError(f"array dtype {d['dtype']!r:.20}: not a numpy dtype")

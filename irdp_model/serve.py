@@ -27,10 +27,10 @@ is in irdp_model/safety.py (SafetyConfig; defaults in --help):
                     (slerp) to R
 A reply says which limits changed the target (`limited`). A non-finite target or a failure
 inside the policy step (kind internal) stops the episode like the force limit, with the observed
-pose to hold (the runner's caches may hold what made it). Every other way a request can fail (not one frame, not msgpack, a wrong protocol
-version, a missing or malformed field) is an error reply naming what was wrong, and the server
-keeps serving. A frame over MAX_MESSAGE_BYTES is dropped by ZeroMQ before it is read (the
-client sees no reply).
+pose to hold (the runner's caches may hold what made it). Every other way a request can fail
+(not one frame, not msgpack, a wrong protocol version, a missing or malformed field) is an error
+reply naming what was wrong, and the server keeps serving. A frame over MAX_MESSAGE_BYTES is
+dropped by ZeroMQ before it is read (the client sees no reply).
 
 It binds to loopback by default; --host 0.0.0.0 exposes an unauthenticated control port to the
 network, so only do that on a closed robot network.
@@ -67,7 +67,7 @@ __all__ = ["SafetyConfig", "ServeConfig", "PolicyServer", "MAX_MESSAGE_BYTES", "
 
 HELP = "serve a checkpoint's runner to a robot-side client (ZeroMQ, loopback by default)"
 
-MAX_MESSAGE_BYTES = 64 * 2**20  # one request frame; a 4096x4096 PNG of camera-like detail is well under it
+MAX_MESSAGE_BYTES = 64 * 2**20  # one request frame: a PNG at the default pixel cap, even of noise (~50 MB), fits
 
 
 def _seed(value: Any) -> int | None:
@@ -131,7 +131,7 @@ class PolicyServer:
         except IrdpError as err:
             return pack({"ok": False, "error": "bad_request", "message": str(err)})
         except Exception as err:  # a runner failure must not take the server down; say what it was
-            return pack({"ok": False, "error": "internal", "message": f"{type(err).__name__}: {err}"})
+            return pack({"ok": False, "error": "internal", "message": _one_line(err)})
 
     def _reply(self, data: bytes) -> dict[str, Any]:
         try:
@@ -192,7 +192,7 @@ class PolicyServer:
         try:
             target = self.runner.act(row)
         except Exception as err:  # its caches may be half updated: no further step from them
-            self.stopped = f"the policy step failed: {type(err).__name__}: {err}"
+            self.stopped = f"the policy step failed: {_one_line(err)}"
             return self._hold("internal", row, f"{self.stopped}; episode stopped, reset to start a new one")
         self.served += 1
         pos, quat, limited = limit_target(target.pos_m, target.quat_xyzw, row.tcp_pos_m, row.tcp_quat_xyzw, self.safety)
@@ -264,6 +264,10 @@ class PolicyServer:
 
     def stop(self) -> None:
         self._stop.set()
+
+
+def _one_line(err: Exception) -> str:
+    return " ".join(f"{type(err).__name__}: {err}".split())
 
 
 def _field(obs: dict[str, Any], name: str, n: int) -> np.ndarray:

@@ -27,7 +27,7 @@ CHECK_EVERY = 12  # a reset and a valid act after this many mutants
 EXPECTED_ERRORS = {"bad_request", "bad_value", "bad_image", "version", "safety_stop", "unsafe_target"}
 
 ODD_VALUES: list[Any] = [None, 0, -1, 2**63 - 1, -(2**63), 1.5, math.nan, math.inf, "x", b"\x00" * 9, [], {}, [1, 2, 3]]
-ODD_VALUES += [{"a": 1}, True, "<f8", "|V8", "O", "(2,)f8", [2**40], [-1], [3, 3, 3, 3, 3, 3, 3, 3, 3]]
+ODD_VALUES += [{"a": 1}, True, "<f8", "|V8", "O", "(2,)f8", "(1,", ">f4", [2**40], [-1], [3, 3, 3, 3, 3, 3, 3, 3, 3]]
 ODD_NUMBERS = [math.nan, math.inf, -math.inf, 1e39, -1e39, 1e6, -1e6, 1e5 + 1, 1e4 + 1, 5e-7, 0.0, 2.0**-1074]
 
 

@@ -52,11 +52,23 @@ def _act_with(**fields: object) -> bytes:
         (pack({"op": "reset", "seed": 2**64 - 1}), "bad_request", "seed must be an int in [0, 2^63)"),
         (_act_with(tcp_pos_m={"dtype": "<f8", "shape": [3], "data": bytes(8 * 10**6)}), "bad_request", "tcp_pos_m"),
         (_act_with(wrench={"dtype": "|O", "shape": [6], "data": bytes(48)}), "bad_request", "expected numbers"),
+        (_act_with(wrench={"dtype": "(1,", "shape": [6], "data": bytes(48)}), "bad_request", "not a numpy dtype"),
         (_act_with(tcp_quat_xyzw={"dtype": "<f8", "shape": [-1], "data": bytes(32)}), "bad_request", "sizes >= 0"),
         (_act_with(tcp_quat_xyzw={"dtype": "<f8", "shape": [4], "data": bytes(32)}), "bad_value", "no direction"),
         (_act_with(image={"fmt": "bmp", "data": b"BM"}), "bad_image", "expected an image"),
     ],
-    ids=["empty", "nested", "obs-list", "seed-2^64", "8-MB-array", "object-dtype", "shape-1", "zero-quat", "bmp"],
+    ids=[
+        "empty",
+        "nested",
+        "obs-list",
+        "seed-2^64",
+        "8MB",
+        "object-dtype",
+        "python-dtype",
+        "shape-1",
+        "zero-quat",
+        "bmp",
+    ],
 )
 def test_each_malformed_message_gets_its_error_reply(serve, message: bytes, kind: str, says: str) -> None:
     server = serve()
