@@ -68,8 +68,9 @@ def _obs_mutant(rng: np.random.Generator, obs: dict[str, Any]) -> None:
     """One change to the observation map (earlier changes may have broken it already)."""
     key = str(rng.choice(sorted(obs)))
     value, choice = obs[key], int(rng.integers(8))  # 0: delete, 1: replace, 2: a sub-field, 3-7: values
-    is_array = isinstance(value, dict) and value.get("dtype") == "<f8" and isinstance(value.get("data"), bytes)
-    if key == "image" and isinstance(value, dict) and isinstance(value.get("data"), bytes) and choice > 2:
+    data = value.get("data") if isinstance(value, dict) else None
+    is_array = isinstance(data, bytes) and len(data) % 8 == 0 and value.get("dtype") == "<f8"
+    if key == "image" and isinstance(data, bytes) and choice > 2:
         _image_mutant(rng, value)
     elif choice == 0:
         del obs[key]

@@ -76,6 +76,21 @@ def test_each_malformed_message_gets_its_error_reply(serve, message: bytes, kind
     assert reply is not None and reply["ok"] is False and reply["error"] == kind and says in reply["message"], reply
 
 
+def test_an_oversized_frame_is_dropped_unread_and_the_server_keeps_serving(serve) -> None:
+    from irdp_model.serve import MAX_MESSAGE_BYTES
+
+    server = serve()
+    sock = zmq.Context.instance().socket(zmq.REQ)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(server.endpoint)
+    try:
+        sock.send(bytes(MAX_MESSAGE_BYTES + 1))
+        assert not sock.poll(2000, zmq.POLLIN)  # ZeroMQ dropped the connection: nothing is ever read
+    finally:
+        sock.close(linger=0)
+    _valid_act_is_served(server.endpoint)
+
+
 def test_a_torque_overflowing_float32_is_refused_and_does_not_poison_the_episode(serve, tiny_checkpoint) -> None:
     server = serve()
     rows = random_rows(4, seed=7)
