@@ -166,7 +166,7 @@ def check_image_header(fmt: Any, data: Any, max_pixels: int) -> None:
     """Refuse ("bad_image") anything but PNG/JPEG bytes of the declared `fmt` whose header
     declares at most `max_pixels`; OpenCV would otherwise decode whatever format the bytes are."""
     if not isinstance(data, bytes) or fmt not in ("png", "jpeg"):
-        raise Refused("bad_image", f"act: expected an image {{fmt: png | jpeg, data: bytes}}, got fmt {fmt!r}")
+        raise Refused("bad_image", f"act: expected an image {{fmt: png | jpeg, data: bytes}}, got fmt {fmt!r:.40}")
     found = image_size_wh(data)
     if found is None or found[0] != fmt:
         raise Refused("bad_image", f"act: image data ({len(data)} bytes) is not a {fmt.upper()} file")
