@@ -49,6 +49,7 @@ def _start_server(ckpt: Path, threads: int) -> tuple[subprocess.Popen, str]:
     """`irdp-serve` of the checkpoint in a child process, safety limits off; returns it and its endpoint."""
     cmd = [sys.executable, "-m", "irdp_model.serve", "--checkpoint", str(ckpt), "--port", "0"]
     cmd += ["--threads", str(threads), "--force-limit", "0", "--max-step", "0"]
+    cmd += ["--workspace", "none"]  # the rows walk 2 m: no box, the transport is what is measured
     server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     line = server.stdout.readline()  # type: ignore[union-attr]
     if "listening on" not in line:
