@@ -26,7 +26,7 @@ import numpy as np
 
 from irdp_data.errors import ConfigError
 
-__all__ = ["HELP", "add_arguments", "run", "read_ft_file", "calibrate"]
+__all__ = ["HELP", "add_arguments", "run", "calibrate"]
 
 HELP = "identify a wrist F/T sensor's bias and tool weight from still recordings -> ft.yaml"
 
@@ -43,25 +43,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tool-mass", type=float, metavar="KG", help="known tool mass: fit the bias alone")
     p.add_argument("--tool-com", metavar="X,Y,Z", help="with --tool-mass: its centre of mass, sensor frame [m]")
     add_sensor_flags(p, calibration=False)
-
-
-def read_ft_file(path: str | Path) -> dict[str, Any]:
-    """The IngestConfig keys an FT.yaml holds: ft_calibration (and sensor_offset if it has one)."""
-    from irdp_data.config import read_config_file
-    from irdp_data.ft_calibration import FtCalibration
-
-    data = read_config_file(path)
-    cal = data.get("ft_calibration")
-    if not isinstance(cal, dict):
-        raise ConfigError(f"{path}: expected an `ft_calibration:` mapping (irdp-data calibrate-ft writes one)")
-    try:
-        FtCalibration(**cal)
-    except TypeError as err:
-        raise ConfigError(f"{path}: ft_calibration: {err}") from None
-    out: dict[str, Any] = {"ft_calibration": cal}
-    if data.get("sensor_offset") is not None:
-        out["sensor_offset"] = tuple(data["sensor_offset"])
-    return out
 
 
 def _config(args: argparse.Namespace) -> Any:

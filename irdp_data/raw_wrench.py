@@ -64,7 +64,7 @@ def _next_start(writer: Any) -> int:
 
 def append_raw(writer: Any, ep: Any, t_s: np.ndarray, wrench_tcp: np.ndarray, rate_hz: float) -> None:
     """Write one episode's raw samples past the committed ones; call inside `writer.episode()`."""
-    from irdp_data.store import lowdim_codecs
+    from irdp_data.zarr_codecs import lowdim_codecs
 
     group = writer.group
     raw = group.require_group("raw")

@@ -54,6 +54,7 @@ import numpy as np
 
 from irdp_data.errors import DatasetError, StorageError
 from irdp_data.leftovers import owned_name, remove_stale
+from irdp_data.zarr_codecs import ENDS_CODECS, IMAGE_CODECS, lowdim_codecs
 
 __all__ = [
     "FORMAT_VERSION",
@@ -83,32 +84,6 @@ CONTRACT: dict[str, tuple[tuple[int | None, ...], str]] = {
 }
 _LOWDIM_CHUNK_ROWS = 4096
 _ENDS_CHUNK_ROWS = 65536  # meta/episode_ends
-
-# The store's codecs, as an array's zarr.json lists them; its zarr calls pass the last of each.
-# Images: one frame per chunk (a training window reads exactly its frames, an append never
-# rewrites an old frame), lz4 because decoding speed matters more than size for training reads.
-IMAGE_CODECS = (
-    {"name": "bytes"},
-    {
-        "name": "blosc",
-        "configuration": {"typesize": 1, "cname": "lz4", "clevel": 5, "shuffle": "noshuffle", "blocksize": 0},
-    },
-)
-ENDS_CODECS = (
-    {"name": "bytes", "configuration": {"endian": "little"}},
-    {"name": "zstd", "configuration": {"level": 0, "checksum": False}},
-)
-
-
-def lowdim_codecs(itemsize: int) -> tuple[dict[str, Any], ...]:
-    """Codecs of an array of numbers (not images): zstd with byte shuffling."""
-    return (
-        {"name": "bytes", "configuration": {"endian": "little"}},
-        {
-            "name": "blosc",
-            "configuration": {"typesize": itemsize, "cname": "zstd", "clevel": 3, "shuffle": "shuffle", "blocksize": 0},
-        },
-    )
 
 
 def _layout(trailing: tuple[int, ...], dtype: np.dtype) -> tuple[tuple[int, ...], tuple[dict[str, Any], ...]]:

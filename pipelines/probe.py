@@ -32,7 +32,7 @@ import numpy as np
 
 from irdp_data.errors import ConfigError
 
-__all__ = ["ProbeConfig", "probe", "fork_runner", "teacher_response", "build_parser", "main"]
+__all__ = ["ProbeConfig", "probe", "fork_runner", "build_parser", "main"]
 
 HELP = "measure how a checkpoint's next target answers force on a dataset's contact windows"
 log = logging.getLogger(__name__)
@@ -71,13 +71,6 @@ def fork_runner(runner: Any) -> Any:
             for t in (*value.parameters(), *value.buffers()):
                 memo[id(t)] = t
     return copy.deepcopy(runner, memo)
-
-
-def teacher_response(force_n: np.ndarray, next_disp_m: np.ndarray) -> float:
-    """Least-squares slope [m/N] of the teacher's next displacement along n against |F| (with an intercept)."""
-    if len(force_n) < 2 or np.ptp(force_n) == 0:
-        return float("nan")
-    return float(np.polyfit(force_n, next_disp_m, 1)[0])
 
 
 def _rows(ep: dict[str, np.ndarray], key: str, use_images: bool, zero_wrench: bool = False) -> list[Any]:

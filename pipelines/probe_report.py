@@ -8,9 +8,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["summarize", "table", "write_outputs"]
+__all__ = ["summarize", "table", "write_outputs", "teacher_response"]
 
 MM = 1e3
+
+
+def teacher_response(force_n: np.ndarray, next_disp_m: np.ndarray) -> float:
+    """Least-squares slope [m/N] of the teacher's next displacement along n against |F| (with an intercept)."""
+    if len(force_n) < 2 or np.ptp(force_n) == 0:
+        return float("nan")
+    return float(np.polyfit(force_n, next_disp_m, 1)[0])
 
 
 def _stats_mm(values: np.ndarray | None) -> dict[str, float] | None:
@@ -37,7 +44,6 @@ def _share(values: np.ndarray | None) -> float | None:
 
 def summarize(pooled: dict[str, np.ndarray | None], meta: dict[str, Any]) -> dict[str, Any]:
     """probe.json: the numbers in mm, mm/N and attention shares, with the per-window values for the figure."""
-    from pipelines.probe import teacher_response
 
     force, teacher_next = pooled["force_n"], pooled["teacher_next_m"]
     return {

@@ -276,7 +276,7 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
     elif isinstance(data.get("image_size"), str):
         data["image_size"] = parse_image_size(data["image_size"])
     if getattr(args, "ft_calibration", None):
-        from irdp_data.calibrate_cli import read_ft_file
+        from irdp_data.ft_file import read_ft_file
 
         data.update(read_ft_file(args.ft_calibration))  # its sensor_offset, unless the flag gives one
     if getattr(args, "sensor_offset", None):

@@ -57,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
         )
     lines = []
     if args.ft_calibration:
-        from irdp_data.calibrate_cli import read_ft_file
         from irdp_data.ft_calibration import FtCalibration
+        from irdp_data.ft_file import read_ft_file
 
         lines += recompute_wrench(
             args.dataset, FtCalibration(**read_ft_file(args.ft_calibration)["ft_calibration"])

@@ -176,7 +176,7 @@ def test_decode_compressed_equals_decode_then_resize(kind: str, size_wh: tuple[i
 def test_direct_frame_writes_are_zarrs_bytes(tmp_path: Path) -> None:
     import zarr
 
-    from irdp_data.store import IMAGE_CODECS
+    from irdp_data.zarr_codecs import IMAGE_CODECS
 
     rng = np.random.default_rng(7)
     frames = rng.integers(0, 255, (5, 24, 32, 3), dtype=np.uint8)

@@ -214,8 +214,8 @@ def test_calibrate_ft_refuses_one_orientation_and_fits_the_bias_with_a_known_wei
     real_recordings: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """tera_iiwa_forearm_r2 stands still at one orientation for all its 72 s."""
-    from irdp_data.calibrate_cli import read_ft_file
     from irdp_data.cli import main
+    from irdp_data.ft_file import read_ft_file
 
     path, out = str(real_recordings / "tera_iiwa_forearm_r2.bag"), tmp_path / "ft.yaml"
     assert main(["calibrate-ft", path, "--out", str(out)]) == 2

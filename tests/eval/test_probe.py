@@ -12,7 +12,8 @@ from tiny_policies import tiny_policy
 
 from irdp_data.ingest import ingest_files
 from irdp_data.ingest_config import IngestConfig
-from pipelines.probe import ProbeConfig, main, probe, teacher_response
+from pipelines.probe import ProbeConfig, main, probe
+from pipelines.probe_report import teacher_response
 from pipelines.sim.env import make_env
 from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
 

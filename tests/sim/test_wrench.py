@@ -131,8 +131,8 @@ def test_ingest_with_the_calibration_gives_back_the_clean_wrench(sensor_recordin
 
 
 def test_calibrate_ft_command_writes_the_file_and_refuses_a_moving_recording(sensor_recordings, tmp_path, capsys):
-    from irdp_data.calibrate_cli import read_ft_file
     from irdp_data.cli import main
+    from irdp_data.ft_file import read_ft_file
 
     paths, _, _ = sensor_recordings
     out = tmp_path / "ft.yaml"
