@@ -32,6 +32,8 @@ __all__ = ["RDPRunner"]
 class RDPRunner(Runner):
     """RDP's slow-fast loop (see the module docstring)."""
 
+    _chunk_fields = (*Runner._chunk_fields, "latent")
+
     def __init__(self, policy: Any, cfg: InferenceConfig) -> None:
         if not hasattr(policy, "decode_latent"):
             raise TypeError(
@@ -56,11 +58,7 @@ class RDPRunner(Runner):
         rows = chunk_wrench_rows(history, self.chunk_start, self.h_o, length, self.lag)
         return self.policy.decode_latent(self.latent, rows)  # type: ignore[attr-defined]
 
-    def act(self, obs) -> Target:  # type: ignore[no-untyped-def]
-        self._push(obs)
-        if self.latent is None or self.step_index - self.chunk_start >= self.cfg.exec_horizon:
-            self._refresh()
-        i = self.step_index - self.chunk_start
+    def _target_at(self, i: int) -> Target:
         chunk_n = self.fast_step(i)
         t = self.chunk_start
         return self._target(self.policy.decode(chunk_n, self.pos[t], self.quat[t]), chunk_n.shape[1] - 1, i)

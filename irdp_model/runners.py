@@ -165,9 +165,12 @@ class Runner:
     """Shared bookkeeping: the observation history, the chunk schedule, the seeded noise."""
 
     loop = "receding"  # how the runner executes a chunk, as evaluations report it
+    # what one chunk is, swapped as a whole while a delayed refresh computes (set_refresh_delay)
+    _chunk_fields: tuple[str, ...] = ("chunk_start", "slow", "noise", "_cache")
 
     def __init__(self, policy: Any, cfg: InferenceConfig) -> None:
         w = policy.config.window
+        self.refresh_delay_steps, self.early_switch = 0, False
         cfg.check(w.horizon, w.n_obs_steps)
         self.policy, self.cfg = policy, cfg
         self.h_o, self.horizon, self.lag = w.n_obs_steps, w.horizon, w.fast_lag_steps
@@ -193,6 +196,8 @@ class Runner:
         self.slow: SlowContext | None = None
         self.noise: torch.Tensor | None = None
         self._cache = None
+        self._pending: tuple | None = None  # a refresh still computing: its _chunk_fields
+        self.early: Target | None = None  # the pending chunk's target of this step (set_refresh_delay early)
         self.attention: list[AttentionShare] = []
 
     # -- history ---------------------------------------------------------------------------
@@ -257,8 +262,65 @@ class Runner:
     def _target(self, chunk: ActionChunk, row: int, i: int) -> Target:
         return Target(chunk.pos_m[row].copy(), chunk.quat_xyzw[row].copy(), row, i, i == 0, chunk)
 
-    def act(self, obs: ObsRow) -> Target:
+    def _target_at(self, i: int) -> Target:
+        """The current chunk's target at fast step i (control step chunk_start + i)."""
         raise NotImplementedError
+
+    def act(self, obs: ObsRow) -> Target | None:
+        """The target of this control step (None only with a refresh delay, before the first chunk is ready)."""
+        self._push(obs)
+        if self.refresh_delay_steps:
+            return self._act_delayed()
+        if self.chunk_start < 0 or self.step_index - self.chunk_start >= self.cfg.exec_horizon:
+            self._refresh()
+        return self._target_at(self.step_index - self.chunk_start)
+
+    # -- asynchronous chunk generation -----------------------------------------------------
+    def max_refresh_delay(self) -> int:
+        """The most control steps a refresh may compute while the current chunk is served: that chunk's
+        rows up to fast step h_e + d - 1 must exist (h_o + h_e + d + l - 1 <= horizon), one refresh at a time (d <= h_e)."""
+        h_e, lat = self.cfg.exec_horizon, self.cfg.latency_steps
+        return max(0, min(h_e, self.horizon - self.h_o - h_e - lat + 1))
+
+    def set_refresh_delay(self, steps: int, early: bool = False) -> None:
+        """A refresh started at step t (from t's slow observation) becomes usable `steps` control steps
+        later: steps t .. t + d - 1 keep fast-stepping the current chunk (fast steps h_e .., the newest
+        wrench), step t + d switches to the new chunk at fast step d. `early`: at step t + d - 1 also
+        compute the new chunk's fast step d - 1 into `self.early`, for a switch within that period."""
+        if not 0 <= steps <= self.max_refresh_delay():
+            raise ConfigError(
+                f"refresh delay: expected 0 to {self.max_refresh_delay()} control steps (h_o + h_e + d + l - 1 <= horizon "
+                f"{self.horizon}, d <= h_e {self.cfg.exec_horizon}), got {steps}"
+            )
+        self.refresh_delay_steps, self.early_switch = int(steps), bool(early)
+
+    def _swap(self, fields: tuple | None) -> tuple:
+        """The current chunk's fields, replaced by `fields` (None: left as they are)."""
+        old = tuple(getattr(self, f) for f in self._chunk_fields)
+        for name, value in zip(self._chunk_fields, fields or ()):
+            setattr(self, name, value)
+        return old
+
+    def _act_delayed(self) -> Target | None:
+        d, t = self.refresh_delay_steps, self.step_index
+        if self._pending is not None and t - self._pending[0] >= d:  # the refresh is done: its chunk takes over
+            self._swap(self._pending)
+            self._pending = None
+        newest = self.chunk_start if self._pending is None else self._pending[0]
+        started = newest < 0 or t - newest >= self.cfg.exec_horizon
+        if started:  # the slow loop starts on this step's observation; the current chunk stays in service
+            current = self._swap(None)
+            self._refresh()
+            self._pending = self._swap(current)
+        target = self._target_at(t - self.chunk_start) if self.chunk_start >= 0 else None
+        if target is not None:
+            target.refreshed = started
+        self.early = None
+        if self.early_switch and self._pending is not None and t - self._pending[0] == d - 1:
+            current = self._swap(self._pending)
+            self.early = self._target_at(d - 1)
+            self._pending = self._swap(current)
+        return target
 
 
 class ConsistentRunner(Runner):
@@ -282,11 +344,7 @@ class ConsistentRunner(Runner):
         fast = self.policy.encode_fast(rows)
         return fast, self._sample(fast, self.noise[:, :length])
 
-    def act(self, obs: ObsRow) -> Target:
-        self._push(obs)
-        if self.slow is None or self.step_index - self.chunk_start >= self.cfg.exec_horizon:
-            self._refresh()
-        i = self.step_index - self.chunk_start
+    def _target_at(self, i: int) -> Target:
         _, chunk_n = self.fast_step(i)
         t = self.chunk_start
         chunk = self.policy.decode(chunk_n, self.pos[t], self.quat[t])
@@ -296,16 +354,18 @@ class ConsistentRunner(Runner):
 class RecedingHorizonRunner(Runner):
     """Open loop inside a chunk: one denoise per refresh, rows h_o - 1 + l + i executed for i < h_e."""
 
-    def act(self, obs: ObsRow) -> Target:
-        self._push(obs)
-        if self.slow is None or self.step_index - self.chunk_start >= self.cfg.exec_horizon:
-            self._refresh()
-            fast = None
-            if self.model.uses_fast:  # an SSL model run open loop: the newest wrench held over the chunk
-                fast = self.policy.encode_fast(
-                    chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, self.horizon, self.lag)
-                )
-            t = self.chunk_start
-            self._chunk = self.policy.decode(self._sample(fast, self.noise), self.pos[t], self.quat[t])
-        i = self.step_index - self.chunk_start
+    _chunk_fields = (*Runner._chunk_fields, "_chunk")
+    _chunk: ActionChunk | None = None  # the whole chunk of the current refresh
+
+    def _refresh(self) -> None:
+        super()._refresh()
+        fast = None
+        if self.model.uses_fast:  # an SSL model run open loop: the newest wrench held over the chunk
+            fast = self.policy.encode_fast(
+                chunk_wrench_rows(self.wrench, self.chunk_start, self.h_o, self.horizon, self.lag)
+            )
+        t = self.chunk_start
+        self._chunk = self.policy.decode(self._sample(fast, self.noise), self.pos[t], self.quat[t])
+
+    def _target_at(self, i: int) -> Target:
         return self._target(self._chunk, self.h_o - 1 + i + self.cfg.latency_steps, i)

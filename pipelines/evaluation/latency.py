@@ -1,12 +1,12 @@
-"""Robot-like latency in simulated time: when a target computed at a control step may first be commanded.
+"""Robot-like latency in simulated time: when a target the policy computes may first be commanded.
 
-On a robot the slow loop (image and pose encoding, a new chunk) runs while the arm keeps moving,
-so a chunk is usable only after its compute time, and each fast step after its own; the command
-sent at a control instant is the newest target that is ready by then. The sim takes one target
-per control period, so a ready time is rounded to the nearest control instant (half up): with
-the runner's one-period look-ahead (latency_steps 1: the target for the next instant), a target
-later than the period start by less than half a period is still in time for the instant it aims
-at. Pure arithmetic on step indices; deterministic for given compute times.
+On a robot that generates chunks asynchronously the slow loop (image and pose encoding, a new
+chunk) runs while the arm keeps moving: a refresh started from the observation at step t is
+usable SLOW ms later, and until then the fast loop keeps executing the current chunk's later rows
+(the runner's `set_refresh_delay`: d = ceil(SLOW / T) steps, T the control period). Each fast
+step's target is ready FAST ms after its observation. A target ready inside a control period
+replaces the command from that instant on (the sim's `step(..., switch_after_s=, next_target=)`),
+so 50 ms and 100 ms differ. Pure arithmetic on times; deterministic for given compute times.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any
 
 from irdp_data.errors import ConfigError
 
-__all__ = ["CONTROL_PERIOD_MS", "NO_LATENCY", "Latency", "parse_latency", "ready_step", "CommandQueue"]
+__all__ = ["CONTROL_PERIOD_MS", "NO_LATENCY", "Latency", "parse_latency", "refresh_delay", "CommandTimeline"]
 
 CONTROL_PERIOD_MS = 100.0  # pipelines.sim.env.CONTROL_PERIOD_S (kept here so --help stays light)
 
@@ -51,26 +51,38 @@ def parse_latency(text: str) -> Latency | None:
     return Latency(values[0], values[1] if len(values) == 2 else 0.0)
 
 
-def ready_step(step: int, chunk_start: int, lat: Latency, period_ms: float = CONTROL_PERIOD_MS) -> int:
-    """The first control step whose command may use the target computed from the observation at `step`:
-    its fast step starts when both that observation and its chunk (started at `chunk_start`) exist."""
-    start_ms = max(step * period_ms, chunk_start * period_ms + lat.slow_ms)
-    return math.floor((start_ms + lat.fast_ms) / period_ms + 0.5)
+def refresh_delay(lat: Latency, period_ms: float = CONTROL_PERIOD_MS) -> tuple[int, bool]:
+    """(d, early): the control steps a refresh takes (the current chunk is served meanwhile), and
+    whether the new chunk is ready inside a period (SLOW not a whole number of periods)."""
+    periods = lat.slow_ms / period_ms
+    d = math.ceil(periods - 1e-9)
+    return d, d > 0 and abs(periods - round(periods)) > 1e-9
 
 
-class CommandQueue:
-    """Targets waiting for their ready step; `command(step)` is the newest ready one (the initial pose before any)."""
+class CommandTimeline:
+    """Targets with the sim time they are ready at; per control period, the command at its start (the
+    newest ready target, at first the hold pose) and at most one switch inside it (the newest target
+    that becomes ready before the period ends, from its ready time on). Newest = the largest key."""
 
-    def __init__(self, hold: Any) -> None:
-        self.current, self.source = hold, -1  # what is commanded, and the observation step it was computed from
-        self._pending: list[tuple[int, int, Any]] = []  # (ready step, source step, target)
+    def __init__(self, hold: Any, period_ms: float = CONTROL_PERIOD_MS) -> None:
+        self.current, self.key, self.period_ms = hold, (-1, 0), period_ms  # key: (source step, early flag)
+        self._pending: list[tuple[float, tuple[int, int], Any]] = []  # (ready ms, key, target)
 
-    def push(self, source: int, ready: int, target: Any) -> None:
-        self._pending.append((ready, source, target))
+    def push(self, key: tuple[int, int], ready_ms: float, target: Any) -> None:
+        self._pending.append((ready_ms, key, target))
 
-    def command(self, step: int) -> tuple[Any, int]:
-        ready = [p for p in self._pending if p[0] <= step]
+    def _take(self, until_ms: float) -> None:
+        ready = [p for p in self._pending if p[0] <= until_ms + 1e-9 and p[1] > self.key]
         if ready:
-            _, self.source, self.current = max(ready, key=lambda p: p[1])
-            self._pending = [p for p in self._pending if p[0] > step and p[1] > self.source]
-        return self.current, self.source
+            _, self.key, self.current = max(ready, key=lambda p: p[1])
+        self._pending = [p for p in self._pending if p[1] > self.key]
+
+    def period(self, step: int) -> tuple[Any, int, tuple[float, Any] | None]:
+        """(command at the period's start, the step it was computed from (-1: hold), (seconds into the period, target) or None)."""
+        start_ms = step * self.period_ms
+        self._take(start_ms)
+        within = [p for p in self._pending if p[0] < start_ms + self.period_ms - 1e-9]
+        if not within:
+            return self.current, self.key[0], None
+        ready_ms, _, target = max(within, key=lambda p: p[1])
+        return self.current, self.key[0], ((ready_ms - start_ms) / 1000.0, target)

@@ -13,7 +13,7 @@ from pipelines.evaluation.config import EvalConfig
 from pipelines.evaluation.latency import Latency, parse_latency
 from pipelines.evaluation.observation import ObservationAdapter
 from pipelines.evaluation.report import TrialWriter, summarize, write_results
-from pipelines.evaluation.trial import Trial, run_trial
+from pipelines.evaluation.trial import Trial, apply_latency, run_trial
 
 __all__ = ["evaluate", "policy_facts", "make_task_env", "measure_latency"]
 
@@ -199,6 +199,7 @@ def evaluate(
         if latency is None:
             latency = measure_latency(env, runner, setup["adapter"], cfg.seeds[0], cfg.inference.exec_horizon)
             log.info("measured compute latency: slow %.1f ms, fast %.1f ms", latency.slow_ms, latency.fast_ms)
+        apply_latency(runner, latency)  # a slow loop the chunk cannot cover is refused before OUT is touched
         setup["latency"], setup["torch_threads"] = latency, torch.get_num_threads()
         out.mkdir(parents=True, exist_ok=True)
         for name in ("results.json", "results.md"):  # an earlier run's summary must not pass for this run's

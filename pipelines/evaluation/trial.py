@@ -9,10 +9,11 @@ from typing import Any
 
 import numpy as np
 
-from pipelines.evaluation.latency import NO_LATENCY, CommandQueue, Latency, ready_step
+from irdp_data.errors import ConfigError
+from pipelines.evaluation.latency import CONTROL_PERIOD_MS, NO_LATENCY, CommandTimeline, Latency, refresh_delay
 from pipelines.evaluation.observation import ObservationAdapter
 
-__all__ = ["Trial", "run_trial"]
+__all__ = ["Trial", "run_trial", "apply_latency"]
 
 
 @dataclass
@@ -39,6 +40,12 @@ class Trial:
     refreshed: list[bool] = field(default_factory=list)
     # the observation step each step's command was computed from (-1: the initial pose, before any target was ready)
     command_source: list[int] = field(default_factory=list)
+    # per step, the command at the period's start: (chunk start step, chunk row), (-1, -1) for the initial pose ...
+    command_chunk: list[tuple[int, int]] = field(default_factory=list)
+    command_pos_m: np.ndarray | None = None  # (n, 3) ... and its position
+    # ... and a target that became ready inside the period: (ms into it, chunk start, row), None where none did
+    switches: list[tuple[float, int, int] | None] = field(default_factory=list)
+    switch_pos_m: np.ndarray | None = None  # (n, 3) the switched-to positions, NaN where none
     disturbance: dict[str, Any] | None = None  # the push the env applied in this trial, as it logs it
 
     def summary(self) -> dict[str, Any]:
@@ -56,6 +63,7 @@ class Trial:
             "latency_ms_p99": round(float(np.percentile(lat, 99)), 3),
             "first_command_step": first,  # the control step the policy's first target was commanded at
             "stale_steps": sum(s != k for k, s in enumerate(self.command_source)),  # commands older than their step
+            "switches": sum(w is not None for w in self.switches),  # commands replaced inside a period
         }
         if self.disturbance is not None:
             out["disturbance"] = self.disturbance
@@ -68,6 +76,15 @@ class _Log:
     def __init__(self) -> None:
         self.t_s, self.f_world, self.f_t, self.f_n, self.true_f = [], [], [], [], []
         self.pos, self.quat, self.w_tcp, self.frames, self.lat, self.refreshed, self.source = ([] for _ in range(7))
+        self.chunk, self.cmd_pos, self.switches, self.switch_pos = [], [], [], []
+
+    def command(self, start: tuple, source: int, switch: tuple | None) -> None:
+        """The period's commands: `start` and the `switch` target as (pos, quat, chunk start, row)."""
+        self.source.append(source)
+        self.chunk.append(start[2:])
+        self.cmd_pos.append(start[0])
+        self.switches.append(None if switch is None else (1000.0 * switch[0], *switch[1][2:]))
+        self.switch_pos.append(np.full(3, np.nan) if switch is None else switch[1][0])
 
     def observe(self, obs: Any, adapter: ObservationAdapter, keep_frames: bool) -> None:
         from scipy.spatial.transform import Rotation
@@ -105,6 +122,10 @@ class _Log:
             attention=list(runner.attention),
             refreshed=self.refreshed,
             command_source=self.source,
+            command_chunk=self.chunk,
+            command_pos_m=np.asarray(self.cmd_pos),
+            switches=self.switches,
+            switch_pos_m=np.asarray(self.switch_pos),
             disturbance=_disturbance_log(env),
         )
 
@@ -120,6 +141,40 @@ def _disturbance_log(env: Any) -> dict[str, Any] | None:
     return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in raw.items()}
 
 
+def apply_latency(runner: Any, latency: Latency) -> None:
+    """Set the runner's refresh delay for `latency`'s slow loop; a slow loop the chunk cannot cover is refused."""
+    d, early = refresh_delay(latency)
+    if not hasattr(runner, "set_refresh_delay"):
+        if d:
+            raise ConfigError(
+                "--latency-ms: a slow-loop latency needs the in-process runner (its chunk continues while the "
+                "next computes); with --server give FAST only, as --latency-ms 0,FAST"
+            )
+        return
+    most = runner.max_refresh_delay()
+    if d > most:
+        raise ConfigError(
+            f"--latency-ms: slow-loop latency {latency.slow_ms:g} ms does not fit the chunk: at most "
+            f"{most * CONTROL_PERIOD_MS:g} ms here (h_o + h_e + ceil(SLOW / {CONTROL_PERIOD_MS:g} ms) + l - 1 <= horizon, "
+            "and at most h_e periods)"
+        )
+    runner.set_refresh_delay(d, early)
+
+
+def _push_targets(timeline: CommandTimeline, runner: Any, target: Any, step: int, latency: Latency) -> None:
+    """This step's targets onto the timeline: the runner's (ready FAST ms after the observation) and
+    the early target of a chunk still computing (ready SLOW + FAST ms after that chunk's observation)."""
+    period = CONTROL_PERIOD_MS
+    if target is not None:
+        entry = (target.pos_m, target.quat_xyzw, step - target.fast_step, target.chunk_row)
+        timeline.push((step, 0), step * period + latency.fast_ms, entry)
+    early = getattr(runner, "early", None)
+    if early is not None:
+        start = step - early.fast_step
+        entry = (early.pos_m, early.quat_xyzw, start, early.chunk_row)
+        timeline.push((step, 1), start * period + latency.slow_ms + latency.fast_ms, entry)
+
+
 def run_trial(
     env: Any,
     runner: Any,
@@ -130,14 +185,16 @@ def run_trial(
     max_steps: int | None = None,
 ) -> Trial:
     """One episode of `env` from `seed`, driven by `runner` (in-process, or a ServedRunner) until the
-    task's success or failure rule fires (or `max_steps`). With `latency`, the target computed from
-    the observation at step k is commanded from `ready_step(k, ...)` on; until one is ready the
-    previous command (at first the initial pose) is held while the sim moves on."""
+    task's success or failure rule fires (or `max_steps`). With `latency` (pipelines/evaluation/latency.py)
+    a refresh keeps the current chunk in service for its SLOW ms, each target is ready FAST ms after
+    its observation, and one ready inside a period is switched to there; until the first is ready the
+    initial pose is held while the sim moves on."""
     obs = env.reset(seed)
+    apply_latency(runner, latency)
     runner.reset(seed)
     adapter.reset()
     use_images = runner.use_images if hasattr(runner, "use_images") else runner.policy.config.window.use_images
-    log, queue, chunk_start = _Log(), CommandQueue((obs.tcp_pos_m.copy(), obs.tcp_quat_xyzw.copy())), 0
+    log, timeline = _Log(), CommandTimeline((obs.tcp_pos_m.copy(), obs.tcp_quat_xyzw.copy(), -1, -1))
     while True:
         step = len(log.lat)
         row = adapter.row(obs, use_images)
@@ -145,15 +202,21 @@ def run_trial(
         t0 = time.perf_counter()
         target = runner.act(row)
         log.lat.append(1000 * (time.perf_counter() - t0))
-        log.refreshed.append(target.refreshed)
+        log.refreshed.append(bool(target is not None and target.refreshed))
         if latency.zero:
-            pos, quat, source = target.pos_m, target.quat_xyzw, step
+            start, source, switch = (
+                (target.pos_m, target.quat_xyzw, step - target.fast_step, target.chunk_row),
+                step,
+                None,
+            )
         else:
-            chunk_start = step if target.refreshed else chunk_start
-            queue.push(step, ready_step(step, chunk_start, latency), (target.pos_m, target.quat_xyzw))
-            (pos, quat), source = queue.command(step)
-        log.source.append(source)
-        res = env.step(pos, quat)
+            _push_targets(timeline, runner, target, step, latency)
+            start, source, switch = timeline.period(step)
+        log.command(start, source, switch)
+        if switch is None:
+            res = env.step(start[0], start[1])
+        else:
+            res = env.step(start[0], start[1], switch_after_s=switch[0], next_target=switch[1][:2])
         log.true_f.append(res.max_force_n)
         obs = res.obs
         if res.done or (max_steps is not None and len(log.lat) >= max_steps):

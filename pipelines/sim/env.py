@@ -203,27 +203,55 @@ class SimEnv:
         )
         return self.last_obs
 
-    def _limit_target(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, Rotation]:
+    def _limit_target(
+        self, pos: np.ndarray, quat: np.ndarray, origin: tuple | None = None, period_s: float = CONTROL_PERIOD_S
+    ) -> tuple[np.ndarray, Rotation]:
+        """The target clipped and shortened for a move of `period_s` from `origin` (pos, quat; default the last command)."""
         pos, q = np.asarray(pos, float).reshape(3), np.asarray(quat, float).reshape(4)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-6):
             raise ValueError(f"target: expected a finite position and a non-zero quaternion, got {pos}, {q}")
+        from_pos, from_quat = origin if origin is not None else (self.cmd_pos, self.cmd_quat)
         lo, hi = self.task.workspace_m
         pos = np.clip(pos, lo, hi)
-        delta = pos - self.cmd_pos
-        max_step = MAX_SPEED_M_S * CONTROL_PERIOD_S
+        delta = pos - from_pos
+        max_step = MAX_SPEED_M_S * period_s
         dist = float(np.linalg.norm(delta))
         if dist > max_step:
-            pos = self.cmd_pos + delta * (max_step / dist)
-        r_prev = Rotation.from_quat(self.cmd_quat)
+            pos = from_pos + delta * (max_step / dist)
+        r_prev = Rotation.from_quat(from_quat)
         rel = (r_prev.inv() * Rotation.from_quat(q / np.linalg.norm(q))).as_rotvec()
         ang = float(np.linalg.norm(rel))
-        max_ang = MAX_ANG_SPEED_RAD_S * CONTROL_PERIOD_S
+        max_ang = MAX_ANG_SPEED_RAD_S * period_s
         if ang > max_ang:
             rel *= max_ang / ang
         return pos, Rotation.from_rotvec(rel)
 
-    def step(self, target_tcp_pos_m: np.ndarray, target_tcp_quat_xyzw: np.ndarray) -> StepResult:
-        """Advance one control period (0.1 s) tracking the target; see the module docstring."""
+    def _switch_path(
+        self, pos_path: np.ndarray, quat_path: np.ndarray, after_s: float, target: tuple[np.ndarray, np.ndarray]
+    ) -> np.ndarray:
+        """A command that arrives `after_s` into the period (a policy's compute time, irdp-eval
+        --latency-ms): the physics steps from then on head from the pose reached to `target`, limited
+        for the time left. Rewrites the paths' rows in place; returns the position now commanded."""
+        n = len(pos_path)
+        k = min(max(int(round(after_s / PHYSICS_DT_S)), 0), n - 1)
+        origin = (pos_path[k - 1], quat_path[k - 1]) if k > 0 else (self.cmd_pos, self.cmd_quat)
+        target_pos, rel = self._limit_target(*target, origin, (n - k) * PHYSICS_DT_S)
+        alphas = np.arange(1, n - k + 1) / (n - k)
+        pos_path[k:] = origin[0] + alphas[:, None] * (target_pos - origin[0])
+        quat_path[k:] = (
+            Rotation.from_quat(origin[1]) * Rotation.from_rotvec(alphas[:, None] * rel.as_rotvec())
+        ).as_quat()
+        return target_pos
+
+    def step(
+        self,
+        target_tcp_pos_m: np.ndarray,
+        target_tcp_quat_xyzw: np.ndarray,
+        switch_after_s: float | None = None,
+        next_target: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> StepResult:
+        """Advance one control period (0.1 s) tracking the target; see the module docstring.
+        With `switch_after_s` and `next_target` (pos, quat) the command changes within the period."""
         if self.done:
             raise RuntimeError("step() after the episode ended: call reset()")
         m, d, n = self.model, self.data, _STEPS_PER_PERIOD
@@ -232,6 +260,8 @@ class SimEnv:
         pos_path = self.cmd_pos + alphas[:, None] * (target_pos - self.cmd_pos)
         rot_path = Rotation.from_quat(self.cmd_quat) * Rotation.from_rotvec(alphas[:, None] * rel.as_rotvec())
         quat_path = rot_path.as_quat()  # x, y, z, w
+        if next_target is not None and switch_after_s is not None:
+            target_pos = self._switch_path(pos_path, quat_path, switch_after_s, next_target)
         quat_path_wxyz = np.roll(quat_path, 1, axis=1)
         noise = self._noise(n)
         t_wrench = np.zeros(n, np.int64)
