@@ -13,7 +13,9 @@ handling of paper Alg. 1 as in ConsistentRunner: row j pairs with the wrench of 
 `window.fast_lag_steps`, rows not observed yet hold the newest reading (`chunk_wrench_rows`), and
 the decoder is causal, so step i's rows equal the first rows of a one-shot decode of the whole
 chunk with the same wrench (tested). With `mode="receding"` the chunk is decoded once per refresh
-with the newest wrench held (RDP without its fast loop, for comparison).
+with the newest wrench held (RDP without its fast loop, for comparison). `set_refresh_delay`
+(asynchronous chunk generation, irdp_model/runners.py) keeps decoding the current latent while
+the next one is sampled.
 """
 
 from __future__ import annotations

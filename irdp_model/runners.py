@@ -46,6 +46,15 @@ RecedingHorizonRunner (DP baseline, variants without SSL; any model with mode="r
 one chunk per refresh from the same slow observation schedule, then rows h_o - 1 + l .. of it
 executed open loop for h_e steps.
 
+Asynchronous chunk generation (`Runner.set_refresh_delay(d, early)`, every runner; irdp-eval
+--latency-ms): a refresh due at step t starts from step t's slow observation (and draws its noise
+then, in the same order as without a delay), but the chunk in service keeps being executed for d
+more steps, at fast steps h_e .. h_e + d - 1; step t + d switches to the new chunk at fast step d.
+With `early`, step t + d - 1 also computes the new chunk's fast step d - 1 into `runner.early`,
+for a command that switches inside that period. `act` returns None until the first chunk is
+ready. The chunk must hold the rows served: h_o + h_e + d + l - 1 <= horizon, and d <= h_e (one
+refresh at a time); `max_refresh_delay()` is the largest d. d = 0 (the default) is the loop above.
+
 `record_attention=True` keeps, for every fast step, the first layer's cross-attention summed
 over the visual and over the force tokens (averaged over heads, queries of the prefix and DDIM
 steps): the paper's attention figure (`Runner.attention`). The weights come from the denoiser's
@@ -278,7 +287,8 @@ class Runner:
     # -- asynchronous chunk generation -----------------------------------------------------
     def max_refresh_delay(self) -> int:
         """The most control steps a refresh may compute while the current chunk is served: that chunk's
-        rows up to fast step h_e + d - 1 must exist (h_o + h_e + d + l - 1 <= horizon), one refresh at a time (d <= h_e)."""
+        rows up to fast step h_e + d - 1 must exist (h_o + h_e + d + l - 1 <= horizon), and one refresh
+        at a time (d <= h_e)."""
         h_e, lat = self.cfg.exec_horizon, self.cfg.latency_steps
         return max(0, min(h_e, self.horizon - self.h_o - h_e - lat + 1))
 
@@ -289,8 +299,8 @@ class Runner:
         compute the new chunk's fast step d - 1 into `self.early`, for a switch within that period."""
         if not 0 <= steps <= self.max_refresh_delay():
             raise ConfigError(
-                f"refresh delay: expected 0 to {self.max_refresh_delay()} control steps (h_o + h_e + d + l - 1 <= horizon "
-                f"{self.horizon}, d <= h_e {self.cfg.exec_horizon}), got {steps}"
+                f"refresh delay: expected 0 to {self.max_refresh_delay()} control steps "
+                f"(h_o + h_e + d + l - 1 <= horizon {self.horizon}, d <= h_e {self.cfg.exec_horizon}), got {steps}"
             )
         self.refresh_delay_steps, self.early_switch = int(steps), bool(early)
 

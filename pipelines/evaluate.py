@@ -22,11 +22,11 @@ so the scene, the sensor noise and the policy's noise differ from every demonstr
 models run with consistent inference (paper Alg. 1), the others (DP, variants without SSL) with
 receding-horizon execution; both refresh the slow loop every --exec-horizon steps (paper: 6).
 
---latency-ms SLOW[,FAST] spends the policy's compute time in simulated time, as on a robot whose
-slow loop runs asynchronously: a new chunk is usable SLOW ms after the observation it was
-planned from, each fast step FAST ms after its wrench, and until a target is ready the previous
-command is held while the world moves on (rounded to the 0.1 s control period; `measured`: this
-machine's own medians, timed on a short rollout first). --variant hard and --disturb select the
+--latency-ms SLOW[,FAST] spends the policy's compute time in simulated time, as on a robot that
+generates chunks asynchronously: a new chunk is usable SLOW ms after the observation it was
+planned from while the current chunk's later rows keep being executed, each fast step's target
+FAST ms after its observation, and a target ready inside a 0.1 s period takes over from that
+instant (docs/evaluation.md; `measured`: this machine's own medians, timed on a short rollout first). --variant hard and --disturb select the
 sim's hard task variant and its per-seed external push (docs/sim.md).
 
 The policy sees what the ingest would have stored: the frame rendered at the recording's camera

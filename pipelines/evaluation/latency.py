@@ -5,7 +5,7 @@ chunk) runs while the arm keeps moving: a refresh started from the observation a
 usable SLOW ms later, and until then the fast loop keeps executing the current chunk's later rows
 (the runner's `set_refresh_delay`: d = ceil(SLOW / T) steps, T the control period). Each fast
 step's target is ready FAST ms after its observation. A target ready inside a control period
-replaces the command from that instant on (the sim's `step(..., switch_after_s=, next_target=)`),
+replaces the command from that instant on (the sim's `step(pos, quat, switch=(after_s, pos, quat))`),
 so 50 ms and 100 ms differ. Pure arithmetic on times; deterministic for given compute times.
 """
 
@@ -78,7 +78,8 @@ class CommandTimeline:
         self._pending = [p for p in self._pending if p[1] > self.key]
 
     def period(self, step: int) -> tuple[Any, int, tuple[float, Any] | None]:
-        """(command at the period's start, the step it was computed from (-1: hold), (seconds into the period, target) or None)."""
+        """(the command at the period's start, the step it was computed from (-1: hold), and
+        (seconds into the period, target) of a switch inside it or None)."""
         start_ms = step * self.period_ms
         self._take(start_ms)
         within = [p for p in self._pending if p[0] < start_ms + self.period_ms - 1e-9]

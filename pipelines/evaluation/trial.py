@@ -213,10 +213,7 @@ def run_trial(
             _push_targets(timeline, runner, target, step, latency)
             start, source, switch = timeline.period(step)
         log.command(start, source, switch)
-        if switch is None:
-            res = env.step(start[0], start[1])
-        else:
-            res = env.step(start[0], start[1], switch_after_s=switch[0], next_target=switch[1][:2])
+        res = env.step(start[0], start[1]) if switch is None else env.step(*start[:2], (switch[0], *switch[1][:2]))
         log.true_f.append(res.max_force_n)
         obs = res.obs
         if res.done or (max_steps is not None and len(log.lat) >= max_steps):

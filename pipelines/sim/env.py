@@ -206,7 +206,8 @@ class SimEnv:
     def _limit_target(
         self, pos: np.ndarray, quat: np.ndarray, origin: tuple | None = None, period_s: float = CONTROL_PERIOD_S
     ) -> tuple[np.ndarray, Rotation]:
-        """The target clipped and shortened for a move of `period_s` from `origin` (pos, quat; default the last command)."""
+        """The target clipped and shortened for a move of `period_s` from `origin` (pos, quat; default:
+        the last command)."""
         pos, q = np.asarray(pos, float).reshape(3), np.asarray(quat, float).reshape(4)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-6):
             raise ValueError(f"target: expected a finite position and a non-zero quaternion, got {pos}, {q}")
@@ -227,15 +228,15 @@ class SimEnv:
         return pos, Rotation.from_rotvec(rel)
 
     def _switch_path(
-        self, pos_path: np.ndarray, quat_path: np.ndarray, after_s: float, target: tuple[np.ndarray, np.ndarray]
+        self, pos_path: np.ndarray, quat_path: np.ndarray, after_s: float, *target: np.ndarray
     ) -> np.ndarray:
         """A command that arrives `after_s` into the period (a policy's compute time, irdp-eval
-        --latency-ms): the physics steps from then on head from the pose reached to `target`, limited
-        for the time left. Rewrites the paths' rows in place; returns the position now commanded."""
+        --latency-ms): the physics steps from then on head from the pose reached to `target` (pos,
+        quat), limited for the time left. Rewrites the paths' rows in place; returns the new position."""
         n = len(pos_path)
         k = min(max(int(round(after_s / PHYSICS_DT_S)), 0), n - 1)
         origin = (pos_path[k - 1], quat_path[k - 1]) if k > 0 else (self.cmd_pos, self.cmd_quat)
-        target_pos, rel = self._limit_target(*target, origin, (n - k) * PHYSICS_DT_S)
+        target_pos, rel = self._limit_target(target[0], target[1], origin, (n - k) * PHYSICS_DT_S)
         alphas = np.arange(1, n - k + 1) / (n - k)
         pos_path[k:] = origin[0] + alphas[:, None] * (target_pos - origin[0])
         quat_path[k:] = (
@@ -244,14 +245,10 @@ class SimEnv:
         return target_pos
 
     def step(
-        self,
-        target_tcp_pos_m: np.ndarray,
-        target_tcp_quat_xyzw: np.ndarray,
-        switch_after_s: float | None = None,
-        next_target: tuple[np.ndarray, np.ndarray] | None = None,
+        self, target_tcp_pos_m: np.ndarray, target_tcp_quat_xyzw: np.ndarray, switch: tuple | None = None
     ) -> StepResult:
-        """Advance one control period (0.1 s) tracking the target; see the module docstring.
-        With `switch_after_s` and `next_target` (pos, quat) the command changes within the period."""
+        """Advance one control period (0.1 s) tracking the target (see the module docstring);
+        `switch` = (after_s, pos, quat): a new target from after_s into the period on."""
         if self.done:
             raise RuntimeError("step() after the episode ended: call reset()")
         m, d, n = self.model, self.data, _STEPS_PER_PERIOD
@@ -260,8 +257,8 @@ class SimEnv:
         pos_path = self.cmd_pos + alphas[:, None] * (target_pos - self.cmd_pos)
         rot_path = Rotation.from_quat(self.cmd_quat) * Rotation.from_rotvec(alphas[:, None] * rel.as_rotvec())
         quat_path = rot_path.as_quat()  # x, y, z, w
-        if next_target is not None and switch_after_s is not None:
-            target_pos = self._switch_path(pos_path, quat_path, switch_after_s, next_target)
+        if switch is not None:  # the command changes inside the period (irdp-eval --latency-ms)
+            target_pos = self._switch_path(pos_path, quat_path, *switch)
         quat_path_wxyz = np.roll(quat_path, 1, axis=1)
         noise = self._noise(n)
         t_wrench = np.zeros(n, np.int64)

@@ -16,7 +16,7 @@ from irdp_model.inference import InferenceConfig, make_runner
 from irdp_model.policy import Policy
 from pipelines.evaluate import EvalConfig, Latency, ObservationAdapter, evaluate, parse_latency, run_trial
 from pipelines.evaluation.latency import CommandTimeline, refresh_delay
-from pipelines.sim.env import make_env
+from pipelines.sim.env import MAX_SPEED_M_S, make_env
 
 
 def test_refresh_delays_and_the_command_timeline() -> None:
@@ -66,6 +66,28 @@ def test_a_delayed_refresh_keeps_fast_stepping_the_current_chunk(variant: str) -
     assert delayed.max_refresh_delay() == 6  # min(h_e 6, horizon 16 - h_o 2 - h_e 6 - l 1 + 1)
     with pytest.raises(ConfigError, match=r"expected 0 to 6 control steps.*got 7"):
         delayed.set_refresh_delay(7)
+
+
+def test_a_command_switched_inside_a_period_takes_over_from_the_pose_reached() -> None:
+    envs = [make_env("box_flip", seed=3, image_size=(16, 16)) for _ in range(3)]
+    try:
+        obs = [e.reset(3) for e in envs][0]
+        p0, q = obs.tcp_pos_m, obs.tcp_quat_xyzw
+        target, other, far = p0 + [0.01, 0, 0], p0 + [0, 0.01, 0], p0 + [0, 0.1, 0]
+        plain = envs[0].step(target, q)
+        switched = envs[1].step(target, q, (0.05, other, q))
+        limited = envs[2].step(target, q, (0.05, far, q))
+    finally:
+        for e in envs:
+            e.close()
+    # 25 of the 50 physics steps head for the first target, the rest from the pose reached to the next
+    np.testing.assert_array_equal(switched.pose_pos_m[:25], plain.pose_pos_m[:25])
+    np.testing.assert_allclose(switched.pose_pos_m[24], p0 + [0.005, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(switched.pose_pos_m[-1], other, atol=1e-12)
+    np.testing.assert_allclose(switched.cmd_pos_m, other, atol=1e-12)
+    # a far next target is shortened to the speed limit over the half period left
+    step = np.linalg.norm(limited.pose_pos_m[-1] - limited.pose_pos_m[24])
+    assert step == pytest.approx(MAX_SPEED_M_S * 0.05) and np.linalg.norm(plain.pose_pos_m[-1] - target) < 1e-12
 
 
 def _trial(ckpt: Path, latency: Latency, seed: int = 500, runner=None):
@@ -135,13 +157,13 @@ def test_a_sub_period_latency_is_resolved_inside_the_period(tiny_checkpoint: Pat
 
 
 def test_a_slow_loop_the_chunk_cannot_cover_is_refused_in_one_line(tmp_path: Path, tiny_checkpoint: Path) -> None:
-    cfg = EvalConfig(task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.6, plots=False)
+    cfg = EvalConfig(task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.9, plots=False)
     with pytest.raises(ConfigError) as err:
         evaluate(tiny_checkpoint, EvalConfig(**{**cfg.__dict__, "latency_ms": "650"}), tmp_path / "big", progress=False)
     assert "at most 600 ms" in str(err.value) and "\n" not in str(err.value)
     assert not (tmp_path / "big").exists()
     s = evaluate(tiny_checkpoint, EvalConfig(**{**cfg.__dict__, "latency_ms": "600"}), tmp_path / "ok", progress=False)
-    assert s["trials"][0]["first_command_step"] == 6
+    assert s["trials"][0]["first_command_step"] == 6 and s["trials"][0]["steps"] == 9  # chunk 0 from step 6
 
 
 def test_eval_measures_this_machines_latency_and_reports_it(tmp_path: Path, tiny_checkpoint: Path) -> None:
