@@ -67,6 +67,7 @@ RDP's runner is irdp_model/rdp_runner.py.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -322,14 +323,18 @@ class Runner:
             current = self._swap(None)
             self._refresh()
             self._pending = self._swap(current)
+        n_att = len(self.attention)
         target = self._target_at(t - self.chunk_start) if self.chunk_start >= 0 else None
         if target is not None:
             target.refreshed = started
+        elif self.cfg.record_attention:  # one attention entry per control step, NaN before the first chunk
+            self.attention.append(AttentionShare(math.nan, math.nan, math.nan))
         self.early = None
         if self.early_switch and self._pending is not None and t - self._pending[0] == d - 1:
             current = self._swap(self._pending)
             self.early = self._target_at(d - 1)
             self._pending = self._swap(current)
+            del self.attention[n_att + 1 :]  # the entry of the target served, not of the early one
         return target
 
 

@@ -81,10 +81,14 @@ def image_strip(trials: list[Trial], path: Path, n_frames: int = 8) -> Path:
 
 
 def smooth(values: np.ndarray, window: int = 10) -> np.ndarray:
-    """Centred sliding mean (the paper smooths its attention curves with a window of 10), edges averaged over what exists."""
+    """Centred sliding mean (the paper smooths its attention curves with a window of 10), averaged over
+    what exists (at the edges, and where a value is NaN: no target computed at that step)."""
     values = np.asarray(values, np.float64)
+    have = np.isfinite(values)
     kernel = np.ones(max(1, min(window, len(values))))
-    return np.convolve(values, kernel, mode="same") / np.convolve(np.ones_like(values), kernel, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        total = np.convolve(np.where(have, values, 0.0), kernel, mode="same")
+        return total / np.convolve(have.astype(np.float64), kernel, mode="same")
 
 
 def plot_attention(trial: Trial, path: Path, title: str, window: int = 10) -> Path:

@@ -61,7 +61,7 @@ class Trial:
             "max_force_n": round(self.max_force_n, 3),
             "latency_ms_mean": round(float(lat.mean()), 3),
             "latency_ms_p99": round(float(np.percentile(lat, 99)), 3),
-            "first_command_step": first,  # the control step the policy's first target was commanded at
+            "first_command_step": first,  # the first period that starts with a policy target (not the initial pose)
             "stale_steps": sum(s != k for k, s in enumerate(self.command_source)),  # commands older than their step
             "switches": sum(w is not None for w in self.switches),  # commands replaced inside a period
         }

@@ -63,6 +63,14 @@ def test_a_delayed_refresh_keeps_fast_stepping_the_current_chunk(variant: str) -
         np.testing.assert_allclose(d.pos_m, ref.pos_m, atol=1e-5)
     assert out[12][2].fast_step == 6 and out[12][2].refreshed  # the next refresh starts, chunk 6 continues
     assert [o[3] is not None for o in out].count(True) == 2 and out[8][3].fast_step == 2
+    if variant == "implicitrdp":  # the attention record keeps one entry per control step
+        recording = make_runner(policy, InferenceConfig(seed=1, record_attention=True))
+        recording.set_refresh_delay(3, early=True)
+        recording.reset()
+        for row in rows:
+            recording.act(row)
+        visual = np.array([a.visual for a in recording.attention])
+        assert len(visual) == 13 and np.isnan(visual[:3]).all() and np.isfinite(visual[3:]).all()
     assert delayed.max_refresh_delay() == 6  # min(h_e 6, horizon 16 - h_o 2 - h_e 6 - l 1 + 1)
     with pytest.raises(ConfigError, match=r"expected 0 to 6 control steps.*got 7"):
         delayed.set_refresh_delay(7)
@@ -186,3 +194,14 @@ def test_eval_measures_this_machines_latency_and_reports_it(tmp_path: Path, tiny
     )
     row = json.loads((tmp_path / "m" / "trials.jsonl").read_text())
     assert row["seed"] == 500 and row == s["trials"][0]
+
+
+def test_a_served_runner_takes_a_fast_latency_only(tmp_path: Path, tiny_checkpoint: Path, serve) -> None:
+    pytest.importorskip("zmq")
+    server = serve()
+    cfg = EvalConfig(task="box_flip", trials=1, seed_base=500, camera_size=(32, 32), max_seconds=0.3, plots=False)
+    with pytest.raises(ConfigError, match=r"--latency-ms: a slow-loop latency needs the in-process runner"):
+        evaluate(None, EvalConfig(**{**cfg.__dict__, "latency_ms": "100"}), tmp_path / "slow", server=server.endpoint)
+    assert not (tmp_path / "slow").exists()
+    s = evaluate(None, EvalConfig(**{**cfg.__dict__, "latency_ms": "0,30"}), tmp_path / "fast", server=server.endpoint)
+    assert s["trials"][0]["switches"] == 3  # each of the 3 periods switches to its own target 30 ms in
