@@ -155,8 +155,8 @@ def apply_latency(runner: Any, latency: Latency) -> None:
     if d > most:
         raise ConfigError(
             f"--latency-ms: slow-loop latency {latency.slow_ms:g} ms does not fit the chunk: at most "
-            f"{most * CONTROL_PERIOD_MS:g} ms here (h_o + h_e + ceil(SLOW / {CONTROL_PERIOD_MS:g} ms) + l - 1 <= horizon, "
-            "and at most h_e periods)"
+            f"{most * CONTROL_PERIOD_MS:g} ms here (h_o + h_e + ceil(SLOW / {CONTROL_PERIOD_MS:g} ms) + l - 1 "
+            "<= horizon, and at most h_e periods)"
         )
     runner.set_refresh_delay(d, early)
 
