@@ -13,7 +13,9 @@ handling of paper Alg. 1 as in ConsistentRunner: row j pairs with the wrench of 
 `window.fast_lag_steps`, rows not observed yet hold the newest reading (`chunk_wrench_rows`), and
 the decoder is causal, so step i's rows equal the first rows of a one-shot decode of the whole
 chunk with the same wrench (tested). With `mode="receding"` the chunk is decoded once per refresh
-with the newest wrench held (RDP without its fast loop, for comparison).
+with the newest wrench held (RDP without its fast loop, for comparison). `set_refresh_delay`
+(asynchronous chunk generation, irdp_model/runners.py) keeps decoding the current latent while
+the next one is sampled.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ __all__ = ["RDPRunner"]
 
 class RDPRunner(Runner):
     """RDP's slow-fast loop (see the module docstring)."""
+
+    _chunk_fields = (*Runner._chunk_fields, "latent")
 
     def __init__(self, policy: Any, cfg: InferenceConfig) -> None:
         if not hasattr(policy, "decode_latent"):
@@ -56,11 +60,7 @@ class RDPRunner(Runner):
         rows = chunk_wrench_rows(history, self.chunk_start, self.h_o, length, self.lag)
         return self.policy.decode_latent(self.latent, rows)  # type: ignore[attr-defined]
 
-    def act(self, obs) -> Target:  # type: ignore[no-untyped-def]
-        self._push(obs)
-        if self.latent is None or self.step_index - self.chunk_start >= self.cfg.exec_horizon:
-            self._refresh()
-        i = self.step_index - self.chunk_start
+    def _target_at(self, i: int) -> Target:
         chunk_n = self.fast_step(i)
         t = self.chunk_start
         return self._target(self.policy.decode(chunk_n, self.pos[t], self.quat[t]), chunk_n.shape[1] - 1, i)
