@@ -26,7 +26,7 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -42,6 +42,7 @@ __all__ = [
     "action_layout",
     "action_dim",
     "proprio_dim",
+    "network_shape",
     "split_episodes",
     "training_episodes",
     "make_proprio",
@@ -122,6 +123,18 @@ def action_dim(cfg: WindowConfig) -> int:
 def proprio_dim(cfg: WindowConfig) -> int:
     # relative mode adds the absolute position: the relative pose at t is the identity by construction
     return 3 + rotation_dim(cfg.rotation) + (3 if cfg.relative_actions else 0)
+
+
+def network_shape(cfg: WindowConfig) -> dict[str, Any]:
+    """The window's sizes a method's network is built with (keyword arguments of its constructor)."""
+    return {
+        "action_dim": action_dim(cfg),
+        "proprio_dim": proprio_dim(cfg),
+        "horizon": cfg.horizon,
+        "n_obs_steps": cfg.n_obs_steps,
+        "use_images": cfg.use_images,
+        "fast_lag_steps": cfg.fast_lag_steps,
+    }
 
 
 def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:

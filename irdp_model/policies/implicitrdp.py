@@ -18,7 +18,7 @@ from irdp_model.inference_config import InferenceConfig
 from irdp_model.model import ImplicitRDP
 from irdp_model.policies.base import Policy
 from irdp_model.runners import ConsistentRunner, RecedingHorizonRunner, Runner
-from irdp_model.windows import action_dim, proprio_dim
+from irdp_model.windows import action_dim, network_shape
 
 __all__ = ["ImplicitRDPPolicy"]
 
@@ -30,16 +30,7 @@ class ImplicitRDPPolicy(Policy):
 
     @classmethod
     def build_model(cls, cfg: RunConfig) -> ImplicitRDP:
-        w = cfg.window
-        return ImplicitRDP(
-            cfg.model,
-            action_dim=action_dim(w),
-            proprio_dim=proprio_dim(w),
-            horizon=w.horizon,
-            n_obs_steps=w.n_obs_steps,
-            use_images=w.use_images,
-            fast_lag_steps=w.fast_lag_steps,
-        )
+        return ImplicitRDP(cfg.model, **network_shape(cfg.window))
 
     @torch.no_grad()
     def encode_fast(self, wrench: np.ndarray) -> torch.Tensor | None:

@@ -19,7 +19,7 @@ from irdp_model.model import SlowContext
 from irdp_model.policies.base import Policy
 from irdp_model.rdp import RDP
 from irdp_model.rdp_runner import RDPRunner
-from irdp_model.windows import action_dim, proprio_dim
+from irdp_model.windows import network_shape
 
 __all__ = ["RDPPolicy"]
 
@@ -31,17 +31,7 @@ class RDPPolicy(Policy):
 
     @classmethod
     def build_model(cls, cfg: RunConfig) -> RDP:
-        w = cfg.window
-        return RDP(
-            cfg.rdp,
-            cfg.model,
-            action_dim=action_dim(w),
-            proprio_dim=proprio_dim(w),
-            horizon=w.horizon,
-            n_obs_steps=w.n_obs_steps,
-            use_images=w.use_images,
-            fast_lag_steps=w.fast_lag_steps,
-        )
+        return RDP(cfg.rdp, cfg.model, **network_shape(cfg.window))
 
     @classmethod
     def fitted_stats(cls, cfg: RunConfig) -> dict[str, tuple[int, ...]]:
