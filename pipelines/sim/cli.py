@@ -11,6 +11,7 @@ __all__ = ["main"]
 SUBCOMMANDS = {
     "record": "pipelines.sim.record_cli",
     "tasks": "pipelines.sim.tasks_cli",
+    "check-variant": "pipelines.sim.check_cli",
 }
 
 

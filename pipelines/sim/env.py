@@ -35,15 +35,15 @@ raises ValueError. `env.params` holds the episode's randomized parameters, `env.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from pipelines.sim.disturb import Disturbance, DisturbanceConfig, draw
 from pipelines.sim.scene import PHYSICS_DT_S
 from pipelines.sim.tasks import Task, get_task
 from pipelines.sim.tasks.perturb import PerturbConfig
+from pipelines.sim.types import Observation, StepResult
 
 __all__ = [
     "CONTROL_PERIOD_S",
@@ -67,32 +67,6 @@ TORQUE_BIAS_MAX_NM = 0.004
 _NS = 1_000_000_000
 _DT_NS = int(round(PHYSICS_DT_S * _NS))
 _STEPS_PER_PERIOD = int(round(CONTROL_PERIOD_S / PHYSICS_DT_S))
-
-
-@dataclass
-class Observation:
-    t_ns: int
-    rgb: np.ndarray
-    tcp_pos_m: np.ndarray
-    tcp_quat_xyzw: np.ndarray
-    wrench_t_ns: np.ndarray
-    wrench_tcp: np.ndarray
-
-
-@dataclass
-class StepResult:
-    obs: Observation
-    success: bool
-    failure: bool
-    done: bool
-    reason: str
-    pose_t_ns: np.ndarray
-    pose_pos_m: np.ndarray
-    pose_quat_xyzw: np.ndarray
-    frames: list[tuple[int, np.ndarray]]
-    cmd_pos_m: np.ndarray
-    cmd_quat_xyzw: np.ndarray
-    max_force_n: float
 
 
 def contact_wrench_world(model: mujoco.MjModel, data: mujoco.MjData, geom_id: int, point: np.ndarray) -> np.ndarray:
@@ -131,6 +105,8 @@ class SimEnv:
         seed: int = 0,
         image_size: tuple[int, int] = (128, 128),
         camera_rate_hz: float = 10.0,
+        render: bool = True,
+        disturb: DisturbanceConfig | None = None,
     ) -> None:
         if camera_rate_hz <= 0 or (camera_rate_hz * CONTROL_PERIOD_S) % 1 > 1e-9:
             raise ValueError(f"camera_rate_hz: expected a positive multiple of 10, got {camera_rate_hz}")
@@ -139,7 +115,10 @@ class SimEnv:
         self.camera_rate_hz = float(camera_rate_hz)
         self.model = mujoco.MjModel.from_xml_string(task.build_xml(self.image_size))
         self.data = mujoco.MjData(self.model)
-        self.renderer = mujoco.Renderer(self.model, height=self.image_size[1], width=self.image_size[0])
+        # Without a renderer (teacher-only checks) every frame is an empty (0, 0, 3) array.
+        self.renderer = (
+            mujoco.Renderer(self.model, height=self.image_size[1], width=self.image_size[0]) if render else None
+        )
         self.tip_geom = self.model.geom("tip").id
         self.tcp_body = self.model.body("tcp").id
         self.tcp_mocap = self.model.body("tcp").mocapid[0]
@@ -149,6 +128,9 @@ class SimEnv:
         # and what the episode's teacher injected, for the recording's summary.
         self.teacher_perturb = PerturbConfig()
         self.injected: list[dict] = []
+        # External pushes (off by default; see disturb.py): the config, and this episode's push.
+        self.disturb = disturb
+        self.disturbance: Disturbance | None = None
         self.t_ns = 0
         self.done = True
         self.reset(seed)
@@ -164,6 +146,8 @@ class SimEnv:
         return w + self._bias + noise
 
     def _render(self) -> np.ndarray:
+        if self.renderer is None:
+            return np.zeros((0, 0, 3), np.uint8)
         self.renderer.update_scene(self.data, camera="wrist")
         return self.renderer.render().copy()
 
@@ -179,10 +163,15 @@ class SimEnv:
         ss = np.random.SeedSequence([self.seed, 7919])
         # A fourth stream for injected drifts: the first three stay what they were without it.
         param_rng, sensor_rng, self.teacher_rng, self.perturb_rng = (np.random.default_rng(s) for s in ss.spawn(4))
+        # Two more streams, spawned after those four (which they leave as they were): a hard
+        # variant's hidden parameters, and the external push.
+        hidden_rng, disturb_rng = (np.random.default_rng(s) for s in ss.spawn(2))
         self.injected = []
         self._sensor_rng = sensor_rng
         mujoco.mj_resetData(self.model, self.data)
-        self.params = {k: float(v) for k, v in self.task.randomize(self.model, self.data, param_rng).items()}
+        drawn = self.task.randomize(self.model, self.data, param_rng, hidden_rng)
+        self.params = {k: float(v) for k, v in drawn.items()}
+        self.disturbance = None if self.disturb is None else draw(self.disturb, disturb_rng, self.task.disturb_body)
         pos, quat = self.task.initial_tcp(self.params)
         self.data.mocap_pos[self.tcp_mocap] = pos
         self.data.mocap_quat[self.tcp_mocap] = np.roll(quat, 1)
@@ -226,7 +215,7 @@ class SimEnv:
         """Advance one control period (0.1 s) tracking the target; see the module docstring."""
         if self.done:
             raise RuntimeError("step() after the episode ended: call reset()")
-        m, d, n = self.model, self.data, _STEPS_PER_PERIOD
+        d, n = self.data, _STEPS_PER_PERIOD
         target_pos, rel = self._limit_target(target_tcp_pos_m, target_tcp_quat_xyzw)
         alphas = np.arange(1, n + 1) / n
         pos_path = self.cmd_pos + alphas[:, None] * (target_pos - self.cmd_pos)
@@ -243,7 +232,9 @@ class SimEnv:
             d.mocap_pos[self.tcp_mocap] = pos_path[k]
             d.mocap_quat[self.tcp_mocap] = quat_path_wxyz[k]
             self.task.before_physics(self)
-            mujoco.mj_step(m, d)
+            if self.disturbance is not None:
+                self._push(self.disturbance)
+            mujoco.mj_step(self.model, d)
             t_prev, self.t_ns = self.t_ns, self.t_ns + _DT_NS
             w_world = self.true_wrench_world()
             force = float(np.linalg.norm(w_world[:3]))
@@ -277,8 +268,15 @@ class SimEnv:
             max_force,
         )
 
+    def _push(self, push: Disturbance) -> None:
+        """Set the external force of the physics step starting now (zero outside the push window)."""
+        body = self.model.body(push.body).id
+        force = push.force_at(self.t_ns / _NS)
+        self.data.xfrc_applied[body, :3] = 0.0 if force is None else force
+
     def close(self) -> None:
-        self.renderer.close()
+        if self.renderer is not None:
+            self.renderer.close()
 
 
 def make_env(
@@ -286,6 +284,21 @@ def make_env(
     seed: int = 0,
     image_size: tuple[int, int] = (128, 128),
     camera_rate_hz: float = 10.0,
+    variant: str = "nominal",
+    disturb: DisturbanceConfig | None = None,
+    render: bool = True,
 ) -> SimEnv:
-    """A ready environment (already reset with `seed`). `camera_rate_hz=30` renders the recording frames."""
-    return SimEnv(get_task(task), seed=seed, image_size=image_size, camera_rate_hz=camera_rate_hz)
+    """A ready environment (already reset with `seed`). `camera_rate_hz=30` renders the recording frames.
+
+    `variant` "hard" draws the task's hidden physical parameters per seed (`irdp-sim tasks`);
+    `disturb` adds one external push per episode (`env.disturbance.log()` after the episode);
+    `render=False` skips the camera (teacher-only checks).
+    """
+    return SimEnv(
+        get_task(task, variant),
+        seed=seed,
+        image_size=image_size,
+        camera_rate_hz=camera_rate_hz,
+        render=render,
+        disturb=disturb,
+    )

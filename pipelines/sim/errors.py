@@ -4,8 +4,12 @@ from __future__ import annotations
 
 from irdp_data.errors import ConfigError
 
-__all__ = ["UnknownTaskError"]
+__all__ = ["UnknownTaskError", "UnknownVariantError"]
 
 
 class UnknownTaskError(ConfigError):
     """`--task` names no task."""
+
+
+class UnknownVariantError(ConfigError):
+    """`--variant` names no variant."""

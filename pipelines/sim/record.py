@@ -17,8 +17,8 @@ rest point, +z out of the tool); "flange" the arm-side face of the flange geom a
 centre of the sensor geom, both with the tcp's axes; "wrist_camera_optical" the MuJoCo camera
 turned into ROS's optical convention (x right, y down, z forward; MuJoCo cameras look along -z
 with y up, a half turn about x).
-Metadata record "irdp_sim" (MCAP metadata; a JSON sidecar for bags): task, seed, randomized
-parameters (JSON), success, reason, duration, rates, software versions.
+Metadata record "irdp_sim" (MCAP metadata; a JSON sidecar for bags): task, variant (hard only),
+seed, randomized parameters (JSON), success, reason, duration, rates, software versions.
 """
 
 from __future__ import annotations
@@ -222,10 +222,13 @@ def record_episode(
         out.flush()
         duration_s = env.t_ns / 1e9
         w, h = env.image_size
+        # A nominal recording's record has no variant key (it reads as it always did).
+        variant = {} if env.task.variant == "nominal" else {"variant": env.task.variant}
         writer.write_metadata(
             "irdp_sim",
             {
                 "task": env.task.name,
+                **variant,
                 "seed": str(seed),
                 "success": "true" if res.success else "false",
                 "reason": res.reason,

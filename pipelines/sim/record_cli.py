@@ -2,6 +2,7 @@
 
     irdp-sim record --task box_flip --episodes 40 --out demos/box_flip/
     irdp-sim record --task switch_toggle --episodes 40 --format ros2 --out demos/switch/ --jobs 2
+    irdp-sim record --task hole_insert --variant hard --episodes 40 --out demos/hole_hard/
 
 Episode i uses seed S+i (randomized scene, sensor noise, teacher variation all follow from it),
 so re-running with the same --seed gives the same recordings. Each file holds a wrist camera
@@ -48,6 +49,9 @@ class RecordConfig:
     out: str = field(default="", metadata={"required": True})  # output folder (created)
     format: Literal["mcap", "ros2", "ros1"] = "mcap"  # mcap: one .mcap per episode; ros2: a bag directory; ros1: a .bag
     seed: int = 0  # seed of the first episode
+    variant: Literal["nominal", "hard"] = (
+        "nominal"  # hard: hidden physical parameters drawn per seed (`irdp-sim tasks`)
+    )
     image_size: str = field(default="128x128", metadata={"metavar": "WxH"})  # camera WIDTHxHEIGHT
     jobs: int = 1  # episodes recorded in parallel processes
     overwrite: bool = False  # replace existing episode files
@@ -81,6 +85,7 @@ def _record_one(
     image_size: tuple[int, int],
     overwrite: bool,
     perturb: tuple[float, float, tuple[str, ...] | None] = (0.0, 1.0, None),
+    variant: str = "nominal",
 ) -> dict:
     from dataclasses import asdict
 
@@ -89,11 +94,15 @@ def _record_one(
     from pipelines.sim.tasks.perturb import PerturbConfig
 
     global _WORKER_ENV
-    if _WORKER_ENV is None or _WORKER_ENV.task.name != task or _WORKER_ENV.image_size != image_size:
-        _WORKER_ENV = make_env(task, seed=seed, image_size=image_size, camera_rate_hz=CAMERA_RATE_HZ)
+    if _WORKER_ENV is None or (_WORKER_ENV.task.name, _WORKER_ENV.task.variant, _WORKER_ENV.image_size) != (
+        task,
+        variant,
+        image_size,
+    ):
+        _WORKER_ENV = make_env(task, seed=seed, image_size=image_size, camera_rate_hz=CAMERA_RATE_HZ, variant=variant)
     _WORKER_ENV.teacher_perturb = PerturbConfig(*perturb)
     summary = record_episode(_WORKER_ENV, seed, episode_path(out, task, seed, fmt), fmt, overwrite)  # type: ignore[arg-type]
-    return {**asdict(summary), "perturbations": list(_WORKER_ENV.injected)}
+    return {**asdict(summary), "variant": variant, "perturbations": list(_WORKER_ENV.injected)}
 
 
 def _close_worker_env() -> None:
@@ -118,7 +127,7 @@ def record(cfg: RecordConfig) -> int:
     from pipelines.sim.tasks import get_task
     from pipelines.sim.tasks.perturb import PERTURB_KINDS
 
-    get_task(cfg.task)  # an unknown name fails here, before anything is written
+    get_task(cfg.task, cfg.variant)  # an unknown name fails here, before anything is written
     if cfg.episodes < 1:
         raise ConfigError(f"--episodes: expected >= 1, got {cfg.episodes}")
     if cfg.jobs < 1:
@@ -140,7 +149,7 @@ def record(cfg: RecordConfig) -> int:
     if existing and not cfg.overwrite:
         raise ConfigError(f"{existing[0]}: exists already ({len(existing)} of the episodes); pass --overwrite")
     out.mkdir(parents=True, exist_ok=True)
-    job = (cfg.task, str(out), cfg.format, size, cfg.overwrite, (cfg.perturb, cfg.perturb_scale, kinds))
+    job = (cfg.task, str(out), cfg.format, size, cfg.overwrite, (cfg.perturb, cfg.perturb_scale, kinds), cfg.variant)
     results: list[dict] = []
     bar = tqdm(total=len(seeds), unit="episode", desc=f"record {cfg.task}")
     if cfg.jobs == 1:

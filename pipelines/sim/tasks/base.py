@@ -4,22 +4,28 @@ A task builds its bodies into the shared scene (`scene.build_mjcf`), randomizes 
 on every reset (so the model and the Renderer are built once per environment), checks its
 failure rule at every physics step and its success rule at every control step, and makes the
 scripted teacher for the episode.
+
+Variants: "nominal" is the task as it always was; "hard" draws hidden physical parameters
+(`hard_ranges`, invisible to the camera) per seed from a random stream of their own. A task
+made with `planning=True` is the world a blind teacher plans in: the same visible scene, every
+hidden parameter at its nominal value (`nominal_hidden`).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from pipelines.sim.scene import build_mjcf
+from pipelines.sim.types import EnvState, Observation
 
-if TYPE_CHECKING:
-    from pipelines.sim.env import Observation, SimEnv
+__all__ = ["VARIANTS", "Task", "Teacher", "min_jerk", "tool_quat", "force_along", "scale_body_mass"]
 
-__all__ = ["Task", "Teacher", "min_jerk", "tool_quat", "force_along", "scale_body_mass"]
+
+VARIANTS = ("nominal", "hard")
 
 
 class Teacher(Protocol):
@@ -37,6 +43,13 @@ class Task:
     force_limit_n: float = 20.0  # the episode fails the moment the contact force exceeds this
     table_friction: float = 0.6
     workspace_m: tuple[np.ndarray, np.ndarray] = (np.array([-0.25, -0.25, -0.01]), np.array([0.25, 0.25, 0.25]))
+    disturb_body: str | None = None  # the movable object an "object" push acts on (None: fixed, push the tool)
+    hard_ranges: dict[str, tuple[float, float]] = {}  # the hard variant's hidden parameters, uniform ranges
+    hard_summary: str = ""  # what the hard variant varies, in words
+    nominal_hidden: dict[str, float] = {}  # the hidden parameters' nominal values (a blind teacher's plan)
+
+    def __init__(self, variant: str = "nominal", planning: bool = False) -> None:
+        self.variant, self.planning = variant, planning
 
     # -- model
     def bodies_xml(self) -> str:
@@ -53,32 +66,46 @@ class Task:
         return build_mjcf(self.bodies_xml(), pos, quat, image_size_wh, self.table_friction, self.extra_xml())
 
     # -- episode
-    def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> dict[str, float]:
-        """Set this episode's parameters in the model/data (after mj_resetData); returns them for the metadata."""
+    def randomize(
+        self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator, hidden_rng: np.random.Generator
+    ) -> dict[str, float]:
+        """Set this episode's parameters in the model/data (after mj_resetData); returns them for the metadata.
+
+        `rng` draws the nominal randomization (the same draws in every variant, so a seed's visible
+        scene is the same), `hidden_rng` the hard variant's hidden parameters (`with_hidden`).
+        """
         raise NotImplementedError
+
+    def with_hidden(self, params: dict[str, float], hidden_rng: np.random.Generator) -> dict[str, float]:
+        """`params` with the hard variant's hidden draws, or with the nominal values when planning."""
+        if self.variant == "hard":
+            params.update({k: float(hidden_rng.uniform(lo, hi)) for k, (lo, hi) in self.hard_ranges.items()})
+        if self.planning:
+            params.update({k: v for k, v in self.nominal_hidden.items() if k in params})
+        return params
 
     def initial_tcp(self, params: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
         """The nominal start pose shifted by the randomized `tcp_dx_m`, `tcp_dy_m`, `tcp_dz_m`."""
         pos, quat = self.nominal_tcp()
         return pos + [params["tcp_dx_m"], params["tcp_dy_m"], params["tcp_dz_m"]], quat
 
-    def on_reset(self, env: SimEnv) -> None:
+    def on_reset(self, env: EnvState) -> None:
         """Reset per-episode task state (called after the model is randomized and forwarded)."""
 
-    def before_physics(self, env: SimEnv) -> None:
+    def before_physics(self, env: EnvState) -> None:
         """Apply task forces (e.g. a detent torque) before each physics step."""
 
-    def physics_failure(self, env: SimEnv, force_n: float) -> str:
+    def physics_failure(self, env: EnvState, force_n: float) -> str:
         """A failure reason at this physics step, or "": the noise-free contact force over the limit."""
         if force_n > self.force_limit_n:
             return f"contact force {force_n:.1f} N > {self.force_limit_n:g} N at t={env.t_ns / 1e9:.3f}s"
         return ""
 
-    def evaluate(self, env: SimEnv) -> tuple[bool, str]:
+    def evaluate(self, env: EnvState) -> tuple[bool, str]:
         """(success, reason) at the end of a control step; failures other than force limits may set reason."""
         raise NotImplementedError
 
-    def make_teacher(self, env: SimEnv) -> Teacher:
+    def make_teacher(self, env: EnvState) -> Teacher:
         raise NotImplementedError
 
 

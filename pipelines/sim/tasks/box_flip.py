@@ -12,8 +12,6 @@ friction in MuJoCo; the slot hinge gives the same task (same forces, same motion
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -21,9 +19,7 @@ from scipy.spatial.transform import Rotation
 from pipelines.sim.scene import TIP_RADIUS_M
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, scale_body_mass, tool_quat
 from pipelines.sim.tasks.perturb import Drift, Wobble
-
-if TYPE_CHECKING:
-    from pipelines.sim.env import Observation, SimEnv
+from pipelines.sim.types import EnvState, Observation
 
 __all__ = ["BoxFlip", "BoxFlipTeacher", "FORCE_LIMIT_N"]
 
@@ -35,6 +31,19 @@ FIXTURE_HEIGHT_M = 0.006
 TIP_FRICTION = 0.15
 MAX_PUSH_N = 11.0  # the teacher's ceiling when a box does not give
 PITCH_RAD = -np.deg2rad(55.0)  # the tool points +x, 35 deg below horizontal
+# The hard variant's hidden parameters (uniform per seed), and the nominal values a blind teacher plans with.
+HARD_RANGES = {
+    "box_mass_kg": (0.22, 0.36),
+    "slot_friction_nm": (0.01, 0.04),
+    "tip_friction": (0.05, 0.08),
+    "contact_timeconst_s": (0.005, 0.03),  # fingertip-box contact softness (MuJoCo solref time constant)
+}
+NOMINAL_HIDDEN = {
+    "box_mass_kg": 0.115,
+    "slot_friction_nm": 0.0225,
+    "tip_friction": TIP_FRICTION,
+    "contact_timeconst_s": 0.005,
+}
 
 
 class BoxFlip(Task):
@@ -44,6 +53,13 @@ class BoxFlip(Task):
     failure_rule = f"contact force > {FORCE_LIMIT_N:g} N at any physics step, or 15 s without success"
     force_limit_n = FORCE_LIMIT_N
     max_duration_s = 15.0
+    disturb_body = "box"
+    hard_summary = (
+        "box mass, slot friction, fingertip-box friction and contact softness drawn per seed over wide ranges: "
+        "how hard to push, and how the push turns into force, must be felt"
+    )
+    hard_ranges = HARD_RANGES
+    nominal_hidden = NOMINAL_HIDDEN
 
     def bodies_xml(self) -> str:
         hx, hy, hz = BOX_HALF_M
@@ -65,7 +81,9 @@ class BoxFlip(Task):
     def nominal_tcp(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-0.1, 0.0, 0.07]), tool_quat(PITCH_RAD)
 
-    def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> dict[str, float]:
+    def randomize(
+        self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator, hidden_rng: np.random.Generator
+    ) -> dict[str, float]:
         box = model.body("box").id
         if not hasattr(self, "_inertia0"):
             self._inertia0 = model.body_inertia[box].copy()
@@ -78,23 +96,27 @@ class BoxFlip(Task):
             "tcp_dy_m": rng.uniform(-0.015, 0.015),
             "tcp_dz_m": rng.uniform(-0.01, 0.015),
         }
+        p = self.with_hidden(p, hidden_rng)
         scale_body_mass(model, box, p["box_mass_kg"], NOMINAL_MASS_KG, self._inertia0)
         model.dof_frictionloss[model.jnt_dofadr[model.joint("box").id]] = p["slot_friction_nm"]
-        model.geom_friction[model.geom("tip").id, 0] = TIP_FRICTION  # cardboard is slippery
+        tip = model.geom("tip").id
+        model.geom_friction[tip, 0] = p.get("tip_friction", TIP_FRICTION)  # cardboard is slippery
+        if "contact_timeconst_s" in p:  # the fingertip has contact priority: its solref is the contact's
+            model.geom_solref[tip] = [p["contact_timeconst_s"], 1.0]
         model.body_pos[box] = [FIXTURE_X_M, p["box_y_m"], 0.0]
         model.body_quat[box] = np.roll(Rotation.from_euler("z", p["box_yaw_rad"]).as_quat(), 1)
         return p
 
     # -- state
-    def box_pose(self, env: SimEnv) -> tuple[np.ndarray, np.ndarray]:
+    def box_pose(self, env: EnvState) -> tuple[np.ndarray, np.ndarray]:
         b = env.model.body("box").id
         return env.data.xpos[b].copy(), env.data.xmat[b].reshape(3, 3).copy()
 
-    def tilt_rad(self, env: SimEnv) -> float:
+    def tilt_rad(self, env: EnvState) -> float:
         """Rotation of the box about its front edge: 0 flat, pi/2 standing on its front end."""
         return float(env.data.qpos[env.model.jnt_qposadr[env.model.joint("box").id]])
 
-    def evaluate(self, env: SimEnv) -> tuple[bool, str]:
+    def evaluate(self, env: EnvState) -> tuple[bool, str]:
         tilt = self.tilt_rad(env)
         ang_vel = abs(float(env.data.qvel[env.model.jnt_dofadr[env.model.joint("box").id]]))
         touching = np.linalg.norm(env.true_wrench_world()[:3]) > 0.2
@@ -102,7 +124,7 @@ class BoxFlip(Task):
             return True, f"box upright ({np.rad2deg(tilt):.0f} deg)"
         return False, ""
 
-    def make_teacher(self, env: SimEnv) -> BoxFlipTeacher:
+    def make_teacher(self, env: EnvState) -> BoxFlipTeacher:
         return BoxFlipTeacher(self, env)
 
 
@@ -114,7 +136,7 @@ class BoxFlipTeacher:
     settles where the fingertip spring gives the target force.
     """
 
-    def __init__(self, task: BoxFlip, env: SimEnv) -> None:
+    def __init__(self, task: BoxFlip, env: EnvState) -> None:
         rng = env.teacher_rng
         self.task, self.env = task, env
         self.force_n = rng.uniform(7.2, 8.6)  # human-like: a gentle push, not the same every time
@@ -130,10 +152,11 @@ class BoxFlipTeacher:
         self.t_phase = 0.0
         self.depth_m = -0.015
         self.stuck_s = 0.0
+        self.progress_tilt, self.stalled_s = 0.0, 0.0  # the tilt it last saw grow, and how long ago
         self.start = env.last_obs.tcp_pos_m.copy()
         self._init_drifts(env)
 
-    def _init_drifts(self, env: SimEnv) -> None:
+    def _init_drifts(self, env: EnvState) -> None:
         """Injected errors (off unless env.teacher_perturb.prob > 0); every draw is made either way.
 
         - contact_off: the approach ends 3-6 mm off the push point (up/down the face or sideways);
@@ -250,6 +273,14 @@ class BoxFlipTeacher:
             self._drift_logs[i] = d.log()
         return out
 
+    def _stalled(self, tilt: float, f: float, dt: float) -> bool:
+        """True once the box, tilted 3 deg or more, has not tipped further (1 deg) for 1 s under the push."""
+        if tilt > self.progress_tilt + np.deg2rad(1.0) or tilt > self.release_tilt:
+            self.progress_tilt, self.stalled_s = tilt, 0.0
+            return False
+        self.stalled_s += dt
+        return tilt >= np.deg2rad(3.0) and f > 0.8 * self.force_n and self.stalled_s > 1.0
+
     def _push_point(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pos, rot = self.task.box_pose(self.env)
         local = np.array([-2 * BOX_HALF_M[0], self.lateral_m, 2 * BOX_HALF_M[2] - self.push_height_m])
@@ -278,12 +309,15 @@ class BoxFlipTeacher:
                 self.stuck_s += dt
                 if self.stuck_s > 1.0:  # it does not give: push a little harder, as a person would
                     self.force_n = min(self.force_n + 0.05, MAX_PUSH_N)
+            elif self._stalled(tilt, f, dt):  # it tipped a little and stopped: the same, mid-pivot
+                self.force_n = min(self.force_n + 0.05, MAX_PUSH_N)
             target = 0.0 if tilt > self.release_tilt else self.force_n
             rate = np.clip(self.gain_m_s_per_n * (target - f), -self.speed_m_s, self.speed_m_s)
             if not lapse:
                 self.depth_m = float(np.clip(self.depth_m + rate * dt, -0.02, 0.03))
-            if tilt > self.release_tilt and (f < 0.3 or self.depth_m <= -0.005):
-                self.phase, self.t_phase = "retreat", 0.0
+            fell_back = self.progress_tilt > np.deg2rad(10.0) and tilt < np.deg2rad(3.0)  # slipped off a heavy box
+            if fell_back or (tilt > self.release_tilt and (f < 0.3 or self.depth_m <= -0.005)):
+                self.phase, self.t_phase, self.progress_tilt = "retreat", 0.0, 0.0
                 self.start = obs.tcp_pos_m.copy()
             # Lead the pivoting face a little: the fingertip's friction then lifts instead of holding back.
             lead = self.lead_m if tilt > np.deg2rad(2.0) and target > 0 else 0.0

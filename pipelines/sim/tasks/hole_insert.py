@@ -11,17 +11,13 @@ teacher stays under 4 N).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import mujoco
 import numpy as np
 
 from pipelines.sim.scene import TIP_RADIUS_M
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, tool_quat
 from pipelines.sim.tasks.perturb import Drift
-
-if TYPE_CHECKING:
-    from pipelines.sim.env import Observation, SimEnv
+from pipelines.sim.types import EnvState, Observation
 
 __all__ = ["HoleInsert", "HoleTeacher", "FORCE_LIMIT_N", "HOLE_WIDTH_M"]
 
@@ -30,6 +26,15 @@ HOLE_WIDTH_M = 2 * TIP_RADIUS_M + 0.001
 PLATE_TOP_M = 0.02
 PLATE_HALF_M = 0.04
 SUCCESS_DEPTH_M = 0.010  # tip sphere centre this far below the plate top
+# The hard variant: a tight hole whose bore is not where the camera sees it. The rendered plate
+# stays at the visible position; the colliding bore is offset by a hidden distance in a random direction.
+HARD_HOLE_WIDTH_M = 2 * TIP_RADIUS_M + 0.0004
+HARD_RANGES = {
+    "bore_offset_m": (0.003, 0.0055),
+    "bore_offset_dir_rad": (0.0, 2 * np.pi),
+    "friction": (0.3, 0.7),
+}
+NOMINAL_HIDDEN = {"bore_offset_m": 0.0, "estimate_error_x_m": 0.0, "estimate_error_y_m": 0.0, "friction": 0.5}
 
 
 class HoleInsert(Task):
@@ -39,9 +44,26 @@ class HoleInsert(Task):
     failure_rule = f"contact force > {FORCE_LIMIT_N:g} N at any physics step, or 12 s without success"
     force_limit_n = FORCE_LIMIT_N
     max_duration_s = 12.0
+    hard_summary = (
+        f"a {HARD_HOLE_WIDTH_M * 1000:.1f} mm hole (0.2 mm clearance a side) whose bore lies 3-5.5 mm from where "
+        "the camera sees it (the rendered plate does not move), fingertip friction: the bore must be found by touch"
+    )
+    hard_ranges = HARD_RANGES
+    nominal_hidden = NOMINAL_HIDDEN
+
+    @property
+    def hole_width_m(self) -> float:
+        return HARD_HOLE_WIDTH_M if self.variant == "hard" else HOLE_WIDTH_M
 
     def bodies_xml(self) -> str:
-        a, g, t = PLATE_HALF_M, HOLE_WIDTH_M / 2, PLATE_TOP_M / 2
+        if self.variant == "hard":  # colliding plate unseen (alpha 0), the seen plate without collisions
+            return self._plate_xml("plate", 'rgba="0.35 0.55 0.35 0"', False) + self._plate_xml(
+                "plate_visual", 'rgba="0.35 0.55 0.35 1" contype="0" conaffinity="0"', True
+            )
+        return self._plate_xml("plate", 'rgba="0.35 0.55 0.35 1"', True)
+
+    def _plate_xml(self, body: str, look: str, floor: bool) -> str:
+        a, g, t = PLATE_HALF_M, self.hole_width_m / 2, PLATE_TOP_M / 2
         # Four boxes around the hole: two long ones (x sides) and two short ones (y sides).
         side = (a - g) / 2
         parts = [
@@ -51,21 +73,23 @@ class HoleInsert(Task):
             (0.0, -(g + side), g, side),
         ]
         geoms = "\n".join(
-            f'      <geom name="plate{i}" type="box" pos="{x:.6f} {y:.6f} {t}" size="{sx:.6f} {sy:.6f} {t}"'
-            f' rgba="0.35 0.55 0.35 1"/>'
+            f'      <geom name="{body}{i}" type="box" pos="{x:.6f} {y:.6f} {t}" size="{sx:.6f} {sy:.6f} {t}" {look}/>'
             for i, (x, y, sx, sy) in enumerate(parts)
         )
-        return f"""
-    <body name="plate" pos="0 0 0">
-{geoms}
+        hole_floor = f"""
       <geom name="hole_floor" type="box" pos="0 0 0.0005" size="{g} {g} 0.0005" rgba="0.05 0.05 0.05 1"
-            contype="0" conaffinity="0"/>
+            contype="0" conaffinity="0"/>"""
+        return f"""
+    <body name="{body}" pos="0 0 0">
+{geoms}{hole_floor if floor else ""}
     </body>"""
 
     def nominal_tcp(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([0.0, 0.0, 0.09]), tool_quat()
 
-    def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> dict[str, float]:
+    def randomize(
+        self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator, hidden_rng: np.random.Generator
+    ) -> dict[str, float]:
         err_dir = rng.uniform(0, 2 * np.pi)
         err = rng.uniform(0.004, 0.0065)
         p = {
@@ -78,22 +102,29 @@ class HoleInsert(Task):
             "tcp_dy_m": rng.uniform(-0.03, 0.03),
             "tcp_dz_m": rng.uniform(-0.01, 0.02),
         }
+        p = self.with_hidden(p, hidden_rng)
+        if self.variant == "hard":  # hole_x/y_m: the bore; the camera (and the teacher's estimate) sees it off
+            seen = np.array([p["hole_x_m"], p["hole_y_m"]])
+            off = p["bore_offset_m"] * np.array([np.cos(p["bore_offset_dir_rad"]), np.sin(p["bore_offset_dir_rad"])])
+            p["hole_x_m"], p["hole_y_m"] = seen + off
+            p["estimate_error_x_m"], p["estimate_error_y_m"] = -off
+            model.body_pos[model.body("plate_visual").id] = [*seen, 0.0]
         model.body_pos[model.body("plate").id] = [p["hole_x_m"], p["hole_y_m"], 0.0]
         model.geom_friction[model.geom("tip").id, 0] = p["friction"]
         return p
 
-    def tip_pos(self, env: SimEnv) -> np.ndarray:
+    def tip_pos(self, env: EnvState) -> np.ndarray:
         return env.data.xpos[env.model.body("finger").id].copy()
 
-    def evaluate(self, env: SimEnv) -> tuple[bool, str]:
+    def evaluate(self, env: EnvState) -> tuple[bool, str]:
         tip = self.tip_pos(env)
         hole = np.array([env.params["hole_x_m"], env.params["hole_y_m"]])
-        inside = bool(np.all(np.abs(tip[:2] - hole) < HOLE_WIDTH_M / 2))
+        inside = bool(np.all(np.abs(tip[:2] - hole) < self.hole_width_m / 2))
         if inside and tip[2] < PLATE_TOP_M - SUCCESS_DEPTH_M:
             return True, f"inserted {1000 * (PLATE_TOP_M - tip[2]):.0f} mm"
         return False, ""
 
-    def make_teacher(self, env: SimEnv) -> HoleTeacher:
+    def make_teacher(self, env: EnvState) -> HoleTeacher:
         return HoleTeacher(self, env)
 
 

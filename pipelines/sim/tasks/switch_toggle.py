@@ -8,16 +8,12 @@ rocker moves by ~1 deg: triggered and untriggered switches look almost the same.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import mujoco
 import numpy as np
 
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, tool_quat
 from pipelines.sim.tasks.perturb import Drift, drift_dir
-
-if TYPE_CHECKING:
-    from pipelines.sim.env import Observation, SimEnv
+from pipelines.sim.types import EnvState, Observation
 
 __all__ = ["SwitchToggle", "SwitchTeacher", "FORCE_LIMIT_N"]
 
@@ -28,6 +24,12 @@ DETENT_STIFFNESS_NM_PER_RAD = 5.0
 SNAP_TORQUE_NM = 0.04
 HOUSING_TOP_M = 0.03
 HINGE_Z_M = HOUSING_TOP_M + 0.002
+# The hard variant's hidden parameters (uniform per seed), and the nominal values a blind teacher plans with.
+HARD_RANGES = {
+    "threshold_n": (5.0, 14.0),
+    "detent_stiffness_nm_per_rad": (2.5, 8.0),
+}
+NOMINAL_HIDDEN = {"threshold_n": 6.75, "detent_stiffness_nm_per_rad": DETENT_STIFFNESS_NM_PER_RAD}
 
 
 class SwitchToggle(Task):
@@ -37,6 +39,13 @@ class SwitchToggle(Task):
     failure_rule = f"contact force > {FORCE_LIMIT_N:g} N at any physics step, or 10 s without success"
     force_limit_n = FORCE_LIMIT_N
     max_duration_s = 10.0
+    disturb_body = "rocker"
+    hard_summary = (
+        "detent threshold over a wide force window and detent stiffness (the travel before it gives) drawn per seed: "
+        "a press planned for the nominal switch stops short or overshoots"
+    )
+    hard_ranges = HARD_RANGES
+    nominal_hidden = NOMINAL_HIDDEN
 
     def bodies_xml(self) -> str:
         return f"""
@@ -57,7 +66,9 @@ class SwitchToggle(Task):
     def nominal_tcp(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-0.03, 0.0, 0.09]), tool_quat()
 
-    def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> dict[str, float]:
+    def randomize(
+        self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator, hidden_rng: np.random.Generator
+    ) -> dict[str, float]:
         p = {
             "threshold_n": rng.uniform(4.5, 9.0),
             "switch_x_m": rng.uniform(-0.015, 0.025),
@@ -66,42 +77,44 @@ class SwitchToggle(Task):
             "tcp_dy_m": rng.uniform(-0.02, 0.02),
             "tcp_dz_m": rng.uniform(-0.01, 0.02),
         }
+        p = self.with_hidden(p, hidden_rng)
         model.body_pos[model.body("housing").id] = [p["switch_x_m"], p["switch_y_m"], HOUSING_TOP_M / 2]
         data.qpos[model.jnt_qposadr[model.joint("rocker").id]] = ROCKER_ANGLE_RAD
         return p
 
-    def on_reset(self, env: SimEnv) -> None:
+    def on_reset(self, env: EnvState) -> None:
         self.triggered = False
         self._qadr = env.model.jnt_qposadr[env.model.joint("rocker").id]
         self._dof = env.model.jnt_dofadr[env.model.joint("rocker").id]
         self._hold_nm = env.params["threshold_n"] * PRESS_ARM_M
+        self._detent_k = env.params.get("detent_stiffness_nm_per_rad", DETENT_STIFFNESS_NM_PER_RAD)
 
-    def angle_rad(self, env: SimEnv) -> float:
+    def angle_rad(self, env: EnvState) -> float:
         return float(env.data.qpos[self._qadr])
 
-    def before_physics(self, env: SimEnv) -> None:
+    def before_physics(self, env: EnvState) -> None:
         q = self.angle_rad(env)
         if not self.triggered:
-            torque = -DETENT_STIFFNESS_NM_PER_RAD * (q - ROCKER_ANGLE_RAD)
+            torque = -self._detent_k * (q - ROCKER_ANGLE_RAD)
             if abs(torque) > self._hold_nm:
                 self.triggered = True  # the detent gives: from now on it snaps to ON and stays there
         if self.triggered:
             torque = -SNAP_TORQUE_NM
         env.data.qfrc_applied[self._dof] = torque
 
-    def press_point(self, env: SimEnv) -> np.ndarray:
+    def press_point(self, env: EnvState) -> np.ndarray:
         """World position on the rocker's raised (OFF) end where a finger presses."""
         b = env.model.body("rocker").id
         return env.data.xpos[b] + env.data.xmat[b].reshape(3, 3) @ np.array([-PRESS_ARM_M, 0.0, 0.008])
 
-    def evaluate(self, env: SimEnv) -> tuple[bool, str]:
+    def evaluate(self, env: EnvState) -> tuple[bool, str]:
         if self.angle_rad(env) > -0.15:
             return False, ""
         tip_z = env.data.xpos[env.model.body("finger").id][2]
         lifted = np.linalg.norm(env.true_wrench_world()[:3]) < 0.2 and tip_z > HINGE_Z_M + 0.02
         return (True, "switch on, finger lifted") if lifted else (False, "")
 
-    def make_teacher(self, env: SimEnv) -> SwitchTeacher:
+    def make_teacher(self, env: EnvState) -> SwitchTeacher:
         return SwitchTeacher(self, env)
 
 
@@ -113,7 +126,7 @@ class SwitchTeacher:
     a moment before lifting.
     """
 
-    def __init__(self, task: SwitchToggle, env: SimEnv) -> None:
+    def __init__(self, task: SwitchToggle, env: EnvState) -> None:
         rng = env.teacher_rng
         self.task, self.env = task, env
         self.hover_m = rng.uniform(0.015, 0.025)
@@ -129,7 +142,7 @@ class SwitchTeacher:
         self.peak_n = 0.0
         self._init_drifts(env)
 
-    def _init_drifts(self, env: SimEnv) -> None:
+    def _init_drifts(self, env: EnvState) -> None:
         """Injected errors (off unless env.teacher_perturb.prob > 0); every draw is made either way.
 
         - misplaced: the approach ends 5-10 mm off the press point (random horizontal direction),
