@@ -28,6 +28,7 @@ class TrialResult:
     max_force_n: float
     duration_s: float
     disturbance: dict | None  # the push's log (when, where, how hard), None without one
+    params: dict[str, float]  # the episode's parameters, hidden ones included
 
 
 def _env(task: str, variant: str, planning: bool, disturb: DisturbanceConfig | None):
@@ -51,7 +52,7 @@ def run_teacher(env, seed: int, teacher=None) -> TrialResult:
         if res.done:
             break
     push = None if env.disturbance is None else env.disturbance.log()
-    return TrialResult(int(seed), bool(res.success), res.reason, round(peak, 3), env.t_ns / 1e9, push)
+    return TrialResult(int(seed), bool(res.success), res.reason, round(peak, 3), env.t_ns / 1e9, push, dict(env.params))
 
 
 def check_seed(task: str, variant: str, seed: int, disturb: DisturbanceConfig | None = None) -> dict:

@@ -4,6 +4,9 @@
     obs = env.reset(seed)                       # -> Observation
     res = env.step(target_tcp_pos_m, target_tcp_quat_xyzw)   # -> StepResult, one 0.1 s period
 
+    env = make_env("box_flip", variant="hard", disturb=DisturbanceConfig())  # hidden physics, one push
+    env.disturbance.log()                       # after reset: when, where, how hard
+
 `step` moves the TCP (a mocap body: a stiff position controller) from the previous target to
 the new one, linear in position and slerp in orientation, over the 50 physics steps (500 Hz) of
 one control period. A target further than `MAX_SPEED_M_S` / `MAX_ANG_SPEED_RAD_S` allows in one
@@ -27,6 +30,9 @@ Types (all numpy, float64 unless said):
 Camera frames are rendered on the grid `t_ns * rate // 1e9` changes, so the 10 Hz policy
 observations are exactly the 30 Hz recording frames at the control instants.
 
+A push (`disturb.py`) is applied through `xfrc_applied` at the physics steps of its window; one
+on the tool also reaches the wrist sensor. `render=False` returns empty (0, 0, 3) frames.
+
 `done` is success, failure (force limit at any physics step, a task rule, or the task's
 `max_duration_s`); `step` after that raises RuntimeError, a NaN/inf target or a zero quaternion
 raises ValueError. `env.params` holds the episode's randomized parameters, `env.task` the rules
@@ -39,7 +45,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipelines.sim.disturb import Disturbance, DisturbanceConfig, draw
+from pipelines.sim.disturb import TOOL_BODY, Disturbance, DisturbanceConfig, draw
 from pipelines.sim.scene import PHYSICS_DT_S
 from pipelines.sim.tasks import Task, get_task
 from pipelines.sim.tasks.perturb import PerturbConfig
@@ -232,8 +238,7 @@ class SimEnv:
             d.mocap_pos[self.tcp_mocap] = pos_path[k]
             d.mocap_quat[self.tcp_mocap] = quat_path_wxyz[k]
             self.task.before_physics(self)
-            if self.disturbance is not None:
-                self._push(self.disturbance)
+            pushed = self._push(self.disturbance) if self.disturbance is not None else None
             mujoco.mj_step(self.model, d)
             t_prev, self.t_ns = self.t_ns, self.t_ns + _DT_NS
             w_world = self.true_wrench_world()
@@ -242,7 +247,8 @@ class SimEnv:
             if not failure_reason:
                 failure_reason = self.task.physics_failure(self, force)
             t_wrench[k] = self.t_ns
-            wrench[k] = self._sensor_tcp(w_world, noise[k])
+            # The wrist sensor carries the tool: it feels a push on the tool as well as the contacts.
+            wrench[k] = self._sensor_tcp(w_world if pushed is None else w_world + pushed, noise[k])
             if _render_due(t_prev, self.t_ns, self.camera_rate_hz):
                 frames.append((self.t_ns, self._render()))
         self.cmd_pos, self.cmd_quat = target_pos, quat_path[-1].copy()
@@ -268,11 +274,19 @@ class SimEnv:
             max_force,
         )
 
-    def _push(self, push: Disturbance) -> None:
-        """Set the external force of the physics step starting now (zero outside the push window)."""
+    def _push(self, push: Disturbance) -> np.ndarray | None:
+        """Set the external force of the physics step starting now (zero outside the push window).
+
+        Returns the push as a (6,) world wrench about the TCP point when it acts on the tool (what the
+        wrist sensor adds to the contacts), else None.
+        """
         body = self.model.body(push.body).id
         force = push.force_at(self.t_ns / _NS)
         self.data.xfrc_applied[body, :3] = 0.0 if force is None else force
+        if force is None or body != self.model.body(TOOL_BODY).id:
+            return None
+        r = self.data.xipos[body] - self.data.mocap_pos[self.tcp_mocap]
+        return np.concatenate([force, np.cross(r, force)])
 
     def close(self) -> None:
         if self.renderer is not None:

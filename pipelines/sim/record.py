@@ -172,6 +172,28 @@ class _Stream:
         del self.items[:n]
 
 
+def _metadata(env: Any, seed: int, res: Any, max_force: float, epoch_ns: int) -> dict[str, str]:
+    """The "irdp_sim" metadata record of an episode that ended with step result `res`."""
+    w, h = env.image_size
+    # A nominal recording's record has no variant key (it reads as it always did).
+    variant = {} if env.task.variant == "nominal" else {"variant": env.task.variant}
+    return {
+        "task": env.task.name,
+        **variant,
+        "seed": str(seed),
+        "success": "true" if res.success else "false",
+        "reason": res.reason,
+        "duration_s": f"{env.t_ns / 1e9:.3f}",
+        "max_force_n": f"{max_force:.3f}",
+        "params": json.dumps(env.params, sort_keys=True),
+        "image_size": f"{w}x{h}",
+        "rates_hz": json.dumps({"camera": CAMERA_RATE_HZ, "wrench": 500.0, "pose": 500.0, "cmd": 10.0}),
+        "epoch_ns": str(epoch_ns),
+        "wrench_convention": "force the environment applies to the fingertip, TCP frame, torque about the TCP",
+        "versions": json.dumps(_versions(), sort_keys=True),
+    }
+
+
 def record_episode(
     env: Any, seed: int, path: str | Path, fmt: RecordingFormat = "mcap", overwrite: bool = False
 ) -> EpisodeSummary:
@@ -221,27 +243,7 @@ def record_episode(
                 break
         out.flush()
         duration_s = env.t_ns / 1e9
-        w, h = env.image_size
-        # A nominal recording's record has no variant key (it reads as it always did).
-        variant = {} if env.task.variant == "nominal" else {"variant": env.task.variant}
-        writer.write_metadata(
-            "irdp_sim",
-            {
-                "task": env.task.name,
-                **variant,
-                "seed": str(seed),
-                "success": "true" if res.success else "false",
-                "reason": res.reason,
-                "duration_s": f"{duration_s:.3f}",
-                "max_force_n": f"{max_force:.3f}",
-                "params": json.dumps(env.params, sort_keys=True),
-                "image_size": f"{w}x{h}",
-                "rates_hz": json.dumps({"camera": CAMERA_RATE_HZ, "wrench": 500.0, "pose": 500.0, "cmd": 10.0}),
-                "epoch_ns": str(epoch_ns),
-                "wrench_convention": "force the environment applies to the fingertip, TCP frame, torque about the TCP",
-                "versions": json.dumps(_versions(), sort_keys=True),
-            },
-        )
+        writer.write_metadata("irdp_sim", _metadata(env, seed, res, max_force, epoch_ns))
     return EpisodeSummary(
         str(path), env.task.name, int(seed), bool(res.success), res.reason, duration_s, max_force, dict(env.params)
     )

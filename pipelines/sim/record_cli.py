@@ -117,22 +117,10 @@ def run(args: argparse.Namespace) -> int:
     return record(config_from_args(RecordConfig, args))
 
 
-def record(cfg: RecordConfig) -> int:
-    """Record cfg.episodes demonstrations into cfg.out (summary.json beside them)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    out = Path(cfg.out)
-    from tqdm import tqdm
-
-    from pipelines.sim.record import episode_path
-    from pipelines.sim.tasks import get_task
+def _perturb_kinds(cfg: RecordConfig) -> tuple[str, ...] | None:
+    """The checked --perturb settings' kinds (None: all of the task's)."""
     from pipelines.sim.tasks.perturb import PERTURB_KINDS
 
-    get_task(cfg.task, cfg.variant)  # an unknown name fails here, before anything is written
-    if cfg.episodes < 1:
-        raise ConfigError(f"--episodes: expected >= 1, got {cfg.episodes}")
-    if cfg.jobs < 1:
-        raise ConfigError(f"--jobs: expected >= 1, got {cfg.jobs}")
-    size = parse_image_size(cfg.image_size)
     if not 0.0 <= cfg.perturb <= 1.0:
         raise ConfigError(f"--perturb: expected a probability 0..1, got {cfg.perturb}")
     if not 0.0 < cfg.perturb_scale <= 3.0:
@@ -144,6 +132,25 @@ def record(cfg: RecordConfig) -> int:
             f"--perturb-kinds: {cfg.task} has no {', '.join(unknown)}; "
             f"expected some of {', '.join(PERTURB_KINDS[cfg.task])}"
         )
+    return kinds
+
+
+def record(cfg: RecordConfig) -> int:
+    """Record cfg.episodes demonstrations into cfg.out (summary.json beside them)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    out = Path(cfg.out)
+    from tqdm import tqdm
+
+    from pipelines.sim.record import episode_path
+    from pipelines.sim.tasks import get_task
+
+    get_task(cfg.task, cfg.variant)  # an unknown name fails here, before anything is written
+    if cfg.episodes < 1:
+        raise ConfigError(f"--episodes: expected >= 1, got {cfg.episodes}")
+    if cfg.jobs < 1:
+        raise ConfigError(f"--jobs: expected >= 1, got {cfg.jobs}")
+    size = parse_image_size(cfg.image_size)
+    kinds = _perturb_kinds(cfg)
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     existing = [p for s in seeds if (p := episode_path(out, cfg.task, s, cfg.format)).exists()]
     if existing and not cfg.overwrite:

@@ -30,10 +30,12 @@ FIXTURE_X_M = 0.06  # the slot: where the front bottom edge (the hinge axis) sit
 FIXTURE_HEIGHT_M = 0.006
 TIP_FRICTION = 0.15
 MAX_PUSH_N = 11.0  # the teacher's ceiling when a box does not give
+HARD_MAX_PUSH_N = 12.5  # the same for the hard variant's heavier boxes (still 1.5 N under the limit)
+HARD_LEAD_SCALE = 0.3
 PITCH_RAD = -np.deg2rad(55.0)  # the tool points +x, 35 deg below horizontal
 # The hard variant's hidden parameters (uniform per seed), and the nominal values a blind teacher plans with.
 HARD_RANGES = {
-    "box_mass_kg": (0.22, 0.36),
+    "box_mass_kg": (0.26, 0.40),
     "slot_friction_nm": (0.01, 0.04),
     "tip_friction": (0.05, 0.08),
     "contact_timeconst_s": (0.005, 0.03),  # fingertip-box contact softness (MuJoCo solref time constant)
@@ -147,6 +149,9 @@ class BoxFlipTeacher:
         self.speed_m_s = rng.uniform(0.02, 0.03)
         self.lead_m = rng.uniform(0.003, 0.005)
         self.gain_m_s_per_n = 0.006
+        self.max_push_n = HARD_MAX_PUSH_N if task.variant == "hard" else MAX_PUSH_N
+        if task.variant == "hard":  # a heavy, slippery box: leading the face would slide the fingertip off its top
+            self.lead_m *= HARD_LEAD_SCALE
         self.quat = tool_quat(PITCH_RAD)
         self.phase = "approach"
         self.t_phase = 0.0
@@ -308,9 +313,9 @@ class BoxFlipTeacher:
             if f > 0.8 * self.force_n and tilt < np.deg2rad(3.0):
                 self.stuck_s += dt
                 if self.stuck_s > 1.0:  # it does not give: push a little harder, as a person would
-                    self.force_n = min(self.force_n + 0.05, MAX_PUSH_N)
+                    self.force_n = min(self.force_n + 0.05, self.max_push_n)
             elif self._stalled(tilt, f, dt):  # it tipped a little and stopped: the same, mid-pivot
-                self.force_n = min(self.force_n + 0.05, MAX_PUSH_N)
+                self.force_n = min(self.force_n + 0.05, self.max_push_n)
             target = 0.0 if tilt > self.release_tilt else self.force_n
             rate = np.clip(self.gain_m_s_per_n * (target - f), -self.speed_m_s, self.speed_m_s)
             if not lapse:
