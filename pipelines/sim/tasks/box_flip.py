@@ -37,7 +37,7 @@ PITCH_RAD = -np.deg2rad(55.0)  # the tool points +x, 35 deg below horizontal
 HARD_RANGES = {
     "box_mass_kg": (0.26, 0.40),
     "slot_friction_nm": (0.01, 0.04),
-    "tip_friction": (0.05, 0.08),
+    "tip_friction": (0.07, 0.10),
     "contact_timeconst_s": (0.005, 0.03),  # fingertip-box contact softness (MuJoCo solref time constant)
 }
 NOMINAL_HIDDEN = {
@@ -150,6 +150,7 @@ class BoxFlipTeacher:
         self.lead_m = rng.uniform(0.003, 0.005)
         self.gain_m_s_per_n = 0.006
         self.max_push_n = HARD_MAX_PUSH_N if task.variant == "hard" else MAX_PUSH_N
+        self.raise_n = 0.15 if task.variant == "hard" else 0.05  # per 0.1 s while the box does not give
         if task.variant == "hard":  # a heavy, slippery box: leading the face would slide the fingertip off its top
             self.lead_m *= HARD_LEAD_SCALE
         self.quat = tool_quat(PITCH_RAD)
@@ -313,9 +314,9 @@ class BoxFlipTeacher:
             if f > 0.8 * self.force_n and tilt < np.deg2rad(3.0):
                 self.stuck_s += dt
                 if self.stuck_s > 1.0:  # it does not give: push a little harder, as a person would
-                    self.force_n = min(self.force_n + 0.05, self.max_push_n)
+                    self.force_n = min(self.force_n + self.raise_n, self.max_push_n)
             elif self._stalled(tilt, f, dt):  # it tipped a little and stopped: the same, mid-pivot
-                self.force_n = min(self.force_n + 0.05, self.max_push_n)
+                self.force_n = min(self.force_n + self.raise_n, self.max_push_n)
             target = 0.0 if tilt > self.release_tilt else self.force_n
             rate = np.clip(self.gain_m_s_per_n * (target - f), -self.speed_m_s, self.speed_m_s)
             if not lapse:
