@@ -57,8 +57,8 @@ class BoxFlip(Task):
     max_duration_s = 15.0
     disturb_body = "box"
     hard_summary = (
-        "box mass, slot friction, fingertip-box friction and contact softness drawn per seed over wide ranges: "
-        "how hard to push, and how the push turns into force, must be felt"
+        "a heavier, more slippery box (0.26-0.40 kg) with hidden slot friction and contact softness: "
+        "the push that tips a nominal box does not tip it, and how hard to push must be felt"
     )
     hard_ranges = HARD_RANGES
     nominal_hidden = NOMINAL_HIDDEN

@@ -41,8 +41,8 @@ class SwitchToggle(Task):
     max_duration_s = 10.0
     disturb_body = "rocker"
     hard_summary = (
-        "detent threshold over a wide force window and detent stiffness (the travel before it gives) drawn per seed: "
-        "a press planned for the nominal switch stops short or overshoots"
+        "detent threshold 5-14 N and detent stiffness (the travel before it gives) drawn per seed: "
+        "a press planned for the nominal switch stops short of a stiffer detent"
     )
     hard_ranges = HARD_RANGES
     nominal_hidden = NOMINAL_HIDDEN
