@@ -31,13 +31,15 @@ class TrialResult:
     params: dict[str, float]  # the episode's parameters, hidden ones included
 
 
-def _env(task: str, variant: str, planning: bool, disturb: DisturbanceConfig | None):
+def _env(task: str, variant: str, plan_with: str | None, disturb: DisturbanceConfig | None):
+    """The real world (`plan_with` None) or a blind teacher's planning world."""
     from pipelines.sim.env import SimEnv
     from pipelines.sim.tasks import get_task
 
-    key = (task, variant, planning, disturb)
+    key = (task, variant, plan_with, disturb)
     if key not in _ENVS:
-        _ENVS[key] = SimEnv(get_task(task, variant, planning), image_size=(16, 16), render=False, disturb=disturb)
+        world = get_task(task, variant, plan_with is not None, plan_with or "nominal")
+        _ENVS[key] = SimEnv(world, image_size=(16, 16), render=False, disturb=disturb)
     return _ENVS[key]
 
 
@@ -55,22 +57,25 @@ def run_teacher(env, seed: int, teacher=None) -> TrialResult:
     return TrialResult(int(seed), bool(res.success), res.reason, round(peak, 3), env.t_ns / 1e9, push, dict(env.params))
 
 
-def check_seed(task: str, variant: str, seed: int, disturb: DisturbanceConfig | None = None) -> dict:
+def check_seed(
+    task: str, variant: str, seed: int, disturb: DisturbanceConfig | None = None, plan_with: str = "nominal"
+) -> dict:
     """{seed, feedback: TrialResult fields, blind: TrialResult fields} for one seed."""
     from dataclasses import asdict
 
-    feedback = run_teacher(_env(task, variant, False, disturb), seed)
-    plan = plan_commands(_env(task, variant, True, None), seed)  # the plan knows nothing of the push
-    blind = run_teacher(_env(task, variant, False, disturb), seed, BlindTeacher(plan))
+    feedback = run_teacher(_env(task, variant, None, disturb), seed)
+    plan = plan_commands(_env(task, variant, plan_with, None), seed)  # the plan knows nothing of the push
+    blind = run_teacher(_env(task, variant, None, disturb), seed, BlindTeacher(plan))
     return {"seed": int(seed), "feedback": asdict(feedback), "blind": asdict(blind)}
 
 
-def summarize(task: str, variant: str, trials: list[dict], disturb: bool) -> dict:
+def summarize(task: str, variant: str, trials: list[dict], disturb: bool, plan_with: str = "nominal") -> dict:
     n = len(trials)
     return {
         "task": task,
         "variant": variant,
         "disturb": disturb,
+        "plan_with": plan_with,
         "seeds": [trials[0]["seed"], trials[-1]["seed"]] if trials else [],
         "feedback_success_rate": sum(t["feedback"]["success"] for t in trials) / max(n, 1),
         "blind_success_rate": sum(t["blind"]["success"] for t in trials) / max(n, 1),
@@ -86,8 +91,13 @@ def check_variant(
     jobs: int = 1,
     disturb: DisturbanceConfig | None = None,
     progress: bool = True,
+    plan_with: str = "nominal",
 ) -> dict:
-    """Both teachers on every seed (`jobs` processes, at most one per core); see `summarize`."""
+    """Both teachers on every seed (`jobs` processes, at most one per core); see `summarize`.
+
+    `plan_with` "middle" plans the blind teacher at the hard variant's expected hidden values
+    instead of the nominal ones (tasks/base.py).
+    """
     from tqdm import tqdm
 
     jobs = max(1, min(jobs, os.cpu_count() or 1, len(seeds)))
@@ -95,7 +105,7 @@ def check_variant(
     trials: list[dict] = []
     if jobs == 1:
         for s in seeds:
-            trials.append(check_seed(task, variant, s, disturb))
+            trials.append(check_seed(task, variant, s, disturb, plan_with))
             _tick(bar, trials)
     else:
         import multiprocessing
@@ -103,13 +113,13 @@ def check_variant(
 
         # fork: nothing renders, so no GL context is shared, and workers start without re-importing
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("fork")) as pool:
-            futures = [pool.submit(check_seed, task, variant, s, disturb) for s in seeds]
+            futures = [pool.submit(check_seed, task, variant, s, disturb, plan_with) for s in seeds]
             for fut in as_completed(futures):
                 trials.append(fut.result())
                 _tick(bar, trials)
     bar.close()
     trials.sort(key=lambda t: t["seed"])
-    return summarize(task, variant, trials, disturb is not None)
+    return summarize(task, variant, trials, disturb is not None, plan_with)
 
 
 def _tick(bar, trials: list[dict]) -> None:

@@ -5,7 +5,8 @@
 
 The feedback teacher is the task's scripted teacher. The blind teacher is the same teacher planned
 in the nominal world (what the camera sees, every hidden parameter at its nominal value) and
-replayed without reading anything. Nothing is rendered. `--json` prints
+replayed without reading anything (`--plan-with middle`: planned at the hard variant's expected
+hidden values instead, a stricter check). Nothing is rendered. `--json` prints
 {"feedback_success_rate", "blind_success_rate", "trials", ...} with every trial (seed, success,
 reason, peak force, duration, and the push with `--disturb`) under "per_trial".
 """
@@ -47,6 +48,9 @@ class CheckConfig:
     seeds: str = field(default="900000-900039", metadata={"metavar": "A-B"})  # seeds A..B inclusive
     jobs: int = 0  # parallel processes (0: one per core; never more than the cores)
     disturb: bool = False  # one external push per trial on the object or the tool (docs/sim.md)
+    plan_with: Literal["nominal", "middle"] = (
+        "nominal"  # the blind plan's hidden values: nominal task, or the variant's mean
+    )
     json: bool = False  # print the result as JSON (rates, trials, per-trial records)
 
 
@@ -71,7 +75,7 @@ def check(cfg: CheckConfig) -> int:
         raise ConfigError(f"--jobs: expected >= 0, got {cfg.jobs}")
     jobs = cfg.jobs or (os.cpu_count() or 1)
     disturb = DisturbanceConfig() if cfg.disturb else None
-    result = check_variant(cfg.task, cfg.variant, seeds, jobs=jobs, disturb=disturb)
+    result = check_variant(cfg.task, cfg.variant, seeds, jobs=jobs, disturb=disturb, plan_with=cfg.plan_with)
     if cfg.json:
         print(json.dumps(result))
         return 0
@@ -79,6 +83,7 @@ def check(cfg: CheckConfig) -> int:
     fb, bl = result["feedback_success_rate"], result["blind_success_rate"]
     print(
         f"{cfg.task} ({cfg.variant}{', disturbed' if cfg.disturb else ''}), seeds {cfg.seeds}: "
-        f"feedback teacher {round(fb * n)}/{n} ({100 * fb:.1f} %), blind teacher {round(bl * n)}/{n} ({100 * bl:.1f} %)"
+        f"feedback teacher {round(fb * n)}/{n} ({100 * fb:.1f} %), "
+        f"blind teacher ({cfg.plan_with} plan) {round(bl * n)}/{n} ({100 * bl:.1f} %)"
     )
     return 0

@@ -85,6 +85,24 @@ def test_hidden_parameters_leave_the_camera_unchanged(task):
     assert real.model.nbody == twin.model.nbody
 
 
+@pytest.mark.parametrize("plan_with", ["nominal", "middle"])
+def test_planning_world_holds_the_plan_values(plan_with):
+    """The blind teacher's world: the same visible draws, hidden parameters at nominal or mean values."""
+    from pipelines.sim.tasks import switch_toggle
+
+    real = SimEnv(get_task("switch_toggle", "hard"), render=False)
+    twin = SimEnv(get_task("switch_toggle", "hard", planning=True, plan_with=plan_with), render=False)
+    real.reset(900006), twin.reset(900006)
+    values = switch_toggle.NOMINAL_HIDDEN if plan_with == "nominal" else switch_toggle.MIDDLE_HIDDEN
+    assert {k: twin.params[k] for k in values} == values
+    assert (
+        twin.params["switch_x_m"] == real.params["switch_x_m"]
+        and twin.params["threshold_n"] != real.params["threshold_n"]
+    )
+    with pytest.raises(ValueError, match="plan_with"):
+        get_task("switch_toggle", "hard", planning=True, plan_with="mean")
+
+
 def test_hole_bore_is_hidden_but_collides():
     """hole_insert hard: the rendered plate is where the teacher's estimate is; the colliding bore is off."""
     env = make_env("hole_insert", variant="hard", render=False)

@@ -10,20 +10,20 @@ __all__ = ["Task", "Teacher", "TASK_NAMES", "VARIANTS", "get_task"]
 TASK_NAMES = ("box_flip", "switch_toggle", "hole_insert")
 
 
-def get_task(name: str, variant: str = "nominal", planning: bool = False) -> Task:
-    """`planning`: the blind teacher's world (hidden parameters at their nominal values; tasks/base.py)."""
+def get_task(name: str, variant: str = "nominal", planning: bool = False, plan_with: str = "nominal") -> Task:
+    """`planning`: the blind teacher's world (hidden parameters at `plan_with` values; tasks/base.py)."""
     if variant not in VARIANTS:
         raise UnknownVariantError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
     if name == "box_flip":
         from pipelines.sim.tasks.box_flip import BoxFlip
 
-        return BoxFlip(variant, planning)
+        return BoxFlip(variant, planning, plan_with)
     if name == "switch_toggle":
         from pipelines.sim.tasks.switch_toggle import SwitchToggle
 
-        return SwitchToggle(variant, planning)
+        return SwitchToggle(variant, planning, plan_with)
     if name == "hole_insert":
         from pipelines.sim.tasks.hole_insert import HoleInsert
 
-        return HoleInsert(variant, planning)
+        return HoleInsert(variant, planning, plan_with)
     raise UnknownTaskError(f"unknown task {name!r}; expected one of {', '.join(TASK_NAMES)}")

@@ -8,7 +8,9 @@ scripted teacher for the episode.
 Variants: "nominal" is the task as it always was; "hard" draws hidden physical parameters
 (`hard_ranges`, invisible to the camera) per seed from a random stream of their own. A task
 made with `planning=True` is the world a blind teacher plans in: the same visible scene, every
-hidden parameter at its nominal value (`nominal_hidden`).
+hidden parameter at its nominal value (`nominal_hidden`), or with `plan_with="middle"` at its
+expected value within the hard variant (`middle_hidden`: what a blind policy trained on the hard
+variant could at best assume).
 """
 
 from __future__ import annotations
@@ -22,10 +24,12 @@ from scipy.spatial.transform import Rotation
 from pipelines.sim.scene import build_mjcf
 from pipelines.sim.types import EnvState, Observation
 
-__all__ = ["VARIANTS", "Task", "Teacher", "min_jerk", "tool_quat", "force_along", "scale_body_mass"]
+__all__ = ["VARIANTS", "PLAN_WITH", "Task", "Teacher", "min_jerk", "tool_quat", "force_along", "scale_body_mass"]
 
 
 VARIANTS = ("nominal", "hard")
+# What a blind teacher plans with: the nominal task's values, or the hard variant's expected values.
+PLAN_WITH = ("nominal", "middle")
 
 
 class Teacher(Protocol):
@@ -47,9 +51,12 @@ class Task:
     hard_ranges: dict[str, tuple[float, float]] = {}  # the hard variant's hidden parameters, uniform ranges
     hard_summary: str = ""  # what the hard variant varies, in words
     nominal_hidden: dict[str, float] = {}  # the hidden parameters' nominal values (a blind teacher's plan)
+    middle_hidden: dict[str, float] = {}  # their expected values within the hard variant (a stricter plan)
 
-    def __init__(self, variant: str = "nominal", planning: bool = False) -> None:
-        self.variant, self.planning = variant, planning
+    def __init__(self, variant: str = "nominal", planning: bool = False, plan_with: str = "nominal") -> None:
+        if plan_with not in PLAN_WITH:
+            raise ValueError(f"plan_with: expected one of {', '.join(PLAN_WITH)}, got {plan_with!r}")
+        self.variant, self.planning, self.plan_with = variant, planning, plan_with
 
     # -- model
     def bodies_xml(self) -> str:
@@ -81,7 +88,10 @@ class Task:
         if self.variant == "hard":
             params.update({k: float(hidden_rng.uniform(lo, hi)) for k, (lo, hi) in self.hard_ranges.items()})
         if self.planning:
-            params.update({k: v for k, v in self.nominal_hidden.items() if k in params})
+            values = (
+                self.nominal_hidden if self.plan_with == "nominal" else {**self.nominal_hidden, **self.middle_hidden}
+            )
+            params.update({k: v for k, v in values.items() if k in params})
         return params
 
     def initial_tcp(self, params: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:

@@ -46,6 +46,7 @@ NOMINAL_HIDDEN = {
     "tip_friction": TIP_FRICTION,
     "contact_timeconst_s": 0.005,
 }
+MIDDLE_HIDDEN = {k: (lo + hi) / 2 for k, (lo, hi) in HARD_RANGES.items()}
 
 
 class BoxFlip(Task):
@@ -62,6 +63,7 @@ class BoxFlip(Task):
     )
     hard_ranges = HARD_RANGES
     nominal_hidden = NOMINAL_HIDDEN
+    middle_hidden = MIDDLE_HIDDEN
 
     def bodies_xml(self) -> str:
         hx, hy, hz = BOX_HALF_M

@@ -35,6 +35,7 @@ HARD_RANGES = {
     "friction": (0.3, 0.7),
 }
 NOMINAL_HIDDEN = {"bore_offset_m": 0.0, "estimate_error_x_m": 0.0, "estimate_error_y_m": 0.0, "friction": 0.5}
+MIDDLE_HIDDEN = {"bore_offset_m": 0.0, "friction": 0.5}  # offsets in every direction: on average none
 
 
 class HoleInsert(Task):
@@ -50,6 +51,7 @@ class HoleInsert(Task):
     )
     hard_ranges = HARD_RANGES
     nominal_hidden = NOMINAL_HIDDEN
+    middle_hidden = MIDDLE_HIDDEN
 
     @property
     def hole_width_m(self) -> float:

@@ -30,6 +30,7 @@ HARD_RANGES = {
     "detent_stiffness_nm_per_rad": (2.5, 8.0),
 }
 NOMINAL_HIDDEN = {"threshold_n": 6.75, "detent_stiffness_nm_per_rad": DETENT_STIFFNESS_NM_PER_RAD}
+MIDDLE_HIDDEN = {k: (lo + hi) / 2 for k, (lo, hi) in HARD_RANGES.items()}
 
 
 class SwitchToggle(Task):
@@ -46,6 +47,7 @@ class SwitchToggle(Task):
     )
     hard_ranges = HARD_RANGES
     nominal_hidden = NOMINAL_HIDDEN
+    middle_hidden = MIDDLE_HIDDEN
 
     def bodies_xml(self) -> str:
         return f"""
