@@ -19,8 +19,8 @@ rest point, +z out of the tool); "flange" the arm-side face of the flange geom a
 centre of the sensor geom, both with the tcp's axes; "wrist_camera_optical" the MuJoCo camera
 turned into ROS's optical convention (x right, y down, z forward; MuJoCo cameras look along -z
 with y up, a half turn about x).
-Metadata record "irdp_sim" (MCAP metadata; a JSON sidecar for bags): task, seed, randomized
-parameters (JSON), success, reason, duration, rates, software versions.
+Metadata record "irdp_sim" (MCAP metadata; a JSON sidecar for bags): task, variant (hard only),
+seed, randomized parameters (JSON), success, reason, duration, rates, software versions.
 """
 
 from __future__ import annotations
@@ -148,8 +148,11 @@ def _metadata(
     convention = "force the environment applies to the fingertip, TCP frame, torque about the TCP"
     if sensor is not None:
         convention = "an uncompensated sensor: that wrench moved to the sensor frame, plus tool weight and bias"
+    # A nominal recording's record has no variant key (it reads as it always did).
+    variant = {} if env.task.variant == "nominal" else {"variant": env.task.variant}
     return {
         "task": env.task.name,
+        **variant,
         "seed": str(seed),
         "success": "true" if res.success else "false",
         "reason": res.reason,
