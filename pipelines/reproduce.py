@@ -65,7 +65,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -380,15 +380,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _check_variant(variant: str, stages: set[str]) -> None:
-    """A hard variant needs a sim whose recorder takes --variant; refused before any stage, not half-run."""
+def _check_variant(variant: str) -> None:
+    """An unknown variant is refused before any stage, not half-run."""
     from pipelines.evaluation.config import VARIANTS
-    from pipelines.sim.record_cli import RecordConfig
 
     if variant not in VARIANTS:
         raise ConfigError(f"--variant: expected one of {', '.join(VARIANTS)}, got {variant!r}")
-    if variant != "nominal" and "record" in stages and "variant" not in {f.name for f in fields(RecordConfig)}:
-        raise ConfigError(f"--variant {variant}: this sim's `irdp-sim record` takes no --variant (pipelines/sim)")
 
 
 def _resolve(args: ReproduceConfig) -> tuple[ReproduceConfig, list[str], set[str], list[str] | None, Schedule]:
@@ -409,7 +406,7 @@ def _resolve(args: ReproduceConfig) -> tuple[ReproduceConfig, list[str], set[str
         )
     if args.schedule not in SCHEDULES:
         raise ConfigError(f"--schedule: expected one of {', '.join(sorted(SCHEDULES))}, got {args.schedule!r}")
-    _check_variant(args.variant, stages)
+    _check_variant(args.variant)
     given = (("episodes", args.episodes), ("max_steps", args.max_steps), ("trials", args.trials))
     sched = replace(SCHEDULES[args.schedule], **{k: v for k, v in given if v is not None})
     hard, slug = args.variant != "nominal", _latency_slug(args.latency_ms)  # parsing checks the value

@@ -51,20 +51,12 @@ def policy_facts(
 
 
 def make_task_env(cfg: EvalConfig, camera: tuple[int, int]) -> Any:
-    """The task's env at the camera size, in cfg.variant, with disturbances when asked; an env
-    constructor that does not take a variant or disturbances yet gets them refused, not ignored."""
-    import inspect
-
+    """The task's env at the camera size, in cfg.variant, with a push per seed when cfg.disturb."""
+    from pipelines.sim.disturb import DisturbanceConfig
     from pipelines.sim.env import make_env
 
-    accepts = inspect.signature(make_env).parameters
-    extra: dict[str, Any] = {}
-    for name, value, default in (("variant", cfg.variant, "nominal"), ("disturb", cfg.disturb, False)):
-        if name in accepts:
-            extra[name] = value
-        elif value != default:
-            raise ConfigError(f"--{name}: this sim's make_env takes no {name} (pipelines/sim/env.py), got {value!r}")
-    env = make_env(cfg.task, seed=cfg.seeds[0], image_size=camera, **extra)
+    disturb = DisturbanceConfig() if cfg.disturb else None
+    env = make_env(cfg.task, seed=cfg.seeds[0], image_size=camera, variant=cfg.variant, disturb=disturb)
     if cfg.max_seconds is not None:  # the env reads the limit from its task object at every step
         env.task.max_duration_s = min(env.task.max_duration_s, cfg.max_seconds)
     return env

@@ -171,21 +171,14 @@ def test_without_data_the_jpeg_decoding_follows_the_checkpoints_dataset(tmp_path
     assert found == [False, True, False, True] and checkpoint_scaled_decode(None) is True
 
 
-def test_variant_and_disturbances_reach_the_env_or_are_refused(tmp_path: Path, tiny_checkpoint: Path) -> None:
-    """--variant hard / --disturb go to make_env when it takes them; a sim without them refuses, never ignores."""
-    import inspect
-
+def test_variant_and_disturbances_reach_the_env(tmp_path: Path, tiny_checkpoint: Path) -> None:
+    """--variant hard and --disturb reach make_env: the hard task, and one push per seed."""
     from irdp_data.errors import ConfigError
     from pipelines.evaluation.run import make_task_env
 
-    accepts = inspect.signature(make_env).parameters
-    for cfg, name in ((EvalConfig(variant="hard"), "variant"), (EvalConfig(disturb=True), "disturb")):
-        if name in accepts:
-            env = make_task_env(cfg, (32, 32))
-            env.close()
-        else:
-            with pytest.raises(ConfigError, match=f"--{name}: this sim's make_env takes no {name}"):
-                make_task_env(cfg, (32, 32))
+    env = make_task_env(EvalConfig(variant="hard", disturb=True), (32, 32))
+    assert env.task.variant == "hard" and env.disturbance is not None
+    env.close()
     env = make_task_env(EvalConfig(task="switch_toggle", max_seconds=2.0), (32, 32))  # nominal: today's env
     assert env.task.max_duration_s == 2.0
     env.close()

@@ -217,15 +217,11 @@ def test_the_schedule_records_hole_insert_with_its_teacher_errors(tmp_path: Path
     assert kinds <= {"touch_off"}
 
 
-def test_hard_variant_goes_to_its_own_folders_and_needs_a_sim_that_records_it(
+def test_hard_variant_goes_to_its_own_folders_and_records_hard(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """--variant hard: OUT results/hard and WORK runs/reproduce_hard by default, the variant named in the
-    tables' header; the record stage passes --variant to irdp-sim record, or is refused before it runs."""
-    from dataclasses import fields
-
-    from pipelines.sim.record_cli import RecordConfig
-
+    tables' header; the record stage passes --variant to irdp-sim record."""
     monkeypatch.chdir(tmp_path)
     evaluated = tmp_path / "runs" / "reproduce_hard" / "eval" / "box_flip" / "implicitrdp" / "results.json"
     evaluated.parent.mkdir(parents=True)
@@ -236,13 +232,9 @@ def test_hard_variant_goes_to_its_own_folders_and_needs_a_sim_that_records_it(
     assert json.loads((tmp_path / "results" / "hard" / "results.json").read_text())["variant"] == "hard"
     assert not (tmp_path / "results" / "tables.md").exists()  # the nominal tables are not touched
     argv = ["--variant", "hard", "--tasks", "box_flip", "--episodes", "1", "--stages", "record"]
-    if "variant" in {f.name for f in fields(RecordConfig)}:
-        assert main(argv) == 0
-        log = tmp_path / "runs" / "reproduce_hard" / "logs" / "record_box_flip.log"
-        assert "--variant hard" in log.read_text().splitlines()[0]
-    else:
-        assert main(argv) == 2
-        assert "--variant hard: this sim's `irdp-sim record` takes no --variant" in capsys.readouterr().err
+    assert main(argv) == 0
+    log = tmp_path / "runs" / "reproduce_hard" / "logs" / "record_box_flip.log"
+    assert "--variant hard" in log.read_text().splitlines()[0]
     assert main(["--set", "variant=medium", "--stages", "tables"]) == 2
     assert "variant: expected one of ['nominal', 'hard'], got 'medium'" in capsys.readouterr().err
     assert main(["--latency-ms", "fast", "--stages", "tables"]) == 2
