@@ -117,6 +117,26 @@ def _pose7(pos3: Any, quat_xyzw: Any) -> tuple[float, ...] | None:
     return None if p is None or q is None else (*p, *q)
 
 
+_MESSAGE_CLASSES = (
+    "builtin_interfaces/msg/Time",
+    "std_msgs/msg/Header",
+    "geometry_msgs/msg/Vector3",
+    "geometry_msgs/msg/Wrench",
+    "geometry_msgs/msg/WrenchStamped",
+    "geometry_msgs/msg/Point",
+    "geometry_msgs/msg/Quaternion",
+    "geometry_msgs/msg/Pose",
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/Transform",
+    "geometry_msgs/msg/TransformStamped",
+    "tf2_msgs/msg/TFMessage",
+    "sensor_msgs/msg/Image",
+    "sensor_msgs/msg/CompressedImage",
+    "sensor_msgs/msg/CameraInfo",
+    "sensor_msgs/msg/RegionOfInterest",
+)
+
+
 class RecordingWriter:
     """Context manager that writes one recording.
 
@@ -161,6 +181,12 @@ class RecordingWriter:
         self._bag: Ros1Writer | Ros2Writer | None = None
         self._mcap_schemas: dict[str, int] = {}
         self._ros2_publishers: dict[tuple[str, str], int] = {}
+        self._open(fmt, ros2_storage, compression)
+        # Message classes of the writer's typestore, looked up once (hot path).
+        self._t = {k: self.typestore.types[k] for k in _MESSAGE_CLASSES}
+
+    def _open(self, fmt: RecordingFormat, ros2_storage: str, compression: str) -> None:
+        """The format's writer on the temporary path (renamed into place by close())."""
         if fmt == "mcap":
             self._stream = open(self._tmp_path, "wb")  # noqa: SIM115  (closed in close())
             comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -173,28 +199,6 @@ class RecordingWriter:
         else:
             self._bag = Ros1Writer(self._tmp_path)
             self._bag.open()
-        # Message classes of the writer's typestore, looked up once (hot path).
-        self._t = {
-            k: self.typestore.types[k]
-            for k in (
-                "builtin_interfaces/msg/Time",
-                "std_msgs/msg/Header",
-                "geometry_msgs/msg/Vector3",
-                "geometry_msgs/msg/Wrench",
-                "geometry_msgs/msg/WrenchStamped",
-                "geometry_msgs/msg/Point",
-                "geometry_msgs/msg/Quaternion",
-                "geometry_msgs/msg/Pose",
-                "geometry_msgs/msg/PoseStamped",
-                "geometry_msgs/msg/Transform",
-                "geometry_msgs/msg/TransformStamped",
-                "tf2_msgs/msg/TFMessage",
-                "sensor_msgs/msg/Image",
-                "sensor_msgs/msg/CompressedImage",
-                "sensor_msgs/msg/CameraInfo",
-                "sensor_msgs/msg/RegionOfInterest",
-            )
-        }
 
     # ----------------------------------------------------------------- custom types, raw writes
     def register_types(self, msgdef: str, msgtype: str) -> None:

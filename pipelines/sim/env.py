@@ -246,7 +246,7 @@ class SimEnv:
         `switch` = (after_s, pos, quat): a new target from after_s into the period on."""
         if self.done:
             raise RuntimeError("step() after the episode ended: call reset()")
-        d, n = self.data, _STEPS_PER_PERIOD
+        n = _STEPS_PER_PERIOD
         target_pos, rel = self._limit_target(target_tcp_pos_m, target_tcp_quat_xyzw)
         alphas = np.arange(1, n + 1) / n
         pos_path = self.cmd_pos + alphas[:, None] * (target_pos - self.cmd_pos)
@@ -254,6 +254,34 @@ class SimEnv:
         quat_path = rot_path.as_quat()  # x, y, z, w
         if switch is not None:  # the command changes inside the period (irdp-eval --latency-ms)
             target_pos = self._switch_path(pos_path, quat_path, *switch)
+        t_wrench, wrench, frames, max_force, failure_reason = self._physics(pos_path, quat_path)
+        self.cmd_pos, self.cmd_quat = target_pos, quat_path[-1].copy()
+        success, reason = (False, failure_reason) if failure_reason else self.task.evaluate(self)
+        failure = bool(failure_reason)
+        if not success and not failure and self.t_ns >= int(self.task.max_duration_s * _NS):
+            failure, reason = True, f"time limit {self.task.max_duration_s:g} s reached"
+        self.done = success or failure
+        obs = Observation(self.t_ns, frames[-1][1], pos_path[-1].copy(), quat_path[-1].copy(), t_wrench, wrench)
+        self.last_obs = obs
+        return StepResult(
+            obs,
+            success,
+            failure,
+            self.done,
+            reason,
+            t_wrench.copy(),
+            pos_path,
+            quat_path,
+            frames,
+            target_pos.copy(),
+            quat_path[-1].copy(),
+            max_force,
+        )
+
+    def _physics(self, pos_path: np.ndarray, quat_path: np.ndarray) -> tuple:
+        """The period's physics steps along the mocap path: (wrench stamps, sensor wrench rows,
+        frames rendered, the largest contact force, the task's failure reason or "")."""
+        d, n = self.data, _STEPS_PER_PERIOD
         quat_path_wxyz = np.roll(quat_path, 1, axis=1)
         noise = self._noise(n)
         t_wrench = np.zeros(n, np.int64)
@@ -278,28 +306,7 @@ class SimEnv:
             wrench[k] = self._sensor_tcp(w_world if pushed is None else w_world + pushed, noise[k])
             if _render_due(t_prev, self.t_ns, self.camera_rate_hz):
                 frames.append((self.t_ns, self._render()))
-        self.cmd_pos, self.cmd_quat = target_pos, quat_path[-1].copy()
-        success, reason = (False, failure_reason) if failure_reason else self.task.evaluate(self)
-        failure = bool(failure_reason)
-        if not success and not failure and self.t_ns >= int(self.task.max_duration_s * _NS):
-            failure, reason = True, f"time limit {self.task.max_duration_s:g} s reached"
-        self.done = success or failure
-        obs = Observation(self.t_ns, frames[-1][1], pos_path[-1].copy(), quat_path[-1].copy(), t_wrench, wrench)
-        self.last_obs = obs
-        return StepResult(
-            obs,
-            success,
-            failure,
-            self.done,
-            reason,
-            t_wrench.copy(),
-            pos_path,
-            quat_path,
-            frames,
-            target_pos.copy(),
-            quat_path[-1].copy(),
-            max_force,
-        )
+        return t_wrench, wrench, frames, max_force, failure_reason
 
     def _push(self, push: Disturbance) -> np.ndarray | None:
         """Set the external force of the physics step starting now (zero outside the push window).

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from pipelines.sim.scene import TIP_RADIUS_M
 from pipelines.sim.tasks.base import Task, force_along, min_jerk, scale_body_mass, tool_quat
-from pipelines.sim.tasks.perturb import Drift, Wobble
+from pipelines.sim.tasks.perturb import Drift, PerturbConfig, Wobble
 from pipelines.sim.types import EnvState, Observation
 
 __all__ = ["BoxFlip", "BoxFlipTeacher", "FORCE_LIMIT_N"]
@@ -188,8 +188,28 @@ class BoxFlipTeacher:
         """
         cfg, rng = env.teacher_perturb, env.perturb_rng
         on = rng.random(2) < cfg.prob
-        yz = rng.normal(size=2)
+        off, low = self._contact_drifts(cfg, rng)
+        on = np.concatenate([on, rng.random(2) < cfg.prob])  # drawn after the first two kinds' draws
+        top, push = self._push_drifts(cfg, rng)
+        self.push_armed_s = None
+        on = np.concatenate([on, rng.random(1) < cfg.prob])  # drawn after the other kinds' draws
+        wobble = Wobble(
+            "push_wobble",
+            np.array([1.0, 0.0, 0.0]),
+            cfg.scale * rng.uniform(0.001, 0.0025),
+            rng.uniform(0.3, 0.6),
+            seed=int(rng.integers(2**31)),
+        )
         self.drifts: dict[str, Drift] = {}
+        for d, flag in zip((off, low, top, push, wobble), on, strict=True):
+            if flag and cfg.wants(d.kind):
+                self.drifts[d.kind] = d
+                env.injected.append(d.log())  # replaced by the final log when the episode ends
+        self._drift_logs = env.injected
+
+    def _contact_drifts(self, cfg: PerturbConfig, rng: np.random.Generator) -> tuple[Drift, Drift]:
+        """contact_off and low_follow (and the tilt at which the latter starts), drawn in this order."""
+        yz = rng.normal(size=2)
         off = Drift(
             "contact_off",
             np.array([0.0, yz[0], yz[1]]),
@@ -208,7 +228,10 @@ class BoxFlipTeacher:
             feel_n=self.force_n + rng.uniform(1.5, 2.5),
         )
         self.low_tilt = np.deg2rad(rng.uniform(3.0, 12.0))
-        on = np.concatenate([on, rng.random(2) < cfg.prob])  # drawn after the first two kinds' draws
+        return off, low
+
+    def _push_drifts(self, cfg: PerturbConfig, rng: np.random.Generator) -> tuple[Drift, Drift]:
+        """on_top and overpush (with the lift back and the overpush's delay), drawn in this order."""
         top = Drift(
             "on_top",
             np.array([1.0, 0.0, 0.0]),
@@ -229,20 +252,7 @@ class BoxFlipTeacher:
             feel_n=self.force_n + rng.uniform(2.0, 3.0),
         )
         self.push_after_s = rng.uniform(0.0, 0.3)  # this long after the force first reaches 60 % of its target
-        self.push_armed_s = None
-        on = np.concatenate([on, rng.random(1) < cfg.prob])  # drawn after the other kinds' draws
-        wobble = Wobble(
-            "push_wobble",
-            np.array([1.0, 0.0, 0.0]),
-            cfg.scale * rng.uniform(0.001, 0.0025),
-            rng.uniform(0.3, 0.6),
-            seed=int(rng.integers(2**31)),
-        )
-        for d, flag in zip((off, low, top, push, wobble), on, strict=True):
-            if flag and cfg.wants(d.kind):
-                self.drifts[d.kind] = d
-                env.injected.append(d.log())  # replaced by the final log when the episode ends
-        self._drift_logs = env.injected
+        return top, push
 
     def _drift_offset(self, obs: Observation, tilt: float) -> np.ndarray:
         """The sum of the injected offsets for this period (zero without drifts)."""
