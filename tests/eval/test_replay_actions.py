@@ -76,49 +76,18 @@ def test_a_trained_checkpoint_carries_the_ingest_configuration(tmp_path: Path) -
     for i, rec in enumerate(recs):
         write_recording(rec, duration_s=2.5 + 0.5 * i)
     ds = tmp_path / "d.zarr"
-    assert (
-        main(
-            [
-                "ingest",
-                *map(str, recs),
-                "--out",
-                str(ds),
-                "--no-progress",
-                "--image-size",
-                "24x24",
-                "--wrench-sign",
-                "-1",
-            ]
-        )
-        == 0
-    )
+    ingest = ["ingest", *map(str, recs), "--out", str(ds), "--no-progress", "--image-size", "24x24"]
+    assert main([*ingest, "--wrench-sign", "-1"]) == 0
     sets = [f"{s}.{k}={json.dumps(v)}" for s, values in TINY.items() for k, v in values.items()]
+    sets += ["train.workers=0", "train.batch_size=4"]
     args = ["--data", str(ds), "--out", str(tmp_path / "run"), "--no-progress", "--max-steps", "2"]
-    assert (
-        train(
-            args + [a for s in sets for a in ("--set", s)] + ["--set", "train.workers=0", "--set", "train.batch_size=4"]
-        )
-        == 0
-    )
+    assert train(args + [a for s in sets for a in ("--set", s)]) == 0
     ckpt = tmp_path / "run" / "last"
     live = LiveObservations.from_checkpoint(ckpt)
     assert live.cfg.wrench_sign == -1 and live.cfg.image_size == (24, 24)
     rows_out, actions_out = tmp_path / "rows.npz", tmp_path / "a.npz"
-    assert (
-        main(
-            [
-                "replay",
-                str(recs[1]),
-                "--checkpoint",
-                str(ckpt),
-                "--rows-out",
-                str(rows_out),
-                "--actions-out",
-                str(actions_out),
-            ]
-        )
-        == 0
-    )
+    replay = ["replay", str(recs[1]), "--checkpoint", str(ckpt), "--rows-out", str(rows_out)]
+    assert main([*replay, "--actions-out", str(actions_out)]) == 0
     stored, replayed = open_dataset(ds).episode(1), np.load(rows_out)
     for key, value in stored.items():
         assert np.array_equal(replayed[key], value), key

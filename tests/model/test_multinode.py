@@ -91,28 +91,9 @@ def test_two_node_torchrun_trains_as_one_process_with_the_doubled_batch(tiny_dat
     }
     nodes = []
     for node in (0, 1):  # node 0 hosts the rendezvous store, as the first node of a SLURM job does
-        cmd = [
-            sys.executable,
-            "-m",
-            "torch.distributed.run",
-            "--nnodes",
-            "2",
-            "--nproc-per-node",
-            "1",
-            "--rdzv-backend",
-            "c10d",
-            "--rdzv-endpoint",
-            endpoint,
-            "--rdzv-id",
-            rdzv_id,
-            "--rdzv-conf",
-            f"is_host={int(node == 0)}",
-            "--max-restarts",
-            "0",
-            "-m",
-            "irdp_model.train",
-            *args,
-        ]
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "2", "--nproc-per-node", "1"]
+        cmd += ["--rdzv-backend", "c10d", "--rdzv-endpoint", endpoint, "--rdzv-id", rdzv_id]
+        cmd += ["--rdzv-conf", f"is_host={int(node == 0)}", "--max-restarts", "0", "-m", "irdp_model.train", *args]
         nodes.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     try:
         outputs = [p.communicate(timeout=300) for p in nodes]
