@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -213,6 +213,191 @@ def _json_safe(stats: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, A
     return {f: {s: np.asarray(v).tolist() for s, v in d.items()} for f, d in stats.items()}
 
 
+@dataclass
+class _DataFiles:
+    """data/chunk-CCC/file-FFF.parquet, rolled over to the next index at an episode boundary
+    past `data_files_size_in_mb`."""
+
+    stage: Path
+    cfg: LerobotExportConfig
+    at: tuple[int, int] = (0, 0)
+    writer: Any = None
+    path: Path | None = None
+
+    def write(self, table: Any) -> tuple[int, int]:
+        """Append one episode's rows; returns the (chunk, file) index they went to."""
+        import pyarrow.parquet as pq
+
+        if self.writer is not None and self.path.stat().st_size >= self.cfg.data_files_size_in_mb * 2**20:
+            self.close()
+            self.at = _next_index(*self.at, self.cfg.chunks_size)
+        if self.writer is None:
+            self.path = self.stage / DATA_PATH.format(chunk_index=self.at[0], file_index=self.at[1])
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = pq.ParquetWriter(self.path, table.schema)
+        self.writer.write_table(table)
+        return self.at
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+@dataclass
+class _VideoFiles:
+    """videos/<key>/chunk-CCC/file-FFF.mp4, episodes concatenated and rolled over past
+    `video_files_size_in_mb`; and the image statistics of the frames sampled on the way."""
+
+    stage: Path
+    cfg: LerobotExportConfig
+    fps: int
+    image_hw: tuple[int, int]
+    at: tuple[int, int] = (0, 0)
+    writer: Any = None
+    info: dict[str, Any] | None = None  # the `info` block of the video feature
+    n_sampled: int = 0
+    histogram: np.ndarray = field(default_factory=lambda: np.zeros((3, 256), np.int64))  # over every episode
+
+    def write(self, frames: Any, sl: slice) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """One episode's frames (`frames` the dataset's image array, rows `sl`), in slabs; returns
+        its episodes-table columns and its image statistics."""
+        from irdp_data.export.video import Mp4Writer, video_info
+
+        if self.writer is not None and self.writer.size_bytes() >= self.cfg.video_files_size_in_mb * 2**20:
+            self.close()
+            self.at = _next_index(*self.at, self.cfg.chunks_size)
+        if self.writer is None:
+            path = self.stage / VIDEO_PATH.format(video_key=CAMERA_KEY, chunk_index=self.at[0], file_index=self.at[1])
+            self.writer = Mp4Writer(path, self.fps, self.image_hw[1], self.image_hw[0], self.cfg.vcodec, self.cfg.crf)
+            self.info = video_info(self.writer)
+        start, length = self.writer.n_frames, sl.stop - sl.start
+        picks = np.unique(np.linspace(0, length - 1, min(length, _STATS_FRAMES)).round().astype(int))
+        histogram = np.zeros((3, 256), np.int64)
+        for r0 in range(0, length, _SLAB_ROWS):  # memory stays flat on long episodes
+            slab = np.asarray(frames[sl.start + r0 : sl.start + min(r0 + _SLAB_ROWS, length)])
+            self.writer.write(slab)
+            histogram += _image_histogram(slab[picks[(picks >= r0) & (picks < r0 + len(slab))] - r0])
+        self.n_sampled += len(picks)
+        self.histogram += histogram
+        columns = {
+            f"videos/{CAMERA_KEY}/chunk_index": self.at[0],
+            f"videos/{CAMERA_KEY}/file_index": self.at[1],
+            f"videos/{CAMERA_KEY}/from_timestamp": start / self.fps,
+            f"videos/{CAMERA_KEY}/to_timestamp": (start + length) / self.fps,
+        }
+        return columns, {**_image_stats(histogram), "count": np.array([len(picks)])}
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+@dataclass
+class _Export:
+    """One export's state across its episodes: the files, the task list, every row for the
+    dataset's statistics, and the episodes table."""
+
+    ds: Any
+    cfg: LerobotExportConfig
+    fps: int
+    action: np.ndarray
+    data: _DataFiles
+    videos: _VideoFiles | None
+    tasks: list[str] = field(default_factory=list)
+    all_rows: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    episode_rows: list[dict[str, Any]] = field(default_factory=list)
+
+    def episode(self, e: int, fallback_task: str) -> None:
+        ds, sl = self.ds, self.ds.episode_slice(e)
+        length = sl.stop - sl.start
+        ep = ds.episode(e, keys=[k for k in ds.keys if k != "camera0_rgb"])  # images go in slabs
+        task = episode_task(ds.episode_info(e), fallback_task)
+        if task not in self.tasks:
+            self.tasks.append(task)
+        rows = _row_arrays(ep, self.action[sl])
+        index = {
+            "timestamp": np.arange(length) / self.fps,
+            "frame_index": np.arange(length),
+            "episode_index": np.full(length, e),
+            "index": np.arange(sl.start, sl.stop),
+            "task_index": np.full(length, self.tasks.index(task)),
+        }
+        ep_stats = {k: _column_stats(v) for k, v in rows.items()}
+        ep_stats.update({k: _column_stats(np.asarray(v, np.float64)) for k, v in index.items()})
+        for k, v in {**rows, **index}.items():
+            self.all_rows.setdefault(k, []).append(np.asarray(v))
+        data_at = self.data.write(_data_table(rows, index))
+        row: dict[str, Any] = {
+            "episode_index": e,
+            "tasks": [task],
+            "length": length,
+            "data/chunk_index": data_at[0],
+            "data/file_index": data_at[1],
+            "dataset_from_index": sl.start,
+            "dataset_to_index": sl.stop,
+        }
+        if self.videos is not None:
+            columns, ep_stats[CAMERA_KEY] = self.videos.write(ds.arrays["camera0_rgb"], sl)
+            row.update(columns)
+        row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+        for feat, st in ep_stats.items():
+            for name, value in st.items():
+                row[f"stats/{feat}/{name}"] = np.asarray(value).tolist()
+        row["irdp/start_time_s"] = float(ep["timestamp"][0])
+        row["irdp/source"] = str(ds.episode_info(e).get("source", ""))
+        # the labels LeRobot has no place for, so an import gives them back
+        row["irdp/success"] = ds.episode_info(e).get("success")
+        row["irdp/tags"] = [str(t) for t in ds.episode_info(e).get("tags") or []]
+        self.episode_rows.append(row)
+
+    def write_meta(self, stage: Path) -> None:
+        """meta/: the episodes and tasks tables, stats.json, info.json and our irdp.json."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        ds, cfg = self.ds, self.cfg
+        episodes = pa.Table.from_pylist(self.episode_rows)
+        for name, kind in (("irdp/success", pa.bool_()), ("irdp/tags", pa.list_(pa.string()))):  # typed when unset
+            episodes = episodes.set_column(episodes.column_names.index(name), name, episodes.column(name).cast(kind))
+        path = stage / EPISODES_PATH.format(chunk_index=0, file_index=0)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(episodes, path)
+        pq.write_table(_tasks_table(self.tasks), stage / "meta" / "tasks.parquet")
+        stats = {k: _column_stats(np.concatenate(v)) for k, v in self.all_rows.items()}
+        if self.videos is not None:
+            stats[CAMERA_KEY] = {**_image_stats(self.videos.histogram), "count": np.array([self.videos.n_sampled])}
+        (stage / "meta" / "info.json").write_text(json.dumps(self.info(), indent=4))
+        (stage / "meta" / "stats.json").write_text(json.dumps(_json_safe(stats), indent=4))
+        irdp = {
+            "repo_id": cfg.repo_id or f"local/{ds.path.name.removesuffix('.zarr')}",
+            "source": str(ds.path),
+            "action": "next-step TCP pose [x, y, z, qx, qy, qz, qw]: row t+1 of the episode, last row repeated",
+            "stiffness_params": ds.attrs.get("stiffness_params"),
+        }
+        # ours, beside LeRobot's files (its info.json loader warns about keys it does not know)
+        (stage / "meta" / "irdp.json").write_text(json.dumps(irdp, indent=4))
+
+    def info(self) -> dict[str, Any]:
+        ds, cfg, videos = self.ds, self.cfg, self.videos
+        return {
+            "codebase_version": CODEBASE_VERSION,
+            "robot_type": cfg.robot_type,
+            "total_episodes": ds.n_episodes,
+            "total_frames": ds.n_steps,
+            "total_tasks": len(self.tasks),
+            "chunks_size": cfg.chunks_size,
+            "data_files_size_in_mb": cfg.data_files_size_in_mb,
+            "video_files_size_in_mb": cfg.video_files_size_in_mb,
+            "fps": self.fps,
+            "splits": {"train": f"0:{ds.n_episodes}"},
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH if videos is not None else None,
+            "features": _features(videos.image_hw if videos else None, videos.info if videos else None),
+        }
+
+
 def export_lerobot(
     dataset: str | Path,
     out: str | Path,
@@ -221,11 +406,7 @@ def export_lerobot(
     progress: bool = True,
 ) -> Path:
     """Write `dataset` as a LeRobotDataset v3.0 directory at `out`; returns `out`."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
     from tqdm import tqdm
-
-    from irdp_data.export.video import Mp4Writer, video_info
 
     ds = open_dataset(dataset)
     if ds.n_episodes == 0:
@@ -235,144 +416,23 @@ def export_lerobot(
     if abs(fps - rate) > 1e-9:
         raise ConfigError(f"--fps: expected the dataset's grid rate {rate:g} Hz (no resampling), got {fps}")
     fallback_task = cfg.task or ds.path.name.removesuffix(".zarr")
-    has_camera = "camera0_rgb" in ds.arrays
-    image_hw = tuple(ds.arrays["camera0_rgb"].shape[1:3]) if has_camera else None
     n = ds.n_steps
     action = next_pose_action(ds.arrays["tcp_pos"][:n], ds.arrays["tcp_quat"][:n], ds.episode_ends)
-
-    tasks: list[str] = []
-    episode_rows: list[dict[str, Any]] = []
-    all_rows: dict[str, list[np.ndarray]] = {}
-    n_sampled = 0
-    image_histogram = None  # (3, 256) counts over every episode's sampled frames
-    video = None
     with staged_output(out, overwrite, ds.path) as stage:
-        data_at, video_at = (0, 0), (0, 0)
-        data_writer = video_writer = None
-        data_path = stage / DATA_PATH.format(chunk_index=0, file_index=0)
+        image_hw = tuple(ds.arrays["camera0_rgb"].shape[1:3]) if "camera0_rgb" in ds.arrays else None
+        videos = _VideoFiles(stage, cfg, fps, image_hw) if image_hw is not None else None
+        export = _Export(ds, cfg, fps, action, _DataFiles(stage, cfg), videos)
         bar = tqdm(
             total=n, unit="step", desc="export lerobot", disable=not progress or None, file=sys.stderr, leave=False
         )
         try:
             for e in range(ds.n_episodes):
-                sl = ds.episode_slice(e)
-                length = sl.stop - sl.start
-                ep = ds.episode(e, keys=[k for k in ds.keys if k != "camera0_rgb"])  # images go in slabs below
-                task = episode_task(ds.episode_info(e), fallback_task)
-                if task not in tasks:
-                    tasks.append(task)
-                rows = _row_arrays(ep, action[sl])
-                index = {
-                    "timestamp": np.arange(length) / fps,
-                    "frame_index": np.arange(length),
-                    "episode_index": np.full(length, e),
-                    "index": np.arange(sl.start, sl.stop),
-                    "task_index": np.full(length, tasks.index(task)),
-                }
-                ep_stats = {k: _column_stats(v) for k, v in rows.items()}
-                ep_stats.update({k: _column_stats(np.asarray(v, np.float64)) for k, v in index.items()})
-                for k, v in {**rows, **index}.items():
-                    all_rows.setdefault(k, []).append(np.asarray(v))
-
-                if data_writer is not None and data_path.stat().st_size >= cfg.data_files_size_in_mb * 2**20:
-                    data_writer.close()
-                    data_writer, data_at = None, _next_index(*data_at, cfg.chunks_size)
-                table = _data_table(rows, index)
-                if data_writer is None:
-                    data_path = stage / DATA_PATH.format(chunk_index=data_at[0], file_index=data_at[1])
-                    data_path.parent.mkdir(parents=True, exist_ok=True)
-                    data_writer = pq.ParquetWriter(data_path, table.schema)
-                data_writer.write_table(table)
-                row: dict[str, Any] = {
-                    "episode_index": e,
-                    "tasks": [task],
-                    "length": length,
-                    "data/chunk_index": data_at[0],
-                    "data/file_index": data_at[1],
-                    "dataset_from_index": sl.start,
-                    "dataset_to_index": sl.stop,
-                }
-                if has_camera:
-                    if video_writer is not None and video_writer.size_bytes() >= cfg.video_files_size_in_mb * 2**20:
-                        video_writer.close()
-                        video_writer, video_at = None, _next_index(*video_at, cfg.chunks_size)
-                    if video_writer is None:
-                        path = stage / VIDEO_PATH.format(
-                            video_key=CAMERA_KEY, chunk_index=video_at[0], file_index=video_at[1]
-                        )
-                        video_writer = Mp4Writer(path, fps, image_hw[1], image_hw[0], cfg.vcodec, cfg.crf)
-                        video = video_info(video_writer)
-                    start = video_writer.n_frames
-                    picks = np.unique(np.linspace(0, length - 1, min(length, _STATS_FRAMES)).round().astype(int))
-                    histogram = np.zeros((3, 256), np.int64)
-                    for r0 in range(0, length, _SLAB_ROWS):  # memory stays flat on long episodes
-                        frames = np.asarray(
-                            ds.arrays["camera0_rgb"][sl.start + r0 : sl.start + min(r0 + _SLAB_ROWS, length)]
-                        )
-                        video_writer.write(frames)
-                        histogram += _image_histogram(frames[picks[(picks >= r0) & (picks < r0 + len(frames))] - r0])
-                    n_sampled += len(picks)
-                    image_histogram = histogram if image_histogram is None else image_histogram + histogram
-                    ep_stats[CAMERA_KEY] = {**_image_stats(histogram), "count": np.array([len(picks)])}
-                    row.update(
-                        {
-                            f"videos/{CAMERA_KEY}/chunk_index": video_at[0],
-                            f"videos/{CAMERA_KEY}/file_index": video_at[1],
-                            f"videos/{CAMERA_KEY}/from_timestamp": start / fps,
-                            f"videos/{CAMERA_KEY}/to_timestamp": (start + length) / fps,
-                        }
-                    )
-                row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
-                for feat, st in ep_stats.items():
-                    for name, value in st.items():
-                        row[f"stats/{feat}/{name}"] = np.asarray(value).tolist()
-                row["irdp/start_time_s"] = float(ep["timestamp"][0])
-                row["irdp/source"] = str(ds.episode_info(e).get("source", ""))
-                # the labels LeRobot has no place for, so an import gives them back
-                row["irdp/success"] = ds.episode_info(e).get("success")
-                row["irdp/tags"] = [str(t) for t in ds.episode_info(e).get("tags") or []]
-                episode_rows.append(row)
-                bar.update(length)
+                export.episode(e, fallback_task)
+                bar.update(ds.episode_slice(e).stop - ds.episode_slice(e).start)
         finally:
             bar.close()
-            if data_writer is not None:
-                data_writer.close()
-            if video_writer is not None:
-                video_writer.close()
-
-        episodes = pa.Table.from_pylist(episode_rows)
-        for name, kind in (("irdp/success", pa.bool_()), ("irdp/tags", pa.list_(pa.string()))):  # typed when unset
-            episodes = episodes.set_column(episodes.column_names.index(name), name, episodes.column(name).cast(kind))
-        path = stage / EPISODES_PATH.format(chunk_index=0, file_index=0)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(episodes, path)
-        pq.write_table(_tasks_table(tasks), stage / "meta" / "tasks.parquet")
-        stats = {k: _column_stats(np.concatenate(v)) for k, v in all_rows.items()}
-        if has_camera:
-            stats[CAMERA_KEY] = {**_image_stats(image_histogram), "count": np.array([n_sampled])}
-        info = {
-            "codebase_version": CODEBASE_VERSION,
-            "robot_type": cfg.robot_type,
-            "total_episodes": ds.n_episodes,
-            "total_frames": n,
-            "total_tasks": len(tasks),
-            "chunks_size": cfg.chunks_size,
-            "data_files_size_in_mb": cfg.data_files_size_in_mb,
-            "video_files_size_in_mb": cfg.video_files_size_in_mb,
-            "fps": fps,
-            "splits": {"train": f"0:{ds.n_episodes}"},
-            "data_path": DATA_PATH,
-            "video_path": VIDEO_PATH if has_camera else None,
-            "features": _features(image_hw, video),
-        }
-        irdp = {
-            "repo_id": cfg.repo_id or f"local/{ds.path.name.removesuffix('.zarr')}",
-            "source": str(ds.path),
-            "action": "next-step TCP pose [x, y, z, qx, qy, qz, qw]: row t+1 of the episode, last row repeated",
-            "stiffness_params": ds.attrs.get("stiffness_params"),
-        }
-        (stage / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-        (stage / "meta" / "stats.json").write_text(json.dumps(_json_safe(stats), indent=4))
-        # ours, beside LeRobot's files (its info.json loader warns about keys it does not know)
-        (stage / "meta" / "irdp.json").write_text(json.dumps(irdp, indent=4))
+            export.data.close()
+            if videos is not None:
+                videos.close()
+        export.write_meta(stage)
     return Path(out)
