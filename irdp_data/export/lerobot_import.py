@@ -25,7 +25,7 @@ import math
 import re
 import string
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any, Literal
 
@@ -58,7 +58,7 @@ class LerobotImportConfig:
     wrench_frame: Literal["tcp", "world"] = "tcp"  # frame the wrench is expressed in
     wrench_sign: Literal[1, -1] = 1  # -1 for sensors reporting the force the robot applies
     camera_key: str | None = "observation.images.camera0"  # a video feature; None: store no images
-    stiffness: StiffnessParams = field(default_factory=StiffnessParams)
+    stiffness: StiffnessParams | None = None  # None: the dataset's, else the paper's defaults
 
 
 def _read_json(path: Path) -> Any:
@@ -311,13 +311,14 @@ def _frames(root: Path, info: dict[str, Any], ep: dict[str, Any], key: str) -> t
     return path, (frame for _, frame in read_frames(path, t0, t1))
 
 
-def _dataset_config(cfg: LerobotImportConfig, fps: float) -> dict[str, Any]:
+def _dataset_config(cfg: LerobotImportConfig, fps: float, stored: dict[str, Any] | None) -> dict[str, Any]:
     """The ingest configuration this import amounts to (stored like an ingest's, so that a later
-    ingest or import into the same dataset is held to the same rate, camera and stiffness)."""
+    ingest or import into the same dataset is held to the same rate, camera and stiffness); what
+    `cfg` leaves unset comes from the dataset's `stored` one, as for an ingest."""
     from irdp_data.config import config_to_dict
-    from irdp_data.ingest_config import IngestConfig
+    from irdp_data.ingest_config import IngestConfig, with_dataset_settings
 
-    return config_to_dict(
+    ingest = with_dataset_settings(
         IngestConfig(
             rate_hz=fps,
             no_camera=cfg.camera_key is None,
@@ -325,8 +326,22 @@ def _dataset_config(cfg: LerobotImportConfig, fps: float) -> dict[str, Any]:
             wrench_frame=cfg.wrench_frame,
             stiffness=cfg.stiffness,
             jpeg_scaled_decode=False,  # no JPEGs here; a later ingest into it decodes them in full, as before
-        )
+        ),
+        stored,
     )
+    return config_to_dict(ingest)
+
+
+def _check_stored(target: Path, stored: dict[str, Any], resolved: dict[str, Any]) -> None:
+    """The dataset's settings that every episode shares, as this import would store them."""
+    from irdp_data.ingest_config import matching_flags
+
+    for key in ("rate_hz", "no_camera", "stiffness"):  # the store itself checks the frame size
+        if key in stored and stored[key] != resolved[key]:
+            raise DatasetError(
+                f"{target}: dataset was built with {key}={stored[key]}, got {key}={resolved[key]};"
+                f" {matching_flags(key, stored[key], resolved[key])} would match"
+            )
 
 
 def _read_info(root: Path, cfg: LerobotImportConfig) -> tuple[dict[str, Any], float]:
@@ -397,19 +412,15 @@ def import_lerobot(
     root = Path(src)
     info, fps = _read_info(root, cfg)
     episodes = _episodes(root)
-    resolved = _dataset_config(cfg, fps)
+    new = _dataset_config(cfg, fps, None)  # a new dataset's
     imported = skipped = 0
     tables: dict[Path, Any] = {}
     digests: dict[Path, str] = {}
-    with DatasetWriter(
-        out, root_attrs={"ingest_config": resolved, "stiffness_params": resolved["stiffness"]}
-    ) as writer:
+    with DatasetWriter(out, root_attrs={"ingest_config": new, "stiffness_params": new["stiffness"]}) as writer:
         stored = writer.attrs.get("ingest_config") or {}
-        for key in ("rate_hz", "no_camera", "stiffness"):  # the store itself checks the frame size
-            if key in stored and stored[key] != resolved[key]:
-                raise DatasetError(
-                    f"{writer.target}: dataset was built with {key}={stored[key]}, got {key}={resolved[key]}"
-                )
+        resolved = _dataset_config(cfg, fps, stored or None)
+        _check_stored(writer.target, stored, resolved)
+        cfg = dataclasses.replace(cfg, stiffness=StiffnessParams(**resolved["stiffness"]))
         bar = tqdm(
             episodes, unit="episode", desc="import lerobot", disable=not progress or None, file=sys.stderr, leave=False
         )
@@ -480,7 +491,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--no-camera", action="store_true", help="import force and pose only: store no images")
     g = p.add_argument_group("adaptive stiffness (recomputed from the world force)")
-    d = StiffnessParams()
+    d = StiffnessParams()  # what a new dataset gets; an existing one's are kept unless given
     for flag, name, text in (
         ("--f-min", "f_min_n", "force [N] below which k = k_max"),
         ("--f-max", "f_max_n", "force [N] above which k = k_min"),
@@ -488,14 +499,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ("--k-max", "k_max_n_per_m", "highest stiffness [N/m]"),
         ("--k-high", "k_high_n_per_m", "stiffness across the force [N/m]"),
     ):
-        g.add_argument(
-            flag, dest=name, type=float, default=getattr(d, name), help=f"{text} (default {getattr(d, name):g})"
-        )
+        g.add_argument(flag, dest=name, type=float, help=f"{text} (default: the dataset's, else {getattr(d, name):g})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    stiffness = StiffnessParams(**{f.name: getattr(args, f.name) for f in dataclasses.fields(StiffnessParams)})
+    given = {
+        f.name: getattr(args, f.name) for f in dataclasses.fields(StiffnessParams) if getattr(args, f.name) is not None
+    }
+    stiffness = StiffnessParams(**given) if given else None
     cfg = LerobotImportConfig(
         state_key=args.state_key,
         pos_start=args.pos_start,

@@ -65,7 +65,7 @@ def test_round_trip(sim_dataset, rolled_export, tmp_path, capsys):
     assert open_dataset(out).n_episodes == 2
 
 
-def test_stiffness_recomputed_with_given_params_and_no_camera(sim_dataset, rolled_export, tmp_path):
+def test_stiffness_recomputed_with_given_params_and_no_camera(sim_dataset, rolled_export, tmp_path, capsys):
     out = tmp_path / "soft.zarr"
     assert _import(rolled_export, out, "--no-camera", "--k-min", "100", "--f-max", "2") == 0
     back, src = open_dataset(out), open_dataset(sim_dataset)
@@ -77,8 +77,13 @@ def test_stiffness_recomputed_with_given_params_and_no_camera(sim_dataset, rolle
     vt = virtual_target(back.arrays["tcp_pos"][:], w[:, :3], k)
     np.testing.assert_allclose(back.arrays["virtual_target"][:], vt, atol=1e-6)
     assert not np.allclose(back.arrays["stiffness"][:], src.arrays["stiffness"][:])  # the sim presses past 2 N
-    # a later import into it with other parameters is refused (every episode shares them)
-    assert _import(rolled_export, out, "--no-camera") == 2
+    # a later import into it with other parameters is refused (every episode shares them), naming
+    # the flags that match; without stiffness flags it takes the dataset's (here: all present)
+    capsys.readouterr()
+    assert _import(rolled_export, out, "--no-camera", "--k-min", "300") == 2
+    assert "--f-max 2 --k-min 100 would match" in capsys.readouterr().err
+    assert _import(rolled_export, out, "--no-camera") == 0
+    assert "2 already present" in capsys.readouterr().out
     assert open_dataset(out).n_episodes == 2
 
 
