@@ -24,9 +24,12 @@ override it; the resolved configuration is stored in the dataset.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import gc
 import sys
 import time
+from collections.abc import Iterator
 
 from irdp_data.config import add_config_options, deep_merge, load_config, read_config_file, set_overrides
 from irdp_data.errors import MissingStreamError
@@ -243,6 +246,23 @@ def resolve_config(args: argparse.Namespace) -> IngestConfig:
     return load_config(IngestConfig, None, data)
 
 
+@contextlib.contextmanager
+def _fewer_collections() -> Iterator[None]:
+    """The cyclic garbage collector, within: the objects of the imports (zarr's among them)
+    frozen, not traversed by every full pass, and a young-generation pass every 5000 allocations
+    instead of 700. The ingest allocates small acyclic objects by the hundred thousand (records,
+    samples): without this the collector's passes took about a tenth of a full-size ingest's CPU
+    time (benchmarks/ingest.py, 1-minute recording: 3.9 CPU s, 3.5 s with it). Restored after."""
+    threshold = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(max(threshold[0], 5000), *threshold[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     t0 = time.perf_counter()
@@ -251,7 +271,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: {note}", file=sys.stderr)
     if not inputs:
         raise MissingStreamError("no recordings found", file=" ".join(args.inputs))
-    reports = ingest_files(inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty(), ray=args.ray)
+    with _fewer_collections():
+        reports = ingest_files(
+            inputs, args.out, cfg, progress=not args.no_progress and sys.stderr.isatty(), ray=args.ray
+        )
     counts = {s: sum(r.status == s for r in reports) for s in ("ingested", "skipped", "failed")}
     steps = sum(r.n_steps for r in reports)
     print(

@@ -145,13 +145,13 @@ def _last_line(code: str, recording: Path, out: Path, env: dict[str, str] | None
     return done.stdout.strip().splitlines()[-1]
 
 
-def test_a_quiet_ingest_loads_no_tqdm(textured_mcap: Path, tmp_path: Path) -> None:
+def test_a_quiet_ingest_loads_no_tqdm_and_restores_the_collector(textured_mcap: Path, tmp_path: Path) -> None:
     code = (
-        "import sys; from irdp_data.cli import main; "
+        "import gc, sys; from irdp_data.cli import main; before = (gc.get_threshold(), gc.get_freeze_count()); "
         "rc = main(['ingest', sys.argv[1], '--out', sys.argv[2], '--no-progress']); "
-        "print(rc, 'tqdm' in sys.modules)"
+        "print(rc, 'tqdm' in sys.modules, (gc.get_threshold(), gc.get_freeze_count()) == before)"
     )
-    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr") == "0 False"
+    assert _last_line(code, textured_mcap, tmp_path / "ds.zarr") == "0 False True"
     assert open_dataset(tmp_path / "ds.zarr").n_steps > 0
     assert not list((tmp_path / "ds.zarr").rglob("*.partial"))
 
