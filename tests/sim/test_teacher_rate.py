@@ -43,6 +43,6 @@ def test_perturbed_teacher_success_rate(task):
             if res.done:
                 break
         wins += res.success
-        noticed += sum(d["noticed"] != "" for d in env.injected)
+        noticed += sum(d.get("noticed", "") != "" for d in env.injected)  # push_wobble is never seen
     assert wins >= 19, f"{task}: {wins}/20"
     assert noticed >= 15  # the drifts happened and the teacher corrected them
