@@ -337,6 +337,10 @@ def open_dataset(path: str | Path) -> Dataset:
 # read-modify-write of its edge chunk (~1.5 ms), a tenth of an ingest's CPU when done per 64 rows.
 _SMALL_ROW_BYTES = 4096
 _SMALL_FLUSH_ROWS = 1024
+# Frame arrays are resized this many rows ahead of the rows written (each resize is a metadata
+# write through zarr's event loop, costly in wall time on a busy machine); rollback and commit
+# resize them back, and no frame file lies past the rows written.
+_FRAME_GROW_ROWS = 512
 # Room kept free for the commit's or the rollback's metadata files (temp file + rename each).
 _RESERVE_BYTES = 256 << 10
 _RESERVE_FILES = 64
@@ -434,6 +438,7 @@ class DatasetWriter:
         self._lock_file = None
         self.path = self.target  # where writes go; a temp folder until the first commit
         self._group: Any = None  # opened at its first use (and again where the first commit moved it)
+        self._arrays: dict[str, Any] | None = None  # the data arrays, listed once an episode
         self._frame_files = _FrameFiles()
 
     @property
@@ -531,6 +536,7 @@ class DatasetWriter:
             ) from None
 
     def _undo(self, journal: dict[str, Any]) -> None:
+        self._arrays = None
         # the largest rows first: deleting their chunks frees room for the other arrays' metadata
         for name, arr in sorted(self.group["data"].arrays(), key=lambda item: -int(np.prod(item[1].shape[1:]))):
             if name in journal["shapes"]:
@@ -580,6 +586,7 @@ class DatasetWriter:
             "attrs": attrs,
         }
         _atomic_write_json(self.path / _JOURNAL, journal)
+        self._arrays = None
         ep = EpisodeWriter(
             writer=self,
             start_row=self._n_rows(),
@@ -627,8 +634,9 @@ class DatasetWriter:
         `all_keys` are the episode's keys. Frame files may still be being written on return
         (`_frame_files.wait()`)."""
         keys = set(slab) if all_keys is None else all_keys
-        data = self.group["data"]
-        existing = dict(data.arrays())
+        if self._arrays is None:  # listed once an episode: each listing is a zarr round trip per array
+            self._arrays = dict(self.group["data"].arrays())
+        existing = self._arrays
         self._check_keys(set(existing), keys, committed=int(self.group.attrs["n_episodes"]) > 0)
         for key, value in slab.items():
             parts = value if isinstance(value, list) else [value]
@@ -636,13 +644,14 @@ class DatasetWriter:
             r0 = row0 if isinstance(row0, int) else row0[key]
             arr = existing.get(key)
             if arr is None:
-                arr = self._create_array(key, parts[0])
+                arr = existing[key] = self._create_array(key, parts[0])
             for part in parts:
                 if arr.shape[1:] != part.shape[1:]:
                     raise DatasetError(
                         f"{self.target}: {key} rows have shape {part.shape[1:]}, dataset has {arr.shape[1:]}"
                     )
-            arr.resize((r0 + n,) + arr.shape[1:])
+            if arr.shape[0] < r0 + n:  # frames: grown ahead (a metadata write each), trimmed at the commit
+                arr.resize((r0 + n + (_FRAME_GROW_ROWS if arr.ndim == 4 else 0),) + arr.shape[1:])
             parts = [part.astype(arr.dtype, copy=False) for part in parts]
             if _frames_writable(arr, self.path):
                 key_of = arr.metadata.encode_chunk_key
@@ -687,6 +696,9 @@ class DatasetWriter:
         provenance["n_steps"] = ep.n_rows
         attrs = journal["attrs"]
         attrs = {**attrs, "n_episodes": n_episodes + 1, "episodes": [*attrs["episodes"], provenance]}
+        for arr in (self._arrays or {}).values():  # the rows an array was grown by ahead
+            if arr.shape[0] > ep.start_row + ep.n_rows:
+                arr.resize((ep.start_row + ep.n_rows,) + arr.shape[1:])
         if "episode_ends" not in self.group["meta"]:
             self.group.create_array(
                 "meta/episode_ends", shape=(0,), dtype="int64", chunks=(_ENDS_CHUNK_ROWS,), compressors=ENDS_CODECS[-1]
@@ -701,7 +713,7 @@ class DatasetWriter:
                 self.target.rmdir()  # an empty folder the user made
             os.replace(self.path, self.target)
             self.path = self.target
-            self._group = None  # opened where it is now at its next use
+            self._group = self._arrays = None  # opened where they are now at their next use
 
     def set_root_attrs(self, **values: Any) -> None:
         """Dataset-wide attributes (e.g. the stiffness parameters); only outside an episode."""
