@@ -98,9 +98,11 @@ def test_filter_merge_remove_recompute(base: Path, tmp_path: Path, capsys) -> No
     assert r.attrs["episodes"][0]["ingest_config"]["stiffness"]["f_min_n"] == 1.5
     assert [h["op"] for h in r.attrs["history"]] == ["merge", "remove", "recompute"]
     assert not _leftovers(tmp_path)
-    # a later ingest checks against the new parameters
-    assert main(["ingest", sources[1], "--out", str(m), "--no-progress"]) == 2
-    assert main(["ingest", sources[1], "--out", str(m), "--no-progress", "--f-min", "1.5", "--k-min", "150"]) == 0
+    # a later ingest is held to the new parameters: a conflicting flag is refused, and without
+    # flags it takes them from the dataset
+    assert main(["ingest", sources[1], "--out", str(m), "--no-progress", "--f-min", "1.0"]) == 2
+    assert main(["ingest", sources[1], "--out", str(m), "--no-progress"]) == 0
+    assert open_dataset(m).attrs["episodes"][-1]["ingest_config"]["stiffness"]["k_min_n_per_m"] == 150
 
 
 def test_remove_needs_yes_without_terminal(base: Path, tmp_path: Path) -> None:
