@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from irdp_data.compliance import StiffnessParams
+from irdp_data.compliance import StiffnessParams, adaptive_stiffness
 from irdp_data.rest_force import force_at_rest, rest_warning, still_mask, still_runs
 
 __all__ = [
@@ -37,6 +37,7 @@ IDLE_MIN_S = 2.0  # still and without contact this long, inside an episode
 JITTER_SHARE = 0.5  # stamp jitter above this share of the period
 GAP_PERIODS = 2.5  # a gap of more than this many periods lost messages
 ASPECT_TOLERANCE = 0.02
+FORCE_FLOOR_PERCENTILE = 5.0  # of |F| over an episode: what the sensor reads in free space
 
 
 @dataclass(frozen=True)
@@ -92,9 +93,23 @@ def rest_force_finding(
     params: StiffnessParams,
     episode: int | None = None,
 ) -> list[Finding]:
-    """The force while the robot stands still, judged against ACP's f_min (a biased sensor)."""
-    message = rest_warning(force_at_rest(t_ns, tcp_pos_m, tcp_quat_xyzw, wrench, params=params))
-    return [] if message is None else [Finding("force_at_rest", "fail", message, episode)]
+    """A biased sensor: the force never falls to zero. A demonstration moves through free space,
+    so a force floor (the FORCE_FLOOR_PERCENTILE of |F| over the episode) above ACP's f_min is a
+    bias or a tool's weight (fail). Standing still at more than f_min with a floor under it is
+    most likely a press on something (warn)."""
+    force = np.linalg.norm(np.asarray(wrench, np.float64).reshape(len(wrench), -1)[:, :3], axis=1)
+    floor_n = float(np.percentile(force, FORCE_FLOOR_PERCENTILE)) if len(force) else 0.0
+    rest = force_at_rest(t_ns, tcp_pos_m, tcp_quat_xyzw, wrench, params=params)
+    if floor_n > params.f_min_n:
+        k = float(adaptive_stiffness(np.array([floor_n, 0.0, 0.0]), params))
+        msg = (
+            f"the force never falls below {floor_n:.2f} N ({FORCE_FLOOR_PERCENTILE:g}th percentile of |F|), above "
+            f"f_min {params.f_min_n:g} N: sensor bias or tool weight, which puts the virtual target "
+            f"{floor_n / k * 1e3:.1f} mm off in free space (irdp-data calibrate-ft, or ingest --wrench-bias auto)"
+        )
+        return [Finding("force_at_rest", "fail", msg, episode)]
+    message = rest_warning(rest)
+    return [] if message is None else [Finding("force_at_rest", "warn", message, episode)]
 
 
 def idle_stretches(

@@ -98,11 +98,27 @@ def test_a_clipped_channel_is_saturated_and_a_peak_is_not() -> None:
     assert finding.check == "saturation" and "Fz held at its extreme 25" in finding.message
 
 
-def test_force_at_rest_above_f_min_fails_with_the_virtual_target_error() -> None:
-    t_ns = np.arange(300) * SEC // 100  # 3 s at 100 Hz, standing still
-    pos, quat = np.tile([0.4, 0.0, 0.3], (300, 1)), np.tile([0.0, 0.0, 0.0, 1.0], (300, 1))
-    wrench = np.zeros((300, 6))
+def test_a_force_that_never_falls_to_zero_fails_and_a_still_press_is_a_warning() -> None:
+    t_ns = np.arange(400) * SEC // 100  # 4 s at 100 Hz: moving through free space for 2 s, then still
+    pos = np.tile([0.4, 0.0, 0.3], (400, 1))
+    pos[:200, 0] += np.linspace(-0.1, 0.0, 200)
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (400, 1))
+    wrench = np.zeros((400, 6))
     assert quality.rest_force_finding(t_ns, pos, quat, wrench + 0.2, StiffnessParams()) == []
-    wrench[:, 2] = 4.9
-    (finding,) = quality.rest_force_finding(t_ns, pos, quat, wrench, StiffnessParams())
-    assert finding.level == "fail" and "force at rest 4.90 N" in finding.message and "mm off" in finding.message
+    wrench[200:, 2] = 7.0  # standing still while pressing 7 N: the free-space rows read zero
+    (press,) = quality.rest_force_finding(t_ns, pos, quat, wrench, StiffnessParams())
+    assert press.level == "warn" and "force at rest 7.00 N" in press.message
+    wrench[:, 2] += 4.9  # a biased sensor: the force never falls to zero
+    (bias,) = quality.rest_force_finding(t_ns, pos, quat, wrench, StiffnessParams())
+    assert bias.level == "fail" and "never falls below 4.90 N" in bias.message and "mm off" in bias.message
+
+
+def test_the_same_demonstration_from_an_uncompensated_sensor_fails(tmp_path: Path, capsys) -> None:
+    from pipelines.sim.cli import main as sim
+
+    bias = ["--sensor-bias", "2.0,-1.2,1.6,0.05,-0.04,0.03", "--tool-mass", "0.4", "--sensor-offset", "0.01,0,0.07"]
+    argv = ["record", "--task", "hole_insert", "--episodes", "1", "--seed", "3", "--image-size", "32x32"]
+    assert sim([*argv, *bias, "--out", str(tmp_path / "rec")]) == 0
+    code, report = _check(capsys, *map(str, sorted((tmp_path / "rec").glob("*.mcap"))))
+    assert code == 1
+    assert [f["check"] for f in report["inputs"][0]["findings"] if f["level"] == "fail"] == ["force_at_rest"]
