@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# Does a policy trained from an uncompensated wrist sensor's recordings, after calibrate-ft's
+# compensation, do as well as one trained from clean recordings?  box_flip, the reduced schedule.
+#
+#   results/sensor/run.sh WORK [STAGES]     (from the repository root; STAGES default "all")
+#
+# Stages (each skipped when its output exists): record calibrate ingest compare check train eval report.
+# TRAIN_SETS (default "clean compensated uncompensated") picks the datasets trained and evaluated;
+# MAX_STEPS (default 2000, the reduced schedule's) shortens every training alike.
+set -euo pipefail
+W=${1:?usage: run.sh WORK [STAGES]}
+STAGES=${2:-all}
+PY=${PYTHON:-python}
+TRAIN_SETS=${TRAIN_SETS:-clean compensated uncompensated}
+MAX_STEPS=${MAX_STEPS:-2000}
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+mkdir -p "$W/logs"
+
+# the reduced schedule's recording, training and evaluation settings (pipelines/tables.py SCHEDULES)
+REC=(--task box_flip --episodes 40 --seed 0 --image-size 96x96 --jobs 1 --perturb 0.5 --perturb-kinds on_top)
+# the uncompensated sensor: bias 2.0/-1.2/1.6 N and 0.05/-0.04/0.03 N m, a 0.4 kg tool with its centre of
+# mass 2 cm, -1.5 cm, 3.5 cm from the sensor, the TCP 1 cm aside and 7 cm below the sensor
+SENSOR=(--sensor-bias 2.0,-1.2,1.6,0.05,-0.04,0.03 --tool-mass 0.4 --sensor-com 0.02,-0.015,0.035
+  --sensor-offset 0.01,0,0.07)
+TRAIN=(--preset reduced --variant implicitrdp --max-steps "$MAX_STEPS" --batch-size 16 --seed 0 --no-progress)
+EVAL=(--task box_flip --trials 40 --seed-base 900000 --no-plots --no-progress --threads 1)
+
+want() { [[ $STAGES == all || " $STAGES " == *" $1 "* ]]; }
+run() { echo "+ $*" | tee -a "$W/logs/commands.txt"; nice -n 10 "$@"; }
+recorded() { [[ -f $1/summary.json ]]; }
+
+if want record; then
+  recorded "$W/demos/clean" || run $PY -m pipelines.sim.cli record "${REC[@]}" --out "$W/demos/clean" --overwrite
+  recorded "$W/demos/biased" || run $PY -m pipelines.sim.cli record "${REC[@]}" "${SENSOR[@]}" --out "$W/demos/biased" --overwrite
+  # the tare of the same sensor, taken once (the seed after the demonstrations': its own small offset)
+  recorded "$W/demos/tare" || run $PY -m pipelines.sim.cli record --task box_flip --episodes 1 --seed 40 --tare \
+    --image-size 96x96 "${SENSOR[@]}" --out "$W/demos/tare" --overwrite
+fi
+if want calibrate; then
+  [[ -f $W/ft.yaml ]] || run $PY -m irdp_data.cli calibrate-ft "$W"/demos/tare/*.mcap --tcp-frame tcp --out "$W/ft.yaml" \
+    2>&1 | tee "$W/logs/calibrate.log"
+fi
+if want ingest; then
+  ingest() { [[ -d $W/data/$1.zarr ]] || run $PY -m irdp_data.cli ingest "$W"/demos/$2/box_flip_*.mcap \
+    --out "$W/data/$1.zarr" --no-progress "${@:3}" 2>&1 | tee "$W/logs/ingest_$1.log"; }
+  ingest clean clean
+  ingest compensated biased --ft-calibration "$W/ft.yaml" --tcp-frame tcp
+  ingest uncompensated biased --tcp-frame tcp
+fi
+if want compare; then
+  run $PY results/sensor/compare.py "$W/data/clean.zarr" "$W/data/compensated.zarr" "$W/data/uncompensated.zarr" \
+    --out "$W/wrench_vs_clean.json"
+fi
+if want check; then
+  for d in clean compensated uncompensated; do
+    run $PY -m irdp_data.cli check --json "$W/data/$d.zarr" > "$W/check_$d.json" || true
+    run $PY -m irdp_data.cli check "$W/data/$d.zarr" > "$W/logs/check_$d.txt" 2>&1 || true
+  done
+fi
+for d in $TRAIN_SETS; do
+  if want train && [[ ! -f $W/runs/$d/last/config.json ]]; then
+    run $PY -m irdp_model.train --data "$W/data/$d.zarr" --out "$W/runs/$d" "${TRAIN[@]}" > "$W/logs/train_$d.log" 2>&1
+  fi
+  if want eval && [[ ! -f $W/eval/$d/results.json ]]; then
+    run $PY -m pipelines.evaluate --checkpoint "$W/runs/$d/last" --data "$W/data/$d.zarr" --out "$W/eval/$d" \
+      "${EVAL[@]}" > "$W/logs/eval_$d.log" 2>&1
+  fi
+done
+if want report; then
+  run $PY results/sensor/report.py "$W" --out results/sensor/results.json
+fi
