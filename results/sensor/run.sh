@@ -4,15 +4,20 @@
 #
 #   results/sensor/run.sh WORK [STAGES]     (from the repository root; STAGES default "all")
 #
-# Stages (each skipped when its output exists): record calibrate ingest compare check train eval report.
+# Stages (each skipped when its output exists): record calibrate ingest compare check train eval report;
+# "control" (not in "all") ingests the biased demos with the sensor's true parameters instead of the
+# tare's fit (dataset "truthcal"): the clean wrench to float rounding, the sim's own offset cancelling.
 # TRAIN_SETS (default "clean compensated uncompensated") picks the datasets trained and evaluated;
-# MAX_STEPS (default 2000, the reduced schedule's) shortens every training alike.
+# MAX_STEPS (default 2000, the reduced schedule's) shortens every training alike; TRAIN_SEED (default 0)
+# is irdp-train's --seed (a seed other than 0 gets its own runs/ and eval/ folders, NAME_sSEED).
 set -euo pipefail
 W=${1:?usage: run.sh WORK [STAGES]}
 STAGES=${2:-all}
 PY=${PYTHON:-python}
 TRAIN_SETS=${TRAIN_SETS:-clean compensated uncompensated}
 MAX_STEPS=${MAX_STEPS:-2000}
+SEED=${TRAIN_SEED:-0}
+SUFFIX=$([[ $SEED == 0 ]] || echo "_s$SEED")
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$W/logs"
 
@@ -22,11 +27,11 @@ REC=(--task box_flip --episodes 40 --seed 0 --image-size 96x96 --jobs 1 --pertur
 # mass 2 cm, -1.5 cm, 3.5 cm from the sensor, the TCP 1 cm aside and 7 cm below the sensor
 SENSOR=(--sensor-bias 2.0,-1.2,1.6,0.05,-0.04,0.03 --tool-mass 0.4 --sensor-com 0.02,-0.015,0.035
   --sensor-offset 0.01,0,0.07)
-TRAIN=(--preset reduced --variant implicitrdp --max-steps "$MAX_STEPS" --batch-size 16 --seed 0 --no-progress)
+TRAIN=(--preset reduced --variant implicitrdp --max-steps "$MAX_STEPS" --batch-size 16 --seed "$SEED" --no-progress)
 EVAL=(--task box_flip --trials 40 --seed-base 900000 --no-plots --no-progress --threads 1)
 
 want() { [[ $STAGES == all || " $STAGES " == *" $1 "* ]]; }
-run() { echo "+ $*" | tee -a "$W/logs/commands.txt"; nice -n 10 "$@"; }
+run() { echo "+ $*" | tee -a "$W/logs/commands.txt" >&2; nice -n 10 "$@"; }
 recorded() { [[ -f $1/summary.json ]]; }
 
 if want record; then
@@ -38,14 +43,23 @@ if want record; then
 fi
 if want calibrate; then
   [[ -f $W/ft.yaml ]] || run $PY -m irdp_data.cli calibrate-ft "$W"/demos/tare/*.mcap --tcp-frame tcp --out "$W/ft.yaml" \
-    2>&1 | tee "$W/logs/calibrate.log"
+    > "$W/logs/calibrate.log" 2>&1
 fi
 if want ingest; then
   ingest() { [[ -d $W/data/$1.zarr ]] || run $PY -m irdp_data.cli ingest "$W"/demos/$2/box_flip_*.mcap \
-    --out "$W/data/$1.zarr" --no-progress "${@:3}" 2>&1 | tee "$W/logs/ingest_$1.log"; }
+    --out "$W/data/$1.zarr" --no-progress "${@:3}" > "$W/logs/ingest_$1.log" 2>&1; }
   ingest clean clean
   ingest compensated biased --ft-calibration "$W/ft.yaml" --tcp-frame tcp
   ingest uncompensated biased --tcp-frame tcp
+fi
+if [[ " $STAGES " == *" control "* && ! -d $W/data/truthcal.zarr ]]; then
+  cat > "$W/ft_truth.yaml" <<YAML
+ft_calibration: {bias: [2.0, -1.2, 1.6, 0.05, -0.04, 0.03], tool_mass_kg: 0.4, tool_com_m: [0.02, -0.015, 0.035]}
+sensor_offset: [0.01, 0, 0.07]
+YAML
+  run $PY -m irdp_data.cli ingest "$W"/demos/biased/box_flip_*.mcap --out "$W/data/truthcal.zarr" --no-progress \
+    --ft-calibration "$W/ft_truth.yaml" --tcp-frame tcp > "$W/logs/ingest_truthcal.log" 2>&1
+  run $PY results/sensor/compare.py "$W/data/clean.zarr" "$W/data/truthcal.zarr" --out "$W/wrench_truthcal_vs_clean.json"
 fi
 if want compare; then
   run $PY results/sensor/compare.py "$W/data/clean.zarr" "$W/data/compensated.zarr" "$W/data/uncompensated.zarr" \
@@ -53,17 +67,18 @@ if want compare; then
 fi
 if want check; then
   for d in clean compensated uncompensated; do
+    # a failed check exits 1: its report is the result here
     run $PY -m irdp_data.cli check --json "$W/data/$d.zarr" > "$W/check_$d.json" || true
-    run $PY -m irdp_data.cli check "$W/data/$d.zarr" > "$W/logs/check_$d.txt" 2>&1 || true
   done
 fi
 for d in $TRAIN_SETS; do
-  if want train && [[ ! -f $W/runs/$d/last/config.json ]]; then
-    run $PY -m irdp_model.train --data "$W/data/$d.zarr" --out "$W/runs/$d" "${TRAIN[@]}" > "$W/logs/train_$d.log" 2>&1
+  r=$d$SUFFIX
+  if want train && [[ ! -f $W/runs/$r/last/config.json ]]; then
+    run $PY -m irdp_model.train --data "$W/data/$d.zarr" --out "$W/runs/$r" "${TRAIN[@]}" > "$W/logs/train_$r.log" 2>&1
   fi
-  if want eval && [[ ! -f $W/eval/$d/results.json ]]; then
-    run $PY -m pipelines.evaluate --checkpoint "$W/runs/$d/last" --data "$W/data/$d.zarr" --out "$W/eval/$d" \
-      "${EVAL[@]}" > "$W/logs/eval_$d.log" 2>&1
+  if want eval && [[ ! -f $W/eval/$r/results.json ]]; then
+    run $PY -m pipelines.evaluate --checkpoint "$W/runs/$r/last" --data "$W/data/$d.zarr" --out "$W/eval/$r" \
+      "${EVAL[@]}" > "$W/logs/eval_$r.log" 2>&1
   fi
 done
 if want report; then
