@@ -6,7 +6,7 @@
 #
 # Stages (each skipped when its output exists): record calibrate ingest compare check train eval report;
 # "control" (not in "all") ingests the biased demos with the sensor's true parameters instead of the
-# tare's fit (dataset "truthcal"): the clean wrench to float rounding, the sim's own offset cancelling.
+# tare's fit (dataset "truthcal"): the clean dataset bit for bit, the sim's own offset cancelling.
 # TRAIN_SETS (default "clean compensated uncompensated") picks the datasets trained and evaluated;
 # MAX_STEPS (default 2000, the reduced schedule's) shortens every training alike; TRAIN_SEED (default 0)
 # is irdp-train's --seed (a seed other than 0 gets its own runs/ and eval/ folders, NAME_sSEED).
