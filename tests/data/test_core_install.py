@@ -8,10 +8,13 @@ import subprocess
 import tomllib
 from pathlib import Path
 
+import pytest
 from recording_factory import write_recording
 from venvs import cached_venv
 
 REPO = Path(__file__).resolve().parents[2]
+
+pytestmark = pytest.mark.slow  # a venv (built once, cached) and a fresh install of the tree into it
 
 
 def _core_python(tmp_path: Path) -> Path:

@@ -98,8 +98,11 @@ def _same(a: dict[str, np.ndarray], rows: dict[str, np.ndarray]) -> bool:
     return all(np.array_equal(a[k], v.astype(CONTRACT[k][1])) for k, v in rows.items())
 
 
-def _sweep(tmp_path: Path, committed: list[dict[str, np.ndarray]], keys: tuple[str, ...] | None = None) -> int:
-    """Crash at every boundary; returns the number of file operations of one append."""
+def _sweep(
+    tmp_path: Path, committed: list[dict[str, np.ndarray]], keys: tuple[str, ...] | None = None, stride: int = 1
+) -> int:
+    """Crash at every `stride`-th file operation of one append; returns how many there were (to within
+    the stride)."""
     new, after = _rows(5, 5), _rows(2, 9)
     if keys is not None:
         new, after = ({k: v[k] for k in keys} for v in (new, after))
@@ -107,7 +110,7 @@ def _sweep(tmp_path: Path, committed: list[dict[str, np.ndarray]], keys: tuple[s
     start.mkdir()
     for i, rows in enumerate(committed):
         _append(start / "d.zarr", rows, f"old{i}")
-    for k in range(1, 1000):
+    for k in range(1, 1000, stride):
         path = tmp_path / f"k{k}" / "d.zarr"
         shutil.copytree(start, path.parent)
         code = _crash_child(k, path, new, "new")
@@ -134,6 +137,12 @@ def _sweep(tmp_path: Path, committed: list[dict[str, np.ndarray]], keys: tuple[s
     raise AssertionError("the append never completed")
 
 
+def test_crash_at_every_eleventh_file_operation_of_an_append_and_commit(tmp_path):
+    """The default run's sample of the sweep below (every operation: ~4 minutes here)."""
+    assert _sweep(tmp_path, [_rows(7, 1)], stride=11) > 20
+
+
+@pytest.mark.slow
 def test_crash_at_every_file_operation_of_an_append_and_commit(tmp_path):
     n_ops = _sweep(tmp_path, [_rows(7, 1)])
     print(f"{n_ops} file operations in an append")

@@ -13,7 +13,7 @@ from synthetic import train_argv
 
 @pytest.mark.parametrize(
     "variant",
-    ["implicitrdp", pytest.param("no_ssl", marks=pytest.mark.slow), pytest.param("dp", marks=pytest.mark.slow)],
+    [pytest.param(v, marks=pytest.mark.slow) for v in ("implicitrdp", "no_ssl", "dp")],  # two processes each
 )
 def test_two_process_gloo_gradients_equal_single_process(tiny_dataset, tiny_overrides, tmp_path, variant) -> None:
     tiny_overrides["train"]["batch_size"] = 8
