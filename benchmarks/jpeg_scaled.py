@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from irdp_data.images import decode_compressed, jpeg_scale, jpeg_size_wh
 from irdp_data.ingest_config import parse_image_size
 from irdp_data.readers import open_recording
 
-DEFAULT_REC = Path("/tmp/irdp-bench-ingest/long_1min.mcap")  # written by benchmarks/ingest.py
+DEFAULT_REC = Path(tempfile.gettempdir()) / "irdp-bench-ingest" / "long_1min.mcap"  # written by benchmarks/ingest.py
 
 
 def jpeg_frames(path: Path, n: int) -> list[bytes]:

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from dataset_snapshot import snapshot
 from recording_factory import T0_NS, Truth, write_recording
+from test_hardening import _error_line, cli
 
-from irdp_data.cli_runner import run_cli
 from irdp_data.errors import DecodeError
 from irdp_data.images import MAX_IMAGE_PIXELS, DamagedImageError, decode_compressed, encode_image
 from irdp_data.store import open_dataset
@@ -27,17 +27,6 @@ from irdp_data.writers import RecordingWriter
 SEC = 1_000_000_000
 _SMALL = {"duration_s": 1.5, "camera_hz": 10.0, "wrench_hz": 200.0, "pose_hz": 50.0, "image_wh": (16, 12)}
 _BOUND_S = 60  # a hang fails the test instead of the suite
-
-
-def cli(*argv: object) -> int:
-    subs = {"ingest": "irdp_data.ingest.cli", "info": "irdp_data.info", "inspect": "irdp_data.inspect"}
-    return run_cli("irdp-data", "test", subs, [*map(str, argv)])
-
-
-def _error_line(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
-    assert len(lines) == 1 and "Traceback" not in err, err
-    return lines[0]
 
 
 def _texture(k: int, wh: tuple[int, int] = (64, 48)) -> np.ndarray:
