@@ -137,9 +137,9 @@ def _sweep(
     raise AssertionError("the append never completed")
 
 
-def test_crash_at_every_eleventh_file_operation_of_an_append_and_commit(tmp_path):
+def test_crash_at_every_29th_file_operation_of_an_append_and_commit(tmp_path):
     """The default run's sample of the sweep below (every operation: ~4 minutes here)."""
-    assert _sweep(tmp_path, [_rows(7, 1)], stride=11) > 20
+    assert _sweep(tmp_path, [_rows(7, 1)], stride=29) > 20
 
 
 @pytest.mark.slow
