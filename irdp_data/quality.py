@@ -97,9 +97,8 @@ def rest_force_finding(
     so a force floor (the FORCE_FLOOR_PERCENTILE of |F| over the episode) above ACP's f_min is a
     bias or a tool's weight (fail). Standing still at more than f_min with a floor under it is
     most likely a press on something (warn)."""
-    force = np.linalg.norm(np.asarray(wrench, np.float64).reshape(len(wrench), -1)[:, :3], axis=1)
+    force = _force_norm(wrench)
     floor_n = float(np.percentile(force, FORCE_FLOOR_PERCENTILE)) if len(force) else 0.0
-    rest = force_at_rest(t_ns, tcp_pos_m, tcp_quat_xyzw, wrench, params=params)
     if floor_n > params.f_min_n:
         k = float(adaptive_stiffness(np.array([floor_n, 0.0, 0.0]), params))
         msg = (
@@ -108,8 +107,13 @@ def rest_force_finding(
             f"{floor_n / k * 1e3:.1f} mm off in free space (irdp-data calibrate-ft, or ingest --wrench-bias auto)"
         )
         return [Finding("force_at_rest", "fail", msg, episode)]
-    message = rest_warning(rest)
+    message = rest_warning(force_at_rest(t_ns, tcp_pos_m, tcp_quat_xyzw, wrench, params=params))
     return [] if message is None else [Finding("force_at_rest", "warn", message, episode)]
+
+
+def _force_norm(wrench: np.ndarray) -> np.ndarray:
+    """|F| of each row of an (N, 3) force or (N, 6) wrench."""
+    return np.linalg.norm(np.asarray(wrench, np.float64).reshape(len(wrench), -1)[:, :3], axis=1)
 
 
 def idle_stretches(
@@ -122,7 +126,7 @@ def idle_stretches(
 ) -> list[Finding]:
     """Stretches of IDLE_MIN_S or more in which the TCP stands still out of contact."""
     t = np.asarray(t_ns, np.int64)
-    free = np.linalg.norm(np.asarray(wrench, np.float64).reshape(len(t), -1)[:, :3], axis=1) < params.f_max_n
+    free = _force_norm(wrench) < params.f_max_n
     idle = still_mask(t, tcp_pos_m, tcp_quat_xyzw, min_duration_s=IDLE_MIN_S) & free
     runs = [(a, b) for a, b in still_runs(idle) if (t[b - 1] - t[a]) * 1e-9 >= IDLE_MIN_S]
     if not runs:
