@@ -46,7 +46,8 @@ only the tables, the per-method results and the exact command with the git revis
 
 `--variant hard` records, trains and evaluates on the sim's hard task variants (docs/sim.md), with
 the same table specification, into OUT results/hard/ and WORK runs/reproduce_hard/ by default;
-`--disturb` adds the per-seed external push to the evaluations (WORK/eval_disturb/), and
+`--disturb` adds the per-seed external push to the evaluations (WORK/eval_disturb/, OUT
+results/hard/disturb/ by default), and
 `--latency-ms SLOW[,FAST]` evaluates with that compute time spent in simulated time (irdp-eval's
 flag; WORK/eval_lat<SLOW>[_<FAST>]/ and OUT/latency_<SLOW>[_<FAST>]/ by default), e.g. the latency
 sweep of one set of checkpoints: `--stages eval,tables --latency-ms 100`.
@@ -410,7 +411,7 @@ def _resolve(args: ReproduceConfig) -> tuple[ReproduceConfig, list[str], set[str
     given = (("episodes", args.episodes), ("max_steps", args.max_steps), ("trials", args.trials))
     sched = replace(SCHEDULES[args.schedule], **{k: v for k, v in given if v is not None})
     hard, slug = args.variant != "nominal", _latency_slug(args.latency_ms)  # parsing checks the value
-    out = "results/" + args.variant if hard else "results"
+    out = ("results/" + args.variant if hard else "results") + ("/disturb" if args.disturb else "")
     args = replace(
         args,
         out=args.out or (out + (f"/latency_{slug[3:]}" if slug else "")),

@@ -260,3 +260,17 @@ def test_a_latency_run_has_its_own_cells_and_tables(tmp_path: Path, monkeypatch:
     assert not _same_conditions(plain, ReproduceConfig(latency_ms="100"))
     assert not _same_conditions(plain, ReproduceConfig(variant="hard"))
     assert _same_conditions({"config": {"latency_ms": "100,0"}}, ReproduceConfig(latency_ms="100"))
+
+
+def test_a_disturbed_run_has_its_own_tables(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """--variant hard --disturb: cells from WORK/eval_disturb, tables to results/hard/disturb (the
+    undisturbed hard tables untouched)."""
+    monkeypatch.chdir(tmp_path)
+    for folder, n in (("eval", 15), ("eval_disturb", 7)):
+        path = tmp_path / "runs" / "reproduce_hard" / folder / "box_flip" / "implicitrdp" / "results.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps({"n_success": n, "n_trials": 20, "task_variant": "hard"}))
+    assert main(["--variant", "hard", "--stages", "tables"]) == 0
+    assert main(["--variant", "hard", "--disturb", "--stages", "tables"]) == 0
+    assert "| ImplicitRDP (Ours) | 7/20 | — | — |" in (tmp_path / "results/hard/disturb/tables.md").read_text()
+    assert "| ImplicitRDP (Ours) | 15/20 | — | — |" in (tmp_path / "results/hard/tables.md").read_text()
