@@ -19,6 +19,7 @@ from irdp_data.ft_calibration import FtCalibration, mount_from_offset
 __all__ = [
     "IngestConfig",
     "DATA_FIELDS",
+    "DEFAULT_RATE_HZ",
     "matching_flags",
     "parse_image_size",
     "stored_scaled_decode",
@@ -30,7 +31,7 @@ __all__ = [
 class IngestConfig:
     """Everything `irdp-data ingest` can be told; defaults suit the simulator's recordings."""
 
-    rate_hz: float = 10.0  # grid rate of the stored dataset
+    rate_hz: float | None = None  # grid rate of the stored dataset [Hz]; None: the dataset's, else 10
     camera_topic: str | None = None  # None: the only image topic of the recording
     wrench_topic: str | None = None  # None: the only WrenchStamped topic
     pose_topic: str | None = (
@@ -38,7 +39,7 @@ class IngestConfig:
     )
     pose_child_frame: str | None = None  # with a tf2_msgs/TFMessage pose topic: the TCP's child_frame_id
     pose_parent_frame: str | None = None  # with /tf: the world/base frame; None: the root of the TF tree
-    no_camera: bool = False  # force-only recordings: no camera0_rgb array
+    no_camera: bool | None = None  # force-only recordings, no camera0_rgb array; None: the dataset's, else False
     camera_offset_s: float = 0.0  # added to camera header stamps (e.g. -0.03 for frames stamped 30 ms late)
     wrench_offset_s: float = 0.0  # added to wrench header stamps
     pose_offset_s: float = 0.0  # added to pose header stamps
@@ -86,7 +87,7 @@ class IngestConfig:
     )
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.rate_hz <= 1000.0:
+        if self.rate_hz is not None and not 0.0 < self.rate_hz <= 1000.0:
             raise ConfigError(f"rate_hz: expected 0 < rate <= 1000, got {self.rate_hz}")
         if self.image_size is not None and (
             len(self.image_size) != 2 or not 0 < min(self.image_size) <= max(self.image_size) <= 4096
@@ -94,7 +95,8 @@ class IngestConfig:
             raise ConfigError(f"image_size: expected (width, height) of 1..4096 pixels each, got {self.image_size}")
         if self.wrench_sign not in (1, -1):
             raise ConfigError(f"wrench_sign: expected 1 or -1, got {self.wrench_sign}")
-        if self.wrench_mean_s < 0 or self.wrench_mean_s >= 1.0 / self.rate_hz:
+        period_s = 1.0 / self.rate_hz if self.rate_hz is not None else float("inf")  # None: checked with the rate taken
+        if self.wrench_mean_s < 0 or self.wrench_mean_s >= period_s:
             raise ConfigError(f"wrench_mean_s: expected 0 <= window < one grid period, got {self.wrench_mean_s}")
         if self.max_gap_s <= 0:
             raise ConfigError(f"max_gap_s: expected > 0, got {self.max_gap_s}")
@@ -118,6 +120,8 @@ class IngestConfig:
             raise ConfigError(f"no_camera: expected no camera_topic with no_camera, got {self.camera_topic!r}")
 
 
+DEFAULT_RATE_HZ = 10.0  # a new dataset's grid rate
+
 # Keys that change what is stored: every episode of a dataset must agree on them.
 DATA_FIELDS = ("rate_hz", "no_camera", "image_size", "stiffness", "jpeg_scaled_decode")
 
@@ -130,11 +134,16 @@ def stored_scaled_decode(stored: Mapping[str, Any] | None) -> bool:
 
 def with_dataset_settings(cfg: IngestConfig, stored: Mapping[str, Any] | None) -> IngestConfig:
     """`cfg` with what the user left unset (None) taken from the dataset (`stored`: its ingest
-    configuration, None for a new dataset): the JPEG decoding (`stored_scaled_decode`), the
-    stored image size, the stiffness parameters (a new dataset's: the paper's defaults)."""
+    configuration, None for a new dataset): the grid rate, whether there is a camera (a camera
+    topic given says there is), the JPEG decoding (`stored_scaled_decode`), the stored image
+    size, the stiffness parameters (a new dataset's: the paper's defaults)."""
     from irdp_data.config import load_config
 
     changes: dict[str, Any] = {}
+    if cfg.rate_hz is None:
+        changes["rate_hz"] = float((stored or {}).get("rate_hz", DEFAULT_RATE_HZ))
+    if cfg.no_camera is None:
+        changes["no_camera"] = cfg.camera_topic is None and bool((stored or {}).get("no_camera", False))
     if cfg.jpeg_scaled_decode is None:
         changes["jpeg_scaled_decode"] = stored_scaled_decode(stored)
     if cfg.image_size is None and stored is not None and stored.get("image_size"):

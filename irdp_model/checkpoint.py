@@ -32,7 +32,7 @@ from safetensors.torch import load_file, save_file
 
 from irdp_data.config import load_config
 from irdp_data.errors import CheckpointError, ConfigError, IrdpError
-from irdp_model.config import VARIANTS, RunConfig
+from irdp_model.config import RunConfig
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -99,7 +99,6 @@ def read_policy_config(path: Path) -> tuple[RunConfig, int]:
     checks = [  # (field, value, within bounds, what is expected)
         ("window.image_hw", list(w.image_hw), max(w.image_hw) <= _MAX_IMAGE_SIDE, f"sides <= {_MAX_IMAGE_SIDE} px"),
         ("diffusion.train_steps", steps, steps <= _MAX_DIFFUSION_STEPS, f"<= {_MAX_DIFFUSION_STEPS}"),
-        ("variant", cfg.variant, cfg.variant in VARIANTS, f"one of {sorted(VARIANTS)}"),
     ]
     for name, value, ok, expected in checks:
         if not ok:

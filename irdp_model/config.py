@@ -32,9 +32,13 @@ class RunConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    variant: str = "implicitrdp"  # free-form label used in logs and result tables
+    variant: str = "implicitrdp"  # a name of VARIANTS: the label of logs, checkpoints and result tables
     architecture: Literal["implicitrdp", "rdp"] = "implicitrdp"  # rdp: tokenizer + latent diffusion (irdp_model/rdp.py)
     rdp: RDPConfig = field(default_factory=RDPConfig)  # the RDP tokenizer (used when architecture == "rdp")
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:  # a checkpoint of another label could not be loaded
+            raise ConfigError(f"variant: expected one of {', '.join(VARIANTS)}, got {self.variant!r}")
 
 
 # Variants of the paper's tables, as overrides on top of a preset (`--variant NAME`).
@@ -74,7 +78,7 @@ def resolve_config(
     data = read_preset(preset)
     if variant is not None:
         if variant not in VARIANTS:
-            raise ConfigError(f"--variant: expected one of {sorted(VARIANTS)}, got {variant!r}")
+            raise ConfigError(f"--variant: expected one of {', '.join(VARIANTS)}, got {variant!r}")
         data = deep_merge(data, {**VARIANTS[variant], "variant": variant})
     if path is not None:
         data = deep_merge(data, read_config_file(path))

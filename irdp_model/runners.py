@@ -194,6 +194,12 @@ class Runner:
         self._cache: _ChunkState | None = None
         self.reset()
 
+    @property
+    def incremental(self) -> bool:
+        """Whether the fast steps run the cached incremental path (`_ChunkState`) rather than the
+        full prefix: asked for, a causal transformer denoiser, and no attention being recorded."""
+        return self._incremental
+
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode (clears the history; reseeds the noise with `seed` or the config's)."""
         self.generator = torch.Generator().manual_seed(self.cfg.seed if seed is None else int(seed))

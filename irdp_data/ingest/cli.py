@@ -69,9 +69,16 @@ def _add_streams_and_sync(p: argparse.ArgumentParser) -> None:
     g.add_argument("--pose-topic", help="PoseStamped / TransformStamped / /tf topic when there are several")
     g.add_argument("--pose-child-frame", help="with a /tf pose topic: the TCP's child_frame_id")
     g.add_argument("--pose-parent-frame", help="with /tf: the world/base frame (default: the root of the TF tree)")
-    g.add_argument("--no-camera", action="store_true", default=None, help="force-only recording: store no images")
+    g.add_argument(
+        "--no-camera",
+        action="store_true",
+        default=None,
+        help="force-only recording: store no images (default: as the dataset; images for a new one)",
+    )
     g = p.add_argument_group("synchronization")
-    g.add_argument("--rate", dest="rate_hz", type=float, help="grid rate in Hz (default 10)")
+    g.add_argument(
+        "--rate", dest="rate_hz", type=float, help="grid rate in Hz (default: the dataset's; 10 for a new one)"
+    )
     g.add_argument(
         "--camera-offset", dest="camera_offset_s", type=float, metavar="S", help="seconds added to camera stamps"
     )

@@ -270,7 +270,7 @@ def test_config_file_plus_overrides_are_stored_and_applied(tmp_path):
     assert snapshot(out) == before
     with pytest.raises(DatasetError, match="rate_hz=5.0, got rate_hz=10.0"):
         with DatasetWriter(out) as w:
-            ingest_file(other, w, IngestConfig(no_camera=True), progress=False)
+            ingest_file(other, w, IngestConfig(rate_hz=10.0, no_camera=True), progress=False)
     assert cli("ingest", other, "--out", tmp_path / "toml.zarr", "--config", toml) == 0
     assert open_dataset(tmp_path / "toml.zarr").attrs["ingest_config"]["stiffness"]["f_max_n"] == 4.0
     assert cli("ingest", rec, "--out", tmp_path / "t.zarr", "--config", tmp_path / "bad.yaml") == 2

@@ -1,6 +1,6 @@
 """Appending to a dataset: a setting the user does not give comes from the dataset (its
-stiffness parameters, also after `recompute`; its image size); one given that conflicts with it
-is refused in one line naming the flag that would match."""
+stiffness parameters, also after `recompute`; its image size, grid rate and camera); one given
+that conflicts with it is refused in one line naming the flag that would match."""
 
 from __future__ import annotations
 
@@ -67,3 +67,38 @@ def test_an_append_without_image_size_takes_the_datasets(recordings, tmp_path, c
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "--image-size 16x12 would match" in err, err
     assert open_dataset(ds).n_episodes == 2
+
+
+def test_an_append_without_rate_or_no_camera_takes_the_datasets(recordings, tmp_path, capsys) -> None:
+    ds, alone = tmp_path / "ds.zarr", tmp_path / "alone.zarr"
+    assert _ingest(recordings[0], ds, "--no-camera", "--rate", "5") == 0
+    assert _ingest(recordings[1], ds) == 0  # no flags: the dataset's 5 Hz, no camera
+    assert _ingest(recordings[1], alone, "--no-camera", "--rate", "5") == 0
+    back, ref = open_dataset(ds), open_dataset(alone)
+    assert back.n_episodes == 2 and "camera0_rgb" not in back.keys
+    assert back.episode_info(1)["ingest_config"]["rate_hz"] == 5.0
+    second, want = back.episode(1), ref.episode(0)
+    assert second.keys() == want.keys()
+    for key in want:
+        np.testing.assert_array_equal(second[key], want[key], err_msg=key)
+    np.testing.assert_allclose(np.diff(second["timestamp"]), 0.2, atol=1e-6)
+
+
+def test_a_conflicting_rate_or_camera_names_the_flags_that_match(recordings, tmp_path, capsys) -> None:
+    force_only, with_camera = tmp_path / "f.zarr", tmp_path / "c.zarr"
+    assert _ingest(recordings[0], force_only, "--no-camera", "--rate", "5") == 0
+    assert _ingest(recordings[0], with_camera) == 0
+    capsys.readouterr()
+    refused = [
+        (force_only, ("--rate", "10"), "--rate 5 would match"),
+        (force_only, ("--camera-topic", "/camera/image/compressed"), "--no-camera would match"),
+        (with_camera, ("--no-camera",), "no --no-camera would match"),
+        (with_camera, ("--rate", "20"), "--rate 10 would match"),
+    ]
+    for ds, flags, match in refused:
+        assert _ingest(recordings[1], ds, *flags) == 2, flags
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and match in err, err
+    assert open_dataset(force_only).n_episodes == open_dataset(with_camera).n_episodes == 1
+    assert _ingest(recordings[1], with_camera) == 0  # no flags: the dataset's camera and 10 Hz
+    assert open_dataset(with_camera).n_episodes == 2

@@ -91,7 +91,8 @@ def test_eval_loop_runs_a_checkpoint_and_writes_its_results(tmp_path: Path, tiny
     # plots change no scored trial: those run on the incremental runner either way; the attention
     # figure's data comes from a second runner, recording, on the first seed
     runner, facts = policy_facts(tiny_checkpoint, cfg, None, "cpu")
-    assert runner._incremental and not runner.cfg.record_attention and facts["attention_runner"].cfg.record_attention
+    assert runner.incremental and not facts["attention_runner"].incremental
+    assert facts["attention_runner"].cfg.record_attention
     assert len(res["attention_first_trial"]["force"]) == 8 and again["attention_first_trial"]["force"] == []
 
 

@@ -108,7 +108,7 @@ def _edit_meta(folder: Path, edit) -> None:
         (lambda m: m["config"]["window"].update(image_hw=[1e6, 1e6]), "config: WindowConfig.image_hw: expected int"),
         (lambda m: m["config"]["window"].update(image_hw=[10**6, 10**6]), "config.window.image_hw: expected sides"),
         (lambda m: m["config"]["diffusion"].update(train_steps=10**9), "config.diffusion.train_steps: expected <="),
-        (lambda m: m["config"].update(variant="bogus"), "config.variant: expected one of"),
+        (lambda m: m["config"].update(variant="bogus"), "config: variant: expected one of"),
         (lambda m: m["config"].update(architecture="bogus"), "config: RunConfig.architecture: expected one of"),
     ],
 )

@@ -86,6 +86,21 @@ def test_cli_errors_are_one_line(tiny_dataset, tiny_overrides, tmp_path, capsys)
     assert "--resume" in capsys.readouterr().out
 
 
+def test_an_unknown_variant_is_refused_before_the_data_is_read(tmp_path, capsys) -> None:
+    missing, out = tmp_path / "missing.zarr", tmp_path / "run"  # read first, it would be the error
+    for given in (["--set", "variant=anything"], ["--variant", "dp", "--set", "variant=anything"]):
+        assert main(["--data", str(missing), "--out", str(out), *given]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and "variant: expected one of" in err and "'anything'" in err, err
+        assert all(name in err for name in VARIANTS), err
+    assert main(["--print-config", "--set", "variant=anything"]) == 2
+    assert "variant: expected one of" in capsys.readouterr().err
+    (tmp_path / "run.yaml").write_text("variant: dp_typo\n")
+    with pytest.raises(ConfigError, match="variant: expected one of .*got 'dp_typo'"):
+        resolve_config("default", tmp_path / "run.yaml")
+    assert not out.exists()
+
+
 def test_presets_variants_and_print_config(tmp_path, capsys) -> None:
     paper = resolve_config("paper")
     assert (paper.model.n_layers, paper.model.n_heads, paper.model.d_model) == (7, 4, 768)
