@@ -6,6 +6,7 @@ fields without loading torch; the whole run's configuration is irdp_model/config
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 from irdp_data.errors import ConfigError
@@ -31,7 +32,7 @@ class TrainConfig:
     log_every: int = 10  # steps between JSONL metric rows
     workers: int = 2  # data-loader worker processes (0: load in the main process)
     seed: int = 0  # seeds the split, data order, augmentation, noise and init
-    device: str = "auto"  # "auto" (cuda if available), "cpu", "cuda", "cuda:1", ...
+    device: str = "auto"  # "auto" (cuda if available), "cpu", "cuda" or "cuda:N"
     threads: int = 0  # torch intra-op threads on CPU; 0 leaves torch's default
     # Which episodes train (irdp_data/selection.py): all None/False = every episode of one task.
     episodes: str | None = field(default=None, metadata={"metavar": "LIST"})  # only these episodes, e.g. 0-9,12
@@ -45,3 +46,5 @@ class TrainConfig:
                 raise ConfigError(f"train.{name}: expected >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"train.ema_decay: expected 0 <= x < 1, got {self.ema_decay}")
+        if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device):  # torch names more, which training cannot use
+            raise ConfigError(f"train.device: expected auto, cpu, cuda or cuda:N, got {self.device!r}")

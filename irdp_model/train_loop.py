@@ -86,10 +86,7 @@ def setup_distributed(device_name: str) -> tuple[int, int, Any]:
     rank = int(os.environ.get("RANK", "0"))
     if device_name == "auto":
         device_name = "cuda" if torch.cuda.is_available() else "cpu"
-    try:
-        device = torch.device(device_name)
-    except RuntimeError:
-        raise ConfigError(f"train.device: expected auto, cpu, cuda or cuda:N, got {device_name!r}") from None
+    device = torch.device(device_name)  # a name TrainConfig accepted
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"train.device: {device_name!r} asked for, but torch sees no CUDA device")
     if world > 1:

@@ -101,6 +101,17 @@ def test_an_unknown_variant_is_refused_before_the_data_is_read(tmp_path, capsys)
     assert not out.exists()
 
 
+def test_a_device_torch_cannot_train_on_is_refused_before_the_data_is_read(tmp_path, capsys) -> None:
+    missing, out = tmp_path / "missing.zarr", tmp_path / "run"
+    for device in ("mps", "meta", "gpu", "cuda:x"):
+        assert main(["--data", str(missing), "--out", str(out), "--set", f"train.device={device}"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and "train.device: expected auto, cpu, cuda or cuda:N" in err and device in err, err
+    for device in ("auto", "cpu", "cuda", "cuda:1"):
+        assert resolve_config("default", None, {"train": {"device": device}}).train.device == device
+    assert not out.exists()
+
+
 def test_presets_variants_and_print_config(tmp_path, capsys) -> None:
     paper = resolve_config("paper")
     assert (paper.model.n_layers, paper.model.n_heads, paper.model.d_model) == (7, 4, 768)
