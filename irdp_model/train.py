@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="irdp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     from irdp_data.config import add_config_flags, add_config_options
+    from irdp_model.config import VARIANTS
     from irdp_model.presets import preset_names
     from irdp_model.train_config import TrainConfig
 
@@ -55,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--variant",
         default=None,
-        help="ablation / baseline: implicitrdp, no_ssl, no_ssl_no_vrr, aux_none, aux_force, eps, sample, rot6d, absolute, dp, "
-        "rdp (RDP: tokenizer then latent diffusion, in one run; see irdp_model/rdp_train.py)",
+        choices=list(VARIANTS),
+        help="ablation / baseline (irdp_model/config.py VARIANTS; docs/training.md): dp is the CNN U-Net baseline, "
+        "rdp RDP (tokenizer then latent diffusion, in one run)",
     )
     add_config_options(p, "sections window, model, diffusion, train, rdp over the preset; e.g. --set model.d_model=128")
     add_config_flags(p, TrainConfig, TRAIN_FLAGS, section="train", default_note="the preset's")
