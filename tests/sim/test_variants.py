@@ -7,17 +7,22 @@ import numpy as np
 import pytest
 
 from pipelines.sim.blind import BlindTeacher, plan_commands
-from pipelines.sim.check import check_variant
+from pipelines.sim.check import check_variant, run_teacher
 from pipelines.sim.cli import main
 from pipelines.sim.disturb import DisturbanceConfig
 from pipelines.sim.env import SimEnv, make_env
 from pipelines.sim.tasks import TASK_NAMES, get_task
+from pipelines.sim.tasks.perturb import PerturbConfig
 from pipelines.sim.types import Observation
 
 
-def nominal_digest(task: str, seed: int, steps: int = 40) -> str:
-    """sha256 of a nominal teacher run: parameters, commands, TCP pose and wrench (rounded to 1e-6)."""
-    env = make_env(task, seed=seed, image_size=(32, 32))
+def nominal_digest(task: str, seed: int, steps: int = 40, variant: str = "nominal", kinds: str = "") -> str:
+    """sha256 of a teacher run: parameters, commands, TCP pose and wrench (rounded to 1e-6).
+
+    `kinds`: injected teacher errors, each in the episode (the reproduction's recordings inject some)."""
+    env = make_env(task, seed=seed, image_size=(32, 32), variant=variant)
+    if kinds:
+        env.teacher_perturb = PerturbConfig(1.0, kinds=tuple(kinds.split(",")))
     obs = env.reset(seed)
     teacher = env.task.make_teacher(env)
     h = hashlib.sha256(repr(sorted(env.params.items())).encode())
@@ -46,6 +51,22 @@ NOMINAL_DIGESTS = {
 @pytest.mark.parametrize(("task", "seed"), sorted(NOMINAL_DIGESTS))
 def test_nominal_variant_is_unchanged(task, seed):
     assert nominal_digest(task, seed) == NOMINAL_DIGESTS[(task, seed)]
+
+
+# Runs a trained policy's recordings or evaluations already depend on (computed before the switch's
+# hard variant changed): the nominal switch with its injected over-press, and the hard hole_insert.
+FROZEN_DIGESTS = {
+    ("switch_toggle", "nominal", "overpress", 3): "5e4b3982749fbdaa",
+    ("switch_toggle", "nominal", "overpress", 900001): "4285d74cd19b8cea",
+    ("hole_insert", "hard", "", 900001): "4292f63fb1ebd9c0",
+    ("hole_insert", "hard", "touch_off", 900002): "46ca9fae22bc9602",
+}
+
+
+@pytest.mark.parametrize(("task", "variant", "kinds", "seed"), sorted(FROZEN_DIGESTS))
+def test_frozen_runs_are_unchanged(task, variant, kinds, seed):
+    digest = nominal_digest(task, seed, steps=150, variant=variant, kinds=kinds)
+    assert digest == FROZEN_DIGESTS[(task, variant, kinds, seed)]
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -103,6 +124,36 @@ def test_planning_world_holds_the_plan_values(plan_with):
         get_task("switch_toggle", "hard", planning=True, plan_with="mean")
 
 
+def test_hard_switch_breaks_when_pressed_past_its_snap():
+    """A weak hard switch (4.6 N): the feedback teacher stops at the snap; a press planned for the hard
+    variant's middle detent drives on into the latched rocker and breaks it; the nominal plan fits it."""
+    seed = 900096
+    real = SimEnv(get_task("switch_toggle", "hard"), render=False)
+    feedback = run_teacher(real, seed)
+    assert feedback.success and feedback.params["threshold_n"] < 5.0
+    for plan_with, breaks in (("middle", True), ("nominal", False)):
+        plan = plan_commands(SimEnv(get_task("switch_toggle", "hard", True, plan_with), render=False), seed)
+        blind = run_teacher(real, seed, BlindTeacher(plan))
+        assert blind.success is not breaks, (plan_with, blind.reason)
+        if breaks:
+            assert blind.reason.startswith("switch over-pressed: ")
+            force, snap = (float(blind.reason.split()[i]) for i in (2, 6))
+            assert force > snap + 2.0 - 0.1 and snap == pytest.approx(
+                real.task.snap_force_n, abs=0.05
+            )  # 0.1 N: rounding
+
+
+def test_hard_switch_over_press_error_is_recovered():
+    """The injected over-press in a hard demonstration lets off near the felt snap, under its allowance."""
+    env = make_env("switch_toggle", variant="hard", render=False)
+    env.teacher_perturb = PerturbConfig(1.0, kinds=("overpress",))
+    result = run_teacher(env, 900096)
+    (over,) = env.injected
+    assert result.success, result.reason
+    assert over["noticed"] == "felt" and over["reached_mm"] > 1.0
+    assert over["feel_n"] < env.task.snap_force_n < 9.0  # the nominal 9-12 N let-off would have broken it
+
+
 def test_hole_bore_is_hidden_but_collides():
     """hole_insert hard: the rendered plate is where the teacher's estimate is; the colliding bore is off."""
     env = make_env("hole_insert", variant="hard", render=False)
@@ -125,7 +176,7 @@ def _blank(obs: Observation) -> Observation:
 
 def test_blind_teacher_reads_no_force():
     """Its commands are the plan whatever it is given; the feedback teacher given no force behaves otherwise."""
-    seed = 900005
+    seed = 900001  # a stiff detent (13.9 N): the feedback teacher presses on past the plan
     plan = plan_commands(SimEnv(get_task("switch_toggle", "hard", planning=True), render=False), seed)
     env = make_env("switch_toggle", variant="hard", render=False)
     obs = env.reset(seed)
@@ -212,9 +263,12 @@ def test_tasks_do_not_import_the_environment():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("plan_with", ["nominal", "middle"])
 @pytest.mark.parametrize("task", TASK_NAMES)
-def test_hard_variant_needs_force(task):
-    """Validation seeds: the feedback teacher >= 95 %, the same teacher blind <= 50 %."""
-    result = check_variant(task, "hard", list(range(900000, 900020)), jobs=2, progress=False)
+def test_hard_variant_needs_force(task, plan_with):
+    """Validation seeds: the feedback teacher >= 95 %, the same teacher blind <= 50 %, planned with the
+    nominal task's hidden values or with the hard variant's expected ones."""
+    seeds = list(range(900000, 900020))
+    result = check_variant(task, "hard", seeds, jobs=2, progress=False, plan_with=plan_with)
     assert result["feedback_success_rate"] >= 0.95, result["feedback_success_rate"]
     assert result["blind_success_rate"] <= 0.5, result["blind_success_rate"]

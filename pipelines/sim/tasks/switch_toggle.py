@@ -4,6 +4,12 @@ The rocker sits on a housing; its -x end is raised (OFF). A detent holds it with
 until the press torque passes a per-episode threshold (4.5-9 N at the press point); then it
 releases and snaps to ON (+x end raised, the red marker end goes down). Before the snap the
 rocker moves by ~1 deg: triggered and untriggered switches look almost the same.
+
+The hard variant's switch is also fragile: a rated actuation force with a small over-travel
+allowance. Once the detent has given, pressing the latched rocker harder than the force that
+snapped it plus `OVERPRESS_MARGIN_N` damages it (a failure). With the detent drawn from a wide
+range, a press planned for one switch either stops short of a stiffer detent or, after a weaker
+one snaps, drives on into the end stop past its allowance: the window is on both sides.
 """
 
 from __future__ import annotations
@@ -26,11 +32,16 @@ HOUSING_TOP_M = 0.03
 HINGE_Z_M = HOUSING_TOP_M + 0.002
 # The hard variant's hidden parameters (uniform per seed), and the nominal values a blind teacher plans with.
 HARD_RANGES = {
-    "threshold_n": (5.0, 14.0),
+    "threshold_n": (2.0, 14.0),
     "detent_stiffness_nm_per_rad": (2.5, 8.0),
 }
 NOMINAL_HIDDEN = {"threshold_n": 6.75, "detent_stiffness_nm_per_rad": DETENT_STIFFNESS_NM_PER_RAD}
 MIDDLE_HIDDEN = {k: (lo + hi) / 2 for k, (lo, hi) in HARD_RANGES.items()}
+OVERPRESS_MARGIN_N = 2.0  # hard variant: how far past its snap force the latched switch may be pressed
+OVERPRESS_FEEL_N = (9.0, 12.0)  # an over-pressing teacher lets off once it feels this much (nominal task)
+# hard variant: it lets off once the force comes back to the snap it felt (0.3-0.8 N under it): the absolute
+# 9-12 N would break a weak switch. The same draw is mapped onto this range, so the random streams stay.
+OVERPRESS_FEEL_FROM_SNAP_N = (-0.8, -0.3)
 
 
 class SwitchToggle(Task):
@@ -42,8 +53,9 @@ class SwitchToggle(Task):
     max_duration_s = 10.0
     disturb_body = "rocker"
     hard_summary = (
-        "detent threshold 5-14 N and detent stiffness (the travel before it gives) drawn per seed: "
-        "a press planned for the nominal switch stops short of a stiffer detent"
+        "detent threshold 2-14 N and detent stiffness (the travel before it gives) drawn per seed, and the "
+        f"switch breaks when pressed more than {OVERPRESS_MARGIN_N:g} N past the force that snapped it: "
+        "a press planned for one switch stops short of a stiffer detent or over-presses a weaker one"
     )
     hard_ranges = HARD_RANGES
     nominal_hidden = NOMINAL_HIDDEN
@@ -90,6 +102,7 @@ class SwitchToggle(Task):
         self._dof = env.model.jnt_dofadr[env.model.joint("rocker").id]
         self._hold_nm = env.params["threshold_n"] * PRESS_ARM_M
         self._detent_k = env.params.get("detent_stiffness_nm_per_rad", DETENT_STIFFNESS_NM_PER_RAD)
+        self.snap_force_n = 0.0  # the largest contact force before the detent gave (what it took to snap it)
 
     def angle_rad(self, env: EnvState) -> float:
         return float(env.data.qpos[self._qadr])
@@ -103,6 +116,20 @@ class SwitchToggle(Task):
         if self.triggered:
             torque = -SNAP_TORQUE_NM
         env.data.qfrc_applied[self._dof] = torque
+
+    def physics_failure(self, env: EnvState, force_n: float) -> str:
+        """The force limit; in the hard variant also pressing the latched switch past its allowance."""
+        reason = super().physics_failure(env, force_n)
+        if reason or self.variant != "hard":
+            return reason
+        if not self.triggered:
+            self.snap_force_n = max(self.snap_force_n, force_n)
+        elif force_n > self.snap_force_n + OVERPRESS_MARGIN_N:
+            return (
+                f"switch over-pressed: {force_n:.1f} N > snap {self.snap_force_n:.1f} N + {OVERPRESS_MARGIN_N:g} N"
+                f" at t={env.t_ns / 1e9:.3f}s"
+            )
+        return ""
 
     def press_point(self, env: EnvState) -> np.ndarray:
         """World position on the rocker's raised (OFF) end where a finger presses."""
@@ -152,7 +179,8 @@ class SwitchTeacher:
           the switch giving, or sees it 0.4-0.8 s into the press, lifts 8 mm while moving back
           over the press point (0.5 s), and comes down again.
         - overpress: after the snap the teacher keeps pressing down at its press rate, feels the
-          force pass 9-12 N (or sees it after 1 s) and lets off as it lifts.
+          force pass 9-12 N (hard variant: come back to 0.3-0.8 N under the snap it felt; or sees
+          it after 1 s) and lets off as it lifts.
         """
         cfg, rng = env.teacher_perturb, env.perturb_rng
         on = rng.random(2) < cfg.prob
@@ -173,12 +201,17 @@ class SwitchTeacher:
             grow_s=over_s,
             see_s=0.0,
             back_s=0.4,
-            feel_n=rng.uniform(9.0, 12.0),
+            feel_n=rng.uniform(*OVERPRESS_FEEL_N),
         )
         self.drifts = {d.kind: d for d, flag in zip((off, over), on, strict=True) if flag and cfg.wants(d.kind)}
         self._drift_logs = env.injected
         self._drift_logs += [d.log() for d in self.drifts.values()]
         self._misplaced_pressing = False
+
+    def _feel_from_snap(self, feel_n: float) -> float:
+        """The hard variant's let-off force: the nominal draw mapped onto the felt snap's neighbourhood."""
+        (a, b), (lo, hi) = OVERPRESS_FEEL_N, OVERPRESS_FEEL_FROM_SNAP_N
+        return self.peak_n + lo + (feel_n - a) / (b - a) * (hi - lo)
 
     def _offset(self, obs: Observation, f_up: float) -> np.ndarray:
         """The sum of the injected offsets for this period (zero without drifts)."""
@@ -193,6 +226,8 @@ class SwitchTeacher:
                 if self.phase in ("approach", "descend"):
                     d.t_s = min(d.t_s, d.grow_s - 0.1)  # grows over the approach; seen only once pressing
             elif self.phase == "hold":
+                if d.state == "armed" and self.task.variant == "hard":
+                    d.feel_n = self._feel_from_snap(d.feel_n)
                 d.trigger(t_s)
             out += d.update(t_s, 0.1, f_up if self.phase != "approach" else 0.0)
             self._drift_logs[i] = d.log()
