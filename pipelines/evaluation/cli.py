@@ -29,6 +29,12 @@ EVAL_FLAGS = (
     "plots",
     "rerun",
     "server_timeout_s",
+    "sensor_bias",
+    "tool_mass",
+    "sensor_com",
+    "sensor_offset",
+    "ft_calibration",
+    "tcp_frame",
 )
 INFERENCE_FLAGS = ("mode", "exec_horizon", "latency_steps", "fast_path")  # the InferenceConfig fields given as flags
 

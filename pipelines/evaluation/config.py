@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
 from irdp_data.errors import ConfigError
 from irdp_model.inference_config import InferenceConfig
 from pipelines.evaluation.latency import parse_latency
@@ -58,6 +60,20 @@ class EvalConfig:
     rerun: bool = False  # also write rollout.rrd of the first trial
     max_seconds: float | None = None  # trial time limit in s if shorter than the task's (smoke runs; none: the task's)
     server_timeout_s: float = DEFAULT_SERVER_TIMEOUT_S  # with --server: seconds without a reply before the run stops
+    # Deployed through an uncompensated wrist sensor (irdp-sim record's flags; docs/evaluation.md); none
+    # given: the policy sees the sim's clean TCP wrench.
+    sensor_bias: str = field(default="", metadata={"metavar": "FX,..,TZ"})  # offsets [N, N m], sensor frame
+    tool_mass: float = field(default=0.0, metadata={"metavar": "KG"})  # tool weight the sensor reads
+    sensor_com: str = field(default="", metadata={"metavar": "X,Y,Z"})  # the tool's centre of mass, sensor frame [m]
+    sensor_offset: str = field(
+        default="", metadata={"metavar": "X,Y,Z[,QX,QY,QZ,QW]"}
+    )  # the TCP in the sensor frame [m] ('': where the model's sensor is)
+    ft_calibration: str = field(
+        default="", metadata={"metavar": "FILE"}
+    )  # irdp-data calibrate-ft's file, subtracted as irdp-data ingest does ('': nothing subtracted)
+    tcp_frame: str = field(
+        default="", metadata={"metavar": "FRAME"}
+    )  # tcp: the torque moved to the TCP by the sensor's TF transform, as ingest --tcp-frame (unless FILE has one)
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -73,6 +89,9 @@ class EvalConfig:
         if not self.server_timeout_s > 0:
             raise ConfigError(f"--server-timeout-s: expected > 0, got {self.server_timeout_s}")
         parse_latency(str(self.latency_ms))
+        from pipelines.sim.sensor import parse_sensor
+
+        parse_sensor(self.sensor_bias, self.tool_mass, self.sensor_com, self.sensor_offset, np.zeros(3))  # malformed
 
     @property
     def seeds(self) -> list[int]:

@@ -3,7 +3,9 @@
 The frame rendered at the recording's camera size, JPEG-compressed as the recorder does, decoded
 and resized to the dataset's image size as the ingest does (`irdp_data.images.decode_compressed`,
 scaled or not as the dataset's `jpeg_scaled_decode` says); the wrench at the 10 Hz instants as the
-ingest samples it (optionally its causal mean).
+ingest samples it (optionally its causal mean), then, for a simulated wrist sensor's reading
+(pipelines/evaluation/sensor.py), corrected to the TCP by the ingest's `Correction` at the
+observation's orientation, in the ingest's order (sample, correct, rotate into the world).
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from irdp_data.ft_calibration import Correction
 
 __all__ = ["ObservationAdapter"]
 
@@ -25,12 +29,14 @@ class ObservationAdapter:
         jpeg_quality: int,
         wrench_mean_s: float,
         scaled_decode: bool = True,
+        correction: Correction | None = None,
     ) -> None:
         """`scaled_decode`: the JPEG decoded as the training dataset's ingest decoded it (its
-        `jpeg_scaled_decode`; a new dataset's default: scaled)."""
+        `jpeg_scaled_decode`; a new dataset's default: scaled); `correction`: the wrist sensor's,
+        for wrench samples that are a sensor's reading (None: they are the TCP wrench)."""
         self.wrench_key, self.image_size = wrench_key, image_size
         self.jpeg_quality, self.window_ns = jpeg_quality, int(round(wrench_mean_s * 1e9))
-        self.scaled_decode = scaled_decode
+        self.scaled_decode, self.correction = scaled_decode, correction
         self._t = np.zeros(0, np.int64)
         self._w = np.zeros((0, 6))
         self.last_wrench_tcp = np.zeros(6)  # TCP-frame wrench of the newest row (for plots)
@@ -58,7 +64,10 @@ class ObservationAdapter:
         from irdp_data.frames import wrench_tcp_to_world
         from irdp_model.inference import ObsRow
 
-        wrench = self.last_wrench_tcp = self.wrench_tcp(obs)
+        wrench = self.wrench_tcp(obs)
+        if self.correction is not None:
+            wrench = self.correction.apply(wrench[None], obs.tcp_quat_xyzw[None])[0]
+        self.last_wrench_tcp = wrench
         if self.wrench_key == "wrench_world":
             wrench = wrench_tcp_to_world(wrench[None], obs.tcp_quat_xyzw[None])[0]
         return ObsRow(self.image(obs.rgb) if use_images else None, obs.tcp_pos_m, obs.tcp_quat_xyzw, wrench)

@@ -59,6 +59,7 @@ def summarize(
         "camera_size": list(setup["camera"]),
         "image_size": list(setup["image_size"]) if setup["image_size"] else None,
         "wrench_mean_s": setup["wrench_mean_s"],
+        "sensor": setup.get("deployment"),  # the simulated wrist sensor and its correction (None: the clean wrench)
         "mean_latency_ms": float(lat.mean()),
         "p99_latency_ms": float(np.percentile(lat, 99)),
         "torch_threads": setup["torch_threads"],
@@ -103,6 +104,10 @@ def _conditions(s: dict[str, Any]) -> str:
         parts.append(f"task variant {s['task_variant']}")
     if s["disturb"]:
         parts.append("with disturbances")
+    if s.get("sensor"):
+        dep = s["sensor"]
+        how = f"corrected by {Path(dep['ft_calibration_file']).name}" if dep["ft_calibration_file"] else "uncalibrated"
+        parts.append(f"through a biased wrist sensor ({how})")
     if lat["slow"] or lat["fast"]:
         how = " (measured)" if lat["measured"] else ""
         parts.append(f"compute latency slow {lat['slow']:g} ms, fast {lat['fast']:g} ms{how}")

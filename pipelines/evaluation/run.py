@@ -179,12 +179,17 @@ def evaluate(
     """Run `cfg.trials` trials of the checkpoint (or of the policy a running irdp-serve at `server`
     holds) in `cfg.task`; write OUT's files; return the summary."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    import numpy as np
     import torch
 
     out = Path(out)
+    from pipelines.evaluation.sensor import deploy, deployment
+
+    deployment(cfg, np.zeros(3))  # bad sensor flags or calibration file: refused before anything loads
     runner, facts = policy_facts(checkpoint, cfg, server, device)
     setup = _setup(checkpoint, cfg, data, facts)
-    env = make_task_env(cfg, setup["camera"])
+    env, dep = deploy(make_task_env(cfg, setup["camera"]), cfg, setup["adapter"], setup["wrench_mean_s"])
+    setup["deployment"] = dep.describe() if dep is not None else None
     try:
         latency = parse_latency(str(cfg.latency_ms))
         setup["measured"] = latency is None

@@ -47,6 +47,7 @@ class Trial:
     switches: list[tuple[float, int, int] | None] = field(default_factory=list)
     switch_pos_m: np.ndarray | None = None  # (n, 3) the switched-to positions, NaN where none
     disturbance: dict[str, Any] | None = None  # the push the env applied in this trial, as it logs it
+    sensor: dict[str, Any] | None = None  # through a simulated wrist sensor: the force offset the policy saw
 
     def summary(self) -> dict[str, Any]:
         lat = np.asarray(self.latency_ms) if self.latency_ms else np.zeros(1)
@@ -67,6 +68,8 @@ class Trial:
         }
         if self.disturbance is not None:
             out["disturbance"] = self.disturbance
+        if self.sensor is not None:
+            out["sensor"] = self.sensor
         return out
 
 
@@ -127,6 +130,7 @@ class _Log:
             switches=self.switches,
             switch_pos_m=np.asarray(self.switch_pos),
             disturbance=_disturbance_log(env),
+            sensor=env.offset_log(np.asarray(self.w_tcp)) if hasattr(env, "offset_log") else None,
         )
 
 

@@ -4,12 +4,14 @@
 #
 #   results/sensor/run.sh WORK [STAGES]     (from the repository root; STAGES default "all")
 #
-# Stages (each skipped when its output exists): record calibrate ingest compare check train eval report;
+# Stages (each skipped when its output exists): record calibrate ingest compare check train eval deployed report;
 # "control" (not in "all") ingests the biased demos with the sensor's true parameters instead of the
 # tare's fit (dataset "truthcal"): the clean dataset bit for bit, the sim's own offset cancelling.
 # TRAIN_SETS (default "clean compensated uncompensated") picks the datasets trained and evaluated;
 # MAX_STEPS (default 2000, the reduced schedule's) shortens every training alike; TRAIN_SEED (default 0)
 # is irdp-train's --seed (a seed other than 0 gets its own runs/ and eval/ folders, NAME_sSEED).
+# "deployed" evaluates each policy through the recordings' biased sensor, corrected as its training data
+# were (clean and compensated: ft.yaml; uncompensated: moved to the TCP only) into eval_deployed/.
 set -euo pipefail
 W=${1:?usage: run.sh WORK [STAGES]}
 STAGES=${2:-all}
@@ -79,6 +81,13 @@ for d in $TRAIN_SETS; do
   if want eval && [[ ! -f $W/eval/$r/results.json ]]; then
     run $PY -m pipelines.evaluate --checkpoint "$W/runs/$r/last" --data "$W/data/$d.zarr" --out "$W/eval/$r" \
       "${EVAL[@]}" > "$W/logs/eval_$r.log" 2>&1
+  fi
+  if want deployed && [[ ! -f $W/eval_deployed/$r/results.json ]]; then
+    # the robot's live path corrects the sensor with the lab's calibration; a lab that never calibrated has none
+    cal=(--ft-calibration "$W/ft.yaml")
+    [[ $d == uncompensated ]] && cal=()
+    run $PY -m pipelines.evaluate --checkpoint "$W/runs/$r/last" --data "$W/data/$d.zarr" --out "$W/eval_deployed/$r" \
+      "${EVAL[@]}" "${SENSOR[@]}" "${cal[@]}" --tcp-frame tcp > "$W/logs/eval_deployed_$r.log" 2>&1
   fi
 done
 if want report; then
