@@ -22,10 +22,12 @@ def _eval(path: Path) -> dict[str, Any]:
     return {k: res[k] for k in keys} | {"seeds": f"{res['seeds'][0]}-{res['seeds'][-1]}"}
 
 
-def _evals(work: Path) -> dict[str, dict[str, Any]]:
-    """Every evaluated run, NAME (training seed 0) or NAME_sSEED, with the Fisher p against the
-    clean run of the same training seed."""
-    out = {p.name: _eval(p) for p in sorted((work / "eval").iterdir()) if (p / "results.json").is_file()}
+def _evals(work: Path, folder: str = "eval") -> dict[str, dict[str, Any]]:
+    """Every evaluated run in WORK/folder, NAME (training seed 0) or NAME_sSEED, with the Fisher p
+    against the clean run of the same training seed and folder."""
+    if not (work / folder).is_dir():
+        return {}
+    out = {p.name: _eval(p) for p in sorted((work / folder).iterdir()) if (p / "results.json").is_file()}
     for name, res in out.items():
         seed = name.partition("_s")[2]
         clean = out.get("clean" + (f"_s{seed}" if seed else ""))
@@ -36,15 +38,57 @@ def _evals(work: Path) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _pooled(evals: dict[str, dict[str, Any]], name: str) -> dict[str, Any] | None:
-    """`name` against clean summed over the training seeds both were run with."""
-    pairs = [(r, evals.get("clean" + k[len(name) :])) for k, r in evals.items() if k.split("_s")[0] == name]
+def _pooled(
+    evals: dict[str, dict[str, Any]], name: str, refs: dict[str, dict[str, Any]] | None = None, ref: str = "clean"
+) -> dict[str, Any] | None:
+    """`name` against `ref` (in `refs`, default `evals`) summed over the training seeds both were run with."""
+    refs = evals if refs is None else refs
+    pairs = [(r, refs.get(ref + k[len(name) :])) for k, r in evals.items() if k.split("_s")[0] == name]
     pairs = [(r, c) for r, c in pairs if c is not None]
     if not pairs:
         return None
     s, n = sum(r["n_success"] for r, _ in pairs), sum(r["n_trials"] for r, _ in pairs)
     cs, cn = sum(c["n_success"] for _, c in pairs), sum(c["n_trials"] for _, c in pairs)
-    return {"training_seeds": len(pairs), name: f"{s}/{n}", "clean": f"{cs}/{cn}", "fisher_p": fisher_p(s, n, cs, cn)}
+    return {"training_seeds": len(pairs), name: f"{s}/{n}", ref: f"{cs}/{cn}", "fisher_p": fisher_p(s, n, cs, cn)}
+
+
+def _deployed_vs_clean_sensor(deployed: dict[str, dict[str, Any]], evals: dict[str, dict[str, Any]]) -> dict:
+    """Each run through the biased sensor against the same policy on the sim's clean sensor."""
+    out: dict[str, Any] = {}
+    for name, res in deployed.items():
+        if name in evals:
+            e = evals[name]
+            out[name] = {
+                "deployed": f"{res['n_success']}/{res['n_trials']}",
+                "clean_sensor": f"{e['n_success']}/{e['n_trials']}",
+                "fisher_p": fisher_p(res["n_success"], res["n_trials"], e["n_success"], e["n_trials"]),
+            }
+    return out
+
+
+def _shift(
+    shift: dict[str, dict[str, Any]], deployed: dict[str, dict[str, Any]], evals: dict[str, dict[str, Any]]
+) -> dict:
+    """Each split run (force_sSEED: only the force differs from training; torque: only the torque)
+    against the compensated policy with none of its residual shifted (deployed) and with all of it
+    (the clean sensor), per training seed and pooled."""
+    out: dict[str, Any] = {}
+    for name, res in shift.items():
+        suffix = name[len(name.split("_s")[0]) :]
+        row = dict(res)
+        for label, refs in (("vs_no_shift", deployed), ("vs_full_shift", evals)):
+            ref = refs.get("compensated" + suffix)
+            if ref is not None:
+                row[f"fisher_p_{label}"] = fisher_p(
+                    res["n_success"], res["n_trials"], ref["n_success"], ref["n_trials"]
+                )
+        out[name] = row
+    for part in ("force", "torque"):
+        for label, refs in (("no_shift", deployed), ("full_shift", evals)):
+            pooled = _pooled(shift, part, refs, "compensated")
+            if pooled is not None:
+                out[f"pooled_{part}_vs_{label}"] = pooled
+    return out
 
 
 def _json(path: Path) -> Any:
@@ -67,9 +111,29 @@ def main() -> None:
         "evaluation_validation_seeds": evals,
         "pooled_over_training_seeds": {n: _pooled(evals, n) for n in SETS[1:] if _pooled(evals, n)},
     }
-    text = json.dumps(out, indent=1).replace(str(work.resolve()), "WORK").replace(str(work), "WORK")
-    Path(args.out).write_text(text + "\n")  # the work folder's own path is this machine's, not the result's
-    print(json.dumps({k: out[k] for k in ("evaluation_validation_seeds", "pooled_over_training_seeds")}, indent=1))
+    deployed = _evals(work, "eval_deployed")
+    if deployed:  # run.sh's deployed stage: through the recordings' biased sensor, corrected as trained
+        pooled = {n: _pooled(deployed, n) for n in SETS[1:] if _pooled(deployed, n)}
+        out["evaluation_deployed"] = deployed
+        out["pooled_deployed"] = pooled
+        out["deployed_vs_clean_sensor"] = _deployed_vs_clean_sensor(deployed, evals)
+        out["pooled_deployed_vs_clean_sensor"] = {
+            n: p for n in SETS if (p := _pooled(deployed, n, evals, n)) is not None
+        }
+        out["pooled_deployed_vs_clean_policy_on_clean_sensor"] = {
+            n: p for n in SETS[1:] if (p := _pooled(deployed, n, evals)) is not None
+        }
+    shift = _evals(work, "eval_shift")
+    if shift:  # run.sh's shift stage: the compensated policy shown half of its training residual
+        out["evaluation_shift"] = _shift(shift, deployed, evals)
+    text = json.dumps(out, indent=1)
+    # the work folder's own path is this machine's, not the result's (nor where its links lead)
+    roots = {str(work), str(work.resolve()), *(str(p.resolve().parent) for p in work.iterdir() if p.is_symlink())}
+    for root in sorted(roots, key=len, reverse=True):
+        text = text.replace(root, "WORK")
+    Path(args.out).write_text(text + "\n")
+    shown = ("evaluation_validation_seeds", "pooled_over_training_seeds", "pooled_deployed", "deployed_vs_clean_sensor")
+    print(json.dumps({k: out[k] for k in shown if k in out}, indent=1))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,56 @@
+"""Calibration files that give the deployed compensated policy half of its training residual back.
+
+python results/sensor/shift_files.py WORK      (after run.sh's compare and control stages)
+
+The compensated dataset's wrench_tcp is the clean one plus a constant r = (r_F, r_T) (TCP frame,
+the tare's leftover). Through the biased sensor, a calibration with the sensor's true tool weight
+and mount and the bias b_true - from_tcp(w) shows the policy the clean wrench plus w. This writes
+    WORK/ft_shift_force.yaml   w = (0, r_T): only the force differs from training (by -r_F)
+    WORK/ft_shift_torque.yaml  w = (r_F, 0): only the torque differs from training (by -r_T)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from irdp_data.ft_calibration import from_tcp, mount_from_offset
+from irdp_data.ft_file import read_ft_file
+from irdp_data.store import open_dataset
+
+
+def residual(work: Path) -> np.ndarray:
+    """(6,) the median of compensated - clean wrench_tcp over every row."""
+    clean, comp = (
+        np.asarray(open_dataset(work / "data" / f"{n}.zarr").arrays["wrench_tcp"][:]) for n in ("clean", "compensated")
+    )
+    return np.median(comp.astype(np.float64) - clean, axis=0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("work", type=Path)
+    work = ap.parse_args().work
+    truth = read_ft_file(work / "ft_truth.yaml")
+    mount = mount_from_offset(truth["sensor_offset"])
+    r = residual(work)
+    for name, keep in (("force", slice(3, 6)), ("torque", slice(0, 3))):
+        w = np.zeros(6)
+        w[keep] = r[keep]  # what stays as in training
+        bias = np.asarray(truth["ft_calibration"]["bias"], np.float64) - from_tcp(w[None], mount)[0]
+        cal = {**truth["ft_calibration"], "bias": np.round(bias, 7).tolist()}
+        doc = {
+            "ft_calibration": cal,
+            "sensor_offset": list(truth["sensor_offset"]),
+            "shown_offset": w.round(6).tolist(),
+        }
+        (work / f"ft_shift_{name}.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    print(json.dumps({"residual_compensated_minus_clean": r.round(6).tolist()}))
+
+
+if __name__ == "__main__":
+    main()
