@@ -62,8 +62,10 @@ class EvalConfig:
     server_timeout_s: float = DEFAULT_SERVER_TIMEOUT_S  # with --server: seconds without a reply before the run stops
     # Deployed through an uncompensated wrist sensor (irdp-sim record's flags; docs/evaluation.md); none
     # given: the policy sees the sim's clean TCP wrench.
-    sensor_bias: str = field(default="", metadata={"metavar": "FX,..,TZ"})  # offsets [N, N m], sensor frame
-    tool_mass: float = field(default=0.0, metadata={"metavar": "KG"})  # tool weight the sensor reads
+    sensor_bias: str = field(
+        default="", metadata={"metavar": "FX,..,TZ"}
+    )  # the simulated sensor's offsets [N, N m], sensor frame (none of the four: the clean TCP wrench)
+    tool_mass: float = field(default=0.0, metadata={"metavar": "KG"})  # mass of the tool the sensor carries [kg]
     sensor_com: str = field(default="", metadata={"metavar": "X,Y,Z"})  # the tool's centre of mass, sensor frame [m]
     sensor_offset: str = field(
         default="", metadata={"metavar": "X,Y,Z[,QX,QY,QZ,QW]"}

@@ -39,17 +39,28 @@ def _evals(work: Path, folder: str = "eval") -> dict[str, dict[str, Any]]:
 
 
 def _pooled(
-    evals: dict[str, dict[str, Any]], name: str, refs: dict[str, dict[str, Any]] | None = None, ref: str = "clean"
+    evals: dict[str, dict[str, Any]],
+    name: str,
+    refs: dict[str, dict[str, Any]] | None = None,
+    ref: str = "clean",
+    labels: tuple[str, str] | None = None,
 ) -> dict[str, Any] | None:
-    """`name` against `ref` (in `refs`, default `evals`) summed over the training seeds both were run with."""
+    """`name` against `ref` (in `refs`, default `evals`) summed over the training seeds both were
+    run with; `labels` name the two counts (default: `name`, `ref`)."""
     refs = evals if refs is None else refs
+    label, ref_label = labels or (name, ref)
     pairs = [(r, refs.get(ref + k[len(name) :])) for k, r in evals.items() if k.split("_s")[0] == name]
     pairs = [(r, c) for r, c in pairs if c is not None]
     if not pairs:
         return None
     s, n = sum(r["n_success"] for r, _ in pairs), sum(r["n_trials"] for r, _ in pairs)
     cs, cn = sum(c["n_success"] for _, c in pairs), sum(c["n_trials"] for _, c in pairs)
-    return {"training_seeds": len(pairs), name: f"{s}/{n}", ref: f"{cs}/{cn}", "fisher_p": fisher_p(s, n, cs, cn)}
+    return {
+        "training_seeds": len(pairs),
+        label: f"{s}/{n}",
+        ref_label: f"{cs}/{cn}",
+        "fisher_p": fisher_p(s, n, cs, cn),
+    }
 
 
 def _deployed_vs_clean_sensor(deployed: dict[str, dict[str, Any]], evals: dict[str, dict[str, Any]]) -> dict:
@@ -66,26 +77,36 @@ def _deployed_vs_clean_sensor(deployed: dict[str, dict[str, Any]], evals: dict[s
     return out
 
 
-def _shift(
-    shift: dict[str, dict[str, Any]], deployed: dict[str, dict[str, Any]], evals: dict[str, dict[str, Any]]
-) -> dict:
-    """Each split run (force_sSEED: only the force differs from training; torque: only the torque)
-    against the compensated policy with none of its residual shifted (deployed) and with all of it
-    (the clean sensor), per training seed and pooled."""
+# each split run's references: (label, the folder's runs, the run name) -- the policy with none and with all
+# of the shift, and for the reversed clean policy the compensated policy with the same shift
+_SHIFT_REFS = {
+    "force": (("no_shift", "deployed", "compensated"), ("full_shift", "eval", "compensated")),
+    "torque": (("no_shift", "deployed", "compensated"), ("full_shift", "eval", "compensated")),
+    "reverse": (
+        ("no_shift", "eval", "clean"),
+        ("opposite_shift", "deployed", "clean"),
+        ("compensated_same_shift", "eval", "compensated"),
+    ),
+}
+
+
+def _shift(shift: dict[str, dict[str, Any]], folders: dict[str, dict[str, dict[str, Any]]]) -> dict:
+    """Each shift run (force_sSEED, torque, reverse) against its references (_SHIFT_REFS), per
+    training seed and pooled."""
     out: dict[str, Any] = {}
     for name, res in shift.items():
-        suffix = name[len(name.split("_s")[0]) :]
+        part = name.split("_s")[0]
         row = dict(res)
-        for label, refs in (("vs_no_shift", deployed), ("vs_full_shift", evals)):
-            ref = refs.get("compensated" + suffix)
-            if ref is not None:
-                row[f"fisher_p_{label}"] = fisher_p(
-                    res["n_success"], res["n_trials"], ref["n_success"], ref["n_trials"]
+        for label, folder, ref in _SHIFT_REFS.get(part, ()):
+            other = folders[folder].get(ref + name[len(part) :])
+            if other is not None:
+                row[f"fisher_p_vs_{label}"] = fisher_p(
+                    res["n_success"], res["n_trials"], other["n_success"], other["n_trials"]
                 )
         out[name] = row
-    for part in ("force", "torque"):
-        for label, refs in (("no_shift", deployed), ("full_shift", evals)):
-            pooled = _pooled(shift, part, refs, "compensated")
+    for part, refs in _SHIFT_REFS.items():
+        for label, folder, ref in refs:
+            pooled = _pooled(shift, part, folders[folder], ref, (part, f"{ref}_{label}"))
             if pooled is not None:
                 out[f"pooled_{part}_vs_{label}"] = pooled
     return out
@@ -118,14 +139,14 @@ def main() -> None:
         out["pooled_deployed"] = pooled
         out["deployed_vs_clean_sensor"] = _deployed_vs_clean_sensor(deployed, evals)
         out["pooled_deployed_vs_clean_sensor"] = {
-            n: p for n in SETS if (p := _pooled(deployed, n, evals, n)) is not None
+            n: p for n in SETS if (p := _pooled(deployed, n, evals, n, ("deployed", "clean_sensor"))) is not None
         }
         out["pooled_deployed_vs_clean_policy_on_clean_sensor"] = {
             n: p for n in SETS[1:] if (p := _pooled(deployed, n, evals)) is not None
         }
     shift = _evals(work, "eval_shift")
     if shift:  # run.sh's shift stage: the compensated policy shown half of its training residual
-        out["evaluation_shift"] = _shift(shift, deployed, evals)
+        out["evaluation_shift"] = _shift(shift, {"deployed": deployed, "eval": evals})
     text = json.dumps(out, indent=1)
     # the work folder's own path is this machine's, not the result's (nor where its links lead)
     roots = {str(work), str(work.resolve()), *(str(p.resolve().parent) for p in work.iterdir() if p.is_symlink())}

@@ -14,7 +14,9 @@
 # were (clean and compensated: ft.yaml; uncompensated: moved to the TCP only) into eval_deployed/.
 # "shift" (not in "all"; after "control") splits the compensated policy's residual: through the same sensor,
 # calibrations that show it the clean wrench plus only the torque (eval_shift/force: the force differs from
-# training) or only the force (eval_shift/torque: the torque differs) of its training residual (shift_files.py).
+# training) or only the force (eval_shift/torque: the torque differs) of its training residual; and shows the
+# clean policy the clean wrench less that residual (eval_shift/reverse: the compensated policy's shift on the
+# clean sensor, in the clean policy) (shift_files.py).
 set -euo pipefail
 W=${1:?usage: run.sh WORK [STAGES]}
 STAGES=${2:-all}
@@ -92,9 +94,11 @@ for d in $TRAIN_SETS; do
     run $PY -m pipelines.evaluate --checkpoint "$W/runs/$r/last" --data "$W/data/$d.zarr" --out "$W/eval_deployed/$r" \
       "${EVAL[@]}" "${SENSOR[@]}" "${cal[@]}" --tcp-frame tcp > "$W/logs/eval_deployed_$r.log" 2>&1
   fi
-  if [[ " $STAGES " == *" shift "* && $d == compensated ]]; then
-    [[ -f $W/ft_shift_torque.yaml ]] || run $PY results/sensor/shift_files.py "$W" > "$W/logs/shift_files.log"
-    for part in force torque; do
+  if [[ " $STAGES " == *" shift "* && $d != uncompensated ]]; then
+    [[ -f $W/ft_shift_reverse.yaml ]] || run $PY results/sensor/shift_files.py "$W" > "$W/logs/shift_files.log"
+    parts=(force torque)
+    [[ $d == clean ]] && parts=(reverse)
+    for part in "${parts[@]}"; do
       [[ -f $W/eval_shift/$part$SUFFIX/results.json ]] || run $PY -m pipelines.evaluate --checkpoint "$W/runs/$r/last" \
         --data "$W/data/$d.zarr" --out "$W/eval_shift/$part$SUFFIX" "${EVAL[@]}" "${SENSOR[@]}" \
         --ft-calibration "$W/ft_shift_$part.yaml" > "$W/logs/eval_shift_$part$SUFFIX.log" 2>&1

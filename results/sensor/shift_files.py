@@ -1,12 +1,13 @@
-"""Calibration files that give the deployed compensated policy half of its training residual back.
+"""Calibration files that show a policy deployed through the biased sensor a chosen offset.
 
 python results/sensor/shift_files.py WORK      (after run.sh's compare and control stages)
 
 The compensated dataset's wrench_tcp is the clean one plus a constant r = (r_F, r_T) (TCP frame,
 the tare's leftover). Through the biased sensor, a calibration with the sensor's true tool weight
 and mount and the bias b_true - from_tcp(w) shows the policy the clean wrench plus w. This writes
-    WORK/ft_shift_force.yaml   w = (0, r_T): only the force differs from training (by -r_F)
-    WORK/ft_shift_torque.yaml  w = (r_F, 0): only the torque differs from training (by -r_T)
+    WORK/ft_shift_force.yaml    w = (0, r_T): for the compensated policy only the force differs from training (by -r_F)
+    WORK/ft_shift_torque.yaml   w = (r_F, 0): only the torque differs from training (by -r_T)
+    WORK/ft_shift_reverse.yaml  w = -r: the clean policy shifted as the compensated one is on the clean sensor
 """
 
 from __future__ import annotations
@@ -38,9 +39,8 @@ def main() -> None:
     truth = read_ft_file(work / "ft_truth.yaml")
     mount = mount_from_offset(truth["sensor_offset"])
     r = residual(work)
-    for name, keep in (("force", slice(3, 6)), ("torque", slice(0, 3))):
-        w = np.zeros(6)
-        w[keep] = r[keep]  # what stays as in training
+    shown = {"force": np.r_[np.zeros(3), r[3:]], "torque": np.r_[r[:3], np.zeros(3)], "reverse": -r}
+    for name, w in shown.items():
         bias = np.asarray(truth["ft_calibration"]["bias"], np.float64) - from_tcp(w[None], mount)[0]
         cal = {**truth["ft_calibration"], "bias": np.round(bias, 7).tolist()}
         doc = {
