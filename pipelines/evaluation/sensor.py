@@ -110,10 +110,12 @@ class SensedEnv:
         return replace(res, obs=self._sensed(res.obs, res.pose_quat_xyzw))
 
     def offset_log(self, seen_wrench: np.ndarray) -> dict[str, Any]:
-        """The force the policy saw less the clean sensor's, over a trial's rows (N, 6): its median
-        vector and the largest |difference| [N]."""
-        diff = np.asarray(seen_wrench)[:, :3] - np.stack(self.clean_wrench[: len(seen_wrench)])[:, :3]
+        """The TCP wrench the policy saw less the clean sensor's, over a trial's rows (N, 6): the
+        median vector and the largest |difference| of the force [N] and of the torque [N m]."""
+        diff = np.asarray(seen_wrench) - np.stack(self.clean_wrench[: len(seen_wrench)])
         return {
-            "force_offset_median_n": np.round(np.median(diff, axis=0), 4).tolist(),
-            "force_offset_max_n": round(float(np.linalg.norm(diff, axis=1).max()), 4),
+            "force_offset_median_n": np.round(np.median(diff[:, :3], axis=0), 4).tolist(),
+            "force_offset_max_n": round(float(np.linalg.norm(diff[:, :3], axis=1).max()), 4),
+            "torque_offset_median_nm": np.round(np.median(diff[:, 3:], axis=0), 5).tolist(),
+            "torque_offset_max_nm": round(float(np.linalg.norm(diff[:, 3:], axis=1).max()), 5),
         }

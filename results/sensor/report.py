@@ -145,6 +145,8 @@ def main() -> None:
             n: p for n in SETS[1:] if (p := _pooled(deployed, n, evals)) is not None
         }
     shift = _evals(work, "eval_shift")
+    if (work / "logs" / "shift_files.log").is_file():  # the residual the shift files split, and what training saw of it
+        out["residual"] = json.loads((work / "logs" / "shift_files.log").read_text().strip().splitlines()[-1])
     if shift:  # run.sh's shift stage: the compensated policy shown half of its training residual
         out["evaluation_shift"] = _shift(shift, {"deployed": deployed, "eval": evals})
     text = json.dumps(out, indent=1)

@@ -32,6 +32,21 @@ def residual(work: Path) -> np.ndarray:
     return np.median(comp.astype(np.float64) - clean, axis=0)
 
 
+def normalised_gap(work: Path) -> float:
+    """The largest |difference| of the clean and compensated training wrench after each training
+    run's own normaliser (runs/NAME/last/normalizer.json): what the two policies were fed."""
+    import torch
+
+    from irdp_model.normalizer import Normalizer
+
+    fed = []
+    for name in ("clean", "compensated"):
+        norm = Normalizer.from_json(json.loads((work / "runs" / name / "last" / "normalizer.json").read_text()))
+        w = np.asarray(open_dataset(work / "data" / f"{name}.zarr").arrays["wrench_tcp"][:])
+        fed.append(norm.normalize("wrench", torch.from_numpy(w)).numpy())
+    return float(np.abs(fed[1] - fed[0]).max())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("work", type=Path)
@@ -49,7 +64,8 @@ def main() -> None:
             "shown_offset": w.round(6).tolist(),
         }
         (work / f"ft_shift_{name}.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
-    print(json.dumps({"residual_compensated_minus_clean": r.round(6).tolist()}))
+    out = {"residual_compensated_minus_clean": r.round(6).tolist(), "normalised_wrench_max_diff": normalised_gap(work)}
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

@@ -58,7 +58,8 @@ def test_biased_sensor_with_its_exact_calibration_gives_the_clean_rows(
     raw = np.stack(sensed.clean_wrench)  # the sensor's own record of the clean rows: equal too
     assert dep is not None and len(raw) == STEPS + 1
     np.testing.assert_allclose(raw[:STEPS], clean_tcp, atol=1e-12)
-    assert sensed.offset_log(seen_tcp)["force_offset_max_n"] < 1e-9
+    log = sensed.offset_log(seen_tcp)
+    assert log["force_offset_max_n"] < 1e-9 and log["torque_offset_max_nm"] < 1e-9
 
 
 def test_biased_sensor_without_calibration_is_off_by_the_bias(tmp_path: Path) -> None:
@@ -71,6 +72,7 @@ def test_biased_sensor_without_calibration_is_off_by_the_bias(tmp_path: Path) ->
     np.testing.assert_allclose(seen - clean, np.broadcast_to(BIAS, clean.shape), atol=1e-9)
     log = sensed.offset_log(seen)
     np.testing.assert_allclose(log["force_offset_median_n"], BIAS[:3], atol=1e-4)
+    np.testing.assert_allclose(log["torque_offset_median_nm"], BIAS[3:], atol=1e-5)
 
 
 def test_results_record_the_sensor_and_its_correction(tmp_path: Path, tiny_checkpoint: Path) -> None:
