@@ -85,7 +85,7 @@ _SHIFT_REFS = {
     "reverse": (
         ("no_shift", "eval", "clean"),
         ("opposite_shift", "deployed", "clean"),
-        ("compensated_same_shift", "eval", "compensated"),
+        ("same_shift", "eval", "compensated"),
     ),
 }
 
