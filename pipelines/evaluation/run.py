@@ -182,9 +182,9 @@ def evaluate(
     import numpy as np
     import torch
 
-    out = Path(out)
     from pipelines.evaluation.sensor import deploy, deployment
 
+    out = Path(out)
     deployment(cfg, np.zeros(3))  # bad sensor flags or calibration file: refused before anything loads
     runner, facts = policy_facts(checkpoint, cfg, server, device)
     setup = _setup(checkpoint, cfg, data, facts)

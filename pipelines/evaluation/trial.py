@@ -47,7 +47,7 @@ class Trial:
     switches: list[tuple[float, int, int] | None] = field(default_factory=list)
     switch_pos_m: np.ndarray | None = None  # (n, 3) the switched-to positions, NaN where none
     disturbance: dict[str, Any] | None = None  # the push the env applied in this trial, as it logs it
-    sensor: dict[str, Any] | None = None  # through a simulated wrist sensor: the force offset the policy saw
+    sensor: dict[str, Any] | None = None  # through a simulated wrist sensor: the wrench offset the policy saw
 
     def summary(self) -> dict[str, Any]:
         lat = np.asarray(self.latency_ms) if self.latency_ms else np.zeros(1)
