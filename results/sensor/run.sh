@@ -4,12 +4,19 @@
 #
 #   results/sensor/run.sh WORK [STAGES]     (from the repository root; STAGES default "all")
 #
-# Stages (each skipped when its output exists): record calibrate ingest compare check train eval report;
+# Stages (each skipped when its output exists): record calibrate ingest compare check train eval deployed report;
 # "control" (not in "all") ingests the biased demos with the sensor's true parameters instead of the
 # tare's fit (dataset "truthcal"): the clean dataset bit for bit, the sim's own offset cancelling.
 # TRAIN_SETS (default "clean compensated uncompensated") picks the datasets trained and evaluated;
 # MAX_STEPS (default 2000, the reduced schedule's) shortens every training alike; TRAIN_SEED (default 0)
 # is irdp-train's --seed (a seed other than 0 gets its own runs/ and eval/ folders, NAME_sSEED).
+# "deployed" evaluates each policy through the recordings' biased sensor, corrected as its training data
+# were (clean and compensated: ft.yaml; uncompensated: moved to the TCP only) into eval_deployed/.
+# "shift" (not in "all"; after "control") splits the compensated policy's residual: through the same sensor,
+# calibrations that show it the clean wrench plus only the torque (eval_shift/force: the force differs from
+# training) or only the force (eval_shift/torque: the torque differs) of its training residual; and shows the
+# clean policy the clean wrench less that residual (eval_shift/reverse: the compensated policy's shift on the
+# clean sensor, in the clean policy) (shift_files.py).
 set -euo pipefail
 W=${1:?usage: run.sh WORK [STAGES]}
 STAGES=${2:-all}
@@ -79,6 +86,23 @@ for d in $TRAIN_SETS; do
   if want eval && [[ ! -f $W/eval/$r/results.json ]]; then
     run $PY -m pipelines.evaluate --checkpoint "$W/runs/$r/last" --data "$W/data/$d.zarr" --out "$W/eval/$r" \
       "${EVAL[@]}" > "$W/logs/eval_$r.log" 2>&1
+  fi
+  if want deployed && [[ ! -f $W/eval_deployed/$r/results.json ]]; then
+    # the robot's live path corrects the sensor with the lab's calibration; a lab that never calibrated has none
+    cal=(--ft-calibration "$W/ft.yaml")
+    [[ $d == uncompensated ]] && cal=()
+    run $PY -m pipelines.evaluate --checkpoint "$W/runs/$r/last" --data "$W/data/$d.zarr" --out "$W/eval_deployed/$r" \
+      "${EVAL[@]}" "${SENSOR[@]}" "${cal[@]}" --tcp-frame tcp > "$W/logs/eval_deployed_$r.log" 2>&1
+  fi
+  if [[ " $STAGES " == *" shift "* && $d != uncompensated ]]; then
+    [[ -f $W/ft_shift_reverse.yaml ]] || run $PY results/sensor/shift_files.py "$W" > "$W/logs/shift_files.log"
+    parts=(force torque)
+    [[ $d == clean ]] && parts=(reverse)
+    for part in "${parts[@]}"; do
+      [[ -f $W/eval_shift/$part$SUFFIX/results.json ]] || run $PY -m pipelines.evaluate --checkpoint "$W/runs/$r/last" \
+        --data "$W/data/$d.zarr" --out "$W/eval_shift/$part$SUFFIX" "${EVAL[@]}" "${SENSOR[@]}" \
+        --ft-calibration "$W/ft_shift_$part.yaml" > "$W/logs/eval_shift_$part$SUFFIX.log" 2>&1
+    done
   fi
 done
 if want report; then
