@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,8 @@ import numpy as np
 from irdp_data.errors import ConfigError
 
 __all__ = ["HELP", "add_arguments", "run", "calibrate"]
+
+logger = logging.getLogger(__name__)
 
 HELP = "identify a wrist F/T sensor's bias and tool weight from still recordings -> ft.yaml"
 
@@ -131,5 +134,5 @@ def run(args: argparse.Namespace) -> int:
         f"{ident.rms_force_n:.3f} N, {ident.rms_torque_nm:.4f} N m rms; condition {ident.condition:.1f}"
     )
     if ident.rms_force_n > 0.5:
-        print(f"warning: residual {ident.rms_force_n:.2f} N rms: was the tool touching something, or moving?")
+        logger.warning("warning: residual %.2f N rms: was the tool touching something, or moving?", ident.rms_force_n)
     return 0

@@ -4,12 +4,17 @@ way to turn what a command raises into a line and an exit code.
 A subcommand is a module exposing HELP, add_arguments(parser) and run(args) -> int. Errors a
 user can hit (IrdpError) print as one line without a traceback and exit 2. A command whose
 optional dependencies are not installed says which extra to install.
+
+Output convention: results (tables, JSON, the paths written) go to stdout; warnings and progress
+notes go through module loggers (`logging.getLogger(__name__)`), which `configure_logging` sends
+to stderr as plain lines. The error line of a failing command is printed here, by `guarded`.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 from collections.abc import Callable
@@ -17,7 +22,7 @@ from types import ModuleType
 
 from irdp_data.errors import ConfigError, IrdpError
 
-__all__ = ["run_cli", "guarded", "missing_extra", "EXTRA_OF"]
+__all__ = ["run_cli", "guarded", "missing_extra", "configure_logging", "EXTRA_OF"]
 
 # The third-party packages behind each install extra (pyproject.toml's optional-dependencies):
 # a missing one is named with the extra that brings it.
@@ -33,9 +38,48 @@ EXTRA_OF = {
 }
 
 
+# The toolkit's packages: the loggers whose level -q / -v set.
+_PACKAGES = ("irdp_data", "irdp_model", "pipelines", "viewer")
+
+
+class _StderrLines(logging.Handler):
+    """Each record as one line on the stderr of the moment (a redirect, pytest's capture), written
+    above tqdm's progress bars when tqdm is loaded."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            text = self.format(record)
+            tqdm = sys.modules.get("tqdm")
+            if tqdm is not None:
+                tqdm.tqdm.write(text, file=sys.stderr)
+            else:
+                print(text, file=sys.stderr, flush=True)
+        except Exception:
+            self.handleError(record)
+
+
+def configure_logging(verbosity: int = 0, prefix: str = "") -> None:
+    """Send the toolkit's log records to stderr as plain lines (`prefix` + message): notes and
+    warnings by default, warnings only at verbosity -1 (--quiet), debug lines too at 1 (-v).
+    Called once per command; calling it again replaces the settings."""
+    root = logging.getLogger()
+    handler = next((h for h in root.handlers if isinstance(h, _StderrLines)), None)
+    if handler is None:
+        handler = _StderrLines()
+        root.addHandler(handler)
+    handler.setFormatter(logging.Formatter(f"{prefix}%(message)s"))
+    level = logging.WARNING if verbosity < 0 else logging.DEBUG if verbosity > 0 else logging.INFO
+    for name in _PACKAGES:
+        logging.getLogger(name).setLevel(level)
+
+
 def run_cli(prog: str, description: str, subcommands: dict[str, str], argv: list[str] | None) -> int:
     """Shared entry point of the toolkit's multi-command CLIs (irdp-data, irdp-sim)."""
     parser = argparse.ArgumentParser(prog=prog, description=description)
+    common = argparse.ArgumentParser(add_help=False)
+    loud = common.add_mutually_exclusive_group()
+    loud.add_argument("-q", "--quiet", action="store_true", help="warnings only: no progress notes on stderr")
+    loud.add_argument("-v", "--verbose", action="store_true", help="debug lines on stderr too")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     modules: dict[str, ModuleType] = {}
     args_in = sys.argv[1:] if argv is None else argv
@@ -53,10 +97,15 @@ def run_cli(prog: str, description: str, subcommands: dict[str, str], argv: list
             continue
         modules[name] = module
         p = sub.add_parser(
-            name, help=module.HELP, description=module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+            name,
+            help=module.HELP,
+            description=module.__doc__,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+            parents=[common],
         )
         module.add_arguments(p)
     args = parser.parse_args(argv)
+    configure_logging(int(args.verbose) - int(args.quiet))
     return guarded(lambda: modules[args.command].run(args))
 
 

@@ -42,6 +42,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import logging
 import os
 import shutil
 import uuid
@@ -67,6 +68,8 @@ __all__ = [
     "stage_name",
     "remove_stages",
 ]
+
+logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 _JOURNAL = ".irdp_journal.json"
@@ -199,7 +202,7 @@ def _take_lock(path: Path, target: Path) -> Any:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             if not said:
-                print(f"waiting for another writer of {target} ...", flush=True)
+                logger.info("waiting for another writer of %s ...", target)
                 said = True
             fcntl.flock(lock, fcntl.LOCK_EX)
         try:
@@ -485,10 +488,10 @@ class DatasetWriter:
             raise DatasetError(f"{journal_path}: unreadable journal; the dataset needs a look by hand") from None
         if _stored_n_episodes(self.path) > journal["n_episodes"]:
             # the commit point (the attributes) was passed: the episode is committed, keep it
-            print(f"warning: {self.path}: finishing the commit of an episode a crashed ingest left", flush=True)
+            logger.warning("warning: %s: finishing the commit of an episode a crashed ingest left", self.path)
             self._remove_leftovers()
             return
-        print(f"warning: {self.path}: rolling back an episode a crashed or failed writer left half-written", flush=True)
+        logger.warning("warning: %s: rolling back an episode a crashed or failed writer left half-written", self.path)
         self._rollback(journal)
 
     def _remove_leftovers(self) -> None:

@@ -39,6 +39,7 @@ network, so only do that on a closed robot network.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
 import sys
@@ -49,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from irdp_data.cli_runner import guarded
+from irdp_data.cli_runner import configure_logging, guarded
 from irdp_data.errors import ConfigError, IrdpError
 from irdp_model.client import PROTOCOL_VERSION, decode_array, encode_array, pack, unpack
 from irdp_model.inference_config import InferenceConfig
@@ -64,6 +65,8 @@ from irdp_model.safety import (
 )
 
 __all__ = ["SafetyConfig", "ServeConfig", "PolicyServer", "MAX_MESSAGE_BYTES", "build_parser", "run", "main"]
+
+log = logging.getLogger(__name__)
 
 HELP = "serve a checkpoint's runner to a robot-side client (ZeroMQ, loopback by default)"
 
@@ -351,7 +354,7 @@ def run(cfg: ServeConfig) -> int:
     try:
         server.serve(cfg.host, cfg.port)
     except KeyboardInterrupt:
-        print(f"irdp-serve: stopped after {server.served} steps in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+        log.info("irdp-serve: stopped after %d steps in %.0f s", server.served, time.perf_counter() - t0)
     return 0
 
 
@@ -362,6 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         from irdp_data.config import config_from_args
 
+        configure_logging()
         return run(config_from_args(ServeConfig, args, {"safety": _workspace(args.workspace)}))
 
     return guarded(body)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from irdp_data.cli_runner import guarded
+from irdp_data.cli_runner import configure_logging, guarded
 
 __all__ = ["main", "run", "TrainJob", "build_parser", "config_from_args"]
 
@@ -132,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("the following arguments are required: --data, --out")
 
     def body() -> int:
+        configure_logging()
         cfg = config_from_args(args)
         if args.print_config:
             from irdp_data.config import config_yaml

@@ -12,10 +12,10 @@ is a step boundary; a second Ctrl-C stops at once without saving.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -38,6 +38,8 @@ __all__ = [
     "ignore_sigint",
     "run_stages",
 ]
+
+log = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------------------------------------
@@ -119,7 +121,7 @@ def training_data(data: str | Path, cfg: Any, rank: int = 0) -> tuple[Any, Any, 
     ds = open_dataset(data)
     n_total = ds.n_episodes
     if rank == 0 and len(chosen) < n_total:
-        print(f"{data}: training on {len(chosen)} of {n_total} episodes", flush=True)
+        log.info("%s: training on %d of %d episodes", data, len(chosen), n_total)
     train_set = WindowDataset(data, cfg.window, train_eps, augment=True)
     val_set = WindowDataset(data, cfg.window, val_eps, augment=False) if val_eps else None
     return train_set, val_set, Normalizer(train_set.lowdim_stats()), ds.attrs.get("ingest_config")
@@ -368,14 +370,11 @@ def _train_stage(run: TrainRun, job: Any) -> None:
         if run.step > steps0 and not held.forced:
             _save(run, stage.folder)
             if run.rank == 0:
-                print(
-                    f"interrupted at step {run.step}: saved {run.out / stage.folder}; --resume continues from it",
-                    file=sys.stderr,
+                log.warning(
+                    "interrupted at step %d: saved %s; --resume continues from it", run.step, run.out / stage.folder
                 )
         elif run.rank == 0:
-            print(
-                f"interrupted in step {run.step + 1}: not saved; --resume continues from the last save", file=sys.stderr
-            )
+            log.warning("interrupted in step %d: not saved; --resume continues from the last save", run.step + 1)
         raise
     bar.close()
     if run.rank == 0:

@@ -237,14 +237,14 @@ def main(argv: list[str] | None = None) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        logging.basicConfig(level=logging.INFO, format="irdp-probe: %(message)s")
+        configure_logging(prefix="irdp-probe: ")
         result = probe(args.checkpoint, args.data, cfg)
         paths = write_outputs(result, args.out)
         print(table(result))
         print(f"wrote {', '.join(str(p) for p in paths)}")
         return 0
 
-    from irdp_data.cli_runner import guarded
+    from irdp_data.cli_runner import configure_logging, guarded
 
     return guarded(body)
 

@@ -474,7 +474,7 @@ def _meta(args: ReproduceConfig, sched: Schedule, argv: list[str] | None, t0: fl
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: no spinning threads on a shared CPU
-    from irdp_data.cli_runner import guarded
+    from irdp_data.cli_runner import configure_logging, guarded
 
     parsed = build_parser().parse_args(argv)
     t0 = time.perf_counter()
@@ -483,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
         from irdp_data.config import config_from_args
 
         args, tasks, stages, only, sched = _resolve(config_from_args(ReproduceConfig, parsed))
-        logging.basicConfig(level=logging.INFO, format="reproduce: %(message)s")
+        configure_logging(prefix="reproduce: ")
         results = _run_cells(args, tasks, stages, only, sched, t0)
         if "tables" in stages:
             meta = _meta(args, sched, argv, t0)

@@ -28,6 +28,7 @@ import argparse
 import contextlib
 import dataclasses
 import gc
+import logging
 import sys
 import time
 from collections.abc import Iterator
@@ -40,6 +41,8 @@ from irdp_data.ingest_config import IngestConfig, parse_image_size
 from irdp_data.labels import parse_success
 
 __all__ = ["HELP", "add_arguments", "add_sensor_flags", "parse_floats", "resolve_config", "run"]
+
+logger = logging.getLogger(__name__)
 
 HELP = "recordings (.mcap, ROS 2 bag dirs, ROS 1 .bag) -> synchronized Zarr dataset, one episode each"
 
@@ -312,7 +315,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     inputs, notes = expand_inputs(args.inputs)
     for note in notes:
-        print(f"note: {note}", file=sys.stderr)
+        logger.info("note: %s", note)
     if not inputs:
         raise MissingStreamError("no recordings found", file=" ".join(args.inputs))
     with _fewer_collections():
@@ -327,5 +330,5 @@ def run(args: argparse.Namespace) -> int:
     )
     failed = [r for r in reports if r.status == "failed"]
     for r in failed:
-        print(f"  failed: {r.message}", file=sys.stderr)
+        logger.error("  failed: %s", r.message)
     return 1 if failed else 0

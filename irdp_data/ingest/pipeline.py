@@ -7,7 +7,7 @@ A source whose sha256 is already in the dataset is skipped.
 
 from __future__ import annotations
 
-import sys
+import logging
 import time
 import warnings as warnings_module
 from collections.abc import Callable
@@ -36,6 +36,8 @@ if TYPE_CHECKING:  # the store (zarr) and tqdm are imported when a file is inges
 
 __all__ = ["check_dataset_config", "ingest_file", "source_changed"]
 
+logger = logging.getLogger(__name__)
+
 
 def ingest_file(
     path: str | Path,
@@ -58,7 +60,7 @@ def ingest_file(
     cfg = with_dataset_settings(cfg, writer.attrs.get("ingest_config"))  # the dataset's, where not told
     path = Path(path)
     file = str(path)
-    notes = _Notes(file, log or _say(progress))
+    notes = _Notes(file, log)
     if not path.exists():
         raise MissingStreamError("no such file or directory", file=file)
     size = source_size(path)
@@ -73,7 +75,7 @@ def ingest_file(
             notes.reader_warning(line)
         choice = select_streams(rec, cfg)
         for note in choice.notes:
-            notes.say(f"{file}: {note}")
+            notes.note(note)
         streams = _FileStreams.wire(
             rec, file, choice, cfg, cfg.image_size or image_size_wh or writer.image_size("camera0_rgb")
         )
@@ -140,20 +142,30 @@ def check_dataset_config(writer: DatasetWriter, cfg: IngestConfig) -> None:
 
 
 class _Notes:
-    """One ingest's warnings: kept for the episode's provenance and said to the user as they come."""
+    """One ingest's warnings: kept for the episode's provenance and said to the user as they come,
+    through the module's logger or the caller's `say`."""
 
-    def __init__(self, file: str, say: Callable[[str], None]) -> None:
+    def __init__(self, file: str, say: Callable[[str], None] | None) -> None:
         self.file = file
-        self.say = say
+        self._say = say
         self.lines: list[str] = []
+
+    def note(self, text: str) -> None:
+        self._tell(logging.INFO, f"{self.file}: {text}")
 
     def warn(self, text: str) -> None:
         self.lines.append(text)
-        self.say(f"warning: {self.file}: {text}")
+        self._tell(logging.WARNING, f"warning: {self.file}: {text}")
 
     def reader_warning(self, line: str) -> None:
         self.lines.append(line)
-        self.say(f"warning: {line}")
+        self._tell(logging.WARNING, f"warning: {line}")
+
+    def _tell(self, level: int, text: str) -> None:
+        if self._say is None:
+            logger.log(level, text)
+        else:
+            self._say(text)
 
 
 @dataclass
@@ -329,16 +341,6 @@ def _provenance(
         **episode_labels(rec.metadata, cfg.task, cfg.success, cfg.tags),  # task, success, tags
         "metadata": {name: dict(record) for name, record in rec.metadata.items()},  # what the recording says of itself
     }
-
-
-def _say(progress: bool) -> Callable[[str], None]:
-    """How warnings reach the user: above the progress bars (tqdm.write), or printed when there
-    are none (tqdm, with the multiprocessing lock it makes, ~30 ms of imports, is not loaded)."""
-    if not progress:
-        return lambda text: print(text, file=sys.stderr, flush=True)
-    from tqdm import tqdm
-
-    return lambda text: tqdm.write(text, file=sys.stderr)
 
 
 class _NoBar:

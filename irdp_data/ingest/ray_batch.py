@@ -11,6 +11,7 @@ Ray is optional (`pip install 'irdp[cluster]'`) and imported only here, only whe
 
 from __future__ import annotations
 
+import logging
 import os
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -22,6 +23,8 @@ from irdp_data.ingest.stages import Result, commit_staged, remove_stage, stage_w
 from irdp_data.ingest_config import IngestConfig
 
 __all__ = ["LOCAL", "ClusterError", "commit_in_order", "ingest_on_ray"]
+
+logger = logging.getLogger(__name__)
 
 LOCAL = "local"  # --ray without an address: start a cluster on this machine
 _INSTALL = "ray is not installed; install the cluster extra: pip install 'irdp[cluster]' (or pip install 'ray>=2.40')"
@@ -46,7 +49,7 @@ def ingest_on_ray(
     started = _connect(ray, address)
     try:
         cpus = int(ray.cluster_resources().get("CPU", 1))
-        print(f"ray: {cpus} CPUs in the cluster; {len(paths)} files, committed in input order into {out}", flush=True)
+        logger.info("ray: %d CPUs in the cluster; %d files, committed in input order into %s", cpus, len(paths), out)
         # max_retries: a task whose worker process died (killed, out of memory) runs once more;
         # a file that raises is not retried (its IrdpError comes back as the task's value).
         task = ray.remote(num_cpus=1, max_retries=1)(_stage_in_cwd)

@@ -8,9 +8,9 @@ tell a live batch's stages from a killed one's and remove the latter.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import shutil
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
@@ -24,6 +24,8 @@ if TYPE_CHECKING:
     from irdp_data.ingest.report import IngestReport
 
 __all__ = ["Result", "stage_worker", "remove_stage", "commit_staged", "commit_stage"]
+
+logger = logging.getLogger(__name__)
 
 Result: TypeAlias = "IngestReport | IrdpError"  # what one input came to; an error pickles as its one line
 
@@ -79,9 +81,7 @@ def fit_frames(src: Any, writer: Any, report: IngestReport) -> Callable[[dict[st
         have = (int(width), int(height))
     if want is None or have is None or want == have:
         return None
-    print(
-        f"warning: {report.source}: camera frames are {have[0]}x{have[1]}, resized to the dataset's {want[0]}x{want[1]}"
-    )
+    logger.warning("warning: %s: camera frames are %dx%d, resized to the dataset's %dx%d", report.source, *have, *want)
 
     def fit(slab: dict[str, Any]) -> dict[str, Any]:
         import numpy as np
@@ -118,7 +118,7 @@ def commit_stage(stage: Path, out: str | Path, root: dict[str, Any], report: Ing
         info = src.episode_info(0)
         changed = source_changed(writer.attrs["episodes"], info["source"], info["sha256"])
         if changed is not None:  # the worker's private dataset could not know
-            print(f"warning: {report.source}: {changed}", file=sys.stderr, flush=True)
+            logger.warning("warning: %s: %s", report.source, changed)
         copy_episode(src, 0, writer, transform=fit_frames(src, writer, report))
         episode = int(writer.attrs["n_episodes"]) - 1
     message = report.message.replace(f"episode {report.episode}", f"episode {episode}", 1)

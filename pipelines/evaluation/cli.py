@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 from pathlib import Path
 
-from irdp_data.cli_runner import guarded
+from irdp_data.cli_runner import configure_logging, guarded
 from irdp_data.errors import ConfigError
 from irdp_model.inference_config import InferenceConfig
 from pipelines.evaluation.config import EvalConfig
@@ -76,7 +75,7 @@ def main(argv: list[str] | None = None, description: str = "") -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        logging.basicConfig(level=logging.INFO, format="irdp-eval: %(message)s")
+        configure_logging(prefix="irdp-eval: ")
         s = evaluate(args.checkpoint, cfg, args.out, data=args.data, progress=not args.no_progress, server=args.server)
         print(
             f"{s['method']} on {s['task']}: {s['n_success']}/{s['n_trials']} successes "

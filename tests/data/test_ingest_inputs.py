@@ -63,4 +63,4 @@ def test_append_other_resolution_is_resized(tmp_path: Path, capsys) -> None:
     assert main(["ingest", str(other), str(big), "--out", str(j), "--no-progress", "-j", "2"]) == 0
     assert open_dataset(j).n_episodes == 2  # whichever finished first set the size
     said = capsys.readouterr()
-    assert "resized to the dataset's" in said.out + said.err  # by the copy, or by a later worker
+    assert "resized to the dataset's" in said.err  # by the copy, or by a later worker

@@ -135,7 +135,7 @@ def test_ray_ingest_equals_jobs_1_on_a_two_cpu_cluster(recordings, serial, tmp_p
         out = tmp_path / "ray.zarr"
         assert cli("ingest", *recordings, "--out", out, "--ray", "--skip-bad") == 1  # the bad file
         printed = capsys.readouterr()
-        assert "ray: 2 CPUs in the cluster" in printed.out
+        assert "ray: 2 CPUs in the cluster" in printed.err and "ray:" not in printed.out  # a note: stderr
         assert "1 skipped, 1 failed" in printed.out and "bad.mcap" in printed.err
         assert_same_dataset(serial, out)
         assert no_stages(tmp_path)

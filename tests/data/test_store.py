@@ -138,7 +138,9 @@ _WRITER_SCRIPT = textwrap.dedent(
     import numpy as np
     sys.path.insert(0, {tests!r})
     from test_store import _rows
+    from irdp_data.cli_runner import configure_logging
     from irdp_data.store import DatasetWriter
+    configure_logging()  # as the CLI does: notes on stderr
     path, source, n, mode = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
     rows = _rows(n, len(source))
     with DatasetWriter(path) as ds:
@@ -160,7 +162,10 @@ def _writer(tmp_path: Path, path: Path, source: str, n: int, mode: str) -> subpr
     script = tmp_path / "writer.py"
     script.write_text(_WRITER_SCRIPT.format(tests=str(Path(__file__).parent)))
     return subprocess.Popen(
-        [sys.executable, str(script), str(path), source, str(n), mode], stdout=subprocess.PIPE, text=True
+        [sys.executable, str(script), str(path), source, str(n), mode],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
 
 
@@ -196,7 +201,7 @@ def test_two_concurrent_writers_are_serialised(tmp_path):
     assert first.stdout.readline().strip() == "locked"
     second = _writer(tmp_path, path, "second", 30, "run")
     # the second says it waits, and does: no episode of its own until the first lets go
-    assert second.stdout.readline().startswith("waiting for another writer")
+    assert second.stderr.readline().startswith("waiting for another writer")
     time.sleep(0.3)
     assert second.poll() is None and not (path / "zarr.json").exists()
     (tmp_path / "d.zarr.go").touch()

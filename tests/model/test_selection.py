@@ -64,6 +64,6 @@ def test_train_cli_selection(mixed: Path, tiny_overrides, tmp_path: Path, capsys
     assert err.count("\n") == 1 and "box_flip (4 episodes), wipe (2 episodes)" in err and "--task" in err
     run = tmp_path / "r1"
     assert main(train_argv(mixed, run, tiny_overrides, "--max-steps", "1", "--task", "box_flip", "--success-only")) == 0
-    assert "training on 3 of 6 episodes" in capsys.readouterr().out
+    assert "training on 3 of 6 episodes" in capsys.readouterr().err  # a progress note: stderr
     saved = (run / "config.yaml").read_text()
     assert "task: box_flip" in saved and "success_only: true" in saved
