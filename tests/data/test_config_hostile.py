@@ -75,10 +75,15 @@ def _main(tool: str) -> Callable[[list[str]], int]:
     return main
 
 
+# Deeper than any parser can recurse: at least one Python frame per level. (Deeper costs more time
+# in PyYAML's scanner, which looks ahead over the whole flow, and shows nothing more.)
+TOO_DEEP = sys.getrecursionlimit()
+
+
 @pytest.mark.parametrize("tool", ["ingest", "train", "sim"])
 def test_deep_nesting_is_one_line_in_every_tool(tmp_path, capsys, tool):
     config = tmp_path / "deep.yaml"
-    config.write_text("task: " + "[" * 3_000 + "]" * 3_000 + "\n")
+    config.write_text("task: " + "[" * TOO_DEEP + "]" * TOO_DEEP + "\n")
     argv = [a.format(rec=tmp_path / "rec.mcap", out=tmp_path / "out") for a in _TOOLS[tool][1:]]
     assert _main(tool)([*argv, "--config", str(config)]) == 2
     err = capsys.readouterr().err
@@ -88,7 +93,7 @@ def test_deep_nesting_is_one_line_in_every_tool(tmp_path, capsys, tool):
 
 def test_deep_toml_and_moderately_deep_yaml_are_refused(tmp_path):
     toml = tmp_path / "deep.toml"
-    toml.write_text("camera_topic = " + "[" * 3_000 + "]" * 3_000 + "\n")
+    toml.write_text("camera_topic = " + "[" * TOO_DEEP + "]" * TOO_DEEP + "\n")
     with pytest.raises(ConfigError, match="nested too deeply"):
         load_config(IngestConfig, toml)
     yaml = tmp_path / "deep.yaml"
@@ -96,7 +101,7 @@ def test_deep_toml_and_moderately_deep_yaml_are_refused(tmp_path):
     with pytest.raises(ConfigError, match="levels of nesting"):
         load_config(IngestConfig, yaml)
     with pytest.raises(ConfigError, match="nested too deeply"):
-        set_overrides(["camera_topic=" + "[" * 3_000 + "]" * 3_000])
+        set_overrides(["camera_topic=" + "[" * TOO_DEEP + "]" * TOO_DEEP])
 
 
 @pytest.mark.parametrize(

@@ -105,21 +105,26 @@ def test_filter_merge_remove_recompute(base: Path, tmp_path: Path, capsys) -> No
     assert open_dataset(m).attrs["episodes"][-1]["ingest_config"]["stiffness"]["k_min_n_per_m"] == 150
 
 
-def test_remove_needs_yes_without_terminal(base: Path, tmp_path: Path) -> None:
+def test_remove_needs_yes_without_terminal(base: Path, tmp_path: Path, capsys, monkeypatch) -> None:
     ds = _copy(base, tmp_path)
     before = content(ds)
-    cmd = [sys.executable, "-m", "irdp_data.cli", "remove", str(ds), "--episodes", "0"]
-    res = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
-    assert res.returncode == 2 and "pass --yes" in res.stderr and res.stderr.count("\n") == 1
+    argv = ["remove", str(ds), "--episodes", "0"]
+    with open(os.devnull) as no_terminal:
+        monkeypatch.setattr(sys, "stdin", no_terminal)
+        assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "pass --yes" in err and err.count("\n") == 1
     assert content(ds) == before
-    # at a terminal it asks; "n" changes nothing, "y" removes
+    # at a terminal (a real pseudo-terminal as stdin) it asks; "n" changes nothing, "y" removes
     for answer, rc, n_left in (("n", 1, 4), ("y", 0, 3)):
         master, slave = os.openpty()
         os.write(master, f"{answer}\n".encode())
-        res = subprocess.run(cmd, stdin=slave, capture_output=True, text=True, timeout=120)
-        os.close(slave)
+        with open(slave) as terminal:
+            monkeypatch.setattr(sys, "stdin", terminal)
+            code = main(argv)
         os.close(master)
-        assert res.returncode == rc and "remove 1 of" in res.stdout, res.stdout + res.stderr
+        out = capsys.readouterr().out
+        assert code == rc and "remove 1 of" in out, out
         assert open_dataset(ds).n_episodes == n_left
 
 

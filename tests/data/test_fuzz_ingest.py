@@ -11,7 +11,8 @@ rosbags-written MCAP chunks carry no checksum over message payloads, so a flippe
 float of one message is valid data to any reader. There, a bit-flip case may also be ingested
 with the same grid stamps and at most two changed rows per flipped bit (the rows interpolating
 across that message). The bare MCAP (chunk CRCs) gets no such allowance. The default run covers
-96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases: 3 such flips).
+48 cases (every format with every mutation, two seeds each); `-m slow` runs the next 48 seeds and
+a bigger sweep with other seeds (600 cases: 3 such flips).
 
 Camera frames are fuzzed on their own: damaged, cut, padded JPEG and PNG bytes and headers
 declaring other sizes are either decoded to the asked size or refused with a DecodeError,
@@ -175,13 +176,19 @@ def _sweep(clean, tmp_path, capsys, seeds: range) -> dict[str, int]:
     return tally
 
 
+DEFAULT_SEEDS = range(48)  # 4 formats x 6 mutations x 2 seeds
+
+
 def test_fuzzed_recordings_are_refused_cleanly_or_ingested_correctly(clean, tmp_path, capsys):
-    tally = _sweep(clean, tmp_path, capsys, range(96))  # 4 formats x 6 mutations x 4 seeds
-    assert tally.get("refused", 0) > 48  # most damage must be noticed, not only survived
+    tally = _sweep(clean, tmp_path, capsys, DEFAULT_SEEDS)
+    assert tally.get("refused", 0) > len(DEFAULT_SEEDS) // 2  # most damage must be noticed, not only survived
 
 
 @pytest.mark.slow
 def test_fuzz_bigger_sweep(clean, tmp_path, capsys):
+    more = range(DEFAULT_SEEDS.stop, 2 * DEFAULT_SEEDS.stop)  # two more seeds of every format and mutation
+    tally = _sweep(clean, tmp_path, capsys, more)
+    assert tally.get("refused", 0) > len(more) // 2
     _sweep(clean, tmp_path, capsys, range(1000, 1600))
 
 

@@ -170,15 +170,21 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("fmt", ["mcap", "ros2", "ros1"])
-@pytest.mark.parametrize("case", range(len(CASES)))
+# ROS 1 bags take no bulk batch (no struct parsers): both switch settings run the same code, so
+# one clean and one refused case show it.
+FORMAT_CASES = [(fmt, case) for fmt in ("mcap", "ros2") for case in range(len(CASES))] + [("ros1", 0), ("ros1", 4)]
+
+
+@pytest.mark.parametrize(("fmt", "case"), FORMAT_CASES)
 def test_ingest_bulk_equals_message_by_message(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str, case: int
 ) -> None:
     rec = tmp_path / ("rec.bag" if fmt == "ros1" else "rec.mcap" if fmt == "mcap" else "rec")
     # raw 320x240 frames fill a 1 MiB MCAP chunk every ~5 frames: ~20 chunks, each a bulk batch;
-    # bags are read in batches of _BATCH records, made small here so there are many too
-    write_recording(rec, fmt, duration_s=3.0, camera="rgb8", image_wh=(320, 240), **CASES[case])
+    # bags are read in batches of _BATCH records, made small here so there are many too (their
+    # frames' size changes nothing there: small ones)
+    image_wh = (320, 240) if fmt == "mcap" else (32, 24)
+    write_recording(rec, fmt, duration_s=3.0, camera="rgb8", image_wh=image_wh, **CASES[case])
     monkeypatch.setattr(_common, "_BATCH", 97)
     taken = _count_bulk(monkeypatch)
     bulk = _ingest(rec, tmp_path / "bulk.zarr", True, monkeypatch)
