@@ -130,6 +130,7 @@ def _tf_tree(msgs):
 
 
 def _in_base(tree, frame):
+    """frame in base through the tree; a transform given as (N,) poses gives (N,) poses."""
     pos, quat = np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])
     while frame != "base":
         parent, p, q = tree[frame]
@@ -163,13 +164,15 @@ def test_tf_and_camera_info_match_the_sim(tmp_path, envs, fmt):
     poses = {_stamp(m.header): (m.pose.position, m.pose.orientation) for _, m in got[TOPICS["pose"]]}
     tfs = got[TOPICS["tf"]]
     assert len(tfs) == len(poses)  # one TCP transform per pose sample, at the same stamps
-    for _, m in tfs:
-        (tr,) = m.transforms
-        assert (tr.header.frame_id, tr.child_frame_id) == ("base", "flange")
-        pos, quat = _in_base({**static, "flange": ("base", *_pose(tr))}, "tcp")
-        p, q = poses[_stamp(tr.header)]
-        np.testing.assert_allclose(pos, [p.x, p.y, p.z], atol=1e-6)
-        assert abs(abs(np.dot(quat, [q.x, q.y, q.z, q.w])) - 1.0) < 1e-9  # the same rotation (q or -q)
+    assert all(len(m.transforms) == 1 for _, m in tfs)
+    trs = [m.transforms[0] for _, m in tfs]
+    assert {(tr.header.frame_id, tr.child_frame_id) for tr in trs} == {("base", "flange")}
+    flange_pos, flange_quat = (np.array(v) for v in zip(*map(_pose, trs)))  # every transform at once
+    pos, quat = _in_base({**static, "flange": ("base", flange_pos, flange_quat)}, "tcp")
+    want = [poses[_stamp(tr.header)] for tr in trs]
+    np.testing.assert_allclose(pos, [[p.x, p.y, p.z] for p, _ in want], atol=1e-6)
+    dots = np.sum(quat * np.array([[q.x, q.y, q.z, q.w] for _, q in want]), axis=1)
+    np.testing.assert_allclose(np.abs(dots), 1.0, rtol=0, atol=1e-9)  # the same rotation (q or -q)
 
     infos, images = got[TOPICS["camera_info"]], got[TOPICS["image"]]
     assert [_stamp(m.header) for _, m in infos] == [_stamp(m.header) for _, m in images]
