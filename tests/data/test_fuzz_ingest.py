@@ -94,8 +94,9 @@ def mutate(data: bytes, kind: str, rng: np.random.Generator) -> bytes:
 
 
 @pytest.fixture(scope="module")
-def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Path, dict[str, np.ndarray]]]:
-    """name -> (clean recording, one-episode dataset of another recording, the clean file's episode)."""
+def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Path, dict[str, np.ndarray], dict]]:
+    """name -> (clean recording, one-episode dataset of another recording, the clean file's episode,
+    what a reader sees of that dataset: its copies start equal to it)."""
     root = tmp_path_factory.mktemp("fuzz")
     out = {}
     for fmt, storage, name in FORMATS:
@@ -110,11 +111,13 @@ def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Pat
         base, ref = root / f"base-{name}.zarr", root / f"ref-{name}.zarr"
         assert _cli("ingest", other, "--out", base, "--no-progress") == 0
         assert _cli("ingest", rec, "--out", ref, "--no-progress") == 0
-        out[name] = (rec, base, open_dataset(ref).episode(0))
+        out[name] = (rec, base, open_dataset(ref).episode(0), snapshot(base))
     return out
 
 
-def _run_case(tmp: Path, rec: Path, base: Path, ref: dict[str, np.ndarray], kind: str, seed: int, capsys) -> str:
+def _run_case(
+    tmp: Path, rec: Path, base: Path, ref: dict[str, np.ndarray], before: dict, kind: str, seed: int, capsys
+) -> str:
     """Damage a copy of `rec`, ingest it into a copy of `base`; returns "refused" or "ingested"."""
     rng = np.random.default_rng(seed)
     case = tmp / f"case-{seed}"
@@ -128,7 +131,6 @@ def _run_case(tmp: Path, rec: Path, base: Path, ref: dict[str, np.ndarray], kind
     target.write_bytes(mutate(target.read_bytes(), kind, rng))
     out = case / "d.zarr"
     shutil.copytree(base, out)
-    before = snapshot(out)
     capsys.readouterr()
     code = _cli("ingest", bad, "--out", out, "--no-progress")
     err = capsys.readouterr().err
@@ -170,8 +172,8 @@ def _sweep(clean, tmp_path, capsys, seeds: range) -> dict[str, int]:
     for seed in seeds:
         name = FORMATS[seed % len(FORMATS)][2]
         kind = MUTATIONS[(seed // len(FORMATS)) % len(MUTATIONS)]
-        rec, base, ref = clean[name]
-        result = _run_case(tmp_path, rec, base, ref, kind, seed, capsys)
+        rec, base, ref, before = clean[name]
+        result = _run_case(tmp_path, rec, base, ref, before, kind, seed, capsys)
         tally[result] = tally.get(result, 0) + 1
     return tally
 
