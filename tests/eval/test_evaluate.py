@@ -25,36 +25,46 @@ from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
 from viewer.rrd import read_rrd
 
 
+@pytest.fixture(scope="module")
+def switch_seed_4(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
+    """Seed 4 of switch_toggle (40x32 camera) recorded, and the observations of its scripted
+    teacher replayed in a fresh environment, one per control step and the last."""
+    import copy
+
+    env = make_env("switch_toggle", seed=4, image_size=(40, 32), camera_rate_hz=CAMERA_RATE_HZ)
+    path = tmp_path_factory.mktemp("switch") / "switch_toggle_00004.mcap"
+    record_episode(env, 4, path)
+    obs = env.reset(4)
+    teacher = env.task.make_teacher(env)
+    seen = [copy.deepcopy(obs)]
+    while True:
+        res = env.step(*teacher.act(obs))
+        obs = res.obs
+        seen.append(copy.deepcopy(obs))
+        if res.done:
+            return path, seen
+
+
 @pytest.mark.parametrize(
     ("wrench_key", "wrench_mean_s", "scaled"),
     [("wrench_tcp", 0.0, None), ("wrench_world", 0.02, None), ("wrench_tcp", 0.0, False)],
 )
 def test_policy_inputs_equal_what_the_ingest_stored(
-    tmp_path: Path, wrench_key: str, wrench_mean_s: float, scaled: bool | None
+    tmp_path: Path, switch_seed_4: tuple[Path, list], wrench_key: str, wrench_mean_s: float, scaled: bool | None
 ) -> None:
     """Replay the scripted teacher of a recorded seed: the adapter's rows equal the dataset's rows
     (the 40x32 camera stored at 20x16: decoded at half size by default, in full when told)."""
-    env = make_env("switch_toggle", seed=4, image_size=(40, 32), camera_rate_hz=CAMERA_RATE_HZ)
-    record_episode(env, 4, tmp_path / "switch_toggle_00004.mcap")
+    recording, observations = switch_seed_4
     data = tmp_path / "d.zarr"
     ingest_files(
-        [tmp_path / "switch_toggle_00004.mcap"],
+        [recording],
         data,
         IngestConfig(image_size=(20, 16), wrench_mean_s=wrench_mean_s, jpeg_scaled_decode=scaled),
         progress=False,
     )
     ep = open_dataset(data).episode(0)
     adapter = ObservationAdapter(wrench_key, (20, 16), 90, wrench_mean_s, scaled_decode=scaled is not False)
-    obs = env.reset(4)
-    teacher = env.task.make_teacher(env)
-    rows = []
-    while True:
-        rows.append(adapter.row(obs, use_images=True))
-        res = env.step(*teacher.act(obs))
-        obs = res.obs
-        if res.done:
-            rows.append(adapter.row(obs, use_images=True))
-            break
+    rows = [adapter.row(obs, use_images=True) for obs in observations]
     n = len(ep["tcp_pos"])
     assert len(rows) == n
     np.testing.assert_array_equal(np.stack([r.image for r in rows]), ep["camera0_rgb"])
