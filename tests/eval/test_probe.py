@@ -18,13 +18,15 @@ from pipelines.sim.env import make_env
 from pipelines.sim.record import CAMERA_RATE_HZ, record_episode
 
 
-@pytest.fixture()
-def contact_data(tmp_path: Path) -> Path:
-    """One scripted switch press (contact over a third of its steps), ingested at the tiny policies' 24x24."""
+@pytest.fixture(scope="module")
+def contact_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One scripted switch press (contact over a third of its steps), ingested at the tiny policies'
+    24x24 (read-only: the probe writes beside its --out only)."""
+    tmp = tmp_path_factory.mktemp("contact")
     env = make_env("switch_toggle", seed=4, image_size=(24, 24), camera_rate_hz=CAMERA_RATE_HZ)
-    record_episode(env, 4, tmp_path / "switch_toggle_00004.mcap")
-    ingest_files([tmp_path / "switch_toggle_00004.mcap"], tmp_path / "d.zarr", IngestConfig(), progress=False)
-    return tmp_path / "d.zarr"
+    record_episode(env, 4, tmp / "switch_toggle_00004.mcap")
+    ingest_files([tmp / "switch_toggle_00004.mcap"], tmp / "d.zarr", IngestConfig(), progress=False)
+    return tmp / "d.zarr"
 
 
 def test_teacher_response_is_the_least_squares_slope() -> None:
@@ -66,4 +68,5 @@ def test_probe_refuses_a_dataset_without_contact(
 ) -> None:
     rc = main(["--checkpoint", str(tiny_checkpoint), "--data", str(contact_data), "--f-min-n", "1000"])
     err = capsys.readouterr().err
-    assert rc == 2 and "no contact step with |F| > 1000 N" in err and len(err.strip().splitlines()) == 1
+    errors = [line for line in err.splitlines() if line.startswith("error:")]  # beside the progress notes
+    assert rc == 2 and len(errors) == 1 and "no contact step with |F| > 1000 N" in errors[0] and "Traceback" not in err
