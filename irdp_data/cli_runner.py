@@ -17,7 +17,7 @@ import importlib
 import logging
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from types import ModuleType
 
 from irdp_data.errors import ConfigError, IrdpError
@@ -38,10 +38,6 @@ EXTRA_OF = {
 }
 
 
-# The toolkit's packages: the loggers whose level -q / -v set.
-_PACKAGES = ("irdp_data", "irdp_model", "pipelines", "viewer")
-
-
 class _StderrLines(logging.Handler):
     """Each record as one line on the stderr of the moment (a redirect, pytest's capture), written
     above tqdm's progress bars when tqdm is loaded."""
@@ -58,9 +54,10 @@ class _StderrLines(logging.Handler):
             self.handleError(record)
 
 
-def configure_logging(verbosity: int = 0, prefix: str = "") -> None:
-    """Send the toolkit's log records to stderr as plain lines (`prefix` + message): notes and
-    warnings by default, warnings only at verbosity -1 (--quiet), debug lines too at 1 (-v).
+def configure_logging(verbosity: int = 0, prefix: str = "", packages: Iterable[str] = ()) -> None:
+    """Send the log records of this package and of `packages` (the caller's) to stderr as plain
+    lines (`prefix` + message): notes and warnings by default, warnings only at verbosity -1
+    (--quiet), debug lines too at 1 (-v); other libraries' warnings as Python shows them anyway.
     Called once per command; calling it again replaces the settings."""
     root = logging.getLogger()
     handler = next((h for h in root.handlers if isinstance(h, _StderrLines)), None)
@@ -69,7 +66,7 @@ def configure_logging(verbosity: int = 0, prefix: str = "") -> None:
         root.addHandler(handler)
     handler.setFormatter(logging.Formatter(f"{prefix}%(message)s"))
     level = logging.WARNING if verbosity < 0 else logging.DEBUG if verbosity > 0 else logging.INFO
-    for name in _PACKAGES:
+    for name in {__name__.split(".")[0], *packages}:
         logging.getLogger(name).setLevel(level)
 
 
@@ -105,8 +102,10 @@ def run_cli(prog: str, description: str, subcommands: dict[str, str], argv: list
         )
         module.add_arguments(p)
     args = parser.parse_args(argv)
-    configure_logging(int(args.verbose) - int(args.quiet))
-    return guarded(lambda: modules[args.command].run(args))
+    command = modules[args.command]
+    # the command's own package logs its notes too (irdp-sim's pipelines, the viewer of `viz`)
+    configure_logging(int(args.verbose) - int(args.quiet), packages=[command.__name__.split(".")[0]])
+    return guarded(lambda: command.run(args))
 
 
 def _load(module_name: str) -> ModuleType | ConfigError:

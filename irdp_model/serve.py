@@ -365,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         from irdp_data.config import config_from_args
 
-        configure_logging()
+        configure_logging(packages=["irdp_model"])
         return run(config_from_args(ServeConfig, args, {"safety": _workspace(args.workspace)}))
 
     return guarded(body)

@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("the following arguments are required: --data, --out")
 
     def body() -> int:
-        configure_logging()
+        configure_logging(packages=["irdp_model"])
         cfg = config_from_args(args)
         if args.print_config:
             from irdp_data.config import config_yaml

@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        configure_logging(prefix="irdp-probe: ")
+        configure_logging(prefix="irdp-probe: ", packages=["pipelines", "irdp_model"])
         result = probe(args.checkpoint, args.data, cfg)
         paths = write_outputs(result, args.out)
         print(table(result))

@@ -483,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
         from irdp_data.config import config_from_args
 
         args, tasks, stages, only, sched = _resolve(config_from_args(ReproduceConfig, parsed))
-        configure_logging(prefix="reproduce: ")
+        configure_logging(prefix="reproduce: ", packages=["pipelines", "irdp_model"])
         results = _run_cells(args, tasks, stages, only, sched, t0)
         if "tables" in stages:
             meta = _meta(args, sched, argv, t0)

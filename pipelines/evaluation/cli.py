@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None, description: str = "") -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        configure_logging(prefix="irdp-eval: ")
+        configure_logging(prefix="irdp-eval: ", packages=["pipelines", "irdp_model"])
         s = evaluate(args.checkpoint, cfg, args.out, data=args.data, progress=not args.no_progress, server=args.server)
         print(
             f"{s['method']} on {s['task']}: {s['n_success']}/{s['n_trials']} successes "

@@ -64,3 +64,24 @@ def test_append_other_resolution_is_resized(tmp_path: Path, capsys) -> None:
     assert open_dataset(j).n_episodes == 2  # whichever finished first set the size
     said = capsys.readouterr()
     assert "resized to the dataset's" in said.err  # by the copy, or by a later worker
+
+
+def test_quiet_drops_the_notes_and_keeps_warnings_and_results(tmp_path: Path, capsys) -> None:
+    """Notes and warnings are log lines on stderr, results are on stdout; -q keeps only the warnings."""
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    write_recording(demos / "a.mcap", duration_s=0.6, image_wh=(32, 24))
+    (demos / "notes.txt").write_text("k low")
+    out = tmp_path / "ds.zarr"
+    assert main(["ingest", "-q", str(demos), "--out", str(out), "--no-progress"]) == 0
+    said = capsys.readouterr()
+    assert "1 ingested" in said.out and said.err == ""
+    big = tmp_path / "big.mcap"
+    write_recording(big, duration_s=0.6, image_wh=(64, 48))
+    assert main(["ingest", str(big), "--out", str(out), "--no-progress", "--quiet"]) == 0
+    said = capsys.readouterr()
+    assert "1 ingested" in said.out and "resized" not in said.out
+    assert said.err.count("\n") == 1 and "warning:" in said.err and "resized to the dataset's 32x24" in said.err
+    assert main(["ingest", str(demos), "--out", str(out), "--no-progress"]) == 0  # without -q: the note too
+    said = capsys.readouterr()
+    assert "notes.txt: not a recording" in said.err and "notes.txt" not in said.out
