@@ -46,10 +46,20 @@ def test_episode_records_and_reads_back(tmp_path, envs, task):
         assert np.all(np.diff(stamps) == 2_000_000)
 
 
+@pytest.fixture(scope="module")
+def hole_insert_2(envs, tmp_path_factory):
+    """Seed 2 of hole_insert recorded in every format: fmt -> (path, summary) (read-only)."""
+    tmp = tmp_path_factory.mktemp("hole_insert_2")
+    out = {}
+    for fmt in ("mcap", "ros2", "ros1"):
+        path = episode_path(tmp, "hole_insert", 2, fmt)
+        out[fmt] = path, record_episode(envs["hole_insert"], 2, path, fmt=fmt)
+    return out
+
+
 @pytest.mark.parametrize("fmt", ["ros2", "ros1"])
-def test_bags_read_with_anyreader(tmp_path, envs, fmt):
-    path = episode_path(tmp_path, "hole_insert", 1, fmt)
-    summary = record_episode(envs["hole_insert"], 1, path, fmt=fmt)
+def test_bags_read_with_anyreader(hole_insert_2, fmt):
+    path, summary = hole_insert_2[fmt]
     with AnyReader([path]) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
         assert topics[TOPICS["image"]] == "sensor_msgs/msg/CompressedImage"
@@ -140,13 +150,11 @@ def _in_base(tree, frame):
 
 
 @pytest.mark.parametrize("fmt", ["mcap", "ros2", "ros1"])
-def test_tf_and_camera_info_match_the_sim(tmp_path, envs, fmt):
-
+def test_tf_and_camera_info_match_the_sim(envs, hole_insert_2, fmt):
     from pipelines.sim.scene import camera_matrix
 
     env = envs["hole_insert"]
-    path = episode_path(tmp_path, "hole_insert", 2, fmt)
-    record_episode(env, 2, path, fmt=fmt)
+    path = hole_insert_2[fmt][0]
     got = _read(path, fmt, [TOPICS[k] for k in ("tf", "tf_static", "camera_info", "image", "pose")])
     assert {mt for mt, _ in got[TOPICS["tf"]] + got[TOPICS["tf_static"]]} == {"tf2_msgs/msg/TFMessage"}
     assert {mt for mt, _ in got[TOPICS["camera_info"]]} == {"sensor_msgs/msg/CameraInfo"}
