@@ -199,9 +199,11 @@ def _run_child(op: str, at: str, paths: list[Path], fallback: bool = False) -> s
         ("recompute", "swapped", False, "new"),
     ],
 )
-def test_crash_in_place(base: Path, tmp_path: Path, op: str, at: str, fallback: bool, after_crash: str) -> None:
-    old = content(base)
-    new = _uncrashed(base, tmp_path, op)
+def test_crash_in_place(
+    base: Path, uncrashed: dict, tmp_path: Path, op: str, at: str, fallback: bool, after_crash: str
+) -> None:
+    old = uncrashed["base"]
+    new = uncrashed[op]
     assert new != old
     ds = _copy(base, tmp_path, "ds.zarr")
     res = _run_child(op, at, [ds], fallback)
@@ -217,15 +219,20 @@ def test_crash_in_place(base: Path, tmp_path: Path, op: str, at: str, fallback: 
     assert not _leftovers(tmp_path), _leftovers(tmp_path)
 
 
-def _uncrashed(base: Path, tmp_path: Path, op: str) -> dict:
+@pytest.fixture(scope="module")
+def uncrashed(base: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """What a reader sees of the base dataset, and of it after an uninterrupted remove / recompute."""
     from irdp_data.dataset_ops import recompute_stiffness, remove_episodes
 
-    ref = _copy(base, tmp_path, "ref.zarr")
-    if op == "remove":
-        remove_episodes(ref, "1,3")
-    else:
-        recompute_stiffness(ref, {"f_min_n": 2.0, "k_max_n_per_m": 5000.0})
-    return content(ref)
+    seen = {"base": content(base)}
+    for op in ("remove", "recompute"):
+        ref = _copy(base, tmp_path_factory.mktemp(op), "ref.zarr")
+        if op == "remove":
+            remove_episodes(ref, "1,3")
+        else:
+            recompute_stiffness(ref, {"f_min_n": 2.0, "k_max_n_per_m": 5000.0})
+        seen[op] = content(ref)
+    return seen
 
 
 @pytest.mark.parametrize(
