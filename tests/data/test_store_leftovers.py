@@ -106,16 +106,17 @@ def test_lock_files_do_not_pile_up(base: Path, tmp_path: Path, capsys) -> None:
 def test_a_waiter_given_a_deleted_lock_file_takes_the_new_one(tmp_path: Path) -> None:
     """Two writers queued behind a third: each is given the lock in turn, never both at once."""
     code = (
-        "import sys, time; from irdp_data.store import DatasetWriter; "
+        "import sys, time; from irdp_data.cli_runner import configure_logging; "
+        "from irdp_data.store import DatasetWriter; configure_logging(); "  # the wait is said on stderr
         "w = DatasetWriter(sys.argv[1]); w.__enter__(); print('in', flush=True); time.sleep(0.3); "
         "print('out', flush=True); w.__exit__(None, None, None)"
     )
     path = tmp_path / "d.zarr"
     with DatasetWriter(path):
-        procs = [subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, text=True)]
-        procs.append(subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, text=True))
+        cmd = [sys.executable, "-c", code, str(path)]
+        procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
         for p in procs:  # both are waiting for this writer
-            assert p.stdout.readline().startswith("waiting")
+            assert p.stderr.readline().startswith("waiting")
     lines = [p.communicate(timeout=60)[0].split() for p in procs]
     assert all(line[-2:] == ["in", "out"] for line in lines)
     assert not (tmp_path / ".d.zarr.lock").exists()
