@@ -11,7 +11,8 @@ rosbags-written MCAP chunks carry no checksum over message payloads, so a flippe
 float of one message is valid data to any reader. There, a bit-flip case may also be ingested
 with the same grid stamps and at most two changed rows per flipped bit (the rows interpolating
 across that message). The bare MCAP (chunk CRCs) gets no such allowance. The default run covers
-96 cases; `-m slow` runs a bigger sweep with other seeds (600 cases: 3 such flips).
+48 cases (every format with every mutation, two seeds each); `-m slow` runs the next 48 seeds and
+a bigger sweep with other seeds (600 cases: 3 such flips).
 
 Camera frames are fuzzed on their own: damaged, cut, padded JPEG and PNG bytes and headers
 declaring other sizes are either decoded to the asked size or refused with a DecodeError,
@@ -93,8 +94,9 @@ def mutate(data: bytes, kind: str, rng: np.random.Generator) -> bytes:
 
 
 @pytest.fixture(scope="module")
-def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Path, dict[str, np.ndarray]]]:
-    """name -> (clean recording, one-episode dataset of another recording, the clean file's episode)."""
+def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Path, dict[str, np.ndarray], dict]]:
+    """name -> (clean recording, one-episode dataset of another recording, the clean file's episode,
+    what a reader sees of that dataset: its copies start equal to it)."""
     root = tmp_path_factory.mktemp("fuzz")
     out = {}
     for fmt, storage, name in FORMATS:
@@ -109,11 +111,13 @@ def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Pat
         base, ref = root / f"base-{name}.zarr", root / f"ref-{name}.zarr"
         assert _cli("ingest", other, "--out", base, "--no-progress") == 0
         assert _cli("ingest", rec, "--out", ref, "--no-progress") == 0
-        out[name] = (rec, base, open_dataset(ref).episode(0))
+        out[name] = (rec, base, open_dataset(ref).episode(0), snapshot(base))
     return out
 
 
-def _run_case(tmp: Path, rec: Path, base: Path, ref: dict[str, np.ndarray], kind: str, seed: int, capsys) -> str:
+def _run_case(
+    tmp: Path, rec: Path, base: Path, ref: dict[str, np.ndarray], before: dict, kind: str, seed: int, capsys
+) -> str:
     """Damage a copy of `rec`, ingest it into a copy of `base`; returns "refused" or "ingested"."""
     rng = np.random.default_rng(seed)
     case = tmp / f"case-{seed}"
@@ -127,7 +131,6 @@ def _run_case(tmp: Path, rec: Path, base: Path, ref: dict[str, np.ndarray], kind
     target.write_bytes(mutate(target.read_bytes(), kind, rng))
     out = case / "d.zarr"
     shutil.copytree(base, out)
-    before = snapshot(out)
     capsys.readouterr()
     code = _cli("ingest", bad, "--out", out, "--no-progress")
     err = capsys.readouterr().err
@@ -169,19 +172,25 @@ def _sweep(clean, tmp_path, capsys, seeds: range) -> dict[str, int]:
     for seed in seeds:
         name = FORMATS[seed % len(FORMATS)][2]
         kind = MUTATIONS[(seed // len(FORMATS)) % len(MUTATIONS)]
-        rec, base, ref = clean[name]
-        result = _run_case(tmp_path, rec, base, ref, kind, seed, capsys)
+        rec, base, ref, before = clean[name]
+        result = _run_case(tmp_path, rec, base, ref, before, kind, seed, capsys)
         tally[result] = tally.get(result, 0) + 1
     return tally
 
 
+DEFAULT_SEEDS = range(48)  # 4 formats x 6 mutations x 2 seeds
+
+
 def test_fuzzed_recordings_are_refused_cleanly_or_ingested_correctly(clean, tmp_path, capsys):
-    tally = _sweep(clean, tmp_path, capsys, range(96))  # 4 formats x 6 mutations x 4 seeds
-    assert tally.get("refused", 0) > 48  # most damage must be noticed, not only survived
+    tally = _sweep(clean, tmp_path, capsys, DEFAULT_SEEDS)
+    assert tally.get("refused", 0) > len(DEFAULT_SEEDS) // 2  # most damage must be noticed, not only survived
 
 
 @pytest.mark.slow
 def test_fuzz_bigger_sweep(clean, tmp_path, capsys):
+    more = range(DEFAULT_SEEDS.stop, 2 * DEFAULT_SEEDS.stop)  # two more seeds of every format and mutation
+    tally = _sweep(clean, tmp_path, capsys, more)
+    assert tally.get("refused", 0) > len(more) // 2
     _sweep(clean, tmp_path, capsys, range(1000, 1600))
 
 

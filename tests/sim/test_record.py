@@ -46,10 +46,20 @@ def test_episode_records_and_reads_back(tmp_path, envs, task):
         assert np.all(np.diff(stamps) == 2_000_000)
 
 
+@pytest.fixture(scope="module")
+def hole_insert_2(envs, tmp_path_factory):
+    """Seed 2 of hole_insert recorded in every format: fmt -> (path, summary) (read-only)."""
+    tmp = tmp_path_factory.mktemp("hole_insert_2")
+    out = {}
+    for fmt in ("mcap", "ros2", "ros1"):
+        path = episode_path(tmp, "hole_insert", 2, fmt)
+        out[fmt] = path, record_episode(envs["hole_insert"], 2, path, fmt=fmt)
+    return out
+
+
 @pytest.mark.parametrize("fmt", ["ros2", "ros1"])
-def test_bags_read_with_anyreader(tmp_path, envs, fmt):
-    path = episode_path(tmp_path, "hole_insert", 1, fmt)
-    summary = record_episode(envs["hole_insert"], 1, path, fmt=fmt)
+def test_bags_read_with_anyreader(hole_insert_2, fmt):
+    path, summary = hole_insert_2[fmt]
     with AnyReader([path]) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
         assert topics[TOPICS["image"]] == "sensor_msgs/msg/CompressedImage"
@@ -130,6 +140,7 @@ def _tf_tree(msgs):
 
 
 def _in_base(tree, frame):
+    """frame in base through the tree; a transform given as (N,) poses gives (N,) poses."""
     pos, quat = np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])
     while frame != "base":
         parent, p, q = tree[frame]
@@ -139,13 +150,11 @@ def _in_base(tree, frame):
 
 
 @pytest.mark.parametrize("fmt", ["mcap", "ros2", "ros1"])
-def test_tf_and_camera_info_match_the_sim(tmp_path, envs, fmt):
-
+def test_tf_and_camera_info_match_the_sim(envs, hole_insert_2, fmt):
     from pipelines.sim.scene import camera_matrix
 
     env = envs["hole_insert"]
-    path = episode_path(tmp_path, "hole_insert", 2, fmt)
-    record_episode(env, 2, path, fmt=fmt)
+    path = hole_insert_2[fmt][0]
     got = _read(path, fmt, [TOPICS[k] for k in ("tf", "tf_static", "camera_info", "image", "pose")])
     assert {mt for mt, _ in got[TOPICS["tf"]] + got[TOPICS["tf_static"]]} == {"tf2_msgs/msg/TFMessage"}
     assert {mt for mt, _ in got[TOPICS["camera_info"]]} == {"sensor_msgs/msg/CameraInfo"}
@@ -163,13 +172,15 @@ def test_tf_and_camera_info_match_the_sim(tmp_path, envs, fmt):
     poses = {_stamp(m.header): (m.pose.position, m.pose.orientation) for _, m in got[TOPICS["pose"]]}
     tfs = got[TOPICS["tf"]]
     assert len(tfs) == len(poses)  # one TCP transform per pose sample, at the same stamps
-    for _, m in tfs:
-        (tr,) = m.transforms
-        assert (tr.header.frame_id, tr.child_frame_id) == ("base", "flange")
-        pos, quat = _in_base({**static, "flange": ("base", *_pose(tr))}, "tcp")
-        p, q = poses[_stamp(tr.header)]
-        np.testing.assert_allclose(pos, [p.x, p.y, p.z], atol=1e-6)
-        assert abs(abs(np.dot(quat, [q.x, q.y, q.z, q.w])) - 1.0) < 1e-9  # the same rotation (q or -q)
+    assert all(len(m.transforms) == 1 for _, m in tfs)
+    trs = [m.transforms[0] for _, m in tfs]
+    assert {(tr.header.frame_id, tr.child_frame_id) for tr in trs} == {("base", "flange")}
+    flange_pos, flange_quat = (np.array(v) for v in zip(*map(_pose, trs)))  # every transform at once
+    pos, quat = _in_base({**static, "flange": ("base", flange_pos, flange_quat)}, "tcp")
+    want = [poses[_stamp(tr.header)] for tr in trs]
+    np.testing.assert_allclose(pos, [[p.x, p.y, p.z] for p, _ in want], atol=1e-6)
+    dots = np.sum(quat * np.array([[q.x, q.y, q.z, q.w] for _, q in want]), axis=1)
+    np.testing.assert_allclose(np.abs(dots), 1.0, rtol=0, atol=1e-9)  # the same rotation (q or -q)
 
     infos, images = got[TOPICS["camera_info"]], got[TOPICS["image"]]
     assert [_stamp(m.header) for _, m in infos] == [_stamp(m.header) for _, m in images]
