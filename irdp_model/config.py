@@ -19,6 +19,7 @@ from irdp_model.model import ModelConfig
 from irdp_model.presets import read_preset
 from irdp_model.rdp import RDPConfig
 from irdp_model.train_config import TrainConfig
+from irdp_model.variants import VARIANTS
 from irdp_model.windows import WindowConfig
 
 __all__ = ["TrainConfig", "RunConfig", "VARIANTS", "resolve_config", "deep_merge"]
@@ -39,33 +40,6 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:  # a checkpoint of another label could not be loaded
             raise ConfigError(f"variant: expected one of {', '.join(VARIANTS)}, got {self.variant!r}")
-
-
-# Variants of the paper's tables, as overrides on top of a preset (`--variant NAME`).
-VARIANTS: dict[str, dict[str, Any]] = {
-    "implicitrdp": {},
-    "no_ssl": {"model": {"force_input": "slow"}},
-    "no_ssl_no_vrr": {"model": {"force_input": "slow"}, "window": {"aux_target": "none"}},
-    "aux_none": {"window": {"aux_target": "none"}},
-    "aux_force": {"window": {"aux_target": "force"}},
-    "eps": {"diffusion": {"prediction": "eps"}},
-    "sample": {"diffusion": {"prediction": "sample"}},
-    "vpred": {"diffusion": {"prediction": "v"}},
-    "rot6d": {"window": {"rotation": "6d"}},
-    "absolute": {"window": {"relative_actions": False}},
-    "dp": {
-        "model": {"denoiser": "unet", "force_input": "none"},
-        "window": {"aux_target": "none"},
-        "diffusion": {"prediction": "eps"},
-    },
-    # RDP (Xue et al. 2025): an asymmetric tokenizer, then the DP network diffusing its latent (irdp_model/rdp.py)
-    "rdp": {
-        "architecture": "rdp",
-        "model": {"denoiser": "unet", "force_input": "none"},
-        "window": {"aux_target": "none"},
-        "diffusion": {"prediction": "eps"},
-    },
-}
 
 
 def resolve_config(

@@ -41,9 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="irdp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     from irdp_data.config import add_config_flags, add_config_options
-    from irdp_model.config import VARIANTS
     from irdp_model.presets import preset_names
     from irdp_model.train_config import TrainConfig
+    from irdp_model.variants import VARIANTS
 
     p.add_argument("--data", default=None, help="irdp Zarr dataset (made by irdp-data ingest); required")
     p.add_argument("--out", default=None, help="run folder (config, metrics, checkpoints); required")
