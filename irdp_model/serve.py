@@ -66,7 +66,7 @@ from irdp_model.safety import (
 
 __all__ = ["SafetyConfig", "ServeConfig", "PolicyServer", "MAX_MESSAGE_BYTES", "build_parser", "run", "main"]
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("irdp_model.serve")  # by name: run as __main__ too
 
 HELP = "serve a checkpoint's runner to a robot-side client (ZeroMQ, loopback by default)"
 

@@ -35,7 +35,7 @@ from irdp_data.errors import ConfigError
 __all__ = ["ProbeConfig", "probe", "fork_runner", "build_parser", "main"]
 
 HELP = "measure how a checkpoint's next target answers force on a dataset's contact windows"
-log = logging.getLogger(__name__)
+log = logging.getLogger("pipelines.probe")  # by name: run as __main__ too
 
 
 @dataclass

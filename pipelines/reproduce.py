@@ -93,7 +93,7 @@ __all__ = [
 
 EVAL_SEED_BASE = 1_000_000  # evaluation seeds; recordings use 0 .. episodes-1
 STAGES = ("record", "ingest", "train", "eval", "tables")
-log = logging.getLogger(__name__)
+log = logging.getLogger("pipelines.reproduce")  # by name: run as __main__ too
 
 
 # --------------------------------------------------------------------------------------------

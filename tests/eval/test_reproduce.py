@@ -274,3 +274,16 @@ def test_a_disturbed_run_has_its_own_tables(tmp_path: Path, monkeypatch: pytest.
     assert main(["--variant", "hard", "--disturb", "--stages", "tables"]) == 0
     assert "| ImplicitRDP (Ours) | 7/20 | — | — |" in (tmp_path / "results/hard/disturb/tables.md").read_text()
     assert "| ImplicitRDP (Ours) | 15/20 | — | — |" in (tmp_path / "results/hard/tables.md").read_text()
+
+
+def test_progress_lines_reach_stderr_when_run_as_a_module(tmp_path: Path) -> None:
+    """`python -m pipelines.reproduce` logs each cell's progress on stderr (its logger is named,
+    not `__main__`), the tables' path on stdout."""
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "pipelines.reproduce", "--variant", "hard", "--methods", "dp", "--stages", "tables"]
+    done = subprocess.run([*argv, "--work", "w", "--out", "o"], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "reproduce: [" in done.stderr and "box_flip / dp" in done.stderr
+    assert done.stdout.strip() == "tables: o/tables.md"
