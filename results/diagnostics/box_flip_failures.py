@@ -1,6 +1,6 @@
 """How a box_flip policy fails: the box's tilt, the contact force and where the command is, per trial.
 
-    MUJOCO_GL=egl python results/diagnostics/box_flip_failures.py CHECKPOINT 900000 900001 ...
+    MUJOCO_GL=egl python results/diagnostics/box_flip_failures.py [--variant hard] CHECKPOINT 900000 900001 ...
 
 Runs irdp-eval's trial loop (`pipelines.evaluate.run_trial`; 96x96 camera and images, JPEG 90,
 h_e = 6, l = 1) with the environment's step wrapped to log, per control step, the box's tilt, the
@@ -27,6 +27,7 @@ import numpy as np
 from replay import replay_setup
 
 from pipelines.evaluate import run_trial
+from pipelines.sim.env import make_env
 
 T, TILT, FORCE, FX, FZ, X, Z, Y = range(8)  # columns of the log
 JUMP_MM, JUMP_MAX_TILT_DEG, TOUCH_N = 6.0, 15.0, 1.0
@@ -53,7 +54,12 @@ def jumps(a: np.ndarray, fast_step: list[int]) -> list[tuple[float, float, int]]
     return [(a[k + 1, T], step_mm[k], fast_step[k + 1]) for k in np.flatnonzero(hit)]
 
 
-env, runner, adapter = replay_setup(sys.argv[1], "box_flip")
+args = sys.argv[1:]
+variant = "nominal"
+if args[:1] == ["--variant"]:
+    variant, args = args[1], args[2:]
+_, runner, adapter = replay_setup(args[0], "box_flip")
+env = make_env("box_flip", seed=0, image_size=(96, 96), variant=variant)
 log: list[tuple[float, ...]] = []
 env_step = env.step
 
@@ -81,7 +87,7 @@ def logged_act(obs):
 env.step, runner.act = logged_step, logged_act
 classes: collections.Counter[str] = collections.Counter()
 with_jump: collections.Counter[str] = collections.Counter()
-for seed in (int(s) for s in sys.argv[2:]):
+for seed in (int(s) for s in args[1:]):
     log.clear()
     fast_steps.clear()
     trial = run_trial(env, runner, adapter, seed)
