@@ -325,6 +325,14 @@ _RESERVE_FILES = 64
 _FRAME_SIZE_MARGIN = 1.25  # later frames may compress less well than the one measured
 
 
+def _shrink_shape(arr: Any, shape: tuple[int, ...]) -> None:
+    """Shrink `arr`'s shape without deleting chunks: no file lies past the rows written, and zarr's
+    resize would try to delete every grown-ahead row's chunk (~0.1 s an episode)."""
+    from zarr.core.sync import sync
+
+    sync(arr.async_array.resize(shape, delete_outside_chunks=False))
+
+
 def _room_needed(slab: Mapping[str, list[np.ndarray]], n_rows: int, block_bytes: int) -> tuple[int, int]:
     """(bytes, files) that writing `n_rows` rows like `slab`'s may take: a frame file as large as
     the slab's first frame compresses to (with a margin), other arrays' rows raw with one chunk
@@ -676,7 +684,7 @@ class DatasetWriter:
         attrs = {**attrs, "n_episodes": n_episodes + 1, "episodes": [*attrs["episodes"], provenance]}
         for arr in (self._arrays or {}).values():  # the rows an array was grown by ahead
             if arr.shape[0] > ep.start_row + ep.n_rows:
-                arr.resize((ep.start_row + ep.n_rows,) + arr.shape[1:])
+                _shrink_shape(arr, (ep.start_row + ep.n_rows,) + arr.shape[1:])
         if "episode_ends" not in self.group["meta"]:
             self.group.create_array(
                 "meta/episode_ends", shape=(0,), dtype="int64", chunks=(_ENDS_CHUNK_ROWS,), compressors=ENDS_CODECS[-1]

@@ -133,13 +133,17 @@ def _sweep(
         leftovers = [p.name for p in path.parent.iterdir() if p.name not in ("d.zarr", ".d.zarr.lock")]
         assert not leftovers, (k, leftovers)
         assert not list(path.rglob("*.partial")) and not (path / ".irdp_journal.json").exists(), k
+        if "camera0_rgb" in new:  # one frame file a row: none past the rows written (or rolled back)
+            assert len(list((path / "data" / "camera0_rgb").glob("c.*"))) == sum(
+                len(e["camera0_rgb"]) for e in final
+            ), k
         shutil.rmtree(path.parent)
     raise AssertionError("the append never completed")
 
 
-def test_crash_at_every_29th_file_operation_of_an_append_and_commit(tmp_path):
-    """The default run's sample of the sweep below (every operation: ~4 minutes here)."""
-    assert _sweep(tmp_path, [_rows(7, 1)], stride=29) > 20
+def test_crash_at_every_5th_file_operation_of_an_append_and_commit(tmp_path):
+    """The default run's sample of the sweep below (every operation: ~20 s here)."""
+    assert _sweep(tmp_path, [_rows(7, 1)], stride=5) > 20
 
 
 @pytest.mark.slow
