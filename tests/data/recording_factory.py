@@ -118,22 +118,29 @@ def write_recording(
     events.sort()
     events = _apply_wrench_fault(events, wrench_fault)
 
+    t_s, wrench, pose = _values(events, Truth.wrench_world if wrench_in_world else Truth.wrench_tcp)
     with RecordingWriter(path, fmt, ros2_storage) as w:
-        for log_t, _, kind, (stamp, payload) in events:
-            t_s = np.array([(stamp - T0_NS) / SEC])
+        for i, (log_t, _, kind, (stamp, payload)) in enumerate(events):
             if kind == "camera":
                 _write_frame(w, camera, int(payload), stamp, log_t, image_wh, bad_image_at_s)  # type: ignore[arg-type]
             elif kind.startswith("wrench"):
-                if isinstance(payload, tuple) and payload[0] == "value_at":  # a corrupt stamp on a real sample
-                    t_s = np.array([(payload[1] - T0_NS) / SEC])
-                wr = (Truth.wrench_world if wrench_in_world else Truth.wrench_tcp)(t_s)[0]
-                if nan_wrench_at_s is not None and abs(t_s[0] - nan_wrench_at_s) < 0.5 / wrench_hz:
+                wr = wrench[i].copy()
+                if nan_wrench_at_s is not None and abs(t_s[i] - nan_wrench_at_s) < 0.5 / wrench_hz:
                     wr[2] = np.nan
                 topic = "/ft_sensor/wrench" if kind == "wrench" else "/ft_sensor/raw"
                 w.write_wrench(topic, stamp, log_t, wr, frame_id="tcp")
             else:
-                _write_pose(w, kind, pose_as, stamp, log_t, t_s)
+                _write_pose(w, kind, pose_as, stamp, log_t, *(v[i] for v in pose))
     return truth
+
+
+def _values(events: list, wrench_of) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """Each event's true sample time (s), wrench and (position, quaternion, flange position), all
+    computed in one call per signal: scipy rotations one message at a time cost most of the writing."""
+    t_s = np.array([((p[1] if isinstance(p, tuple) else s) - T0_NS) / SEC for *_, (s, p) in events])
+    # (a wrench with a corrupt stamp carries ("value_at", the true stamp))
+    flange = Truth.pos(t_s) - Truth.rot(t_s).apply([0.0, 0.0, 0.05])
+    return t_s, wrench_of(t_s), (Truth.pos(t_s), Truth.quat(t_s), flange)
 
 
 def _events(
@@ -157,8 +164,16 @@ def _events(
     return events, stamps_of
 
 
-def _write_pose(w: RecordingWriter, kind: str, pose_as: str, stamp: int, log_t: int, t_s: np.ndarray) -> None:
-    pos, quat = Truth.pos(t_s)[0], Truth.quat(t_s)[0]
+def _write_pose(
+    w: RecordingWriter,
+    kind: str,
+    pose_as: str,
+    stamp: int,
+    log_t: int,
+    pos: np.ndarray,
+    quat: np.ndarray,
+    flange: np.ndarray,
+) -> None:
     if kind == "pose:cmd":  # a commanded pose that leads the measured one: must not be chosen
         w.write_pose("/tcp_pose_cmd", stamp, log_t, pos + 0.01, quat)
     elif pose_as == "pose":
@@ -166,7 +181,6 @@ def _write_pose(w: RecordingWriter, kind: str, pose_as: str, stamp: int, log_t: 
     elif pose_as == "transform":
         w.write_transform("/tcp_transform", stamp, log_t, pos, quat, "base", "tool0")
     else:  # base -> flange (the pose 5 cm above the TCP) -> tool0 (5 cm along flange z), plus a camera
-        flange = pos - Truth.rot(t_s).apply([0.0, 0.0, 0.05])[0]
         tf = [(flange, quat, "base", "flange"), ((1.0, 2.0, 3.0), (0, 0, 0, 1), "base", "camera")]
         w.write_tf(stamp, log_t, tf)
         w.write_tf(stamp, log_t, [((0.0, 0.0, 0.05), (0, 0, 0, 1), "flange", "tool0")], topic="/tf_static")
