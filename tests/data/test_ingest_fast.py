@@ -19,6 +19,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from irdp_data import messages as M
+from irdp_data import store
 from irdp_data.frames import wrench_tcp_to_world, wrench_world_to_tcp
 from irdp_data.images import decode_compressed, decode_image, encode_image, resize_rgb
 from irdp_data.ingest import ingest_file
@@ -269,25 +270,27 @@ def _image_rows(n: int, seed: int) -> dict[str, np.ndarray]:
     }
 
 
-def test_small_arrays_written_later_still_commit_whole(tmp_path: Path) -> None:
+def test_small_arrays_written_later_still_commit_whole(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the small arrays' flush size scaled down 10x (with the rows): the same lag, a tenth of the writes
+    monkeypatch.setattr(store, "_SMALL_FLUSH_ROWS", 100)
     path = tmp_path / "ds.zarr"
-    a, b = _image_rows(1500, 1), _image_rows(700, 2)
+    a, b = _image_rows(150, 1), _image_rows(70, 2)
     with DatasetWriter(path) as w:
         with w.episode({"source": "a", "sha256": "a"}, flush_rows=8) as ep:
-            for i in range(0, 1500, 7):
+            for i in range(0, 150, 7):
                 ep.append({k: v[i : i + 7] for k, v in a.items()})
-            # images flushed every 8 rows, the small arrays every 1024: they lag, then catch up
-            assert ep._written["camera0_rgb"] > ep._written["tcp_pos"]
+            # images flushed every 8 rows, the small arrays every 100: they lag, then catch up
+            assert ep._written["camera0_rgb"] > ep._written["tcp_pos"] > 0
     with DatasetWriter(path) as w:
         with pytest.raises(RuntimeError):
             with w.episode({"source": "b", "sha256": "b"}, flush_rows=8) as ep:
-                ep.append({k: v[:600] for k, v in b.items()})
+                ep.append({k: v[:60] for k, v in b.items()})
                 raise RuntimeError("bad input")
         with w.episode({"source": "b", "sha256": "b"}, flush_rows=8) as ep:
             ep.append(b)
     ds = open_dataset(path)
-    assert ds.episode_ends.tolist() == [1500, 2200]
+    assert ds.episode_ends.tolist() == [150, 220]
     for key in a:
         np.testing.assert_array_equal(ds.episode(0)[key], a[key])
         np.testing.assert_array_equal(ds.episode(1)[key], b[key])
-        assert ds.arrays[key].shape[0] == 2200
+        assert ds.arrays[key].shape[0] == 220
