@@ -171,8 +171,16 @@ CASES = [
 
 
 # ROS 1 bags take no bulk batch (no struct parsers): both switch settings run the same code, so
-# one clean and one refused case show it.
-FORMAT_CASES = [(fmt, case) for fmt in ("mcap", "ros2") for case in range(len(CASES))] + [("ros1", 0), ("ros1", 4)]
+# one clean and one refused case show it. A ROS 2 bag's batches go through the same Feeder code as
+# an MCAP's: the default run takes its clean and refused case, `-m slow` every fault.
+FORMAT_CASES = (
+    [("mcap", case) for case in range(len(CASES))]
+    + [
+        ("ros2", case) if case in (0, 4) else pytest.param("ros2", case, marks=pytest.mark.slow)
+        for case in range(len(CASES))
+    ]
+    + [("ros1", 0), ("ros1", 4)]
+)
 
 
 @pytest.mark.parametrize(("fmt", "case"), FORMAT_CASES)
