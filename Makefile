@@ -22,7 +22,7 @@ demo: setup
 	$(PY) -m pipelines.demo --out demo_out
 
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow
