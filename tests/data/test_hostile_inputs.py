@@ -19,6 +19,7 @@ from dataset_snapshot import snapshot
 from recording_factory import T0_NS, Truth, write_recording
 from test_hardening import _error_line, cli
 
+from irdp_data.cli import main as irdp_data_main
 from irdp_data.errors import DecodeError
 from irdp_data.images import MAX_IMAGE_PIXELS, DamagedImageError, decode_compressed, encode_image
 from irdp_data.store import open_dataset
@@ -241,7 +242,7 @@ def _children_of(pid: int) -> int:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="counts processes through /proc")
-def test_jobs_is_capped_at_the_files_and_the_cores(tmp_path):
+def test_jobs_is_capped_at_the_files_and_the_cores(tmp_path, capsys):
     for name, seconds in (("a", 1.5), ("b", 1.6)):
         write_recording(tmp_path / f"{name}.mcap", **{**_SMALL, "duration_s": seconds})
     out = tmp_path / "d.zarr"
@@ -255,8 +256,11 @@ def test_jobs_is_capped_at_the_files_and_the_cores(tmp_path):
     assert proc.wait(timeout=_BOUND_S) == 0
     assert 1 <= most <= min(2, os.cpu_count() or 1), most  # two files: never more than two workers
     assert open_dataset(out).n_episodes == 2
-    help_text = subprocess.run([*map(str, argv[:4]), "--help"], capture_output=True, text=True, timeout=_BOUND_S)
-    assert "at most one per file and per core" in " ".join(help_text.stdout.split())
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as done:  # the help, in this process: it is not about the process
+        irdp_data_main(["ingest", "--help"])
+    assert done.value.code == 0
+    assert "at most one per file and per core" in " ".join(capsys.readouterr().out.split())
 
 
 @pytest.mark.parametrize("index_pos", ["kept", "zero"])
