@@ -153,7 +153,7 @@ def test_crash_at_every_file_operation_of_an_append_and_commit(tmp_path):
     assert n_ops > 20  # the sweep really walked through the append (journal, chunks, metadata, commit)
 
 
-@pytest.mark.slow  # ~40 s: the creation of a dataset has twice the file operations of an append
+@pytest.mark.slow  # ~20 s: the creation of a dataset has more file operations than an append
 def test_crash_at_every_file_operation_of_a_first_episode(tmp_path):
     assert _sweep(tmp_path, [], keys=("timestamp", "camera0_rgb")) > 20  # two arrays: the sweep stays short
 
