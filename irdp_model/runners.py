@@ -200,6 +200,12 @@ class Runner:
         full prefix: asked for, a causal transformer denoiser, and no attention being recorded."""
         return self._incremental
 
+    @property
+    def chunk_cache(self) -> _ChunkState | None:
+        """The incremental path's state for the current chunk (None on the full-prefix path or
+        before the first chunk): what the cached fast steps reuse, for inspection."""
+        return self._cache
+
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode (clears the history; reseeds the noise with `seed` or the config's)."""
         self.generator = torch.Generator().manual_seed(self.cfg.seed if seed is None else int(seed))

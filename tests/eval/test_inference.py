@@ -176,7 +176,7 @@ def test_incremental_path_runs_only_new_rows_and_matches_the_full_prefix_path(la
         # chunk start: the h_o + l rows of the first prefix; then the new row and the l - lag held
         # rows whose wrench got observed (none when the lag covers the latency)
         expected = h_o + latency if i == 0 else 1 + max(0, latency - lag)
-        assert fast._cache.last_rows == expected, (n, fast._cache.last_rows)
+        assert fast.chunk_cache.last_rows == expected, (n, fast.chunk_cache.last_rows)
         assert rows_seen == [expected] * steps  # the same denoiser module, on the changed rows only
         rows_seen.clear()
         b = full.act(row)
@@ -194,7 +194,7 @@ def test_chunk_cache_memory_keys_values_match_the_modules_at_every_ddim_step() -
     runner = ConsistentRunner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=4))
     for row in random_rows(4, seed=11):
         runner.act(row)
-    state = runner._cache
+    state = runner.chunk_cache
     cache, n = state.cache, state.fast.shape[1]
     assert cache.fast_rows == n
     with torch.no_grad():
@@ -217,7 +217,7 @@ def test_incremental_fast_tokens_continue_the_gru_and_match_the_one_shot_encodin
     previous = None
     for i, row in enumerate(random_rows(6, seed=12)):
         runner.act(row)
-        cache = runner._cache
+        cache = runner.chunk_cache
         length = h_o + i + 2
         lag = policy.config.window.fast_lag_steps
         assert cache.gru_rows == (
