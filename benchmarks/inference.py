@@ -51,6 +51,9 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "eval"))
 
+from _results import markdown_table, write_section  # noqa: E402
+from tiny_policies import random_rows  # noqa: E402  (it sets 1 torch thread: imported before main sets --threads)
+
 TARGET_P99_MS = 30.0
 TARGET_SPEEDUP = 3.0
 TARGET_FAST_GAIN = 4.0  # the fast path >= 4x faster than the cached fp32 step, same run
@@ -248,7 +251,6 @@ def _timed(fn) -> tuple[float, float]:
 
 
 def measure(preset: str, steps: int, fast_paths: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    from tiny_policies import random_rows
 
     from irdp_model.inference import ConsistentRunner, InferenceConfig, chunk_wrench_rows, make_runner
     from irdp_model.model import SlowContext
@@ -339,25 +341,38 @@ def _verdicts(preset: str, res: dict[str, tuple[np.ndarray, np.ndarray]], fast_p
     return out
 
 
-def _latency_table(presets: list[str], steps: int, fast_paths: list[str]) -> list[str]:
-    """Prints the per-preset step table; returns the verdicts."""
-    print(
-        "| preset | step | n | wall p50 [ms] | wall p99 [ms] | CPU p50 [ms] | / cached (wall p50) | / cached (CPU p50) |"
+def _latency_table(presets: list[str], steps: int, fast_paths: list[str]) -> tuple[str, list[str]]:
+    """(the per-preset step table, the verdicts)."""
+    head = (
+        "preset",
+        "step",
+        "n",
+        "wall p50 [ms]",
+        "wall p99 [ms]",
+        "CPU p50 [ms]",
+        "/ cached (wall p50)",
+        "/ cached (CPU p50)",
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-    verdicts = []
+    rows, verdicts = [], []
     for preset in presets:
         res = measure(preset, steps, fast_paths)
         base, base_cpu = float(np.median(res["cached"][0])), float(np.median(res["cached"][1]))
         for name in res:
             wall, cpu = res[name]
-            ratio, ratio_cpu = np.median(wall) / base, np.median(cpu) / base_cpu
-            print(
-                f"| {preset} | {name} | {len(wall)} | {np.median(wall):.1f} | {np.percentile(wall, 99):.1f} | {np.median(cpu):.1f} "
-                f"| {ratio:.2f}x | {ratio_cpu:.2f}x |"
+            rows.append(
+                (
+                    preset,
+                    name,
+                    len(wall),
+                    f"{np.median(wall):.1f}",
+                    f"{np.percentile(wall, 99):.1f}",
+                    f"{np.median(cpu):.1f}",
+                    f"{np.median(wall) / base:.2f}x",
+                    f"{np.median(cpu) / base_cpu:.2f}x",
+                )
             )
         verdicts += _verdicts(preset, res, fast_paths)
-    return verdicts
+    return markdown_table(head, rows), verdicts
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -415,11 +430,13 @@ def main(argv: list[str] | None = None) -> int:
         print()
     if args.skip_latency:
         return 0
-    verdicts = _latency_table(args.presets.split(","), args.steps, fast_paths)
-    print()
+    table, verdicts = _latency_table(args.presets.split(","), args.steps, fast_paths)
+    body = f"torch {torch.__version__}, {torch.get_num_threads()} threads (`--threads`).\n\n{table}\n\n" + "".join(
+        f"- {v}\n" for v in verdicts
+    )
+    print(body)
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
-    for v in verdicts:
-        print(v)
+    write_section("inference", body, load_before=load)
     return 0
 
 

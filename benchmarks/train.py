@@ -22,6 +22,8 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "model"))
 
+from _results import markdown_table, write_section  # noqa: E402
+
 
 def _dataset(path: str | None, tmp: Path) -> Path:
     if path:
@@ -102,9 +104,8 @@ def main() -> int:
     from irdp_model.config import resolve_config
     from irdp_model.windows import WindowBatchSampler, WindowDataset, collate
 
-    print(
-        f"torch {torch.__version__}, OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {os.getloadavg()[0]:.2f}"
-    )
+    load_before = os.getloadavg()[0]
+    print(f"torch {torch.__version__}, OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {load_before:.2f}")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         data = _dataset(args.data, Path(tmp))
@@ -128,13 +129,24 @@ def main() -> int:
         f"loader samples/s ({args.workers} workers)",
         "loader / train",
     )
-    print(f"training step with {torch.get_num_threads()} threads")
-    print("| " + " | ".join(head) + " |")
-    print("|" + "---|" * len(head))
-    for r in rows:
-        print(
-            f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.2f} | {r[4]:.1f} | {r[5]:.0f} | {r[6]:.0f} | {r[7]:.1f}x {'ok' if r[7] >= 2 else 'BELOW 2x'} |"
+    cells = [
+        (
+            r[0],
+            r[1],
+            f"{r[2]:.3f}",
+            f"{r[3]:.2f}",
+            f"{r[4]:.1f}",
+            f"{r[5]:.0f}",
+            f"{r[6]:.0f}",
+            f"{r[7]:.1f}x {'ok' if r[7] >= 2 else 'BELOW 2x'}",
         )
+        for r in rows
+    ]
+    body = f"Training step with {torch.get_num_threads()} threads, torch {torch.__version__}.\n\n" + markdown_table(
+        head, cells
+    )
+    print(body)
+    write_section("train", body, load_before=load_before)
     return 0 if all(r[7] >= 2 for r in rows) else 1
 
 
