@@ -47,14 +47,15 @@ def machine(device: str | None = None) -> str:
     return f"{text}, {device}" if device else text
 
 
-def invoked_command() -> str:
-    """The command line that ran this process, with the script path relative to the repository."""
+def invoked_command(args: Sequence[str] | None = None) -> str:
+    """The command line that ran this process, with the script path relative to the repository
+    (and `args` shown as its arguments, if given)."""
     script = Path(sys.argv[0]).resolve()
     try:
         shown = str(script.relative_to(REPO))
     except ValueError:
         shown = script.name
-    return shlex.join(["python", shown, *sys.argv[1:]])
+    return shlex.join(["python", shown, *(sys.argv[1:] if args is None else args)])
 
 
 def markdown_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:

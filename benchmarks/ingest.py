@@ -253,8 +253,23 @@ def main() -> int:
     if not args.no_record:
         from _results import write_section
 
-        write_section("ingest", body, load_before=load_start)
+        write_section("ingest", body, command=_recorded_command(args), load_before=load_start)
     return 0
+
+
+def _recorded_command(args: argparse.Namespace) -> str:
+    """The command for RESULTS.md, with a baseline tree shown as BASE (its path is this machine's)."""
+    from _results import invoked_command
+
+    if args.baseline is None:
+        return invoked_command()
+    return invoked_command([a if Path(a).resolve() != args.baseline else "BASE" for a in sys.argv[1:]])
+
+
+def _baseline_commit(src: Path) -> str:
+    """The baseline tree's commit (short hash), or 'unknown' outside git."""
+    out = subprocess.run(["git", "-C", str(src), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return out.stdout.strip() or "unknown"
 
 
 def _report(results: list, args: argparse.Namespace) -> list[str]:
@@ -286,7 +301,11 @@ def _report(results: list, args: argparse.Namespace) -> list[str]:
         markdown_table(header, rows),
     ]
     if args.baseline is not None:
-        lines += ["", "This tree against the baseline tree (median wall s, median CPU s):", ""]
+        lines += [
+            "",
+            f"This tree against the baseline tree BASE, commit {_baseline_commit(args.baseline)} (median wall s, median CPU s):",
+            "",
+        ]
         lines += _against_baseline(results)
     return lines + ["", "Targets (on the longest recording):", ""] + _targets(results)
 
