@@ -251,7 +251,6 @@ def _timed(fn) -> tuple[float, float]:
 
 
 def measure(preset: str, steps: int, fast_paths: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-
     from irdp_model.inference import ConsistentRunner, InferenceConfig, chunk_wrench_rows, make_runner
     from irdp_model.model import SlowContext
 

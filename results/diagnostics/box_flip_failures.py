@@ -27,7 +27,6 @@ import numpy as np
 from replay import replay_setup
 
 from pipelines.evaluate import run_trial
-from pipelines.sim.env import make_env
 
 T, TILT, FORCE, FX, FZ, X, Z, Y = range(8)  # columns of the log
 JUMP_MM, JUMP_MAX_TILT_DEG, TOUCH_N = 6.0, 15.0, 1.0
@@ -58,8 +57,7 @@ args = sys.argv[1:]
 variant = "nominal"
 if args[:1] == ["--variant"]:
     variant, args = args[1], args[2:]
-_, runner, adapter = replay_setup(args[0], "box_flip")
-env = make_env("box_flip", seed=0, image_size=(96, 96), variant=variant)
+env, runner, adapter = replay_setup(args[0], "box_flip", variant)
 log: list[tuple[float, ...]] = []
 env_step = env.step
 

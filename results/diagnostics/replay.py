@@ -19,11 +19,11 @@ from pipelines.sim.env import make_env  # noqa: E402
 TOUCH_N = 0.5  # noise-free contact force that counts as the first touch
 
 
-def replay_setup(checkpoint: str, task: str):
-    """(env, runner, adapter) for `run_trial(env, runner, adapter, seed)` with `checkpoint` on `task`."""
+def replay_setup(checkpoint: str, task: str, variant: str = "nominal"):
+    """(env, runner, adapter) for `run_trial(env, runner, adapter, seed)` with `checkpoint` on `task`'s `variant`."""
     torch.set_num_threads(1)
     policy = Policy.load(checkpoint)
-    env = make_env(task, seed=0, image_size=(96, 96))
+    env = make_env(task, seed=0, image_size=(96, 96), variant=variant)
     adapter = ObservationAdapter(policy.config.window.wrench_key, (96, 96), 90, 0.0)
     runner = make_runner(policy, InferenceConfig(exec_horizon=6, latency_steps=1, seed=0))
     return env, runner, adapter

@@ -27,7 +27,7 @@ from replay import TOUCH_N, first_touch_xy, replay_setup  # noqa: E402
 
 from pipelines.evaluate import run_trial  # noqa: E402
 from pipelines.evaluation.latency import NO_LATENCY, parse_latency  # noqa: E402
-from pipelines.sim.env import make_env  # noqa: E402
+from pipelines.sim.env import CONTROL_PERIOD_S  # noqa: E402
 
 
 def snap_columns(env, trial, runner) -> str:
@@ -35,7 +35,7 @@ def snap_columns(env, trial, runner) -> str:
     snap_n = env.task.snap_force_n
     force_n = trial.true_force_n  # per control period: its largest noise-free contact force
     at = int(np.flatnonzero(force_n >= snap_n - 1e-9)[0])  # the period in which the detent gave
-    rate_n_s = (force_n[at] - force_n[max(at - 5, 0)]) / (0.1 * min(at, 5))
+    rate_n_s = (force_n[at] - force_n[max(at - 5, 0)]) / (CONTROL_PERIOD_S * min(at, 5))
     past_n = max(float(force_n[at + 1 :].max(initial=0.0)) - snap_n, 0.0)
     # the newest wrench a command used: its chunk's first when run open loop, its own step's otherwise
     used = [start for start, _ in trial.command_chunk] if runner.loop == "receding" else range(trial.steps)
@@ -59,7 +59,8 @@ def hole_row(env, trial, runner) -> str:
     first_mm = np.nan if first is None else 1e3 * np.linalg.norm(first - bore)
     force = np.median(trial.true_force_n[touching]) if touching.any() else 0.0
     below_mm = 1e3 * (trial.tcp_pos_m[:, 2] - trial.command_pos_m[:, 2])[touching]
-    sideways_mm_s = 1e4 * np.linalg.norm(np.diff(trial.command_pos_m[:, :2], axis=0), axis=1)[touching[1:]]
+    step_mm = 1e3 * np.linalg.norm(np.diff(trial.command_pos_m[:, :2], axis=0), axis=1)
+    sideways_mm_s = step_mm[touching[1:]] / CONTROL_PERIOD_S
     return (
         f"{trial.reason[:24]:24s}  {first_mm:6.1f}     {1e3 * np.linalg.norm(end - bore):5.1f}  "
         f"{1e3 * np.linalg.norm(end - seen):5.1f}       {touching.mean():4.2f}     {force:4.1f}"
@@ -77,8 +78,7 @@ task, checkpoint, args = sys.argv[1], sys.argv[2], sys.argv[3:]
 latency = NO_LATENCY
 if args[:1] == ["--latency-ms"]:
     latency, args = parse_latency(args[1]), args[2:]
-_, runner, adapter = replay_setup(checkpoint, task)
-env = make_env(task, seed=0, image_size=(96, 96), variant="hard")
+env, runner, adapter = replay_setup(checkpoint, task, "hard")
 print("seed      " + HEADERS[task])
 for seed in (int(s) for s in args):
     trial = run_trial(env, runner, adapter, seed, latency=latency)
