@@ -40,7 +40,13 @@ approach runs onto the top of the box and arcs back), switch_toggle `overpress` 
 on after the snap, then letting off), hole_insert `touch_off` in half (the first touch 3-6 mm
 further off, corrected by feel).
 Table IV has a row for each diffusion parameterisation (eps, sample, v); the one that is the
-schedule's own (sample for reduced, v for the presets) repeats Ours' setting.
+schedule's own (sample for reduced, v for the presets) is Ours' configuration, so its cell is
+Ours' cell (marked in the table), not a second training of the same thing.
+`--jobs N` runs N recording processes and then N cells (train and evaluate one method on one
+task) at once in worker processes, DP's and RDP's long trainings first; every cell is what it
+would be alone (each trains and evaluates on one thread with the reduced preset), so on a 2-core
+machine `--jobs 2` halves the wall time. A failing cell stops the pipeline once the running
+cells have finished.
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
 only the tables, the per-method results and the exact command with the git revision.
 
@@ -74,7 +80,16 @@ from irdp_data.errors import ConfigError, StageError
 from pipelines.reproduce_report import merge_previous, plot_attention_comparison, write_outputs
 from pipelines.revision import git_revision
 from pipelines.stats import fisher_p
-from pipelines.tables import SCHEDULES, TABLES, Schedule, Table, methods_for, render_tables, successes_per_set
+from pipelines.tables import (
+    OURS,
+    SCHEDULES,
+    TABLES,
+    Schedule,
+    Table,
+    methods_for,
+    render_tables,
+    successes_per_set,
+)
 
 __all__ = [
     "TABLES",
@@ -362,7 +377,7 @@ class ReproduceConfig:
     max_steps: int | None = None  # training steps per method (none: the schedule's)
     trials: int | None = None  # evaluation trials per method (none: the schedule's)
     stages: str = ",".join(STAGES)  # comma-separated stages to run
-    jobs: int = 1  # parallel recording processes
+    jobs: int = 1  # processes: recordings at once, and cells (train + evaluate one method on one task, one thread each)
     variant: Literal["nominal", "hard"] = "nominal"  # the sim's task variant: nominal or hard (docs/sim.md)
     disturb: bool = False  # evaluate with the per-seed external push (the training demonstrations have none)
     latency_ms: str | float = field(
@@ -420,24 +435,93 @@ def _resolve(args: ReproduceConfig) -> tuple[ReproduceConfig, list[str], set[str
     return args, tasks, stages, only, sched
 
 
+def _cell(
+    task: str, method: str, args: ReproduceConfig, sched: Schedule, data: Path, t_epoch: float
+) -> dict[str, Any] | None:
+    """Train (when asked) and evaluate one method on one task: its evaluation summary, None when it has none.
+    Runs in this process or in a `--jobs` worker; `t_epoch` is when the pipeline started (time.time())."""
+    log.info("[%7.0f s] %s / %s", time.time() - t_epoch, task, method)
+    work, stages = Path(args.work), set(args.stages.split(","))
+    run = work / "runs" / task / method
+    ckpt = _train(task, method, sched, work, data, args.preset or sched.preset) if "train" in stages else run / "last"
+    res_file = _eval_dir(work, args) / task / method / "results.json"
+    if "eval" in stages and _train_done(run, sched.max_steps):  # never a checkpoint still training
+        return _evaluate(task, method, args, sched, ckpt, data)
+    return json.loads(res_file.read_text()) if res_file.is_file() else None
+
+
+def _worker_init() -> None:
+    from irdp_data.cli_runner import configure_logging
+
+    configure_logging(prefix="reproduce: ", packages=["pipelines", "irdp_model"])
+
+
+# DP's U-Net and RDP's two stages train about twice as long as the transformer variants (timings.json):
+# with --jobs they start first, so that no long cell is left running alone at the end
+_LONG_METHODS = ("dp", "rdp")
+
+
+def _run_pool(
+    cells: list[tuple[str, str, Path]], args: ReproduceConfig, sched: Schedule, t_epoch: float
+) -> Iterator[tuple[str, str, dict[str, Any] | None]]:
+    """(task, method, summary) of every cell as it finishes: in this process, or `args.jobs` at a time in
+    worker processes (the reduced preset trains on one thread and the evaluation runs on one, so N jobs keep
+    N cores busy; a preset with more training threads shares them)."""
+    if args.jobs <= 1:
+        for task, method, data in cells:
+            yield task, method, _cell(task, method, args, sched, data, t_epoch)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    order = sorted(cells, key=lambda c: c[1] not in _LONG_METHODS)  # stable: table order within each group
+    ctx = multiprocessing.get_context("spawn")  # a fresh torch and GL context per worker
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, initializer=_worker_init) as pool:
+        futures = {pool.submit(_cell, t, m, args, sched, d, t_epoch): (t, m) for t, m, d in order}
+        try:
+            for fut in as_completed(futures):
+                yield (*futures[fut], fut.result())
+        except BaseException:
+            pool.shutdown(cancel_futures=True)  # the running cells finish (each resumable), no new one starts
+            raise
+
+
+def _same_as_ours(method: str, preset: str) -> bool:
+    """Whether `method` trains exactly Ours' configuration on this preset (Table IV's row of the preset's
+    own parameterisation): its cell is then Ours' cell, not trained a second time."""
+    from irdp_model.config import resolve_config
+
+    if method == OURS:
+        return False
+    return replace(resolve_config(preset, variant=method), variant=OURS) == resolve_config(preset, variant=OURS)
+
+
 def _run_cells(
     args: ReproduceConfig, tasks: list[str], stages: set[str], only: list[str] | None, sched: Schedule, t0: float
 ) -> dict[str, dict[str, Any]]:
     """Every task's record / ingest and every method's train / eval stage; the evaluations' summaries."""
     work, preset = Path(args.work), args.preset or sched.preset
-    results: dict[str, dict[str, Any]] = {}
+    cells: list[tuple[str, str, Path]] = []
+    twins: list[tuple[str, str]] = []
     for task in tasks:
         demos = _record(task, sched, work, args.jobs, args.variant) if "record" in stages else work / "demos" / task
         data = _ingest(task, sched, work, demos) if "ingest" in stages else work / "data" / f"{task}.zarr"
         for method in methods_for(task, only):
-            log.info("[%7.0f s] %s / %s", time.perf_counter() - t0, task, method)
-            run = work / "runs" / task / method
-            ckpt = _train(task, method, sched, work, data, preset) if "train" in stages else run / "last"
-            res_file = _eval_dir(work, args) / task / method / "results.json"
-            if "eval" in stages and _train_done(run, sched.max_steps):  # never a checkpoint still training
-                results.setdefault(task, {})[method] = _evaluate(task, method, args, sched, ckpt, data)
-            elif res_file.is_file():
-                results.setdefault(task, {})[method] = json.loads(res_file.read_text())
+            if _same_as_ours(method, preset):
+                twins.append((task, method))
+            else:
+                cells.append((task, method, data))
+    for task in dict.fromkeys(t for t, _ in twins):  # a twin's cell is Ours' cell: run it if not asked for
+        if (task, OURS) not in {(t, m) for t, m, _ in cells}:
+            cells.append((task, OURS, work / "data" / f"{task}.zarr"))
+    results: dict[str, dict[str, Any]] = {}
+    t_epoch = time.time() - (time.perf_counter() - t0)
+    for task, method, res in _run_pool(cells, args, sched, t_epoch):
+        if res is not None:
+            results.setdefault(task, {})[method] = res
+    for task, method in twins:
+        if OURS in results.get(task, {}):
+            results[task][method] = {**results[task][OURS], "same_configuration_as": OURS}
     return results
 
 

@@ -107,6 +107,7 @@ CELL_KEYS = (
     "mean_latency_ms",
     "p99_latency_ms",
     "mode",
+    "same_configuration_as",  # a row whose training is Ours' own configuration: Ours' cell
 )
 
 

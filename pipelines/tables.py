@@ -169,7 +169,8 @@ ATTENTION_METHODS = (
 
 
 def _cell(results: dict[str, dict[str, Any]], task: str, method: str | None) -> str:
-    """'n/N (force-limit failures / time-outs)'; on every row but ImplicitRDP's also the Fisher p against it."""
+    """'n/N (force-limit failures / time-outs)'; on every row but ImplicitRDP's also the Fisher p against it
+    (a row that trains Ours' very configuration shows Ours' cell, marked)."""
     if method is None:
         return NOT_YET_RUN
     res = results.get(task, {}).get(method)
@@ -178,6 +179,8 @@ def _cell(results: dict[str, dict[str, Any]], task: str, method: str | None) -> 
     cell = f"{res['n_success']}/{res['n_trials']}"
     if "n_failure_force" in res:
         cell += f" ({res['n_failure_force']} / {res.get('n_timeout', 0)})"
+    if res.get("same_configuration_as") == OURS:  # Table IV's row of the schedule's own parameterisation
+        return cell + ", Ours' run (the same configuration)"
     ours = results.get(task, {}).get(OURS)
     if method != OURS and ours is not None:
         p = fisher_p(res["n_success"], res["n_trials"], ours["n_success"], ours["n_trials"])

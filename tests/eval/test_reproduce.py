@@ -109,6 +109,50 @@ def test_reduced_pipeline_end_to_end_and_resumes(tmp_path: Path) -> None:
     assert (tmp_path / "work" / "eval" / "box_flip" / "dp" / "results.json").stat().st_mtime_ns == stamp
     assert json.loads((tmp_path / "work" / "timings.json").read_text()) == timings
 
+    # two cells at once in worker processes: the same trials, trial for trial
+    parallel = [*args[:-4], "--work", str(tmp_path / "work2"), "--out", str(tmp_path / "results2"), "--jobs", "2"]
+    assert main(parallel) == 0
+
+    def outcomes(work: str, method: str) -> list[tuple[int, bool, str, int]]:
+        res = json.loads((tmp_path / work / "eval" / "box_flip" / method / "results.json").read_text())
+        return [(t["seed"], t["success"], t["reason"], t["steps"]) for t in res["trials"]]
+
+    for method in ("dp", "implicitrdp"):
+        assert outcomes("work2", method) == outcomes("work", method)
+
+
+def test_the_row_of_the_schedules_own_parameterisation_is_ours_cell(tmp_path: Path) -> None:
+    """Table IV's sample row trains the reduced preset's own configuration: it is Ours' cell, not a
+    second training; on the default preset (v-prediction) it is the v row instead."""
+    from pipelines.reproduce import _same_as_ours
+
+    assert _same_as_ours("sample", "reduced") and not _same_as_ours("vpred", "reduced")
+    assert _same_as_ours("vpred", "default") and not _same_as_ours("sample", "default")
+    assert not _same_as_ours("implicitrdp", "reduced") and not _same_as_ours("eps", "reduced")
+    work, out = tmp_path / "work", tmp_path / "results"
+    path = work / "eval" / "box_flip" / "implicitrdp" / "results.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"n_success": 12, "n_trials": 20, "n_failure_force": 1, "n_timeout": 7}))
+    base = ["--tasks", "box_flip", "--stages", "tables", "--work", str(work), "--out", str(out)]
+    assert main([*base, "--methods", "sample"]) == 0
+    assert not (work / "eval" / "box_flip" / "sample").exists()
+    res = json.loads((out / "results.json").read_text())["results"]["box_flip"]
+    assert res["sample"] == {**res["implicitrdp"], "same_configuration_as": "implicitrdp"}
+    assert (
+        "| ImplicitRDP (sample-prediction) | 12/20 (1 / 7), Ours' run (the same configuration) |"
+        in (out / "tables.md").read_text()
+    )
+
+
+def test_a_failing_cell_in_a_worker_stops_the_pipeline(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--jobs 2: a training that fails in its worker process is the pipeline's one-line error, exit 2,
+    and no tables are written."""
+    argv = ["--tasks", "box_flip", "--methods", "dp,implicitrdp", "--stages", "train,eval,tables", "--jobs", "2"]
+    assert main([*argv, "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "irdp-train failed with exit" in err and "train_box_flip_" in err
+    assert not (tmp_path / "out").exists()
+
 
 def test_attention_comparison_figure_uses_table_three_methods(tmp_path: Path) -> None:
     from pipelines.reproduce_report import plot_attention_comparison
