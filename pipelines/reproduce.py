@@ -440,6 +440,7 @@ def _cell(
 ) -> dict[str, Any] | None:
     """Train (when asked) and evaluate one method on one task: its evaluation summary, None when it has none.
     Runs in this process or in a `--jobs` worker; `t_epoch` is when the pipeline started (time.time())."""
+    _log_as_reproduce()  # the tools of the last stage set their own prefix: these lines are the pipeline's
     log.info("[%7.0f s] %s / %s", time.time() - t_epoch, task, method)
     work, stages = Path(args.work), set(args.stages.split(","))
     run = work / "runs" / task / method
@@ -450,7 +451,7 @@ def _cell(
     return json.loads(res_file.read_text()) if res_file.is_file() else None
 
 
-def _worker_init() -> None:
+def _log_as_reproduce() -> None:
     from irdp_data.cli_runner import configure_logging
 
     configure_logging(prefix="reproduce: ", packages=["pipelines", "irdp_model"])
@@ -476,7 +477,7 @@ def _run_pool(
 
     order = sorted(cells, key=lambda c: c[1] not in _LONG_METHODS)  # stable: table order within each group
     ctx = multiprocessing.get_context("spawn")  # a fresh torch and GL context per worker
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, initializer=_worker_init) as pool:
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as pool:
         futures = {pool.submit(_cell, t, m, args, sched, d, t_epoch): (t, m) for t, m, d in order}
         try:
             for fut in as_completed(futures):
@@ -559,7 +560,7 @@ def _meta(args: ReproduceConfig, sched: Schedule, argv: list[str] | None, t0: fl
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: no spinning threads on a shared CPU
-    from irdp_data.cli_runner import configure_logging, guarded
+    from irdp_data.cli_runner import guarded
 
     parsed = build_parser().parse_args(argv)
     t0 = time.perf_counter()
@@ -568,7 +569,7 @@ def main(argv: list[str] | None = None) -> int:
         from irdp_data.config import config_from_args
 
         args, tasks, stages, only, sched = _resolve(config_from_args(ReproduceConfig, parsed))
-        configure_logging(prefix="reproduce: ", packages=["pipelines", "irdp_model"])
+        _log_as_reproduce()
         results = _run_cells(args, tasks, stages, only, sched, t0)
         if "tables" in stages:
             meta = _meta(args, sched, argv, t0)

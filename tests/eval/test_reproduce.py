@@ -78,8 +78,9 @@ def test_bad_arguments_fail_with_one_line(capsys: pytest.CaptureFixture[str], tm
 
 
 @pytest.mark.slow
-def test_reduced_pipeline_end_to_end_and_resumes(tmp_path: Path) -> None:
-    """Two demos, two training steps, one trial per method: every stage runs, a rerun skips all."""
+def test_reduced_pipeline_end_to_end_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Two demos, two training steps, one trial per method: every stage runs, a rerun skips all;
+    with --jobs 2 the same trials."""
     args = [
         "--tasks",
         "box_flip",
@@ -97,6 +98,8 @@ def test_reduced_pipeline_end_to_end_and_resumes(tmp_path: Path) -> None:
         str(tmp_path / "results"),
     ]
     assert main(args) == 0
+    # the second cell's progress line keeps the pipeline's prefix after the first cell's tools set theirs
+    assert "reproduce: [" in capsys.readouterr().err.split("box_flip / implicitrdp")[0].rsplit("\n", 1)[-1]
     res = json.loads((tmp_path / "results" / "results.json").read_text())
     assert set(res["results"]["box_flip"]) == {"dp", "implicitrdp"}
     assert res["results"]["box_flip"]["implicitrdp"]["mode"] == "closed_loop"
