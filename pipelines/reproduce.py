@@ -44,9 +44,9 @@ schedule's own (sample for reduced, v for the presets) is Ours' configuration, s
 Ours' cell (marked in the table), not a second training of the same thing.
 `--jobs N` runs N recording processes and then N cells (train and evaluate one method on one
 task) at once in worker processes, DP's and RDP's long trainings first; every cell is what it
-would be alone (each trains and evaluates on one thread with the reduced preset), so on a 2-core
-machine `--jobs 2` halves the wall time. A failing cell stops the pipeline once the running
-cells have finished.
+would be alone (each trains and evaluates on one thread with the reduced preset); on a 2-core
+machine `--jobs 2` ran the hard Tables I-IV (23 cells) in 63 min of wall time for 123 min of
+stage time. A failing cell stops the pipeline once the running cells have finished.
 Heavy files (demos, datasets, checkpoints) go to --work (default runs/reproduce); OUT receives
 only the tables, the per-method results and the exact command with the git revision.
 
