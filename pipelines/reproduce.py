@@ -199,6 +199,8 @@ def _run(tool: str, argv: list[str], log: Path, work: Path, key: str) -> None:
                 rc = main(argv)
             except SystemExit as exc:  # argparse refusing the argv
                 rc = exc.code if isinstance(exc.code, int) else 2
+            finally:
+                _log_as_reproduce()  # the tool set its own log prefix and levels: the next lines are the pipeline's
     gc.collect()  # the stage's datasets, models and environments go before the next stage builds its own
     _add_time(work, key, time.perf_counter() - t0)
     if rc != 0:
@@ -436,13 +438,12 @@ def _resolve(args: ReproduceConfig) -> tuple[ReproduceConfig, list[str], set[str
 
 
 def _cell(
-    task: str, method: str, args: ReproduceConfig, sched: Schedule, data: Path, t_epoch: float
+    task: str, method: str, args: ReproduceConfig, stages: set[str], sched: Schedule, data: Path, t_epoch: float
 ) -> dict[str, Any] | None:
     """Train (when asked) and evaluate one method on one task: its evaluation summary, None when it has none.
     Runs in this process or in a `--jobs` worker; `t_epoch` is when the pipeline started (time.time())."""
-    _log_as_reproduce()  # the tools of the last stage set their own prefix: these lines are the pipeline's
     log.info("[%7.0f s] %s / %s", time.time() - t_epoch, task, method)
-    work, stages = Path(args.work), set(args.stages.split(","))
+    work = Path(args.work)
     run = work / "runs" / task / method
     ckpt = _train(task, method, sched, work, data, args.preset or sched.preset) if "train" in stages else run / "last"
     res_file = _eval_dir(work, args) / task / method / "results.json"
@@ -452,6 +453,7 @@ def _cell(
 
 
 def _log_as_reproduce() -> None:
+    """The pipeline's own log lines: its prefix and levels (at start, in each worker, after each tool)."""
     from irdp_data.cli_runner import configure_logging
 
     configure_logging(prefix="reproduce: ", packages=["pipelines", "irdp_model"])
@@ -463,22 +465,22 @@ _LONG_METHODS = ("dp", "rdp")
 
 
 def _run_pool(
-    cells: list[tuple[str, str, Path]], args: ReproduceConfig, sched: Schedule, t_epoch: float
+    cells: list[tuple[str, str, Path]], args: ReproduceConfig, stages: set[str], sched: Schedule, t_epoch: float
 ) -> Iterator[tuple[str, str, dict[str, Any] | None]]:
     """(task, method, summary) of every cell as it finishes: in this process, or `args.jobs` at a time in
     worker processes (the reduced preset trains on one thread and the evaluation runs on one, so N jobs keep
     N cores busy; a preset with more training threads shares them)."""
     if args.jobs <= 1:
         for task, method, data in cells:
-            yield task, method, _cell(task, method, args, sched, data, t_epoch)
+            yield task, method, _cell(task, method, args, stages, sched, data, t_epoch)
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     order = sorted(cells, key=lambda c: c[1] not in _LONG_METHODS)  # stable: table order within each group
     ctx = multiprocessing.get_context("spawn")  # a fresh torch and GL context per worker
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as pool:
-        futures = {pool.submit(_cell, t, m, args, sched, d, t_epoch): (t, m) for t, m, d in order}
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, initializer=_log_as_reproduce) as pool:
+        futures = {pool.submit(_cell, t, m, args, stages, sched, d, t_epoch): (t, m) for t, m, d in order}
         try:
             for fut in as_completed(futures):
                 yield (*futures[fut], fut.result())
@@ -502,22 +504,19 @@ def _run_cells(
 ) -> dict[str, dict[str, Any]]:
     """Every task's record / ingest and every method's train / eval stage; the evaluations' summaries."""
     work, preset = Path(args.work), args.preset or sched.preset
-    cells: list[tuple[str, str, Path]] = []
+    cells: list[tuple[str, str]] = []
     twins: list[tuple[str, str]] = []
+    data_of: dict[str, Path] = {}
     for task in tasks:
         demos = _record(task, sched, work, args.jobs, args.variant) if "record" in stages else work / "demos" / task
-        data = _ingest(task, sched, work, demos) if "ingest" in stages else work / "data" / f"{task}.zarr"
+        data_of[task] = _ingest(task, sched, work, demos) if "ingest" in stages else work / "data" / f"{task}.zarr"
         for method in methods_for(task, only):
-            if _same_as_ours(method, preset):
-                twins.append((task, method))
-            else:
-                cells.append((task, method, data))
-    for task in dict.fromkeys(t for t, _ in twins):  # a twin's cell is Ours' cell: run it if not asked for
-        if (task, OURS) not in {(t, m) for t, m, _ in cells}:
-            cells.append((task, OURS, work / "data" / f"{task}.zarr"))
+            (twins if _same_as_ours(method, preset) else cells).append((task, method))
+    asked = set(cells)  # a twin's cell is Ours' cell: run it if not asked for
+    cells += [(task, OURS) for task in dict.fromkeys(t for t, _ in twins) if (task, OURS) not in asked]
     results: dict[str, dict[str, Any]] = {}
     t_epoch = time.time() - (time.perf_counter() - t0)
-    for task, method, res in _run_pool(cells, args, sched, t_epoch):
+    for task, method, res in _run_pool([(t, m, data_of[t]) for t, m in cells], args, stages, sched, t_epoch):
         if res is not None:
             results.setdefault(task, {})[method] = res
     for task, method in twins:
